@@ -1,0 +1,58 @@
+cmake_minimum_required(VERSION 3.25)
+project(apbr VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(APBR_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(APBR_BUILD_TESTS "Build the tests" ON)
+
+find_package(Threads REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(glm REQUIRED)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(spdlog REQUIRED)
+# Debian 12's NIFTIConfig.cmake points at /usr/lib instead of the multiarch directory, so
+# niftilib is found by hand.
+find_path(NIFTI_INCLUDE_DIR nifti1_io.h PATH_SUFFIXES nifti REQUIRED)
+find_library(NIFTI_IO_LIBRARY niftiio REQUIRED)
+find_library(NIFTI_ZNZ_LIBRARY znz REQUIRED)
+add_library(apbr_nifti INTERFACE)
+target_include_directories(apbr_nifti SYSTEM INTERFACE ${NIFTI_INCLUDE_DIR})
+target_link_libraries(apbr_nifti INTERFACE ${NIFTI_IO_LIBRARY} ${NIFTI_ZNZ_LIBRARY} ZLIB::ZLIB m)
+find_package(HDF5 REQUIRED COMPONENTS C)
+find_package(assimp REQUIRED)
+find_package(embree 3 REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
+# Debian 12's OpenImageIOConfig.cmake names /usr/include/opencv4, which exists only with OpenCV's
+# -dev package; its pkg-config file is correct.
+pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
+
+if(APBR_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+# Warnings as errors on our own targets only (third-party headers are included as SYSTEM).
+function(apbr_warnings target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
+                                           -Wno-missing-field-initializers -Werror)
+endfunction()
+
+enable_testing()
+set(APBR_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH "Real datasets used by tests")
+
+add_subdirectory(protocol)
+add_subdirectory(renderer)
+add_subdirectory(tools)
+if(APBR_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,32 @@
+# The renderer module is one library (apbr::renderer) assembled from one static component per
+# folder under src/. Components exist so that each part, and its tests, build on their own; code
+# outside the renderer links apbr::renderer only.
+function(apbr_renderer_component name)
+  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${name}/*.cpp)
+  if(NOT sources) # a component being written: CMake needs one source to make a library
+    file(WRITE ${CMAKE_CURRENT_BINARY_DIR}/${name}_empty.cpp "")
+    set(sources ${CMAKE_CURRENT_BINARY_DIR}/${name}_empty.cpp)
+  endif()
+  add_library(apbr_renderer_${name} STATIC ${sources})
+  target_include_directories(apbr_renderer_${name} PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+                                                   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+  target_link_libraries(apbr_renderer_${name} PUBLIC ${ARG_DEPS})
+  set_target_properties(apbr_renderer_${name} PROPERTIES POSITION_INDEPENDENT_CODE ON)
+  apbr_warnings(apbr_renderer_${name})
+endfunction()
+
+apbr_renderer_component(core DEPS glm::glm nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads)
+apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
+apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC)
+apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)
+target_link_libraries(apbr_renderer_io PRIVATE apbr_nifti ${HDF5_C_LIBRARIES} assimp::assimp)
+target_include_directories(apbr_renderer_io SYSTEM PRIVATE ${HDF5_C_INCLUDE_DIRS})
+apbr_renderer_component(synth DEPS apbr_renderer_store)
+apbr_renderer_component(reference DEPS apbr_renderer_store)
+target_link_libraries(apbr_renderer_reference PRIVATE embree)
+
+add_library(apbr_renderer INTERFACE)
+target_link_libraries(apbr_renderer INTERFACE apbr_renderer_core apbr_renderer_image apbr_renderer_store
+                      apbr_renderer_io apbr_renderer_synth apbr_renderer_reference)
+add_library(apbr::renderer ALIAS apbr_renderer)

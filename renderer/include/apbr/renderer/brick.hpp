@@ -1,0 +1,53 @@
+#pragma once
+// A brick of voxels in its stored element type, and the read-only interface every bricked
+// data source (the Zarr store, an in-memory dataset in tests) implements.
+#include "apbr/renderer/dataset.hpp"
+
+#include <cstddef>
+#include <cstring>
+#include <memory>
+#include <vector>
+
+namespace apbr::renderer {
+
+/// One brick of one field at one step. Always brickSize^3 voxels (x fastest, then y, then z), as
+/// Zarr stores edge chunks: voxels past the grid's end hold the fill value and are never read.
+class BrickData {
+public:
+  BrickData() = default;
+  BrickData(ScalarType type, std::int64_t edge);
+
+  ScalarType type() const { return type_; }
+  std::int64_t edge() const { return edge_; }
+  std::size_t voxelCount() const { return static_cast<std::size_t>(edge_ * edge_ * edge_); }
+  std::size_t byteSize() const { return bytes_.size(); }
+  std::byte* data() { return bytes_.data(); }
+  const std::byte* data() const { return bytes_.data(); }
+
+  /// Voxel (x, y, z) of the brick as a double (NaN stays NaN; integer missing values are the
+  /// caller's to recognise through FieldInfo::missingValue).
+  double value(std::int64_t x, std::int64_t y, std::int64_t z) const { return valueAt(linear(x, y, z)); }
+  double valueAt(std::size_t index) const;
+  std::size_t linear(std::int64_t x, std::int64_t y, std::int64_t z) const {
+    return static_cast<std::size_t>((z * edge_ + y) * edge_ + x);
+  }
+
+private:
+  ScalarType type_ = ScalarType::UInt8;
+  std::int64_t edge_ = 0;
+  std::vector<std::byte> bytes_;
+};
+
+/// Read-only access to a bricked, time-varying dataset. Implementations are safe to call from
+/// several threads at once.
+class BrickSource {
+public:
+  virtual ~BrickSource() = default;
+  virtual const DatasetInfo& info() const = 0;
+  /// Reads one brick; throws DataError if it is missing or corrupt.
+  virtual BrickData readBrick(std::size_t field, std::int64_t step, const Index3& brick) const = 0;
+  /// Min/max of one brick's valid voxels, from the store's metadata (no voxel read).
+  virtual BrickRange brickRange(std::size_t field, std::int64_t step, const Index3& brick) const = 0;
+};
+
+} // namespace apbr::renderer

@@ -1,0 +1,44 @@
+#pragma once
+// The renderer's camera: look-at with perspective or orthographic projection.
+#include <glm/glm.hpp>
+#include <nlohmann/json_fwd.hpp>
+
+namespace apbr::renderer {
+
+enum class Projection : std::uint8_t { Perspective, Orthographic };
+
+struct Ray {
+  glm::dvec3 origin{0.0};
+  glm::dvec3 direction{0.0, 0.0, -1.0}; // unit length
+};
+
+/// World-space camera. A pixel's ray passes through the pixel's centre; ray parameter t is the
+/// world distance from the origin, which starts on the near plane.
+struct Camera {
+  glm::dvec3 eye{0.0, 0.0, 1.0};
+  glm::dvec3 target{0.0};
+  glm::dvec3 up{0.0, 1.0, 0.0};
+  Projection projection = Projection::Perspective;
+  double fovYDegrees = 30.0;   // perspective
+  double orthoHeight = 1.0;    // orthographic: world height of the view
+  double nearPlane = 0.01;
+  double farPlane = 1000.0;
+
+  /// Throws RequestError for an impossible camera (eye == target, up parallel to the view
+  /// direction, non-finite numbers, fov outside (0, 180), near <= 0 or far <= near, ...).
+  void validate() const;
+  glm::dmat4 viewMatrix() const;
+  glm::dmat4 projectionMatrix(double aspect) const;
+  Ray pixelRay(double px, double py, int width, int height) const; // px, py: pixel centres at +0.5
+};
+
+/// A camera looking at the box [lo, hi] from the front-right-above, framing all of it.
+Camera frameBox(const glm::dvec3& lo, const glm::dvec3& hi, double aspect);
+
+/// JSON form: {"eye": [x,y,z], "target": [...], "up": [...], "projection": "perspective" |
+/// "orthographic", "fov_y_deg": 30, "ortho_height": 1, "near": 0.01, "far": 1000}; unknown keys
+/// are an error, omitted keys keep the defaults above. Validated.
+Camera cameraFromJson(const nlohmann::json& j);
+nlohmann::json cameraToJson(const Camera& camera);
+
+} // namespace apbr::renderer

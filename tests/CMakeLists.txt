@@ -1,0 +1,37 @@
+# One GoogleTest executable per renderer component (tests/renderer/<component>/*.cpp), and the
+# tool tests. Tests find the real datasets through APBR_SHARED_DATA and skip cleanly without them.
+include(GoogleTest)
+
+# Debian's python3 carries python3-zarr; a python3 earlier on PATH (pyenv) may not.
+find_program(APBR_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH REQUIRED)
+
+function(apbr_test_suite name)
+  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${name}/*.cpp)
+  if(NOT sources)
+    return()
+  endif()
+  string(REPLACE "/" "_" target "test_${name}")
+  add_executable(${target} ${sources} ${CMAKE_CURRENT_SOURCE_DIR}/support/test_support.cpp)
+  target_include_directories(${target} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support
+                                               ${CMAKE_SOURCE_DIR}/renderer/src)
+  target_link_libraries(${target} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
+  target_compile_definitions(${target} PRIVATE
+    APBR_SHARED_DATA="${APBR_SHARED_DATA}"
+    APBR_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+    APBR_PYTHON="${APBR_PYTHON}"
+    APBR_TOOL_APBR="${CMAKE_BINARY_DIR}/tools/apbr/apbr")
+  apbr_warnings(${target})
+  gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endfunction()
+
+apbr_test_suite(renderer/core DEPS apbr_renderer_core)
+apbr_test_suite(renderer/image DEPS apbr_renderer_image)
+apbr_test_suite(renderer/store DEPS apbr_renderer_store)
+apbr_test_suite(renderer/io DEPS apbr_renderer_io)
+apbr_test_suite(renderer/synth DEPS apbr_renderer_synth)
+apbr_test_suite(renderer/reference DEPS apbr_renderer_reference apbr_renderer_image)
+apbr_test_suite(tools DEPS apbr_renderer)
+if(TARGET test_tools)
+  add_dependencies(test_tools apbr)
+endif()

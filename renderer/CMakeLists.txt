@@ -17,6 +17,18 @@ function(apbr_renderer_component name)
 endfunction()
 
 apbr_renderer_component(core DEPS glm::glm nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads)
+# Embed config/tf/*.json as the built-in TF presets (re-configured when a preset changes).
+file(GLOB tf_presets ${CMAKE_SOURCE_DIR}/config/tf/*.json)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${tf_presets})
+set(preset_entries "")
+foreach(preset ${tf_presets})
+  get_filename_component(preset_name ${preset} NAME_WE)
+  file(READ ${preset} preset_text)
+  string(APPEND preset_entries "    {\"${preset_name}\", R\"apbr_json(${preset_text})apbr_json\"},\n")
+endforeach()
+configure_file(${CMAKE_CURRENT_SOURCE_DIR}/src/core/presets.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp @ONLY)
+target_sources(apbr_renderer_core PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp)
+
 apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
 apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC)
 apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)

@@ -5,7 +5,9 @@
 #include <glm/gtc/matrix_transform.hpp>
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 
 namespace apbr::renderer {
 
@@ -17,6 +19,24 @@ double GridGeometry::cellVolume() const { return std::abs(glm::determinant(glm::
 
 glm::dvec3 GridGeometry::indexBoxMax() const {
   return glm::dvec3(static_cast<double>(dims[0]), static_cast<double>(dims[1]), static_cast<double>(dims[2])) - 0.5;
+}
+
+double GridGeometry::smallestWorldSpacing() const {
+  const glm::dmat3 j(worldFromIndex());
+  return std::min({glm::length(j[0]), glm::length(j[1]), glm::length(j[2])});
+}
+
+void GridGeometry::worldBounds(glm::dvec3& lo, glm::dvec3& hi) const {
+  const glm::dmat4 m = worldFromIndex();
+  const glm::dvec3 a = indexBoxMin(), b = indexBoxMax();
+  lo = glm::dvec3(std::numeric_limits<double>::infinity());
+  hi = -lo;
+  for (int corner = 0; corner < 8; ++corner) {
+    const glm::dvec3 p((corner & 1) ? b.x : a.x, (corner & 2) ? b.y : a.y, (corner & 4) ? b.z : a.z);
+    const glm::dvec3 w = glm::dvec3(m * glm::dvec4(p, 1.0));
+    lo = glm::min(lo, w);
+    hi = glm::max(hi, w);
+  }
 }
 
 Index3 BrickGrid::counts() const {

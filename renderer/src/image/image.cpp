@@ -98,8 +98,8 @@ ImageDifference compareImages(const Image& a, const Image& b) {
   }
   // OpenImageIO's comparison: RMS over all four channels, PSNR with peak 1, and the count of
   // pixels with any channel off by more than one 8-bit step.
+  // (result.error is also set when any pixel fails the threshold, so it is not checked here.)
   const auto result = OIIO_NS::ImageBufAlgo::compare(toImageBuf(a, false), toImageBuf(b, false), 1.0f / 255.0f, 1.0f / 255.0f);
-  if (result.error) throw RequestError("image comparison failed");
   d.rmse = result.rms_error;
   d.psnr = d.rmse > 0.0 ? 20.0 * std::log10(1.0 / d.rmse) : std::numeric_limits<double>::infinity();
   d.maxError = result.maxerror;

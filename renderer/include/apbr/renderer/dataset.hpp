@@ -31,6 +31,11 @@ struct GridGeometry {
   /// Corners of the volume's box in index space (cell-centred convention above).
   glm::dvec3 indexBoxMin() const { return glm::dvec3(-0.5); }
   glm::dvec3 indexBoxMax() const;
+  /// Smallest world length of one index step along any axis: the default TF reference step and
+  /// the unit of the renderers' sample spacing.
+  double smallestWorldSpacing() const;
+  /// Axis-aligned world bounds of the volume box (the 8 transformed corners).
+  void worldBounds(glm::dvec3& lo, glm::dvec3& hi) const;
 };
 
 /// One scalar field. NaN (float fields) or `missingValue` (integer fields) marks voxels without

@@ -33,6 +33,8 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
 # Debian 12's OpenImageIOConfig.cmake names /usr/include/opencv4, which exists only with OpenCV's
 # -dev package; its pkg-config file is correct.
+pkg_check_modules(EPOXY REQUIRED IMPORTED_TARGET epoxy)
+pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
 pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
 
 if(APBR_SANITIZE)

@@ -38,7 +38,11 @@ apbr_renderer_component(synth DEPS apbr_renderer_store)
 apbr_renderer_component(reference DEPS apbr_renderer_store)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
+# The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
+apbr_renderer_component(gl DEPS apbr_renderer_store)
+target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
+
 add_library(apbr_renderer INTERFACE)
 target_link_libraries(apbr_renderer INTERFACE apbr_renderer_core apbr_renderer_image apbr_renderer_store
-                      apbr_renderer_io apbr_renderer_synth apbr_renderer_reference)
+                      apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_gl)
 add_library(apbr::renderer ALIAS apbr_renderer)

@@ -39,7 +39,7 @@ apbr_renderer_component(reference DEPS apbr_renderer_store)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
-apbr_renderer_component(gl DEPS apbr_renderer_store)
+apbr_renderer_component(gl DEPS apbr_renderer_core)
 target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)

@@ -40,6 +40,17 @@ target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_core)
+# Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
+file(GLOB shader_files ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${shader_files})
+set(shader_entries "")
+foreach(shader ${shader_files})
+  get_filename_component(shader_name ${shader} NAME)
+  file(READ ${shader} shader_text)
+  string(APPEND shader_entries "    {\"${shader_name}\", R\"apbr_glsl(${shader_text})apbr_glsl\"},\n")
+endforeach()
+configure_file(${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shader_sources.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/shader_sources.cpp @ONLY)
+target_sources(apbr_renderer_gl PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/shader_sources.cpp)
 target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)

@@ -1,0 +1,12 @@
+// Mesh pass: world-space triangles, flat normals per vertex (meshes are expanded per triangle).
+layout(location = 0) in vec4 positionAndMesh; // xyz world, w mesh index
+layout(location = 1) in vec4 faceNormal;      // xyz world
+out vec3 worldPosition;
+flat out vec3 normal;
+flat out uint meshIndex;
+void main() {
+  worldPosition = positionAndMesh.xyz;
+  normal = faceNormal.xyz;
+  meshIndex = uint(positionAndMesh.w);
+  gl_Position = frame.clipFromWorld * vec4(positionAndMesh.xyz, 1.0);
+}

@@ -1,0 +1,36 @@
+#pragma once
+// I-PBR (DESIGN.md 2): per pixel and ensemble, a ray marched through the resident bricks; at each
+// sample a birth with the step-corrected alpha (stochastic estimator) or front-to-back
+// compositing of the same samples (expected estimator); fused with the mesh pass's surviving
+// surface. Owns the brick residency (3D textures of the occupied bricks with ghost voxels).
+#include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/gpu_renderer.hpp"
+#include "gl/ensemble_accumulator.hpp"
+#include "gl/mesh_pass.hpp"
+
+#include <memory>
+
+namespace apbr::renderer::gl {
+
+class IpbrPass {
+public:
+  explicit IpbrPass(GpuMemoryAccount& account);
+  ~IpbrPass();
+  /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same step,
+  /// fields and occupancy keeps what is resident. Throws GpuBudgetExceeded (and holds nothing
+  /// new) when they do not fit the account.
+  void prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+               const BrickOccupancy& occupancy, GpuRenderStats& stats);
+  /// Adds one ensemble into the accumulator. The frame UBO (with this ensemble's index) and the
+  /// TF buffers are bound; `meshes` has been rendered for this ensemble.
+  void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator);
+  /// Frees the resident bricks (switching to O-PBR).
+  void release();
+
+private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+} // namespace apbr::renderer::gl

@@ -1,0 +1,35 @@
+#pragma once
+// O-PBR (DESIGN.md 2): Lr independent sets of opaque particles generated cell by cell from the
+// TF (Poisson, rho = sigma / (pi r^2), mean rho * V_cell), projected with a depth atomic per
+// pixel and a resolve pass, fused with the mesh pass's surviving surface.
+#include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/gpu_renderer.hpp"
+#include "gl/ensemble_accumulator.hpp"
+#include "gl/mesh_pass.hpp"
+
+#include <memory>
+
+namespace apbr::renderer::gl {
+
+class OpbrPass {
+public:
+  explicit OpbrPass(GpuMemoryAccount& account);
+  ~OpbrPass();
+  /// Generates (or keeps, when step, layers, radius, Lr and seed are unchanged) the Lr particle
+  /// sets. Throws GpuBudgetExceeded (holding nothing new) when they do not fit the account.
+  void prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+               const BrickOccupancy& occupancy, const ParticleSettings& particles, double radius, int repetitions,
+               std::uint32_t seed, GpuRenderStats& stats);
+  /// Projects particle set `ensemble` (0..Lr-1) and adds it into the accumulator. The frame UBO
+  /// and TF buffers are bound; `meshes` has been rendered for this ensemble.
+  void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, int ensemble);
+  /// Frees the particle sets (switching to I-PBR).
+  void release();
+
+private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+} // namespace apbr::renderer::gl

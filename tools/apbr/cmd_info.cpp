@@ -2,6 +2,7 @@
 // bricks that are empty under each field's TF (the bricks every renderer skips).
 #include "cli_support.hpp"
 
+#include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
 #include <nlohmann/json.hpp>

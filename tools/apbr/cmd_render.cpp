@@ -1,17 +1,28 @@
-// apbr render --renderer reference --dataset STORE [--step T] [--camera C.json] [--tf TF]...
-//             [--size WxH] --out F.png|F.exr
+// apbr render --renderer reference|opbr|ipbr --dataset STORE [--step T] [--camera C.json]
+//             [--tf TF]... [--size WxH] [--mesh FILE]... --out F.png|F.exr
+//             [--script PATH.json --out DIR]   (a camera path: numbered frames in DIR)
 #include "cli_support.hpp"
 
+#include "apbr/renderer/camera_path.hpp"
 #include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <sstream>
+
 #include <cstdio>
+#include <filesystem>
+#include <fstream>
 #include <memory>
 
 namespace apbr::cli {
 
 namespace {
+
 struct RenderOptions {
   std::string renderer = "reference";
   std::string dataset;
@@ -25,55 +36,180 @@ struct RenderOptions {
   bool noMeshes = false;
   int threads = 0;
   std::int64_t cacheMegabytes = 1024;
+  // GPU renderers
+  int lr = 16;
+  int ensembles = 64;
+  std::string estimator = "stochastic";
+  double radius = 0.0;
+  std::uint32_t seed = 1;
+  std::vector<std::string> meshFiles;
+  std::string meshColour = "0.9,0.85,0.8";
+  double meshOpacity = 0.3;
+  std::string gpu = "any";
+  std::int64_t budgetMegabytes = 4096;
+  std::string script;
 };
+
+glm::vec3 parseColour(const std::string& text) {
+  std::vector<double> v;
+  std::stringstream stream(text);
+  std::string part;
+  while (std::getline(stream, part, ',')) {
+    try {
+      v.push_back(std::stod(part));
+    } catch (const std::exception&) {
+      v.clear();
+      break;
+    }
+  }
+  if (v.size() != 3 || std::any_of(v.begin(), v.end(), [](double c) { return !(c >= 0.0 && c <= 1.0); }))
+    throw renderer::RequestError("--mesh-colour: expected R,G,B in [0, 1], got '" + text + "'");
+  return {float(v[0]), float(v[1]), float(v[2])};
+}
+
+/// Renders frames with one renderer set up once (the GPU context and caches are reused).
+class FrameRenderer {
+public:
+  FrameRenderer(const RenderOptions& o, renderer::ZarrStore& store)
+      : o_(o), cache_(store, o.cacheMegabytes << 20) {
+    if (o.renderer == "reference") return;
+    renderer::GpuContextOptions contextOptions;
+    contextOptions.preference = o.gpu == "hardware"   ? renderer::GpuPreference::Hardware
+                                : o.gpu == "software" ? renderer::GpuPreference::Software
+                                                      : renderer::GpuPreference::Any;
+    context_ = std::make_unique<renderer::GpuContext>(contextOptions);
+    account_ = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
+    gpu_ = std::make_unique<renderer::GpuRenderer>(*context_, *account_);
+    std::fprintf(stderr, "GL renderer: %s\n", context_->info().renderer.c_str());
+  }
+
+  renderer::Image render(std::int64_t step, const std::vector<renderer::FieldLayer>& layers,
+                         const std::vector<renderer::TriangleMesh>& meshes, const renderer::Camera& camera,
+                         const renderer::RenderSettings& base) {
+    if (!gpu_) {
+      renderer::ReferenceStats stats;
+      auto image = renderer::renderReference(cache_, step, layers, meshes, camera, base, &stats);
+      std::fprintf(stderr, "reference %dx%d: %.3f s (%lld samples, %lld skipped in empty bricks)\n", base.width,
+                   base.height, stats.seconds, (long long)stats.samples, (long long)stats.skippedSamples);
+      return image;
+    }
+    renderer::GpuRenderSettings s;
+    s.base = base;
+    s.method = o_.renderer == "opbr" ? renderer::GpuMethod::Opbr : renderer::GpuMethod::Ipbr;
+    s.ensembles = s.method == renderer::GpuMethod::Opbr ? o_.lr : o_.ensembles;
+    s.estimator = o_.estimator == "expected" ? renderer::IpbrEstimator::Expected : renderer::IpbrEstimator::Stochastic;
+    s.seed = o_.seed;
+    s.frame = frame_++;
+    s.particles.radius = o_.radius;
+    renderer::GpuRenderStats stats;
+    auto image = gpu_->render(cache_, step, layers, meshes, camera, s, &stats);
+    if (s.method == renderer::GpuMethod::Opbr)
+      std::fprintf(stderr, "opbr %dx%d Lr %d: %.3f s (generation %.3f s, %lld particles, %.1f MB%s)\n", base.width,
+                   base.height, stats.ensembles, stats.seconds, stats.generationSeconds, (long long)stats.particles,
+                   stats.particleBytes / 1e6, stats.particleCapReached ? ", particle cap reached" : "");
+    else
+      std::fprintf(stderr, "ipbr %dx%d N %d (%s): %.3f s (%lld bricks resident, %.1f MB, %lld empty skipped)\n", base.width,
+                   base.height, stats.ensembles, o_.estimator.c_str(), stats.seconds, (long long)stats.residentBricks,
+                   stats.brickBytes / 1e6, (long long)stats.skippedBricks);
+    return image;
+  }
+
+private:
+  const RenderOptions& o_;
+  renderer::BrickCache cache_;
+  std::unique_ptr<renderer::GpuContext> context_;
+  std::unique_ptr<renderer::GpuMemoryAccount> account_;
+  std::unique_ptr<renderer::GpuRenderer> gpu_;
+  std::uint32_t frame_ = 0;
+};
+
 } // namespace
 
 Command renderCommand() {
   return [](CLI::App& app) -> std::function<void()> {
-    auto* sub = app.add_subcommand("render", "Render one time step of a dataset to an image");
+    auto* sub = app.add_subcommand("render", "Render a dataset to an image (or a camera path to numbered images)");
     auto o = std::make_shared<RenderOptions>();
-    sub->add_option("--renderer", o->renderer, "Renderer")->check(CLI::IsMember({"reference"}));
+    sub->add_option("--renderer", o->renderer, "reference (CPU, exact), opbr or ipbr (GPU)")
+        ->check(CLI::IsMember({"reference", "opbr", "ipbr"}));
     sub->add_option("--dataset", o->dataset, "Dataset store")->required();
     sub->add_option("--step", o->step, "Time step")->check(CLI::NonNegativeNumber);
     sub->add_option("--camera", o->camera, "Camera JSON (default: frame the whole dataset)");
     sub->add_option("--tf", o->tfs, "TF file or preset, one per field in field order");
     sub->add_option("--size", o->size, "Image size WxH");
-    sub->add_option("--out", o->out, "Output image (.png 8-bit, .exr float with depth)")->required();
-    sub->add_option("--step-fraction", o->stepFraction, "Sample spacing / smallest voxel spacing")
-        ->check(CLI::Range(1e-3, 16.0));
+    sub->add_option("--out", o->out, "Output image (.png 8-bit, .exr float with depth); with --script a directory")->required();
+    sub->add_option("--step-fraction", o->stepFraction, "Sample spacing / smallest voxel spacing")->check(CLI::Range(1e-3, 16.0));
     sub->add_flag("--no-shading", o->noShading, "Emission-absorption only, no Blinn-Phong");
-    sub->add_flag("--no-meshes", o->noMeshes, "Leave out the dataset's meshes");
-    sub->add_option("--threads", o->threads, "Threads (0: all cores)")->check(CLI::Range(0, 1024));
+    sub->add_flag("--no-meshes", o->noMeshes, "Leave out the dataset's own meshes");
+    sub->add_option("--threads", o->threads, "CPU threads (0: all cores)")->check(CLI::Range(0, 1024));
     sub->add_option("--cache-mb", o->cacheMegabytes, "Host brick cache limit in MB")->check(CLI::Range(1, 1 << 20));
+    sub->add_option("--lr", o->lr, "O-PBR repetition level (particle sets)")->check(CLI::Range(1, 4096));
+    sub->add_option("--ensembles", o->ensembles, "I-PBR ensembles N")->check(CLI::Range(1, 4096));
+    sub->add_option("--estimator", o->estimator, "I-PBR estimator")->check(CLI::IsMember({"stochastic", "expected"}));
+    sub->add_option("--radius", o->radius, "O-PBR particle radius in world units (0: about one pixel)")->check(CLI::NonNegativeNumber);
+    sub->add_option("--seed", o->seed, "Random seed of the stochastic renderers");
+    sub->add_option("--mesh", o->meshFiles, "Extra triangle mesh (OBJ, PLY, STL), drawn semi-transparent");
+    sub->add_option("--mesh-colour", o->meshColour, "Colour R,G,B of the --mesh meshes");
+    sub->add_option("--mesh-opacity", o->meshOpacity, "Opacity of the --mesh meshes")->check(CLI::Range(0.0, 1.0));
+    sub->add_option("--gpu", o->gpu, "GPU choice")->check(CLI::IsMember({"any", "hardware", "software"}));
+    sub->add_option("--budget-mb", o->budgetMegabytes, "GPU memory budget in MB")->check(CLI::Range(1, 1 << 24));
+    sub->add_option("--script", o->script, "Camera path JSON (keyframes); renders numbered frames into --out DIR");
     return [=] {
       if (!sub->parsed()) return;
-      const auto store = std::make_shared<renderer::ZarrStore>(o->dataset);
-      const auto& info = store->info();
-      if (o->step >= info.stepCount())
-        throw renderer::RequestError("--step " + std::to_string(o->step) + " is past the last step (" +
-                                     std::to_string(info.stepCount() - 1) + ")");
+      renderer::ZarrStore store(o->dataset);
+      const auto& info = store.info();
       const auto [width, height] = parseSize(o->size, "--size");
       const double aspect = double(width) / double(height);
-      const auto camera = o->camera.empty() ? defaultCamera(info, aspect) : loadCamera(o->camera);
       const auto tfs = transferFunctionsFor(info, o->tfs);
       std::vector<renderer::FieldLayer> layers;
       for (std::size_t f = 0; f < info.fields.size(); ++f) layers.push_back({f, tfs[f]});
       std::vector<renderer::TriangleMesh> meshes;
       if (!o->noMeshes)
-        for (std::size_t m = 0; m < info.meshes.size(); ++m) meshes.push_back(store->readMesh(m));
-      renderer::RenderSettings settings;
-      settings.width = width;
-      settings.height = height;
-      settings.stepFraction = o->stepFraction;
-      settings.shading.enabled = !o->noShading;
-      settings.threads = o->threads;
-      renderer::BrickCache cache(*store, o->cacheMegabytes << 20);
-      renderer::ReferenceStats stats;
-      const auto image = renderer::renderReference(cache, o->step, layers, meshes, camera, settings, &stats);
-      renderer::writeImage(image, o->out);
-      std::printf("%s\n", o->out.c_str());
-      std::fprintf(stderr, "rendered %dx%d in %.2f s (%lld samples, %lld skipped in empty bricks)\n", width, height,
-                   stats.seconds, (long long)stats.samples, (long long)stats.skippedSamples);
+        for (std::size_t m = 0; m < info.meshes.size(); ++m) meshes.push_back(store.readMesh(m));
+      const glm::vec3 extraColour = parseColour(o->meshColour);
+      for (const auto& file : o->meshFiles) {
+        auto mesh = renderer::loadMeshFile(file);
+        mesh.colour = extraColour;
+        mesh.opacity = float(o->meshOpacity);
+        meshes.push_back(std::move(mesh));
+      }
+      renderer::RenderSettings base;
+      base.width = width;
+      base.height = height;
+      base.stepFraction = o->stepFraction;
+      base.shading.enabled = !o->noShading;
+      base.threads = o->threads;
+      auto checkStep = [&](std::int64_t step) {
+        if (step >= info.stepCount())
+          throw renderer::RequestError("step " + std::to_string(step) + " is past the last step (" +
+                                       std::to_string(info.stepCount() - 1) + ")");
+      };
+      FrameRenderer frames(*o, store);
+      if (o->script.empty()) {
+        checkStep(o->step);
+        const auto camera = o->camera.empty() ? defaultCamera(info, aspect) : loadCamera(o->camera);
+        renderer::writeImage(frames.render(o->step, layers, meshes, camera, base), o->out);
+        std::printf("%s\n", o->out.c_str());
+        return;
+      }
+      std::ifstream in(o->script);
+      if (!in) throw renderer::RequestError("cannot open --script '" + o->script + "'");
+      nlohmann::json j;
+      try {
+        j = nlohmann::json::parse(in);
+      } catch (const nlohmann::json::exception& e) {
+        throw renderer::RequestError("--script '" + o->script + "' is not valid JSON: " + e.what());
+      }
+      const auto path = renderer::cameraPathFromJson(j);
+      for (const auto& key : path.keyframes) checkStep(key.step);
+      std::filesystem::create_directories(o->out);
+      for (std::int64_t i = 0; i < path.frames; ++i) {
+        const auto frame = path.frame(i);
+        char name[32];
+        std::snprintf(name, sizeof name, "frame_%05lld.png", (long long)i);
+        const auto file = (std::filesystem::path(o->out) / name).string();
+        renderer::writeImage(frames.render(frame.step, layers, meshes, frame.camera, base), file);
+        std::printf("%s\n", file.c_str());
+      }
     };
   };
 }

@@ -43,13 +43,14 @@ void pixelRay(vec2 pixel, out vec3 origin, out vec3 direction) {
   }
 }
 
-// Piecewise-linear TF, clamped at the end points, exactly as TransferFunction on the CPU.
+// Piecewise-linear TF, clamped at the end points, exactly as TransferFunction on the CPU:
+// right-continuous, so at a step (two points at one value) the value takes the later point.
 vec3 tfColour(uint layer, float value) {
   uint b = layers[layer].colourBegin, n = layers[layer].colourCount;
-  if (value <= colourPoints[b].x) return colourPoints[b].yzw;
+  if (value < colourPoints[b].x) return colourPoints[b].yzw;
   for (uint i = 1u; i < n; ++i) {
     vec4 p1 = colourPoints[b + i];
-    if (value <= p1.x) {
+    if (value < p1.x) {
       vec4 p0 = colourPoints[b + i - 1u];
       float w = p1.x > p0.x ? (value - p0.x) / (p1.x - p0.x) : 1.0;
       return mix(p0.yzw, p1.yzw, w);
@@ -61,10 +62,10 @@ vec3 tfColour(uint layer, float value) {
 float tfAlpha(uint layer, float value) {
   if (isnan(value)) return 0.0;
   uint b = layers[layer].opacityBegin, n = layers[layer].opacityCount;
-  if (value <= opacityPoints[b].x) return opacityPoints[b].y;
+  if (value < opacityPoints[b].x) return opacityPoints[b].y;
   for (uint i = 1u; i < n; ++i) {
     vec2 p1 = opacityPoints[b + i];
-    if (value <= p1.x) {
+    if (value < p1.x) {
       vec2 p0 = opacityPoints[b + i - 1u];
       float w = p1.x > p0.x ? (value - p0.x) / (p1.x - p0.x) : 1.0;
       return mix(p0.y, p1.y, w);

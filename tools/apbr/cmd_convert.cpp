@@ -57,7 +57,7 @@ Command convertCommand() {
     sub->add_option("--raw-skip", o->rawSkip, "Raw input: header bytes to skip")->check(CLI::NonNegativeNumber);
     sub->add_option("--mesh", o->meshes, "Triangle mesh (OBJ, PLY, STL) to store with the dataset");
     sub->add_option("--compressor", o->compressor, "Brick compression")->check(CLI::IsMember({"none", "lz4", "zstd"}));
-    sub->add_option("--brick-size", o->brickSize, "Brick edge in voxels")->check(CLI::Range(8, 512));
+    sub->add_option("--brick-size", o->brickSize, "Brick edge in voxels")->check(CLI::Range(8, 256));
     sub->add_option("--non-uniform", o->nonUniform, "A non-uniform axis is resampled or rejected")
         ->check(CLI::IsMember({"resample", "reject"}));
     sub->add_option("--missing-value", o->missingValue, "Input value that marks missing voxels");

@@ -194,8 +194,8 @@ void from_json(const nlohmann::json& j, DatasetInfo& d) {
   d.timeValues.clear();
   for (const auto& t : times) d.timeValues.push_back(finiteNumber(t, "time value"));
   const auto& brick = member(j, "brick_size", "dataset");
-  if (!brick.is_number_integer() || brick.get<std::int64_t>() < 1 || brick.get<std::int64_t>() > 1024)
-    throw DataError("dataset brick_size must be an integer in [1, 1024]");
+  if (!brick.is_number_integer() || brick.get<std::int64_t>() < 1 || brick.get<std::int64_t>() > 256)
+    throw DataError("dataset brick_size must be an integer in [1, 256] (larger bricks would let a store force huge allocations per read)");
   d.brickSize = brick.get<std::int64_t>();
   d.meshes = j.contains("meshes") ? j.at("meshes").get<std::vector<MeshInfo>>() : std::vector<MeshInfo>{};
 }

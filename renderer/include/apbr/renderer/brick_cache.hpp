@@ -16,7 +16,7 @@ struct BrickKey {
 
 struct BrickCacheStats {
   std::int64_t hits = 0;
-  std::int64_t misses = 0;
+  std::int64_t misses = 0;    // gets that found no resident brick, waits on another get's read included
   std::int64_t evictions = 0;
   std::int64_t bytes = 0;     // held now
   std::int64_t byteLimit = 0;

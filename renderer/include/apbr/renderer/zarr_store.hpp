@@ -32,7 +32,9 @@ struct StoreWriteOptions {
 /// Writes a new store. Everything goes under `<path>.partial-<random>` and is renamed to `path`
 /// by commit(); a writer destroyed without commit() removes its temporary directory, so a crash
 /// or an error never leaves a store that looks whole. The value ranges in `info.fields` are
-/// recomputed from the data written.
+/// recomputed from the data written, and the store lists exactly the meshes given to addMesh()
+/// (`info.meshes` is ignored). The constructor throws RequestError if `path` exists already or
+/// `info` cannot be stored (field names must be single path components).
 class ZarrStoreWriter {
 public:
   ZarrStoreWriter(std::filesystem::path path, DatasetInfo info, StoreWriteOptions options);

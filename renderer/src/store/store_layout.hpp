@@ -1,0 +1,35 @@
+#pragma once
+// Names and limits of the store layout (zarr_store.hpp), shared by the writer and the reader.
+#include "apbr/renderer/dataset.hpp"
+
+#include <cstdint>
+#include <string>
+
+namespace apbr::renderer::store {
+
+inline constexpr const char* brickRangeGroup = "brick_range";
+inline constexpr const char* meshGroup = "meshes";
+
+/// Largest metadata file (.zgroup, .zattrs, .zarray) we parse: the metadata of the reference case
+/// is a few kB; 64 MiB leaves room for millions of time values and still bounds a hostile file.
+inline constexpr std::size_t maxMetadataBytes = std::size_t{64} << 20;
+
+/// Bounds that keep index arithmetic far from overflow and allocations sane: 2^24 voxels per axis
+/// (5,000x beyond the reference case), 2^24 steps, and the per-brick range table of one field
+/// (8 bytes a brick a step; 3.8 MB for the reference case) at most 1 GiB.
+inline constexpr std::int64_t maxAxisVoxels = std::int64_t{1} << 24;
+inline constexpr std::int64_t maxSteps = std::int64_t{1} << 24;
+inline constexpr std::int64_t maxBrickRangeBytes = std::int64_t{1} << 30;
+/// Mesh arrays: 2^28 vertices or triangles (3 GiB of vertices) per mesh.
+inline constexpr std::int64_t maxMeshRows = std::int64_t{1} << 28;
+
+/// True if `name` can be one path component inside the store: not empty, no separators, no
+/// leading dot (which would collide with .zarray and friends, or climb out with "..").
+bool isSafeName(const std::string& name);
+
+/// What is wrong with `info` as the description of a store (empty if nothing): names, sizes,
+/// types and missing values. The writer turns a problem into a RequestError, the reader into a
+/// DataError.
+std::string datasetInfoProblem(const DatasetInfo& info);
+
+} // namespace apbr::renderer::store

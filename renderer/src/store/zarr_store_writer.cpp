@@ -1,0 +1,389 @@
+#include "apbr/renderer/zarr_store.hpp"
+
+#include "apbr/renderer/errors.hpp"
+#include "store/blosc_codec.hpp"
+#include "store/file_io.hpp"
+#include "store/store_layout.hpp"
+#include "store/value_range.hpp"
+#include "store/zarr_array.hpp"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <atomic>
+#include <bit>
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <exception>
+#include <limits>
+#include <mutex>
+#include <random>
+#include <thread>
+
+#include <fcntl.h>
+
+namespace apbr::renderer {
+
+// Chunks hold the host's bytes as they are, and every dtype we write is little-endian.
+static_assert(std::endian::native == std::endian::little, "the store writes little-endian chunks from host memory");
+static_assert(sizeof(glm::vec3) == 12 && sizeof(glm::uvec3) == 12, "mesh arrays are written straight from memory");
+
+Compressor parseCompressorName(const std::string& name) {
+  if (name == "none") return Compressor::None;
+  if (name == "lz4") return Compressor::BloscLz4;
+  if (name == "zstd") return Compressor::BloscZstd;
+  throw RequestError("unknown compressor '" + name + "' (expected none, lz4 or zstd)");
+}
+
+namespace {
+
+namespace fs = std::filesystem;
+
+/// Upper bound on compression threads; each holds two brick buffers (2 MiB at B = 64, float32).
+constexpr int maxWriterThreads = 64;
+
+std::string randomSuffix() {
+  std::random_device rd;
+  const std::uint64_t bits = (static_cast<std::uint64_t>(rd()) << 32) ^ rd();
+  char text[17];
+  std::snprintf(text, sizeof text, "%016llx", static_cast<unsigned long long>(bits));
+  return text;
+}
+
+void makeDirectory(const fs::path& dir) {
+  std::error_code ec;
+  if (!fs::create_directory(dir, ec) || ec)
+    throw DataError("cannot create directory '" + dir.string() + "': " + (ec ? ec.message() : "it already exists"));
+}
+
+void writeGroup(const fs::path& dir) {
+  makeDirectory(dir);
+  store::writeJsonFile(dir / ".zgroup", {{"zarr_format", 2}});
+}
+
+nlohmann::json fillValueJson(ScalarType type) {
+  // Zarr v2 spells float NaN as the string "NaN"; JSON has no NaN literal.
+  return type == ScalarType::Float32 ? nlohmann::json("NaN") : nlohmann::json(0);
+}
+
+/// The temporary directory a writer fills; removed with everything in it unless released.
+class PartialDirectory {
+public:
+  explicit PartialDirectory(const fs::path& target) {
+    // A few tries only: a collision of 64 random bits means something else is wrong.
+    for (int attempt = 0; attempt < 8 && path_.empty(); ++attempt) {
+      fs::path candidate = target;
+      candidate += ".partial-" + randomSuffix();
+      std::error_code ec;
+      if (fs::create_directory(candidate, ec)) path_ = candidate;
+      else if (ec) throw DataError("cannot create directory '" + candidate.string() + "': " + ec.message());
+    }
+    if (path_.empty()) throw DataError("cannot create a temporary directory next to '" + target.string() + "'");
+  }
+  ~PartialDirectory() {
+    if (path_.empty()) return;
+    std::error_code ignored; // a destructor cannot report; the worst case is a visible .partial- dir
+    fs::remove_all(path_, ignored);
+  }
+  PartialDirectory(const PartialDirectory&) = delete;
+  PartialDirectory& operator=(const PartialDirectory&) = delete;
+  const fs::path& path() const { return path_; }
+  void release() { path_.clear(); }
+
+private:
+  fs::path path_;
+};
+
+/// Per-thread buffers: one brick as stored and, when compressing, its worst-case Blosc output.
+struct WorkerBuffers {
+  std::vector<std::byte> brick;
+  std::vector<std::byte> packed;
+  store::ValueRange range;
+};
+
+fs::path normalisedTarget(fs::path path) {
+  path = path.lexically_normal();
+  if (!path.has_filename()) path = path.parent_path(); // "out.zarr/" names the directory out.zarr
+  if (path.empty()) throw RequestError("empty store path");
+  return path;
+}
+
+} // namespace
+
+struct ZarrStoreWriter::Impl {
+  Impl(fs::path target, DatasetInfo dataset, StoreWriteOptions writeOptions)
+      : path(normalisedTarget(std::move(target))), info(std::move(dataset)), options(std::move(writeOptions)),
+        partial(validated(path, info, options)) {}
+
+  /// Validates everything before the temporary directory exists, so a bad request leaves nothing.
+  static const fs::path& validated(const fs::path& target, DatasetInfo& dataset, const StoreWriteOptions& opts) {
+    // Value ranges are recomputed; given ones (NaN, say) must not fail validation.
+    for (FieldInfo& f : dataset.fields) f.valueMin = f.valueMax = 0.0;
+    // Meshes come from addMesh(); listing one that is never written would leave the store lying.
+    dataset.meshes.clear();
+    if (const std::string problem = store::datasetInfoProblem(dataset); !problem.empty())
+      throw RequestError("cannot write store '" + target.string() + "': " + problem);
+    try {
+      nlohmann::json j = dataset;
+      (void)j.get<DatasetInfo>(); // what the reader will parse must parse
+    } catch (const DataError& e) {
+      throw RequestError("cannot write store '" + target.string() + "': " + e.what());
+    }
+    if (opts.compressionLevel < 0 || opts.compressionLevel > 9)
+      throw RequestError("compression level " + std::to_string(opts.compressionLevel) + " is not in [0, 9]");
+    if (opts.threads < 0) throw RequestError("thread count must not be negative");
+    store::requireBloscCodec(opts.compressor);
+    std::error_code ec;
+    if (fs::exists(target, ec)) throw RequestError("store '" + target.string() + "' already exists; not overwriting it");
+    const fs::path parent = target.parent_path().empty() ? fs::path(".") : target.parent_path();
+    if (!fs::is_directory(parent, ec)) throw RequestError("directory '" + parent.string() + "' does not exist");
+    return target;
+  }
+
+  std::size_t slot(std::size_t field, std::int64_t step) const {
+    return field * static_cast<std::size_t>(info.stepCount()) + static_cast<std::size_t>(step);
+  }
+
+  int threadCount(std::int64_t bricksPerSlab) const {
+    int n = options.threads > 0 ? options.threads : static_cast<int>(std::thread::hardware_concurrency());
+    n = std::clamp(n, 1, maxWriterThreads);
+    return static_cast<int>(std::min<std::int64_t>(n, bricksPerSlab));
+  }
+
+  void writeSkeleton() {
+    const fs::path& root = partial.path();
+    store::writeJsonFile(root / ".zgroup", {{"zarr_format", 2}});
+    const std::int64_t b = info.brickSize;
+    const Index3& d = info.grid.dims;
+    const Index3 counts = info.brickGrid().counts();
+    writeGroup(root / store::brickRangeGroup);
+    writeGroup(root / store::meshGroup);
+    for (const FieldInfo& f : info.fields) {
+      makeDirectory(root / f.name);
+      store::writeJsonFile(root / f.name / ".zarray",
+                           store::zarrArrayJson({info.stepCount(), d[2], d[1], d[0]}, {1, b, b, b}, zarrDtype(f.type),
+                                                fillValueJson(f.type), options.compressor, options.compressionLevel));
+      const fs::path ranges = root / store::brickRangeGroup / f.name;
+      makeDirectory(ranges);
+      store::writeJsonFile(ranges / ".zarray",
+                           store::zarrArrayJson({info.stepCount(), counts[2], counts[1], counts[0], 2},
+                                                {1, counts[2], counts[1], counts[0], 2}, "<f4", "NaN", Compressor::None, 0));
+    }
+  }
+
+  /// Cuts, measures, encodes and writes one brick of a slab.
+  void encodeBrick(std::size_t field, std::int64_t step, std::int64_t bz, std::int64_t bx, std::int64_t by,
+                   std::span<const std::byte> slab, std::int64_t slices, WorkerBuffers& w, std::vector<float>& ranges) {
+    const FieldInfo& f = info.fields[field];
+    const std::size_t bpv = bytesPerVoxel(f.type);
+    const std::int64_t b = info.brickSize;
+    const Index3& d = info.grid.dims;
+    const std::int64_t nx = std::min(b, d[0] - bx * b);
+    const std::int64_t ny = std::min(b, d[1] - by * b);
+    if (nx < b || ny < b || slices < b) {
+      // Zarr edge chunks are full size, the part past the grid holding the fill value.
+      if (f.type == ScalarType::Float32) {
+        const float nan = std::numeric_limits<float>::quiet_NaN();
+        for (std::size_t i = 0; i < w.brick.size(); i += 4) std::memcpy(w.brick.data() + i, &nan, 4);
+      } else {
+        std::fill(w.brick.begin(), w.brick.end(), std::byte{0});
+      }
+    }
+    store::ValueRange range;
+    for (std::int64_t z = 0; z < slices; ++z)
+      for (std::int64_t y = 0; y < ny; ++y) {
+        const std::byte* src = slab.data() + static_cast<std::size_t>((z * d[1] + by * b + y) * d[0] + bx * b) * bpv;
+        std::memcpy(w.brick.data() + static_cast<std::size_t>((z * b + y) * b) * bpv, src, static_cast<std::size_t>(nx) * bpv);
+        store::accumulateRange(f.type, src, static_cast<std::size_t>(nx), f.missingValue, range);
+      }
+    w.range.merge(range);
+    const BrickRange r = range.toBrickRange();
+    const Index3 counts = info.brickGrid().counts();
+    const std::size_t at = static_cast<std::size_t>(((bz * counts[1] + by) * counts[0] + bx) * 2);
+    ranges[at] = r.min;
+    ranges[at + 1] = r.max;
+
+    std::span<const std::byte> encoded = w.brick;
+    if (options.compressor != Compressor::None)
+      encoded = std::span(w.packed).first(store::bloscCompress(options.compressor, options.compressionLevel, bpv, w.brick, w.packed));
+    const std::int64_t index[] = {step, bz, by, bx};
+    store::writeFile(partial.path() / f.name / store::chunkName(index, '.'), encoded, "chunk");
+  }
+
+  /// Encodes every brick of one slab on up to `workers.size()` threads.
+  void encodeSlab(std::size_t field, std::int64_t step, std::int64_t bz, std::span<const std::byte> slab,
+                  std::int64_t slices, std::vector<WorkerBuffers>& workers, std::vector<float>& ranges) {
+    const Index3 counts = info.brickGrid().counts();
+    const std::int64_t bricks = counts[0] * counts[1];
+    std::atomic<std::int64_t> next{0};
+    std::atomic<bool> failed{false};
+    std::mutex errorMutex;
+    std::exception_ptr error;
+    auto work = [&](WorkerBuffers& w) {
+      while (!failed.load(std::memory_order_relaxed)) {
+        const std::int64_t i = next.fetch_add(1);
+        if (i >= bricks) return;
+        try {
+          encodeBrick(field, step, bz, i % counts[0], i / counts[0], slab, slices, w, ranges);
+        } catch (...) {
+          const std::lock_guard lock(errorMutex);
+          if (!error) error = std::current_exception();
+          failed = true;
+        }
+      }
+    };
+    if (workers.size() == 1) {
+      work(workers[0]);
+    } else {
+      std::vector<std::jthread> threads; // joined on scope exit, also when emplace_back throws
+      threads.reserve(workers.size());
+      for (WorkerBuffers& w : workers) threads.emplace_back(work, std::ref(w));
+    }
+    if (error) std::rethrow_exception(error);
+  }
+
+  fs::path path;
+  DatasetInfo info;
+  StoreWriteOptions options;
+  PartialDirectory partial;
+  std::vector<bool> written;
+  std::vector<store::ValueRange> fieldRanges;
+  std::int64_t voxelsWritten = 0;
+  bool committed = false;
+};
+
+ZarrStoreWriter::ZarrStoreWriter(std::filesystem::path path, DatasetInfo info, StoreWriteOptions options)
+    : impl_(std::make_unique<Impl>(std::move(path), std::move(info), std::move(options))) {
+  impl_->written.assign(impl_->info.fields.size() * static_cast<std::size_t>(impl_->info.stepCount()), false);
+  impl_->fieldRanges.resize(impl_->info.fields.size());
+  impl_->writeSkeleton(); // on a throw, impl_'s PartialDirectory removes what was written
+}
+
+ZarrStoreWriter::~ZarrStoreWriter() = default;
+
+void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader& input) {
+  Impl& s = *impl_;
+  if (s.committed) throw RequestError("store '" + s.path.string() + "' is already committed");
+  if (field >= s.info.fields.size()) throw RequestError("field index " + std::to_string(field) + " out of range");
+  if (step < 0 || step >= s.info.stepCount()) throw RequestError("step " + std::to_string(step) + " out of range");
+  const FieldInfo& f = s.info.fields[field];
+  if (input.type() != f.type)
+    throw RequestError("input for field '" + f.name + "' is " + std::string(scalarTypeName(input.type())) + ", the field is " +
+                       std::string(scalarTypeName(f.type)));
+  const Index3& d = s.info.grid.dims;
+  if (const Index3 given = input.dims(); given != d)
+    throw RequestError("input for field '" + f.name + "' has dims " + store::formatShape({given.begin(), given.end()}) +
+                       ", the grid is " + store::formatShape({d.begin(), d.end()}));
+  if (s.written[s.slot(field, step)])
+    throw RequestError("field '" + f.name + "' step " + std::to_string(step) + " was already written");
+
+  const std::int64_t b = s.info.brickSize;
+  const std::size_t bpv = bytesPerVoxel(f.type);
+  const Index3 counts = s.info.brickGrid().counts();
+  const std::size_t sliceBytes = static_cast<std::size_t>(d[0] * d[1]) * bpv;
+  // Memory bound of a step: this one slab of B slices, plus two bricks per worker thread.
+  std::vector<std::byte> slab(sliceBytes * static_cast<std::size_t>(std::min(b, d[2])));
+  std::vector<WorkerBuffers> workers(static_cast<std::size_t>(s.threadCount(counts[0] * counts[1])));
+  const std::size_t brickBytes = static_cast<std::size_t>(b * b * b) * bpv;
+  for (WorkerBuffers& w : workers) {
+    w.brick.resize(brickBytes);
+    if (s.options.compressor != Compressor::None) w.packed.resize(brickBytes + store::bloscOverhead);
+  }
+  std::vector<float> ranges(static_cast<std::size_t>(s.info.brickGrid().count()) * 2);
+
+  const std::int64_t total = s.info.grid.voxelCount() * static_cast<std::int64_t>(s.written.size());
+  std::int64_t done = s.voxelsWritten;
+  for (std::int64_t bz = 0; bz < counts[2]; ++bz) {
+    const std::int64_t z0 = bz * b;
+    const std::int64_t slices = std::min(b, d[2] - z0);
+    const std::span<std::byte> part = std::span(slab).first(sliceBytes * static_cast<std::size_t>(slices));
+    input.readSlab(z0, slices, part);
+    s.encodeSlab(field, step, bz, part, slices, workers, ranges);
+    done += d[0] * d[1] * slices;
+    if (s.options.progress) s.options.progress(done, total);
+  }
+
+  const std::int64_t index[] = {step, 0, 0, 0, 0};
+  store::writeFile(s.partial.path() / store::brickRangeGroup / f.name / store::chunkName(index, '.'),
+                   std::as_bytes(std::span(ranges)), "chunk");
+  for (const WorkerBuffers& w : workers) s.fieldRanges[field].merge(w.range);
+  s.voxelsWritten = done;
+  s.written[s.slot(field, step)] = true;
+}
+
+void ZarrStoreWriter::addMesh(const TriangleMesh& mesh) {
+  Impl& s = *impl_;
+  if (s.committed) throw RequestError("store '" + s.path.string() + "' is already committed");
+  const std::string what = "mesh '" + mesh.name + "'";
+  if (!store::isSafeName(mesh.name)) throw RequestError(what + ": the name cannot be a directory name");
+  for (const MeshInfo& m : s.info.meshes)
+    if (m.name == mesh.name) throw RequestError(what + " was already added");
+  if (mesh.positions.empty() || mesh.triangles.empty()) throw RequestError(what + " has no triangles");
+  const auto vertices = static_cast<std::int64_t>(mesh.positions.size());
+  const auto triangles = static_cast<std::int64_t>(mesh.triangles.size());
+  if (vertices > store::maxMeshRows || triangles > store::maxMeshRows) throw RequestError(what + " is too large");
+  for (const glm::uvec3& t : mesh.triangles)
+    if (t.x >= mesh.positions.size() || t.y >= mesh.positions.size() || t.z >= mesh.positions.size())
+      throw RequestError(what + " has a triangle index past its " + std::to_string(vertices) + " vertices");
+  if (!(mesh.opacity >= 0.0f && mesh.opacity <= 1.0f)) throw RequestError(what + ": opacity must be in [0, 1]");
+  for (int c = 0; c < 3; ++c)
+    if (!std::isfinite(mesh.colour[c])) throw RequestError(what + ": colour must be finite");
+
+  const fs::path dir = s.partial.path() / store::meshGroup / mesh.name;
+  writeGroup(dir);
+  const std::int64_t origin[] = {0, 0};
+  makeDirectory(dir / "vertices");
+  store::writeJsonFile(dir / "vertices" / ".zarray",
+                       store::zarrArrayJson({vertices, 3}, {vertices, 3}, "<f4", "NaN", Compressor::None, 0));
+  store::writeFile(dir / "vertices" / store::chunkName(origin, '.'), std::as_bytes(std::span(mesh.positions)), "chunk");
+  makeDirectory(dir / "triangles");
+  store::writeJsonFile(dir / "triangles" / ".zarray",
+                       store::zarrArrayJson({triangles, 3}, {triangles, 3}, "<u4", 0, Compressor::None, 0));
+  store::writeFile(dir / "triangles" / store::chunkName(origin, '.'), std::as_bytes(std::span(mesh.triangles)), "chunk");
+  s.info.meshes.push_back(MeshInfo{mesh.name, mesh.colour, mesh.opacity});
+}
+
+void ZarrStoreWriter::commit() {
+  Impl& s = *impl_;
+  if (s.committed) throw RequestError("store '" + s.path.string() + "' is already committed");
+  std::string missing;
+  int listed = 0;
+  for (std::size_t field = 0; field < s.info.fields.size(); ++field)
+    for (std::int64_t step = 0; step < s.info.stepCount(); ++step)
+      if (!s.written[s.slot(field, step)] && listed++ < 5)
+        missing += (missing.empty() ? "" : ", ") + s.info.fields[field].name + " step " + std::to_string(step);
+  if (listed > 0)
+    throw RequestError("cannot commit store '" + s.path.string() + "': " + std::to_string(listed) +
+                       " field steps were not written (" + missing + (listed > 5 ? ", ..." : "") + ")");
+
+  for (std::size_t field = 0; field < s.info.fields.size(); ++field) {
+    // A field without one valid voxel gets [0, 0]: the metadata holds finite numbers only.
+    const store::ValueRange& r = s.fieldRanges[field];
+    s.info.fields[field].valueMin = r.empty() ? 0.0 : r.min;
+    s.info.fields[field].valueMax = r.empty() ? 0.0 : r.max;
+  }
+  store::writeJsonFile(s.partial.path() / ".zattrs", {{"apbr", s.info}});
+
+  // RENAME_NOREPLACE makes "refuse if path exists" atomic; a plain rename() would silently
+  // replace an empty directory that appeared since the check in the constructor.
+  int rc = ::renameat2(AT_FDCWD, s.partial.path().c_str(), AT_FDCWD, s.path.c_str(), RENAME_NOREPLACE);
+  int err = rc == 0 ? 0 : errno;
+  if (rc != 0 && err == EINVAL) {
+    // A file system without RENAME_NOREPLACE: check, then rename (a narrow race, said here).
+    std::error_code ec;
+    if (fs::exists(s.path, ec)) err = EEXIST;
+    else if ((rc = std::rename(s.partial.path().c_str(), s.path.c_str())) != 0) err = errno;
+    else err = 0;
+  }
+  if (err != 0) {
+    if (err == EEXIST || err == ENOTEMPTY)
+      throw RequestError("store '" + s.path.string() + "' already exists; not overwriting it");
+    throw DataError("cannot rename '" + s.partial.path().string() + "' to '" + s.path.string() + "': " + std::strerror(err));
+  }
+  s.partial.release();
+  s.committed = true;
+}
+
+} // namespace apbr::renderer

@@ -1,0 +1,97 @@
+#include "store_test_util.hpp"
+
+#include "test_support.hpp"
+
+#include <gtest/gtest.h>
+
+#include <malloc.h>
+
+#include <cstring>
+
+namespace apbr::test {
+namespace {
+
+using renderer::ZarrStore;
+using renderer::ZarrStoreWriter;
+
+/// Bytes the process has allocated through malloc right now (heap plus mmapped blocks).
+std::int64_t heapInUse() {
+  const struct mallinfo2 m = mallinfo2();
+  return static_cast<std::int64_t>(m.uordblks + m.hblkhd);
+}
+
+/// Generates one uint8 field's step of the pattern slab by slab, holding none of it, and records
+/// how it was asked and how much the process had allocated at each request.
+class GeneratedSlabReader final : public renderer::SlabReader {
+public:
+  GeneratedSlabReader(const DatasetInfo& info, std::int64_t step) : info_(info), step_(step) {}
+  ScalarType type() const override { return ScalarType::UInt8; }
+  Index3 dims() const override { return info_.grid.dims; }
+  void readSlab(std::int64_t z0, std::int64_t count, std::span<std::byte> out) override {
+    EXPECT_EQ(z0, nextZ) << "slabs come in order, without gaps";
+    maxSlices = std::max(maxSlices, count);
+    nextZ = z0 + count;
+    ++calls;
+    peakHeap = std::max(peakHeap, heapInUse());
+    const Index3& d = info_.grid.dims;
+    ASSERT_EQ(out.size(), static_cast<std::size_t>(d[0] * d[1] * count));
+    std::size_t i = 0;
+    for (std::int64_t z = z0; z < z0 + count; ++z)
+      for (std::int64_t y = 0; y < d[1]; ++y)
+        for (std::int64_t x = 0; x < d[0]; ++x)
+          out[i++] = static_cast<std::byte>(patternValue(info_, 0, step_, x, y, z));
+  }
+
+  std::int64_t nextZ = 0;
+  std::int64_t maxSlices = 0;
+  int calls = 0;
+  std::int64_t peakHeap = 0;
+
+private:
+  const DatasetInfo& info_;
+  std::int64_t step_;
+};
+
+DatasetInfo streamedInfo() {
+  DatasetInfo info = singleFieldInfo(ScalarType::UInt8, {256, 256, 200}, 32, 1);
+  info.fields[0].missingValue.reset();
+  return info;
+}
+
+TEST(StoreStreaming, WriterAsksForSlabsOfAtMostBrickSizeSlices) {
+  TempDir dir;
+  const DatasetInfo info = streamedInfo();
+  ZarrStoreWriter writer(dir / "s.zarr", info, {});
+  GeneratedSlabReader input(info, 0);
+  writer.writeStep(0, 0, input);
+  EXPECT_EQ(input.maxSlices, 32);
+  EXPECT_EQ(input.calls, 7); // 200 slices: six of 32 and one of 8
+  EXPECT_EQ(input.nextZ, 200);
+  writer.commit();
+  const ZarrStore store(dir / "s.zarr");
+  const auto brick = store.readBrick(0, 0, {7, 3, 6});
+  EXPECT_EQ(brick.value(31, 0, 7), patternValue(info, 0, 0, 255, 96, 199));
+}
+
+TEST(StoreStreaming, WriterHeapStaysFarBelowOneStep) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "mallinfo2 does not see AddressSanitizer's allocator";
+#else
+  TempDir dir;
+  const DatasetInfo info = streamedInfo(); // a step is 12.5 MiB
+  renderer::StoreWriteOptions options;
+  options.threads = 2;
+  const std::int64_t before = heapInUse();
+  ZarrStoreWriter writer(dir / "s.zarr", info, options);
+  GeneratedSlabReader input(info, 0);
+  writer.writeStep(0, 0, input);
+  // One slab (256 x 256 x 32 = 2 MiB) plus two workers' brick buffers (64 KiB each) plus
+  // small things; a writer holding the step would need 12.5 MiB.
+  const std::int64_t used = input.peakHeap - before;
+  EXPECT_LT(used, 3 << 20) << "peak heap growth " << used << " bytes";
+  EXPECT_GT(used, 2 << 20) << "the slab itself must show, or this measures nothing";
+#endif
+}
+
+} // namespace
+} // namespace apbr::test

@@ -6,7 +6,9 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/importers.hpp"
 
+#include <array>
 #include <cstdio>
+#include <sstream>
 #include <memory>
 
 namespace apbr::cli {
@@ -23,7 +25,26 @@ struct ConvertOptions {
   std::optional<double> missingValue;
   std::string name;
   int threads = 0;
+  std::vector<std::string> axisPositions;
 };
+
+// "z:0,10,20,30" -> axis 2 and its sample positions.
+void parseAxisPositions(const std::string& text, std::array<std::vector<double>, 3>& out) {
+  const auto colon = text.find(':');
+  const std::string axis = text.substr(0, colon);
+  const int a = axis == "x" ? 0 : axis == "y" ? 1 : axis == "z" ? 2 : -1;
+  if (colon == std::string::npos || a < 0)
+    throw renderer::RequestError("--axis-positions: expected AXIS:P0,P1,... with AXIS x, y or z, got '" + text + "'");
+  std::stringstream stream(text.substr(colon + 1));
+  std::string part;
+  while (std::getline(stream, part, ',')) {
+    try {
+      out[a].push_back(std::stod(part));
+    } catch (const std::exception&) {
+      throw renderer::RequestError("--axis-positions: '" + part + "' is not a number");
+    }
+  }
+}
 
 glm::dvec3 parseSpacing(const std::string& text) {
   std::vector<double> v;
@@ -63,6 +84,8 @@ Command convertCommand() {
     sub->add_option("--missing-value", o->missingValue, "Input value that marks missing voxels");
     sub->add_option("--name", o->name, "Dataset name (default: the store's folder name)");
     sub->add_option("--threads", o->threads, "Compression threads (0: all cores)")->check(CLI::Range(0, 1024));
+    sub->add_option("--axis-positions", o->axisPositions,
+                    "Sample positions of a non-uniform axis the header cannot state, e.g. z:0,10,20,30,50");
     return [=] {
       if (!sub->parsed()) return;
       renderer::ImportRequest request;
@@ -101,6 +124,7 @@ Command convertCommand() {
       request.nonUniform = o->nonUniform == "reject" ? renderer::NonUniformAxis::Reject : renderer::NonUniformAxis::Resample;
       request.missingValue = o->missingValue;
       request.name = o->name;
+      for (const auto& spec : o->axisPositions) parseAxisPositions(spec, request.axisPositions);
       Progress progress("converting");
       request.write.progress = [&progress](std::int64_t done, std::int64_t total) { progress.update(done, total); };
       const auto report = renderer::importDataset(request);

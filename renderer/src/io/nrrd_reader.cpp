@@ -1,0 +1,446 @@
+// NRRD (teem's format, https://teem.sourceforge.net/nrrd/format.html): attached and detached
+// headers, old NRRD0001 spellings, raw and gzip encodings, one data file, a numbered pattern
+// (`data file: quarter.%d 1 93 1`) or a LIST of files.
+#include "io/volume_base.hpp"
+
+#include "apbr/renderer/errors.hpp"
+
+#include <algorithm>
+#include <bit>
+#include <cctype>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <sstream>
+
+namespace apbr::renderer::io {
+
+namespace {
+
+// A header is text; this bounds how much of a file is taken for one before giving up.
+constexpr std::size_t kMaxHeaderBytes = 1 << 20;
+
+std::string trim(std::string_view text) {
+  std::size_t b = 0, e = text.size();
+  while (b < e && std::isspace(static_cast<unsigned char>(text[b]))) ++b;
+  while (e > b && std::isspace(static_cast<unsigned char>(text[e - 1]))) --e;
+  return std::string(text.substr(b, e - b));
+}
+
+std::vector<std::string> splitWords(const std::string& text) {
+  std::istringstream stream(text);
+  std::vector<std::string> words;
+  for (std::string word; stream >> word;) words.push_back(word);
+  return words;
+}
+
+struct NrrdHeader {
+  std::filesystem::path path;
+  std::string name;                          // for messages
+  std::map<std::string, std::string> fields; // canonical field name -> value
+  std::vector<std::string> listedFiles;      // after `data file: LIST`
+  std::int64_t dataOffset = 0;               // attached data: first byte after the blank line
+  std::int64_t headerBytes = 0;
+
+  bool has(const std::string& field) const { return fields.count(field) != 0; }
+  const std::string& get(const std::string& field) const {
+    const auto it = fields.find(field);
+    if (it == fields.end()) throw DataError(name + ": the NRRD header has no '" + field + "' field");
+    return it->second;
+  }
+  [[noreturn]] void fail(const std::string& what) const { throw DataError(name + ": " + what); }
+};
+
+// Old (NRRD0001..3) spellings of fields that later gained spaces, and the aliases teem accepts.
+std::string canonicalField(std::string field) {
+  static const std::map<std::string, std::string> aliases{
+      {"datafile", "data file"},   {"lineskip", "line skip"},     {"byteskip", "byte skip"},
+      {"centerings", "centers"},   {"axismins", "axis mins"},     {"axismaxs", "axis maxs"},
+      {"oldmin", "old min"},       {"oldmax", "old max"},         {"spacedirections", "space directions"},
+      {"spaceorigin", "space origin"}, {"spacedimension", "space dimension"}, {"sampleunits", "sample units"},
+      {"spaceunits", "space units"}};
+  std::transform(field.begin(), field.end(), field.begin(), [](unsigned char c) { return std::tolower(c); });
+  const auto it = aliases.find(field);
+  return it == aliases.end() ? field : it->second;
+}
+
+NrrdHeader readHeader(const std::filesystem::path& path) {
+  NrrdHeader header;
+  header.path = path;
+  header.name = displayName(path);
+  FilePtr file = openFile(path);
+  std::string line;
+  std::int64_t offset = 0;
+  bool first = true;
+  bool inList = false;
+  for (;;) {
+    line.clear();
+    int c = 0;
+    while ((c = std::fgetc(file.get())) != EOF && c != '\n') line.push_back(static_cast<char>(c));
+    const bool atEnd = c == EOF;
+    if (atEnd && line.empty()) break;
+    offset += static_cast<std::int64_t>(line.size()) + (atEnd ? 0 : 1);
+    if (static_cast<std::size_t>(offset) > kMaxHeaderBytes) header.fail("no end of the NRRD header in its first MiB");
+    if (!line.empty() && line.back() == '\r') line.pop_back(); // headers written on Windows
+    if (first) {
+      if (line.rfind("NRRD", 0) != 0) header.fail("not a NRRD file (it does not start with NRRD000x)");
+      first = false;
+      continue;
+    }
+    if (trim(line).empty()) {
+      header.dataOffset = offset; // attached data starts here
+      break;
+    }
+    if (inList) { // after `data file: LIST`, every line is a file name
+      header.listedFiles.push_back(trim(line));
+      continue;
+    }
+    if (line[0] == '#') continue;
+    if (line.find(":=") != std::string::npos) continue; // key/value pairs carry nothing we use
+    const auto colon = line.find(": ");
+    if (colon == std::string::npos) header.fail("malformed NRRD header line '" + line + "'");
+    const std::string field = canonicalField(trim(line.substr(0, colon)));
+    const std::string value = trim(line.substr(colon + 2));
+    header.fields[field] = value;
+    if (field == "data file") {
+      const auto words = splitWords(value);
+      inList = !words.empty() && words[0] == "LIST";
+    }
+    if (atEnd) break;
+  }
+  if (first) header.fail("empty file, not a NRRD header");
+  header.headerBytes = offset;
+  return header;
+}
+
+std::int64_t parseInteger(const NrrdHeader& header, const std::string& field, const std::string& text) {
+  std::size_t used = 0;
+  long long value = 0;
+  try {
+    value = std::stoll(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != text.size()) header.fail("'" + field + "' value '" + text + "' is not an integer");
+  return value;
+}
+
+double parseNumber(const NrrdHeader& header, const std::string& field, const std::string& text) {
+  if (text == "nan" || text == "NaN" || text == "NAN") return std::nan("");
+  std::size_t used = 0;
+  double value = 0.0;
+  try {
+    value = std::stod(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != text.size()) header.fail("'" + field + "' value '" + text + "' is not a number");
+  return value;
+}
+
+std::vector<double> parseNumbers(const NrrdHeader& header, const std::string& field, std::size_t count) {
+  const auto words = splitWords(header.get(field));
+  if (words.size() != count)
+    header.fail("'" + field + "' has " + std::to_string(words.size()) + " values, the dimension is " +
+                std::to_string(count));
+  std::vector<double> values;
+  for (const auto& w : words) values.push_back(parseNumber(header, field, w));
+  return values;
+}
+
+// "(1,0,0) (0,1,0) none" -> one optional vector per axis.
+std::vector<std::optional<glm::dvec3>> parseVectors(const NrrdHeader& header, const std::string& field,
+                                                    std::size_t count) {
+  std::vector<std::optional<glm::dvec3>> vectors;
+  const std::string& text = header.get(field);
+  std::size_t i = 0;
+  while (i < text.size()) {
+    if (std::isspace(static_cast<unsigned char>(text[i]))) {
+      ++i;
+      continue;
+    }
+    if (text.compare(i, 4, "none") == 0) {
+      vectors.emplace_back();
+      i += 4;
+      continue;
+    }
+    if (text[i] != '(') header.fail("'" + field + "' is malformed: '" + text + "'");
+    const auto close = text.find(')', i);
+    if (close == std::string::npos) header.fail("'" + field + "' is malformed: '" + text + "'");
+    std::string inner = text.substr(i + 1, close - i - 1);
+    std::replace(inner.begin(), inner.end(), ',', ' ');
+    const auto words = splitWords(inner);
+    if (words.size() != 3) header.fail("'" + field + "' vectors must have 3 components (a 3-D space)");
+    vectors.emplace_back(glm::dvec3(parseNumber(header, field, words[0]), parseNumber(header, field, words[1]),
+                                    parseNumber(header, field, words[2])));
+    i = close + 1;
+  }
+  if (vectors.size() != count)
+    header.fail("'" + field + "' has " + std::to_string(vectors.size()) + " entries, expected " + std::to_string(count));
+  return vectors;
+}
+
+bool isComponentKind(const std::string& kind) {
+  // Kinds whose axis holds several values per sample rather than a position (NRRD spec "kinds").
+  static const std::vector<std::string> componentKinds{
+      "list",         "point",      "vector",      "covariant-vector", "normal",    "stub",
+      "scalar",       "complex",    "2-vector",    "3-color",          "RGB-color", "HSV-color",
+      "XYZ-color",    "4-color",    "RGBA-color",  "3-vector",         "3-gradient", "3-normal",
+      "4-vector",     "quaternion", "2D-symmetric-matrix", "2D-masked-symmetric-matrix", "2D-matrix",
+      "2D-masked-matrix", "3D-symmetric-matrix", "3D-masked-symmetric-matrix", "3D-matrix", "3D-masked-matrix"};
+  return std::find(componentKinds.begin(), componentKinds.end(), kind) != componentKinds.end();
+}
+
+// The format of a numbered data file name, e.g. "quarter.%d" or "slice%03d.raw".
+std::string formatFileName(const NrrdHeader& header, const std::string& pattern, std::int64_t number) {
+  const auto percent = pattern.find('%');
+  if (percent == std::string::npos || pattern.find('%', percent + 1) != std::string::npos)
+    header.fail("data file pattern '" + pattern + "' needs exactly one %d");
+  std::size_t end = percent + 1;
+  while (end < pattern.size() && (std::isdigit(static_cast<unsigned char>(pattern[end])) || pattern[end] == '0')) ++end;
+  if (end >= pattern.size() || (pattern[end] != 'd' && pattern[end] != 'u' && pattern[end] != 'i'))
+    header.fail("data file pattern '" + pattern + "' needs a %d conversion");
+  const std::string spec = pattern.substr(percent, end - percent) + "lld";
+  std::vector<char> buffer(pattern.size() + 32);
+  std::snprintf(buffer.data(), buffer.size(), spec.c_str(), static_cast<long long>(number));
+  return pattern.substr(0, percent) + buffer.data() + pattern.substr(end + 1);
+}
+
+// The data files in order, relative names resolved against the header's folder.
+std::vector<std::filesystem::path> dataFiles(const NrrdHeader& header, std::int64_t& subdim, std::int64_t dimension) {
+  std::vector<std::filesystem::path> files;
+  const auto base = header.path.parent_path();
+  auto resolve = [&](const std::string& name) {
+    std::filesystem::path p(name);
+    return p.is_absolute() ? p : base / p;
+  };
+  subdim = dimension; // each file holds this many of the (fastest) axes
+  const auto words = splitWords(header.get("data file"));
+  if (words.empty()) header.fail("'data file' is empty");
+  if (words[0] == "LIST") {
+    if (words.size() > 2) header.fail("'data file: LIST' takes at most a sub-dimension");
+    subdim = words.size() == 2 ? parseInteger(header, "data file", words[1]) : dimension - 1;
+    for (const auto& name : header.listedFiles) files.push_back(resolve(name));
+    if (files.empty()) header.fail("'data file: LIST' lists no files");
+    return files;
+  }
+  if ((words.size() == 4 || words.size() == 5) && words[0].find('%') != std::string::npos) {
+    const std::int64_t first = parseInteger(header, "data file", words[1]);
+    const std::int64_t last = parseInteger(header, "data file", words[2]);
+    const std::int64_t step = parseInteger(header, "data file", words[3]);
+    subdim = words.size() == 5 ? parseInteger(header, "data file", words[4]) : dimension - 1;
+    if (step == 0 || (last - first) / step < 0) header.fail("'data file' numbers " + words[1] + " to " + words[2] +
+                                                          " by " + words[3] + " give no files");
+    for (std::int64_t n = first; step > 0 ? n <= last : n >= last; n += step)
+      files.push_back(resolve(formatFileName(header, words[0], n)));
+    return files;
+  }
+  files.push_back(resolve(header.get("data file")));
+  return files;
+}
+
+} // namespace
+
+std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, const ReadOptions& options) {
+  const NrrdHeader header = readHeader(path);
+  const std::string& source = header.name;
+
+  const auto typeName = header.get("type");
+  const auto type = parseInputType(typeName);
+  if (!type) header.fail("type '" + typeName + "' is not supported (integers of 8 to 64 bits, float, double)");
+  const std::int64_t dimension = parseInteger(header, "dimension", header.get("dimension"));
+  if (dimension < 2 || dimension > 4) header.fail("dimension " + std::to_string(dimension) + " is not supported (2, 3 or 4)");
+  const auto dimensionCount = static_cast<std::size_t>(dimension);
+  std::vector<std::int64_t> sizes;
+  for (double s : parseNumbers(header, "sizes", dimensionCount)) {
+    if (!(s >= 1) || s != std::floor(s)) header.fail("'sizes' must be positive integers");
+    sizes.push_back(static_cast<std::int64_t>(s));
+  }
+  std::vector<std::string> kinds;
+  if (header.has("kinds")) {
+    kinds = splitWords(header.get("kinds"));
+    if (kinds.size() != dimensionCount) header.fail("'kinds' has " + std::to_string(kinds.size()) + " entries");
+  }
+  std::vector<std::optional<glm::dvec3>> directions;
+  if (header.has("space directions")) directions = parseVectors(header, "space directions", dimensionCount);
+
+  // Which axes are x, y, z and which holds time steps. A leading component axis of size 1 (or
+  // a leading `none` direction) is dropped; more than one component is not a scalar volume.
+  std::vector<std::size_t> spatial;
+  std::optional<std::size_t> timeAxis;
+  std::size_t firstAxis = 0;
+  if (dimension == 4 && !kinds.empty() && kinds[0] == "time")
+    header.fail("time is the fastest axis (kinds: time ...); steps must be the slowest axis to be read one at a time");
+  const bool leadingComponents = (!kinds.empty() && isComponentKind(kinds[0])) ||
+                                 (dimension == 4 && !directions.empty() && !directions[0]);
+  if (dimension == 4 && leadingComponents) {
+    if (sizes[0] != 1)
+      header.fail("axis 0 holds " + std::to_string(sizes[0]) + " values per voxel (" +
+                  (kinds.empty() ? std::string("no space direction") : "kind " + kinds[0]) +
+                  "); only scalar volumes are supported");
+    firstAxis = 1;
+  } else if (dimension == 4) {
+    timeAxis = 3;
+  } else if (leadingComponents && dimension == 3 && sizes[0] != 1) {
+    header.fail("axis 0 holds " + std::to_string(sizes[0]) + " values per voxel (kind " + kinds[0] +
+                "); only scalar volumes are supported");
+  }
+  for (std::size_t a = firstAxis; a < dimensionCount && spatial.size() < 3; ++a)
+    if (a != timeAxis) spatial.push_back(a);
+  if (dimension == 3 && leadingComponents) spatial = {1, 2}; // a 2-D image with one component
+  Index3 dims{1, 1, 1};
+  for (std::size_t i = 0; i < spatial.size(); ++i) dims[i] = sizes[spatial[i]];
+  const std::int64_t steps = timeAxis ? sizes[*timeAxis] : 1;
+
+  VolumeDescription description;
+  description.source = source;
+  StreamVolumeLayout layout;
+  layout.decoder.input = *type;
+
+  // Placement: space directions (and origin), else spacings (and axis mins), else axis
+  // mins/maxs, else unit spacing.
+  glm::dmat3 axes(1.0);
+  glm::dvec3 origin(0.0);
+  std::vector<double> spacings, mins, maxs;
+  if (header.has("spacings")) spacings = parseNumbers(header, "spacings", dimensionCount);
+  if (header.has("axis mins")) mins = parseNumbers(header, "axis mins", dimensionCount);
+  if (header.has("axis maxs")) maxs = parseNumbers(header, "axis maxs", dimensionCount);
+  std::vector<std::string> centers;
+  if (header.has("centers")) centers = splitWords(header.get("centers"));
+  const bool spaceKnown = !directions.empty();
+  for (std::size_t i = 0; i < spatial.size(); ++i) {
+    const std::size_t a = spatial[i];
+    const bool cell = a < centers.size() && centers[a] == "cell";
+    if (spaceKnown) {
+      if (!directions[a]) header.fail("spatial axis " + std::to_string(a) + " has no space direction");
+      axes[static_cast<int>(i)] = *directions[a];
+    } else {
+      double spacing = 1.0;
+      double start = 0.0;
+      if (!spacings.empty() && std::isfinite(spacings[a]) && spacings[a] != 0.0) {
+        spacing = spacings[a];
+        if (!mins.empty() && std::isfinite(mins[a])) start = mins[a] + (cell ? spacing / 2 : 0.0);
+      } else if (!mins.empty() && !maxs.empty() && std::isfinite(mins[a]) && std::isfinite(maxs[a]) &&
+                 maxs[a] != mins[a] && (cell || sizes[a] > 1)) {
+        const double n = static_cast<double>(sizes[a]);
+        spacing = (maxs[a] - mins[a]) / (cell ? n : n - 1);
+        start = mins[a] + (cell ? spacing / 2 : 0.0);
+      }
+      axes[static_cast<int>(i)] = glm::dvec3(0.0);
+      axes[static_cast<int>(i)][static_cast<int>(i)] = spacing;
+      origin[static_cast<int>(i)] = start;
+    }
+  }
+  if (spaceKnown && spatial.size() == 2) axes[2] = glm::normalize(glm::cross(axes[0], axes[1]));
+  if (header.has("space origin")) {
+    const auto o = parseVectors(header, "space origin", 1);
+    if (!o[0]) header.fail("'space origin' is none");
+    origin = *o[0];
+  }
+  if (!spaceKnown && spacings.empty() && mins.empty())
+    description.notes.push_back(source + ": the header gives no spacing; unit spacing assumed");
+  description.grid = gridFromAffine(dims, axes, origin, source);
+
+  description.timeValues.assign(static_cast<std::size_t>(steps), 0.0);
+  for (std::int64_t t = 0; t < steps; ++t) {
+    double value = static_cast<double>(t);
+    if (timeAxis && !spacings.empty() && std::isfinite(spacings[*timeAxis]) && spacings[*timeAxis] > 0)
+      value = (mins.empty() || !std::isfinite(mins[*timeAxis]) ? 0.0 : mins[*timeAxis]) +
+              static_cast<double>(t) * spacings[*timeAxis];
+    description.timeValues[static_cast<std::size_t>(t)] = value;
+  }
+  if (timeAxis) description.notes.push_back(source + ": axis 3 (" + std::to_string(steps) + " samples) read as time steps");
+
+  // Encoding and byte order.
+  const std::string encoding = header.has("encoding") ? header.get("encoding") : std::string("raw");
+  bool gzip = false;
+  if (encoding == "gzip" || encoding == "gz") gzip = true;
+  else if (encoding != "raw")
+    header.fail("encoding '" + encoding + "' is not supported (raw, gzip)");
+  bool bigEndian = std::endian::native == std::endian::big;
+  if (inputTypeBytes(*type) > 1) {
+    if (!header.has("endian")) {
+      description.notes.push_back(source + ": no 'endian' field; little-endian assumed");
+      bigEndian = false;
+    } else {
+      const std::string& endian = header.get("endian");
+      if (endian != "little" && endian != "big") header.fail("endian '" + endian + "' is not little or big");
+      bigEndian = endian == "big";
+    }
+  }
+  layout.decoder.swapBytes = bigEndian != (std::endian::native == std::endian::big);
+  chooseOutput(description, layout.decoder, options);
+
+  const std::int64_t voxels = checkedVoxelCount(dims, steps, inputTypeBytes(*type), source);
+  const std::int64_t dataBytes = voxels * static_cast<std::int64_t>(inputTypeBytes(*type));
+  description.voxelBytes = dataBytes;
+  const std::int64_t byteSkip = header.has("byte skip") ? parseInteger(header, "byte skip", header.get("byte skip")) : 0;
+  const std::int64_t lineSkip = header.has("line skip") ? parseInteger(header, "line skip", header.get("line skip")) : 0;
+  if (byteSkip < -1) header.fail("'byte skip' must be -1 or more");
+  if (byteSkip == -1 && gzip) header.fail("'byte skip: -1' is only defined for raw encoding");
+  if (lineSkip < 0) header.fail("'line skip' must not be negative");
+  if (lineSkip > 0 && gzip) header.fail("'line skip' with gzip encoding is not supported");
+
+  std::vector<StreamPart> parts;
+  std::int64_t fileBytes = 0;
+  if (!header.has("data file")) {
+    parts.push_back({path, gzip, header.dataOffset, byteSkip, dataBytes});
+    fileBytes = fileSize(path);
+  } else {
+    fileBytes = header.headerBytes;
+    std::int64_t subdim = dimension;
+    const auto files = dataFiles(header, subdim, dimension);
+    if (subdim < 1 || subdim > dimension) header.fail("data file sub-dimension " + std::to_string(subdim) + " is out of range");
+    std::int64_t perFile = static_cast<std::int64_t>(inputTypeBytes(*type));
+    for (std::int64_t a = 0; a < subdim; ++a) perFile *= sizes[static_cast<std::size_t>(a)];
+    if (perFile * static_cast<std::int64_t>(files.size()) != dataBytes)
+      header.fail(std::to_string(files.size()) + " data files of " + std::to_string(perFile) + " bytes each do not make the " +
+                  std::to_string(dataBytes) + " bytes the sizes need");
+    for (std::size_t i = 0; i < files.size(); ++i) {
+      StreamPart part{files[i], gzip, 0, byteSkip, perFile};
+      std::int64_t size = 0;
+      try {
+        size = fileSize(files[i]);
+      } catch (const DataError& e) {
+        header.fail(std::string("data file ") + std::to_string(i + 1) + " of " + std::to_string(files.size()) + ": " + e.what());
+      }
+      fileBytes += size;
+      parts.push_back(part);
+    }
+  }
+  // Line skips count newline characters in the file; byte skip -1 means the data is the file's end.
+  for (auto& part : parts) {
+    if (gzip) continue;
+    const std::int64_t size = fileSize(part.path);
+    if (lineSkip > 0) {
+      FilePtr file = openFile(part.path);
+      if (fseeko(file.get(), static_cast<off_t>(part.fileOffset), SEEK_SET) != 0)
+        header.fail("cannot seek in " + displayName(part.path));
+      std::int64_t lines = 0;
+      for (int c = 0; lines < lineSkip && (c = std::fgetc(file.get())) != EOF;) {
+        ++part.fileOffset;
+        if (c == '\n') ++lines;
+      }
+      if (lines < lineSkip) header.fail(displayName(part.path) + " has fewer lines than 'line skip' " + std::to_string(lineSkip));
+    }
+    if (part.skip == -1) part.skip = size - part.fileOffset - part.bytes;
+    const std::int64_t needed = part.fileOffset + part.skip + part.bytes;
+    if (part.skip < 0 || size < needed)
+      throw DataError(displayName(part.path) + ": truncated: holds " + std::to_string(size) + " bytes, the header " + source +
+                      " needs " + std::to_string(needed));
+  }
+  description.fileBytes = fileBytes;
+  layout.description = std::move(description);
+  if (parts.size() == 1) {
+    const StreamPart part = parts[0];
+    layout.open = [part]() -> std::unique_ptr<ByteStream> {
+      return part.gzip ? openGzipStream(part.path, part.skip, part.fileOffset)
+                       : openRawStream(part.path, part.fileOffset + part.skip);
+    };
+  } else {
+    layout.open = [parts]() { return openConcatenatedStream(parts); };
+  }
+  return makeStreamVolume(std::move(layout));
+}
+
+} // namespace apbr::renderer::io

@@ -28,7 +28,8 @@ raw=$((181*217*181*2))
 row "  same, as decompressed voxels" "$raw" "$t"
 
 in=$(bytes $data/ocean/ocean_temp_t*.raw)
-t=$(seconds "$apbr" convert --out "$work/ocean.zarr" --field temperature $data/ocean/ocean_temp_t*.nhdr)
+t=$(seconds "$apbr" convert --out "$work/ocean.zarr" --field temperature $data/ocean/ocean_temp_t*.nhdr \
+  --axis-positions z:0,0.1,0.2,0.3,0.5,0.75,1,1.25,1.5,2,2.5,3,4,5,6,7,8,9,10)
 row "convert ocean 12 steps (NRRD, float32, resample depth)" "$in" "$t"
 
 in=$(bytes $data/asl/mpld_asl.nii.gz)

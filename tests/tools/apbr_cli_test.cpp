@@ -14,7 +14,7 @@ using test::runCommand;
 
 namespace {
 
-std::string apbr(const std::string& args) { return test::apbrTool() + " " + args; }
+std::string apbrCommand(const std::string& args) { return test::apbrTool() + " " + args; }
 
 // Pixels whose alpha is above a threshold: a crude but robust "something was drawn" measure.
 std::size_t coveredPixels(const renderer::Image& image, float threshold = 0.05f) {
@@ -28,10 +28,10 @@ std::size_t coveredPixels(const renderer::Image& image, float threshold = 0.05f)
 TEST(ApbrCli, SynthInfoRenderCompareEndToEnd) {
   test::TempDir dir;
   const auto store = (dir / "scene.zarr").string();
-  auto r = runCommand(apbr("synth --out " + store + " --dims 64,32,32 --steps 2 --seed 7"));
+  auto r = runCommand(apbrCommand("synth --out " + store + " --dims 64,32,32 --steps 2 --seed 7"));
   ASSERT_EQ(r.exitCode, 0) << r.output;
 
-  r = runCommand(apbr("info " + store + " --json"));
+  r = runCommand(apbrCommand("info " + store + " --json"));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto info = nlohmann::json::parse(r.output);
   EXPECT_EQ(info["grid"]["dims"], nlohmann::json({64, 32, 32}));
@@ -41,27 +41,29 @@ TEST(ApbrCli, SynthInfoRenderCompareEndToEnd) {
   EXPECT_EQ(info["fields"][1]["name"], "platelet");
 
   const auto png = (dir / "a.png").string(), exr = (dir / "a.exr").string();
-  r = runCommand(apbr("render --renderer reference --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + png));
+  r = runCommand(apbrCommand("render --renderer reference --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + png));
   ASSERT_EQ(r.exitCode, 0) << r.output;
-  r = runCommand(apbr("render --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + exr));
+  r = runCommand(apbrCommand("render --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + exr));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto image = renderer::readImage(exr);
   EXPECT_EQ(image.width, 64);
   EXPECT_EQ(image.height, 48);
   EXPECT_GT(coveredPixels(image), 64u * 48u / 20) << "the default camera should frame visible cells";
 
-  r = runCommand(apbr("compare " + png + " " + exr + " --json"));
+  r = runCommand(apbrCommand("compare " + png + " " + exr + " --json"));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto cmp = nlohmann::json::parse(r.output);
-  EXPECT_LT(cmp["max_error"].get<double>(), 1.0 / 255.0) << "PNG is the same render quantised to 8 bits";
+  // PNG stores unassociated 8-bit colour: quantisation alone gives about 59 dB; specular
+  // highlights brighter than 1 are clamped too. 45 dB says it is the same render.
+  EXPECT_GT(cmp["psnr_db"].get<double>(), 45.0) << cmp.dump();
 }
 
 TEST(ApbrCli, RenderIsDeterministic) {
   test::TempDir dir;
   const auto store = (dir / "scene.zarr").string();
-  ASSERT_EQ(runCommand(apbr("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
   for (const char* name : {"a.exr", "b.exr"})
-    ASSERT_EQ(runCommand(apbr("render --dataset " + store + " --size 40x40 --threads 2 --out " + (dir / name).string())).exitCode, 0);
+    ASSERT_EQ(runCommand(apbrCommand("render --dataset " + store + " --size 40x40 --threads 2 --out " + (dir / name).string())).exitCode, 0);
   const auto d = renderer::compareImages(renderer::readImage((dir / "a.exr").string()), renderer::readImage((dir / "b.exr").string()));
   EXPECT_EQ(d.maxError, 0.0);
 }
@@ -69,10 +71,10 @@ TEST(ApbrCli, RenderIsDeterministic) {
 TEST(ApbrCli, CameraFileIsUsed) {
   test::TempDir dir;
   const auto store = (dir / "scene.zarr").string();
-  ASSERT_EQ(runCommand(apbr("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
   // Looking away from the data: nothing but background.
   std::ofstream(dir / "away.json") << R"({"eye": [24, 12, 100], "target": [24, 12, 200], "up": [0, 1, 0]})";
-  ASSERT_EQ(runCommand(apbr("render --dataset " + store + " --size 32x32 --camera " + (dir / "away.json").string() +
+  ASSERT_EQ(runCommand(apbrCommand("render --dataset " + store + " --size 32x32 --camera " + (dir / "away.json").string() +
                             " --no-meshes --out " + (dir / "away.exr").string())).exitCode, 0);
   EXPECT_EQ(coveredPixels(renderer::readImage((dir / "away.exr").string()), 0.0f), 0u);
 }
@@ -83,10 +85,10 @@ TEST(ApbrCli, ErrorsExitNonZeroWithOneLineNamingTheProblem) {
   std::ofstream(dir / "bad-camera.json") << R"({"eye": [0, 0, 1], "target": [0, 0, 1]})";
   std::ofstream(dir / "not-json.json") << "{ nope";
   const auto store = (dir / "s.zarr").string();
-  ASSERT_EQ(runCommand(apbr("synth --out " + store + " --dims 16,16,16 --steps 1")).exitCode, 0);
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 16,16,16 --steps 1")).exitCode, 0);
   const std::vector<Case> cases = {
       {"info " + (dir / "missing.zarr").string(), "missing.zarr"},
-      {"render --dataset " + store + " --step 5 --out " + (dir / "x.png").string(), "--step 5"},
+      {"render --dataset " + store + " --step 5 --out " + (dir / "x.png").string(), "step 5 is past the last step"},
       {"render --dataset " + store + " --tf no-such-preset --tf rbc --out " + (dir / "x.png").string(), "no-such-preset"},
       {"render --dataset " + store + " --tf rbc --out " + (dir / "x.png").string(), "one --tf per field"},
       {"render --dataset " + store + " --camera " + (dir / "bad-camera.json").string() + " --out " + (dir / "x.png").string(), "camera"},
@@ -98,7 +100,7 @@ TEST(ApbrCli, ErrorsExitNonZeroWithOneLineNamingTheProblem) {
       {"convert --out " + (dir / "c.zarr").string(), "no input"},
   };
   for (const auto& c : cases) {
-    const auto r = runCommand(apbr(c.args));
+    const auto r = runCommand(apbrCommand(c.args));
     EXPECT_NE(r.exitCode, 0) << c.args;
     EXPECT_NE(r.output.find(c.fragment), std::string::npos) << c.args << "\n" << r.output;
     EXPECT_EQ(r.output.find("terminate called"), std::string::npos) << r.output;
@@ -111,7 +113,7 @@ TEST(ApbrCli, ConvertsTheBrainFusionCaseIntoOneTwoFieldDatasetAndRendersIt) {
   APBR_REQUIRE_SHARED_DATA();
   test::TempDir dir;
   const auto store = (dir / "brain.zarr").string();
-  auto r = runCommand(apbr("convert --out " + store + " --field ch2 " + test::sharedData("brain/ch2.nii.gz").string() +
+  auto r = runCommand(apbrCommand("convert --out " + store + " --field ch2 " + test::sharedData("brain/ch2.nii.gz").string() +
                            " --field aal " + test::sharedData("brain/aal.nii.gz").string() + " --mesh " +
                            test::sharedData("brain/simplify_brain.obj").string()));
   ASSERT_EQ(r.exitCode, 0) << r.output;
@@ -120,7 +122,7 @@ TEST(ApbrCli, ConvertsTheBrainFusionCaseIntoOneTwoFieldDatasetAndRendersIt) {
   EXPECT_EQ(opened.info().grid.dims, (renderer::Index3{181, 217, 181}));
   ASSERT_EQ(opened.info().meshes.size(), 1u);
   const auto out = (dir / "brain.exr").string();
-  r = runCommand(apbr("render --dataset " + store + " --tf mri-brain --tf atlas-labels --size 48x48 --out " + out));
+  r = runCommand(apbrCommand("render --dataset " + store + " --tf mri-brain --tf atlas-labels --size 48x48 --out " + out));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   EXPECT_GT(coveredPixels(renderer::readImage(out)), 48u * 48u / 10);
 }
@@ -135,15 +137,19 @@ TEST(ApbrCli, ConvertsTheOceanSeriesIntoTwelveSteps) {
     std::snprintf(name, sizeof name, "ocean/ocean_temp_t%02d.nhdr", t);
     inputs += " " + test::sharedData(name).string();
   }
-  auto r = runCommand(apbr("convert --out " + store + " --field temperature" + inputs));
+  // The headers cannot state the non-uniform depth axis: give its levels (in 100 m, so the box
+  // is 180 x 90 x 10 units) and let the importer resample it.
+  auto r = runCommand(apbrCommand("convert --out " + store + " --field temperature" + inputs +
+                           " --axis-positions z:0,0.1,0.2,0.3,0.5,0.75,1,1.25,1.5,2,2.5,3,4,5,6,7,8,9,10"));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const renderer::ZarrStore opened(store);
   EXPECT_EQ(opened.info().stepCount(), 12);
+  EXPECT_EQ(opened.info().grid.dims[2], 101) << "resampled to the smallest level gap, 10 m";
   EXPECT_GT(opened.info().fields[0].valueMax, 20.0) << "tropical surface water is warmer than 20 C";
   EXPECT_LT(opened.info().fields[0].valueMax, 40.0) << "the -1e34 missing values must not count as data";
   EXPECT_GT(opened.info().fields[0].valueMin, -5.0);
   const auto out = (dir / "ocean.exr").string();
-  r = runCommand(apbr("render --dataset " + store + " --step 6 --tf ocean-temperature --size 48x32 --out " + out));
+  r = runCommand(apbrCommand("render --dataset " + store + " --step 6 --tf ocean-temperature --size 48x32 --out " + out));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto image = renderer::readImage(out);
   for (float v : image.rgba) ASSERT_TRUE(std::isfinite(v));

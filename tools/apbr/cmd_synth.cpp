@@ -14,7 +14,7 @@ struct SynthCliOptions {
   std::string out;
   std::string dims = "256,64,64";
   std::int64_t steps = 8;
-  std::uint64_t seed = 1;
+  std::int64_t seed = 1;
   std::string compressor = "lz4";
   int threads = 0;
 };
@@ -27,7 +27,7 @@ Command synthCommand() {
     sub->add_option("--out", o->out, "Store to create (must not exist)")->required();
     sub->add_option("--dims", o->dims, "Grid X,Y,Z (up to the reference 3072,640,640)");
     sub->add_option("--steps", o->steps, "Time steps")->check(CLI::PositiveNumber);
-    sub->add_option("--seed", o->seed, "Random seed");
+    sub->add_option("--seed", o->seed, "Random seed")->check(CLI::NonNegativeNumber);
     sub->add_option("--compressor", o->compressor, "Brick compression")->check(CLI::IsMember({"none", "lz4", "zstd"}));
     sub->add_option("--threads", o->threads, "Threads (0: all cores)")->check(CLI::Range(0, 1024));
     return [=] {
@@ -42,7 +42,10 @@ Command synthCommand() {
       write.threads = o->threads;
       Progress progress("generating");
       write.progress = [&progress](std::int64_t done, std::int64_t total) { progress.update(done, total); };
-      renderer::writeSyntheticScene(o->out, options, write);
+      const auto report = renderer::writeSyntheticScene(o->out, options, write);
+      std::fprintf(stderr, "%lld red cells (haematocrit %.3f), %lld platelets; %lld voxels in %.2f s (%.1f Mvoxel/s)\n",
+                   (long long)report.redCells, report.haematocrit, (long long)report.platelets, (long long)report.voxels,
+                   report.totalSeconds, report.totalSeconds > 0 ? report.voxels / 1e6 / report.totalSeconds : 0.0);
       std::printf("%s\n", o->out.c_str());
     };
   };

@@ -74,7 +74,7 @@ Image readImage(const std::string& path) {
   for (std::size_t p = 0; p < image.pixelCount(); ++p) {
     const float* px = &pixels[p * n];
     float r = px[0], g = n >= 3 ? px[1] : px[0], b = n >= 3 ? px[2] : px[0];
-    float a = n == 4 ? px[3] : (n == 2 ? px[1] : 1.0f);
+    float a = n >= 4 ? px[3] : (n == 2 ? px[1] : 1.0f);
     image.rgba[p * 4 + 0] = r;
     image.rgba[p * 4 + 1] = g;
     image.rgba[p * 4 + 2] = b;

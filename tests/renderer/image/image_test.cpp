@@ -28,9 +28,12 @@ TEST(Image, ExrRoundTripIsExact) {
   apbr::test::TempDir dir;
   const Image a = gradientImage(17, 9);
   writeImage(a, (dir / "a.exr").string());
+  Image withAlpha = a;
+  for (std::size_t p = 0; p < withAlpha.pixelCount(); ++p) withAlpha.rgba[p * 4 + 3] = 0.125f * float(p % 8);
+  writeImage(withAlpha, (dir / "a.exr").string()); // with its Z channel: 5 channels on disk
   const Image b = readImage((dir / "a.exr").string());
   ASSERT_EQ(b.width, 17);
-  EXPECT_EQ(b.rgba, a.rgba);
+  EXPECT_EQ(b.rgba, withAlpha.rgba);
 }
 
 TEST(Image, PngRoundTripIsWithinHalfAnEightBitStep) {

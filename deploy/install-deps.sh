@@ -14,7 +14,7 @@ build_packages=(
   libepoxy-dev libegl-dev libgl-dev libegl-mesa0 libgl1-mesa-dri libgbm1
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-zarr python3-numcodecs python3-nibabel
-  python3-matplotlib python3-scipy
+  python3-matplotlib python3-scipy python3-jsonschema
 )
 
 missing=()

@@ -58,6 +58,7 @@ set(APBR_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH "Real datas
 add_subdirectory(protocol)
 add_subdirectory(renderer)
 add_subdirectory(tools)
+add_subdirectory(bench)
 if(APBR_BUILD_TESTS)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)

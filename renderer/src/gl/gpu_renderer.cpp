@@ -10,6 +10,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <optional>
 
 namespace apbr::renderer {
@@ -72,6 +73,18 @@ Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vect
   gl::FrameUniformBuffer uniforms(impl_->account);
   gl::MeshPass meshPass(impl_->account, meshes);
   gl::FrameKeys keys{settings.seed, settings.frame, static_cast<std::uint32_t>(step), 0};
+  // Whatever runs out of the budget below (a pass's data, or the mesh targets after the
+  // particles took the room), nothing stays allocated, as render() promises: the method's
+  // data goes with the exception.
+  struct ReleaseOnThrow {
+    Impl& impl;
+    int pending = std::uncaught_exceptions();
+    ~ReleaseOnThrow() {
+      if (std::uncaught_exceptions() <= pending) return;
+      impl.opbr.release();
+      impl.ipbr.release();
+    }
+  } releaseOnThrow{*impl_};
 
   if (settings.method == GpuMethod::Ipbr) {
     impl_->opbr.release();

@@ -15,11 +15,14 @@ namespace apbr::renderer::gl {
 
 class IpbrPass {
 public:
-  explicit IpbrPass(GpuMemoryAccount& account);
+  /// `maxAtlasBytes` caps one brick atlas texture (0: the default, kMaxAtlasBytes); tests pass
+  /// less to exercise several atlases.
+  explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0);
   ~IpbrPass();
-  /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same step,
-  /// fields and occupancy keeps what is resident. Throws GpuBudgetExceeded (and holds nothing
-  /// new) when they do not fit the account.
+  /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same source,
+  /// step, fields and occupancy keeps what is resident. Otherwise the old set is freed first (the
+  /// budget must hold only the new one) and the new one uploaded brick by brick. Throws
+  /// GpuBudgetExceeded, holding no bricks, when they do not fit the account.
   void prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                const BrickOccupancy& occupancy, GpuRenderStats& stats);
   /// Adds one ensemble into the accumulator. The frame UBO (with this ensemble's index) and the
@@ -27,6 +30,8 @@ public:
   void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator);
   /// Frees the resident bricks (switching to O-PBR).
   void release();
+  /// Atlas textures in use (0 when nothing is resident).
+  int atlasCount() const;
 
 private:
   struct Impl;

@@ -18,6 +18,10 @@ public:
   ~OpbrPass();
   /// Generates (or keeps, when step, layers, radius, Lr and seed are unchanged) the Lr particle
   /// sets. Throws GpuBudgetExceeded (holding nothing new) when they do not fit the account.
+  /// The sets stay resident when all Lr fit the account; otherwise each is generated when its
+  /// ensemble is drawn, into one reused buffer (logged), and renderEnsemble adds its particles
+  /// and generation time to `stats`, which must outlive this render's renderEnsemble calls. Only
+  /// the opacity TFs matter here: particles keep their scalar, colour is applied at projection.
   void prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                const BrickOccupancy& occupancy, const ParticleSettings& particles, double radius, int repetitions,
                std::uint32_t seed, GpuRenderStats& stats);

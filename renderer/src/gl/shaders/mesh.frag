@@ -1,6 +1,6 @@
 // Stochastic transparency (Enderton et al., "Stochastic Transparency", I3D 2010): a fragment
 // survives with probability equal to its mesh's opacity, keyed on (pixel, triangle, ensemble,
-// seed), so the average over ensembles composites every surface with its opacity in depth order
+// frame, seed), so the average over ensembles composites every surface with its opacity in depth order
 // without sorting. The survivor writes its shaded colour and its ray distance t.
 in vec3 worldPosition;
 flat in vec3 normal;
@@ -11,7 +11,7 @@ layout(location = 1) out float outDistance;
 void main() {
   vec4 co = meshColours[meshIndex];
   RandomStream s = randomStream(hashKey(uint(gl_FragCoord.x), uint(gl_FragCoord.y), uint(gl_PrimitiveID) ^ (meshIndex << 24),
-                                        pcgHash(frame.keys.x) ^ uint(frame.image.z)));
+                                        pcgHash(frame.keys.x) ^ uint(frame.image.z) ^ (frame.keys.y << 16)));
   if (uniform01(s) >= co.a) discard;
   vec3 direction;
   float t;

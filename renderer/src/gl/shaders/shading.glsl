@@ -5,6 +5,6 @@ vec3 shade(vec3 colour, vec3 gradient, vec3 rayDirection) {
   if (frame.keys.w == 0u) return colour;
   float len = length(gradient);
   if (!(len > 0.0) || isinf(len) || isnan(len)) return colour * (frame.shadingTerms.x + frame.shadingTerms.y);
-  float nl = abs(dot(gradient / len, rayDirection));
+  float nl = min(abs(dot(gradient / len, rayDirection)), 1.0); // rounding may pass 1, as on the CPU
   return colour * (frame.shadingTerms.x + frame.shadingTerms.y * nl) + vec3(frame.shadingTerms.z * pow(nl, frame.shadingTerms.w));
 }

@@ -1,0 +1,72 @@
+#include "gl/ipbr_pass.hpp"
+
+#include "gl/brick_residency.hpp"
+#include "gl/shader_sources.hpp"
+
+#include <algorithm>
+#include <array>
+#include <string>
+
+namespace apbr::renderer::gl {
+
+namespace {
+// Bindings of ipbr.comp beyond the shared ones (0-3) and the mesh pass's (4); image units 0-3
+// and texture units 0 .. kMaxAtlases - 1 are set per dispatch.
+constexpr unsigned kBrickTableBinding = 5;
+constexpr GLuint kGroupSize = 8; // local_size_x/y of ipbr.comp
+} // namespace
+
+struct IpbrPass::Impl {
+  Impl(GpuMemoryAccount& account, std::int64_t maxAtlasBytes) : residency(account, maxAtlasBytes) {}
+  BrickResidency residency;
+  // Per estimator and atlas count (1 .. kMaxAtlases), linked on first use: a renderer that only
+  // draws O-PBR never pays for them, and a program sized to its atlases tests no others.
+  std::array<std::array<Program, kMaxAtlases>, 2> programs;
+
+  const Program& program(IpbrEstimator estimator) {
+    const int atlases = std::clamp(residency.atlasCount(), 1, kMaxAtlases);
+    const bool expected = estimator == IpbrEstimator::Expected;
+    Program& p = programs[expected ? 1 : 0][static_cast<std::size_t>(atlases - 1)];
+    if (!p) {
+      std::string defines = "#define IPBR_ATLAS_COUNT " + std::to_string(atlases) + "\n";
+      if (expected) defines += "#define IPBR_EXPECTED 1\n";
+      p = linkProgram(composeShader({"shared.glsl", "random.glsl", "shading.glsl", "ipbr.comp"}, defines));
+    }
+    return p;
+  }
+};
+
+IpbrPass::IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes)
+    : impl_(std::make_unique<Impl>(account, maxAtlasBytes)) {}
+
+IpbrPass::~IpbrPass() = default;
+
+void IpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                       const BrickOccupancy& occupancy, GpuRenderStats& stats) {
+  impl_->residency.update(bricks, step, layers, occupancy);
+  stats.residentBricks = impl_->residency.residentBricks();
+  stats.brickBytes = impl_->residency.bytes();
+}
+
+void IpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator) {
+  const Program& program = impl_->program(estimator);
+  glUseProgram(program.get());
+  impl_->residency.bind(kBrickTableBinding);
+  glBindImageTexture(0, accumulator.sumTexture(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_RGBA32F);
+  glBindImageTexture(1, accumulator.depthTexture(), 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_R32F);
+  glBindImageTexture(2, meshes.colourTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_RGBA32F);
+  glBindImageTexture(3, meshes.distanceTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_R32F);
+  const auto groups = [](int pixels) { return (static_cast<GLuint>(pixels) + kGroupSize - 1) / kGroupSize; };
+  glDispatchCompute(groups(accumulator.width()), groups(accumulator.height()), 1);
+  // The next ensemble's pass reads the sum, the mesh pass overwrites the textures read here, and
+  // the accumulator reads back with glGetTextureImage.
+  glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT | GL_TEXTURE_FETCH_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |
+                  GL_TEXTURE_UPDATE_BARRIER_BIT);
+  checkError("I-PBR ensemble");
+}
+
+void IpbrPass::release() { impl_->residency.release(); }
+
+int IpbrPass::atlasCount() const { return impl_->residency.atlasCount(); }
+
+} // namespace apbr::renderer::gl

@@ -1,0 +1,306 @@
+#include "gl/opbr_generator.hpp"
+
+#include "apbr/renderer/errors.hpp"
+#include "gl/shader_sources.hpp"
+
+#include <glm/gtc/type_ptr.hpp>
+
+#include <algorithm>
+#include <atomic>
+#include <exception>
+#include <mutex>
+#include <string>
+#include <thread>
+
+namespace apbr::renderer::gl {
+
+namespace {
+
+using particles::GenerationPlan;
+
+/// A batch holds at most this many cells: 64 MB of counts, and at most 16384 scan blocks, which
+/// the single-invocation block scan (opbr_scan.comp mode 1) runs through in microseconds.
+constexpr std::int64_t kMaxBatchCells = std::int64_t{1} << 24;
+constexpr std::int64_t kScanBlock = 1024; // counts per scan work group (256 invocations x 4)
+/// Staged bricks stay within 1 GiB: GL guarantees SSBOs of only 128 MiB (drivers allow GiBs,
+/// not always more), and a quarter of the budget is the other bound.
+constexpr std::int64_t kMaxStagingBytes = std::int64_t{1} << 30;
+constexpr std::int64_t kGenerateGroup = 64;
+
+/// The generators' shared constants, handed to the shaders so that they have one source.
+std::string generationDefines() {
+  return "#define OPBR_PADDING " + std::to_string(particles::kPadding) + "\n#define OPBR_PTRS_MIN_MEAN " +
+         std::to_string(particles::kPtrsMinMean) + "\n#define OPBR_INVERSION_LIMIT " +
+         std::to_string(particles::kInversionLimit) + "\n#define OPBR_PTRS_TRIES " + std::to_string(particles::kPtrsTries) +
+         "\n";
+}
+
+GLint location(GLuint program, const char* name) { return glGetUniformLocation(program, name); }
+
+struct BatchHeader {
+  std::uint32_t cappedCells;
+  std::uint32_t candidatesLow;
+  std::uint32_t candidatesHigh;
+  std::uint32_t unused;
+};
+static_assert(sizeof(BatchHeader) == 16); // BatchBlock's fixed part in opbr_generate.comp
+
+} // namespace
+
+SetLayout SetLayout::of(const ParticleSet& set) {
+  SetLayout layout;
+  layout.count = static_cast<std::int64_t>(set.particles.size());
+  layout.layerBegin = set.layerBegin;
+  layout.quantisation = set.quantisation;
+  layout.candidates = set.candidates;
+  layout.cappedCells = set.cappedCells;
+  layout.capReached = set.capReached;
+  return layout;
+}
+
+void ParticleBuffer::reserve(GpuMemoryAccount& account, std::int64_t particles, std::int64_t keep, std::int64_t most) {
+  if (particles <= capacity_ && buffer_) return;
+  const std::int64_t grown = std::min(most, capacity_ + capacity_ / 2);
+  const std::int64_t capacity = std::max(particles, grown);
+  Buffer next(account, GpuMemoryUse::Particles, capacity * static_cast<std::int64_t>(sizeof(Particle)));
+  if (keep > 0) {
+    glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+    glCopyNamedBufferSubData(buffer_.get(), next.get(), 0, 0, keep * static_cast<std::int64_t>(sizeof(Particle)));
+  }
+  buffer_ = std::move(next);
+  capacity_ = capacity;
+  checkError("particle buffer growth");
+}
+
+void dispatchLinear(GLuint program, GLint widthLocation, std::int64_t groups) {
+  if (groups <= 0) return;
+  constexpr std::int64_t kMaxGroups = 65535; // GL 4.5's guaranteed minimum per axis
+  const std::int64_t width = std::min(groups, kMaxGroups);
+  const std::int64_t height = (groups + width - 1) / width;
+  APBR_CHECK(height <= kMaxGroups, "compute grid too large");
+  glProgramUniform1ui(program, widthLocation, static_cast<GLuint>(width));
+  glDispatchCompute(static_cast<GLuint>(width), static_cast<GLuint>(height), 1);
+}
+
+OpbrGpuGenerator::OpbrGpuGenerator(GpuMemoryAccount& account) : account_(account) {}
+
+void OpbrGpuGenerator::ensurePrograms() {
+  if (generate_) return;
+  generate_ = linkProgram(composeShader(
+      {"shared.glsl", "random.glsl", "opbr_particle.glsl", "opbr_sampling.glsl", "opbr_generate.comp"}, generationDefines()));
+  scan_ = linkProgram(composeShader({"opbr_scan.comp"}));
+}
+
+void OpbrGpuGenerator::releaseStaging() {
+  voxels_ = Buffer();
+  batch_ = Buffer();
+  counts_ = Buffer();
+  blockSums_ = Buffer();
+  batchBricks_ = 0;
+  stagedBrickSize_ = 0;
+  staged_.reset();
+  std::vector<float>().swap(hostVoxels_);
+}
+
+void OpbrGpuGenerator::ensureStaging(const GenerationPlan& plan) {
+  std::size_t mostBricks = 0, allBricks = 0;
+  for (const auto& layer : plan.layers) {
+    mostBricks = std::max(mostBricks, layer.bricks.size());
+    allBricks += layer.bricks.size();
+  }
+  if (mostBricks == 0) return;
+  if (batchBricks_ > 0 && stagedBrickSize_ == plan.brickGrid.brickSize) return;
+  releaseStaging();
+  const std::int64_t cellsPerBrick = plan.brickGrid.brickSize * plan.brickGrid.brickSize * plan.brickGrid.brickSize;
+  const auto padded = static_cast<std::int64_t>(plan.paddedVoxels());
+  const std::int64_t perBrick = padded * 4 + cellsPerBrick * 4 + 16 + (cellsPerBrick / kScanBlock + 1) * 4;
+  // A quarter of what the account has left: the particles need the rest.
+  const std::int64_t byBudget = account_.available() / 4 / perBrick;
+  const std::int64_t byCells = kMaxBatchCells / cellsPerBrick;
+  // Room for every layer's bricks at once when the budget allows it (they are then staged once
+  // per render); a batch's cells (one layer's bricks at a time) stay within kMaxBatchCells.
+  const auto slots = std::max<std::int64_t>(
+      1, std::min({static_cast<std::int64_t>(allBricks), byBudget, kMaxStagingBytes / (padded * 4)}));
+  const auto bricks = std::max<std::int64_t>(1, std::min({static_cast<std::int64_t>(mostBricks), slots, byCells}));
+  const std::int64_t cells = bricks * cellsPerBrick;
+  const std::int64_t blocks = (cells + kScanBlock - 1) / kScanBlock;
+  APBR_CHECK(blocks <= 65535, "bricks too large for one scan dispatch");
+  // Locals first: if one does not fit, the others go with them.
+  Buffer voxels(account_, GpuMemoryUse::Bricks, slots * padded * 4);
+  Buffer batch(account_, GpuMemoryUse::Scratch, 16 + slots * 16);
+  Buffer counts(account_, GpuMemoryUse::Scratch, cells * 4);
+  Buffer blockSums(account_, GpuMemoryUse::Scratch, (blocks + 1) * 4);
+  voxels_ = std::move(voxels);
+  batch_ = std::move(batch);
+  counts_ = std::move(counts);
+  blockSums_ = std::move(blockSums);
+  batchBricks_ = static_cast<int>(bricks);
+  slots_ = static_cast<std::size_t>(slots);
+  stagedBrickSize_ = plan.brickGrid.brickSize;
+  hostVoxels_.resize(static_cast<std::size_t>(bricks * padded));
+}
+
+void OpbrGpuGenerator::stage(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan,
+                             const particles::LayerPlan& layer, std::size_t firstBrick, std::size_t count,
+                             std::size_t firstSlot) {
+  const std::size_t padded = plan.paddedVoxels();
+  for (std::size_t done = 0; done < count;) {
+    // The host buffer holds one batch; a whole plan is staged batch by batch.
+    const std::size_t n = std::min(count - done, static_cast<std::size_t>(batchBricks_));
+    // The CPU converts bricks to padded floats (the same function the CPU generator samples),
+    // several threads at once: it is the part of GPU generation that runs here.
+    std::atomic<std::size_t> next{0};
+    std::exception_ptr error;
+    std::mutex errorMutex;
+    auto convert = [&] {
+      try {
+        for (std::size_t i = next++; i < n; i = next++)
+          particles::loadPaddedBrick(bricks, step, plan, layer, layer.bricks[firstBrick + done + i],
+                                     hostVoxels_.data() + i * padded);
+      } catch (...) {
+        const std::lock_guard lock(errorMutex);
+        if (!error) error = std::current_exception();
+        next = n;
+      }
+    };
+    const auto threads = std::min<std::size_t>(n, std::max(1u, std::thread::hardware_concurrency()));
+    if (threads <= 1) {
+      convert();
+    } else {
+      std::vector<std::jthread> pool;
+      for (std::size_t t = 0; t < threads; ++t) pool.emplace_back(convert);
+    }
+    if (error) std::rethrow_exception(error);
+    const std::size_t slot = firstSlot + done;
+    glNamedBufferSubData(voxels_.get(), static_cast<GLintptr>(slot * padded * sizeof(float)),
+                         static_cast<GLsizeiptr>(n * padded * sizeof(float)), hostVoxels_.data());
+    std::vector<glm::ivec4> origins(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      const Index3 b = plan.brickGrid.voxelBegin(layer.bricks[firstBrick + done + i]);
+      origins[i] = glm::ivec4(static_cast<int>(b[0]), static_cast<int>(b[1]), static_cast<int>(b[2]), 0);
+    }
+    glNamedBufferSubData(batch_.get(), static_cast<GLintptr>(16 + slot * sizeof(glm::ivec4)),
+                         static_cast<GLsizeiptr>(n * sizeof(glm::ivec4)), origins.data());
+    done += n;
+  }
+}
+
+SetLayout OpbrGpuGenerator::generate(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int ensemble,
+                                     std::uint32_t seed, ParticleBuffer& target) {
+  ensurePrograms();
+  ensureStaging(plan);
+  SetLayout layout;
+  layout.layerBegin.assign(plan.layers.size() + 1, 0);
+  for (const auto& layer : plan.layers) layout.quantisation.push_back(layer.quantisation);
+  if (batchBricks_ == 0) return layout; // nothing occupied
+
+  const GLuint gp = generate_.get();
+  const GLuint sp = scan_.get();
+  const std::int64_t size = plan.brickGrid.brickSize;
+  const std::int64_t cellsPerBrick = size * size * size;
+  glProgramUniform3i(gp, location(gp, "gridDims"), static_cast<GLint>(plan.dims[0]), static_cast<GLint>(plan.dims[1]),
+                     static_cast<GLint>(plan.dims[2]));
+  glProgramUniform1i(gp, location(gp, "brickSize"), static_cast<GLint>(size));
+  glProgramUniform1i(gp, location(gp, "paddedEdge"), plan.paddedEdge());
+  glProgramUniform1ui(gp, location(gp, "ensemble"), static_cast<GLuint>(ensemble));
+  glProgramUniform1ui(gp, location(gp, "seed"), seed);
+  glProgramUniform1f(gp, location(gp, "meanScale"), plan.meanScale);
+  glProgramUniform1ui(gp, location(gp, "maxPerCell"), plan.maxPerCell);
+  glProgramUniform1ui(gp, location(gp, "maxCandidates"), plan.maxCandidates);
+  glProgramUniformMatrix4fv(gp, location(gp, "worldFromIndex"), 1, GL_FALSE, glm::value_ptr(plan.worldFromIndex));
+  glProgramUniformMatrix3fv(gp, location(gp, "gradientToWorld"), 1, GL_FALSE, glm::value_ptr(plan.gradientToWorld));
+  const GLint widthLocation = location(gp, "dispatchWidth");
+  const BatchHeader zero{};
+  glNamedBufferSubData(batch_.get(), 0, sizeof(zero), &zero);
+  // Every layer's bricks in their own slots, when they fit: staged once for all the sets.
+  std::vector<std::size_t> layerSlot;
+  std::size_t allBricks = 0;
+  StagedBricks identity{&bricks, step, {}};
+  for (const auto& layer : plan.layers) {
+    layerSlot.push_back(allBricks);
+    allBricks += layer.bricks.size();
+    identity.layers.emplace_back(layer.field, layer.infLow, layer.infHigh, layer.missingValue, layer.bricks);
+  }
+  const bool whole = allBricks <= slots_;
+  if (whole && staged_ != identity) {
+    staged_.reset();
+    for (std::size_t l = 0; l < plan.layers.size(); ++l)
+      stage(bricks, step, plan, plan.layers[l], 0, plan.layers[l].bricks.size(), layerSlot[l]);
+    staged_ = std::move(identity);
+  } else if (!whole) {
+    staged_.reset();
+  }
+
+  std::int64_t total = 0;
+  for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+    layout.layerBegin[l] = total;
+    if (layout.capReached) continue;
+    const particles::LayerPlan& layer = plan.layers[l];
+    glProgramUniform1ui(gp, location(gp, "layerIndex"), static_cast<GLuint>(l));
+    glProgramUniform2f(gp, location(gp, "quantisation"), layer.quantisation.low, layer.quantisation.scale);
+    const auto batch = static_cast<std::size_t>(batchBricks_);
+    for (std::size_t start = 0; start < layer.bricks.size() && !layout.capReached; start += batch) {
+      const std::size_t n = std::min(layer.bricks.size() - start, batch);
+      if (!whole) stage(bricks, step, plan, layer, start, n, 0);
+      glProgramUniform1ui(gp, location(gp, "slotBase"), static_cast<GLuint>(whole ? layerSlot[l] + start : 0));
+
+      const std::int64_t cells = static_cast<std::int64_t>(n) * cellsPerBrick;
+      const std::int64_t blocks = (cells + kScanBlock - 1) / kScanBlock;
+      const std::int64_t groups = (cells + kGenerateGroup - 1) / kGenerateGroup;
+      auto bindGeneration = [&] {
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, voxels_.get());
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, batch_.get());
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 5, counts_.get());
+      };
+      // 1. Count the kept particles per cell.
+      bindGeneration();
+      glUseProgram(gp);
+      glProgramUniform1ui(gp, location(gp, "cellCount"), static_cast<GLuint>(cells));
+      glProgramUniform1ui(gp, location(gp, "countMode"), 1u);
+      dispatchLinear(gp, widthLocation, groups);
+      glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+      // 2. Counts to offsets, and the batch's total.
+      glUseProgram(sp);
+      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, blockSums_.get());
+      glProgramUniform1ui(sp, location(sp, "count"), static_cast<GLuint>(cells));
+      glProgramUniform1ui(sp, location(sp, "blockCount"), static_cast<GLuint>(blocks));
+      for (GLuint mode : {0u, 1u, 2u}) {
+        glProgramUniform1ui(sp, location(sp, "mode"), mode);
+        glDispatchCompute(mode == 1u ? 1u : static_cast<GLuint>(blocks), 1, 1);
+        glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+      }
+      glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+      std::uint32_t batchTotal = 0;
+      glGetNamedBufferSubData(blockSums_.get(), static_cast<GLintptr>(blocks * 4), 4, &batchTotal);
+      const std::int64_t wanted = total + static_cast<std::int64_t>(batchTotal);
+      const std::int64_t kept = std::min(wanted, plan.maxParticles);
+      layout.capReached = wanted > plan.maxParticles;
+      // 3. Write the particles at their offsets.
+      if (kept > total) {
+        target.reserve(account_, kept, total, plan.maxParticles);
+        bindGeneration();
+        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 6, target.get());
+        glUseProgram(gp);
+        glProgramUniform1ui(gp, location(gp, "countMode"), 0u);
+        glProgramUniform1ui(gp, location(gp, "outputBase"), static_cast<GLuint>(total));
+        glProgramUniform1ui(gp, location(gp, "outputLimit"), static_cast<GLuint>(kept));
+        glProgramUniform1ui(gp, location(gp, "batchTotal"), batchTotal);
+        dispatchLinear(gp, widthLocation, groups);
+        glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT | GL_BUFFER_UPDATE_BARRIER_BIT);
+      }
+      total = kept;
+    }
+  }
+  layout.layerBegin.back() = total;
+  layout.count = total;
+  BatchHeader header{};
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+  glGetNamedBufferSubData(batch_.get(), 0, sizeof(header), &header);
+  layout.cappedCells = header.cappedCells;
+  layout.candidates = static_cast<std::int64_t>((std::uint64_t{header.candidatesHigh} << 32) | header.candidatesLow);
+  glUseProgram(0);
+  checkError("O-PBR particle generation");
+  return layout;
+}
+
+} // namespace apbr::renderer::gl

@@ -1,0 +1,227 @@
+#pragma once
+// The generation of one cell's particles, in float arithmetic, written to be read side by side
+// with its GLSL twin (gl/shaders/opbr_sampling.glsl and opbr_generate.comp): the same stencil,
+// the same interpolation, the same Poisson sampler and the same order of random draws, so that
+// the CPU and GPU generators make the same particles up to float rounding (exp, log and fused
+// multiply-adds differ in the last bits, which flips a rare comparison).
+//
+// Sampling follows the reference renderer's rule 4 and 5 (renderer/src/reference): trilinear in
+// index space with the point clamped to [0, dims - 1]; missing voxels drop out, the valid corners
+// are renormalised and their weight w scales the extinction; the gradient by central differences
+// at +-1 voxel (one-sided where a side has no data), mapped to world by the inverse transpose of
+// the Jacobian. The reference does this in double through its own (private) brick reader; the
+// generators read padded float bricks instead, which are what the GPU can hold.
+#include "particles/generation_plan.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace apbr::renderer::particles {
+
+/// A padded brick (loadPaddedBrick's layout) in host memory.
+struct PaddedBrickView {
+  const float* voxels = nullptr;
+  Index3 origin{};  // global voxel of element 0: the brick's first voxel - kPadding
+  std::int64_t edge = 0; // padded edge
+  float at(std::int64_t x, std::int64_t y, std::int64_t z) const {
+    return voxels[static_cast<std::size_t>(((z - origin[2]) * edge + (y - origin[1])) * edge + (x - origin[0]))];
+  }
+};
+
+struct CellStencil {
+  std::int64_t lo[3];
+  std::int64_t hi[3];
+  float fraction[3];
+};
+
+inline CellStencil cellStencil(const glm::vec3& p, const Index3& dims) {
+  CellStencil s{};
+  for (int a = 0; a < 3; ++a) {
+    const std::int64_t last = dims[a] - 1;
+    const float q = p[a] > 0.0f ? std::min(p[a], static_cast<float>(last)) : 0.0f; // NaN lands on 0
+    const std::int64_t lo = std::min(static_cast<std::int64_t>(std::floor(q)), last);
+    s.lo[a] = lo;
+    s.hi[a] = std::min(lo + 1, last);
+    s.fraction[a] = s.hi[a] == lo ? 0.0f : q - static_cast<float>(lo);
+  }
+  return s;
+}
+
+struct CellSample {
+  float value = 0.0f;
+  float weight = 0.0f; // trilinear weight of the valid corners; 0: no data here
+};
+
+inline CellSample interpolateAt(const PaddedBrickView& b, const glm::vec3& p, const Index3& dims) {
+  const CellStencil s = cellStencil(p, dims);
+  float v[8];
+  bool allValid = true;
+  float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+  for (int c = 0; c < 8; ++c) {
+    v[c] = b.at((c & 1) ? s.hi[0] : s.lo[0], (c & 2) ? s.hi[1] : s.lo[1], (c & 4) ? s.hi[2] : s.lo[2]);
+    if (std::isnan(v[c])) {
+      allValid = false;
+    } else {
+      lo = std::min(lo, v[c]);
+      hi = std::max(hi, v[c]);
+    }
+  }
+  const float fx = s.fraction[0], fy = s.fraction[1], fz = s.fraction[2];
+  float value = 0.0f, weight = 0.0f;
+  if (allValid) {
+    // a + f (b - a), as the reference: equal corners give exactly their value.
+    auto lerp = [](float a, float b2, float f) { return a + f * (b2 - a); };
+    const float c00 = lerp(v[0], v[1], fx), c10 = lerp(v[2], v[3], fx);
+    const float c01 = lerp(v[4], v[5], fx), c11 = lerp(v[6], v[7], fx);
+    value = lerp(lerp(c00, c10, fy), lerp(c01, c11, fy), fz);
+    weight = 1.0f;
+  } else {
+    float sum = 0.0f;
+    for (int c = 0; c < 8; ++c) {
+      if (std::isnan(v[c])) continue;
+      const float w = ((c & 1) ? fx : 1.0f - fx) * ((c & 2) ? fy : 1.0f - fy) * ((c & 4) ? fz : 1.0f - fz);
+      sum += w * v[c];
+      weight += w;
+    }
+    if (!(weight > 0.0f)) return {};
+    value = sum / weight;
+  }
+  return {std::clamp(value, lo, hi), std::min(weight, 1.0f)};
+}
+
+/// The unit world-space gradient at p, or false where it is zero or not finite.
+inline bool worldNormalAt(const PaddedBrickView& b, const glm::vec3& p, float centre, const Index3& dims,
+                          const glm::mat3& gradientToWorld, glm::vec3& normal) {
+  glm::vec3 g(0.0f);
+  for (int a = 0; a < 3; ++a) {
+    glm::vec3 plus = p, minus = p;
+    plus[a] += 1.0f;
+    minus[a] -= 1.0f;
+    const CellSample fp = interpolateAt(b, plus, dims);
+    const CellSample fm = interpolateAt(b, minus, dims);
+    const bool vp = fp.weight > 0.0f, vm = fm.weight > 0.0f;
+    g[a] = vp && vm ? 0.5f * (fp.value - fm.value) : vp ? fp.value - centre : vm ? centre - fm.value : 0.0f;
+  }
+  const glm::vec3 world = gradientToWorld * g;
+  const float length = glm::length(world);
+  if (!(length > 0.0f) || !std::isfinite(length)) return false;
+  normal = world / length;
+  return true;
+}
+
+/// The valid values that cell c's samples interpolate: voxels c-1 .. c+1, clamped into the grid.
+/// False where none holds data.
+inline bool cellValueRange(const PaddedBrickView& b, const Index3& c, const Index3& dims, float& lo, float& hi) {
+  lo = std::numeric_limits<float>::infinity();
+  hi = -lo;
+  for (std::int64_t dz = -1; dz <= 1; ++dz)
+    for (std::int64_t dy = -1; dy <= 1; ++dy)
+      for (std::int64_t dx = -1; dx <= 1; ++dx) {
+        const float v = b.at(std::clamp(c[0] + dx, std::int64_t{0}, dims[0] - 1),
+                             std::clamp(c[1] + dy, std::int64_t{0}, dims[1] - 1),
+                             std::clamp(c[2] + dz, std::int64_t{0}, dims[2] - 1));
+        if (std::isnan(v)) continue;
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+      }
+  return lo <= hi;
+}
+
+/// log(k!) for the PTRS acceptance test: a table below 10, Stirling's series above (error below
+/// 1e-9 there, far under float precision).
+inline float logFactorial(float k) {
+  static constexpr float kTable[10] = {0.0f,        0.0f,        0.69314718f, 1.79175947f, 3.17805383f,
+                                       4.78749174f, 6.57925121f, 8.52516136f, 10.6046029f, 12.8018275f};
+  if (k < 10.0f) return kTable[static_cast<int>(k)];
+  const float x = k + 1.0f;
+  return (x - 0.5f) * std::log(x) - x + 0.91893853f + 1.0f / (12.0f * x) - 1.0f / (360.0f * x * x * x);
+}
+
+/// A Poisson(mean) count. Below kPtrsMinMean by inversion (sequential search of the CDF: one
+/// uniform, expected mean + 1 steps); from there on by Hoermann's PTRS ("The transformed
+/// rejection method for generating Poisson random variables", Insurance: Mathematics and
+/// Economics 12, 1993), exact and about 1.1 tries of two uniforms whatever the mean. A mean of
+/// zero draws nothing (the stream is not advanced), so empty cells cost no hashing.
+inline std::uint32_t poissonCount(float mean, RandomStream& rng) {
+  if (!(mean > 0.0f)) return 0;
+  if (mean < kPtrsMinMean) {
+    const float u = rng.uniform();
+    float p = std::exp(-mean);
+    float cumulative = p;
+    int k = 0;
+    while (u >= cumulative && k < kInversionLimit) {
+      ++k;
+      p *= mean / static_cast<float>(k);
+      cumulative += p;
+    }
+    return static_cast<std::uint32_t>(k);
+  }
+  const float slam = std::sqrt(mean), loglam = std::log(mean);
+  const float b = 0.931f + 2.53f * slam;
+  const float a = -0.059f + 0.02483f * b;
+  const float invAlpha = 1.1239f + 1.1328f / (b - 3.4f);
+  const float vr = 0.9277f - 3.6224f / (b - 2.0f);
+  for (int i = 0; i < kPtrsTries; ++i) {
+    const float u = rng.uniform() - 0.5f;
+    const float v = rng.uniform();
+    const float us = 0.5f - std::abs(u);
+    if (!(us > 0.0f)) continue; // u = -0.5 exactly: the transform is singular there
+    const float k = std::floor((2.0f * a / us + b) * u + mean + 0.43f);
+    if (us >= 0.07f && v <= vr) return static_cast<std::uint32_t>(std::max(k, 0.0f));
+    if (k < 0.0f || (us < 0.013f && v > us)) continue;
+    if (std::log(v) + std::log(invAlpha) - std::log(a / (us * us) + b) <= -mean + k * loglam - logFactorial(k))
+      return static_cast<std::uint32_t>(k);
+  }
+  return static_cast<std::uint32_t>(std::floor(mean + 0.5f));
+}
+
+struct CellCounts {
+  std::uint32_t kept = 0;
+  std::uint32_t candidates = 0; // examined
+  bool capped = false;
+};
+
+/// One cell's particles of one layer: `emit(indexPoint, value)` is called for each kept one, in
+/// draw order. Draw order per candidate: x, y, z of the position, then the thinning uniform.
+template <typename Emit>
+CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const GenerationPlan& plan, const LayerPlan& layer,
+                        std::uint32_t layerIndex, std::uint32_t ensemble, std::uint32_t seed, Emit&& emit) {
+  CellCounts counts;
+  float lo = 0.0f, hi = 0.0f;
+  if (!cellValueRange(b, cell, plan.dims, lo, hi)) return counts;
+  const TransferFunction& tf = *layer.tf;
+  const double majorantAlpha = tf.maxAlpha(lo, hi);
+  if (!(majorantAlpha > 0.0)) return counts;
+  const float sigmaMax = static_cast<float>(TransferFunction::extinctionOf(majorantAlpha, tf.dtRef()));
+  const std::uint64_t linear =
+      (static_cast<std::uint64_t>(cell[2]) * static_cast<std::uint64_t>(plan.dims[1]) + static_cast<std::uint64_t>(cell[1])) *
+          static_cast<std::uint64_t>(plan.dims[0]) +
+      static_cast<std::uint64_t>(cell[0]);
+  RandomStream rng(cellKey(linear, layerIndex, ensemble, seed));
+  const std::uint32_t n = poissonCount(sigmaMax * plan.meanScale, rng);
+  const std::uint32_t examined = std::min(n, plan.maxCandidates);
+  counts.capped = n > plan.maxCandidates;
+  const glm::vec3 corner = glm::vec3(static_cast<float>(cell[0]), static_cast<float>(cell[1]), static_cast<float>(cell[2])) - 0.5f;
+  for (std::uint32_t j = 0; j < examined; ++j) {
+    const float ux = rng.uniform();
+    const float uy = rng.uniform();
+    const float uz = rng.uniform();
+    const float uKeep = rng.uniform();
+    counts.candidates = j + 1;
+    const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
+    const CellSample s = interpolateAt(b, p, plan.dims);
+    if (!(s.weight > 0.0f)) continue;
+    const float sigma = static_cast<float>(TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef())) * s.weight;
+    if (!(uKeep * sigmaMax < sigma)) continue;
+    if (counts.kept == plan.maxPerCell) {
+      counts.capped = true;
+      break;
+    }
+    ++counts.kept;
+    emit(p, s.value);
+  }
+  return counts;
+}
+
+} // namespace apbr::renderer::particles

@@ -1,0 +1,175 @@
+// The multi-threaded CPU particle generator. Work is split into (layer, occupied brick) units
+// taken in order from one counter; each unit's particles depend only on its cells' RNG keys, and
+// the units are joined in order, so the set is identical for any thread count.
+#include "apbr/renderer/particles.hpp"
+
+#include "apbr/renderer/errors.hpp"
+#include "particles/cell_sampler.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <exception>
+#include <mutex>
+#include <thread>
+
+namespace apbr::renderer {
+
+namespace {
+
+/// Octahedral map of a unit vector to [-1, 1]^2 (Cigolle et al. 2014), as two snorm8.
+std::uint32_t encodeOctahedral(const glm::vec3& n) {
+  const float s = std::abs(n.x) + std::abs(n.y) + std::abs(n.z);
+  float px = n.x / s, py = n.y / s;
+  if (n.z < 0.0f) {
+    const float ox = (1.0f - std::abs(py)) * (px >= 0.0f ? 1.0f : -1.0f);
+    const float oy = (1.0f - std::abs(px)) * (py >= 0.0f ? 1.0f : -1.0f);
+    px = ox;
+    py = oy;
+  }
+  auto snorm8 = [](float v) {
+    const auto i = static_cast<std::int32_t>(std::floor(std::clamp(v, -1.0f, 1.0f) * 127.0f + 0.5f));
+    return static_cast<std::uint32_t>(static_cast<std::uint8_t>(static_cast<std::int8_t>(i)));
+  };
+  return snorm8(px) | (snorm8(py) << 8);
+}
+
+constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
+
+} // namespace
+
+std::uint32_t packParticleAttributes(std::uint32_t scalarCode, const std::optional<glm::vec3>& unitNormal) {
+  const std::uint32_t normal = unitNormal ? encodeOctahedral(*unitNormal) : kNoNormal;
+  return (scalarCode & 0xffffu) | (normal << 16);
+}
+
+std::uint32_t particleScalarCode(std::uint32_t attributes) { return attributes & 0xffffu; }
+
+std::optional<glm::vec3> particleNormal(std::uint32_t attributes) {
+  const auto x8 = static_cast<std::int8_t>(static_cast<std::uint8_t>(attributes >> 16));
+  const auto y8 = static_cast<std::int8_t>(static_cast<std::uint8_t>(attributes >> 24));
+  if (x8 == -128) return std::nullopt;
+  glm::vec3 v(static_cast<float>(x8) / 127.0f, static_cast<float>(y8) / 127.0f, 0.0f);
+  v.z = 1.0f - std::abs(v.x) - std::abs(v.y);
+  if (v.z < 0.0f) {
+    const float ox = (1.0f - std::abs(v.y)) * (v.x >= 0.0f ? 1.0f : -1.0f);
+    const float oy = (1.0f - std::abs(v.x)) * (v.y >= 0.0f ? 1.0f : -1.0f);
+    v.x = ox;
+    v.y = oy;
+  }
+  return glm::normalize(v);
+}
+
+ParticleSet generateParticles(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                              const BrickOccupancy& occupancy, int ensemble, const ParticleGenerationSettings& settings) {
+  const particles::GenerationPlan plan = particles::makeGenerationPlan(
+      bricks.source(), step, layers, occupancy, settings.radius, settings.maxPerCell, settings.maxParticles);
+  return particles::generateSet(bricks, step, plan, ensemble, settings.seed, settings.threads);
+}
+
+namespace particles {
+
+ParticleSet generateSet(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int ensemble, std::uint32_t seed,
+                        int threadCount) {
+  if (ensemble < 0) throw RequestError("particle set index must be >= 0");
+  if (threadCount < 0) throw RequestError("threads must be >= 0");
+  struct Unit {
+    std::uint32_t layer;
+    Index3 brick;
+    std::vector<Particle> particles;
+    std::int64_t candidates = 0;
+    std::int64_t cappedCells = 0;
+  };
+  std::vector<Unit> units;
+  for (std::size_t l = 0; l < plan.layers.size(); ++l)
+    for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}, 0, 0});
+
+  auto run = [&](Unit& unit, std::vector<float>& padded) {
+    const LayerPlan& layer = plan.layers[unit.layer];
+    loadPaddedBrick(bricks, step, plan, layer, unit.brick, padded.data());
+    const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
+    const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
+    const PaddedBrickView view{padded.data(), origin, plan.paddedEdge()};
+    auto emit = [&](const glm::vec3& p, float value) {
+      glm::vec3 n;
+      const bool hasNormal = worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
+      Particle particle;
+      particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
+      particle.attributes =
+          packParticleAttributes(layer.quantisation.encode(value), hasNormal ? std::optional(n) : std::nullopt);
+      unit.particles.push_back(particle);
+    };
+    const auto e = static_cast<std::uint32_t>(ensemble);
+    for (std::int64_t z = begin[2]; z < end[2]; ++z)
+      for (std::int64_t y = begin[1]; y < end[1]; ++y)
+        for (std::int64_t x = begin[0]; x < end[0]; ++x) {
+          const CellCounts c = generateCell(view, {x, y, z}, plan, layer, unit.layer, e, seed, emit);
+          unit.candidates += c.candidates;
+          unit.cappedCells += c.capped ? 1 : 0;
+        }
+  };
+
+  int threads = threadCount > 0 ? threadCount : static_cast<int>(std::thread::hardware_concurrency());
+  threads = std::clamp<int>(threads, 1, static_cast<int>(std::max<std::size_t>(units.size(), 1)));
+  // Units are taken in order, so the taken ones are always a prefix. A thread stops taking once
+  // the finished units hold more than maxParticles: the set's first maxParticles particles then
+  // lie inside the taken prefix (its finished part alone holds more), whichever units finished.
+  std::atomic<std::size_t> next{0};
+  std::atomic<std::int64_t> finished{0};
+  std::atomic<bool> failed{false};
+  std::exception_ptr firstError;
+  std::mutex errorMutex;
+  auto work = [&] {
+    try {
+      std::vector<float> padded(plan.paddedVoxels());
+      while (!failed && finished.load() <= plan.maxParticles) {
+        const std::size_t u = next++;
+        if (u >= units.size()) break;
+        run(units[u], padded);
+        finished += static_cast<std::int64_t>(units[u].particles.size());
+      }
+    } catch (...) {
+      const std::lock_guard lock(errorMutex);
+      if (!firstError) firstError = std::current_exception();
+      failed = true;
+    }
+  };
+  if (threads == 1) {
+    work();
+  } else {
+    std::vector<std::jthread> pool;
+    pool.reserve(static_cast<std::size_t>(threads));
+    for (int i = 0; i < threads; ++i) pool.emplace_back(work);
+  }
+  if (firstError) std::rethrow_exception(firstError);
+
+  ParticleSet set;
+  const std::size_t taken = std::min(next.load(), units.size());
+  std::int64_t total = 0;
+  for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].particles.size());
+  set.capReached = total > plan.maxParticles;
+  set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
+  set.layerBegin.assign(plan.layers.size() + 1, 0);
+  std::size_t u = 0;
+  for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+    set.layerBegin[l] = static_cast<std::int64_t>(set.particles.size());
+    set.quantisation.push_back(plan.layers[l].quantisation);
+    for (; u < units.size() && units[u].layer == l; ++u) {
+      // Units past the one that filled the set add nothing, not even to the statistics: which
+      // of them were generated depends on the threads' timing.
+      if (u >= taken || set.particles.size() >= static_cast<std::size_t>(plan.maxParticles)) continue;
+      Unit& unit = units[u];
+      set.candidates += unit.candidates;
+      set.cappedCells += unit.cappedCells;
+      const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
+      set.particles.insert(set.particles.end(), unit.particles.begin(),
+                           unit.particles.begin() + static_cast<std::ptrdiff_t>(std::min(room, unit.particles.size())));
+      std::vector<Particle>().swap(unit.particles); // the set's peak is one copy, not two
+    }
+  }
+  set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
+  return set;
+}
+
+} // namespace particles
+
+} // namespace apbr::renderer

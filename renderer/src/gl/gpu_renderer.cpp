@@ -95,7 +95,10 @@ Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vect
                               ? settings.particles.radius
                               : defaultParticleRadius(camera, settings.base.width, settings.base.height, info.grid);
     const auto genStart = std::chrono::steady_clock::now();
-    impl_->opbr.prepare(bricks, step, layers, occupancy, settings.particles, radius, settings.ensembles, settings.seed, stats);
+    ParticleSettings particles = settings.particles;
+    if (particles.generator == ParticleGenerator::Auto)
+      particles.generator = impl_->context.info().software ? ParticleGenerator::Cpu : ParticleGenerator::Gpu;
+    impl_->opbr.prepare(bricks, step, layers, occupancy, particles, radius, settings.ensembles, settings.seed, stats);
     stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - genStart).count();
   }
   tfBuffers.bind();

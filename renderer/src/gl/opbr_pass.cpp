@@ -258,7 +258,7 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
   key.seed = seed;
   key.maxPerCell = particles.maxPerCell;
   key.maxParticles = particles.maxParticles;
-  key.gpuGeneration = particles.gpuGeneration;
+  key.gpuGeneration = (particles.generator == ParticleGenerator::Gpu);
 
   auto report = [&] {
     stats.particles = 0;
@@ -292,7 +292,7 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
     d.bricks = &bricks;
     d.step = step;
     d.seed = seed;
-    d.gpuGeneration = particles.gpuGeneration;
+    d.gpuGeneration = (particles.generator == ParticleGenerator::Gpu);
     d.radius = radius;
     // GPU generation reads the opacity TFs; the renderer binds its own copy only after prepare.
     std::optional<TransferFunctionBuffers> tfBuffers;

@@ -112,9 +112,9 @@ TEST(OpbrPass, CpuAndGpuGenerationGiveTheSameImage) {
   OpbrFixture f(Volume({24, 24, 24}, 8, {gaussian({11.5, 12.0, 11.0}, 5.0)}), {FieldLayer{0, rampTf(0.2, 0.5)}});
   f.settings.ensembles = 4;
   GpuRenderStats gpuStats, cpuStats;
-  f.settings.particles.gpuGeneration = true;
+  f.settings.particles.generator = ParticleGenerator::Gpu;
   const Image gpu = f.render(&gpuStats);
-  f.settings.particles.gpuGeneration = false;
+  f.settings.particles.generator = ParticleGenerator::Cpu;
   const Image cpu = f.render(&cpuStats);
   ASSERT_GT(cpuStats.particles, 1000);
   EXPECT_NEAR(double(gpuStats.particles), double(cpuStats.particles), 1e-3 * double(cpuStats.particles) + 4.0);
@@ -165,7 +165,7 @@ TEST(OpbrPass, TheSameSeedGivesTheSameImageAndAnotherSeedAnother) {
   OpbrFixture f(Volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)}), {FieldLayer{0, rampTf(0.2, 0.6)}});
   f.settings.ensembles = 3;
   for (bool gpu : {true, false}) {
-    f.settings.particles.gpuGeneration = gpu;
+    f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
     f.settings.seed = 1;
     const Image a = f.render();
     f.renderer.emplace(f.context, f.account); // a fresh renderer: nothing cached
@@ -213,7 +213,7 @@ TEST(OpbrPass, AlphaOneIsCappedFiniteAndWarnedOncePerRender) {
   f.settings.particles.maxPerCell = 6;
   f.settings.ensembles = 2;
   for (bool gpu : {true, false}) {
-    f.settings.particles.gpuGeneration = gpu;
+    f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
     WarningCounter warnings;
     GpuRenderStats stats;
     const Image image = f.render(&stats);
@@ -311,7 +311,7 @@ TEST(OpbrPass, ParticleBytesAreTheAccountsParticleUseAndAllIsFreedAfter) {
   OPBR_REQUIRE_GPU();
   OpbrFixture f(Volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)}), {FieldLayer{0, rampTf(0.2, 0.6)}});
   for (bool gpu : {true, false}) {
-    f.settings.particles.gpuGeneration = gpu;
+    f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
     GpuRenderStats stats;
     f.render(&stats);
     EXPECT_GT(stats.particles, 0);
@@ -348,7 +348,7 @@ TEST(OpbrPass, SetsThatDoNotFitAreGeneratedPerEnsembleWithTheSameImage) {
   f.settings.ensembles = 8;
   f.settings.particles.radius = 0.1; // sets of about 230 KiB, large next to the 256 KiB below
   for (bool gpu : {true, false}) {
-    f.settings.particles.gpuGeneration = gpu;
+    f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
     f.renderer.emplace(f.context, f.account);
     GpuRenderStats resident;
     const Image a = f.render(&resident);
@@ -375,7 +375,7 @@ TEST(OpbrPass, ABudgetBelowOneSetThrowsAndHoldsNothing) {
   f.render(&stats);
   const std::int64_t oneSet = stats.particleBytes / 2;
   for (bool gpu : {true, false}) {
-    f.settings.particles.gpuGeneration = gpu;
+    f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
     // The targets and TF buffers fit, the staging perhaps, one set not.
     GpuMemoryAccount tiny("opbr-tiny", f.account.used() - stats.particleBytes + oneSet / 4);
     GpuRenderer renderer(f.context, tiny);

@@ -24,6 +24,10 @@ enum class IpbrEstimator : std::uint8_t {
   Expected,   // the same samples composited front to back: no volume variance
 };
 
+/// Where O-PBR particles are generated. Auto: the GPU's compute shader on a hardware device, the
+/// multi-threaded CPU generator on a software rasteriser (on llvmpipe the CPU one is about 5x faster).
+enum class ParticleGenerator : std::uint8_t { Auto, Cpu, Gpu };
+
 struct ParticleSettings {
   /// Particle radius in world units; 0 picks one that covers about one pixel at the distance
   /// from the eye to the volume's centre.
@@ -32,7 +36,7 @@ struct ParticleSettings {
   /// (it happens where alpha is near 1).
   std::int64_t maxPerCell = 64;
   std::int64_t maxParticles = std::int64_t{1} << 26;
-  bool gpuGeneration = true; // compute-shader generation; false: multi-threaded CPU
+  ParticleGenerator generator = ParticleGenerator::Auto;
 };
 
 struct GpuRenderSettings {

@@ -155,3 +155,38 @@ TEST(ApbrCli, ConvertsTheOceanSeriesIntoTwelveSteps) {
   for (float v : image.rgba) ASSERT_TRUE(std::isfinite(v));
   EXPECT_GT(coveredPixels(image), 48u * 32u / 10);
 }
+
+TEST(ApbrCli, ScriptRendersACameraPathToNumberedFrames) {
+  test::TempDir dir;
+  const auto store = (dir / "scene.zarr").string();
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 3")).exitCode, 0);
+  std::ofstream(dir / "path.json") << R"({"frames": 3, "interpolation": "linear", "keyframes": [
+      {"time": 0, "step": 0, "camera": {"eye": [12, -30, 6], "target": [12, 6, 6], "up": [0, 0, 1]}},
+      {"time": 1, "step": 2, "camera": {"eye": [12, 6, 40], "target": [12, 6, 6], "up": [0, 1, 0]}}]})";
+  const auto out = dir / "frames";
+  const auto r = runCommand(apbrCommand("render --dataset " + store + " --size 24x24 --script " + (dir / "path.json").string() +
+                                        " --out " + out.string()));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  for (const char* name : {"frame_00000.png", "frame_00001.png", "frame_00002.png"})
+    EXPECT_TRUE(std::filesystem::exists(out / name)) << name;
+  EXPECT_FALSE(std::filesystem::exists(out / "frame_00003.png"));
+  // The first and last frames look from different sides: they differ.
+  const auto d = renderer::compareImages(renderer::readImage((out / "frame_00000.png").string()),
+                                         renderer::readImage((out / "frame_00002.png").string()));
+  EXPECT_GT(d.rmse, 0.01);
+}
+
+TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
+  test::TempDir dir;
+  const auto store = (dir / "scene.zarr").string();
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
+  const std::string common = " --dataset " + store + " --tf rbc --tf platelet --size 32x32 --no-meshes --out ";
+  auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  r = runCommand(apbrCommand("render --renderer ipbr --estimator expected --ensembles 1" + common + (dir / "gpu.exr").string()));
+  if (r.output.find("no headless OpenGL") != std::string::npos) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  const auto d = renderer::compareImages(renderer::readImage((dir / "ref.exr").string()),
+                                         renderer::readImage((dir / "gpu.exr").string()));
+  EXPECT_GT(d.psnr, 50.0) << "float GPU against double CPU differ by rounding only";
+}

@@ -36,12 +36,12 @@ apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)
 target_link_libraries(apbr_renderer_io PRIVATE apbr_nifti ${HDF5_C_LIBRARIES} assimp::assimp)
 target_include_directories(apbr_renderer_io SYSTEM PRIVATE ${HDF5_C_INCLUDE_DIRS})
 apbr_renderer_component(synth DEPS apbr_renderer_store)
-apbr_renderer_component(reference DEPS apbr_renderer_store)
+apbr_renderer_component(reference DEPS apbr_renderer_store apbr_renderer_image)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 apbr_renderer_component(particles DEPS apbr_renderer_store)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
-apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_particles)
+apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles)
 # Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
 file(GLOB shader_files ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*)
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${shader_files})

@@ -197,6 +197,7 @@ int main(int argc, char** argv) {
       s.method = GpuMethod::Opbr;
       s.ensembles = 1;
       s.seed = 977; // a new seed: no cached set
+      s.particles.generator = ParticleGenerator::Gpu; // Auto would pick the CPU on llvmpipe
       GpuRenderStats stats;
       renderer.render(cache, 0, scene.layers, scene.meshes, camera, s, &stats);
       std::printf("%s: GPU generation %lld particles in %.3f s = %.2f M particles/s\n\n", sceneName.c_str(),

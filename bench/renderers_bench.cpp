@@ -110,6 +110,7 @@ int main(int argc, char** argv) {
   std::string sizes = "512", scenes = "sample,brain", csvPath = "renderers.csv", dataDir = "../shared/data";
   std::string workDir = (fs::temp_directory_path() / "apbr-bench").string();
   int repeats = 5;
+  bool noMeshes = false;
   std::string settingsText = "opbr:1,opbr:4,opbr:16,ipbr:1,ipbr:4,ipbr:16,ipbr:64,expected:1";
   app.add_option("--sizes", sizes, "Square image sizes, comma-separated");
   app.add_option("--repeats", repeats, "Timed frames per setting (after one warm-up)")->check(CLI::Range(1, 1000));
@@ -117,6 +118,7 @@ int main(int argc, char** argv) {
   app.add_option("--settings", settingsText, "method:ensembles list (opbr, ipbr, expected)");
   app.add_option("--csv", csvPath, "CSV output");
   app.add_option("--data", dataDir, "The shared datasets folder");
+  app.add_flag("--no-meshes", noMeshes, "Leave the scenes' meshes out (their stochastic transparency dominates the noise)");
   app.add_option("--work", workDir, "Where converted stores are kept between runs");
   CLI11_PARSE(app, argc, argv);
   try {
@@ -141,6 +143,7 @@ int main(int argc, char** argv) {
     std::printf("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n");
     for (const auto& sceneName : parseNames(scenes)) {
       Scene scene = openScene(sceneName, workDir, dataDir);
+      if (noMeshes) scene.meshes.clear();
       BrickCache cache(*scene.store, std::int64_t{2} << 30);
       for (int size : parseList(sizes)) {
         RenderSettings base;

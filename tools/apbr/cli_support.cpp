@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -53,6 +54,23 @@ renderer::Index3 parseDims(const std::string& text, const std::string& option) {
   const auto parts = split(text, ',');
   if (parts.size() != 3) throw RequestError(option + ": expected X,Y,Z, got '" + text + "'");
   return {parsePositive(parts[0], option), parsePositive(parts[1], option), parsePositive(parts[2], option)};
+}
+
+std::vector<double> parseNumbers(const std::string& text, const std::string& option) {
+  std::vector<double> values;
+  for (const auto& part : split(text, ',')) {
+    std::size_t used = 0;
+    double v = 0.0;
+    try {
+      v = std::stod(part, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used == 0 || used != part.size() || !std::isfinite(v))
+      throw RequestError(option + ": '" + part + "' is not a finite number");
+    values.push_back(v);
+  }
+  return values;
 }
 
 std::pair<int, int> parseSize(const std::string& text, const std::string& option) {

@@ -24,6 +24,9 @@ Command compareCommand();
 
 /// "256,64,64" -> {256, 64, 64}; throws RequestError naming the option.
 renderer::Index3 parseDims(const std::string& text, const std::string& option);
+/// "1.5,2,-3" -> {1.5, 2, -3}; throws RequestError naming the option on anything not a number
+/// (std::stod's partial parses such as "2abc" included).
+std::vector<double> parseNumbers(const std::string& text, const std::string& option);
 /// "512x384" -> {512, 384}.
 std::pair<int, int> parseSize(const std::string& text, const std::string& option);
 

@@ -35,28 +35,11 @@ void parseAxisPositions(const std::string& text, std::array<std::vector<double>,
   const int a = axis == "x" ? 0 : axis == "y" ? 1 : axis == "z" ? 2 : -1;
   if (colon == std::string::npos || a < 0)
     throw renderer::RequestError("--axis-positions: expected AXIS:P0,P1,... with AXIS x, y or z, got '" + text + "'");
-  std::stringstream stream(text.substr(colon + 1));
-  std::string part;
-  while (std::getline(stream, part, ',')) {
-    try {
-      out[a].push_back(std::stod(part));
-    } catch (const std::exception&) {
-      throw renderer::RequestError("--axis-positions: '" + part + "' is not a number");
-    }
-  }
+  out[a] = parseNumbers(text.substr(colon + 1), "--axis-positions");
 }
 
 glm::dvec3 parseSpacing(const std::string& text) {
-  std::vector<double> v;
-  std::stringstream stream(text);
-  std::string part;
-  while (std::getline(stream, part, ',')) {
-    try {
-      v.push_back(std::stod(part));
-    } catch (const std::exception&) {
-      throw renderer::RequestError("--raw-spacing: '" + text + "' is not X,Y,Z numbers");
-    }
-  }
+  const auto v = parseNumbers(text, "--raw-spacing");
   if (v.size() != 3 || !(v[0] > 0 && v[1] > 0 && v[2] > 0))
     throw renderer::RequestError("--raw-spacing: expected three positive numbers X,Y,Z");
   return {v[0], v[1], v[2]};

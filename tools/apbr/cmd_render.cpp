@@ -51,17 +51,7 @@ struct RenderOptions {
 };
 
 glm::vec3 parseColour(const std::string& text) {
-  std::vector<double> v;
-  std::stringstream stream(text);
-  std::string part;
-  while (std::getline(stream, part, ',')) {
-    try {
-      v.push_back(std::stod(part));
-    } catch (const std::exception&) {
-      v.clear();
-      break;
-    }
-  }
+  const auto v = parseNumbers(text, "--mesh-colour");
   if (v.size() != 3 || std::any_of(v.begin(), v.end(), [](double c) { return !(c >= 0.0 && c <= 1.0); }))
     throw renderer::RequestError("--mesh-colour: expected R,G,B in [0, 1], got '" + text + "'");
   return {float(v[0]), float(v[1]), float(v[2])};

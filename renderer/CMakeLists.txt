@@ -41,7 +41,7 @@ target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 apbr_renderer_component(particles DEPS apbr_renderer_store)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
-apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles)
+apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles apbr_renderer_adaptive)
 # Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
 file(GLOB shader_files ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*)
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${shader_files})

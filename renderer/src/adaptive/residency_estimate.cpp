@@ -6,21 +6,37 @@
 
 namespace apbr::renderer {
 
-std::int64_t residentTexelBytes(const FieldInfo& field) {
-  if (field.missingValue) return 4;
+ResidentFormat residentFormatOf(const FieldInfo& field) {
+  if (field.missingValue) return ResidentFormat::R32F;
   switch (field.type) {
-  case ScalarType::UInt8: return 1;
-  case ScalarType::UInt16: return 2;
+  case ScalarType::UInt8: return ResidentFormat::R8;
+  case ScalarType::UInt16: return ResidentFormat::R16;
   case ScalarType::Int16:
-  case ScalarType::Float32: return 4;
+  case ScalarType::Float32: return ResidentFormat::R32F;
   }
-  throw InvariantError("residentTexelBytes: unknown scalar type");
+  throw InvariantError("residentFormatOf: unknown scalar type");
+}
+
+std::int64_t residentFormatBytes(ResidentFormat format) {
+  switch (format) {
+  case ResidentFormat::R8: return 1;
+  case ResidentFormat::R16: return 2;
+  case ResidentFormat::R32F: return 4;
+  }
+  throw InvariantError("residentFormatBytes: unknown format");
+}
+
+std::int64_t residentTexelBytes(const FieldInfo& field) { return residentFormatBytes(residentFormatOf(field)); }
+
+Index3 residentSlotExtent(const BrickGrid& grid) {
+  Index3 extent{};
+  for (int a = 0; a < 3; ++a) extent[a] = std::min(grid.brickSize, grid.dims[a]) + 2 * kResidentBrickApron;
+  return extent;
 }
 
 std::int64_t residentBrickBytes(const FieldInfo& field, const BrickGrid& grid) {
-  std::int64_t texels = 1;
-  for (int a = 0; a < 3; ++a) texels *= std::min(grid.brickSize, grid.dims[a]) + 2 * kResidentBrickApron;
-  return texels * residentTexelBytes(field);
+  const Index3 extent = residentSlotExtent(grid);
+  return extent[0] * extent[1] * extent[2] * residentTexelBytes(field);
 }
 
 std::int64_t brickTableBytes(std::int64_t brickCount, std::size_t residentFieldCount) {

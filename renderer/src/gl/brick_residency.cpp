@@ -17,17 +17,6 @@
 
 namespace apbr::renderer::gl {
 
-AtlasFormat atlasFormatOf(const FieldInfo& field) {
-  if (field.missingValue) return AtlasFormat::R32F;
-  switch (field.type) {
-  case ScalarType::UInt8: return AtlasFormat::R8;
-  case ScalarType::UInt16: return AtlasFormat::R16;
-  case ScalarType::Int16:
-  case ScalarType::Float32: return AtlasFormat::R32F;
-  }
-  throw InvariantError("atlasFormatOf: unknown scalar type");
-}
-
 namespace {
 
 constexpr int kFormatCount = 3;
@@ -60,22 +49,22 @@ float valueScaleOf(AtlasFormat f) {
   return 1.0f;
 }
 
-std::int64_t ceilDiv(std::int64_t a, std::int64_t b) { return (a + b - 1) / b; }
-
-/// One atlas of a format group: its slot grid and the slots it holds.
-struct AtlasPlan {
-  AtlasFormat format = AtlasFormat::R8;
-  glm::ivec3 slots{1};
-  std::int64_t count = 0;
-};
-
-/// Slots along x, y, z for `count` slots with at most `maxSlots` per axis: z layers first, then
-/// the fewest rows, then the fewest columns, so at most one partial row and column are wasted.
-glm::ivec3 slotGrid(std::int64_t count, const glm::ivec3& maxSlots) {
-  const std::int64_t nz = ceilDiv(count, std::int64_t{maxSlots.x} * maxSlots.y);
-  const std::int64_t ny = ceilDiv(count, std::int64_t{maxSlots.x} * nz);
-  const std::int64_t nx = ceilDiv(count, ny * nz);
-  return {static_cast<int>(nx), static_cast<int>(ny), static_cast<int>(nz)};
+/// Slot grids of the atlases for `count` slots of one format, at most `capacity` per atlas and
+/// `maxSlots` per axis, holding exactly `count` slots together: whole z layers, then whole rows,
+/// then one row, so no slot is allocated that is not wanted (the charge is the estimate's S_D).
+std::vector<glm::ivec3> planAtlases(std::int64_t count, std::int64_t capacity, const glm::ivec3& maxSlots) {
+  std::vector<glm::ivec3> grids;
+  const std::int64_t layer = std::int64_t{maxSlots.x} * maxSlots.y;
+  for (std::int64_t left = count; left > 0;) {
+    const std::int64_t n = std::min(left, capacity);
+    glm::ivec3 g;
+    if (n >= layer) g = {maxSlots.x, maxSlots.y, static_cast<int>(std::min<std::int64_t>(n / layer, maxSlots.z))};
+    else if (n >= maxSlots.x) g = {maxSlots.x, static_cast<int>(n / maxSlots.x), 1};
+    else g = {static_cast<int>(n), 1, 1};
+    grids.push_back(g);
+    left -= std::int64_t{g.x} * g.y * g.z;
+  }
+  return grids;
 }
 
 template <typename T> T load(const std::byte* p, std::size_t index) {
@@ -144,223 +133,341 @@ BrickResidency::BrickResidency(GpuMemoryAccount& account, std::int64_t maxAtlasB
 
 std::int64_t BrickResidency::bytes() const {
   std::int64_t total = tableBuffer_.bytes();
-  for (const Texture& t : atlases_) total += t.bytes();
+  for (const Atlas& a : atlases_) total += a.texture.bytes();
   return total;
 }
 
 void BrickResidency::release() {
   atlases_.clear();
   tableBuffer_ = Buffer();
-  slotRuns_.clear();
   table_.clear();
-  key_ = Key{};
-  resident_ = false;
+  entries_.clear();
+  for (auto& f : free_) f.clear();
+  pending_.clear();
+  ranges_.clear();
+  fields_.clear();
+  identity_ = Identity{};
+  brickCount_ = 0;
+  complete_ = false;
   residentBricks_ = 0;
 }
 
-void BrickResidency::update(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                            const BrickOccupancy& occupancy) {
-  APBR_CHECK(layers.size() <= 32, "at most 32 field layers");
-  const BrickGrid& grid = occupancy.grid();
-  const std::int64_t brickCount = grid.count();
-  Key key;
-  key.source = &bricks.source();
-  key.description = nlohmann::json(bricks.source().info()).dump();
-  key.step = step;
-  for (const FieldLayer& layer : layers) key.fields.push_back(layer.field);
-  std::sort(key.fields.begin(), key.fields.end());
-  key.fields.erase(std::unique(key.fields.begin(), key.fields.end()), key.fields.end());
-  // A field's brick is needed where any layer drawing that field is occupied.
-  key.resident.assign(key.fields.size(), std::vector<bool>(static_cast<std::size_t>(brickCount), false));
-  for (std::size_t i = 0; i < layers.size(); ++i) {
-    const auto f = static_cast<std::size_t>(std::lower_bound(key.fields.begin(), key.fields.end(), layers[i].field) - key.fields.begin());
-    for (std::int64_t b = 0; b < brickCount; ++b)
-      if (occupancy.occupied(i, grid.fromLinear(b))) key.resident[f][static_cast<std::size_t>(b)] = true;
-  }
-  for (std::size_t f = 0; f < key.fields.size(); ++f)
-    for (std::int64_t b = 0; b < brickCount; ++b) {
-      const BrickRange r = bricks.source().brickRange(key.fields[f], step, grid.fromLinear(b));
-      key.ranges.push_back(std::bit_cast<std::uint32_t>(r.min));
-      key.ranges.push_back(std::bit_cast<std::uint32_t>(r.max));
+void BrickResidency::dropEntry(std::int64_t key) {
+  const auto it = entries_.find(key);
+  if (it == entries_.end()) return;
+  if (it->second.uploaded) --residentBricks_;
+  free_[static_cast<std::size_t>(atlases_[it->second.at.atlas].format)].push_back(it->second.at);
+  entries_.erase(it);
+}
+
+void BrickResidency::removeGroup(AtlasFormat format) {
+  for (auto it = entries_.begin(); it != entries_.end();) {
+    if (atlases_[it->second.at.atlas].format == format) {
+      if (it->second.uploaded) --residentBricks_;
+      it = entries_.erase(it);
+    } else {
+      ++it;
     }
-  if (!resident_ || !(key == key_)) {
-    release(); // before charging the new set: the budget must hold the new one, not both
-    upload(bricks, key);
-    key_ = std::move(key);
-    resident_ = true;
   }
+  free_[static_cast<std::size_t>(format)].clear();
+  // Renumber the atlases that stay, in entries and free lists alike.
+  std::vector<std::uint32_t> renumber(atlases_.size(), 0);
+  std::vector<Atlas> kept;
+  for (std::size_t a = 0; a < atlases_.size(); ++a) {
+    if (atlases_[a].format == format) continue;
+    renumber[a] = static_cast<std::uint32_t>(kept.size());
+    kept.push_back(std::move(atlases_[a]));
+  }
+  atlases_ = std::move(kept); // the group's textures are freed here
+  for (auto& [key, entry] : entries_) entry.at.atlas = renumber[entry.at.atlas];
+  for (auto& group : free_)
+    for (SlotRef& s : group) s.atlas = renumber[s.atlas];
+}
+
+glm::ivec3 BrickResidency::slotOrigin(const SlotRef& at) const {
+  const glm::ivec3& s = atlases_[at.atlas].slots;
+  return glm::ivec3(static_cast<int>(at.slot % s.x), static_cast<int>((at.slot / s.x) % s.y),
+                    static_cast<int>(at.slot / (std::int64_t{s.x} * s.y))) *
+         extent_;
+}
+
+std::int64_t BrickResidency::update(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                                    const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible,
+                                    std::int64_t maxUploads) {
+  const bool held = bytes() > 0;
   try {
-    buildTable(layers, occupancy);
-  } catch (...) {
-    release(); // hold nothing after a refusal, as prepare() promises
-    throw;
+    return updateOnce(bricks, step, layers, occupancy, visible, maxUploads);
+  } catch (const GpuBudgetExceeded&) {
+    // Kept bricks of groups that did not need to grow (a field no longer drawn, say) may be what
+    // left no room; a fresh residency has none of them. updateOnce released everything.
+    if (!held) throw;
+    return updateOnce(bricks, step, layers, occupancy, visible, maxUploads);
   }
 }
 
-void BrickResidency::upload(BrickCache& bricks, const Key& key) {
-  if (maxTextureSize_ == 0) glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxTextureSize_);
+std::int64_t BrickResidency::updateOnce(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                                        const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible,
+                                        std::int64_t maxUploads) {
+  APBR_CHECK(layers.size() <= 32, "at most 32 field layers");
+  APBR_CHECK(maxUploads != 0, "an update uploads at least one slot when any is missing");
   const DatasetInfo& info = bricks.source().info();
-  const BrickGrid grid = info.brickGrid();
-  const std::int64_t brickCount = grid.count();
-  const Index3 counts = grid.counts();
-  // A slot holds one brick and its apron; on a grid smaller than a brick, only the grid.
-  glm::ivec3 extent;
-  for (int a = 0; a < 3; ++a)
-    extent[a] = static_cast<int>(std::min(grid.brickSize, grid.dims[a]) + 2 * kBrickApron);
-  glm::ivec3 maxSlots;
-  for (int a = 0; a < 3; ++a) {
-    maxSlots[a] = maxTextureSize_ / extent[a];
-    if (maxSlots[a] < 1)
-      throw GpuBudgetExceeded("a brick of " + std::to_string(grid.brickSize) + " voxels with its apron exceeds the GPU's " +
-                              std::to_string(maxTextureSize_) + "^3 3D-texture limit");
+  const BrickGrid& grid = occupancy.grid();
+  APBR_CHECK(grid.dims == info.grid.dims && grid.brickSize == info.brickSize, "occupancy of another dataset");
+  Identity identity{&bricks.source(), nlohmann::json(info).dump(), step};
+  if (!(identity == identity_) || brickCount_ != grid.count()) {
+    release();
+    identity_ = std::move(identity);
+    brickCount_ = grid.count();
+    const Index3 e = residentSlotExtent(grid);
+    extent_ = glm::ivec3(static_cast<int>(e[0]), static_cast<int>(e[1]), static_cast<int>(e[2]));
   }
-  const std::int64_t slotTexels = std::int64_t{extent.x} * extent.y * extent.z;
-
-  // Plan the atlases of each format group and the slot of every resident (field, brick).
-  std::vector<AtlasPlan> plans;
-  std::vector<std::vector<std::int64_t>> slots(key.fields.size(), std::vector<std::int64_t>(static_cast<std::size_t>(brickCount), -1));
-  std::vector<std::vector<std::uint32_t>> atlasOf(key.fields.size(), std::vector<std::uint32_t>(static_cast<std::size_t>(brickCount), 0));
-  std::int64_t resident = 0;
-  for (int g = 0; g < kFormatCount; ++g) {
-    const auto format = static_cast<AtlasFormat>(g);
-    std::int64_t count = 0;
-    for (std::size_t f = 0; f < key.fields.size(); ++f)
-      if (atlasFormatOf(info.fields[key.fields[f]]) == format)
-        count += std::count(key.resident[f].begin(), key.resident[f].end(), true);
-    if (count == 0) continue;
-    const std::int64_t slotBytes = slotTexels * bytesPerTexel(internalFormatOf(format));
-    const std::int64_t capacity = std::max<std::int64_t>(
-        1, std::min(std::int64_t{maxSlots.x} * maxSlots.y * maxSlots.z, maxAtlasBytes_ / slotBytes));
-    const std::size_t firstAtlas = plans.size();
-    for (std::int64_t left = count; left > 0; left -= capacity) {
-      AtlasPlan plan;
-      plan.format = format;
-      plan.count = std::min(left, capacity);
-      plan.slots = slotGrid(plan.count, maxSlots);
-      plans.push_back(plan);
-    }
-    if (plans.size() > static_cast<std::size_t>(kMaxAtlases))
-      throw GpuBudgetExceeded("the occupied bricks need more than " + std::to_string(kMaxAtlases) + " atlas textures");
-    std::int64_t next = 0;
-    for (std::size_t f = 0; f < key.fields.size(); ++f) {
-      if (atlasFormatOf(info.fields[key.fields[f]]) != format) continue;
-      for (std::int64_t b = 0; b < brickCount; ++b)
-        if (key.resident[f][static_cast<std::size_t>(b)]) {
-          atlasOf[f][static_cast<std::size_t>(b)] = static_cast<std::uint32_t>(firstAtlas + static_cast<std::size_t>(next / capacity));
-          slots[f][static_cast<std::size_t>(b)] = next % capacity;
-          ++next;
-        }
-    }
-    resident += count;
-  }
-  // Where each slot lies in its atlas, as the table entry the shader adds to a voxel index.
-  std::vector<std::vector<glm::ivec4>> runs(key.fields.size(),
-                                            std::vector<glm::ivec4>(static_cast<std::size_t>(brickCount), glm::ivec4(-1, 0, 0, 0)));
-  auto slotOrigin = [&](std::uint32_t atlas, std::int64_t slot) {
-    const glm::ivec3& s = plans[atlas].slots;
-    return glm::ivec3(static_cast<int>(slot % s.x), static_cast<int>((slot / s.x) % s.y), static_cast<int>(slot / (std::int64_t{s.x} * s.y))) * extent;
-  };
-  for (std::size_t f = 0; f < key.fields.size(); ++f)
-    for (std::int64_t b = 0; b < brickCount; ++b) {
-      const std::int64_t slot = slots[f][static_cast<std::size_t>(b)];
-      if (slot < 0) continue;
-      const std::uint32_t atlas = atlasOf[f][static_cast<std::size_t>(b)];
-      const Index3 brick = grid.fromLinear(b);
-      const glm::ivec3 brickOrigin(static_cast<int>(brick[0] * grid.brickSize), static_cast<int>(brick[1] * grid.brickSize),
-                                   static_cast<int>(brick[2] * grid.brickSize));
-      runs[f][static_cast<std::size_t>(b)] = glm::ivec4(static_cast<int>(atlas), slotOrigin(atlas, slot) + kBrickApron - brickOrigin);
-    }
-
-  // Refuse before allocating anything when the whole set, table included, cannot fit.
-  std::int64_t needed = static_cast<std::int64_t>(sizeof(BrickTableHeader)) +
-                        16 * brickCount * (1 + static_cast<std::int64_t>(key.fields.size()));
-  for (const AtlasPlan& p : plans)
-    needed += std::int64_t{p.slots.x} * p.slots.y * p.slots.z * slotTexels * bytesPerTexel(internalFormatOf(p.format));
-  if (needed > account_.available())
-    throw GpuBudgetExceeded("I-PBR bricks need " + std::to_string(needed) + " bytes; account '" + account_.name() +
-                            "' has " + std::to_string(account_.available()) + " left");
-
-  std::vector<Texture> atlases; // local until complete: a throw below frees every one of them
-  for (const AtlasPlan& p : plans) {
-    atlases.push_back(Texture::create3D(account_, GpuMemoryUse::Bricks, internalFormatOf(p.format), p.slots.x * extent.x,
-                                        p.slots.y * extent.y, p.slots.z * extent.z));
-    // texelFetch only, but a complete texture needs a non-mipmap filter.
-    glTextureParameteri(atlases.back().get(), GL_TEXTURE_MIN_FILTER, GL_NEAREST);
-    glTextureParameteri(atlases.back().get(), GL_TEXTURE_MAG_FILTER, GL_NEAREST);
-  }
-
-  GLint alignment = 4;
-  glGetIntegerv(GL_UNPACK_ALIGNMENT, &alignment);
-  glPixelStorei(GL_UNPACK_ALIGNMENT, 1); // R8 / R16 rows of any length
-  glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
-  std::vector<std::byte> staging; // one slot: the upload's whole host-side footprint
+  if (maxTextureSize_ == 0) glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxTextureSize_);
   try {
-    for (std::size_t f = 0; f < key.fields.size(); ++f) {
-      const FieldInfo& field = info.fields[key.fields[f]];
-      const AtlasFormat format = atlasFormatOf(field);
-      for (std::int64_t b = 0; b < brickCount; ++b) {
-        const std::int64_t slot = slots[f][static_cast<std::size_t>(b)];
-        if (slot < 0) continue;
-        const Index3 brick = grid.fromLinear(b);
-        const auto fill = [&]<typename Src, typename Dst>() {
-          fillSlot<Src, Dst>(bricks, key.fields[f], key.step, brick, grid, extent, field.missingValue, field.type, staging);
-        };
-        if (format == AtlasFormat::R8) fill.template operator()<std::uint8_t, std::uint8_t>();
-        else if (format == AtlasFormat::R16) fill.template operator()<std::uint16_t, std::uint16_t>();
-        else if (field.type == ScalarType::UInt8) fill.template operator()<std::uint8_t, float>();
-        else if (field.type == ScalarType::UInt16) fill.template operator()<std::uint16_t, float>();
-        else if (field.type == ScalarType::Int16) fill.template operator()<std::int16_t, float>();
-        else fill.template operator()<float, float>();
-        const std::uint32_t atlas = atlasOf[f][static_cast<std::size_t>(b)];
-        const glm::ivec3 at = slotOrigin(atlas, slot);
-        glTextureSubImage3D(atlases[atlas].get(), 0, at.x, at.y, at.z, extent.x, extent.y,
-                            extent.z, GL_RED, pixelTypeOf(format), staging.data());
+    std::vector<std::size_t> fields;
+    for (const FieldLayer& layer : layers) fields.push_back(layer.field);
+    std::sort(fields.begin(), fields.end());
+    fields.erase(std::unique(fields.begin(), fields.end()), fields.end());
+    // A field whose content changed (its brick ranges) keeps nothing.
+    for (std::size_t field : fields) {
+      std::vector<std::uint32_t> ranges;
+      ranges.reserve(static_cast<std::size_t>(2 * brickCount_));
+      for (std::int64_t b = 0; b < brickCount_; ++b) {
+        const BrickRange r = bricks.source().brickRange(field, step, grid.fromLinear(b));
+        ranges.push_back(std::bit_cast<std::uint32_t>(r.min));
+        ranges.push_back(std::bit_cast<std::uint32_t>(r.max));
+      }
+      auto& known = ranges_[field];
+      if (known != ranges) {
+        for (std::int64_t b = 0; b < brickCount_; ++b) dropEntry(entryKey(field, b));
+        known = std::move(ranges);
       }
     }
-    checkError("brick upload");
-  } catch (...) {
+    fields_ = fields;
+    ++generation_;
+
+    // The wanted (field, brick) slots, per format group.
+    std::vector<std::int64_t> all;
+    if (!visible) {
+      for (std::int64_t b = 0; b < brickCount_; ++b)
+        if (occupancy.occupied(grid.fromLinear(b))) all.push_back(b);
+      visible = &all;
+    }
+    std::array<std::vector<std::int64_t>, kResidentFormatCount> wanted;
+    for (std::int64_t b : *visible) {
+      APBR_CHECK(b >= 0 && b < brickCount_, "visible brick outside the grid");
+      const Index3 brick = grid.fromLinear(b);
+      for (std::size_t f : fields) {
+        bool needed = false;
+        for (std::size_t i = 0; i < layers.size() && !needed; ++i) needed = layers[i].field == f && occupancy.occupied(i, brick);
+        if (needed) wanted[static_cast<std::size_t>(atlasFormatOf(info.fields[f]))].push_back(entryKey(f, b));
+      }
+    }
+
+    // Per group: reallocate when the wanted set outgrows it, else make room by evicting the least
+    // recently wanted bricks that are not wanted now.
+    glm::ivec3 maxSlots;
+    for (int a = 0; a < 3; ++a) {
+      maxSlots[a] = maxTextureSize_ / extent_[a];
+      if (maxSlots[a] < 1)
+        throw GpuBudgetExceeded("a brick of " + std::to_string(grid.brickSize) + " voxels with its apron exceeds the GPU's " +
+                                std::to_string(maxTextureSize_) + "^3 3D-texture limit");
+    }
+    const std::int64_t slotTexels = std::int64_t{extent_.x} * extent_.y * extent_.z;
+    std::vector<std::pair<AtlasFormat, glm::ivec3>> newAtlases;
+    for (int g = 0; g < kResidentFormatCount; ++g) {
+      const auto format = static_cast<AtlasFormat>(g);
+      const auto& want = wanted[static_cast<std::size_t>(g)];
+      for (std::int64_t key : want) {
+        const auto it = entries_.find(key);
+        if (it != entries_.end()) it->second.lastWanted = generation_;
+      }
+      std::int64_t capacity = 0;
+      for (const Atlas& a : atlases_)
+        if (a.format == format) capacity += std::int64_t{a.slots.x} * a.slots.y * a.slots.z;
+      const auto wantedCount = static_cast<std::int64_t>(want.size());
+      if (wantedCount > capacity) {
+        const std::int64_t slotBytes = slotTexels * residentFormatBytes(format);
+        const std::int64_t perAtlas =
+            std::max<std::int64_t>(1, std::min(std::int64_t{maxSlots.x} * maxSlots.y * maxSlots.z, maxAtlasBytes_ / slotBytes));
+        // Grow by atlases for the deficit while the shader's atlas count allows: the wanted
+        // bricks already resident stay (a zoom out re-uploads none of the zoomed-in view), the
+        // unwanted ones give their slots, and the group then holds exactly the wanted count.
+        const std::vector<glm::ivec3> extra = planAtlases(wantedCount - capacity, perAtlas, maxSlots);
+        if (atlases_.size() + newAtlases.size() + extra.size() <= static_cast<std::size_t>(kMaxAtlases)) {
+          std::vector<std::int64_t> unwanted;
+          for (const auto& [key, entry] : entries_)
+            if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format) unwanted.push_back(key);
+          for (std::int64_t key : unwanted) dropEntry(key);
+          for (const glm::ivec3& slots : extra) newAtlases.emplace_back(format, slots);
+        } else {
+          removeGroup(format); // before charging the new atlases: the budget must hold the new set, not both
+          for (const glm::ivec3& slots : planAtlases(wantedCount, perAtlas, maxSlots)) newAtlases.emplace_back(format, slots);
+        }
+        continue;
+      }
+      std::int64_t missing = 0;
+      for (std::int64_t key : want) missing += entries_.count(key) == 0 ? 1 : 0;
+      auto& freeSlots = free_[static_cast<std::size_t>(g)];
+      if (static_cast<std::int64_t>(freeSlots.size()) < missing) {
+        std::vector<std::pair<std::int64_t, std::int64_t>> evictable; // (last wanted, key)
+        for (const auto& [key, entry] : entries_)
+          if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format) evictable.emplace_back(entry.lastWanted, key);
+        std::sort(evictable.begin(), evictable.end());
+        for (const auto& [when, key] : evictable) {
+          if (static_cast<std::int64_t>(freeSlots.size()) >= missing) break;
+          dropEntry(key);
+        }
+      }
+      APBR_CHECK(static_cast<std::int64_t>(freeSlots.size()) >= missing, "a group with room for the wanted bricks");
+    }
+    if (atlases_.size() + newAtlases.size() > static_cast<std::size_t>(kMaxAtlases))
+      throw GpuBudgetExceeded("the visible bricks need more than " + std::to_string(kMaxAtlases) + " atlas textures");
+
+    // Refuse before allocating anything when the new atlases and the table cannot fit; the old
+    // table goes first, as it is rebuilt anyway.
+    tableBuffer_ = Buffer();
+    table_.clear();
+    complete_ = false;
+    std::int64_t needed = brickTableBytes(brickCount_, fields.size());
+    for (const auto& [format, slots] : newAtlases)
+      needed += std::int64_t{slots.x} * slots.y * slots.z * slotTexels * residentFormatBytes(format);
+    if (needed > account_.available())
+      throw GpuBudgetExceeded("I-PBR bricks need " + std::to_string(needed) + " more bytes; account '" + account_.name() +
+                              "' has " + std::to_string(account_.available()) + " left");
+    for (const auto& [format, slots] : newAtlases) {
+      Atlas atlas;
+      atlas.format = format;
+      atlas.slots = slots;
+      atlas.texture = Texture::create3D(account_, GpuMemoryUse::Bricks, internalFormatOf(format), slots.x * extent_.x,
+                                        slots.y * extent_.y, slots.z * extent_.z);
+      // texelFetch only, but a complete texture needs a non-mipmap filter.
+      glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+      glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+      const auto index = static_cast<std::uint32_t>(atlases_.size());
+      atlases_.push_back(std::move(atlas));
+      // Slots handed out lowest first (pop_back), so a fresh group fills its atlases in order.
+      auto& freeSlots = free_[static_cast<std::size_t>(format)];
+      for (std::int64_t s = std::int64_t{slots.x} * slots.y * slots.z - 1; s >= 0; --s) freeSlots.push_back({index, s});
+    }
+
+    // Slots for the missing bricks; the uploads follow, at most maxUploads now.
+    pending_.clear();
+    for (int g = 0; g < kResidentFormatCount; ++g)
+      for (std::int64_t key : wanted[static_cast<std::size_t>(g)]) {
+        auto it = entries_.find(key);
+        if (it == entries_.end()) {
+          auto& freeSlots = free_[static_cast<std::size_t>(g)];
+          Entry entry;
+          entry.field = static_cast<std::size_t>(key / brickCount_);
+          entry.brick = key % brickCount_;
+          entry.at = freeSlots.back();
+          freeSlots.pop_back();
+          it = entries_.emplace(key, entry).first;
+        }
+        it->second.lastWanted = generation_;
+        if (!it->second.uploaded) pending_.push_back(key);
+      }
+    std::int64_t uploaded = 0;
+    GLint alignment = 4;
+    glGetIntegerv(GL_UNPACK_ALIGNMENT, &alignment);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 1); // R8 / R16 rows of any length
+    glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+    try {
+      while (!pending_.empty() && (maxUploads < 0 || uploaded < maxUploads)) {
+        Entry& entry = entries_.at(pending_.back());
+        uploadSlot(bricks, entry);
+        pending_.pop_back();
+        ++uploaded;
+      }
+      checkError("brick upload");
+    } catch (...) {
+      glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
+      throw;
+    }
     glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
+    if (uploaded > 0) ++uploads_;
+    if (pending_.empty()) {
+      buildTable(layers, occupancy);
+      complete_ = true;
+    }
+  } catch (...) {
+    release(); // hold nothing after a refusal or a bad brick, as the header promises
     throw;
   }
-  glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
+  return static_cast<std::int64_t>(pending_.size());
+}
 
-  header_ = BrickTableHeader{};
-  header_.brickGrid = glm::ivec4(counts[0], counts[1], counts[2], grid.brickSize);
-  header_.slotExtent = glm::ivec4(extent, static_cast<int>(plans.size()));
-  for (std::size_t a = 0; a < plans.size(); ++a) {
-    header_.atlasScale[a] = glm::vec4(valueScaleOf(plans[a].format), 0.0f, 0.0f, 0.0f);
-  }
-  atlases_ = std::move(atlases);
-  slotRuns_ = std::move(runs);
-  residentBricks_ = resident;
-  ++uploads_;
+void BrickResidency::uploadSlot(BrickCache& bricks, Entry& entry) {
+  const DatasetInfo& info = bricks.source().info();
+  const BrickGrid grid = info.brickGrid();
+  const FieldInfo& field = info.fields[entry.field];
+  const AtlasFormat format = atlasFormatOf(field);
+  const Index3 brick = grid.fromLinear(entry.brick);
+  const auto fill = [&]<typename Src, typename Dst>() {
+    fillSlot<Src, Dst>(bricks, entry.field, identity_.step, brick, grid, extent_, field.missingValue, field.type, staging_);
+  };
+  if (format == AtlasFormat::R8) fill.template operator()<std::uint8_t, std::uint8_t>();
+  else if (format == AtlasFormat::R16) fill.template operator()<std::uint16_t, std::uint16_t>();
+  else if (field.type == ScalarType::UInt8) fill.template operator()<std::uint8_t, float>();
+  else if (field.type == ScalarType::UInt16) fill.template operator()<std::uint16_t, float>();
+  else if (field.type == ScalarType::Int16) fill.template operator()<std::int16_t, float>();
+  else fill.template operator()<float, float>();
+  const glm::ivec3 at = slotOrigin(entry.at);
+  glTextureSubImage3D(atlases_[entry.at.atlas].texture.get(), 0, at.x, at.y, at.z, extent_.x, extent_.y, extent_.z, GL_RED,
+                      pixelTypeOf(format), staging_.data());
+  entry.uploaded = true;
+  ++residentBricks_;
+  ++uploadedBricks_;
 }
 
 void BrickResidency::buildTable(const std::vector<FieldLayer>& layers, const BrickOccupancy& occupancy) {
   const BrickGrid& grid = occupancy.grid();
   const auto brickCount = static_cast<std::size_t>(grid.count());
-  BrickTableHeader header = header_;
-  if (atlases_.empty()) { // nothing resident: the shader still needs the brick grid to skip
-    const Index3 counts = grid.counts();
-    header.brickGrid = glm::ivec4(counts[0], counts[1], counts[2], grid.brickSize);
-  }
+  BrickTableHeader header{};
+  const Index3 counts = grid.counts();
+  header.brickGrid = glm::ivec4(counts[0], counts[1], counts[2], grid.brickSize);
+  header.slotExtent = glm::ivec4(extent_, static_cast<int>(atlases_.size()));
+  for (std::size_t a = 0; a < atlases_.size(); ++a)
+    header.atlasScale[a] = glm::vec4(valueScaleOf(atlases_[a].format), 0.0f, 0.0f, 0.0f);
+  auto fieldRun = [&](std::size_t field) {
+    return static_cast<std::size_t>(std::lower_bound(fields_.begin(), fields_.end(), field) - fields_.begin());
+  };
   for (std::size_t i = 0; i < layers.size(); ++i) {
-    const auto f = static_cast<std::size_t>(std::lower_bound(key_.fields.begin(), key_.fields.end(), layers[i].field) - key_.fields.begin());
-    header.layerSlotBase[i] = static_cast<std::uint32_t>(brickCount * (1 + f));
+    header.layerSlotBase[i] = static_cast<std::uint32_t>(brickCount * (1 + fieldRun(layers[i].field)));
     header.layerValueRange[i] = glm::vec4(float(layers[i].tf.valueLow()), float(layers[i].tf.valueHigh()), 0.0f, 0.0f);
   }
   constexpr std::size_t headerEntries = sizeof(BrickTableHeader) / sizeof(glm::ivec4);
-  std::vector<glm::ivec4> table(headerEntries + brickCount * (1 + slotRuns_.size()), glm::ivec4(0));
+  std::vector<glm::ivec4> table(headerEntries + brickCount * (1 + fields_.size()), glm::ivec4(0));
   std::memcpy(table.data(), &header, sizeof header);
+  for (std::size_t f = 0; f < fields_.size(); ++f)
+    for (std::size_t b = 0; b < brickCount; ++b) {
+      glm::ivec4 slot(static_cast<int>(kEmptySlot), 0, 0, 0);
+      const auto it = entries_.find(entryKey(fields_[f], static_cast<std::int64_t>(b)));
+      if (it != entries_.end() && it->second.uploaded) {
+        const Index3 brick = grid.fromLinear(static_cast<std::int64_t>(b));
+        const glm::ivec3 brickOrigin(static_cast<int>(brick[0] * grid.brickSize), static_cast<int>(brick[1] * grid.brickSize),
+                                     static_cast<int>(brick[2] * grid.brickSize));
+        slot = glm::ivec4(static_cast<int>(it->second.at.atlas), slotOrigin(it->second.at) + kBrickApron - brickOrigin);
+      }
+      table[headerEntries + brickCount * (1 + f) + b] = slot;
+    }
+  // A layer's bit is set where it is occupied and its field's brick is resident. An occupied
+  // brick that is not resident is outside the frustum (update() makes every visible occupied one
+  // resident), and no sample of a pixel's ray lies there: the ray starts on the near plane at a
+  // pixel centre (half a pixel inside the side planes), its samples are segment midpoints between
+  // the near and far planes (half a step inside them), so every sample is inside the frustum, by
+  // far more than float rounding, and its brick (the one owning its point, brickIndexBox) meets
+  // the frustum. Clearing the bit lets the march skip the brick as empty, which is exact there.
   for (std::size_t b = 0; b < brickCount; ++b) {
     std::uint32_t mask = 0;
-    for (std::size_t i = 0; i < layers.size(); ++i)
-      if (occupancy.occupied(i, grid.fromLinear(static_cast<std::int64_t>(b)))) mask |= 1u << i;
+    for (std::size_t i = 0; i < layers.size(); ++i) {
+      const std::size_t f = fieldRun(layers[i].field);
+      if (occupancy.occupied(i, grid.fromLinear(static_cast<std::int64_t>(b))) &&
+          table[headerEntries + brickCount * (1 + f) + b].x != static_cast<int>(kEmptySlot))
+        mask |= 1u << i;
+    }
     table[headerEntries + b].x = std::bit_cast<int>(mask);
   }
-  for (std::size_t f = 0; f < slotRuns_.size(); ++f)
-    std::copy(slotRuns_[f].begin(), slotRuns_[f].end(), table.begin() + static_cast<std::ptrdiff_t>(headerEntries + brickCount * (1 + f)));
-  if (tableBuffer_ && table == table_) return;
   tableBuffer_ = Buffer(); // release the old table before charging the new one
   table_.clear();
   tableBuffer_ = Buffer(account_, GpuMemoryUse::Bricks, static_cast<std::int64_t>(table.size() * sizeof(glm::ivec4)), table.data(), 0);
@@ -368,8 +475,9 @@ void BrickResidency::buildTable(const std::vector<FieldLayer>& layers, const Bri
 }
 
 void BrickResidency::bind(unsigned tableBinding) const {
+  APBR_CHECK(complete_, "binding an incomplete brick residency");
   for (int a = 0; a < kMaxAtlases; ++a)
-    glBindTextureUnit(static_cast<GLuint>(a), a < static_cast<int>(atlases_.size()) ? atlases_[static_cast<std::size_t>(a)].get() : 0);
+    glBindTextureUnit(static_cast<GLuint>(a), a < static_cast<int>(atlases_.size()) ? atlases_[static_cast<std::size_t>(a)].texture.get() : 0);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, tableBinding, tableBuffer_.get());
 }
 

@@ -1,26 +1,27 @@
 #pragma once
-// The occupied bricks of one step, resident on the GPU for I-PBR (DESIGN.md 2, APBR): each brick
-// of each drawn field is a slot of a 3D atlas texture with a ghost-voxel apron, and one table
-// maps (layer, brick) to its slot and holds which layers are occupied in each brick.
+// The occupied bricks of one step that I-PBR samples (all, or those in the view frustum), resident
+// on the GPU (DESIGN.md 2, APBR): each brick of each drawn field is a slot of a 3D atlas texture
+// with a ghost-voxel apron, kept in an LRU across frames, and one table maps (layer, brick) to its
+// slot and holds which layers are occupied (and resident) in each brick.
+#include "apbr/renderer/adaptive.hpp"
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/brick_occupancy.hpp"
 #include "gl/gl_objects.hpp"
 
 #include <glm/glm.hpp>
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 namespace apbr::renderer::gl {
 
-/// Voxels of apron on every side of a slot. Trilinear interpolation at p reads floor(p) and
-/// floor(p) + 1; the central differences at p -+ 1 read floor(p) - 1 ... floor(p) + 2. A sample
-/// belongs to the brick of its lower corner floor(p) (BrickOccupancy's rule), and a point just
-/// inside the box's low face has floor(p) = -1 (the face is at -0.5), so two voxels below and
-/// two above the brick cover every read.
-inline constexpr int kBrickApron = 2;
+/// Voxels of apron on every side of a slot; the rule and its reason are in adaptive.hpp
+/// (kResidentBrickApron), the one place the estimate of S_D and this residency share.
+inline constexpr int kBrickApron = static_cast<int>(kResidentBrickApron);
 /// Atlas textures a shader can see at once (texture units 0 .. kMaxAtlases - 1). With slots of
 /// 68^3 voxels (64^3 bricks) and 2048^3 atlases that is 8 x 27,000 bricks, far beyond any budget.
 inline constexpr int kMaxAtlases = 8;
@@ -30,7 +31,7 @@ inline constexpr std::int64_t kMaxAtlasBytes = std::int64_t{1} << 30;
 inline constexpr std::uint32_t kEmptySlot = 0xFFFFFFFFu;
 
 /// Header of the brick table SSBO (std430); the GLSL twin is BrickTableBlock in ipbr.comp. After
-/// it come ivec4 entries: [0, brickCount) with x the bit mask of occupied layers per brick
+/// it come ivec4 entries: [0, brickCount) with x the bit mask of occupied, resident layers per brick
 /// (BrickGrid linear order), then one run of brickCount slot entries per resident field:
 /// (atlas or kEmptySlot, then the texel offset that turns a grid voxel index into the slot's
 /// texel, xyz). The offsets are precomputed here so the shader does no integer division.
@@ -48,71 +49,118 @@ static_assert(offsetof(BrickTableHeader, atlasScale) == 32);
 static_assert(offsetof(BrickTableHeader, layerSlotBase) == 32 + kMaxAtlases * 16);
 static_assert(offsetof(BrickTableHeader, layerValueRange) == 32 + kMaxAtlases * 16 + 32 * 4);
 
-/// How a field's voxels are stored in an atlas, chosen from its element type.
-enum class AtlasFormat : std::uint8_t { R8, R16, R32F };
-/// uint8 -> R8 and uint16 -> R16 (normalised: exact, and half or a quarter the bytes of R32F);
-/// int16 -> R32F, because R16_SNORM maps both -32768 and -32767 to -1 and an R16I texture would
-/// need an integer sampler of its own; float32 -> R32F (NaN stays NaN). A field with a
-/// missingValue goes to R32F whatever its type, so that missing voxels become NaN, the one
-/// "no data" mark the shader knows.
-AtlasFormat atlasFormatOf(const FieldInfo& field);
+/// How a field's voxels are stored in an atlas: the GL-free rule of adaptive.hpp (residentFormatOf).
+using AtlasFormat = ResidentFormat;
+inline AtlasFormat atlasFormatOf(const FieldInfo& field) { return residentFormatOf(field); }
 
+/// The occupied bricks I-PBR samples, resident in atlas slots with an LRU under the account.
+///
+/// update() names the bricks wanted (all occupied ones, or the visible occupied ones of a
+/// frustum). A wanted (field, brick) already resident is kept; a missing one gets a slot: a free
+/// one of its format group, else the slot of the least recently wanted brick no longer wanted
+/// (bricks leaving the view stay resident while their group has room). When a group has fewer
+/// slots than its wanted bricks, it drops its unwanted bricks and grows by atlases of exactly the
+/// deficit (or, past kMaxAtlases, is reallocated for exactly the wanted count), so a group that
+/// grew holds exactly its wanted slots and a fresh residency of n slots charges exactly
+/// n * residentBrickBytes plus the table (the estimate's S_D). Uploads may be spread over several calls (maxUploads per call): the
+/// residency is complete(), and renderable, once every wanted brick is uploaded.
 class BrickResidency {
 public:
   /// `maxAtlasBytes` caps one atlas texture (0: kMaxAtlasBytes); tests pass less to get several.
   explicit BrickResidency(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0);
 
-  /// Makes the occupied bricks of (step, layers) resident. When the source, step, fields and
-  /// per-field occupancy are those already resident nothing is uploaded; the table (layer masks
-  /// and layer -> field map) is rebuilt only if it changed. Otherwise the old residency is freed
-  /// first and the new one uploaded brick by brick through one slot-sized staging buffer. Throws
-  /// GpuBudgetExceeded (holding nothing) when the account cannot take it, DataError for a brick
-  /// of the wrong size or type.
-  void update(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-              const BrickOccupancy& occupancy);
+  /// No limit on uploads per update().
+  static constexpr std::int64_t kUnlimited = -1;
+
+  /// Makes the wanted bricks of (step, layers) resident: `visible` lists linear brick indices
+  /// (FrustumQuery::visibleBricks: occupied and in the frustum), nullptr means every occupied
+  /// brick. A field's brick is wanted where a layer drawing the field is occupied there. Uploads
+  /// at most `maxUploads` slots in this call (kUnlimited: all) and returns how many wanted slots
+  /// are still missing; at 0 the table is built and the residency is complete. Another source,
+  /// description or step drops everything resident first; a field whose brick ranges changed
+  /// drops that field's bricks. Throws GpuBudgetExceeded (holding nothing) when the account
+  /// cannot take the atlases and table, DataError for a brick of the wrong size or type.
+  std::int64_t update(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                      const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible = nullptr,
+                      std::int64_t maxUploads = kUnlimited);
+  /// Every wanted brick of the last update() is uploaded and the table matches it.
+  bool complete() const { return complete_; }
   /// Binds the atlases to texture units 0 .. kMaxAtlases - 1 and the table at `tableBinding`.
+  /// Requires complete().
   void bind(unsigned tableBinding) const;
   int atlasCount() const { return static_cast<int>(atlases_.size()); }
   /// For tests: an atlas texture, and the table as uploaded (header, then the entries).
-  GLuint atlasTexture(int index) const { return atlases_.at(static_cast<std::size_t>(index)).get(); }
+  GLuint atlasTexture(int index) const { return atlases_.at(static_cast<std::size_t>(index)).texture.get(); }
   const std::vector<glm::ivec4>& table() const { return table_; }
   void release();
 
   /// Bytes charged (atlases and table), all as GpuMemoryUse::Bricks.
   std::int64_t bytes() const;
-  /// (field, brick) slots uploaded.
+  /// (field, brick) slots holding uploaded voxels (wanted now or kept from earlier views).
   std::int64_t residentBricks() const { return residentBricks_; }
-  /// Full uploads done so far (a kept residency does not count): for tests and stats.
+  /// update() calls that uploaded at least one slot (a kept residency does not count).
   std::int64_t uploads() const { return uploads_; }
+  /// (field, brick) slots uploaded so far, all calls: what the LRU saves shows here.
+  std::int64_t uploadedBricks() const { return uploadedBricks_; }
 
 private:
-  /// What the resident voxels were made from. A source is known by its address and its
-  /// description, and its content at a step by the value ranges of the resident fields' bricks:
-  /// a source destroyed and another made at the same address (tests do it) is not taken for it.
-  struct Key {
+  /// What resident voxels were made from. A source is known by its address and its description,
+  /// and a field's content at the step by its bricks' value ranges (per field, below): a source
+  /// destroyed and another made at the same address (tests do it) is not taken for it.
+  struct Identity {
     const BrickSource* source = nullptr;
-    std::string description;                     // the DatasetInfo as JSON
+    std::string description; // the DatasetInfo as JSON
     std::int64_t step = -1;
-    std::vector<std::size_t> fields;             // sorted, unique
-    std::vector<std::vector<bool>> resident;     // per field, per brick
-    std::vector<std::uint32_t> ranges;           // per field, per brick: min, max as bits (NaN == NaN)
-    bool operator==(const Key&) const = default;
+    bool operator==(const Identity&) const = default;
   };
-  void upload(BrickCache& bricks, const Key& key);
+  struct Atlas {
+    Texture texture;
+    AtlasFormat format = AtlasFormat::R8;
+    glm::ivec3 slots{1}; // slot grid; every slot of it is usable
+  };
+  struct SlotRef {
+    std::uint32_t atlas = 0;
+    std::int64_t slot = 0;
+  };
+  struct Entry {
+    std::size_t field = 0;
+    std::int64_t brick = 0;
+    SlotRef at;
+    std::int64_t lastWanted = 0; // update() generation
+    bool uploaded = false;
+  };
+  std::int64_t entryKey(std::size_t field, std::int64_t brick) const {
+    return static_cast<std::int64_t>(field) * brickCount_ + brick;
+  }
+  std::int64_t updateOnce(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                          const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible, std::int64_t maxUploads);
+  void dropEntry(std::int64_t key);
+  void removeGroup(AtlasFormat format);
+  void uploadSlot(BrickCache& bricks, Entry& entry);
+  glm::ivec3 slotOrigin(const SlotRef& at) const;
   void buildTable(const std::vector<FieldLayer>& layers, const BrickOccupancy& occupancy);
 
   GpuMemoryAccount& account_;
   std::int64_t maxAtlasBytes_;
   int maxTextureSize_ = 0;
-  Key key_;
-  bool resident_ = false;
-  std::vector<Texture> atlases_;
+  Identity identity_;
+  std::int64_t brickCount_ = 0;
+  glm::ivec3 extent_{0};
+  std::vector<std::size_t> fields_;                               // of the last update(), sorted
+  std::unordered_map<std::size_t, std::vector<std::uint32_t>> ranges_; // per field with entries
+  std::vector<Atlas> atlases_;
+  std::unordered_map<std::int64_t, Entry> entries_;               // by entryKey
+  std::array<std::vector<SlotRef>, kResidentFormatCount> free_;   // per format group
+  std::vector<std::int64_t> pending_;                             // entry keys to upload, in order
+  std::int64_t generation_ = 0;
+  bool complete_ = false;
   BrickTableHeader header_{};
-  std::vector<std::vector<glm::ivec4>> slotRuns_; // per resident field, per brick: table entries
-  std::vector<glm::ivec4> table_;                 // header + entries, as uploaded
+  std::vector<glm::ivec4> table_; // header + entries, as uploaded
   Buffer tableBuffer_;
+  std::vector<std::byte> staging_; // one slot: the upload's whole host-side footprint
   std::int64_t residentBricks_ = 0;
   std::int64_t uploads_ = 0;
+  std::int64_t uploadedBricks_ = 0;
 };
 
 } // namespace apbr::renderer::gl

@@ -48,6 +48,21 @@ void IpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
   stats.brickBytes = impl_->residency.bytes();
 }
 
+std::int64_t IpbrPass::prepareVisible(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                                      const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible,
+                                      std::int64_t maxUploads, GpuRenderStats& stats) {
+  const std::int64_t missing = impl_->residency.update(bricks, step, layers, occupancy, &visible,
+                                                       maxUploads < 0 ? BrickResidency::kUnlimited : maxUploads);
+  stats.residentBricks = impl_->residency.residentBricks();
+  stats.brickBytes = impl_->residency.bytes();
+  return missing;
+}
+
+bool IpbrPass::complete() const { return impl_->residency.complete(); }
+std::int64_t IpbrPass::bytes() const { return impl_->residency.bytes(); }
+std::int64_t IpbrPass::residentBricks() const { return impl_->residency.residentBricks(); }
+std::int64_t IpbrPass::uploadedBricks() const { return impl_->residency.uploadedBricks(); }
+
 void IpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator) {
   const Program& program = impl_->program(estimator);
   glUseProgram(program.get());

@@ -20,11 +20,23 @@ public:
   explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0);
   ~IpbrPass();
   /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same source,
-  /// step, fields and occupancy keeps what is resident. Otherwise the old set is freed first (the
-  /// budget must hold only the new one) and the new one uploaded brick by brick. Throws
-  /// GpuBudgetExceeded, holding no bricks, when they do not fit the account.
+  /// step, fields and occupancy keeps what is resident. Otherwise the bricks missing are uploaded
+  /// (BrickResidency: an LRU under the account). Throws GpuBudgetExceeded, holding no bricks,
+  /// when they do not fit the account.
   void prepare(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                const BrickOccupancy& occupancy, GpuRenderStats& stats);
+  /// The same for the visible occupied bricks only (FrustumQuery::visibleBricks), uploading at
+  /// most `maxUploads` (field, brick) slots now (< 0: all). Returns the slots still missing; the
+  /// pass can render once it returns 0 (complete()).
+  std::int64_t prepareVisible(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                              const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible,
+                              std::int64_t maxUploads, GpuRenderStats& stats);
+  bool complete() const;
+  /// Bytes charged for the bricks and their table.
+  std::int64_t bytes() const;
+  /// (field, brick) slots resident now, and uploaded over the pass's life.
+  std::int64_t residentBricks() const;
+  std::int64_t uploadedBricks() const;
   /// Adds one ensemble into the accumulator. The frame UBO (with this ensemble's index) and the
   /// TF buffers are bound; `meshes` has been rendered for this ensemble.
   void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator);

@@ -22,22 +22,38 @@ namespace apbr::renderer {
 // ---------------------------------------------------------------------------------------------
 // S_D and S_GPU
 
-/// Voxels of apron on each side of a resident brick. Must equal gl::kBrickApron
-/// (renderer/src/gl/brick_residency.hpp, which gives the reason: trilinear reads plus central
-/// differences around a sample owned by the brick); repeated here because this component is
-/// GL-free and the GL one is not a dependency of it.
+/// Voxels of apron on each side of a resident brick: trilinear reads at p touch floor(p) and
+/// floor(p) + 1, the central differences at p -+ 1 touch floor(p) - 1 ... floor(p) + 2, and a
+/// sample belongs to the brick of its lower corner (BrickOccupancy's rule) with floor(p) = -1 just
+/// inside the low face; two voxels below and two above cover every read. This header is the one
+/// place of the rule: the GL residency (gl::kBrickApron) is defined from it, so S_D is exactly what
+/// I-PBR charges.
 inline constexpr std::int64_t kResidentBrickApron = 2;
 
-/// Bytes of one texel of a field resident for I-PBR, as BrickResidency stores it
-/// (gl::atlasFormatOf): uint8 -> R8 (1), uint16 -> R16 (2), int16 and float32 -> R32F (4), and
-/// any field with a missingValue -> R32F (missing voxels become NaN).
+/// How a field's voxels are stored on the GPU for I-PBR (the GL back end maps it to a texture
+/// format): uint8 -> R8 and uint16 -> R16 (normalised: exact, and a quarter or half the bytes of
+/// R32F); int16 -> R32F, because R16_SNORM maps both -32768 and -32767 to -1 and an R16I texture
+/// would need an integer sampler of its own; float32 -> R32F (NaN stays NaN). A field with a
+/// missingValue goes to R32F whatever its type, so that missing voxels become NaN, the one "no
+/// data" mark the shader knows.
+enum class ResidentFormat : std::uint8_t { R8, R16, R32F };
+inline constexpr int kResidentFormatCount = 3;
+ResidentFormat residentFormatOf(const FieldInfo& field);
+/// Bytes of one texel of a format: 1, 2, 4.
+std::int64_t residentFormatBytes(ResidentFormat format);
+/// Bytes of one texel of a field resident for I-PBR: residentFormatBytes(residentFormatOf(field)).
 std::int64_t residentTexelBytes(const FieldInfo& field);
-/// GPU bytes of one resident (field, brick) slot: every slot is the full brick edge (edge bricks
-/// too, as the atlas slots are uniform), clipped to the grid on a grid smaller than a brick, plus
-/// the apron on both sides of each axis.
+/// Texels per axis of one resident (field, brick) slot: the full brick edge (edge bricks too, as
+/// the atlas slots are uniform), clipped to the grid on a grid smaller than a brick, plus the
+/// apron on both sides.
+Index3 residentSlotExtent(const BrickGrid& grid);
+/// GPU bytes of one resident (field, brick) slot: the product of residentSlotExtent times the
+/// texel bytes. The residency packs slots into atlases without spare slots when freshly
+/// allocated, so a fresh residency of n slots charges exactly n times this (plus the table).
 std::int64_t residentBrickBytes(const FieldInfo& field, const BrickGrid& grid);
 /// Bytes of the brick table BrickResidency uploads with the bricks: an 800-byte header
-/// (gl::BrickTableHeader) and 16 bytes per brick for the layer masks and per resident field.
+/// (gl::BrickTableHeader, which static_asserts the same sum) and 16 bytes per brick for the layer
+/// masks and per resident field.
 std::int64_t brickTableBytes(std::int64_t brickCount, std::size_t residentFieldCount);
 
 /// What I-PBR would hold on the GPU for one frame, and what the GPU has.

@@ -19,7 +19,7 @@ layout(std430, binding = 5) readonly buffer BrickTableBlock {
   vec4 atlasScale[8];         // x: voxel value of a texel of 1.0
   uint layerSlotBase[32];     // per layer: start of its field's slot entries in `entries`
   vec4 layerValueRange[32];   // per layer: the TF's value range (where -Inf / +Inf voxels go)
-  ivec4 entries[];            // per brick: x the occupied-layer mask; then per field and brick:
+  ivec4 entries[];            // per brick: x the occupied-and-resident layer mask; then per field and brick:
                               // (atlas or -1, texel offset from a grid voxel to its slot texel)
 } bricks;
 
@@ -230,7 +230,9 @@ bool sampleLayer(uint layer, uint mask, int brick, vec3 p, float h, bool withSig
   value = 0.0;
   if ((mask & (1u << layer)) == 0u) return false;
   ivec4 entry = bricks.entries[int(bricks.layerSlotBase[layer]) + brick];
-  if (entry.x == kEmptySlot) return false; // not reached: occupied bricks are resident
+  // Not reached: BrickResidency clears the layer's mask bit where its field's brick is not
+  // resident, which happens only outside the frustum, where no sample of a pixel's ray lies.
+  if (entry.x == kEmptySlot) return false;
   slot.atlas = uint(entry.x);
   slot.origin = entry.yzw;
   slot.scale = bricks.atlasScale[entry.x].x;

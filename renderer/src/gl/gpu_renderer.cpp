@@ -2,6 +2,7 @@
 // (mesh pass, then the method's pass, per ensemble) into the float accumulator.
 #include "apbr/renderer/gpu_renderer.hpp"
 
+#include "apbr/renderer/frustum.hpp"
 #include "gl/ensemble_accumulator.hpp"
 #include "gl/ipbr_pass.hpp"
 #include "gl/mesh_pass.hpp"
@@ -88,7 +89,9 @@ Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vect
 
   if (settings.method == GpuMethod::Ipbr) {
     impl_->opbr.release();
-    impl_->ipbr.prepare(bricks, step, layers, occupancy, stats);
+    // Only the bricks inside the view frustum: every sample a pixel's ray takes lies inside it.
+    const FrustumQuery frustum(camera, settings.base.width, settings.base.height, info.grid);
+    impl_->ipbr.prepareVisible(bricks, step, layers, occupancy, frustum.visibleBricks(occupancy), -1, stats);
   } else {
     impl_->ipbr.release();
     const double radius = settings.particles.radius > 0.0

@@ -1,0 +1,25 @@
+# The remote rendering service (DESIGN.md 3): Boost.Beast HTTP + WebSocket on one port, sessions,
+# the render worker, frame encoding. Beast is header-only and slow to compile, so all of it lives
+# in one translation unit (src/server.cpp); the rest never includes it.
+find_package(Boost 1.74 REQUIRED COMPONENTS system)
+pkg_check_modules(TURBOJPEG REQUIRED IMPORTED_TARGET libturbojpeg)
+
+add_library(apbr_server STATIC src/config.cpp src/render_worker.cpp src/server.cpp)
+target_include_directories(apbr_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+                                       PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(apbr_server PUBLIC apbr::protocol apbr::renderer Boost::system Threads::Threads
+                                         PkgConfig::TURBOJPEG spdlog::spdlog nlohmann_json::nlohmann_json)
+# The static files the server serves when the configuration names none: the built web client
+# if there is one, else the placeholder page.
+if(EXISTS ${CMAKE_SOURCE_DIR}/client-web/dist)
+  set(APBR_DEFAULT_STATIC_ROOT ${CMAKE_SOURCE_DIR}/client-web/dist)
+else()
+  set(APBR_DEFAULT_STATIC_ROOT ${CMAKE_SOURCE_DIR}/client-web/public)
+endif()
+target_compile_definitions(apbr_server PRIVATE APBR_DEFAULT_STATIC_ROOT="${APBR_DEFAULT_STATIC_ROOT}"
+                                               APBR_VERSION="${PROJECT_VERSION}")
+apbr_warnings(apbr_server)
+
+add_executable(apbr-server main.cpp)
+target_link_libraries(apbr-server PRIVATE apbr_server CLI11::CLI11)
+apbr_warnings(apbr-server)

@@ -1,0 +1,100 @@
+#include "apbr/server/config.hpp"
+
+#include "apbr/protocol/limits.hpp"
+
+#include <nlohmann/json.hpp>
+
+#include <fstream>
+#include <set>
+
+namespace apbr::server {
+
+namespace {
+
+template <typename T>
+T number(const nlohmann::json& j, const std::string& key) {
+  const auto& v = j.at(key);
+  if constexpr (std::is_integral_v<T>) {
+    if (!v.is_number_integer()) throw ConfigError("config key '" + key + "': expected an integer");
+  } else {
+    if (!v.is_number()) throw ConfigError("config key '" + key + "': expected a number");
+  }
+  return v.get<T>();
+}
+
+std::string text(const nlohmann::json& j, const std::string& key) {
+  if (!j.at(key).is_string()) throw ConfigError("config key '" + key + "': expected a string");
+  return j.at(key).get<std::string>();
+}
+
+void requireRange(bool inside, const std::string& what) {
+  if (!inside) throw ConfigError(what);
+}
+
+} // namespace
+
+void ServerConfig::validate() const {
+  requireRange(port >= 0 && port <= 65535, "port must be in 0..65535");
+  requireRange(!bind.empty(), "bind must name an address");
+  // 1 TiB: a bound far above any GPU, so that the byte counts cannot overflow.
+  requireRange(gpuBudgetMb >= 1 && gpuBudgetMb <= (1 << 20), "gpu_budget_mb must be in 1..1048576");
+  requireRange(sessionBudgetMb >= 1 && sessionBudgetMb <= gpuBudgetMb, "session_budget_mb must be in 1..gpu_budget_mb");
+  requireRange(maxSessions >= 1 && maxSessions <= 1024, "max_sessions must be in 1..1024");
+  requireRange(idleTimeoutSeconds > 0.0 && idleTimeoutSeconds <= 86400.0, "idle_timeout_s must be in (0, 86400]");
+  requireRange(jpegQualityMoving >= 1 && jpegQualityMoving <= 100, "jpeg_quality_moving must be in 1..100");
+  requireRange(jpegQualityStill >= 1 && jpegQualityStill <= 100, "jpeg_quality_still must be in 1..100");
+  requireRange(maxMessageBytes >= 1024 && maxMessageBytes <= 67108864, "max_message_bytes must be in 1024..67108864");
+  requireRange(maxUnackedFrames >= 1 && maxUnackedFrames <= 64, "max_unacked_frames must be in 1..64");
+  static const std::set<std::string> levels{"trace", "debug", "info", "warn", "err", "critical", "off"};
+  requireRange(levels.count(logLevel) == 1, "log_level must be one of trace, debug, info, warn, err, critical, off");
+}
+
+void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseDir, ServerConfig& config) {
+  if (!j.is_object()) throw ConfigError("the configuration must be a JSON object");
+  auto resolve = [&](const std::string& p) {
+    const std::filesystem::path path(p);
+    return path.is_relative() ? baseDir / path : path;
+  };
+  for (const auto& [key, value] : j.items()) {
+    if (key == "bind") config.bind = text(j, key);
+    else if (key == "port") config.port = number<int>(j, key);
+    else if (key == "data_roots") {
+      if (!value.is_array()) throw ConfigError("config key 'data_roots': expected an array of strings");
+      config.dataRoots.clear();
+      for (const auto& root : value) {
+        if (!root.is_string()) throw ConfigError("config key 'data_roots': expected an array of strings");
+        config.dataRoots.push_back(resolve(root.get<std::string>()));
+      }
+    } else if (key == "gpu_budget_mb") config.gpuBudgetMb = number<std::int64_t>(j, key);
+    else if (key == "session_budget_mb") config.sessionBudgetMb = number<std::int64_t>(j, key);
+    else if (key == "max_sessions") config.maxSessions = number<int>(j, key);
+    else if (key == "idle_timeout_s") config.idleTimeoutSeconds = number<double>(j, key);
+    else if (key == "jpeg_quality_moving") config.jpegQualityMoving = number<int>(j, key);
+    else if (key == "jpeg_quality_still") config.jpegQualityStill = number<int>(j, key);
+    else if (key == "max_message_bytes") config.maxMessageBytes = number<std::int64_t>(j, key);
+    else if (key == "max_unacked_frames") config.maxUnackedFrames = number<int>(j, key);
+    else if (key == "static_root") {
+      const auto root = text(j, key);
+      config.staticRoot = root.empty() ? std::filesystem::path() : resolve(root);
+    } else if (key == "log_level") config.logLevel = text(j, key);
+    else throw ConfigError("unknown config key '" + key + "'");
+  }
+}
+
+void applyConfigFile(const std::filesystem::path& file, ServerConfig& config) {
+  std::ifstream in(file);
+  if (!in) throw ConfigError("cannot read config file '" + file.string() + "'");
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(in);
+  } catch (const nlohmann::json::exception& e) {
+    throw ConfigError("config file '" + file.string() + "' is not valid JSON: " + e.what());
+  }
+  try {
+    applyConfigJson(j, file.parent_path(), config);
+  } catch (const ConfigError& e) {
+    throw ConfigError(file.string() + ": " + e.what());
+  }
+}
+
+} // namespace apbr::server

@@ -1,5 +1,7 @@
 #include "gl/opbr_generator.hpp"
 
+#include "core/parallel.hpp"
+
 #include "apbr/renderer/errors.hpp"
 #include "gl/shader_sources.hpp"
 
@@ -150,27 +152,11 @@ void OpbrGpuGenerator::stage(BrickCache& bricks, std::int64_t step, const Genera
     // The CPU converts bricks to padded floats (the same function the CPU generator samples),
     // several threads at once: it is the part of GPU generation that runs here.
     std::atomic<std::size_t> next{0};
-    std::exception_ptr error;
-    std::mutex errorMutex;
-    auto convert = [&] {
-      try {
-        for (std::size_t i = next++; i < n; i = next++)
-          particles::loadPaddedBrick(bricks, step, plan, layer, layer.bricks[firstBrick + done + i],
-                                     hostVoxels_.data() + i * padded);
-      } catch (...) {
-        const std::lock_guard lock(errorMutex);
-        if (!error) error = std::current_exception();
-        next = n;
-      }
-    };
-    const auto threads = std::min<std::size_t>(n, std::max(1u, std::thread::hardware_concurrency()));
-    if (threads <= 1) {
-      convert();
-    } else {
-      std::vector<std::jthread> pool;
-      for (std::size_t t = 0; t < threads; ++t) pool.emplace_back(convert);
-    }
-    if (error) std::rethrow_exception(error);
+    runWorkers(workerCount(0, static_cast<long long>(n)), [&](int, const std::atomic<bool>& failed) {
+      for (std::size_t i = next++; i < n && !failed; i = next++)
+        particles::loadPaddedBrick(bricks, step, plan, layer, layer.bricks[firstBrick + done + i],
+                                   hostVoxels_.data() + i * padded);
+    });
     const std::size_t slot = firstSlot + done;
     glNamedBufferSubData(voxels_.get(), static_cast<GLintptr>(slot * padded * sizeof(float)),
                          static_cast<GLsizeiptr>(n * padded * sizeof(float)), hostVoxels_.data());

@@ -3,6 +3,8 @@
 // the units are joined in order, so the set is identical for any thread count.
 #include "apbr/renderer/particles.hpp"
 
+#include "core/parallel.hpp"
+
 #include "apbr/renderer/errors.hpp"
 #include "particles/cell_sampler.hpp"
 
@@ -108,39 +110,20 @@ ParticleSet generateSet(BrickCache& bricks, std::int64_t step, const GenerationP
         }
   };
 
-  int threads = threadCount > 0 ? threadCount : static_cast<int>(std::thread::hardware_concurrency());
-  threads = std::clamp<int>(threads, 1, static_cast<int>(std::max<std::size_t>(units.size(), 1)));
   // Units are taken in order, so the taken ones are always a prefix. A thread stops taking once
   // the finished units hold more than maxParticles: the set's first maxParticles particles then
   // lie inside the taken prefix (its finished part alone holds more), whichever units finished.
   std::atomic<std::size_t> next{0};
   std::atomic<std::int64_t> finished{0};
-  std::atomic<bool> failed{false};
-  std::exception_ptr firstError;
-  std::mutex errorMutex;
-  auto work = [&] {
-    try {
-      std::vector<float> padded(plan.paddedVoxels());
-      while (!failed && finished.load() <= plan.maxParticles) {
-        const std::size_t u = next++;
-        if (u >= units.size()) break;
-        run(units[u], padded);
-        finished += static_cast<std::int64_t>(units[u].particles.size());
-      }
-    } catch (...) {
-      const std::lock_guard lock(errorMutex);
-      if (!firstError) firstError = std::current_exception();
-      failed = true;
+  runWorkers(workerCount(threadCount, static_cast<long long>(units.size())), [&](int, const std::atomic<bool>& failed) {
+    std::vector<float> padded(plan.paddedVoxels());
+    while (!failed && finished.load() <= plan.maxParticles) {
+      const std::size_t u = next++;
+      if (u >= units.size()) break;
+      run(units[u], padded);
+      finished += static_cast<std::int64_t>(units[u].particles.size());
     }
-  };
-  if (threads == 1) {
-    work();
-  } else {
-    std::vector<std::jthread> pool;
-    pool.reserve(static_cast<std::size_t>(threads));
-    for (int i = 0; i < threads; ++i) pool.emplace_back(work);
-  }
-  if (firstError) std::rethrow_exception(firstError);
+  });
 
   ParticleSet set;
   const std::size_t taken = std::min(next.load(), units.size());

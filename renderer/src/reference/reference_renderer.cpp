@@ -54,6 +54,8 @@
 //    bit-identical for any thread count and any run.
 #include "apbr/renderer/reference_renderer.hpp"
 
+#include "core/parallel.hpp"
+
 #include "apbr/renderer/errors.hpp"
 #include "reference/mesh_scene.hpp"
 #include "reference/volume_sampler.hpp"
@@ -361,35 +363,16 @@ Image renderReference(BrickCache& bricks, std::int64_t step, const std::vector<F
   ReferenceRenderer renderer(bricks, step, layers, meshes, camera, settings);
   Image image(settings.width, settings.height);
 
-  int threads = settings.threads > 0 ? settings.threads : static_cast<int>(std::thread::hardware_concurrency());
-  threads = std::clamp(threads, 1, settings.height);
   // Rows are handed out through one counter; a pixel's value never depends on which thread
   // computed it, so the image is the same for any thread count.
   std::atomic<int> nextRow{0};
-  std::atomic<bool> failed{false};
-  std::exception_ptr firstError;
-  std::mutex errorMutex;
   std::atomic<std::int64_t> samples{0}, skipped{0};
-  auto work = [&] {
-    try {
-      ThreadState state = renderer.makeThreadState();
-      for (int y = nextRow++; y < settings.height && !failed; y = nextRow++) renderer.renderRow(y, state, image);
-      samples += state.samples;
-      skipped += state.skipped;
-    } catch (...) {
-      const std::lock_guard lock(errorMutex);
-      if (!firstError) firstError = std::current_exception();
-      failed = true;
-    }
-  };
-  if (threads == 1) {
-    work();
-  } else {
-    std::vector<std::jthread> pool;
-    pool.reserve(static_cast<std::size_t>(threads));
-    for (int i = 0; i < threads; ++i) pool.emplace_back(work);
-  } // joined here
-  if (firstError) std::rethrow_exception(firstError);
+  runWorkers(workerCount(settings.threads, settings.height), [&](int, const std::atomic<bool>& failed) {
+    ThreadState state = renderer.makeThreadState();
+    for (int y = nextRow++; y < settings.height && !failed; y = nextRow++) renderer.renderRow(y, state, image);
+    samples += state.samples;
+    skipped += state.skipped;
+  });
   if (stats) {
     stats->samples = samples;
     stats->skippedSamples = skipped;

@@ -1,5 +1,7 @@
 #include "apbr/renderer/zarr_store.hpp"
 
+#include "core/parallel.hpp"
+
 #include "apbr/renderer/errors.hpp"
 #include "store/blosc_codec.hpp"
 #include "store/file_io.hpp"
@@ -218,30 +220,14 @@ struct ZarrStoreWriter::Impl {
     const Index3 counts = info.brickGrid().counts();
     const std::int64_t bricks = counts[0] * counts[1];
     std::atomic<std::int64_t> next{0};
-    std::atomic<bool> failed{false};
-    std::mutex errorMutex;
-    std::exception_ptr error;
-    auto work = [&](WorkerBuffers& w) {
+    runWorkers(static_cast<int>(workers.size()), [&](int worker, const std::atomic<bool>& failed) {
+      WorkerBuffers& w = workers[static_cast<std::size_t>(worker)];
       while (!failed.load(std::memory_order_relaxed)) {
         const std::int64_t i = next.fetch_add(1);
         if (i >= bricks) return;
-        try {
-          encodeBrick(field, step, bz, i % counts[0], i / counts[0], slab, slices, w, ranges);
-        } catch (...) {
-          const std::lock_guard lock(errorMutex);
-          if (!error) error = std::current_exception();
-          failed = true;
-        }
+        encodeBrick(field, step, bz, i % counts[0], i / counts[0], slab, slices, w, ranges);
       }
-    };
-    if (workers.size() == 1) {
-      work(workers[0]);
-    } else {
-      std::vector<std::jthread> threads; // joined on scope exit, also when emplace_back throws
-      threads.reserve(workers.size());
-      for (WorkerBuffers& w : workers) threads.emplace_back(work, std::ref(w));
-    }
-    if (error) std::rethrow_exception(error);
+    });
   }
 
   fs::path path;

@@ -16,18 +16,27 @@ function(apbr_renderer_component name)
   apbr_warnings(apbr_renderer_${name})
 endfunction()
 
+# Compiles the files matching `pattern` into `target` as a table of {name, raw string literal}
+# entries: `variable` is substituted into `template` (configure_file @ONLY), the key is the file
+# name component `part` (NAME or NAME_WE), `delimiter` the raw-string delimiter. CMake
+# re-configures when an embedded file changes.
+function(apbr_embed_files target pattern part delimiter variable template output)
+  file(GLOB files ${pattern})
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${files})
+  set(${variable} "")
+  foreach(file ${files})
+    get_filename_component(key ${file} ${part})
+    file(READ ${file} text)
+    string(APPEND ${variable} "    {\"${key}\", R\"${delimiter}(${text})${delimiter}\"},\n")
+  endforeach()
+  configure_file(${template} ${CMAKE_CURRENT_BINARY_DIR}/${output} @ONLY)
+  target_sources(${target} PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/${output})
+endfunction()
+
 apbr_renderer_component(core DEPS glm::glm nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads)
-# Embed config/tf/*.json as the built-in TF presets (re-configured when a preset changes).
-file(GLOB tf_presets ${CMAKE_SOURCE_DIR}/config/tf/*.json)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${tf_presets})
-set(preset_entries "")
-foreach(preset ${tf_presets})
-  get_filename_component(preset_name ${preset} NAME_WE)
-  file(READ ${preset} preset_text)
-  string(APPEND preset_entries "    {\"${preset_name}\", R\"apbr_json(${preset_text})apbr_json\"},\n")
-endforeach()
-configure_file(${CMAKE_CURRENT_SOURCE_DIR}/src/core/presets.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp @ONLY)
-target_sources(apbr_renderer_core PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/presets.cpp)
+# Embed config/tf/*.json as the built-in TF presets.
+apbr_embed_files(apbr_renderer_core "${CMAKE_SOURCE_DIR}/config/tf/*.json" NAME_WE apbr_json preset_entries
+                 ${CMAKE_CURRENT_SOURCE_DIR}/src/core/presets.cpp.in presets.cpp)
 
 apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
 apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC)
@@ -43,16 +52,8 @@ apbr_renderer_component(particles DEPS apbr_renderer_store)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles apbr_renderer_adaptive)
 # Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
-file(GLOB shader_files ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*)
-set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${shader_files})
-set(shader_entries "")
-foreach(shader ${shader_files})
-  get_filename_component(shader_name ${shader} NAME)
-  file(READ ${shader} shader_text)
-  string(APPEND shader_entries "    {\"${shader_name}\", R\"apbr_glsl(${shader_text})apbr_glsl\"},\n")
-endforeach()
-configure_file(${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shader_sources.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/shader_sources.cpp @ONLY)
-target_sources(apbr_renderer_gl PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/shader_sources.cpp)
+apbr_embed_files(apbr_renderer_gl "${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*" NAME apbr_glsl shader_entries
+                 ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shader_sources.cpp.in shader_sources.cpp)
 target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)

@@ -13,15 +13,7 @@ BrickData::BrickData(ScalarType type, std::int64_t edge)
 }
 
 double BrickData::valueAt(std::size_t index) const {
-  // memcpy: the byte buffer has no alignment guarantee for wider types.
-  const std::byte* p = bytes_.data() + index * bytesPerVoxel(type_);
-  switch (type_) {
-  case ScalarType::UInt8: return static_cast<double>(std::to_integer<std::uint8_t>(*p));
-  case ScalarType::UInt16: { std::uint16_t v; std::memcpy(&v, p, 2); return v; }
-  case ScalarType::Int16: { std::int16_t v; std::memcpy(&v, p, 2); return v; }
-  case ScalarType::Float32: { float v; std::memcpy(&v, p, 4); return v; }
-  }
-  return 0.0;
+  return decodeVoxel(type_, bytes_.data() + index * bytesPerVoxel(type_));
 }
 
 } // namespace apbr::renderer

@@ -2,6 +2,9 @@
 
 #include "apbr/renderer/errors.hpp"
 
+#include <cstdint>
+#include <cstring>
+
 namespace apbr::renderer {
 
 std::size_t bytesPerVoxel(ScalarType type) {
@@ -36,6 +39,17 @@ std::string_view zarrDtype(ScalarType type) {
   case ScalarType::UInt16: return "<u2";
   case ScalarType::Int16: return "<i2";
   case ScalarType::Float32: return "<f4";
+  }
+  throwInvariant("valid ScalarType", __FILE__, __LINE__, "unknown scalar type");
+}
+
+double decodeVoxel(ScalarType type, const std::byte* p) {
+  // memcpy: the byte buffers the voxels live in have no alignment guarantee for wider types.
+  switch (type) {
+  case ScalarType::UInt8: return static_cast<double>(std::to_integer<std::uint8_t>(*p));
+  case ScalarType::UInt16: { std::uint16_t v; std::memcpy(&v, p, 2); return v; }
+  case ScalarType::Int16: { std::int16_t v; std::memcpy(&v, p, 2); return v; }
+  case ScalarType::Float32: { float v; std::memcpy(&v, p, 4); return v; }
   }
   throwInvariant("valid ScalarType", __FILE__, __LINE__, "unknown scalar type");
 }

@@ -107,14 +107,7 @@ const std::vector<float>& ResampledSlabReader::slice(std::int64_t z) {
   nextInner_ = at;
   std::vector<float> values(static_cast<std::size_t>(nx * ny));
   for (std::size_t i = 0; i < values.size(); ++i) {
-    double v = 0.0;
-    const std::byte* p = raw_.data() + i * bytesPerVoxel(in.type);
-    switch (in.type) {
-    case ScalarType::UInt8: v = std::to_integer<std::uint8_t>(*p); break;
-    case ScalarType::UInt16: { std::uint16_t x; std::memcpy(&x, p, 2); v = x; break; }
-    case ScalarType::Int16: { std::int16_t x; std::memcpy(&x, p, 2); v = x; break; }
-    case ScalarType::Float32: { float x; std::memcpy(&x, p, 4); v = x; break; }
-    }
+    double v = decodeVoxel(in.type, raw_.data() + i * bytesPerVoxel(in.type));
     if (in.missingValue && v == *in.missingValue) v = std::numeric_limits<double>::quiet_NaN();
     values[i] = static_cast<float>(v);
   }

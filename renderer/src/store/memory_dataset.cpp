@@ -113,13 +113,7 @@ void MemoryDataset::set(std::size_t field, std::int64_t step, const Index3& voxe
 double MemoryDataset::get(std::size_t field, std::int64_t step, const Index3& voxel) const {
   const std::byte* const base = voxels(field, step).data(); // validates field and step first
   const std::byte* const p = base + offset(voxel) * bytesPerVoxel(info_.fields[field].type);
-  switch (info_.fields[field].type) {
-  case ScalarType::UInt8: return static_cast<double>(std::to_integer<std::uint8_t>(*p));
-  case ScalarType::UInt16: { std::uint16_t v; std::memcpy(&v, p, 2); return v; }
-  case ScalarType::Int16: { std::int16_t v; std::memcpy(&v, p, 2); return v; }
-  case ScalarType::Float32: { float v; std::memcpy(&v, p, 4); return v; }
-  }
-  return 0.0;
+  return decodeVoxel(info_.fields[field].type, p);
 }
 
 BrickData MemoryDataset::readBrick(std::size_t field, std::int64_t step, const Index3& brick) const {

@@ -14,5 +14,7 @@ std::string_view scalarTypeName(ScalarType type);            // "uint8", "uint16
 ScalarType parseScalarTypeName(std::string_view name);       // throws DataError on an unknown name
 std::string_view zarrDtype(ScalarType type);                 // little-endian: "|u1", "<u2", "<i2", "<f4"
 ScalarType parseZarrDtype(std::string_view dtype);           // throws DataError if unsupported
+/// One stored (little-endian) voxel as a double; `p` needs no alignment.
+double decodeVoxel(ScalarType type, const std::byte* p);
 
 } // namespace apbr::renderer

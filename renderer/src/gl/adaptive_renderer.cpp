@@ -1,26 +1,34 @@
 // AdaptiveRenderer: the APBR frame loop over the GL passes (see the header). The ensemble loop is
-// GpuRenderer's (mesh pass, then the method's pass, per ensemble), but the accumulator here lives
-// across frames for progressive refinement and both methods' data may stay resident together,
-// which GpuRenderer::render (one finished image per call, the other method released) does not do.
+// GpuRenderer's (gl::drawEnsembles), but the accumulator here lives across frames for
+// progressive refinement and both methods' data may stay resident together, which
+// GpuRenderer::render (one finished image per call, the other method released) does not do.
 #include "apbr/renderer/adaptive_renderer.hpp"
 
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/frustum.hpp"
 #include "apbr/renderer/transfer_function.hpp"
 #include "gl/ensemble_accumulator.hpp"
+#include "gl/ensemble_loop.hpp"
+#include "gl/gl_objects.hpp"
 #include "gl/ipbr_pass.hpp"
 #include "gl/mesh_pass.hpp"
 #include "gl/opbr_pass.hpp"
 #include "gl/scene_buffers.hpp"
+#include "particles/generation_plan.hpp"
 
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <atomic>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
 #include <deque>
+#include <functional>
+#include <limits>
+#include <map>
 #include <mutex>
 #include <set>
 #include <string>
@@ -33,9 +41,17 @@ void AdaptiveRendererSettings::validate() const {
   refinement.validate();
   if (uploadsPerFrame < 1) throw RequestError("adaptive renderer: uploads per frame must be >= 1");
   if (prefetchQueueLimit < 1) throw RequestError("adaptive renderer: prefetch queue limit must be >= 1");
+  if (particleCacheBytes < 0) throw RequestError("adaptive renderer: particle cache bytes must be >= 0");
+  if (!particleCacheDirectory.empty() && particleDiskCacheBytes < 1)
+    throw RequestError("adaptive renderer: particle disk cache bytes must be >= 1");
+  if (prefetchSteps < 1 || prefetchSteps > PlaybackSettings::kMaxPrefetch)
+    throw RequestError("adaptive renderer: prefetch steps must be 1.." + std::to_string(PlaybackSettings::kMaxPrefetch));
 }
 
 namespace {
+
+/// Radius doublings tried when the particle sets do not fit the budget (64x fewer particles).
+constexpr int kCoarserTries = 3;
 
 /// Reads bricks into the host cache on a background thread, so the chunked GPU uploads of an
 /// I-PBR switch find them there (disk -> host off the render thread). The queue holds at most
@@ -96,6 +112,133 @@ private:
   std::thread thread_; // last: started once the members it reads exist
 };
 
+
+/// What a step's O-PBR particle sets depend on besides the step: one playback job's parameters.
+/// The plan's TF pointers refer to `layers`, so a job is copied whole to the generator thread.
+struct SetSpec {
+  std::vector<FieldLayer> layers;
+  double radius = 1.0;
+  int sets = 1; // Lr
+  std::uint32_t seed = 1;
+  std::int64_t maxPerCell = 64;
+  std::int64_t maxParticles = 1;
+  std::string signature; // all of the above as text: equal specs make equal sets
+};
+
+/// Generates the particle sets of upcoming steps into the particle cache on a background thread,
+/// so playback finds them ready. One job at a time: request() replaces it (the newest request
+/// wins; the step being generated is finished unless the spec changed, the rest of the old job
+/// is dropped). A job holds at most prefetchSteps + 1 steps (the caller's bound), its sets go
+/// to the cache (its byte limit bounds the memory), and a failed step is remembered (at most
+/// kFailedLimit) so the frame asking for it reports the error instead of skipping it forever.
+class StepGenerator {
+public:
+  using Work = std::function<void(const SetSpec&, std::int64_t step, const std::atomic<bool>& stale)>;
+  static constexpr std::size_t kCompletedLimit = 64;
+  static constexpr std::size_t kFailedLimit = 64;
+
+  explicit StepGenerator(Work work) : work_(std::move(work)), thread_([this] { run(); }) {}
+  ~StepGenerator() {
+    {
+      std::lock_guard lock(mutex_);
+      stop_ = true;
+      stale_ = true;
+    }
+    wake_.notify_all();
+    thread_.join();
+  }
+  StepGenerator(const StepGenerator&) = delete;
+  StepGenerator& operator=(const StepGenerator&) = delete;
+
+  /// `again`: walk the job even if it is the one given last (a step it made was evicted).
+  void request(const SetSpec& spec, std::vector<std::int64_t> steps, bool again = false) {
+    std::lock_guard lock(mutex_);
+    if (!again && spec_ && spec_->signature == spec.signature && steps == steps_ && reported_.empty()) return; // the same job
+
+    reported_.clear(); // reported failures are tried again from this request on
+    if (!spec_ || spec_->signature != spec.signature) {
+      failed_.clear();
+      completed_.clear();
+    }
+    // The step in progress is finished unless the spec changed: playback moves the list on
+    // every frame, and a clock faster than the generator would otherwise drop every step half
+    // made and never show a new one. Finishing costs at most one step's generation.
+    const bool sameSpec = spec_ && spec_->signature == spec.signature;
+    if (!sameSpec) stale_ = true;
+    spec_ = spec;
+    steps_ = std::move(steps);
+    next_ = 0;
+    wake_.notify_all();
+  }
+  void cancel() {
+    std::lock_guard lock(mutex_);
+    steps_.clear();
+    next_ = 0;
+    stale_ = true;
+  }
+  /// Steps finished by this job's spec, newest first.
+  std::vector<std::int64_t> completed() const {
+    std::lock_guard lock(mutex_);
+    return {completed_.rbegin(), completed_.rend()};
+  }
+  /// The error of a failed step, once: the next request tries the step again (its file may be back).
+  std::optional<std::string> takeFailure(std::int64_t step) {
+    std::lock_guard lock(mutex_);
+    const auto it = failed_.find(step);
+    if (it == failed_.end()) return std::nullopt;
+    std::string message = std::move(it->second);
+    failed_.erase(it);
+    reported_.insert(step);
+    return message;
+  }
+
+private:
+  void run() {
+    std::unique_lock lock(mutex_);
+    for (;;) {
+      wake_.wait(lock, [this] { return stop_ || next_ < steps_.size(); });
+      if (stop_) return;
+      const SetSpec spec = *spec_;
+      const std::int64_t step = steps_[next_++];
+      // A failed step waits until its error is reported (takeFailure) and asked for again.
+      if (failed_.contains(step) || reported_.contains(step)) continue;
+      stale_ = false;
+      lock.unlock();
+      std::optional<std::string> error;
+      bool done = false;
+      try {
+        work_(spec, step, stale_);
+        done = !stale_;
+      } catch (const std::exception& e) {
+        error = e.what();
+        spdlog::warn("particle prefetch of step {} failed: {}", step, e.what());
+      }
+      lock.lock();
+      if (spec_ && spec_->signature == spec.signature) {
+        if (error && failed_.size() < kFailedLimit) failed_[step] = *error;
+        if (done) {
+          std::erase(completed_, step);
+          completed_.push_back(step);
+          if (completed_.size() > kCompletedLimit) completed_.pop_front();
+        }
+      }
+    }
+  }
+
+  Work work_;
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  std::optional<SetSpec> spec_;
+  std::vector<std::int64_t> steps_; // the job: at most prefetchSteps + 1 (the caller's bound)
+  std::size_t next_ = 0;
+  std::atomic<bool> stale_{false};  // a newer job (or the end) came: drop the rest of this one
+  std::deque<std::int64_t> completed_;             // at most kCompletedLimit
+  std::map<std::int64_t, std::string> failed_;     // at most kFailedLimit
+  std::set<std::int64_t> reported_; // failures taken since the last request (at most kFailedLimit)
+  bool stop_ = false;
+  std::thread thread_; // last: started once the members it reads exist
+};
+
 void validateRequest(const AdaptiveFrameRequest& r, const DatasetInfo& info) {
   const RenderSettings& base = r.render.base;
   if (base.width < 1 || base.height < 1 || base.width > 16384 || base.height > 16384)
@@ -126,7 +269,23 @@ std::string layersSignature(const std::vector<FieldLayer>& layers) {
 struct AdaptiveRenderer::Impl {
   Impl(GpuContext& c, GpuMemoryAccount& a, BrickCache& b, const AdaptiveRendererSettings& s)
       : context(c), account(a), bricks(b), settings(s), policy(s.policy), ipbrRefinement(s.refinement),
-        prefetcher(b, s.prefetchQueueLimit) {}
+        particleCache(ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
+        datasetId(particleDatasetIdentity(b.source())), maxSetParticles(largestSet()), prefetcher(b, s.prefetchQueueLimit),
+        stepGenerator([this](const SetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
+          generateStep(spec, step, stale);
+        }) {
+    opbr.setProvider([this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
+      return mergedSet(plan, step, e, seed, preparingRadius);
+    });
+  }
+
+  /// Particles per set the driver allows (one SSBO per set), as OpbrPass clamps its plans: the
+  /// background generator clamps the same way, so its cache keys match the render thread's.
+  static std::int64_t largestSet() {
+    GLint64 largestBlock = 0;
+    glGetInteger64v(GL_MAX_SHADER_STORAGE_BLOCK_SIZE, &largestBlock);
+    return largestBlock > 0 ? largestBlock / std::int64_t(sizeof(Particle)) : std::numeric_limits<std::int64_t>::max();
+  }
 
   GpuContext& context;
   GpuMemoryAccount& account;
@@ -146,7 +305,140 @@ struct AdaptiveRenderer::Impl {
   std::uint64_t callerRevision = 0;
   std::optional<Image> lastImage;
   std::optional<GpuMethod> lastMethod;
-  BrickPrefetcher prefetcher;       // last: its thread stops before the cache's users go
+  ParticleCache particleCache;
+  std::uint64_t datasetId = 0;      // particleDatasetIdentity of the source
+  std::int64_t maxSetParticles = 0; // largestSet()
+  double preparingRadius = 1.0;     // the radius of the sets OpbrPass asks the provider for
+  std::int64_t stepsSkipped = 0;
+  struct Shown {
+    std::int64_t step = 0;
+    std::string signature; // SetSpec::signature
+  };
+  std::optional<Shown> opbrShown;   // playback: the step whose sets OpbrPass holds now
+  std::optional<double> residentRadius; // of the sets OpbrPass holds, if any
+  BrickPrefetcher prefetcher;       // its thread stops before the cache's users go
+  StepGenerator stepGenerator;      // last: its thread stops first (it uses the members above)
+
+  double resolvedRadius(const AdaptiveFrameRequest& r) const {
+    if (r.render.particles.radius > 0.0) return r.render.particles.radius;
+    return bucketParticleRadius(defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height,
+                                                      bricks.source().info().grid));
+  }
+
+  SetSpec specFor(const AdaptiveFrameRequest& r) const {
+    SetSpec spec;
+    spec.layers = r.layers;
+    spec.radius = resolvedRadius(r);
+    spec.sets = r.render.ensembles;
+    spec.seed = r.render.seed;
+    spec.maxPerCell = r.render.particles.maxPerCell;
+    spec.maxParticles = std::min(r.render.particles.maxParticles, maxSetParticles);
+    spec.signature = nlohmann::json{layersSignature(r.layers), std::bit_cast<std::uint64_t>(spec.radius), spec.sets, spec.seed,
+                                    spec.maxPerCell, spec.maxParticles}
+                         .dump();
+    return spec;
+  }
+
+  ParticleSetKey setKey(std::size_t field, std::size_t layer, const TransferFunction& tf, const ScalarQuantisation& quantisation,
+                        std::int64_t step, int ensemble, std::uint32_t seed, double radius, std::int64_t maxPerCell,
+                        std::int64_t maxParticles) const {
+    ParticleSetKey k;
+    k.dataset = datasetId;
+    k.step = step;
+    k.field = field;
+    k.layer = static_cast<std::uint32_t>(layer);
+    k.tf = particleLayerHash(FieldLayer{field, tf}, quantisation);
+    k.radius = radius;
+    k.ensemble = static_cast<std::uint32_t>(ensemble);
+    k.seed = seed;
+    k.maxPerCell = maxPerCell;
+    k.maxParticles = maxParticles;
+    return k;
+  }
+  ParticleSetKey setKey(const particles::GenerationPlan& plan, std::size_t l, std::int64_t step, int e, std::uint32_t seed,
+                        double radius) const {
+    const particles::LayerPlan& lp = plan.layers[l];
+    return setKey(lp.field, l, *lp.tf, lp.quantisation, step, e, seed, radius, plan.maxPerCell, plan.maxParticles);
+  }
+
+  /// Layer l's part of set e, from the cache or generated alone: the plan's other layers have no
+  /// bricks, so the layer keeps its own RNG stream (cellKey includes the layer index) and the
+  /// particles are those the whole plan would give it.
+  std::shared_ptr<const ParticleSet> layerSet(const particles::GenerationPlan& plan, std::size_t l, std::int64_t step, int e,
+                                              std::uint32_t seed, double radius) {
+    return particleCache.getOrCreate(setKey(plan, l, step, e, seed, radius), [&] {
+      particles::GenerationPlan single = plan;
+      single.layers.resize(l + 1);
+      for (std::size_t j = 0; j < l; ++j) single.layers[j].bricks.clear();
+      ParticleSet all = particles::generateSet(bricks, step, single, e, seed, 0);
+      ParticleSet one;
+      one.particles.assign(all.particles.begin() + all.layerBegin[l], all.particles.begin() + all.layerBegin[l + 1]);
+      one.layerBegin = {0, static_cast<std::int64_t>(one.particles.size())};
+      one.quantisation = {all.quantisation[l]};
+      one.candidates = all.candidates;
+      one.cappedCells = all.cappedCells;
+      one.capReached = all.capReached;
+      return one;
+    });
+  }
+
+  /// Set e of all the plan's layers from their cached parts: what generateSet gives, except that
+  /// the set cap clips the concatenation (as it clips the whole set at its end there).
+  ParticleSet mergedSet(const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed, double radius) {
+    ParticleSet set;
+    set.layerBegin.push_back(0);
+    for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+      const std::shared_ptr<const ParticleSet> part = layerSet(plan, l, step, e, seed, radius);
+      set.particles.insert(set.particles.end(), part->particles.begin(), part->particles.end());
+      set.layerBegin.push_back(static_cast<std::int64_t>(set.particles.size()));
+      set.quantisation.push_back(part->quantisation.at(0));
+      set.candidates += part->candidates;
+      set.cappedCells += part->cappedCells;
+      set.capReached = set.capReached || part->capReached;
+    }
+    if (static_cast<std::int64_t>(set.particles.size()) > plan.maxParticles) {
+      set.particles.resize(static_cast<std::size_t>(plan.maxParticles));
+      for (std::int64_t& b : set.layerBegin) b = std::min(b, plan.maxParticles);
+      set.capReached = true;
+    }
+    return set;
+  }
+
+  /// Whether every set of `step` under `spec` is in the RAM cache.
+  bool cached(const SetSpec& spec, std::int64_t step) const {
+    for (std::size_t l = 0; l < spec.layers.size(); ++l) {
+      const FieldLayer& layer = spec.layers[l];
+      const ScalarQuantisation q = particleScalarQuantisation(bricks.source(), step, layer);
+      for (int e = 0; e < spec.sets; ++e)
+        if (!particleCache.contains(setKey(layer.field, l, layer.tf, q, step, e, spec.seed, spec.radius, spec.maxPerCell,
+                                           spec.maxParticles)))
+          return false;
+    }
+    return true;
+  }
+  /// Whether `step` can be drawn now without generating anything.
+  bool ready(const SetSpec& spec, std::int64_t step) const {
+    return (opbrShown && opbrShown->step == step && opbrShown->signature == spec.signature) || cached(spec, step);
+  }
+
+  /// The generator thread's work: the sets of one step into the cache, stopping between sets
+  /// when a newer job makes this one stale.
+  void generateStep(const SetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
+    const BrickOccupancy occupancy(bricks.source(), step, spec.layers);
+    particles::GenerationPlan plan = particles::makeGenerationPlan(bricks.source(), step, spec.layers, occupancy, spec.radius,
+                                                                   spec.maxPerCell, spec.maxParticles);
+    for (int e = 0; e < spec.sets; ++e)
+      for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+        if (stale) return;
+        if (!particleCache.contains(setKey(plan, l, step, e, spec.seed, spec.radius))) (void)layerSet(plan, l, step, e, spec.seed, spec.radius);
+      }
+  }
+
+  void releaseParticles() {
+    opbr.release();
+    opbrShown.reset();
+    residentRadius.reset();
+  }
 
   ProgressiveRefinement& refinementFor(GpuMethod method, int sets) {
     if (method == GpuMethod::Ipbr) return ipbrRefinement;
@@ -187,23 +479,44 @@ struct AdaptiveRenderer::Impl {
     return keys;
   }
 
-  /// Prepares the particle sets, freeing the bricks first if the budget needs their room.
-  void prepareOpbr(const AdaptiveFrameRequest& r, const BrickOccupancy& occupancy, GpuRenderStats& stats, std::string& fallback) {
-    const DatasetInfo& info = bricks.source().info();
-    const double radius = r.render.particles.radius > 0.0
-                              ? r.render.particles.radius
-                              : defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info.grid);
+  /// Prepares the particle sets, freeing the bricks first if the budget needs their room. With
+  /// `keepRadius` (a switch to I-PBR is pending) the resident sets' radius is kept although the
+  /// zoom moved the automatic one: those frames only bridge the switch, and new sets for them
+  /// would stall it (a whole generation in one frame).
+  void prepareOpbr(const AdaptiveFrameRequest& r, const BrickOccupancy& occupancy, GpuRenderStats& stats, std::string& fallback,
+                   bool keepRadius = false) {
+    const double radius = keepRadius && residentRadius ? *residentRadius : resolvedRadius(r);
     ParticleSettings particles = r.render.particles;
+    // CPU sets go through the particle cache (OpbrPass's provider); playback generates on the
+    // CPU in the background, so it must draw the CPU sets. A hardware GPU generates faster
+    // than the cache pays back otherwise.
     if (particles.generator == ParticleGenerator::Auto)
       particles.generator = context.info().software ? ParticleGenerator::Cpu : ParticleGenerator::Gpu;
-    try {
-      opbr.prepare(bricks, r.step, r.layers, occupancy, particles, radius, r.render.ensembles, r.render.seed, stats);
-    } catch (const GpuBudgetExceeded&) {
-      if (ipbr.bytes() == 0) throw;
-      ipbr.release();
-      fallback = "I-PBR bricks released to make room for the O-PBR particles";
-      opbr.prepare(bricks, r.step, r.layers, occupancy, particles, radius, r.render.ensembles, r.render.seed, stats);
+    if (r.playing) particles.generator = ParticleGenerator::Cpu;
+    opbrShown.reset();
+    // What does not fit falls back: first the bricks go, then the particles get coarser (each
+    // doubling of the radius makes a quarter of the particles), at most kCoarserTries times.
+    double used = radius;
+    for (int coarser = 0;;) {
+      preparingRadius = used;
+      try {
+        opbr.prepare(bricks, r.step, r.layers, occupancy, particles, used, r.render.ensembles, r.render.seed, stats);
+        break;
+      } catch (const GpuBudgetExceeded&) {
+        if (ipbr.bytes() > 0) {
+          ipbr.release();
+          fallback = "I-PBR bricks released to make room for the O-PBR particles";
+          continue;
+        }
+        if (coarser++ == kCoarserTries) throw;
+        used *= 2.0;
+      }
     }
+    if (used != radius)
+      fallback = (fallback.empty() ? "" : fallback + "; ") + "O-PBR particles coarsened from radius " + std::to_string(radius) +
+                 " to " + std::to_string(used) + " to fit the budget";
+    residentRadius = used;
+    if (r.playing && used == radius) opbrShown = Shown{r.step, specFor(r).signature};
   }
 
   /// Makes the visible bricks resident, at most `maxUploads` slots now, freeing the particles
@@ -215,7 +528,7 @@ struct AdaptiveRenderer::Impl {
       return ipbr.prepareVisible(bricks, r.step, r.layers, occupancy, visible, maxUploads, stats);
     } catch (const GpuBudgetExceeded&) {
       if (!mayReleaseParticles || account.used(GpuMemoryUse::Particles) == 0) throw;
-      opbr.release();
+      releaseParticles();
       fallback = "O-PBR particles released to make room for the I-PBR bricks";
       return ipbr.prepareVisible(bricks, r.step, r.layers, occupancy, visible, -1, stats);
     }
@@ -233,12 +546,65 @@ AdaptiveRenderer::~AdaptiveRenderer() = default;
 const SwitchPolicy& AdaptiveRenderer::policy() const { return impl_->policy; }
 std::int64_t AdaptiveRenderer::uploadedBricks() const { return impl_->ipbr.uploadedBricks(); }
 
-Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& r, double now, AdaptiveFrameStats* statsOut) {
+bool AdaptiveRenderer::stepReady(const AdaptiveFrameRequest& request, std::int64_t step) const {
+  return impl_->ready(impl_->specFor(request), step);
+}
+
+Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* statsOut) {
   const auto start = std::chrono::steady_clock::now();
   Impl& m = *impl_;
   const DatasetInfo& info = m.bricks.source().info();
-  validateRequest(r, info);
+  validateRequest(request, info);
   AdaptiveFrameStats s;
+
+  // Playback: O-PBR from the step's cached sets, made by the generator thread; a step not ready
+  // shows the newest ready one instead. Only when nothing of this spec was ever ready (the
+  // first frame, or a TF or radius change) does the frame wait for its step's generation.
+  const AdaptiveFrameRequest* chosen = &request;
+  AdaptiveFrameRequest playRequest;
+  if (request.playing) {
+    const SetSpec spec = m.specFor(request);
+    std::vector<std::int64_t> steps; // the job: the requested step if missing, then K upcoming
+    auto add = [&](std::int64_t t) {
+      if (t >= 0 && t < info.stepCount() && std::find(steps.begin(), steps.end(), t) == steps.end()) steps.push_back(t);
+    };
+    const bool ready = m.ready(spec, request.step);
+    if (!ready) add(request.step);
+    for (std::size_t i = 0; i < request.upcomingSteps.size() && static_cast<std::int64_t>(i) < m.settings.prefetchSteps; ++i)
+      add(request.upcomingSteps[i]);
+    // A step the generator finished but the cache no longer holds (evicted): make it again.
+    const std::vector<std::int64_t> done = m.stepGenerator.completed();
+    const bool evicted = !ready && std::find(done.begin(), done.end(), request.step) != done.end();
+    m.stepGenerator.request(spec, std::move(steps), evicted);
+    playRequest = request;
+    playRequest.mode = ModeRequest::Opbr;
+    if (!ready) {
+      if (const auto failure = m.stepGenerator.takeFailure(request.step))
+        throw DataError("particles of step " + std::to_string(request.step) + " could not be made: " + *failure);
+      // The newest ready step between the one shown last and the requested one, in play order
+      // (forward, wrapping for a loop): playback never goes back, nor ahead of the request.
+      std::optional<std::int64_t> newest;
+      if (m.opbrShown && m.opbrShown->signature == spec.signature) {
+        const std::int64_t n = info.stepCount(), last = m.opbrShown->step;
+        auto forward = [n, last](std::int64_t t) { return ((t - last) % n + n) % n; };
+        newest = last;
+        std::int64_t best = 0;
+        for (std::int64_t t : m.stepGenerator.completed())
+          if (forward(t) > best && forward(t) < forward(request.step) && m.ready(spec, t)) {
+            best = forward(t);
+            newest = t;
+          }
+      }
+      if (newest) {
+        playRequest.step = *newest;
+        ++m.stepsSkipped;
+      }
+    }
+    chosen = &playRequest;
+  } else {
+    m.stepGenerator.cancel();
+  }
+  const AdaptiveFrameRequest& r = *chosen;
   const std::int64_t uploadedBefore = m.ipbr.uploadedBricks();
   const int width = r.render.base.width, height = r.render.base.height;
 
@@ -294,7 +660,7 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& r, double now, Adaptiv
     }
   }
   try {
-    if (method == GpuMethod::Opbr) m.prepareOpbr(r, occupancy, passStats, s.fallback);
+    if (method == GpuMethod::Opbr) m.prepareOpbr(r, occupancy, passStats, s.fallback, m.policy.pending() == GpuMethod::Ipbr);
 
     const std::string layers = layersSignature(r.layers);
     if (layers != m.lastLayers || r.sceneRevision != m.callerRevision) {
@@ -328,15 +694,11 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& r, double now, Adaptiv
       gl::FrameUniformBuffer uniforms(m.account);
       gl::FrameKeys keys{r.render.seed, r.render.frame, static_cast<std::uint32_t>(r.step), 0};
       tfBuffers.bind();
-      for (int e = plan.accumulated - plan.ensembles; e < plan.accumulated; ++e) {
-        keys.ensembleBase = e;
-        uniforms.update(gl::makeFrameUniforms(r.camera, info.grid, r.render.base, static_cast<int>(r.layers.size()), keys));
-        uniforms.bind();
-        m.meshes->render(width, height);
-        if (method == GpuMethod::Ipbr) m.ipbr.renderEnsemble(*acc, *m.meshes, r.render.estimator);
-        else m.opbr.renderEnsemble(*acc, *m.meshes, e);
-        acc->addedEnsembles(1);
-      }
+      gl::drawEnsembles(*acc, uniforms, *m.meshes, r.camera, info.grid, r.render.base, static_cast<int>(r.layers.size()), keys,
+                        plan.accumulated - plan.ensembles, plan.ensembles, [&](int e) {
+                          if (method == GpuMethod::Ipbr) m.ipbr.renderEnsemble(*acc, *m.meshes, r.render.estimator);
+                          else m.opbr.renderEnsemble(*acc, *m.meshes, e);
+                        });
       m.lastImage = acc->resolve(); // waits for the GPU
       m.lastMethod = method;
       s.ensemblesThisFrame = plan.ensembles;
@@ -371,6 +733,11 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& r, double now, Adaptiv
   s.switchCount = m.policy.switchCount();
   if (!m.policy.history().empty()) s.lastSwitch = m.policy.history().back();
   s.cache = m.bricks.stats();
+  s.step = r.step;
+  s.stepsSkipped = m.stepsSkipped;
+  s.particleCache = m.particleCache.stats();
+  s.particleCacheHits = s.particleCache.memoryHits + s.particleCache.diskHits;
+  s.particleCacheMisses = s.particleCache.misses;
   s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   if (statsOut) *statsOut = s;
   return image;

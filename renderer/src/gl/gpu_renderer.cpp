@@ -4,6 +4,7 @@
 
 #include "apbr/renderer/frustum.hpp"
 #include "gl/ensemble_accumulator.hpp"
+#include "gl/ensemble_loop.hpp"
 #include "gl/ipbr_pass.hpp"
 #include "gl/mesh_pass.hpp"
 #include "gl/opbr_pass.hpp"
@@ -105,21 +106,34 @@ Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vect
     stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - genStart).count();
   }
   tfBuffers.bind();
-  for (int e = 0; e < settings.ensembles; ++e) {
-    keys.ensembleBase = e;
-    uniforms.update(gl::makeFrameUniforms(camera, info.grid, settings.base, static_cast<int>(layers.size()), keys));
-    uniforms.bind();
-    meshPass.render(settings.base.width, settings.base.height);
-    if (settings.method == GpuMethod::Ipbr) impl_->ipbr.renderEnsemble(*acc, meshPass, settings.estimator);
-    else impl_->opbr.renderEnsemble(*acc, meshPass, e);
-    acc->addedEnsembles(1);
-  }
+  gl::drawEnsembles(*acc, uniforms, meshPass, camera, info.grid, settings.base, static_cast<int>(layers.size()), keys, 0,
+                    settings.ensembles, [&](int e) {
+                      if (settings.method == GpuMethod::Ipbr) impl_->ipbr.renderEnsemble(*acc, meshPass, settings.estimator);
+                      else impl_->opbr.renderEnsemble(*acc, meshPass, e);
+                    });
   Image image = acc->resolve(); // waits for the GPU
   stats.ensembles = acc->ensembles();
   stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   if (statsOut) *statsOut = stats;
   return image;
 }
+
+namespace gl {
+
+void drawEnsembles(EnsembleAccumulator& accumulator, FrameUniformBuffer& uniforms, MeshPass& meshes, const Camera& camera,
+                   const GridGeometry& grid, const RenderSettings& base, int layerCount, FrameKeys keys, int first, int count,
+                   const std::function<void(int ensemble)>& methodPass) {
+  for (int e = first; e < first + count; ++e) {
+    keys.ensembleBase = e;
+    uniforms.update(makeFrameUniforms(camera, grid, base, layerCount, keys));
+    uniforms.bind();
+    meshes.render(base.width, base.height);
+    methodPass(e);
+    accumulator.addedEnsembles(1);
+  }
+}
+
+} // namespace gl
 
 double defaultParticleRadius(const Camera& camera, int width, int height, const GridGeometry& grid) {
   // One pixel's world footprint at the volume's centre: a particle of that radius covers about

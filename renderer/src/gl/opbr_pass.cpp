@@ -92,6 +92,7 @@ struct OpbrPass::Impl {
 
   GpuRenderStats* stats = nullptr; // the current render's, for the per-ensemble mode
   bool warned = false;
+  OpbrPass::SetProvider provider;  // CPU sets from here when set (OpbrPass::setProvider)
 
   void releaseSets() {
     sets.clear();
@@ -115,7 +116,7 @@ struct OpbrPass::Impl {
       scratchSet = e;
       return layout;
     }
-    hostSet = particles::generateSet(*bricks, step, *plan, e, seed, 0);
+    hostSet = provider ? provider(*plan, step, e, seed) : particles::generateSet(*bricks, step, *plan, e, seed, 0);
     hostSetIndex = e;
     return SetLayout::of(hostSet);
   }
@@ -378,6 +379,8 @@ void OpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& 
     throw;
   }
 }
+
+void OpbrPass::setProvider(SetProvider provider) { impl_->provider = std::move(provider); }
 
 void OpbrPass::release() {
   impl_->releaseSets();

@@ -7,7 +7,9 @@
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "gl/ensemble_accumulator.hpp"
 #include "gl/mesh_pass.hpp"
+#include "particles/generation_plan.hpp"
 
+#include <functional>
 #include <memory>
 
 namespace apbr::renderer::gl {
@@ -30,6 +32,12 @@ public:
   void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, int ensemble);
   /// Frees the particle sets (switching to I-PBR).
   void release();
+  /// Where CPU generation takes set `ensemble` of `plan` (for `step`) from: particles::generateSet when none
+  /// is given (the default), else `provider` (a particle-set cache). The provider must return
+  /// what generateSet would for the same plan, ensemble and seed. GPU generation ignores it.
+  using SetProvider =
+      std::function<ParticleSet(const particles::GenerationPlan& plan, std::int64_t step, int ensemble, std::uint32_t seed)>;
+  void setProvider(SetProvider provider);
 
 private:
   struct Impl;

@@ -13,6 +13,7 @@
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/image.hpp"
 #include "apbr/renderer/mesh.hpp"
+#include "apbr/renderer/particle_cache.hpp"
 
 #include <cstdint>
 #include <memory>
@@ -31,6 +32,20 @@ struct AdaptiveRendererSettings {
   /// Bound of the background read-ahead queue (BrickPrefetcher): bricks waiting to be read into
   /// the host cache. A new request replaces what is queued (the newest view wins). >= 1.
   std::size_t prefetchQueueLimit = 4096;
+  /// Byte limit of the in-RAM particle-set cache (LRU): generated O-PBR sets are kept here, so
+  /// a zoom back, a TF change of another field or a replayed step reuses them. >= 0 (0: off).
+  /// Per renderer: a server with one renderer per session multiplies it by the sessions.
+  std::int64_t particleCacheBytes = std::int64_t{128} << 20;
+  /// On-disk particle-set cache: a directory (created if missing) and its byte limit. Empty
+  /// directory (the default): no disk cache. Files are written atomically and verified on read.
+  std::string particleCacheDirectory;
+  std::int64_t particleDiskCacheBytes = std::int64_t{1} << 30;
+  /// Playback: steps of AdaptiveFrameRequest::upcomingSteps generated ahead in the background
+  /// (K), 1..PlaybackSettings::kMaxPrefetch. Each step's sets are held in the RAM cache, so
+  /// memory stays within particleCacheBytes plus the one set being generated; give the cache
+  /// room for K + 1 steps' sets, or prefetched steps are evicted before they are shown. Cache
+  /// keys name the dataset by its description and brick value ranges (particleDatasetIdentity).
+  std::int64_t prefetchSteps = 4;
   void validate() const; // throws RequestError naming the bad setting
 };
 
@@ -39,6 +54,14 @@ struct AdaptiveRendererSettings {
 /// refinement), except that `render.ensembles` is Lr, the O-PBR particle sets (O-PBR refines up
 /// to Lr sets, each drawn once). The accumulation restarts when the camera, size, step, method,
 /// the layers' TFs or `sceneRevision` change: bump it for a mesh or setting change.
+///
+/// Particle sets: `render.particles.radius` 0 picks defaultParticleRadius rounded to a power of
+/// sqrt(2) (bucketParticleRadius), so zooming back finds the sets made before. Sets made on the
+/// CPU (the generator Cpu, or Auto on a software GL) go through the particle cache, one entry per
+/// (layer, set): a TF change of one layer regenerates only that layer's sets. GPU-generated sets
+/// are not cached (they are made faster than read back). When the sets do not fit the budget,
+/// the bricks are released first, then the radius is doubled (up to 3 times) and
+/// stats.fallback says so.
 struct AdaptiveFrameRequest {
   Camera camera;
   std::int64_t step = 0;
@@ -47,6 +70,21 @@ struct AdaptiveFrameRequest {
   GpuRenderSettings render;
   ModeRequest mode = ModeRequest::Auto;
   std::uint64_t sceneRevision = 0;
+  /// Time-series playback. While true the frame is O-PBR from `step`'s particle sets, generated
+  /// on a background thread; when they are not ready the newest ready step is shown instead
+  /// (stats.step says which, stats.stepsSkipped counts it) and the call never waits for the
+  /// generator, except on the very first frame, when nothing at all has been shown yet (the
+  /// first frame after a change of layers, radius, Lr or seed counts as first). A step whose
+  /// bricks failed to read in the background throws DataError naming it, once; the next request
+  /// for it tries again. While
+  /// false (paused, the default) the step is rendered with the normal APBR path (the policy, the
+  /// bricks, progressive refinement), waiting for its data as before.
+  bool playing = false;
+  /// The steps the caller will ask for next, nearest first: a prefetch hint. While `playing` the
+  /// background generator works through them (at most AdaptiveRendererSettings::prefetchSteps
+  /// ahead; further entries are ignored), so a later frame for one of them finds its sets ready.
+  /// Steps outside the dataset are ignored. An empty list: no prefetch.
+  std::vector<std::int64_t> upcomingSteps;
 };
 
 struct AdaptiveFrameStats {
@@ -74,6 +112,16 @@ struct AdaptiveFrameStats {
   std::string fallback;
   BrickCacheStats cache;
   double seconds = 0.0;
+  /// The step whose data made this image: the requested one, or while playing the newest ready
+  /// step when the requested one was not generated in time.
+  std::int64_t step = 0;
+  /// Frames (over the renderer's life) that asked for a step whose data was not ready in time
+  /// and showed an older one instead.
+  std::int64_t stepsSkipped = 0;
+  /// particleCache.memoryHits + particleCache.diskHits, and particleCache.misses.
+  std::int64_t particleCacheHits = 0;
+  std::int64_t particleCacheMisses = 0;
+  ParticleCacheStats particleCache;
 };
 
 /// Drives the GL passes: construct, call and destroy it on the thread where `context` is
@@ -92,6 +140,10 @@ public:
   /// fits at all, the previous image (or the background) comes back with the reason. Throws
   /// RequestError for an invalid request, DataError for unreadable bricks.
   Image frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* stats = nullptr);
+
+  /// Whether `step` could be drawn now for `request` (its layers, radius, Lr, seed) while
+  /// playing without generating anything: what PlaybackClock::advance's `ready` asks.
+  bool stepReady(const AdaptiveFrameRequest& request, std::int64_t step) const;
 
   const SwitchPolicy& policy() const;
   /// (field, brick) slots uploaded over the renderer's life: what the GPU brick LRU saves shows here.

@@ -138,6 +138,15 @@ inline float logFactorial(float k) {
   return (x - 0.5f) * std::log(x) - x + 0.91893853f + 1.0f / (12.0f * x) - 1.0f / (360.0f * x * x * x);
 }
 
+/// A count from a float, saturating at 2^32 - 1 (NaN and negatives give 0). A mean past 2^32
+/// (an extreme TF dtRef or a radius far below the cell) would otherwise convert out of range,
+/// which is undefined and gives 0 on x86: the densest cells came out empty. The caller examines
+/// at most plan.maxCandidates of them anyway and counts the cell as capped.
+inline std::uint32_t saturatingCount(float k) {
+  if (!(k > 0.0f)) return 0;
+  return k < 4294967040.0f ? static_cast<std::uint32_t>(k) : 0xFFFFFFFFu; // the largest float below 2^32
+}
+
 /// A Poisson(mean) count. Below kPtrsMinMean by inversion (sequential search of the CDF: one
 /// uniform, expected mean + 1 steps); from there on by Hoermann's PTRS ("The transformed
 /// rejection method for generating Poisson random variables", Insurance: Mathematics and
@@ -145,6 +154,8 @@ inline float logFactorial(float k) {
 /// zero draws nothing (the stream is not advanced), so empty cells cost no hashing.
 inline std::uint32_t poissonCount(float mean, RandomStream& rng) {
   if (!(mean > 0.0f)) return 0;
+  // An infinite mean (the extinction overflowed float) has no finite draw: saturate, drawing nothing.
+  if (std::isinf(mean)) return 0xFFFFFFFFu;
   if (mean < kPtrsMinMean) {
     const float u = rng.uniform();
     float p = std::exp(-mean);
@@ -168,12 +179,12 @@ inline std::uint32_t poissonCount(float mean, RandomStream& rng) {
     const float us = 0.5f - std::abs(u);
     if (!(us > 0.0f)) continue; // u = -0.5 exactly: the transform is singular there
     const float k = std::floor((2.0f * a / us + b) * u + mean + 0.43f);
-    if (us >= 0.07f && v <= vr) return static_cast<std::uint32_t>(std::max(k, 0.0f));
+    if (us >= 0.07f && v <= vr) return saturatingCount(k);
     if (k < 0.0f || (us < 0.013f && v > us)) continue;
     if (std::log(v) + std::log(invAlpha) - std::log(a / (us * us) + b) <= -mean + k * loglam - logFactorial(k))
-      return static_cast<std::uint32_t>(k);
+      return saturatingCount(k);
   }
-  return static_cast<std::uint32_t>(std::floor(mean + 0.5f));
+  return saturatingCount(std::floor(mean + 0.5f));
 }
 
 struct CellCounts {
@@ -193,7 +204,11 @@ CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const Gene
   const TransferFunction& tf = *layer.tf;
   const double majorantAlpha = tf.maxAlpha(lo, hi);
   if (!(majorantAlpha > 0.0)) return counts;
-  const float sigmaMax = static_cast<float>(TransferFunction::extinctionOf(majorantAlpha, tf.dtRef()));
+  const double sigmaMaxExact = TransferFunction::extinctionOf(majorantAlpha, tf.dtRef());
+  const float sigmaMax = static_cast<float>(sigmaMaxExact);
+  // Past float's range (dtRef below about 1e-37) the float thinning test inf < inf keeps nothing;
+  // there the test runs in double, where the extinction is always finite (TransferFunction).
+  const bool overflow = std::isinf(sigmaMax);
   const std::uint64_t linear =
       (static_cast<std::uint64_t>(cell[2]) * static_cast<std::uint64_t>(plan.dims[1]) + static_cast<std::uint64_t>(cell[1])) *
           static_cast<std::uint64_t>(plan.dims[0]) +
@@ -212,8 +227,13 @@ CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const Gene
     const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
     const CellSample s = interpolateAt(b, p, plan.dims);
     if (!(s.weight > 0.0f)) continue;
-    const float sigma = static_cast<float>(TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef())) * s.weight;
-    if (!(uKeep * sigmaMax < sigma)) continue;
+    const double sigmaExact = TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef());
+    if (overflow) {
+      if (!(double(uKeep) * sigmaMaxExact < sigmaExact * double(s.weight))) continue;
+    } else {
+      const float sigma = static_cast<float>(sigmaExact) * s.weight;
+      if (!(uKeep * sigmaMax < sigma)) continue;
+    }
     if (counts.kept == plan.maxPerCell) {
       counts.capped = true;
       break;

@@ -213,5 +213,29 @@ TEST(OpbrGenerator, TheGpuSetCapKeepsThePrefixAndCapsCellsLikeTheCpu) {
   EXPECT_GT(double(twins(cpu, gpu)), 0.99 * 10000.0);
 }
 
+TEST(OpbrGenerator, AnExtremeReferenceStepCapsEveryCellOnTheGpuLikeOnTheCpu) {
+  OPBR_REQUIRE_GPU();
+  // dtRef 1e-30 makes the candidate means pass 2^32 (uint() of such a float is undefined: the
+  // cells came out empty); 1e-300 is 0 as a float, so the extinction itself is inf and the
+  // thinning test must not compare inf with inf. Either way every occupied cell is capped.
+  for (const double dtRef : {1e-30, 1e-300}) {
+    SCOPED_TRACE(dtRef);
+    std::vector<FieldLayer> layers = rampLayers();
+    layers.resize(1);
+    layers[0].tf = TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}}, {{0.0, 0.3}, {1.0, 0.6}}, dtRef);
+    GeneratorFixture f(rampVolume(16, 8), layers, 0.25);
+    f.settings.maxPerCell = 4;
+    const BrickOccupancy occupancy(*f.volume.data, 0, f.layers);
+    f.plan = particles::makeGenerationPlan(*f.volume.data, 0, f.layers, occupancy, f.settings.radius,
+                                           f.settings.maxPerCell, f.settings.maxParticles);
+    const ParticleSet cpu = f.cpu(0), gpu = f.gpu(0);
+    const std::int64_t cells = 16 * 10 * 9;
+    EXPECT_EQ(cpu.cappedCells, cells);
+    EXPECT_EQ(gpu.cappedCells, cells);
+    EXPECT_EQ(std::int64_t(gpu.particles.size()), cells * f.settings.maxPerCell);
+    EXPECT_EQ(gpu.particles.size(), cpu.particles.size());
+  }
+}
+
 } // namespace
 } // namespace apbr::renderer

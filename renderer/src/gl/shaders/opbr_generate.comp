@@ -67,7 +67,12 @@ void main() {
   bool capped = false;
   float lo, hi;
   if (all(lessThan(cell, gridDims)) && cellValueRange(cell, lo, hi)) {
-    float sigmaMax = extinction(layerIndex, tfMaxAlpha(layerIndex, lo, hi));
+    float majorantAlpha = tfMaxAlpha(layerIndex, lo, hi);
+    float sigmaMax = extinction(layerIndex, majorantAlpha);
+    // Past float's range (dtRef below about 1e-37) the thinning test inf < inf keeps nothing; there
+    // it compares -ln(1 - a), where dtRef cancels (the CPU generator uses doubles instead).
+    bool overflow = isinf(sigmaMax);
+    float logMajorant = -log(1.0 - min(majorantAlpha, layers[layerIndex].maxAlpha));
     if (sigmaMax > 0.0) {
       RandomStream rng = randomStream(cellKey(cell, layerIndex, ensemble, seed));
       uint n = poissonCount(sigmaMax * meanScale, rng);
@@ -83,8 +88,13 @@ void main() {
         vec3 p = corner + vec3(ux, uy, uz);
         CellSample s = interpolateAt(p);
         if (!(s.weight > 0.0)) continue;
-        float sigma = extinction(layerIndex, tfAlpha(layerIndex, s.value)) * s.weight;
-        if (!(uKeep * sigmaMax < sigma)) continue;
+        if (overflow) {
+          float logSample = -log(1.0 - min(tfAlpha(layerIndex, s.value), layers[layerIndex].maxAlpha));
+          if (!(uKeep * logMajorant < logSample * s.weight)) continue;
+        } else {
+          float sigma = extinction(layerIndex, tfAlpha(layerIndex, s.value)) * s.weight;
+          if (!(uKeep * sigmaMax < sigma)) continue;
+        }
         if (kept == maxPerCell) {
           capped = true;
           break;

@@ -123,9 +123,17 @@ float logFactorial(float k) {
   return (x - 0.5) * log(x) - x + 0.91893853 + 1.0 / (12.0 * x) - 1.0 / (360.0 * x * x * x);
 }
 
+// A count from a float, saturating at 2^32 - 1 (cell_sampler.hpp's saturatingCount): uint() of a
+// float past 2^32 is undefined, and the densest cells came out empty.
+uint saturatingCount(float k) {
+  if (!(k > 0.0)) return 0u;
+  return k < 4294967040.0 ? uint(k) : 0xFFFFFFFFu; // the largest float below 2^32
+}
+
 // Poisson(mean): inversion below OPBR_PTRS_MIN_MEAN, Hoermann's PTRS above (see cell_sampler.hpp).
 uint poissonCount(float mean, inout RandomStream rng) {
   if (!(mean > 0.0)) return 0u;
+  if (isinf(mean)) return 0xFFFFFFFFu; // no finite draw: saturate, drawing nothing
   if (mean < OPBR_PTRS_MIN_MEAN) {
     float u = uniform01(rng);
     float p = exp(-mean);
@@ -149,11 +157,11 @@ uint poissonCount(float mean, inout RandomStream rng) {
     float us = 0.5 - abs(u);
     if (!(us > 0.0)) continue;
     float k = floor((2.0 * a / us + b) * u + mean + 0.43);
-    if (us >= 0.07 && v <= vr) return uint(max(k, 0.0));
+    if (us >= 0.07 && v <= vr) return saturatingCount(k);
     if (k < 0.0 || (us < 0.013 && v > us)) continue;
-    if (log(v) + log(invAlpha) - log(a / (us * us) + b) <= -mean + k * loglam - logFactorial(k)) return uint(k);
+    if (log(v) + log(invAlpha) - log(a / (us * us) + b) <= -mean + k * loglam - logFactorial(k)) return saturatingCount(k);
   }
-  return uint(floor(mean + 0.5));
+  return saturatingCount(floor(mean + 0.5));
 }
 
 // generation_plan.hpp's cellKey: the 64-bit linear cell index as two words.

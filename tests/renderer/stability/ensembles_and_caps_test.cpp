@@ -1,0 +1,165 @@
+// Stress: the ensemble bound (4096 accepted, 4097 refused) and the particle caps, where a set is
+// clipped by maxParticles or a cell by maxPerCell: finite output, the clip reported in the stats.
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/particles.hpp"
+#include "particles/cell_sampler.hpp"
+#include "stress_scene.hpp"
+
+namespace apbr::renderer::stress {
+namespace {
+
+const Index3 kSmall{4, 4, 4};
+
+StressScene smallScene() {
+  return StressScene(kSmall, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kSmall); });
+}
+
+TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheReference) {
+  Gpu* gpu = Gpu::get();
+  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  StressScene scene = smallScene();
+  const Camera camera = scene.framingCamera();
+  RenderSettings base;
+  base.width = base.height = 4;
+  const Image reference = renderReference(*scene.cache, 0, scene.layers, {}, camera, base);
+  for (const auto method : {GpuMethod::Ipbr, GpuMethod::Opbr}) {
+    GpuRenderSettings s;
+    s.base = base;
+    s.method = method;
+    s.ensembles = 4096;
+    GpuRenderStats stats;
+    const Image image = gpu->renderer().render(*scene.cache, 0, scene.layers, {}, camera, s, &stats);
+    EXPECT_EQ(stats.ensembles, 4096);
+    EXPECT_TRUE(finiteAndInRange(image));
+    // Per-pixel values lie in [0, 1], so one ensemble's variance is at most 1/4 and the mean of
+    // 4096 has RMSE at most 1/128 on average; three times that bounds it (Chebyshev), plus the
+    // O-PBR bias.
+    const double bound = 3.0 / 128.0 + (method == GpuMethod::Opbr ? kOpbrBias : 0.0);
+    EXPECT_LE(compareImages(image, reference).rmse, bound) << (method == GpuMethod::Opbr ? "O-PBR" : "I-PBR");
+  }
+}
+
+TEST(EnsembleStress, MoreThanFourThousandNinetySixIsRefused) {
+  Gpu* gpu = Gpu::get();
+  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  StressScene scene = smallScene();
+  for (const int n : {0, 4097, -1}) {
+    GpuRenderSettings s;
+    s.base.width = s.base.height = 4;
+    s.ensembles = n;
+    EXPECT_THROW(gpu->renderer().render(*scene.cache, 0, scene.layers, {}, scene.framingCamera(), s), RequestError) << n;
+  }
+}
+
+TEST(ParticleCapStress, TheSetCapClipsAndSaysSo) {
+  StressScene scene(Index3{8, 8, 8}, glm::dvec3(1.0), [](const Index3&) { return 0.7; });
+  scene.layers[0].tf = StressScene::constantTf(0.5, 1.0);
+  const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
+  ParticleGenerationSettings settings;
+  settings.radius = 0.05;
+  settings.maxParticles = 1000;
+  const ParticleSet set = generateParticles(*scene.cache, 0, scene.layers, occupancy, 0, settings);
+  EXPECT_TRUE(set.capReached);
+  EXPECT_LE(std::int64_t(set.particles.size()), settings.maxParticles);
+  for (const Particle& p : set.particles)
+    for (int a = 0; a < 3; ++a) ASSERT_TRUE(std::isfinite(p.position[a]));
+
+  if (Gpu* gpu = Gpu::get()) {
+    GpuRenderSettings s;
+    s.base.width = s.base.height = 16;
+    s.method = GpuMethod::Opbr;
+    s.ensembles = 2;
+    s.particles.radius = 0.05;
+    s.particles.maxParticles = 1000;
+    GpuRenderStats stats;
+    const Image image = gpu->renderer().render(*scene.cache, 0, scene.layers, {}, scene.framingCamera(), s, &stats);
+    EXPECT_TRUE(stats.particleCapReached);
+    EXPECT_LE(stats.particles, 2 * s.particles.maxParticles);
+    EXPECT_TRUE(finiteAndInRange(image));
+  }
+}
+
+TEST(ParticleCapStress, TheCellCapClipsOpaqueCellsAndSaysSo) {
+  // Alpha 1: extinction -ln(1e-6) per voxel, about 4.4 particles per cell at radius 1 and far
+  // more at 0.1; one per cell is kept.
+  StressScene scene(Index3{8, 8, 8}, glm::dvec3(1.0), [](const Index3&) { return 0.7; });
+  scene.layers[0].tf = StressScene::constantTf(1.0, 1.0);
+  const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
+  ParticleGenerationSettings settings;
+  settings.radius = 0.1;
+  settings.maxPerCell = 1;
+  const ParticleSet set = generateParticles(*scene.cache, 0, scene.layers, occupancy, 0, settings);
+  EXPECT_GT(set.cappedCells, 0);
+  EXPECT_LE(std::int64_t(set.particles.size()), std::int64_t{8 * 8 * 8});
+  EXPECT_FALSE(set.capReached);
+}
+
+TEST(ParticleCapStress, BadCapsAreRefusedByName) {
+  StressScene scene = smallScene();
+  const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
+  for (const auto& [perCell, total, radius] :
+       std::vector<std::tuple<std::int64_t, std::int64_t, double>>{{0, 1000, 1.0}, {64, 0, 1.0}, {64, 1000, 0.0}, {64, 1000, kNaN}}) {
+    ParticleGenerationSettings settings;
+    settings.maxPerCell = perCell;
+    settings.maxParticles = total;
+    settings.radius = radius;
+    EXPECT_THROW(generateParticles(*scene.cache, 0, scene.layers, occupancy, 0, settings), RequestError)
+        << perCell << " " << total << " " << radius;
+  }
+}
+
+} // namespace
+} // namespace apbr::renderer::stress
+
+namespace apbr::renderer::stress {
+namespace {
+
+TEST(ParticleCapStress, PoissonCountsOfHugeMeansSaturateInsteadOfWrapping) {
+  // Means past 2^32 once converted out of range (0 on x86): the densest cells drew nothing.
+  RandomStream rng(particles::cellKey(12345, 0, 0, 1));
+  for (const float mean : {5e9f, 1e20f, 3e38f}) EXPECT_EQ(particles::poissonCount(mean, rng), 0xFFFFFFFFu) << mean;
+  EXPECT_EQ(particles::poissonCount(std::numeric_limits<float>::infinity(), rng), 0xFFFFFFFFu);
+  // Below 2^32 the count is the Poisson draw: within 6 standard deviations of the mean.
+  for (const float mean : {1e3f, 1e6f, 1e9f}) {
+    const double k = particles::poissonCount(mean, rng);
+    EXPECT_NEAR(k, mean, 6.0 * std::sqrt(double(mean)) + 1e-7 * mean) << mean; // + float rounding of k
+  }
+  EXPECT_EQ(particles::saturatingCount(std::numeric_limits<float>::quiet_NaN()), 0u);
+  EXPECT_EQ(particles::saturatingCount(-3.0f), 0u);
+}
+
+TEST(ParticleCapStress, AnExtremeReferenceStepKeepsTheCountsBounded) {
+  // dtRef 1e-30 and 1e-300 (valid: positive and finite) give extinctions of about 7e29 and 7e299
+  // per unit: candidate means past 2^32 and past float's range. The densest medium came out with
+  // no particles at all (the count wrapped to 0, and inf < inf failed every thinning test); now
+  // every cell is capped at maxPerCell and says so.
+  for (const double dtRef : {1e-30, 1e-300}) {
+    SCOPED_TRACE(dtRef);
+    StressScene scene(Index3{4, 4, 4}, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kSmall); });
+    scene.layers[0].tf = StressScene::constantTf(0.5, dtRef);
+    const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
+    ParticleGenerationSettings settings;
+    settings.radius = 0.5;
+    const ParticleSet set = generateParticles(*scene.cache, 0, scene.layers, occupancy, 0, settings);
+    EXPECT_EQ(set.cappedCells, 64);
+    EXPECT_EQ(std::int64_t(set.particles.size()), 64 * settings.maxPerCell);
+    for (const Particle& p : set.particles)
+      for (int a = 0; a < 3; ++a) ASSERT_TRUE(std::isfinite(p.position[a]));
+    StressOptions o;
+    o.opbr = OpbrCheck::Clamped;
+    renderEveryWay(scene, scene.framingCamera(), o);
+  }
+  // The same overflow from the other factor of the mean: a radius of 1e-25 makes V / (pi r^2)
+  // about 3e49, past float.
+  StressScene scene(Index3{4, 4, 4}, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kSmall); });
+  scene.layers[0].tf = StressScene::constantTf(0.5, 1.0);
+  const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
+  ParticleGenerationSettings settings;
+  settings.radius = 1e-25;
+  const ParticleSet set = generateParticles(*scene.cache, 0, scene.layers, occupancy, 0, settings);
+  EXPECT_EQ(set.cappedCells, 64);
+  EXPECT_EQ(std::int64_t(set.particles.size()), 64 * settings.maxPerCell);
+}
+
+} // namespace
+} // namespace apbr::renderer::stress

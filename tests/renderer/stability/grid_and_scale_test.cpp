@@ -1,0 +1,69 @@
+// Stress: degenerate grids (one voxel, one voxel thick, very thin slabs) and extreme spacings.
+// A scene scaled by s with its camera scaled by s (and the TF's dtRef with it) is the same image:
+// that known answer checks spacing 1e-6 and 1e6 against spacing 1.
+#include "stress_scene.hpp"
+
+namespace apbr::renderer::stress {
+namespace {
+
+double blobOf(const Index3& v, const Index3& dims) { return StressScene::blob(v, dims); }
+
+TEST(GridStress, OneVoxelGrid) {
+  const Index3 dims{1, 1, 1};
+  StressScene scene(dims, glm::dvec3(1.0), [](const Index3&) { return 0.8; });
+  // Framed at 24 pixels the voxel spans the image, and its one cell would need about 140
+  // particles of the default radius: maxPerCell (64) clips it, the documented clamp.
+  StressOptions o;
+  o.opbr = OpbrCheck::Clamped;
+  renderEveryWay(scene, scene.framingCamera(), o);
+}
+
+TEST(GridStress, OneVoxelThickAlongX) {
+  const Index3 dims{1, 16, 16};
+  StressScene scene(dims, glm::dvec3(1.0), [dims](const Index3& v) { return blobOf(v, dims); });
+  scene.layers[0].tf = StressScene::rampTf(0.9, 1.0);
+  renderEveryWay(scene, scene.framingCamera());
+  // Seen edge-on (the eye in the slab's plane) the slab is at most a line of pixels.
+  Camera edgeOn;
+  edgeOn.eye = {0.0, 0.0, 40.0};
+  edgeOn.target = {0.0, 0.0, 0.0};
+  renderEveryWay(scene, edgeOn);
+}
+
+TEST(GridStress, VeryThinSlab) {
+  // 32 x 32 x 2 voxels with z spacing 1e-4 of x and y: the TF's dtRef is the z spacing (the
+  // grid's smallest), so the sample step is tiny and the slab still renders as a thin layer.
+  const Index3 dims{32, 32, 2};
+  StressScene scene(dims, glm::dvec3(1.0, 1.0, 1e-4), [dims](const Index3& v) { return blobOf(v, dims); });
+  StressOptions o;
+  o.size = 16;
+  renderEveryWay(scene, scene.framingCamera(), o);
+}
+
+class SpacingStress : public ::testing::TestWithParam<double> {};
+
+TEST_P(SpacingStress, AScaledSceneGivesTheSameImage) {
+  const double s = GetParam();
+  const Index3 dims{8, 8, 8};
+  auto value = [dims](const Index3& v) { return blobOf(v, dims); };
+  StressScene unit(dims, glm::dvec3(1.0), value);
+  StressScene scaled(dims, glm::dvec3(s), value);
+  const Camera camera = unit.framingCamera();
+  Camera scaledCamera = scaled.framingCamera();
+  // frameBox scales exactly with the box: the same view.
+  EXPECT_NEAR(glm::length(scaledCamera.eye / s - camera.eye), 0.0, 1e-9 * glm::length(camera.eye));
+  const Image reference = renderEveryWay(scaled, scaledCamera);
+  RenderSettings base;
+  base.width = base.height = 24;
+  const Image unitImage = renderReference(*unit.cache, 0, unit.layers, {}, camera, base);
+  EXPECT_LE(compareImages(reference, unitImage).rmse, 1e-6) << "spacing " << s << " against spacing 1";
+}
+
+std::string spacingName(const ::testing::TestParamInfo<double>& p) {
+  return p.param < 1.0 ? "OneMillionth" : "OneMillion";
+}
+
+INSTANTIATE_TEST_SUITE_P(Spacings, SpacingStress, ::testing::Values(1e-6, 1e6), spacingName);
+
+} // namespace
+} // namespace apbr::renderer::stress

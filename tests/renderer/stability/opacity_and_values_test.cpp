@@ -1,0 +1,126 @@
+// Stress: opacities at and next to 0 and 1, missing (NaN) and infinite voxels, constant fields
+// (zero gradients). Every renderer, every check of stress_scene.hpp.
+#include "stress_scene.hpp"
+
+namespace apbr::renderer::stress {
+namespace {
+
+const Index3 kDims{8, 8, 8};
+
+class OpacityStress : public ::testing::TestWithParam<double> {};
+
+TEST_P(OpacityStress, EveryRendererIsFiniteAndAgreesWithTheReference) {
+  const double alpha = GetParam();
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
+  scene.layers[0].tf = StressScene::constantTf(alpha, 1.0);
+  StressOptions o;
+  // Near alpha 1 the medium is a hard surface: O-PBR's particles reach maxPerCell there (the
+  // documented clamp; ensembles_and_caps_test.cpp checks the clipping itself).
+  if (alpha > 0.9) o.opbr = OpbrCheck::Clamped;
+  const Image reference = renderEveryWay(scene, scene.framingCamera(), o);
+  if (alpha == 0.0) {
+    // Nothing is emitted: the reference is exactly the (zero) background.
+    for (float v : reference.rgba) ASSERT_EQ(v, 0.0f);
+  }
+  if (alpha >= 1.0 - 1e-9) {
+    // Opaque: every pixel whose ray meets the box is (almost) fully covered.
+    int covered = 0;
+    for (std::size_t p = 0; p < reference.pixelCount(); ++p) covered += reference.rgba[p * 4 + 3] > 0.999f;
+    EXPECT_GT(covered, 0);
+  }
+}
+
+/// Unique test names: 1 - 1e-9 prints as 1.
+std::string alphaName(const ::testing::TestParamInfo<double>& p) {
+  static const char* const names[] = {"Zero", "OneBillionth", "Half", "OneLessOneBillionth", "One"};
+  return names[p.index];
+}
+
+INSTANTIATE_TEST_SUITE_P(Alphas, OpacityStress, ::testing::Values(0.0, 1e-9, 0.5, 1.0 - 1e-9, 1.0), alphaName);
+
+TEST(OpacityStress, AlphaZeroGivesExactlyTheBackgroundOnTheGpu) {
+  Gpu* gpu = Gpu::get();
+  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
+  scene.layers[0].tf = StressScene::constantTf(0.0, 1.0);
+  for (const auto method : {GpuMethod::Opbr, GpuMethod::Ipbr}) {
+    GpuRenderSettings s;
+    s.base.width = s.base.height = 16;
+    s.base.background = glm::dvec4(0.25, 0.5, 0.75, 1.0);
+    s.method = method;
+    s.ensembles = 4;
+    const Image image = gpu->renderer().render(*scene.cache, 0, scene.layers, {}, scene.framingCamera(), s);
+    for (std::size_t p = 0; p < image.pixelCount(); ++p)
+      for (int c = 0; c < 4; ++c) ASSERT_EQ(image.rgba[p * 4 + c], float(s.base.background[c])) << "pixel " << p;
+  }
+}
+
+TEST(OpacityStress, ATransferFunctionOutsideZeroToOneIsRefusedByName) {
+  for (const double bad : {-1e-9, 1.0 + 1e-9, kNaN, kInf}) {
+    try {
+      TransferFunction({{0.0, glm::dvec3(1.0)}}, {{0.0, bad}}, 1.0);
+      ADD_FAILURE() << "alpha " << bad << " accepted";
+    } catch (const RequestError& e) {
+      EXPECT_NE(std::string(e.what()).find("opacity"), std::string::npos) << e.what();
+    }
+  }
+}
+
+TEST(VoxelStress, MissingVoxelsRenderAsEmptyEverywhere) {
+  // Every third voxel NaN: the renderers treat missing voxels as no data (alpha 0), never NaN.
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) {
+    return (v[0] + v[1] + v[2]) % 3 == 0 ? kNaN : StressScene::blob(v, kDims);
+  });
+  renderEveryWay(scene, scene.framingCamera());
+}
+
+TEST(VoxelStress, AllMissingVoxelsGiveTheBackground) {
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3&) { return kNaN; });
+  const Image reference = renderEveryWay(scene, scene.framingCamera());
+  for (float v : reference.rgba) ASSERT_EQ(v, 0.0f);
+}
+
+TEST(VoxelStress, InfiniteVoxelsTakeTheTransferFunctionsEndValues) {
+  // +Inf and -Inf voxels: the TF is constant beyond its end points, so they are the ends' alpha
+  // and colour; their gradients are not finite, which the shading rule treats as no direction.
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) {
+    if ((v[0] * 7 + v[1] * 3 + v[2]) % 5 == 0) return kInf;
+    if ((v[0] + v[1] * 5 + v[2] * 3) % 7 == 0) return -kInf;
+    return StressScene::blob(v, kDims);
+  });
+  renderEveryWay(scene, scene.framingCamera());
+}
+
+TEST(VoxelStress, ConstantFieldsHaveZeroGradientsAndAgree) {
+  for (const double value : {0.0, 0.5, 1.0}) {
+    SCOPED_TRACE(value);
+    StressScene scene(kDims, glm::dvec3(1.0), [value](const Index3&) { return value; });
+    scene.layers[0].tf = StressScene::constantTf(0.3, 1.0);
+    renderEveryWay(scene, scene.framingCamera());
+  }
+}
+
+TEST(VoxelStress, AConstantFieldOfAConstantTfMatchesTheClosedForm) {
+  // Orthographic rays straight down z through a constant medium of thickness 8 voxels: with
+  // shading off, alpha = 1 - (1 - a)^8 and colour = c * alpha (premultiplied).
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3&) { return 0.5; });
+  const double a = 0.2;
+  scene.layers[0].tf = TransferFunction({{0.0, {0.4, 0.6, 0.8}}}, {{0.0, a}}, 1.0);
+  Camera camera;
+  camera.projection = Projection::Orthographic;
+  camera.eye = {0.0, 0.0, 20.0};
+  camera.target = {0.0, 0.0, 0.0};
+  camera.orthoHeight = 4.0; // well inside the 8-voxel face
+  RenderSettings base;
+  base.width = base.height = 8;
+  base.shading.enabled = false;
+  const Image image = renderReference(*scene.cache, 0, scene.layers, {}, camera, base);
+  const double alpha = 1.0 - std::pow(1.0 - a, 8.0);
+  for (std::size_t p = 0; p < image.pixelCount(); ++p) {
+    ASSERT_NEAR(image.rgba[p * 4 + 3], alpha, 1e-5) << "pixel " << p;
+    ASSERT_NEAR(image.rgba[p * 4 + 0], 0.4 * alpha, 1e-5) << "pixel " << p;
+  }
+}
+
+} // namespace
+} // namespace apbr::renderer::stress

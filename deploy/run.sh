@@ -1,17 +1,9 @@
 #!/usr/bin/env bash
-# The README's "run" command: builds everything, generates the sample scene once (cached), and
-# renders it with the CPU reference renderer; prints the image's path.
+# The README's "run" command: builds everything, then starts the server on the embedded sample
+# (generated on the first run into ${XDG_CACHE_HOME:-~/.cache}/apbr, with progress) and prints
+# its URL, http://127.0.0.1:8080/. Extra arguments go to apbr-server (--port 0, --data-root DIR,
+# --config FILE, ...; see apbr-server --help). Ctrl-C stops it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./deploy/build.sh
-cache="${XDG_CACHE_HOME:-$HOME/.cache}/apbr"
-mkdir -p "$cache" build/sample
-if [ ! -d "$cache/sample.zarr" ]; then
-  echo "generating the sample scene into $cache/sample.zarr"
-  build/release/tools/apbr/apbr synth --out "$cache/sample.zarr"
-fi
-build/release/tools/apbr/apbr info "$cache/sample.zarr" --tf rbc --tf platelet
-out="$PWD/build/sample/sample.png"
-build/release/tools/apbr/apbr render --renderer reference --dataset "$cache/sample.zarr" \
-  --tf rbc --tf platelet --size 512x512 --out "$out" >/dev/null
-echo "rendered the sample scene: $out"
+exec build/release/server/apbr-server "$@"

@@ -58,7 +58,8 @@ int main(int argc, char** argv) {
   std::optional<std::string> bind, staticRoot, logLevel;
   std::optional<int> port, maxSessions, jpegMoving, jpegStill, maxUnacked;
   std::optional<std::int64_t> gpuBudget, sessionBudget, maxMessageBytes;
-  std::optional<double> idleTimeout;
+  std::optional<double> idleTimeout, resolutionScaleMoving;
+  std::optional<std::int64_t> particleCacheMb;
   std::vector<std::string> dataRoots;
   int threads = 2;
   app.add_option("--config", configFile, "Config file (JSON, see config/server.json)")->check(CLI::ExistingFile);
@@ -71,6 +72,9 @@ int main(int argc, char** argv) {
   app.add_option("--idle-timeout-s", idleTimeout, "Close a session silent for this long");
   app.add_option("--jpeg-quality-moving", jpegMoving, "JPEG quality while the view moves");
   app.add_option("--jpeg-quality-still", jpegStill, "JPEG quality when still");
+  app.add_option("--resolution-scale-moving", resolutionScaleMoving,
+                 "Fraction of the width and height rendered while the view moves (0.1..1)");
+  app.add_option("--particle-cache-mb", particleCacheMb, "Host RAM for each session's cached particle sets, MiB");
   app.add_option("--max-message-bytes", maxMessageBytes, "Largest client message");
   app.add_option("--max-unacked-frames", maxUnacked, "Frames in flight per session");
   app.add_option("--static-root", staticRoot, "Folder of the web client's files");
@@ -92,6 +96,8 @@ int main(int argc, char** argv) {
     if (idleTimeout) config.idleTimeoutSeconds = *idleTimeout;
     if (jpegMoving) config.jpegQualityMoving = *jpegMoving;
     if (jpegStill) config.jpegQualityStill = *jpegStill;
+    if (resolutionScaleMoving) config.resolutionScaleMoving = *resolutionScaleMoving;
+    if (particleCacheMb) config.particleCacheMb = *particleCacheMb;
     if (maxMessageBytes) config.maxMessageBytes = *maxMessageBytes;
     if (maxUnacked) config.maxUnackedFrames = *maxUnacked;
     if (staticRoot) config.staticRoot = *staticRoot;

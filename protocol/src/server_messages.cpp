@@ -254,7 +254,8 @@ RendererSwitch readSwitch(const Value& value) {
 Stats readStats(const Object& object) {
   object.checkKeys({"renderer", "mode", "pending_switch", "budget_bytes", "used_bytes", "s_d_bytes", "s_gpu_bytes",
                     "particle_bytes", "brick_bytes", "device_free_bytes", "fps", "latency_ms", "ensembles", "step",
-                    "still", "frames_sent", "frames_dropped", "last_switch"},
+                    "still", "frames_sent", "frames_dropped", "last_switch", "switches", "cache_hits", "cache_misses",
+                    "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback"},
                    kEnvelope);
   const auto method = [](const Value& v) { return v.enumeration(detail::kRenderMethods); };
   Stats stats;
@@ -276,6 +277,13 @@ Stats readStats(const Object& object) {
   stats.framesSent = readCount(object.at("frames_sent"));
   stats.framesDropped = readCount(object.at("frames_dropped"));
   stats.lastSwitch = readNullable<RendererSwitch>(object.at("last_switch"), readSwitch);
+  stats.switches = readCount(object.at("switches"));
+  stats.cacheHits = readCount(object.at("cache_hits"));
+  stats.cacheMisses = readCount(object.at("cache_misses"));
+  stats.particleCacheHits = readCount(object.at("particle_cache_hits"));
+  stats.particleCacheMisses = readCount(object.at("particle_cache_misses"));
+  stats.stepsSkipped = readCount(object.at("steps_skipped"));
+  stats.fallback = readNullable<std::string>(object.at("fallback"), [](const Value& v) { return v.string(0, kMaxTextLength); });
   return stats;
 }
 
@@ -308,6 +316,13 @@ void write(const Stats& stats, Json& out) {
     change["at_frame"] = s.atFrame;
     return change;
   });
+  out["switches"] = stats.switches;
+  out["cache_hits"] = stats.cacheHits;
+  out["cache_misses"] = stats.cacheMisses;
+  out["particle_cache_hits"] = stats.particleCacheHits;
+  out["particle_cache_misses"] = stats.particleCacheMisses;
+  out["steps_skipped"] = stats.stepsSkipped;
+  out["fallback"] = writeNullable(stats.fallback, [](const std::string& text) { return Json(text); });
 }
 
 // ----- histogram, error, pong, script_done

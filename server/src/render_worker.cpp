@@ -1,14 +1,14 @@
 #include "render_worker.hpp"
 
+#include "apbr/renderer/adaptive.hpp"
 #include "apbr/renderer/errors.hpp"
-#include "apbr/renderer/gpu_context.hpp"
-
-#include <spdlog/spdlog.h>
-#include <turbojpeg.h>
+#include "apbr/renderer/gpu_renderer.hpp"
+#include "apbr/server/frame_encoding.hpp"
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <spdlog/spdlog.h>
 
 namespace apbr::server {
 
@@ -18,48 +18,11 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
 }
 
-std::int64_t occupiedBytes(const RenderJob& job) {
-  // TODO(issue 4): the adaptive controller's S_D (frustum-culled, per layer) replaces this
-  // whole-volume estimate of the occupied bricks.
-  const auto& info = job.dataset->store.info();
-  const renderer::BrickOccupancy occupancy(job.dataset->store, job.step, job.layers);
-  std::int64_t voxelBytes = 0;
-  for (const auto& layer : job.layers)
-    voxelBytes = std::max<std::int64_t>(voxelBytes, static_cast<std::int64_t>(renderer::bytesPerVoxel(info.fields[layer.field].type)));
-  const std::int64_t brickVoxels = info.brickSize * info.brickSize * info.brickSize;
-  return occupancy.occupiedCount() * brickVoxels * voxelBytes * static_cast<std::int64_t>(job.layers.size());
-}
-
 } // namespace
 
 OpenDataset::OpenDataset(const std::filesystem::path& path, std::int64_t cacheBytes)
     : store(path), cache(store, cacheBytes) {
   for (std::size_t m = 0; m < store.info().meshes.size(); ++m) meshes.push_back(store.readMesh(m));
-}
-
-std::vector<unsigned char> encodeJpeg(const renderer::Image& image, const glm::dvec3& background, int quality) {
-  std::vector<unsigned char> rgb(image.pixelCount() * 3);
-  for (std::size_t i = 0; i < image.pixelCount(); ++i) {
-    const float alpha = std::clamp(image.rgba[4 * i + 3], 0.0f, 1.0f);
-    for (int c = 0; c < 3; ++c) {
-      // Premultiplied colour over the background: c + (1 - a) * bg.
-      const double v = double(image.rgba[4 * i + c]) + (1.0 - alpha) * background[c];
-      rgb[3 * i + c] = static_cast<unsigned char>(std::lround(std::clamp(v, 0.0, 1.0) * 255.0));
-    }
-  }
-  tjhandle handle = tjInitCompress();
-  if (!handle) throw std::runtime_error(std::string("turbojpeg: ") + tjGetErrorStr());
-  unsigned char* out = nullptr;
-  unsigned long size = 0;
-  const int rc = tjCompress2(handle, rgb.data(), image.width, 0, image.height, TJPF_RGB, &out, &size, TJSAMP_420,
-                             quality, TJFLAG_FASTDCT);
-  std::string error = rc != 0 ? tjGetErrorStr2(handle) : "";
-  std::vector<unsigned char> jpeg;
-  if (rc == 0) jpeg.assign(out, out + size);
-  tjFree(out);
-  tjDestroy(handle);
-  if (rc != 0) throw std::runtime_error("turbojpeg: " + error);
-  return jpeg;
 }
 
 RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions)
@@ -75,6 +38,11 @@ void RenderWorker::stop() {
   }
   wake_.notify_all();
   if (thread_.joinable()) thread_.join();
+}
+
+std::string RenderWorker::glRenderer() const {
+  std::lock_guard lock(mutex_);
+  return glRenderer_;
 }
 
 bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes) {
@@ -151,7 +119,9 @@ void RenderWorker::run() {
         }
       }
     }
-    for (auto id : removed) sessions.erase(id); // frees the session's GPU memory, then its account
+    // The renderer goes first (its GPU objects), then the account, which checks that nothing
+    // stays charged: the session's GPU memory is back in the server's account after this.
+    for (auto id : removed) sessions.erase(id);
     if (!job) continue;
 
     RenderResult result;
@@ -160,6 +130,8 @@ void RenderWorker::run() {
         try {
           context = std::make_unique<renderer::GpuContext>();
           spdlog::info("render worker: GL renderer {}", context->info().renderer);
+          std::lock_guard lock(mutex_);
+          glRenderer_ = context->info().renderer;
         } catch (const std::exception& e) {
           contextError = e.what();
           spdlog::error("render worker: no GPU context: {}", contextError);
@@ -167,11 +139,24 @@ void RenderWorker::run() {
       }
       if (!context) throw std::runtime_error("no GPU context: " + contextError);
       auto& gpu = sessions[session];
-      if (!gpu.renderer) {
-        gpu.account = std::make_unique<renderer::GpuMemoryAccount>("session " + std::to_string(session), budget, &account_);
-        gpu.renderer = std::make_unique<renderer::GpuRenderer>(*context, *gpu.account);
+      if (!gpu.renderer || gpu.dataset != job->dataset || !(gpu.refinement == job->refinement)) {
+        gpu.renderer.reset(); // free the old renderer's GPU memory before the new one charges
+        if (!gpu.account)
+          gpu.account =
+              std::make_unique<renderer::GpuMemoryAccount>("session " + std::to_string(session), budget, &account_);
+        renderer::AdaptiveRendererSettings settings;
+        settings.refinement.movingEnsembles = job->refinement.movingEnsembles;
+        settings.refinement.targetEnsembles = job->refinement.targetEnsembles;
+        settings.refinement.targetRmse = job->refinement.targetRmse;
+        settings.refinement.stillEnsemblesPerFrame =
+            std::max(settings.refinement.stillEnsemblesPerFrame, job->refinement.movingEnsembles);
+        settings.particleCacheBytes = job->refinement.particleCacheBytes;
+        gpu.dataset = job->dataset;
+        gpu.refinement = job->refinement;
+        gpu.renderer =
+            std::make_unique<renderer::AdaptiveRenderer>(*context, *gpu.account, job->dataset->cache, settings);
       }
-      result = render(session, gpu, *job);
+      result = render(gpu, *job);
     } catch (const renderer::GpuBudgetExceeded& e) {
       result.errorCode = protocol::ErrorCode::BudgetExceeded;
       result.errorMessage = e.what();
@@ -200,35 +185,45 @@ void RenderWorker::run() {
   sessions.clear(); // GPU objects go while the context still exists
 }
 
-RenderResult RenderWorker::render(std::uint64_t /*session*/, SessionGpu& gpu, const RenderJob& job) {
+RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
   RenderResult result;
-  auto settings = job.settings;
-  if (job.mode == protocol::RenderMode::Auto) {
-    // TODO(issue 4): replace with the adaptive controller (frustum S_D against S_GPU, switch
-    // events, streaming bricks while O-PBR keeps drawing).
-    result.frustumDataBytes = occupiedBytes(job);
-    settings.method = result.frustumDataBytes < gpu.account->available() ? renderer::GpuMethod::Ipbr
-                                                                         : renderer::GpuMethod::Opbr;
-  } else {
-    settings.method = job.mode == protocol::RenderMode::Ipbr ? renderer::GpuMethod::Ipbr : renderer::GpuMethod::Opbr;
-  }
-  settings.ensembles = settings.method == renderer::GpuMethod::Ipbr ? job.ensembles : job.lr;
-  renderer::GpuRenderStats stats;
+  renderer::AdaptiveFrameRequest request;
+  request.camera = job.camera;
+  request.step = job.step;
+  request.layers = job.layers;
+  request.meshes = job.dataset->meshes;
+  request.render.base.width = job.width;
+  request.render.base.height = job.height;
+  request.render.ensembles = job.lr; // AdaptiveFrameRequest: render.ensembles is Lr
+  request.render.estimator = job.estimator;
+  request.render.frame = job.frameKey;
+  // The full size's radius, bucketed as the renderer does for radius 0: moving (reduced) and
+  // still frames share one particle set, and zooming back finds the sets made before.
+  request.render.particles.radius = renderer::bucketParticleRadius(
+      renderer::defaultParticleRadius(job.camera, job.fullWidth, job.fullHeight, job.dataset->store.info().grid));
+  request.mode = job.mode;
+  request.sceneRevision = job.sceneRevision;
+  request.playing = job.playing;
+  request.upcomingSteps = job.upcomingSteps;
+
   const auto renderStart = std::chrono::steady_clock::now();
-  const auto image = gpu.renderer->render(job.dataset->cache, job.step, job.layers, job.dataset->meshes, job.camera,
-                                          settings, &stats);
+  const double now = std::chrono::duration<double>(renderStart - epoch_).count();
+  const auto image = gpu.renderer->frame(request, now, &result.stats);
   result.renderMs = millisecondsSince(renderStart);
-  const auto encodeStart = std::chrono::steady_clock::now();
-  result.jpeg = encodeJpeg(image, job.background, job.jpegQuality);
-  result.encodeMs = millisecondsSince(encodeStart);
   result.ok = true;
+  result.method =
+      result.stats.method == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr : protocol::RenderMethod::Opbr;
   result.width = image.width;
   result.height = image.height;
-  result.method = stats.method == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr : protocol::RenderMethod::Opbr;
-  result.ensembles = stats.ensembles;
-  result.sessionUsedBytes = gpu.account->used();
-  result.particleBytes = stats.particleBytes;
-  result.brickBytes = stats.brickBytes;
+  if (result.stats.unchanged) {
+    result.unchanged = true; // nothing rendered: nothing to encode or send
+    return result;
+  }
+  const auto encodeStart = std::chrono::steady_clock::now();
+  const auto rgb = compositeRgb8(image, {kFrameBackground[0], kFrameBackground[1], kFrameBackground[2]});
+  result.codec = job.codec;
+  result.image = job.codec == protocol::Codec::Png ? encodePng(rgb) : encodeJpeg(rgb, job.jpegQuality);
+  result.encodeMs = millisecondsSince(encodeStart);
   return result;
 }
 

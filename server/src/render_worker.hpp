@@ -1,19 +1,21 @@
 #pragma once
-// The render worker (DESIGN.md 3): one thread that owns the GpuContext and one GpuRenderer per
-// session, fed by at most one pending job per session (the newest request replaces an older one
-// that has not started: the newest camera wins), served round-robin across sessions. The network
-// threads only submit jobs and receive results through callbacks; they never wait on a render.
+// The render worker (DESIGN.md 3): one thread that owns the GpuContext and one AdaptiveRenderer
+// per session, fed by at most one pending job per session (the newest request replaces an older
+// one that has not started: the newest camera wins), served round-robin across sessions. The
+// network threads only submit jobs and receive results through callbacks; they never wait on a
+// render. The worker decides nothing about what to render: the session says which view, size,
+// step and settings, the AdaptiveRenderer picks the method and the ensembles.
 #include "apbr/protocol/errors.hpp"
 #include "apbr/protocol/messages.hpp"
+#include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/brick_cache.hpp"
-#include "apbr/renderer/brick_occupancy.hpp"
 #include "apbr/renderer/camera.hpp"
+#include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_memory.hpp"
-#include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/mesh.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
-#include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <functional>
@@ -36,42 +38,55 @@ struct OpenDataset {
   std::vector<renderer::TriangleMesh> meshes;
 };
 
+/// How the session's AdaptiveRenderer refines; a change makes a new renderer (the old one's GPU
+/// memory is freed first), which render messages do rarely.
+struct RefinementKey {
+  int movingEnsembles = 2; // I-PBR ensembles per frame while the view changes
+  int targetEnsembles = 256;
+  double targetRmse = 0.0; // 0: the ensemble target alone
+  std::int64_t particleCacheBytes = 0;
+  bool operator==(const RefinementKey&) const = default;
+};
+
 struct RenderJob {
   std::shared_ptr<OpenDataset> dataset;
   std::int64_t step = 0;
   std::vector<renderer::FieldLayer> layers;
   renderer::Camera camera;
-  renderer::GpuRenderSettings settings; // method and ensembles are set from mode, lr, ensembles
-  int lr = 2;        // O-PBR particle sets
-  int ensembles = 2; // I-PBR ensembles
-  protocol::RenderMode mode = protocol::RenderMode::Auto;
-  glm::dvec3 background{0.0};
+  int width = 1; // of this frame: reduced while moving
+  int height = 1;
+  int fullWidth = 1;  // the session's full size: the O-PBR particle radius follows it, so
+  int fullHeight = 1; // that moving and still frames share one particle set
+  renderer::IpbrEstimator estimator = renderer::IpbrEstimator::Stochastic;
+  int lr = 2; // O-PBR particle sets
+  RefinementKey refinement;
+  renderer::ModeRequest mode = renderer::ModeRequest::Auto;
+  std::uint64_t sceneRevision = 0; // bumped by the session for render-setting changes
+  std::uint32_t frameKey = 0;      // part of the RNG key, so successive frames differ
+  bool playing = false;
+  std::vector<std::int64_t> upcomingSteps;
+  protocol::Codec codec = protocol::Codec::Jpeg;
   int jpegQuality = 75;
 };
 
-/// What the worker sends back: a JPEG frame, or the error that replaced it.
+/// What the worker sends back: an encoded frame, "unchanged" (refined and nothing changed: no
+/// image), or the error that replaced it.
 struct RenderResult {
   bool ok = false;
   protocol::ErrorCode errorCode = protocol::ErrorCode::Internal;
   std::string errorMessage;
-  std::vector<unsigned char> jpeg;
+  bool unchanged = false;
+  std::vector<unsigned char> image; // JPEG or PNG bytes, as `codec`
+  protocol::Codec codec = protocol::Codec::Jpeg;
   int width = 0;
   int height = 0;
   protocol::RenderMethod method = protocol::RenderMethod::Opbr;
-  int ensembles = 0;
+  renderer::AdaptiveFrameStats stats;
   double renderMs = 0.0;
   double encodeMs = 0.0;
-  std::int64_t sessionUsedBytes = 0;     // the session's GPU memory after the render
-  std::int64_t particleBytes = 0;
-  std::int64_t brickBytes = 0;
-  std::int64_t frustumDataBytes = 0;     // S_D as the auto rule estimated it
 };
 
 using RenderCallback = std::function<void(RenderResult)>; // called on the worker thread
-
-/// Premultiplied float RGBA over an opaque background, to 8-bit RGB, as JPEG (turbojpeg).
-/// Throws std::runtime_error with turbojpeg's message on failure.
-std::vector<unsigned char> encodeJpeg(const renderer::Image& image, const glm::dvec3& background, int quality);
 
 class RenderWorker {
 public:
@@ -94,6 +109,8 @@ public:
 
   std::int64_t usedBytes() const { return account_.used(); }
   std::int64_t limitBytes() const { return account_.limit(); }
+  /// The GL renderer string, once the context exists (empty before the first frame).
+  std::string glRenderer() const;
 
 private:
   struct Slot {
@@ -102,22 +119,29 @@ private:
     RenderCallback done;
     bool removed = false;
   };
+  /// Declaration order is destruction order reversed: the renderer (its GPU objects) goes
+  /// first, then the account that checks everything was released, then the dataset whose
+  /// brick cache the renderer read.
   struct SessionGpu {
+    std::shared_ptr<OpenDataset> dataset;
+    RefinementKey refinement;
     std::unique_ptr<renderer::GpuMemoryAccount> account;
-    std::unique_ptr<renderer::GpuRenderer> renderer;
+    std::unique_ptr<renderer::AdaptiveRenderer> renderer;
   };
 
   void run();
-  RenderResult render(std::uint64_t session, SessionGpu& gpu, const RenderJob& job);
+  RenderResult render(SessionGpu& gpu, const RenderJob& job);
 
   renderer::GpuMemoryAccount account_; // the server's total; outlives every session account
   const std::size_t maxSlots_;
+  const std::chrono::steady_clock::time_point epoch_ = std::chrono::steady_clock::now();
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
   std::uint64_t lastServed_ = 0;        // round-robin: the next job comes from the next session id
   bool stopping_ = false;
-  std::thread thread_;                  // last: starts after everything above exists
+  std::string glRenderer_;
+  std::thread thread_; // last: starts after everything above exists
 };
 
 } // namespace apbr::server

@@ -3,12 +3,15 @@
 // websocket_session, with shared_state; each connection on its own strand; do_read/on_read pairs;
 // one write in flight with a bounded queue behind it.
 #include "apbr/server/server.hpp"
+#include "apbr/server/translate.hpp"
 
 #include "render_worker.hpp"
 
 #include "apbr/protocol/frame.hpp"
 #include "apbr/protocol/json_codec.hpp"
+#include "apbr/renderer/adaptive.hpp"
 #include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/histogram.hpp"
 #include "apbr/renderer/presets.hpp"
 #include "apbr/renderer/transfer_function.hpp"
 
@@ -17,6 +20,7 @@
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
+#include <boost/asio/thread_pool.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
@@ -56,8 +60,12 @@ constexpr std::size_t kReadPauseQueueLength = 16;
 constexpr std::size_t kMaxQueuedMessages = kReadPauseQueueLength + 2 + 2 * 64;
 constexpr auto kStatsInterval = std::chrono::milliseconds(250); // stats at most 4 a second
 constexpr std::int64_t kBrickCacheBytes = std::int64_t{256} << 20; // host RAM per opened dataset
-// The frame background: the premultiplied image is composited over it before JPEG encoding.
-constexpr double kBackground[3] = {0.08, 0.08, 0.1};
+constexpr int kDefaultHistogramBins = 256;  // README 5.10, the histograms after open
+// Histograms waiting per session: one per field after open, plus a few requests.
+constexpr std::size_t kMaxPendingHistograms = protocol::kMaxFieldsPerDataset + 16;
+// Steps named to the renderer as coming next while playing (its read-ahead hint); the renderer
+// bounds what it prepares by its own prefetchSteps.
+constexpr std::int64_t kPlaybackPrefetchSteps = 4;
 
 /// Benign codes (the peer went away, the server is stopping) are not worth a log line above debug.
 void fail(beast::error_code ec, const char* what) {
@@ -95,63 +103,6 @@ protocol::DatasetDescription describe(const std::string& name, const renderer::D
   d.timeValues = info.timeValues;
   for (const auto& mesh : info.meshes) d.meshes.push_back({mesh.name, {mesh.colour.r, mesh.colour.g, mesh.colour.b}, mesh.opacity});
   return d;
-}
-
-protocol::TransferFunction toProtocol(const std::string& field, const renderer::TransferFunction& tf) {
-  protocol::TransferFunctionPoints points;
-  points.dtRef = tf.dtRef();
-  points.domain = protocol::TransferFunctionDomain::Data;
-  for (const auto& p : tf.colourPoints()) points.colour.push_back({p.value, {p.colour.r, p.colour.g, p.colour.b}});
-  for (const auto& p : tf.opacityPoints()) points.opacity.push_back({p.value, p.alpha});
-  return {field, points};
-}
-
-renderer::TransferFunction fromProtocol(const protocol::TransferFunction& message, const renderer::FieldInfo& field,
-                                        double defaultDtRef) {
-  nlohmann::json j;
-  if (const auto* preset = std::get_if<protocol::TransferFunctionPreset>(&message.definition)) {
-    const auto text = renderer::transferFunctionPresetJson(preset->name);
-    if (!text) throw renderer::RequestError("transfer_function.preset: no preset named '" + preset->name + "'");
-    j = nlohmann::json::parse(*text);
-  } else {
-    const auto& points = std::get<protocol::TransferFunctionPoints>(message.definition);
-    if (points.dtRef) j["dt_ref"] = *points.dtRef;
-    j["domain"] = std::string(protocol::wireName(points.domain));
-    j["colour"] = nlohmann::json::array();
-    for (const auto& p : points.colour) j["colour"].push_back({p.value, p.colour[0], p.colour[1], p.colour[2]});
-    j["opacity"] = nlohmann::json::array();
-    for (const auto& p : points.opacity) j["opacity"].push_back({p.value, p.alpha});
-  }
-  return renderer::transferFunctionFromJson(j, field.valueMin, field.valueMax, defaultDtRef);
-}
-
-renderer::Camera fromProtocol(const protocol::Camera& c) {
-  renderer::Camera camera;
-  camera.eye = {c.eye[0], c.eye[1], c.eye[2]};
-  camera.target = {c.target[0], c.target[1], c.target[2]};
-  camera.up = {c.up[0], c.up[1], c.up[2]};
-  camera.projection = c.projection == protocol::Projection::Orthographic ? renderer::Projection::Orthographic
-                                                                          : renderer::Projection::Perspective;
-  camera.fovYDegrees = c.fovYDegrees;
-  camera.orthoHeight = c.orthoHeight;
-  camera.nearPlane = c.nearPlane;
-  camera.farPlane = c.farPlane;
-  camera.validate(); // RequestError -> bad_value (README 5.4)
-  return camera;
-}
-
-protocol::Camera toProtocol(const renderer::Camera& c) {
-  protocol::Camera camera;
-  camera.eye = {c.eye.x, c.eye.y, c.eye.z};
-  camera.target = {c.target.x, c.target.y, c.target.z};
-  camera.up = {c.up.x, c.up.y, c.up.z};
-  camera.projection = c.projection == renderer::Projection::Orthographic ? protocol::Projection::Orthographic
-                                                                          : protocol::Projection::Perspective;
-  camera.fovYDegrees = c.fovYDegrees;
-  camera.orthoHeight = c.orthoHeight;
-  camera.nearPlane = c.nearPlane;
-  camera.farPlane = c.farPlane;
-  return camera;
 }
 
 std::string mimeType(const std::filesystem::path& path) {
@@ -199,9 +150,14 @@ struct Metrics {
   std::atomic<std::int64_t> framesSent{0};
   std::atomic<std::int64_t> bytesSent{0};
   std::atomic<std::int64_t> errors{0};
+  std::atomic<std::int64_t> framesDropped{0};
+  std::atomic<std::int64_t> framesUnchanged{0}; // requests that needed no frame: nothing changed
   std::mutex renderMutex;
   double renderSecondsSum = 0.0;
-  std::int64_t renderCount = 0;
+  double encodeSecondsSum = 0.0;
+  std::int64_t renderCount = 0;  // also the encode count: every frame sent is encoded once
+  double latencySecondsSum = 0.0;
+  std::int64_t latencyCount = 0;
 };
 
 class WebSocketSession;
@@ -233,6 +189,14 @@ public:
     return it == datasetPaths_.end() ? nullptr : &it->second;
   }
   std::uint64_t nextSessionId() { return ++lastSessionId_; }
+  /// One background thread for histograms: they read every brick of a step, seconds for a large
+  /// dataset that the network threads must not spend. Each session has at most one job in it.
+  net::thread_pool& histogramPool() { return histogramPool_; }
+  /// Abandons queued histograms and joins the thread: no result is posted to a stopped server.
+  void stopBackground() {
+    histogramPool_.stop();
+    histogramPool_.join();
+  }
 
   /// The session's GPU budget, or nothing when it cannot be admitted (README 4, server_full).
   std::optional<std::int64_t> admit(std::uint64_t session) {
@@ -263,12 +227,23 @@ public:
         << "\n# HELP apbr_bytes_sent_total Bytes of frame messages sent.\n# TYPE apbr_bytes_sent_total counter\n"
         << "apbr_bytes_sent_total " << metrics_.bytesSent.load()
         << "\n# HELP apbr_errors_total Error replies sent.\n# TYPE apbr_errors_total counter\n"
-        << "apbr_errors_total " << metrics_.errors.load() << "\n";
+        << "apbr_errors_total " << metrics_.errors.load()
+        << "\n# HELP apbr_frames_dropped_total View states replaced by newer ones before being sent.\n"
+        << "# TYPE apbr_frames_dropped_total counter\napbr_frames_dropped_total " << metrics_.framesDropped.load()
+        << "\n# HELP apbr_frames_unchanged_total Requests answered with nothing: the view was refined and unchanged.\n"
+        << "# TYPE apbr_frames_unchanged_total counter\napbr_frames_unchanged_total " << metrics_.framesUnchanged.load()
+        << "\n";
     {
       std::lock_guard lock(metrics_.renderMutex);
       out << "# HELP apbr_render_seconds Render time per frame.\n# TYPE apbr_render_seconds summary\n"
           << "apbr_render_seconds_sum " << metrics_.renderSecondsSum << "\napbr_render_seconds_count "
-          << metrics_.renderCount << "\n";
+          << metrics_.renderCount << "\n"
+          << "# HELP apbr_encode_seconds Image encoding time per frame.\n# TYPE apbr_encode_seconds summary\n"
+          << "apbr_encode_seconds_sum " << metrics_.encodeSecondsSum << "\napbr_encode_seconds_count "
+          << metrics_.renderCount << "\n"
+          << "# HELP apbr_frame_latency_seconds From a view-changing message to the first frame showing it.\n"
+          << "# TYPE apbr_frame_latency_seconds summary\napbr_frame_latency_seconds_sum " << metrics_.latencySecondsSum
+          << "\napbr_frame_latency_seconds_count " << metrics_.latencyCount << "\n";
     }
     out << "# HELP apbr_gpu_budget_used_bytes GPU memory charged over all sessions.\n"
         << "# TYPE apbr_gpu_budget_used_bytes gauge\napbr_gpu_budget_used_bytes " << worker_.usedBytes() << "\n"
@@ -322,6 +297,7 @@ private:
   std::map<std::string, std::filesystem::path> datasetPaths_;
   Metrics metrics_;
   std::atomic<std::uint64_t> lastSessionId_{0};
+  net::thread_pool histogramPool_{1};
   mutable std::mutex mutex_;
   int sessions_ = 0;
   std::int64_t reserved_ = 0; // sum of the admitted sessions' budgets
@@ -332,16 +308,18 @@ private:
 class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
 public:
   WebSocketSession(tcp::socket&& socket, std::shared_ptr<SharedState> state)
-      : ws_(std::move(socket)), state_(std::move(state)), idle_(ws_.get_executor()), id_(state_->nextSessionId()) {
-    // The configured codec defaults; a render message may change them for the session.
+      : ws_(std::move(socket)), state_(std::move(state)), idle_(ws_.get_executor()), playTimer_(ws_.get_executor()),
+        scriptTimer_(ws_.get_executor()), id_(state_->nextSessionId()) {
+    // The configured defaults; a render message may change them for the session.
     render_.jpegQualityMoving = state_->config().jpegQualityMoving;
     render_.jpegQualityStill = state_->config().jpegQualityStill;
+    render_.resolutionScaleMoving = state_->config().resolutionScaleMoving;
   }
 
   ~WebSocketSession() {
     if (budget_) {
       state_->release(id_, *budget_);
-      spdlog::info("session {} ended: {} frames sent", id_, framesSent_);
+      spdlog::info("session {} ended: {} frames sent, {} dropped", id_, framesSent_, framesDropped_);
     }
   }
 
@@ -363,6 +341,36 @@ private:
     std::string bytes;
   };
 
+  /// Moving: the view changed (reduced size, moving quality, few ensembles). Still: the view is
+  /// unchanged and refining towards the target (full size, still quality). Playing: the next
+  /// step of a playback (reduced size, moving quality).
+  enum class FrameKind : std::uint8_t { Moving, Still, Playing };
+
+  /// What the job in flight was asked to show, for its result.
+  struct InFlight {
+    FrameKind kind = FrameKind::Moving;
+    protocol::RequestId requestId;
+    std::uint64_t viewSerial = 0;
+    std::int64_t step = 0;
+    bool reduced = false;
+    renderer::ModeRequest mode = renderer::ModeRequest::Auto;
+    std::chrono::steady_clock::time_point changedAt;
+    std::optional<std::int64_t> scriptCommand;
+  };
+
+  /// A script being run (README 9). At most one per session; its commands are bounded by the
+  /// parser (max_script_commands).
+  struct RunningScript {
+    protocol::RequestId id;
+    std::vector<protocol::ScriptCommand> commands;
+    std::size_t next = 0;                   // the next command to run
+    std::int64_t current = -1;              // the command frames belong to
+    std::int64_t frames = 0;
+    std::optional<std::uint64_t> waitFrame; // a camera or time command waits for a frame of this view
+    bool waitStill = false;
+    bool waitTimer = false;
+  };
+
   void onAccept(beast::error_code ec) {
     if (ec) return fail(ec, "websocket accept");
     armIdleTimer();
@@ -373,16 +381,22 @@ private:
     ws_.async_read(buffer_, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
   }
 
+  void stopTimers() {
+    idle_.cancel();
+    playTimer_.cancel();
+    scriptTimer_.cancel();
+  }
+
   void onRead(beast::error_code ec, std::size_t) {
     if (ec) {
-      idle_.cancel();
+      stopTimers();
       return fail(ec, "websocket read");
     }
     if (!ws_.got_text()) {
       // README 1: a client never sends binary frames.
       buffer_.consume(buffer_.size());
       closing_ = true;
-      idle_.cancel();
+      stopTimers();
       ws_.async_close(websocket::close_code::unknown_data,
                       [self = shared_from_this()](beast::error_code e) { if (e) fail(e, "websocket close"); });
       return;
@@ -480,8 +494,17 @@ private:
     if (fatal) {
       closing_ = true;
       closeAfterWrite_ = true;
-      idle_.cancel();
+      stopTimers();
     }
+  }
+
+  /// README 9: a new open, camera, time, transfer_function, render, resize or script takes over
+  /// from a running script.
+  static bool takesOver(const protocol::ClientPayload& payload) {
+    return std::holds_alternative<protocol::Open>(payload) || std::holds_alternative<protocol::Camera>(payload) ||
+           std::holds_alternative<protocol::Time>(payload) || std::holds_alternative<protocol::TransferFunction>(payload) ||
+           std::holds_alternative<protocol::Render>(payload) || std::holds_alternative<protocol::Resize>(payload) ||
+           std::holds_alternative<protocol::Script>(payload);
   }
 
   void handle(const std::string& text) {
@@ -489,6 +512,7 @@ private:
     try {
       auto message = protocol::parseClientMessage(text, state_->limits());
       id = message.id;
+      if (script_ && takesOver(message.payload)) finishScript(protocol::ScriptStatus::Cancelled);
       std::visit([&](auto& payload) { dispatch(id, payload); }, message.payload);
     } catch (const protocol::ProtocolError& e) {
       replyError(e.code(), e.what(), e.requestId() ? e.requestId() : id);
@@ -513,13 +537,18 @@ private:
     if (!dataset_) throw error(protocol::ErrorCode::NotOpen, std::string(type) + ": open a dataset first", id);
   }
 
-  void setViewport(const protocol::Viewport& viewport, double devicePixelRatio) {
+  /// True when the size changed.
+  bool setViewport(const protocol::Viewport& viewport, double devicePixelRatio) {
     double w = std::round(double(viewport.width) * devicePixelRatio);
     double h = std::round(double(viewport.height) * devicePixelRatio);
     const double largest = double(state_->limits().maxImageSize);
     const double scale = std::min(1.0, largest / std::max(w, h)); // aspect kept (README 5.1)
-    width_ = std::max(1, int(std::lround(w * scale)));
-    height_ = std::max(1, int(std::lround(h * scale)));
+    const int width = std::max(1, int(std::lround(w * scale)));
+    const int height = std::max(1, int(std::lround(h * scale)));
+    const bool changed = width != width_ || height != height_;
+    width_ = width;
+    height_ = height;
+    return changed;
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Hello& hello) {
@@ -554,6 +583,11 @@ private:
     for (std::size_t f = 0; f < info.fields.size(); ++f)
       layers_.push_back({f, renderer::defaultTransferFunction(info.fields[f].valueMin, info.fields[f].valueMax, dtRef)});
     time_ = {};
+    clock_.reset();
+    playTimer_.cancel();
+    clockSkipped_ = 0;
+    last_.reset();
+    budgetErrorSent_ = false;
     dataset_ = std::move(dataset);
     datasetName_ = open.dataset;
     protocol::Opened opened;
@@ -563,14 +597,17 @@ private:
     for (const auto& layer : layers_) opened.transferFunctions.push_back(toProtocol(info.fields[layer.field].name, layer.tf));
     opened.render = render_;
     sendMessage(id, opened);
-    // TODO(issue 5): one histogram per field after opened (README 4 step 3).
+    // README 4 step 3: one histogram per field at the current step, for the TF editors.
+    for (std::size_t f = 0; f < info.fields.size(); ++f) sendHistogram(id, f, time_.step, kDefaultHistogramBins);
     requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Camera& camera) {
     requireOpen(id, "camera");
-    camera_ = fromProtocol(camera);
-    requestFrame(id);
+    auto converted = toRenderer(camera);
+    const bool same = toProtocol(converted) == toProtocol(camera_);
+    camera_ = converted;
+    same && !script_ ? unchangedRequest() : requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Time& time) {
@@ -579,9 +616,14 @@ private:
     if (time.step && *time.step >= steps)
       throw error(protocol::ErrorCode::OutOfRange,
                   "time.step: " + std::to_string(*time.step) + " is past the last step (" + std::to_string(steps - 1) + ")", id);
-    // TODO(issue 5): play, rate and loop are stored but not played yet.
+    const protocol::Playback before = time_;
     protocol::apply(time, time_);
-    requestFrame(id);
+    if (time_.play && (!before.play || time.step || time_.rate != before.rate || time_.loop != before.loop)) startClock();
+    if (!time_.play) {
+      clock_.reset();
+      playTimer_.cancel();
+    }
+    time_ == before && !script_ ? unchangedRequest() : requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::TransferFunction& tf) {
@@ -593,22 +635,27 @@ private:
     } catch (const renderer::RequestError& e) {
       throw error(protocol::ErrorCode::BadValue, std::string("transfer_function.field: ") + e.what(), id);
     }
-    auto converted = fromProtocol(tf, info.fields[field], info.grid.smallestWorldSpacing());
+    auto converted = toRenderer(tf, info.fields[field], info.grid.smallestWorldSpacing());
     for (auto& layer : layers_)
-      if (layer.field == field) layer.tf = std::move(converted);
+      if (layer.field == field) layer.tf = converted;
     requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Render& render) {
     requireHello(id, "render");
+    const protocol::RenderSettings before = render_;
     protocol::apply(render, render_);
+    if (render_.mode != before.mode) budgetErrorSent_ = false;
+    if (render_ == before && !script_) return unchangedRequest();
+    ++sceneRevision_; // the estimator or the codec settings: the refinement starts again
     if (dataset_) requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Resize& resize) {
     requireHello(id, "resize");
-    setViewport(resize.viewport, resize.devicePixelRatio);
-    if (dataset_) requestFrame(id);
+    const bool changed = setViewport(resize.viewport, resize.devicePixelRatio);
+    if (!dataset_) return;
+    !changed && !script_ ? unchangedRequest() : requestFrame(id);
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Ack& ack) {
@@ -620,10 +667,12 @@ private:
     submitIfReady();
   }
 
-  void dispatch(const protocol::RequestId& id, const protocol::Script&) {
+  void dispatch(const protocol::RequestId& id, const protocol::Script& script) {
     requireHello(id, "script");
-    // TODO(issue 5): scripts (README 9).
-    throw error(protocol::ErrorCode::Internal, "script: not implemented by this server yet", id);
+    script_.emplace();
+    script_->id = id;
+    script_->commands = script.commands;
+    runScript();
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::StatsRequest&) {
@@ -631,10 +680,21 @@ private:
     sendStats(id);
   }
 
-  void dispatch(const protocol::RequestId& id, const protocol::HistogramRequest&) {
+  void dispatch(const protocol::RequestId& id, const protocol::HistogramRequest& request) {
     requireOpen(id, "histogram_request");
-    // TODO(issue 5): histograms (README 6).
-    throw error(protocol::ErrorCode::Internal, "histogram_request: not implemented by this server yet", id);
+    const auto& info = dataset_->store.info();
+    std::size_t field = 0;
+    try {
+      field = info.fieldIndex(request.field);
+    } catch (const renderer::RequestError& e) {
+      throw error(protocol::ErrorCode::BadValue, std::string("histogram_request.field: ") + e.what(), id);
+    }
+    const std::int64_t step = request.step.value_or(time_.step);
+    if (step >= info.stepCount())
+      throw error(protocol::ErrorCode::OutOfRange,
+                  "histogram_request.step: " + std::to_string(step) + " is past the last step (" +
+                      std::to_string(info.stepCount() - 1) + ")", id);
+    sendHistogram(id, field, step, static_cast<int>(request.bins));
   }
 
   void dispatch(const protocol::RequestId& id, const protocol::Ping&) {
@@ -642,37 +702,204 @@ private:
     sendMessage(id, protocol::Pong{});
   }
 
+  struct HistogramJob {
+    protocol::RequestId id;
+    std::shared_ptr<OpenDataset> dataset; // the one open when asked, kept alive by the job
+    std::size_t field = 0;
+    std::int64_t step = 0;
+    int bins = kDefaultHistogramBins;
+  };
+  struct HistogramResult {
+    protocol::RequestId id;
+    std::optional<protocol::Histogram> histogram;
+    protocol::ErrorCode code = protocol::ErrorCode::Internal;
+    std::string error;
+  };
+
+  /// Queued for the server's histogram thread, one job of this session at a time; the answers
+  /// come back in request order.
+  void sendHistogram(const protocol::RequestId& id, std::size_t field, std::int64_t step, int bins) {
+    if (histograms_.size() >= kMaxPendingHistograms)
+      throw error(protocol::ErrorCode::RateLimited,
+                  "histogram_request: " + std::to_string(histograms_.size()) + " histograms already pending, dropped", id);
+    histograms_.push_back({id, dataset_, field, step, bins});
+    if (histograms_.size() == 1) startHistogram();
+  }
+
+  void startHistogram() {
+    net::post(state_->histogramPool(), [weak = weak_from_this(), job = histograms_.front()] {
+      HistogramResult result;
+      result.id = job.id;
+      try {
+        // The renderer library reads the step through the dataset's host brick cache, which
+        // keeps the bricks for the renders that follow.
+        const auto computed = renderer::computeHistogram(job.dataset->cache, job.field, job.step, job.bins);
+        protocol::Histogram histogram;
+        histogram.field = job.dataset->store.info().fields[job.field].name;
+        histogram.step = job.step;
+        histogram.bins = computed.bins;
+        histogram.range = computed.range;
+        result.histogram = std::move(histogram);
+      } catch (const renderer::DataError& e) {
+        result.code = protocol::ErrorCode::DataError;
+        result.error = e.what();
+      } catch (const renderer::RequestError& e) {
+        result.code = protocol::ErrorCode::BadValue;
+        result.error = e.what();
+      } catch (const std::exception& e) {
+        result.error = e.what();
+      }
+      auto self = weak.lock();
+      if (!self) return;
+      net::post(self->ws_.get_executor(), [self, result = std::move(result)]() mutable {
+        try {
+          self->onHistogram(std::move(result));
+        } catch (const std::exception& e) {
+          spdlog::error("session {}: {}", self->id_, e.what());
+        }
+      });
+    });
+  }
+
+  void onHistogram(HistogramResult result) {
+    histograms_.pop_front();
+    if (closing_) return;
+    if (result.histogram) sendMessage(result.id, std::move(*result.histogram));
+    else replyError(result.code, "histogram: " + result.error, result.id);
+    if (!histograms_.empty()) startHistogram();
+  }
+
+  // ----- playback (README 5.5): the renderer's PlaybackClock on the server's steady clock
+
+  void startClock() {
+    renderer::PlaybackSettings settings;
+    settings.stepsPerSecond = time_.rate;
+    settings.loop = time_.loop;
+    settings.prefetchSteps = kPlaybackPrefetchSteps;
+    if (clock_) clockSkipped_ += clock_->skippedSteps();
+    clock_.emplace(dataset_->store.info().stepCount(), time_.step, settings);
+    playStart_ = std::chrono::steady_clock::now();
+  }
+
+  double secondsSincePlay() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - playStart_).count();
+  }
+
+  /// Wakes the session when the clock reaches the next step (the steps are 1 / rate apart).
+  void armPlayTimer(double seconds) {
+    const double next = (std::floor(seconds * time_.rate) + 1.0) / time_.rate;
+    playTimer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(next - seconds + 1e-3)));
+    playTimer_.async_wait([weak = weak_from_this()](beast::error_code ec) {
+      auto self = weak.lock();
+      if (ec || !self || self->closing_) return;
+      try {
+        self->submitIfReady();
+      } catch (const std::exception& e) {
+        spdlog::error("session {}: {}", self->id_, e.what()); // no exception leaves a handler
+      }
+    });
+  }
+
+  std::int64_t stepsSkipped() const { return clockSkipped_ + (clock_ ? clock_->skippedSteps() : 0) + rendererSkipped_; }
+
+  // ----- frames
+
   /// The view changed: render once the frame in flight and the unacknowledged ones allow. The
   /// state is read when the job is submitted, so changes that arrive meanwhile coalesce into
-  /// one frame (the newest camera wins).
+  /// one frame (the newest camera wins; the replaced state counts as dropped).
   void requestFrame(const protocol::RequestId& id) {
+    if (dirty_) {
+      ++framesDropped_;
+      state_->metrics().framesDropped.fetch_add(1);
+    }
     viewRequestId_ = id;
     dirty_ = true;
+    refining_ = false;
+    still_ = false;
+    ++viewSerial_;
+    changedAt_ = std::chrono::steady_clock::now();
     submitIfReady();
   }
 
+  /// A message that changes nothing: with the view refined, nothing is rendered or sent.
+  void unchangedRequest() {
+    if (!dirty_ && !renderInFlight_ && !refining_ && !time_.play) state_->metrics().framesUnchanged.fetch_add(1);
+  }
+
   void submitIfReady() {
-    if (!dirty_ || renderInFlight_ || !dataset_ || closing_) return;
+    if (renderInFlight_ || !dataset_ || closing_) return;
     if (framesSent_ - lastAcked_ >= state_->limits().maxUnackedFrames) return; // README 8: wait for an ack
+    FrameKind kind;
+    if (time_.play) kind = FrameKind::Playing;
+    else if (dirty_) kind = FrameKind::Moving;
+    else if (refining_) kind = FrameKind::Still;
+    else return;
+
     RenderJob job;
+    if (kind == FrameKind::Playing) {
+      if (!clock_) startClock();
+      const double t = secondsSincePlay();
+      const auto frame = clock_->advance(t, [](std::int64_t) { return true; });
+      if (frame.finished) {
+        // Not looping and past the last step: stop there and refine it (README 5.5).
+        time_.play = false;
+        clockSkipped_ += clock_->skippedSteps();
+        clock_.reset();
+        time_.step = dataset_->store.info().stepCount() - 1;
+        dirty_ = true;
+        return submitIfReady();
+      }
+      if (!frame.fresh && !dirty_) return armPlayTimer(t);
+      time_.step = frame.shownStep >= 0 ? frame.shownStep : frame.dueStep;
+      const auto steps = dataset_->store.info().stepCount();
+      for (std::int64_t k = 1; k <= kPlaybackPrefetchSteps; ++k) {
+        const std::int64_t next = time_.step + k;
+        if (next < steps) job.upcomingSteps.push_back(next);
+        else if (time_.loop) job.upcomingSteps.push_back(next % steps);
+      }
+      job.playing = true;
+    }
+    const bool reduced = kind != FrameKind::Still && render_.resolutionScaleMoving < 1.0;
+    const double scale = reduced ? render_.resolutionScaleMoving : 1.0;
     job.dataset = dataset_;
     job.step = time_.step;
     job.layers = layers_;
     job.camera = camera_;
-    job.settings.base.width = width_;
-    job.settings.base.height = height_;
-    job.settings.estimator = render_.estimator == protocol::Estimator::Expected ? renderer::IpbrEstimator::Expected
-                                                                               : renderer::IpbrEstimator::Stochastic;
-    job.settings.frame = static_cast<std::uint32_t>(framesSent_ + 1);
+    job.width = std::max(1, int(std::lround(width_ * scale)));
+    job.height = std::max(1, int(std::lround(height_ * scale)));
+    job.fullWidth = width_;
+    job.fullHeight = height_;
+    job.estimator = render_.estimator == protocol::Estimator::Expected ? renderer::IpbrEstimator::Expected
+                                                                       : renderer::IpbrEstimator::Stochastic;
     job.lr = static_cast<int>(render_.lr);
-    job.ensembles = static_cast<int>(render_.ensembles);
-    job.mode = render_.mode;
-    job.background = {kBackground[0], kBackground[1], kBackground[2]};
-    // TODO(issue 5): progressive refinement when still (jpeg_quality_still, full resolution);
-    // every frame is a "moving" frame for now.
-    job.jpegQuality = static_cast<int>(render_.jpegQualityMoving);
-    inFlightRequestId_ = viewRequestId_;
-    inFlightStep_ = time_.step;
+    job.refinement.movingEnsembles = static_cast<int>(render_.ensembles);
+    if (const auto* target = std::get_if<protocol::EnsembleTarget>(&render_.targetQuality)) {
+      job.refinement.targetEnsembles = static_cast<int>(target->ensembles);
+    } else {
+      // README 5.7: PSNR_est = 20 log10(1 / RMSE_est), colours in [0, 1].
+      job.refinement.targetEnsembles = 0;
+      job.refinement.targetRmse = std::pow(10.0, -std::get<protocol::PsnrTarget>(render_.targetQuality).decibels / 20.0);
+    }
+    job.refinement.particleCacheBytes = state_->config().particleCacheMb << 20;
+    job.mode = render_.mode == protocol::RenderMode::Ipbr   ? renderer::ModeRequest::Ipbr
+               : render_.mode == protocol::RenderMode::Opbr ? renderer::ModeRequest::Opbr
+                                                            : renderer::ModeRequest::Auto;
+    job.sceneRevision = sceneRevision_;
+    job.frameKey = static_cast<std::uint32_t>(framesSent_ + 1);
+    job.codec = render_.codec;
+    job.jpegQuality = static_cast<int>(kind == FrameKind::Still ? render_.jpegQualityStill : render_.jpegQualityMoving);
+
+    InFlight flight;
+    flight.kind = kind;
+    flight.requestId = viewRequestId_;
+    flight.viewSerial = viewSerial_;
+    flight.step = time_.step;
+    flight.reduced = reduced;
+    flight.mode = job.mode;
+    flight.changedAt = changedAt_;
+    if (script_) flight.scriptCommand = script_->current;
+    inFlight_ = flight;
     dirty_ = false;
     renderInFlight_ = true;
     state_->worker().submit(id_, std::move(job), [weak = weak_from_this()](RenderResult result) {
@@ -691,26 +918,83 @@ private:
 
   void onRendered(RenderResult result) {
     renderInFlight_ = false;
-    if (closing_) return;
+    if (closing_ || !inFlight_) return;
+    const InFlight job = *inFlight_;
+    inFlight_.reset();
     if (!result.ok) {
-      replyError(result.errorCode, result.errorMessage, inFlightRequestId_);
+      refining_ = false;
+      replyError(result.errorCode, result.errorMessage, job.requestId);
+      if (script_ && script_->waitFrame && job.viewSerial >= *script_->waitFrame) {
+        script_->waitFrame.reset();
+        finishScript(protocol::ScriptStatus::Failed);
+      }
       return submitIfReady();
     }
+    const auto& stats = result.stats;
+    rendererSkipped_ = stats.stepsSkipped;
+    // README 5.7: forced I-PBR beyond the budget is answered once with budget_exceeded, and
+    // O-PBR renders until the bricks fit.
+    if (job.mode == renderer::ModeRequest::Ipbr && result.method == protocol::RenderMethod::Opbr && !stats.fallback.empty() &&
+        !budgetErrorSent_) {
+      budgetErrorSent_ = true;
+      replyError(protocol::ErrorCode::BudgetExceeded,
+                 "render.mode: ipbr needs " + std::to_string(stats.dataBytes) + " bytes of bricks, the session has " +
+                     std::to_string(stats.gpuBytes) + ": rendering O-PBR instead (" + stats.fallback + ")",
+                 job.requestId);
+    }
+    last_ = result; // its figures, for stats
+    last_->image.clear();
+    if (result.unchanged) {
+      // Refined and nothing changed: nothing is sent. While a switch is being prepared the
+      // frames go on (each uploads its share of bricks) until the new method renders.
+      // A reduced frame the renderer had already made (the last playing frame, shown again on
+      // pause) still owes the full-size refinement.
+      const bool owesFullSize = job.reduced && job.kind != FrameKind::Playing;
+      if (job.viewSerial == viewSerial_) refining_ = stats.preparing.has_value() || owesFullSize;
+      if (!stats.preparing && !owesFullSize) {
+        state_->metrics().framesUnchanged.fetch_add(1);
+        still_ = job.viewSerial == viewSerial_;
+        continueScriptIfStill();
+      }
+      return submitIfReady();
+    }
+    if (job.kind == FrameKind::Still && job.viewSerial != viewSerial_) {
+      // A refinement of a view that has changed since: stale, dropped on purpose.
+      ++framesDropped_;
+      state_->metrics().framesDropped.fetch_add(1);
+      return submitIfReady();
+    }
+    // A frame is the last of its view when its target is reached at the full size.
+    // A pending switch is not still: the other method's frames are yet to come.
+    const bool still = job.kind != FrameKind::Playing && !job.reduced && stats.refined && !stats.preparing;
+    if (job.kind != FrameKind::Playing && job.viewSerial == viewSerial_) {
+      refining_ = !still;
+      still_ = still;
+    }
+
     protocol::FrameHeader header;
     header.frame = ++framesSent_;
-    header.requestId = inFlightRequestId_;
-    header.step = inFlightStep_;
+    header.requestId = job.scriptCommand && script_ ? script_->id : job.requestId;
+    header.step = job.kind == FrameKind::Playing ? stats.step : job.step;
     header.renderer = result.method;
-    header.ensembles = result.ensembles;
+    header.ensembles = std::clamp<std::int64_t>(stats.ensembles, 1, protocol::kMaxEnsembles);
     header.width = result.width;
     header.height = result.height;
-    header.codec = protocol::Codec::Jpeg;
+    header.codec = result.codec;
     header.renderMs = result.renderMs;
     header.encodeMs = result.encodeMs;
-    header.still = false;
+    header.still = still;
+    header.scriptCommand = script_ ? job.scriptCommand : std::nullopt;
     const auto bytes = protocol::encodeFrame(
-        header, std::span(reinterpret_cast<const std::byte*>(result.jpeg.data()), result.jpeg.size()));
+        header, std::span(reinterpret_cast<const std::byte*>(result.image.data()), result.image.size()));
     Outgoing frame{true, std::string(reinterpret_cast<const char*>(bytes.data()), bytes.size())};
+    lastStep_ = header.step;
+    lastStill_ = still;
+    if (stats.switchCount != switchCount_) {
+      switchCount_ = stats.switchCount;
+      switchFrame_ = header.frame;
+    }
+    const auto now = std::chrono::steady_clock::now();
     auto& metrics = state_->metrics();
     metrics.framesSent.fetch_add(1);
     metrics.bytesSent.fetch_add(static_cast<std::int64_t>(frame.bytes.size()));
@@ -718,42 +1002,176 @@ private:
       std::lock_guard lock(metrics.renderMutex);
       metrics.renderSecondsSum += result.renderMs / 1000.0;
       ++metrics.renderCount;
+      metrics.encodeSecondsSum += result.encodeMs / 1000.0;
+      if (job.viewSerial > shownSerial_) {
+        // The first frame showing the newest change (README 6.4 latency_ms).
+        latencyMs_ = std::chrono::duration<double, std::milli>(now - job.changedAt).count();
+        metrics.latencySecondsSum += *latencyMs_ / 1000.0;
+        ++metrics.latencyCount;
+      }
     }
-    const auto now = std::chrono::steady_clock::now();
+    shownSerial_ = std::max(shownSerial_, job.viewSerial);
     if (lastFrameTime_) {
       const double interval = std::chrono::duration<double>(now - *lastFrameTime_).count();
       // An exponential average over about 8 frames: steady enough to read, quick to follow.
       if (interval > 0.0) fps_ = fps_ == 0.0 ? 1.0 / interval : 0.875 * fps_ + 0.125 / interval;
     }
     lastFrameTime_ = now;
-    last_ = std::move(result);
     send(std::move(frame));
     if (!lastStatsTime_ || now - *lastStatsTime_ >= kStatsInterval) sendStats({});
+    if (script_) {
+      if (header.scriptCommand) ++script_->frames;
+      if (script_->waitFrame && job.viewSerial >= *script_->waitFrame) {
+        script_->waitFrame.reset();
+        runScript();
+      } else {
+        continueScriptIfStill();
+      }
+    }
     submitIfReady();
   }
 
   void sendStats(const protocol::RequestId& id) {
     protocol::Stats stats;
-    if (last_) stats.renderer = last_->method;
+    if (last_) {
+      const auto& s = last_->stats;
+      stats.renderer = last_->method;
+      if (s.preparing) stats.pendingSwitch = *s.preparing == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr
+                                                                                        : protocol::RenderMethod::Opbr;
+      stats.usedBytes = s.used;
+      stats.frustumDataBytes = s.dataBytes;
+      stats.availableGpuBytes = s.gpuBytes;
+      stats.particleBytes = s.particleBytes;
+      stats.brickBytes = s.brickBytes;
+      if (s.deviceFreeBytes >= 0) stats.deviceFreeBytes = s.deviceFreeBytes;
+      stats.ensembles = std::clamp<std::int64_t>(s.ensembles, 0, protocol::kMaxEnsembles);
+      stats.switches = s.switchCount;
+      stats.cacheHits = s.cache.hits;
+      stats.cacheMisses = s.cache.misses;
+      stats.particleCacheHits = s.particleCacheHits;
+      stats.particleCacheMisses = s.particleCacheMisses;
+      if (!s.fallback.empty()) stats.fallback = s.fallback;
+      // The newest completed switch; a pending one shows in pending_switch.
+      if (s.lastSwitch && s.lastSwitch->outcome == renderer::SwitchOutcome::Completed) {
+        const auto& record = *s.lastSwitch;
+        const auto method = [](renderer::GpuMethod m) {
+          return m == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr : protocol::RenderMethod::Opbr;
+        };
+        const auto reason = record.reason == renderer::SwitchReason::Fits         ? protocol::SwitchReason::Fits
+                            : record.reason == renderer::SwitchReason::DoesNotFit ? protocol::SwitchReason::DoesNotFit
+                                                                                  : protocol::SwitchReason::Forced;
+        stats.lastSwitch = protocol::RendererSwitch{method(record.from), method(record.to), reason,
+                                                    std::max(0.0, record.latency()), switchFrame_};
+      }
+    }
     stats.mode = render_.mode;
     stats.budgetBytes = budget_.value_or(0);
-    stats.usedBytes = last_ ? last_->sessionUsedBytes : 0;
-    if (dataset_ && last_) stats.frustumDataBytes = last_->frustumDataBytes;
-    stats.availableGpuBytes = std::max<std::int64_t>(0, stats.budgetBytes - stats.usedBytes);
-    stats.particleBytes = last_ ? last_->particleBytes : 0;
-    stats.brickBytes = last_ ? last_->brickBytes : 0;
+    if (!last_) stats.availableGpuBytes = stats.budgetBytes; // nothing rendered, nothing charged
     stats.fps = fps_;
-    stats.ensembles = last_ ? last_->ensembles : 0;
-    stats.step = time_.step;
+    stats.latencyMs = latencyMs_;
+    stats.step = lastStep_;
+    stats.still = lastStill_ && still_;
     stats.framesSent = framesSent_;
+    stats.framesDropped = framesDropped_;
+    stats.stepsSkipped = stepsSkipped();
     lastStatsTime_ = std::chrono::steady_clock::now();
     sendMessage(id, stats);
+  }
+
+  // ----- scripts (README 9)
+
+  void finishScript(protocol::ScriptStatus status) {
+    if (!script_) return;
+    protocol::ScriptDone done;
+    done.status = status;
+    done.commandsRun = static_cast<std::int64_t>(status == protocol::ScriptStatus::Completed ? script_->commands.size()
+                                                                                            : script_->next);
+    if (status == protocol::ScriptStatus::Failed) done.commandsRun = std::max<std::int64_t>(0, done.commandsRun - 1);
+    done.frames = script_->frames;
+    const auto id = script_->id;
+    script_.reset();
+    scriptTimer_.cancel();
+    sendMessage(id, done);
+  }
+
+  void continueScriptIfStill() {
+    if (script_ && script_->waitStill && still_ && !dirty_) {
+      script_->waitStill = false;
+      scriptTimer_.cancel();
+      runScript();
+    }
+  }
+
+  void armScriptTimer(double seconds) {
+    scriptTimer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(seconds)));
+    scriptTimer_.async_wait([weak = weak_from_this()](beast::error_code ec) {
+      auto self = weak.lock();
+      if (ec || !self || self->closing_ || !self->script_) return;
+      self->script_->waitTimer = false;
+      self->script_->waitStill = false; // wait_until_still's timeout: go on
+      try {
+        self->runScript();
+      } catch (const std::exception& e) {
+        spdlog::error("session {}: {}", self->id_, e.what()); // no exception leaves a handler
+      }
+    });
+  }
+
+  /// Runs commands until one has to wait (for a frame, a time, a still frame) or the end.
+  void runScript() {
+    while (script_ && !script_->waitFrame && !script_->waitStill && !script_->waitTimer) {
+      if (script_->next == script_->commands.size()) return finishScript(protocol::ScriptStatus::Completed);
+      const std::size_t index = script_->next++;
+      script_->current = static_cast<std::int64_t>(index);
+      const protocol::RequestId id = script_->id;
+      const std::string where = "script.commands[" + std::to_string(index) + "]";
+      try {
+        runCommand(id, script_->commands[index]);
+      } catch (const protocol::ProtocolError& e) {
+        scriptFailed(e.code(), where, e.what(), id);
+      } catch (const renderer::DataError& e) {
+        scriptFailed(protocol::ErrorCode::DataError, where, e.what(), id);
+      } catch (const renderer::RequestError& e) {
+        scriptFailed(protocol::ErrorCode::BadValue, where, e.what(), id);
+      } catch (const std::exception& e) {
+        scriptFailed(protocol::ErrorCode::Internal, where, e.what(), id);
+      }
+    }
+  }
+
+  void scriptFailed(protocol::ErrorCode code, const std::string& where, const std::string& what, const protocol::RequestId& id) {
+    replyError(code, where + ": " + what, id);
+    finishScript(protocol::ScriptStatus::Failed);
+  }
+
+  void runCommand(const protocol::RequestId& id, const protocol::ScriptCommand& command) {
+    std::visit(
+        [&](const auto& c) {
+          using T = std::decay_t<decltype(c)>;
+          if constexpr (std::is_same_v<T, protocol::Wait>) {
+            script_->waitTimer = true;
+            armScriptTimer(c.seconds);
+          } else if constexpr (std::is_same_v<T, protocol::WaitUntilStill>) {
+            if (still_ && !dirty_ && !renderInFlight_) return;
+            script_->waitStill = true;
+            armScriptTimer(c.timeoutSeconds);
+          } else {
+            dispatch(id, c);
+            // README 9: camera and time go on once a frame showing them has been sent.
+            if constexpr (std::is_same_v<T, protocol::Camera> || std::is_same_v<T, protocol::Time>)
+              if (script_) script_->waitFrame = viewSerial_;
+          }
+        },
+        command);
   }
 
   websocket::stream<beast::tcp_stream> ws_;
   beast::flat_buffer buffer_;
   std::shared_ptr<SharedState> state_;
   net::steady_timer idle_;
+  net::steady_timer playTimer_;
+  net::steady_timer scriptTimer_;
   const std::uint64_t id_;
   std::deque<Outgoing> queue_; // at most kMaxQueuedMessages; front() is the write in flight
   bool closing_ = false;
@@ -771,15 +1189,35 @@ private:
   std::vector<renderer::FieldLayer> layers_;
   protocol::Playback time_;
   protocol::RenderSettings render_;
+  std::uint64_t sceneRevision_ = 0;
 
-  protocol::RequestId viewRequestId_;     // the newest message that changed the view
-  protocol::RequestId inFlightRequestId_; // the one the frame being rendered shows
-  std::int64_t inFlightStep_ = 0;
-  bool dirty_ = false;
+  std::optional<renderer::PlaybackClock> clock_; // while playing
+  std::chrono::steady_clock::time_point playStart_;
+  std::int64_t clockSkipped_ = 0;    // skipped by earlier clocks since open
+  std::int64_t rendererSkipped_ = 0; // steps the renderer had not ready and replaced
+
+  std::optional<RunningScript> script_;
+  std::deque<HistogramJob> histograms_; // at most kMaxPendingHistograms; front() is being computed
+
+  protocol::RequestId viewRequestId_; // the newest message that changed the view
+  std::uint64_t viewSerial_ = 0;      // +1 per view change
+  std::uint64_t shownSerial_ = 0;     // the newest view a sent frame shows
+  std::chrono::steady_clock::time_point changedAt_;
+  bool dirty_ = false;     // a change not yet submitted
+  bool refining_ = false;  // the view is unchanged and below its target: keep refining
+  bool still_ = false;     // the view's target is reached
+  bool budgetErrorSent_ = false;
+  std::optional<InFlight> inFlight_;
   bool renderInFlight_ = false; // at most one job per session: the worker's queue stays bounded
   std::int64_t framesSent_ = 0;
+  std::int64_t framesDropped_ = 0;
   std::int64_t lastAcked_ = 0;
-  std::optional<RenderResult> last_; // the newest frame's figures, for stats (its JPEG moved out)
+  std::int64_t lastStep_ = 0;
+  bool lastStill_ = false;
+  std::int64_t switchCount_ = 0;
+  std::int64_t switchFrame_ = 0;      // the frame at which the newest switch was seen
+  std::optional<RenderResult> last_;  // the newest frame's figures, for stats (its image moved out)
+  std::optional<double> latencyMs_;
   double fps_ = 0.0;
   std::optional<std::chrono::steady_clock::time_point> lastFrameTime_;
   std::optional<std::chrono::steady_clock::time_point> lastStatsTime_;
@@ -986,6 +1424,7 @@ void Server::stop() {
   impl_->stopped = true;
   impl_->listener->close();
   impl_->worker.stop(); // no result callbacks after this
+  impl_->state->stopBackground();
   impl_->ioc.stop();
   for (auto& thread : impl_->threads) thread.join();
   impl_->threads.clear();

@@ -127,6 +127,13 @@ inline Stats sampleStats() {
   stats.framesSent = 120;
   stats.framesDropped = 3;
   stats.lastSwitch = RendererSwitch{RenderMethod::Opbr, RenderMethod::Ipbr, SwitchReason::DoesNotFit, 0.41, 97};
+  stats.switches = 2;
+  stats.cacheHits = 420;
+  stats.cacheMisses = 37;
+  stats.particleCacheHits = 6;
+  stats.particleCacheMisses = 2;
+  stats.stepsSkipped = 5;
+  stats.fallback = "I-PBR bricks refused, this frame in O-PBR";
   return stats;
 }
 

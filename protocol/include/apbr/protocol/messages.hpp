@@ -316,6 +316,13 @@ struct Stats {
   std::int64_t framesSent = 0;
   std::int64_t framesDropped = 0;
   std::optional<RendererSwitch> lastSwitch;
+  std::int64_t switches = 0;            // completed O-PBR / I-PBR switches of the session
+  std::int64_t cacheHits = 0;           // host brick cache of the session's dataset
+  std::int64_t cacheMisses = 0;
+  std::int64_t particleCacheHits = 0;   // particle sets found in the renderer's cache
+  std::int64_t particleCacheMisses = 0; // particle sets generated
+  std::int64_t stepsSkipped = 0;        // playback steps passed and never shown
+  std::optional<std::string> fallback;  // why the last frame did not do what was asked; none if it did
   bool operator==(const Stats&) const = default;
 };
 

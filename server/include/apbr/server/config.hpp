@@ -27,6 +27,8 @@ struct ServerConfig {
   double idleTimeoutSeconds = 600.0;            // no message from the client for this long: closed
   int jpegQualityMoving = 75;
   int jpegQualityStill = 95;
+  double resolutionScaleMoving = 0.5;           // of the width and height while the view moves
+  std::int64_t particleCacheMb = 128;           // each session's particle-set cache (host RAM)
   std::int64_t maxMessageBytes = std::int64_t{1} << 20;
   int maxUnackedFrames = 2;
   std::filesystem::path staticRoot;             // empty: the built-in default (the web client)

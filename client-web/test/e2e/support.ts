@@ -1,0 +1,184 @@
+// Shared pieces of the end-to-end tests: a real apbr-server on a free port, Debian's chromium
+// driven by playwright-core, and image comparisons on the canvas's pixels.
+import { type ChildProcess, spawn } from "node:child_process";
+import { mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { dirname, join, resolve } from "node:path";
+import { fileURLToPath } from "node:url";
+import { type BrowserContext, chromium, type Page } from "playwright-core";
+
+const here = dirname(fileURLToPath(import.meta.url));
+export const clientDir = resolve(here, "..", "..");
+export const sourceDir = resolve(clientDir, "..");
+
+export const serverBinary = process.env.APBR_SERVER ?? join(sourceDir, "build", "release", "server", "apbr-server");
+export const apbrTool = process.env.APBR_TOOL_APBR ?? join(sourceDir, "build", "release", "tools", "apbr", "apbr");
+export const chromiumPath = process.env.APBR_CHROMIUM ?? "/usr/bin/chromium";
+export const staticRoot = process.env.APBR_STATIC_ROOT ?? join(clientDir, "dist");
+export const outputDir = process.env.APBR_TEST_OUTPUT ? join(process.env.APBR_TEST_OUTPUT, "client-web")
+                                                       : join(sourceDir, "test-output", "client-web");
+
+/** Longest wait for one server start, one page state or one frame (llvmpipe on a busy 2-core VM). */
+export const WAIT_MS = 60_000;
+
+export function tempDir(prefix: string): string {
+  return mkdtempSync(join(tmpdir(), prefix));
+}
+
+export function run(command: string, args: string[]): Promise<string> {
+  return new Promise((resolvePromise, reject) => {
+    const child = spawn(command, args, { stdio: ["ignore", "pipe", "pipe"] });
+    let output = "";
+    child.stdout.on("data", (d) => (output += d));
+    child.stderr.on("data", (d) => (output += d));
+    child.on("error", reject);
+    child.on("close", (code) => (code === 0 ? resolvePromise(output) : reject(new Error(`${command} ${args.join(" ")}: exit ${code}\n${output}`))));
+  });
+}
+
+export class Server {
+  private child: ChildProcess | null = null;
+  log = "";
+  port = 0;
+
+  constructor(private readonly dataRoot: string) {}
+
+  /** Starts on `port` (0: a free one) and resolves once the server says where it listens. */
+  async start(port = 0): Promise<number> {
+    const child = spawn(serverBinary, ["--port", String(port), "--data-root", this.dataRoot, "--static-root", staticRoot,
+                                       "--log-level", "info", "--session-budget-mb", "256", "--gpu-budget-mb", "1024"],
+                        { stdio: ["ignore", "pipe", "pipe"] });
+    this.child = child;
+    this.port = await new Promise<number>((resolvePromise, reject) => {
+      const timer = setTimeout(() => reject(new Error(`apbr-server did not report a port in ${WAIT_MS} ms:\n${this.log}`)), WAIT_MS);
+      const onData = (d: Buffer) => {
+        this.log += d.toString();
+        const m = /listening on http:\/\/[^:\s]+:(\d+)\//.exec(this.log);
+        if (m) { clearTimeout(timer); resolvePromise(Number(m[1])); }
+      };
+      child.stdout!.on("data", onData);
+      child.stderr!.on("data", onData);
+      child.on("exit", (code) => { clearTimeout(timer); reject(new Error(`apbr-server exited (${code}):\n${this.log}`)); });
+    });
+    return this.port;
+  }
+
+  async stop(): Promise<void> {
+    const child = this.child;
+    this.child = null;
+    if (!child || child.exitCode !== null) return;
+    const exited = new Promise<void>((r) => child.once("exit", () => r()));
+    child.kill("SIGTERM");
+    const timer = setTimeout(() => child.kill("SIGKILL"), 10_000);
+    await exited;
+    clearTimeout(timer);
+  }
+}
+
+/** Debian's chromium with a fresh profile (playwright passes it as --user-data-dir). */
+export async function launchBrowser(viewport = { width: 760, height: 600 }): Promise<{ context: BrowserContext; profile: string }> {
+  const profile = tempDir("apbr-chromium-");
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: chromiumPath, headless: true, viewport, deviceScaleFactor: 1,
+    args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+           "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+  });
+  return { context, profile };
+}
+
+export function removeDir(path: string): void {
+  rmSync(path, { recursive: true, force: true });
+}
+
+export type DebugState = {
+  connection: string; reconnects: number; session: string | null; dataset: string | null; framesDrawn: number;
+  lastFrame: { frame: number; step: number; renderer: string; width: number; height: number; still: boolean; request_id: unknown; render_ms: number; encode_ms: number } | null;
+  stats: { renderer: string | null; mode: string; step: number; frames_sent: number } | null;
+  camera: { eye: number[]; target: number[] } | null; playback: { step: number; play: boolean };
+  render: { mode: string } | null; transferFunctions: { field: string; opacity: number[][] }[];
+  histograms: string[]; histogramsUnavailable: string | null; errors: { code: string; message: string }[];
+  offThreadDecode: boolean;
+};
+
+export function debugState(page: Page): Promise<DebugState> {
+  return page.evaluate(() => (window as unknown as { apbr: { debugState(): unknown } }).apbr.debugState()) as Promise<DebugState>;
+}
+
+/** Waits until `predicate` holds for the page's state, polling; fails with the last state seen. */
+export async function waitForState(page: Page, what: string, predicate: (s: DebugState) => boolean, timeoutMs = WAIT_MS): Promise<DebugState> {
+  const deadline = Date.now() + timeoutMs;
+  let state: DebugState | null = null;
+  while (Date.now() < deadline) {
+    try {
+      state = await debugState(page);
+      if (predicate(state)) return state;
+    } catch {
+      // The page may be between navigations.
+    }
+    await new Promise((r) => setTimeout(r, 100));
+  }
+  throw new Error(`timed out waiting for ${what}; last state: ${JSON.stringify(state)}`);
+}
+
+/** Waits until a frame newer than `afterFrame` is drawn and the page has settled on it. */
+export async function waitForFrameAfter(page: Page, afterFrame: number, what: string): Promise<DebugState> {
+  return waitForState(page, what, (s) => (s.lastFrame?.frame ?? 0) > afterFrame);
+}
+
+/**
+ * Waits until the picture has settled: a frame with `still: true` (the server reached the target
+ * quality), or, from a server that does not refine, no new frame for a while. The quiet time
+ * follows the server's own frame time, which on a loaded CPU renderer is seconds.
+ */
+export async function waitForSettled(page: Page): Promise<DebugState> {
+  let state = await debugState(page);
+  let since = Date.now();
+  const deadline = Date.now() + WAIT_MS;
+  while (Date.now() < deadline) {
+    if (state.lastFrame?.still) return state;
+    await new Promise((r) => setTimeout(r, 150));
+    const next = await debugState(page);
+    if (next.framesDrawn !== state.framesDrawn) { state = next; since = Date.now(); continue; }
+    const frameMs = (state.lastFrame?.render_ms ?? 0) + (state.lastFrame?.encode_ms ?? 0);
+    if (Date.now() - since >= Math.max(2000, 3 * frameMs + 1000)) return next;
+  }
+  return state;
+}
+
+/**
+ * The canvas as grey levels on a coarse grid (block means of 8x8 pixels at 128x128): the
+ * stochastic renderers' per-pixel noise averages out in a block, a moved or recoloured object does not.
+ */
+export async function canvasPixels(page: Page, grid = 16): Promise<number[]> {
+  return page.evaluate((n) => {
+    const canvas = document.querySelector("canvas.view-canvas") as HTMLCanvasElement;
+    const small = document.createElement("canvas");
+    small.width = n; small.height = n;
+    const g = small.getContext("2d")!;
+    g.imageSmoothingEnabled = true;
+    g.imageSmoothingQuality = "high";
+    g.drawImage(canvas, 0, 0, n, n);
+    const data = g.getImageData(0, 0, n, n).data;
+    const grey: number[] = [];
+    for (let i = 0; i < data.length; i += 4) grey.push((data[i] + data[i + 1] + data[i + 2]) / 3);
+    return grey;
+  }, grid);
+}
+
+export function meanAbsDifference(a: number[], b: number[]): number {
+  if (a.length !== b.length) throw new Error(`images differ in size: ${a.length} and ${b.length}`);
+  let sum = 0;
+  for (let i = 0; i < a.length; i++) sum += Math.abs(a[i] - b[i]);
+  return sum / a.length;
+}
+
+export function mean(a: number[]): number {
+  return a.reduce((s, v) => s + v, 0) / Math.max(1, a.length);
+}
+
+export async function screenshot(page: Page, name: string): Promise<string> {
+  mkdirSync(outputDir, { recursive: true });
+  const path = join(outputDir, `${name}.png`);
+  await page.screenshot({ path });
+  return path;
+}

@@ -15,7 +15,13 @@ build_packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-zarr python3-numcodecs python3-nibabel
   python3-matplotlib python3-scipy python3-jsonschema
+  nodejs chromium
 )
+# npm is its own Debian package, but nodejs from NodeSource bundles npm and conflicts with it.
+command -v npm >/dev/null 2>&1 || build_packages+=(npm)
+
+# tests/deploy (manifest schemas) and tests/fuzz (clang's libFuzzer runtime).
+build_packages+=(python3-kubernetes python3-yaml clang libclang-rt-14-dev)
 
 missing=()
 for p in "${build_packages[@]}"; do
@@ -24,15 +30,30 @@ for p in "${build_packages[@]}"; do
   fi
 done
 
-if [ ${#missing[@]} -eq 0 ]; then
-  echo "install-deps: all ${#build_packages[@]} Debian packages present"
-  exit 0
-fi
+# tests/deploy lints deploy/Dockerfile with an npm tool (installed below).
+# APBR_TEST_TOOLS=0 (the container's build stage) skips it.
+test_tools="${APBR_TEST_TOOLS:-1}"
 
-echo "install-deps: installing ${#missing[@]} packages: ${missing[*]}"
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-export DEBIAN_FRONTEND=noninteractive
-$SUDO apt-get update -qq
-$SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-echo "install-deps: done"
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "install-deps: all ${#build_packages[@]} Debian packages present"
+else
+  echo "install-deps: installing ${#missing[@]} packages: ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+  echo "install-deps: done"
+fi
+
+# npm tools for the tests, pinned, in a folder of their own (tests/CMakeLists.txt:
+# APBR_TEST_TOOLS_DIR); fetched once, then only checked.
+if [ "$test_tools" != 0 ]; then
+  tools_dir="${APBR_TEST_TOOLS_DIR:-/opt/apbr/test-tools}"
+  npm_tools=(dockerfile-utils@0.16.3)
+  if [ ! -x "$tools_dir/node_modules/.bin/dockerfile-utils" ]; then
+    echo "install-deps: installing npm test tools into $tools_dir: ${npm_tools[*]}"
+    $SUDO mkdir -p "$tools_dir"
+    $SUDO npm install --prefix "$tools_dir" --no-audit --no-fund --loglevel=error "${npm_tools[@]}" >/dev/null
+  fi
+fi

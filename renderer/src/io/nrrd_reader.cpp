@@ -253,7 +253,10 @@ std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, co
   const auto dimensionCount = static_cast<std::size_t>(dimension);
   std::vector<std::int64_t> sizes;
   for (double s : parseNumbers(header, "sizes", dimensionCount)) {
-    if (!(s >= 1) || s != std::floor(s)) header.fail("'sizes' must be positive integers");
+    // Bounded before the cast, which is undefined for values beyond int64; from 2^53 on, a
+    // double no longer holds every integer anyway (checkedVoxelCount bounds the product).
+    if (!(s >= 1) || s != std::floor(s) || s > 9007199254740992.0)
+      header.fail("'sizes' must be positive integers below 2^53");
     sizes.push_back(static_cast<std::int64_t>(s));
   }
   std::vector<std::string> kinds;

@@ -1,0 +1,27 @@
+# The server's configuration (keys as in config/server.json, which documents them), mounted at
+# /etc/apbr/server.json. tests/deploy checks that it names only keys the server knows.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: apbr-server-config
+  labels:
+    app.kubernetes.io/name: apbr-server
+data:
+  server.json: |
+    {
+      "bind": "0.0.0.0",
+      "port": 8080,
+      "data_roots": ["/data"],
+      "gpu_budget_mb": 12288,
+      "session_budget_mb": 1024,
+      "max_sessions": 16,
+      "idle_timeout_s": 600,
+      "jpeg_quality_moving": 75,
+      "jpeg_quality_still": 95,
+      "resolution_scale_moving": 0.5,
+      "particle_cache_mb": 128,
+      "max_message_bytes": 1048576,
+      "max_unacked_frames": 2,
+      "static_root": "/usr/share/apbr/client-web",
+      "log_level": "info"
+    }

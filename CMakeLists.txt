@@ -11,6 +11,7 @@ endif()
 
 option(APBR_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(APBR_BUILD_TESTS "Build the tests" ON)
+option(APBR_FUZZ "Build the libFuzzer targets of tests/fuzz (clang only; tests/fuzz/run.sh)" OFF)
 
 find_package(Threads REQUIRED)
 find_package(ZLIB REQUIRED)
@@ -37,6 +38,16 @@ pkg_check_modules(EPOXY REQUIRED IMPORTED_TARGET epoxy)
 pkg_check_modules(EGL REQUIRED IMPORTED_TARGET egl)
 pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO)
 
+if(APBR_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "APBR_FUZZ needs clang (libFuzzer): configure with -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  # Coverage feedback for libFuzzer in every library; ASan and UBSan turn silent memory errors and
+  # undefined arithmetic into findings. The fuzz targets themselves add -fsanitize=fuzzer (main).
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 if(APBR_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
@@ -60,6 +71,7 @@ add_subdirectory(renderer)
 add_subdirectory(server)
 add_subdirectory(tools)
 add_subdirectory(bench)
+add_subdirectory(client-web)
 if(APBR_BUILD_TESTS)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)

@@ -8,3 +8,29 @@ add_executable(apbr-bench-micro micro_bench.cpp)
 target_include_directories(apbr-bench-micro PRIVATE ${CMAKE_SOURCE_DIR}/renderer/src)
 target_link_libraries(apbr-bench-micro PRIVATE apbr::renderer benchmark::benchmark)
 apbr_warnings(apbr-bench-micro)
+
+# The run-time-against-error suite's program (bench/suite.sh drives it; the smoke test is below).
+add_executable(apbr-bench-error-time error_time_bench.cpp)
+target_link_libraries(apbr-bench-error-time PRIVATE apbr::renderer CLI11::CLI11)
+apbr_warnings(apbr-bench-error-time)
+
+# Camera -> frame latency of the server over loopback, with an in-process server.
+add_executable(apbr-bench-server-latency server_latency_bench.cpp)
+target_link_libraries(apbr-bench-server-latency PRIVATE apbr_server CLI11::CLI11)
+apbr_warnings(apbr-bench-server-latency)
+
+# APBR switching (issue 4): O->I and I->O latency, cached zooms, playback with prefetch.
+add_executable(apbr-bench-switch switch_bench.cpp)
+target_link_libraries(apbr-bench-switch PRIVATE apbr::renderer CLI11::CLI11)
+apbr_warnings(apbr-bench-switch)
+
+# The run-time-against-error suite's smoke run (about 40 s on a 2-core llvmpipe machine, so
+# labelled slow): the quick mode's CSV files, summary.md and plots exist and are well-formed.
+# Timings are not looked at.
+if(APBR_BUILD_TESTS)
+  add_test(NAME bench_suite_quick
+           COMMAND ${CMAKE_SOURCE_DIR}/bench/suite.sh --quick --check --build ${CMAKE_BINARY_DIR}
+                   --out ${CMAKE_BINARY_DIR}/bench-results/ctest-quick --data "${APBR_SHARED_DATA}")
+  set_tests_properties(bench_suite_quick PROPERTIES LABELS "bench;slow" TIMEOUT 600
+                       ENVIRONMENT "APBR_BENCH_WORK=${CMAKE_BINARY_DIR}/bench-results/ctest-work")
+endif()

@@ -33,10 +33,30 @@ apbr_test_suite(renderer/synth DEPS apbr_renderer_synth)
 apbr_test_suite(renderer/reference DEPS apbr_renderer_reference apbr_renderer_image)
 apbr_test_suite(renderer/particles DEPS apbr_renderer_particles)
 apbr_test_suite(renderer/gl DEPS apbr_renderer_gl apbr_renderer_reference apbr_renderer_image)
-apbr_test_suite(renderer/adaptive DEPS apbr_renderer_adaptive)
+apbr_test_suite(renderer/adaptive DEPS apbr_renderer_adaptive apbr_renderer_particles)
+apbr_test_suite(renderer/stability DEPS apbr_renderer_gl apbr_renderer_reference apbr_renderer_image apbr_renderer_adaptive apbr_renderer_particles)
 apbr_test_suite(protocol DEPS apbr_protocol)
 apbr_test_suite(server DEPS apbr_server)
 apbr_test_suite(tools DEPS apbr_renderer)
 if(TARGET test_tools)
   add_dependencies(test_tools apbr)
 endif()
+
+add_subdirectory(deploy)
+add_subdirectory(sanitizers)
+if(APBR_FUZZ)
+  add_subdirectory(fuzz)
+endif()
+
+# apbr-client and apbr-load (issue 7): the client library's units, and the tools against a real
+# apbr-server the tests start.
+apbr_test_suite(tools/client DEPS apbr_client_common nlohmann_json::nlohmann_json)
+if(TARGET test_tools_client)
+  add_dependencies(test_tools_client apbr apbr-server apbr-client apbr-load)
+  target_compile_definitions(test_tools_client PRIVATE
+    APBR_TOOL_SERVER="$<TARGET_FILE:apbr-server>"
+    APBR_TOOL_CLIENT="$<TARGET_FILE:apbr-client>"
+    APBR_TOOL_LOAD="$<TARGET_FILE:apbr-load>")
+endif()
+
+add_subdirectory(client-web)

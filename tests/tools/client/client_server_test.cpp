@@ -169,6 +169,27 @@ TEST_F(ClientServer, LoadRunOfFourSessionsHasNoErrorsAndKeepsTheBudget) {
   EXPECT_EQ(metrics.at("max_sessions").get<double>(), 4.0);
 }
 
+// Six sessions ask for 6 x 32 MiB of a 128 MiB total: four are admitted and render, two are
+// refused with a clear error (admission control), and the total is never passed.
+TEST_F(ClientServer, SessionsAskingMoreThanTheTotalAreRefusedAndTheBudgetHolds) {
+  const auto json = dir_->path() / "load-over.json";
+  const auto r = runCommand(load() + " --url " + server_->url() + " --dataset flow --sessions 6 --duration 4 --json " +
+                            quoted(json));
+  std::ifstream in(json);
+  ASSERT_TRUE(in) << r.output;
+  const auto report = nlohmann::json::parse(in);
+  const auto& total = report.at("total");
+  EXPECT_EQ(total.at("refusals").get<int>(), 2) << r.output;
+  int rendering = 0;
+  for (const auto& s : report.at("per_session"))
+    if (s.at("frames").get<int>() > 0) ++rendering;
+  EXPECT_EQ(rendering, 4) << report.dump();
+  const auto& metrics = report.at("metrics");
+  EXPECT_EQ(metrics.at("samples_over_budget").get<int>(), 0) << metrics.dump();
+  EXPECT_LE(metrics.at("max_budget_used_bytes").get<double>(), metrics.at("budget_bytes").get<double>());
+  EXPECT_LE(metrics.at("max_sessions").get<double>(), 4.0);
+}
+
 TEST_F(ClientServer, ScriptFramesMatchTheOfflineRenderer) {
   APBR_REQUIRE_SHARED_DATA();
   const int width = 64, height = 48;

@@ -133,6 +133,45 @@ struct OpbrPass::Impl {
     return buffer;
   }
 
+  /// The generation's scratch, host set and staging, between sets of the resident mode.
+  void releaseGenerationBuffers() {
+    scratch.reset();
+    scratchSet = -1;
+    hostSet = ParticleSet{};
+    hostSetIndex = -1;
+    generator.releaseStaging();
+  }
+
+  /// Resident mode: makes the sets up to `ensemble` that are not made yet. Returns false when one
+  /// does not fit the account; the pass is then in per-ensemble mode (the sets made so far freed).
+  bool makeResidentUpTo(int ensemble) {
+    while (static_cast<int>(sets.size()) <= ensemble) {
+      const auto start = std::chrono::steady_clock::now();
+      try {
+        const SetLayout layout = makeSet(static_cast<int>(sets.size()));
+        sets.push_back({residentCopy(layout), layout});
+        releaseGenerationBuffers();
+        if (stats) {
+          stats->generationSeconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+          stats->particles += layout.count;
+          stats->cappedCells += layout.cappedCells;
+          stats->particleCapReached = stats->particleCapReached || layout.capReached;
+          stats->particleBytes = account.used(GpuMemoryUse::Particles);
+        }
+        warnOfCaps(layout.cappedCells, layout.capReached);
+      } catch (const GpuBudgetExceeded&) {
+        sets.clear();
+        releaseGenerationBuffers();
+        perEnsemble = true;
+        spdlog::info("O-PBR: particle set {} does not fit the account '{}' ({:.1f} MiB left); generating each set "
+                     "when its ensemble is drawn, into one reused buffer",
+                     ensemble, account.name(), mebibytes(double(account.available())));
+        return false;
+      }
+    }
+    return true;
+  }
+
   /// Makes the scratch buffer hold set e (per-ensemble mode), generating it unless it is there
   /// (GPU) or was the CPU generator's latest (the set made in prepare).
   void loadScratch(int e) {
@@ -273,7 +312,7 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
     stats.particleBytes = d.account.used(GpuMemoryUse::Particles);
     d.warnOfCaps(stats.cappedCells, stats.particleCapReached);
   };
-  if (d.key && *d.key == key && !d.perEnsemble && d.sets.size() == static_cast<std::size_t>(repetitions)) {
+  if (d.key && *d.key == key && !d.perEnsemble && !d.sets.empty()) {
     d.layers = layers; // the colour TF may have changed; the sets have not
     report();
     return;
@@ -309,24 +348,19 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
     const double all = static_cast<double>(repetitions) * static_cast<double>(layout.count);
     const double needed = (all + 5.0 * std::sqrt(all) + 64.0) * sizeof(Particle);
     bool resident = static_cast<double>(d.account.available()) >= needed;
+    // Only set 0 is made now; set e is made when ensemble e is first drawn (renderEnsemble), so
+    // the first image waits for one set, not Lr, and a refinement that stops early never makes
+    // the rest.
     if (resident) {
       try {
         d.sets.push_back({d.residentCopy(layout), layout});
-        for (int e = 1; e < repetitions; ++e) {
-          layout = d.makeSet(e);
-          d.sets.push_back({d.residentCopy(layout), layout});
-        }
       } catch (const GpuBudgetExceeded&) {
         d.sets.clear();
         resident = false;
       }
     }
     if (resident) {
-      d.scratch.reset();
-      d.scratchSet = -1;
-      d.hostSet = ParticleSet{};
-      d.hostSetIndex = -1;
-      d.generator.releaseStaging();
+      d.releaseGenerationBuffers();
     } else {
       d.perEnsemble = true;
       spdlog::info("O-PBR: {} particle sets of about {:.1f} MiB each do not fit the account '{}' ({:.1f} MiB left); "
@@ -354,6 +388,10 @@ void OpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& 
   try {
     d.ensurePrograms();
     d.ensureTargets(accumulator.width(), accumulator.height());
+    if (!d.perEnsemble) {
+      APBR_CHECK(ensemble >= 0 && d.key && ensemble < d.key->repetitions, "O-PBR: no particle set for this ensemble");
+      d.makeResidentUpTo(ensemble);
+    }
     if (d.perEnsemble) {
       APBR_CHECK(d.plan.has_value(), "O-PBR: renderEnsemble without prepare");
       const auto start = std::chrono::steady_clock::now();

@@ -19,7 +19,8 @@ public:
   explicit OpbrPass(GpuMemoryAccount& account);
   ~OpbrPass();
   /// Generates (or keeps, when step, layers, radius, Lr and seed are unchanged) the Lr particle
-  /// sets. Throws GpuBudgetExceeded (holding nothing new) when they do not fit the account.
+  /// sets: set 0 now, set e when ensemble e is first drawn, so a first image waits for one set.
+  /// Throws GpuBudgetExceeded (holding nothing new) when set 0 does not fit the account.
   /// The sets stay resident when all Lr fit the account; otherwise each is generated when its
   /// ensemble is drawn, into one reused buffer (logged), and renderEnsemble adds its particles
   /// and generation time to `stats`, which must outlive this render's renderEnsemble calls. Only

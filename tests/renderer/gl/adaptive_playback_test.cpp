@@ -71,6 +71,15 @@ bool waitReady(const AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, 
   return true;
 }
 
+/// Renders the request until its refinement target is reached (O-PBR makes set e when ensemble
+/// e is first drawn, so the sets of a view exist once it is refined); `t` advances the clock.
+Image settle(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, double& t, AdaptiveFrameStats& stats) {
+  Image image = renderer.frame(r, t, &stats);
+  for (int i = 0; i < 64 && !stats.refined; ++i) image = renderer.frame(r, t += 0.01, &stats);
+  EXPECT_TRUE(stats.refined);
+  return image;
+}
+
 struct Series {
   std::unique_ptr<MemoryDataset> data = makeSeries(32, kSteps);
   BrickCache cache{*data, std::int64_t{1} << 28};
@@ -90,7 +99,10 @@ TEST(AdaptivePlayback, AStepNotReadyShowsTheNewestReadyOneAndIsCounted) {
   EXPECT_EQ(stats.step, 0);
   EXPECT_EQ(stats.method, GpuMethod::Opbr);
   EXPECT_EQ(stats.stepsSkipped, 0);
-  EXPECT_EQ(stats.particleCacheMisses, kSets);
+  // The frame waits for set 0 only (set e is drawn when ensemble e is); the background job may
+  // still be making the step's other sets.
+  EXPECT_GE(stats.particleCacheMisses, 1);
+  EXPECT_LE(stats.particleCacheMisses, kSets);
 
   // Step 3 was never asked for: not ready, so step 0 comes again and the skip is counted.
   r.step = 3;
@@ -210,19 +222,20 @@ TEST(AdaptiveCaches, ATfChangeOfOneLayerRegeneratesOnlyThatLayersSets) {
   AdaptiveFrameRequest r = request(layers, viewFrom(80.0), 0);
   r.mode = ModeRequest::Opbr;
   AdaptiveFrameStats stats;
-  renderer.frame(r, 0.0, &stats);
+  double t = 0.0;
+  settle(renderer, r, t, stats);
   EXPECT_EQ(stats.particleCacheMisses, 2 * kSets);
   EXPECT_EQ(stats.particleCacheHits, 0);
   const std::int64_t particlesBefore = stats.particles;
 
   r.layers[1].tf = seriesTf(0.5, 0.8); // layer 1 denser: new sets for it only
-  renderer.frame(r, 0.1, &stats);
+  settle(renderer, r, t += 0.1, stats);
   EXPECT_EQ(stats.particleCacheMisses, 3 * kSets);
   EXPECT_EQ(stats.particleCacheHits, kSets);
   EXPECT_GT(stats.particles, particlesBefore);
 
   r.layers[1].tf = seriesTf(0.5, 0.5); // back: both layers cached
-  renderer.frame(r, 0.2, &stats);
+  settle(renderer, r, t += 0.1, stats);
   EXPECT_EQ(stats.particleCacheMisses, 3 * kSets);
   EXPECT_EQ(stats.particleCacheHits, 3 * kSets);
   EXPECT_EQ(stats.particles, particlesBefore);
@@ -244,7 +257,8 @@ TEST(AdaptiveCaches, AutoRadiusIsBucketedSoAZoomInOutInReusesTheSets) {
   std::vector<std::int64_t> expectedNew{kSets, -1, kSets, 0, 0}; // -1: depends on the bucket edge
   for (std::size_t i = 0; i < distances.size(); ++i) {
     r.camera = viewFrom(distances[i]);
-    renderer.frame(r, 0.1 * double(i), &stats);
+    double t = double(i);
+    settle(renderer, r, t, stats);
     const std::int64_t fresh = stats.particleCacheMisses - misses;
     misses = stats.particleCacheMisses;
     const double exact = defaultParticleRadius(r.camera, kSize, kSize, grid);
@@ -274,7 +288,8 @@ TEST(AdaptiveCaches, TheDiskCacheServesANewRenderer) {
     GpuMemoryAccount account("disk", std::int64_t{256} << 20);
     AdaptiveRenderer renderer(context, account, series.cache, s);
     AdaptiveFrameStats stats;
-    first = renderer.frame(r, 0.0, &stats);
+    double t = 0.0;
+    first = settle(renderer, r, t, stats);
     EXPECT_EQ(stats.particleCacheMisses, kSets);
     EXPECT_GT(stats.particleCache.diskBytes, 0);
     EXPECT_LE(stats.particleCache.diskBytes, s.particleDiskCacheBytes);
@@ -282,7 +297,8 @@ TEST(AdaptiveCaches, TheDiskCacheServesANewRenderer) {
   GpuMemoryAccount account("disk", std::int64_t{256} << 20);
   AdaptiveRenderer renderer(context, account, series.cache, s);
   AdaptiveFrameStats stats;
-  const Image again = renderer.frame(r, 0.0, &stats);
+  double t = 0.0;
+  const Image again = settle(renderer, r, t, stats);
   EXPECT_EQ(stats.particleCacheMisses, 0);
   EXPECT_EQ(stats.particleCache.diskHits, kSets);
   EXPECT_GT(compareImages(first, again).psnr, 60.0) << "the same particles";

@@ -276,25 +276,30 @@ TEST(AdaptiveRenderer, ATransferFunctionChangeRegeneratesParticlesAndUploadsNewB
   AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
   AdaptiveFrameStats stats;
   // O-PBR: a wider opacity ramp makes more particles, and the accumulation restarts.
+  // Set e is made when ensemble e is first drawn: compare the particles once both are refined.
   AdaptiveFrameRequest r = request(scene, kZoomedOut, ModeRequest::Opbr);
-  renderer.frame(r, 0.0, &stats);
-  renderer.frame(r, 0.1, &stats);
+  double t = 0.0;
+  renderer.frame(r, t, &stats);
+  for (int f = 0; f < 16 && !stats.refined; ++f) renderer.frame(r, t += 0.1, &stats);
+  ASSERT_TRUE(stats.refined);
   const std::int64_t particles = stats.particles;
   EXPECT_GT(stats.ensembles, 1);
   r.layers[0].tf = AdaptiveScene::tf(0.02);
-  renderer.frame(r, 0.2, &stats);
+  renderer.frame(r, t += 0.1, &stats);
   EXPECT_EQ(stats.ensembles, 1);
+  for (int f = 0; f < 16 && !stats.refined; ++f) renderer.frame(r, t += 0.1, &stats);
+  ASSERT_TRUE(stats.refined);
   EXPECT_GT(stats.particles, particles);
   // I-PBR: the bricks the wider TF opens are uploaded, the others kept.
   AdaptiveFrameRequest i = request(scene, kZoomedOut, ModeRequest::Ipbr);
   i.layers[0].tf = AdaptiveScene::tf(0.3);
   const std::vector<FieldLayer> wide{{0, AdaptiveScene::tf(0.02)}};
   ASSERT_LT(BrickOccupancy(*scene.data, 0, i.layers).occupiedCount(), BrickOccupancy(*scene.data, 0, wide).occupiedCount());
-  renderer.frame(i, 0.3, &stats);
+  renderer.frame(i, t += 0.1, &stats);
   ASSERT_EQ(stats.method, GpuMethod::Ipbr) << stats.fallback;
   const std::int64_t resident = stats.residentBricks;
   i.layers[0].tf = AdaptiveScene::tf(0.02);
-  renderer.frame(i, 0.4, &stats);
+  renderer.frame(i, t += 0.1, &stats);
   EXPECT_EQ(stats.ensembles, 1);
   EXPECT_GT(stats.residentBricks, resident);
   EXPECT_EQ(stats.uploadedBricks, stats.residentBricks - resident) << "only the newly opened bricks";

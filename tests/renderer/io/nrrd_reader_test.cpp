@@ -154,6 +154,9 @@ TEST(NrrdReader, BadHeadersAreDataErrors) {
   expectError<DataError>([&] { renderer::openInputVolume((dir / "enc.nhdr").string(), {}); }, {"enc.nhdr", "bzip2"});
   writeText(dir / "sizes.nhdr", "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2\nencoding: raw\ndata file: x.raw\n");
   expectError<DataError>([&] { renderer::openInputVolume((dir / "sizes.nhdr").string(), {}); }, {"sizes.nhdr", "'sizes'"});
+  // Past int64 the cast was undefined (found by tests/fuzz): a clear error instead.
+  writeText(dir / "huge.nhdr", "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 2 2 2.8e39\nencoding: raw\ndata file: x.raw\n");
+  expectError<DataError>([&] { renderer::openInputVolume((dir / "huge.nhdr").string(), {}); }, {"huge.nhdr", "below 2^53"});
   writeText(dir / "magic.nrrd", "not a header\n");
   expectError<DataError>([&] { renderer::openInputVolume((dir / "magic.nrrd").string(), {}); }, {"magic.nrrd", "not a NRRD"});
 }

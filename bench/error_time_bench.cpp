@@ -22,6 +22,8 @@
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
+#include "bench_statistics.hpp"
+
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
@@ -39,18 +41,12 @@ namespace fs = std::filesystem;
 
 namespace {
 
+using apbr::bench::percentile;
+
 using Clock = std::chrono::steady_clock;
 
 double secondsSince(Clock::time_point start) {
   return std::chrono::duration<double>(Clock::now() - start).count();
-}
-
-double percentile(std::vector<double> v, double p) {
-  if (v.empty()) return NAN;
-  std::sort(v.begin(), v.end());
-  const double index = p * double(v.size() - 1);
-  const auto i = static_cast<std::size_t>(index);
-  return i + 1 < v.size() ? v[i] + (index - double(i)) * (v[i + 1] - v[i]) : v.back();
 }
 
 /// Least-squares slope of log(y) against log(x): the exponent of a power law y ~ x^k.

@@ -12,6 +12,8 @@
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
+#include "bench_statistics.hpp"
+
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
@@ -27,6 +29,8 @@ using namespace apbr::renderer;
 namespace fs = std::filesystem;
 
 namespace {
+
+using apbr::bench::percentile;
 
 struct Scene {
   std::string name;
@@ -71,13 +75,6 @@ Camera frame(const DatasetInfo& info, double aspect) {
   glm::dvec3 lo, hi;
   info.grid.worldBounds(lo, hi);
   return frameBox(lo, hi, aspect);
-}
-
-double percentile(std::vector<double> v, double p) {
-  std::sort(v.begin(), v.end());
-  const double index = p * double(v.size() - 1);
-  const auto i = static_cast<std::size_t>(index);
-  return i + 1 < v.size() ? v[i] + (index - double(i)) * (v[i + 1] - v[i]) : v.back();
 }
 
 struct Setting {

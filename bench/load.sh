@@ -44,7 +44,7 @@ echo "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 gl=""
 for n in $levels; do
   log="$work/server-$n.log"
-  "$server" --port 0 --data-root "$work/roots" --gpu-budget-mb 2048 --session-budget-mb 32 --max-sessions 64 \
+  "$server" --port 0 --data-root "$work/roots" --gpu-budget-mb 2048 --session-budget-mb 32 --max-sessions 64 --max-sessions-per-address 64 \
     --log-level info >"$work/server-$n.out" 2>"$log" &
   server_pid=$!
   for _ in $(seq 100); do

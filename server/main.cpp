@@ -55,8 +55,11 @@ std::filesystem::path ensureSample() {
 int main(int argc, char** argv) {
   CLI::App app{"APBR remote volume-rendering server"};
   std::string configFile;
-  std::optional<std::string> bind, staticRoot, logLevel;
-  std::optional<int> port, maxSessions, jpegMoving, jpegStill, maxUnacked;
+  std::optional<std::string> bind, staticRoot, logLevel, authTokenFile, tlsCertFile, tlsKeyFile;
+  std::optional<int> port, maxSessions, jpegMoving, jpegStill, maxUnacked, maxMessagesPerSecond, maxImageSize,
+      maxSessionsPerAddress;
+  std::optional<bool> trustForwardedFor;
+  std::vector<std::string> allowedOrigins;
   std::optional<std::int64_t> gpuBudget, sessionBudget, maxMessageBytes;
   std::optional<double> idleTimeout, resolutionScaleMoving;
   std::optional<std::int64_t> particleCacheMb;
@@ -77,6 +80,15 @@ int main(int argc, char** argv) {
   app.add_option("--particle-cache-mb", particleCacheMb, "Host RAM for each session's cached particle sets, MiB");
   app.add_option("--max-message-bytes", maxMessageBytes, "Largest client message");
   app.add_option("--max-unacked-frames", maxUnacked, "Frames in flight per session");
+  app.add_option("--max-messages-per-second", maxMessagesPerSecond, "Messages a session may send in any second");
+  app.add_option("--max-image-size", maxImageSize, "Largest frame width or height, pixels");
+  app.add_option("--max-sessions-per-address", maxSessionsPerAddress, "WebSocket connections at once per client address");
+  app.add_option("--trust-forwarded-for", trustForwardedFor,
+                 "true: the client address is X-Forwarded-For's first (only behind a proxy that sets it)");
+  app.add_option("--allowed-origin", allowedOrigins, "Origin whose pages may connect, e.g. https://viz.example.org, or * (repeatable)");
+  app.add_option("--auth-token-file", authTokenFile, "File holding the token clients must present (or APBR_AUTH_TOKEN)");
+  app.add_option("--tls-cert-file", tlsCertFile, "PEM certificate chain: serve HTTPS and WSS only (with --tls-key-file)");
+  app.add_option("--tls-key-file", tlsKeyFile, "PEM private key of --tls-cert-file");
   app.add_option("--static-root", staticRoot, "Folder of the web client's files");
   app.add_option("--log-level", logLevel, "trace, debug, info, warn, err, critical, off");
   app.add_option("--threads", threads, "Network threads")->check(CLI::Range(1, 64));
@@ -100,8 +112,17 @@ int main(int argc, char** argv) {
     if (particleCacheMb) config.particleCacheMb = *particleCacheMb;
     if (maxMessageBytes) config.maxMessageBytes = *maxMessageBytes;
     if (maxUnacked) config.maxUnackedFrames = *maxUnacked;
+    if (maxMessagesPerSecond) config.maxMessagesPerSecond = *maxMessagesPerSecond;
+    if (maxImageSize) config.maxImageSize = *maxImageSize;
+    if (maxSessionsPerAddress) config.maxSessionsPerAddress = *maxSessionsPerAddress;
+    if (trustForwardedFor) config.trustForwardedFor = *trustForwardedFor;
+    if (!allowedOrigins.empty()) config.allowedOrigins = allowedOrigins;
+    if (authTokenFile) config.authTokenFile = *authTokenFile;
+    if (tlsCertFile) config.tlsCertFile = *tlsCertFile;
+    if (tlsKeyFile) config.tlsKeyFile = *tlsKeyFile;
     if (staticRoot) config.staticRoot = *staticRoot;
     if (logLevel) config.logLevel = *logLevel;
+    apbr::server::loadAuthToken(config);
     config.validate();
     spdlog::set_level(spdlog::level::from_str(config.logLevel));
     if (config.dataRoots.empty()) config.dataRoots.push_back(ensureSample());
@@ -116,7 +137,7 @@ int main(int argc, char** argv) {
 
     apbr::server::Server server(config);
     server.start(threads);
-    std::cout << "listening on http://" << server.address() << ":" << server.port() << "/" << std::endl;
+    std::cout << "listening on " << (config.tlsCertFile.empty() ? "http" : "https") << "://" << server.address() << ":" << server.port() << "/" << std::endl;
     int signal = 0;
     sigwait(&signals, &signal);
     spdlog::info("signal {}: stopping", signal);

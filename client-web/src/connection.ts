@@ -3,6 +3,7 @@
 // sends hello and replays its state (README 4: a reconnecting client restores its state itself).
 import { type ClientMessage, decodeFrame, type DecodedFrame, parseServerMessage, ProtocolReadError,
          type ServerMessage } from "./protocol.js";
+import { redactToken } from "./server-url.js";
 
 export type ConnectionStatus = "connecting" | "connected" | "reconnecting" | "closed";
 
@@ -22,15 +23,26 @@ export function reconnectDelay(attempt: number): number {
   return Math.min(RECONNECT_MAX_MS, RECONNECT_FIRST_MS * 2 ** Math.min(attempt, 16));
 }
 
+/** Fatal codes after which a new connection would be refused the same way (a wrong token, a
+ *  refused origin, a full server, another protocol version); shutting_down and idle_timeout are
+ *  worth a retry. */
+export function refusesReconnect(code: string): boolean {
+  return code === "server_full" || code === "version_mismatch" || code === "unauthorized" || code === "origin_not_allowed";
+}
+
 export class Connection {
   private socket: WebSocket | null = null;
   private attempt = 0;
   private timer: ReturnType<typeof setTimeout> | null = null;
   private stopped = false;
-  /** Set by a fatal server error (server_full, version_mismatch): retrying would fail the same way. */
+  /** Set by a fatal server error (server_full, version_mismatch, ...): retrying would fail the same way. */
   private refuseReconnect = false;
+  /** The URL as the status line shows it: the token never appears on screen. */
+  private readonly shownUrl: string;
 
-  constructor(private readonly url: string, private readonly events: ConnectionEvents) {}
+  constructor(private readonly url: string, private readonly events: ConnectionEvents) {
+    this.shownUrl = redactToken(url);
+  }
 
   start(): void {
     this.stopped = false;
@@ -55,17 +67,17 @@ export class Connection {
 
   /** A fatal error other than a shutdown means the server will refuse us again: stop retrying. */
   noteFatal(code: string): void {
-    if (code === "server_full" || code === "version_mismatch") this.refuseReconnect = true;
+    if (refusesReconnect(code)) this.refuseReconnect = true;
   }
 
   private connect(): void {
-    this.events.onStatus(this.attempt === 0 ? "connecting" : "reconnecting", this.url);
+    this.events.onStatus(this.attempt === 0 ? "connecting" : "reconnecting", this.shownUrl);
     const socket = new WebSocket(this.url);
     socket.binaryType = "arraybuffer";
     this.socket = socket;
     socket.onopen = () => {
       this.attempt = 0;
-      this.events.onStatus("connected", this.url);
+      this.events.onStatus("connected", this.shownUrl);
       this.events.onConnected();
     };
     socket.onmessage = (event: MessageEvent) => {

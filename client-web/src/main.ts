@@ -1,6 +1,8 @@
 // Entry point: reads the page's options from the URL (?dataset=NAME, ?view=WxH for a fixed view
-// size, ?server=ws://host:port/ws) and starts the application.
+// size, ?server=ws://host:port/ws, ?token=TOKEN for a server that requires one) and starts the
+// application.
 import { App } from "./app.js";
+import { sessionUrl } from "./server-url.js";
 
 function parseSize(text: string | null): { width: number; height: number } | null {
   const m = text ? /^(\d{1,5})x(\d{1,5})$/.exec(text) : null;
@@ -10,12 +12,11 @@ function parseSize(text: string | null): { width: number; height: number } | nul
 }
 
 const params = new URLSearchParams(location.search);
-const defaultUrl = `${location.protocol === "https:" ? "wss:" : "ws:"}//${location.host}/ws`;
 const root = document.getElementById("app");
 if (!root) throw new Error("index.html has no #app element");
 const app = new App({
   root,
-  url: params.get("server") ?? defaultUrl,
+  url: sessionUrl(location),
   workerUrl: new URL("frame-worker.js", location.href).href,
   fixedSize: parseSize(params.get("view")),
   dataset: params.get("dataset"),

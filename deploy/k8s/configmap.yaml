@@ -1,5 +1,9 @@
 # The server's configuration (keys as in config/server.json, which documents them), mounted at
 # /etc/apbr/server.json. tests/deploy checks that it names only keys the server knows.
+# Behind the ingress the peer of every connection is the ingress controller, so the per-address
+# session limit counts X-Forwarded-For's first address (trust_forwarded_for), which ingress-nginx
+# sets; the server must then be reachable only through the ingress. For a token, mount a Secret
+# and name its file in auth_token_file, or set APBR_AUTH_TOKEN from it (deploy/README.md "Security").
 apiVersion: v1
 kind: ConfigMap
 metadata:
@@ -22,6 +26,14 @@ data:
       "particle_cache_mb": 128,
       "max_message_bytes": 1048576,
       "max_unacked_frames": 2,
+      "max_messages_per_second": 240,
+      "max_image_size": 4096,
+      "max_sessions_per_address": 16,
+      "trust_forwarded_for": true,
+      "allowed_origins": [],
+      "auth_token_file": "",
+      "tls_cert_file": "",
+      "tls_key_file": "",
       "static_root": "/usr/share/apbr/client-web",
       "log_level": "info"
     }

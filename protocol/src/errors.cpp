@@ -7,7 +7,7 @@ namespace apbr::protocol {
 
 namespace {
 
-constexpr std::array<std::pair<ErrorCode, std::string_view>, 19> kErrorCodes{{
+constexpr std::array<std::pair<ErrorCode, std::string_view>, 21> kErrorCodes{{
     {ErrorCode::BadJson, "bad_json"},
     {ErrorCode::TooLarge, "too_large"},
     {ErrorCode::UnknownType, "unknown_type"},
@@ -27,6 +27,8 @@ constexpr std::array<std::pair<ErrorCode, std::string_view>, 19> kErrorCodes{{
     {ErrorCode::ShuttingDown, "shutting_down"},
     {ErrorCode::DataError, "data_error"},
     {ErrorCode::Internal, "internal"},
+    {ErrorCode::Unauthorized, "unauthorized"},
+    {ErrorCode::OriginNotAllowed, "origin_not_allowed"},
 }};
 
 constexpr std::array<ErrorCode, kErrorCodes.size()> kAllCodes = [] {
@@ -53,7 +55,7 @@ std::span<const ErrorCode> allErrorCodes() { return kAllCodes; }
 
 bool isFatal(ErrorCode code) {
   return code == ErrorCode::VersionMismatch || code == ErrorCode::ServerFull || code == ErrorCode::IdleTimeout ||
-         code == ErrorCode::ShuttingDown;
+         code == ErrorCode::ShuttingDown || code == ErrorCode::Unauthorized || code == ErrorCode::OriginNotAllowed;
 }
 
 ProtocolError::ProtocolError(ErrorCode code, const std::string& message, RequestId requestId)

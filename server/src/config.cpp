@@ -4,6 +4,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cctype>
+#include <cstdlib>
 #include <fstream>
 #include <set>
 
@@ -47,6 +49,15 @@ void ServerConfig::validate() const {
   requireRange(particleCacheMb >= 0 && particleCacheMb <= (1 << 20), "particle_cache_mb must be in 0..1048576");
   requireRange(maxMessageBytes >= 1024 && maxMessageBytes <= 67108864, "max_message_bytes must be in 1024..67108864");
   requireRange(maxUnackedFrames >= 1 && maxUnackedFrames <= 64, "max_unacked_frames must be in 1..64");
+  requireRange(maxMessagesPerSecond >= 1 && maxMessagesPerSecond <= 1000000, "max_messages_per_second must be in 1..1000000");
+  requireRange(maxImageSize >= 1 && maxImageSize <= protocol::kMaxImageSide, "max_image_size must be in 1..16384");
+  requireRange(maxSessionsPerAddress >= 1 && maxSessionsPerAddress <= 1024, "max_sessions_per_address must be in 1..1024");
+  requireRange(tlsCertFile.empty() == tlsKeyFile.empty(), "tls_cert_file and tls_key_file go together: give both or neither");
+  for (const auto& origin : allowedOrigins)
+    requireRange(origin == "*" || (origin.find("://") != std::string::npos && origin.back() != '/'),
+                 "allowed_origins: '" + origin + "' is not an origin like https://host[:port] (no path) or *");
+  requireRange(authToken.empty() || authToken.size() >= kMinAuthTokenLength,
+               "the auth token is shorter than " + std::to_string(kMinAuthTokenLength) + " characters");
   static const std::set<std::string> levels{"trace", "debug", "info", "warn", "err", "critical", "off"};
   requireRange(levels.count(logLevel) == 1, "log_level must be one of trace, debug, info, warn, err, critical, off");
 }
@@ -81,8 +92,64 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
       const auto root = text(j, key);
       config.staticRoot = root.empty() ? std::filesystem::path() : resolve(root);
     } else if (key == "log_level") config.logLevel = text(j, key);
+    else if (key == "max_messages_per_second") config.maxMessagesPerSecond = number<int>(j, key);
+    else if (key == "max_image_size") config.maxImageSize = number<int>(j, key);
+    else if (key == "max_sessions_per_address") config.maxSessionsPerAddress = number<int>(j, key);
+    else if (key == "trust_forwarded_for") {
+      if (!value.is_boolean()) throw ConfigError("config key 'trust_forwarded_for': expected true or false");
+      config.trustForwardedFor = value.get<bool>();
+    } else if (key == "allowed_origins") {
+      if (!value.is_array()) throw ConfigError("config key 'allowed_origins': expected an array of strings");
+      config.allowedOrigins.clear();
+      for (const auto& origin : value) {
+        if (!origin.is_string()) throw ConfigError("config key 'allowed_origins': expected an array of strings");
+        config.allowedOrigins.push_back(origin.get<std::string>());
+      }
+    } else if (key == "auth_token_file" || key == "tls_cert_file" || key == "tls_key_file") {
+      const auto name = text(j, key);
+      const auto path = name.empty() ? std::filesystem::path() : resolve(name);
+      (key == "auth_token_file" ? config.authTokenFile : key == "tls_cert_file" ? config.tlsCertFile : config.tlsKeyFile) = path;
+    }
     else throw ConfigError("unknown config key '" + key + "'");
   }
+}
+
+void loadAuthToken(ServerConfig& config) {
+  auto trim = [](std::string s) {
+    const auto space = [](unsigned char c) { return std::isspace(c) != 0; };
+    while (!s.empty() && space(static_cast<unsigned char>(s.back()))) s.pop_back();
+    std::size_t start = 0;
+    while (start < s.size() && space(static_cast<unsigned char>(s[start]))) ++start;
+    return s.substr(start);
+  };
+  std::string token;
+  std::string source;
+  if (const char* env = std::getenv("APBR_AUTH_TOKEN"); env && *env) {
+    token = trim(env);
+    source = "APBR_AUTH_TOKEN";
+  } else if (!config.authTokenFile.empty()) {
+    std::ifstream in(config.authTokenFile, std::ios::binary);
+    if (!in) throw ConfigError("auth_token_file: cannot read '" + config.authTokenFile.string() + "'");
+    // A token file is one line; the bound keeps a wrong path (a large file) from being read whole.
+    constexpr std::size_t kMaxTokenFileBytes = 4096;
+    std::string content(kMaxTokenFileBytes + 1, '\0');
+    in.read(content.data(), static_cast<std::streamsize>(content.size()));
+    content.resize(static_cast<std::size_t>(in.gcount()));
+    if (content.size() > kMaxTokenFileBytes)
+      throw ConfigError("auth_token_file: '" + config.authTokenFile.string() + "' is over 4096 bytes: not a token file");
+    token = trim(content);
+    source = "auth_token_file '" + config.authTokenFile.string() + "'";
+  } else {
+    config.authToken.clear();
+    return;
+  }
+  if (token.size() < kMinAuthTokenLength)
+    throw ConfigError(source + ": the token has " + std::to_string(token.size()) + " characters, fewer than " +
+                      std::to_string(kMinAuthTokenLength));
+  for (const unsigned char c : token)
+    if (c < 0x21 || c > 0x7e)
+      throw ConfigError(source + ": the token must be printable ASCII without spaces (it travels in a header and a URL)");
+  config.authToken = std::move(token);
 }
 
 void applyConfigFile(const std::filesystem::path& file, ServerConfig& config) {

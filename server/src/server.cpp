@@ -18,16 +18,20 @@
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/ssl.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
 #include <boost/asio/thread_pool.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/ssl.hpp>
 #include <boost/beast/websocket.hpp>
+#include <boost/beast/websocket/ssl.hpp>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -37,6 +41,7 @@
 #include <mutex>
 #include <sstream>
 #include <thread>
+#include <variant>
 
 namespace apbr::server {
 
@@ -44,12 +49,14 @@ namespace beast = boost::beast;
 namespace http = beast::http;
 namespace websocket = beast::websocket;
 namespace net = boost::asio;
+namespace ssl = net::ssl;
 using tcp = net::ip::tcp;
+using TlsStream = beast::ssl_stream<beast::tcp_stream>;
 
 namespace {
 
 // Written bounds (STYLE.md habit 8).
-constexpr auto kHttpTimeout = std::chrono::seconds(30);         // one request read or response write
+constexpr auto kHttpTimeout = std::chrono::seconds(30);         // one request read or response write, a TLS handshake
 constexpr std::uint64_t kMaxRequestBodyBytes = 64 * 1024;       // the API takes no bodies
 constexpr std::uintmax_t kMaxStaticFileBytes = 64u << 20;       // the web client's largest bundle is far below
 // A session stops reading while this many messages wait to be written (back-pressure on a client
@@ -146,12 +153,96 @@ bool isUnder(const std::filesystem::path& path, const std::filesystem::path& roo
   return true;
 }
 
+/// Why a request or a message was refused, one label of apbr_refusals_total each.
+enum class Refusal : std::uint8_t { Unauthorized, Origin, RateLimited, TooLarge, ServerFull, AddressLimit, TlsHandshake };
+constexpr std::array<std::string_view, 7> kRefusalNames{"unauthorized", "origin",        "rate_limited", "too_large",
+                                                        "server_full",  "address_limit", "tls_handshake"};
+static_assert(kRefusalNames.size() == static_cast<std::size_t>(Refusal::TlsHandshake) + 1, "one name per reason");
+
+/// The refusal an error reply stands for, if it is one.
+std::optional<Refusal> refusalOf(protocol::ErrorCode code) {
+  switch (code) {
+  case protocol::ErrorCode::Unauthorized: return Refusal::Unauthorized;
+  case protocol::ErrorCode::OriginNotAllowed: return Refusal::Origin;
+  case protocol::ErrorCode::RateLimited: return Refusal::RateLimited;
+  case protocol::ErrorCode::TooLarge: return Refusal::TooLarge;
+  case protocol::ErrorCode::ServerFull: return Refusal::ServerFull;
+  default: return std::nullopt;
+  }
+}
+
+/// Equal strings, in a time that depends on the expected string's length only, so that a client
+/// cannot find the token a character at a time by timing the replies.
+bool constantTimeEqual(std::string_view presented, std::string_view expected) {
+  unsigned char difference = presented.size() == expected.size() ? 0 : 1;
+  for (std::size_t i = 0; i < expected.size(); ++i) {
+    const unsigned char p = i < presented.size() ? static_cast<unsigned char>(presented[i]) : 0;
+    difference |= static_cast<unsigned char>(p ^ static_cast<unsigned char>(expected[i]));
+  }
+  return difference == 0;
+}
+
+std::string_view view(beast::string_view text) { return {text.data(), text.size()}; }
+
+std::string lowercase(std::string_view text) {
+  std::string out(text);
+  std::transform(out.begin(), out.end(), out.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+  return out;
+}
+
+/// One query parameter of a request target, percent-decoded; nothing when absent or malformed.
+std::optional<std::string> queryParameter(std::string_view target, std::string_view name) {
+  const auto question = target.find('?');
+  if (question == std::string_view::npos) return std::nullopt;
+  std::string_view query = target.substr(question + 1);
+  while (!query.empty()) {
+    const auto amp = query.find('&');
+    const auto pair = query.substr(0, amp);
+    const auto eq = pair.find('=');
+    if (pair.substr(0, eq) == name)
+      return eq == std::string_view::npos ? std::optional<std::string>(std::string()) : percentDecode(pair.substr(eq + 1));
+    if (amp == std::string_view::npos) break;
+    query.remove_prefix(amp + 1);
+  }
+  return std::nullopt;
+}
+
+/// "host:port" in lower case, with `defaultPort` where the authority names none ("[::1]:80" kept
+/// as is; IPv6 literals carry their brackets in both Host and Origin).
+std::string authorityWithPort(std::string_view authority, std::string_view defaultPort) {
+  std::string a = lowercase(authority);
+  const auto bracket = a.rfind(']');
+  const auto colon = a.rfind(':');
+  const bool hasPort = colon != std::string::npos && (bracket == std::string::npos || colon > bracket);
+  return hasPort ? a : a + ":" + std::string(defaultPort);
+}
+
+/// A page of this origin may use the server (README "Security"): no Origin (a tool, not a
+/// browser), one in the allow-list, "*" in it, or the server's own origin (its host:port is the
+/// request's Host), which is what stops another site's page from opening sessions in the name
+/// of a user who can reach the server (cross-site WebSocket hijacking).
+bool originAllowed(std::string_view origin, std::string_view host, const std::vector<std::string>& allowed) {
+  if (origin.empty()) return true;
+  const std::string given = lowercase(origin);
+  for (const auto& entry : allowed)
+    if (entry == "*" || lowercase(entry) == given) return true;
+  const auto scheme = given.find("://");
+  if (scheme == std::string::npos || host.empty()) return false; // "null" (a sandboxed or file page)
+  const std::string_view name = std::string_view(given).substr(0, scheme);
+  const std::string_view authority = std::string_view(given).substr(scheme + 3);
+  if (authority.empty() || authority.find('/') != std::string_view::npos) return false;
+  const std::string_view port = name == "https" ? "443" : "80";
+  return authorityWithPort(authority, port) == authorityWithPort(host, port);
+}
+
 struct Metrics {
   std::atomic<std::int64_t> framesSent{0};
   std::atomic<std::int64_t> bytesSent{0};
   std::atomic<std::int64_t> errors{0};
   std::atomic<std::int64_t> framesDropped{0};
   std::atomic<std::int64_t> framesUnchanged{0}; // requests that needed no frame: nothing changed
+  std::array<std::atomic<std::int64_t>, kRefusalNames.size()> refusals{};
+  void refuse(Refusal reason) { refusals[static_cast<std::size_t>(reason)].fetch_add(1); }
   std::mutex renderMutex;
   double renderSecondsSum = 0.0;
   double encodeSecondsSum = 0.0;
@@ -169,6 +260,8 @@ public:
   SharedState(const ServerConfig& config, RenderWorker& worker) : config_(config), worker_(worker) {
     limits_.maxMessageBytes = config.maxMessageBytes;
     limits_.maxUnackedFrames = config.maxUnackedFrames;
+    limits_.maxMessagesPerSecond = config.maxMessagesPerSecond;
+    limits_.maxImageSize = config.maxImageSize;
     limits_.validate();
     staticRoot_ = config.staticRoot.empty() ? std::filesystem::path(APBR_DEFAULT_STATIC_ROOT) : config.staticRoot;
     std::error_code ec;
@@ -189,6 +282,55 @@ public:
     return it == datasetPaths_.end() ? nullptr : &it->second;
   }
   std::uint64_t nextSessionId() { return ++lastSessionId_; }
+
+  /// Why a request to a guarded endpoint (/ws, /api/*, /metrics) is refused, if it is.
+  struct AccessRefusal {
+    Refusal reason;
+    protocol::ErrorCode code;
+    http::status status;
+    std::string message; // names the problem, never the token presented
+  };
+  template <typename Request>
+  std::optional<AccessRefusal> checkAccess(const Request& request) const {
+    const auto origin = view(request[http::field::origin]);
+    if (!originAllowed(origin, view(request[http::field::host]), config_.allowedOrigins))
+      return AccessRefusal{Refusal::Origin, protocol::ErrorCode::OriginNotAllowed, http::status::forbidden,
+                           "origin '" + std::string(origin.substr(0, 256)) +
+                               "' is not allowed: not this server's own origin and not in allowed_origins"};
+    if (config_.authToken.empty()) return std::nullopt;
+    std::optional<std::string> presented;
+    const auto authorization = view(request[http::field::authorization]);
+    const std::string_view bearer = "bearer ";
+    if (authorization.size() > bearer.size() && lowercase(authorization.substr(0, bearer.size())) == bearer)
+      presented = std::string(authorization.substr(bearer.size()));
+    else presented = queryParameter(view(request.target()), "token");
+    if (!presented)
+      return AccessRefusal{Refusal::Unauthorized, protocol::ErrorCode::Unauthorized, http::status::unauthorized,
+                           "a token is required: send 'Authorization: Bearer TOKEN' or add ?token=TOKEN to the URL"};
+    if (!constantTimeEqual(*presented, config_.authToken))
+      return AccessRefusal{Refusal::Unauthorized, protocol::ErrorCode::Unauthorized, http::status::unauthorized,
+                           "the token is not the server's"};
+    return std::nullopt;
+  }
+
+  /// Counts a WebSocket connection against its client address; false (nothing counted) when the
+  /// address already has max_sessions_per_address. The map holds only addresses with a live
+  /// connection, so it is bounded by the connections.
+  bool claimAddress(const std::string& address) {
+    std::lock_guard lock(mutex_);
+    auto& count = connectionsPerAddress_[address];
+    if (count >= config_.maxSessionsPerAddress) {
+      if (count == 0) connectionsPerAddress_.erase(address);
+      return false;
+    }
+    ++count;
+    return true;
+  }
+  void releaseAddress(const std::string& address) {
+    std::lock_guard lock(mutex_);
+    const auto it = connectionsPerAddress_.find(address);
+    if (it != connectionsPerAddress_.end() && --it->second <= 0) connectionsPerAddress_.erase(it);
+  }
   /// One background thread for histograms: they read every brick of a step, seconds for a large
   /// dataset that the network threads must not spend. Each session has at most one job in it.
   net::thread_pool& histogramPool() { return histogramPool_; }
@@ -232,7 +374,10 @@ public:
         << "# TYPE apbr_frames_dropped_total counter\napbr_frames_dropped_total " << metrics_.framesDropped.load()
         << "\n# HELP apbr_frames_unchanged_total Requests answered with nothing: the view was refined and unchanged.\n"
         << "# TYPE apbr_frames_unchanged_total counter\napbr_frames_unchanged_total " << metrics_.framesUnchanged.load()
-        << "\n";
+        << "\n# HELP apbr_refusals_total Requests, connections and messages refused, by reason.\n"
+        << "# TYPE apbr_refusals_total counter\n";
+    for (std::size_t i = 0; i < kRefusalNames.size(); ++i)
+      out << "apbr_refusals_total{reason=\"" << kRefusalNames[i] << "\"} " << metrics_.refusals[i].load() << "\n";
     {
       std::lock_guard lock(metrics_.renderMutex);
       out << "# HELP apbr_render_seconds Render time per frame.\n# TYPE apbr_render_seconds summary\n"
@@ -254,6 +399,15 @@ public:
 
 private:
   void scanDatasets() {
+    // A store is served only where it really lies under a root: a symlink in a root that leads
+    // elsewhere on disk is not followed (README "Security": nothing else readable through the
+    // service). A link to a store in another root is fine.
+    std::vector<std::filesystem::path> canonicalRoots;
+    for (const auto& root : config_.dataRoots) {
+      std::error_code ec;
+      auto canonical = std::filesystem::canonical(root, ec);
+      if (!ec) canonicalRoots.push_back(std::move(canonical));
+    }
     for (const auto& root : config_.dataRoots) {
       std::error_code ec;
       std::filesystem::directory_iterator it(root, ec), end;
@@ -269,6 +423,13 @@ private:
         if (!it->is_directory(ec) || folder.find(".partial-") != std::string::npos) continue;
         std::string name = folder;
         if (name.size() > 5 && name.ends_with(".zarr")) name.resize(name.size() - 5);
+        const auto real = std::filesystem::canonical(path, ec);
+        if (ec || std::none_of(canonicalRoots.begin(), canonicalRoots.end(),
+                               [&](const auto& r) { return isUnder(real, r); })) {
+          spdlog::warn("{} leads outside the data roots{}: not served", path.string(), ec ? "" : " (" + real.string() + ")");
+          ec.clear();
+          continue;
+        }
         if (datasetPaths_.count(name)) {
           spdlog::warn("dataset '{}' at {} hides nothing: an earlier root has it", name, path.string());
           continue;
@@ -278,9 +439,10 @@ private:
           return;
         }
         try {
-          const renderer::ZarrStore store(path);
+          // The resolved path: a link changed after the scan cannot lead a session elsewhere.
+          const renderer::ZarrStore store(real);
           datasets_.list.push_back(describe(name, store.info()));
-          datasetPaths_[name] = path;
+          datasetPaths_[name] = real;
           spdlog::info("dataset '{}': {}", name, path.string());
         } catch (const std::exception& e) {
           spdlog::debug("{} is not a dataset store: {}", path.string(), e.what());
@@ -301,15 +463,56 @@ private:
   mutable std::mutex mutex_;
   int sessions_ = 0;
   std::int64_t reserved_ = 0; // sum of the admitted sessions' budgets
+  std::map<std::string, int> connectionsPerAddress_;
 };
 
 // ---------------------------------------------------------------------------------------------
 
+/// The WebSocket over plain TCP or over TLS. The session is written once against this: the few
+/// calls that touch the stream visit the one it holds, where templating the whole session over
+/// the stream type would compile its thousand lines twice for no difference in behaviour.
+class WebSocketStream {
+public:
+  using Plain = websocket::stream<beast::tcp_stream>;
+  using Tls = websocket::stream<TlsStream>;
+
+  explicit WebSocketStream(tcp::socket&& socket) : stream_(std::in_place_type<Plain>, std::move(socket)) {}
+  explicit WebSocketStream(TlsStream&& stream) : stream_(std::in_place_type<Tls>, std::move(stream)) {}
+
+  net::any_io_executor get_executor() {
+    return std::visit([](auto& ws) { return net::any_io_executor(ws.get_executor()); }, stream_);
+  }
+  /// Calls f(ws) with the stream it holds.
+  template <typename F>
+  decltype(auto) visit(F&& f) {
+    return std::visit(std::forward<F>(f), stream_);
+  }
+  bool gotText() const {
+    return std::visit([](const auto& ws) { return ws.got_text(); }, stream_);
+  }
+  /// Drops the connection at once (no close handshake), as for a client that does not read.
+  void closeSocket() {
+    std::visit([](auto& ws) { beast::get_lowest_layer(ws).close(); }, stream_);
+  }
+
+private:
+  std::variant<Plain, Tls> stream_;
+};
+
 class WebSocketSession : public std::enable_shared_from_this<WebSocketSession> {
 public:
-  WebSocketSession(tcp::socket&& socket, std::shared_ptr<SharedState> state)
-      : ws_(std::move(socket)), state_(std::move(state)), idle_(ws_.get_executor()), playTimer_(ws_.get_executor()),
-        scriptTimer_(ws_.get_executor()), id_(state_->nextSessionId()) {
+  /// A refusal decided at the upgrade: the session sends it as its only message and closes.
+  struct Refused {
+    Refusal reason;
+    protocol::ErrorCode code;
+    std::string message;
+  };
+
+  /// `address` is the client address the connection is counted against (claimAddress); empty:
+  /// not counted (a refused connection).
+  WebSocketSession(WebSocketStream&& ws, std::shared_ptr<SharedState> state, std::string address)
+      : ws_(std::move(ws)), state_(std::move(state)), idle_(ws_.get_executor()), playTimer_(ws_.get_executor()),
+        scriptTimer_(ws_.get_executor()), id_(state_->nextSessionId()), address_(std::move(address)) {
     // The configured defaults; a render message may change them for the session.
     render_.jpegQualityMoving = state_->config().jpegQualityMoving;
     render_.jpegQualityStill = state_->config().jpegQualityStill;
@@ -321,18 +524,22 @@ public:
       state_->release(id_, *budget_);
       spdlog::info("session {} ended: {} frames sent, {} dropped", id_, framesSent_, framesDropped_);
     }
+    if (!address_.empty()) state_->releaseAddress(address_);
   }
 
-  void run(http::request<http::string_body> request) {
+  void run(http::request<http::string_body> request, std::optional<Refused> refused = std::nullopt) {
+    refused_ = std::move(refused);
     // Beast's suggested server timeouts (30 s handshake, pings on an idle connection so that a
     // dead peer is found); the session's own idle timeout is the timer below.
-    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
-    ws_.set_option(websocket::stream_base::decorator(
-        [](websocket::response_type& res) { res.set(http::field::server, "apbr-server " APBR_VERSION); }));
-    // Twice the protocol limit, so that an oversized message still reaches the parser and gets
-    // its too_large reply; beyond this Beast closes the connection.
-    ws_.read_message_max(static_cast<std::uint64_t>(state_->limits().maxMessageBytes) * 2);
-    ws_.async_accept(request, beast::bind_front_handler(&WebSocketSession::onAccept, shared_from_this()));
+    ws_.visit([&](auto& ws) {
+      ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+      ws.set_option(websocket::stream_base::decorator(
+          [](websocket::response_type& res) { res.set(http::field::server, "apbr-server " APBR_VERSION); }));
+      // Twice the protocol limit, so that an oversized message still reaches the parser and gets
+      // its too_large reply; beyond this Beast closes the connection.
+      ws.read_message_max(static_cast<std::uint64_t>(state_->limits().maxMessageBytes) * 2);
+      ws.async_accept(request, beast::bind_front_handler(&WebSocketSession::onAccept, shared_from_this()));
+    });
   }
 
 private:
@@ -373,12 +580,23 @@ private:
 
   void onAccept(beast::error_code ec) {
     if (ec) return fail(ec, "websocket accept");
+    if (refused_) {
+      // The error, then close code 1008 with the reason, so that a browser (which sees neither
+      // an HTTP status nor headers of a refused upgrade) can tell the user why.
+      const auto reason = protocol::wireName(refused_->code);
+      closeReason_ = websocket::close_reason(websocket::close_code::policy_error, beast::string_view(reason.data(), reason.size()));
+      state_->metrics().refuse(refused_->reason);
+      sendError(refused_->code, "connection: " + refused_->message, {});
+      return;
+    }
     armIdleTimer();
     doRead();
   }
 
   void doRead() {
-    ws_.async_read(buffer_, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
+    ws_.visit([&](auto& ws) {
+      ws.async_read(buffer_, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
+    });
   }
 
   void stopTimers() {
@@ -389,16 +607,17 @@ private:
 
   void onRead(beast::error_code ec, std::size_t) {
     if (ec) {
+      // Beyond twice max_message_bytes Beast closes the connection itself (see run()).
+      if (ec == websocket::error::message_too_big) state_->metrics().refuse(Refusal::TooLarge);
       stopTimers();
       return fail(ec, "websocket read");
     }
-    if (!ws_.got_text()) {
+    if (!ws_.gotText()) {
       // README 1: a client never sends binary frames.
       buffer_.consume(buffer_.size());
       closing_ = true;
       stopTimers();
-      ws_.async_close(websocket::close_code::unknown_data,
-                      [self = shared_from_this()](beast::error_code e) { if (e) fail(e, "websocket close"); });
+      closeWith(websocket::close_code::unknown_data);
       return;
     }
     std::string text = beast::buffers_to_string(buffer_.data());
@@ -429,9 +648,10 @@ private:
       recentMessages_.push_back(now);
       return true;
     }
+    state_->metrics().refuse(Refusal::RateLimited); // every message dropped, not only those reported
     if (!lastRateLimitError_ || now - *lastRateLimitError_ >= std::chrono::seconds(1)) {
       lastRateLimitError_ = now;
-      replyError(protocol::ErrorCode::RateLimited,
+      sendError(protocol::ErrorCode::RateLimited,
                  "message: over " + std::to_string(state_->limits().maxMessagesPerSecond) + " messages a second, dropped", {});
     }
     return false;
@@ -453,7 +673,7 @@ private:
     if (queue_.size() >= kMaxQueuedMessages) {
       spdlog::warn("session {}: {} messages queued, the client does not read: closing", id_, queue_.size());
       closing_ = true;
-      beast::get_lowest_layer(ws_).close();
+      ws_.closeSocket();
       return;
     }
     queue_.push_back(std::move(message));
@@ -461,9 +681,11 @@ private:
   }
 
   void doWrite() {
-    ws_.binary(queue_.front().binary);
-    ws_.async_write(net::buffer(queue_.front().bytes),
-                    beast::bind_front_handler(&WebSocketSession::onWrite, shared_from_this()));
+    ws_.visit([&](auto& ws) {
+      ws.binary(queue_.front().binary);
+      ws.async_write(net::buffer(queue_.front().bytes),
+                     beast::bind_front_handler(&WebSocketSession::onWrite, shared_from_this()));
+    });
   }
 
   void onWrite(beast::error_code ec, std::size_t) {
@@ -476,16 +698,28 @@ private:
     if (!queue_.empty()) return doWrite();
     if (closeAfterWrite_) {
       closeAfterWrite_ = false;
-      ws_.async_close(websocket::close_code::normal,
-                      [self = shared_from_this()](beast::error_code e) { if (e) fail(e, "websocket close"); });
+      closeWith(closeReason_);
     }
+  }
+
+  void closeWith(const websocket::close_reason& reason) {
+    ws_.visit([&](auto& ws) {
+      ws.async_close(reason, [self = shared_from_this()](beast::error_code e) { if (e) fail(e, "websocket close"); });
+    });
   }
 
   void sendMessage(const protocol::RequestId& id, protocol::ServerPayload payload) {
     send({false, protocol::serialize(protocol::ServerMessage{id, std::move(payload)})});
   }
 
+  /// An error reply, counted as a refusal when its code is one (refusalOf).
   void replyError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id) {
+    if (const auto refusal = refusalOf(code)) state_->metrics().refuse(*refusal);
+    sendError(code, message, id);
+  }
+
+  /// An error reply, not counted as a refusal (the caller counted it, or it is none).
+  void sendError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id) {
     const auto reply = protocol::errorMessage(protocol::ProtocolError(code, message, id));
     const bool fatal = std::get<protocol::ErrorReply>(reply.payload).fatal;
     spdlog::warn("session {}: error {}: {}", id_, protocol::wireName(code), message);
@@ -1166,7 +1400,7 @@ private:
         command);
   }
 
-  websocket::stream<beast::tcp_stream> ws_;
+  WebSocketStream ws_;
   beast::flat_buffer buffer_;
   std::shared_ptr<SharedState> state_;
   net::steady_timer idle_;
@@ -1176,6 +1410,9 @@ private:
   std::deque<Outgoing> queue_; // at most kMaxQueuedMessages; front() is the write in flight
   bool closing_ = false;
   bool closeAfterWrite_ = false;
+  websocket::close_reason closeReason_{websocket::close_code::normal}; // sent after a fatal error
+  const std::string address_;     // counted in claimAddress while the session lives; empty: not
+  std::optional<Refused> refused_; // set: the session only sends this and closes
   bool readPaused_ = false;
   std::deque<std::chrono::steady_clock::time_point> recentMessages_; // at most max_messages_per_second
   std::optional<std::chrono::steady_clock::time_point> lastRateLimitError_;
@@ -1225,55 +1462,141 @@ private:
 
 // ---------------------------------------------------------------------------------------------
 
-class HttpSession : public std::enable_shared_from_this<HttpSession> {
+/// One HTTP connection over `Stream`: beast::tcp_stream, or TlsStream when the server has a
+/// certificate (then the same port speaks HTTPS and WSS only). A template because the two
+/// differ in construction, handshake, shutdown and the hand-over to the WebSocket, all small.
+template <typename Stream>
+class HttpSession : public std::enable_shared_from_this<HttpSession<Stream>> {
+  static constexpr bool kTls = std::is_same_v<Stream, TlsStream>;
+
 public:
   HttpSession(tcp::socket&& socket, std::shared_ptr<SharedState> state)
+    requires(!kTls)
       : stream_(std::move(socket)), state_(std::move(state)) {}
+  HttpSession(tcp::socket&& socket, ssl::context& context, std::shared_ptr<SharedState> state)
+    requires kTls
+      : stream_(std::move(socket), context), state_(std::move(state)) {}
 
   void run() {
-    net::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::doRead, shared_from_this()));
+    net::dispatch(stream_.get_executor(), [self = this->shared_from_this()] {
+      if constexpr (kTls) {
+        beast::get_lowest_layer(self->stream_).expires_after(kHttpTimeout);
+        self->stream_.async_handshake(ssl::stream_base::server,
+                                      beast::bind_front_handler(&HttpSession::onHandshake, self));
+      } else {
+        self->doRead();
+      }
+    });
   }
 
 private:
+  void onHandshake(beast::error_code ec) {
+    if (ec) {
+      // A plain-HTTP client on the TLS port, or a bad client: this connection ends, nothing else.
+      state_->metrics().refuse(Refusal::TlsHandshake);
+      return fail(ec, "tls handshake");
+    }
+    doRead();
+  }
+
   void doRead() {
     parser_.emplace();
     parser_->body_limit(kMaxRequestBodyBytes);
-    stream_.expires_after(kHttpTimeout);
-    http::async_read(stream_, buffer_, *parser_, beast::bind_front_handler(&HttpSession::onRead, shared_from_this()));
+    beast::get_lowest_layer(stream_).expires_after(kHttpTimeout);
+    http::async_read(stream_, buffer_, *parser_, beast::bind_front_handler(&HttpSession::onRead, this->shared_from_this()));
+  }
+
+  /// Ends the connection after the last response: TLS says close_notify first.
+  void shutdown() {
+    if constexpr (kTls) {
+      beast::get_lowest_layer(stream_).expires_after(kHttpTimeout);
+      stream_.async_shutdown([self = this->shared_from_this()](beast::error_code e) {
+        if (e && e != net::ssl::error::stream_truncated) fail(e, "tls shutdown");
+      });
+    } else {
+      beast::error_code ec;
+      stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
+    }
   }
 
   void onRead(beast::error_code ec, std::size_t) {
-    if (ec == http::error::end_of_stream) {
-      stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
-      return;
-    }
+    if (ec == http::error::end_of_stream) return shutdown();
     if (ec) return fail(ec, "http read");
     if (websocket::is_upgrade(parser_->get())) {
       const auto target = parser_->get().target();
       if (target == "/ws" || target.starts_with("/ws?")) {
-        stream_.expires_never(); // the websocket stream has its own timeouts
-        std::make_shared<WebSocketSession>(stream_.release_socket(), state_)->run(parser_->release());
-        return;
+        beast::get_lowest_layer(stream_).expires_never(); // the websocket stream has its own timeouts
+        return upgrade();
       }
     }
     try {
       response_ = handle(parser_->get());
     } catch (const std::exception& e) {
-      spdlog::error("http {}: {}", std::string(parser_->get().target()), e.what());
+      // The path only: the query may hold the token.
+      spdlog::error("http {}: {}", std::string(path(parser_->get())), e.what());
       response_ = textResponse(http::status::internal_server_error, "internal error\n");
     }
     response_->version(parser_->get().version());
     response_->keep_alive(parser_->get().keep_alive());
     response_->prepare_payload();
-    http::async_write(stream_, *response_, beast::bind_front_handler(&HttpSession::onWrite, shared_from_this()));
+    http::async_write(stream_, *response_, beast::bind_front_handler(&HttpSession::onWrite, this->shared_from_this()));
+  }
+
+  static std::string_view path(const http::request<http::string_body>& request) {
+    const auto target = view(request.target());
+    return target.substr(0, target.find('?'));
+  }
+
+  /// The client address a connection counts against (max_sessions_per_address).
+  std::string clientAddress(const http::request<http::string_body>& request) {
+    if (state_->config().trustForwardedFor) {
+      // The first entry is the client as the first proxy saw it. That holds only when the proxy in
+      // front sets the header itself rather than appending to the client's (ingress-nginx does,
+      // unless use-forwarded-headers is on): otherwise a client could put any address first.
+      auto forwarded = view(request["X-Forwarded-For"]);
+      forwarded = forwarded.substr(0, forwarded.find(','));
+      while (!forwarded.empty() && forwarded.front() == ' ') forwarded.remove_prefix(1);
+      while (!forwarded.empty() && forwarded.back() == ' ') forwarded.remove_suffix(1);
+      beast::error_code ec;
+      const auto address = net::ip::make_address(std::string(forwarded), ec);
+      if (!ec) return address.to_string();
+    }
+    beast::error_code ec;
+    const auto peer = beast::get_lowest_layer(stream_).socket().remote_endpoint(ec);
+    return ec ? std::string("unknown") : peer.address().to_string();
+  }
+
+  /// Hands the connection to a WebSocket session: admitted, or refused with the reason as its
+  /// one message (protocol README 10: accepted, error, close 1008).
+  void upgrade() {
+    auto request = parser_->release();
+    std::optional<WebSocketSession::Refused> refused;
+    std::string counted;
+    if (const auto refusal = state_->checkAccess(request)) {
+      spdlog::warn("websocket refused ({}): {}", kRefusalNames[static_cast<std::size_t>(refusal->reason)], refusal->message);
+      refused = WebSocketSession::Refused{refusal->reason, refusal->code, refusal->message};
+    } else {
+      const auto address = clientAddress(request);
+      if (state_->claimAddress(address)) {
+        counted = address;
+      } else {
+        const auto limit = std::to_string(state_->config().maxSessionsPerAddress);
+        spdlog::warn("websocket refused (address_limit): {} already has {} connections", address, limit);
+        refused = WebSocketSession::Refused{Refusal::AddressLimit, protocol::ErrorCode::ServerFull,
+                                            "the server is full for this client address: it already has " + limit +
+                                                " sessions (max_sessions_per_address)"};
+      }
+    }
+    auto ws = [&] {
+      if constexpr (kTls) return WebSocketStream(std::move(stream_));
+      else return WebSocketStream(stream_.release_socket());
+    }();
+    std::make_shared<WebSocketSession>(std::move(ws), state_, std::move(counted))->run(std::move(request), std::move(refused));
   }
 
   void onWrite(beast::error_code ec, std::size_t) {
     if (ec) return fail(ec, "http write");
-    if (!response_->keep_alive()) {
-      stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
-      return;
-    }
+    if (!response_->keep_alive()) return shutdown();
     response_.reset();
     doRead();
   }
@@ -1294,6 +1617,17 @@ private:
     std::string_view target(req.target().data(), req.target().size());
     target = target.substr(0, target.find('?'));
     if (target == "/healthz") return textResponse(http::status::ok, "ok\n");
+    if (target == "/metrics" || target.starts_with("/api/")) {
+      if (const auto refusal = state_->checkAccess(req)) {
+        state_->metrics().refuse(refusal->reason);
+        spdlog::warn("http {} refused ({}): {}", target, kRefusalNames[static_cast<std::size_t>(refusal->reason)],
+                     refusal->message);
+        auto res = textResponse(refusal->status, std::string(kRefusalNames[static_cast<std::size_t>(refusal->reason)]) +
+                                                     ": " + refusal->message + "\n");
+        if (refusal->status == http::status::unauthorized) res->set(http::field::www_authenticate, "Bearer realm=\"apbr\"");
+        return res;
+      }
+    }
     if (target == "/metrics") return textResponse(http::status::ok, state_->metricsText(), "text/plain; version=0.0.4");
     if (target == "/api/datasets")
       return textResponse(http::status::ok, protocol::serialize(protocol::ServerMessage{{}, state_->datasets()}),
@@ -1327,7 +1661,7 @@ private:
     return textResponse(http::status::ok, std::move(body), mimeType(full));
   }
 
-  beast::tcp_stream stream_;
+  Stream stream_;
   beast::flat_buffer buffer_; // bounded by the parser's header and body limits
   std::shared_ptr<SharedState> state_;
   std::optional<http::request_parser<http::string_body>> parser_;
@@ -1338,8 +1672,9 @@ private:
 
 class Listener : public std::enable_shared_from_this<Listener> {
 public:
-  Listener(net::io_context& ioc, const tcp::endpoint& endpoint, std::shared_ptr<SharedState> state)
-      : ioc_(ioc), acceptor_(net::make_strand(ioc)), state_(std::move(state)) {
+  /// `tls`: the server's certificate and key, or null for plain HTTP and WebSocket.
+  Listener(net::io_context& ioc, const tcp::endpoint& endpoint, std::shared_ptr<SharedState> state, ssl::context* tls)
+      : ioc_(ioc), acceptor_(net::make_strand(ioc)), state_(std::move(state)), tls_(tls) {
     acceptor_.open(endpoint.protocol());
     acceptor_.set_option(net::socket_base::reuse_address(true));
     acceptor_.bind(endpoint);
@@ -1363,14 +1698,30 @@ private:
   void onAccept(beast::error_code ec, tcp::socket socket) {
     if (ec == net::error::operation_aborted) return;
     if (ec) fail(ec, "accept");
-    else std::make_shared<HttpSession>(std::move(socket), state_)->run();
+    else if (tls_) std::make_shared<HttpSession<TlsStream>>(std::move(socket), *tls_, state_)->run();
+    else std::make_shared<HttpSession<beast::tcp_stream>>(std::move(socket), state_)->run();
     doAccept();
   }
 
   net::io_context& ioc_;
   tcp::acceptor acceptor_;
   std::shared_ptr<SharedState> state_;
+  ssl::context* tls_;
 };
+
+/// The TLS context of tls_cert_file and tls_key_file (ConfigError naming the file that fails).
+std::unique_ptr<ssl::context> makeTlsContext(const ServerConfig& config) {
+  auto context = std::make_unique<ssl::context>(ssl::context::tls_server);
+  // TLS 1.2 and later only: the older versions have known attacks and no browser needs them.
+  context->set_options(ssl::context::default_workarounds | ssl::context::no_sslv2 | ssl::context::no_sslv3 |
+                       ssl::context::no_tlsv1 | ssl::context::no_tlsv1_1 | ssl::context::single_dh_use);
+  beast::error_code ec;
+  context->use_certificate_chain_file(config.tlsCertFile.string(), ec);
+  if (ec) throw ConfigError("tls_cert_file '" + config.tlsCertFile.string() + "': " + ec.message());
+  context->use_private_key_file(config.tlsKeyFile.string(), ssl::context::pem, ec);
+  if (ec) throw ConfigError("tls_key_file '" + config.tlsKeyFile.string() + "': " + ec.message());
+  return context;
+}
 
 } // namespace
 
@@ -1382,13 +1733,16 @@ struct Server::Impl {
     beast::error_code ec;
     const auto address = net::ip::make_address(config.bind, ec);
     if (ec) throw ConfigError("bind: '" + config.bind + "' is not an IP address");
-    listener = std::make_shared<Listener>(ioc, tcp::endpoint(address, static_cast<unsigned short>(config.port)), state);
+    if (!config.tlsCertFile.empty()) tls = makeTlsContext(config);
+    listener = std::make_shared<Listener>(ioc, tcp::endpoint(address, static_cast<unsigned short>(config.port)), state,
+                                          tls.get());
   }
 
   // Declaration order is destruction order reversed: the io_context (and with it every session,
   // which releases its worker slot) goes before the worker and its GPU accounts.
   RenderWorker worker;
   std::shared_ptr<SharedState> state;
+  std::unique_ptr<ssl::context> tls; // outlives the io_context: its sessions' streams use it
   net::io_context ioc;
   std::shared_ptr<Listener> listener;
   std::vector<std::thread> threads;

@@ -364,7 +364,7 @@ TEST(ErrorCodes, NamesAreUniqueAndParseBack) {
     EXPECT_EQ(errorCodeFromName(wireName(code)), code);
   }
   EXPECT_EQ(names.size(), allErrorCodes().size());
-  EXPECT_EQ(allErrorCodes().size(), 19u);
+  EXPECT_EQ(allErrorCodes().size(), 21u);
   EXPECT_EQ(errorCodeFromName("teapot"), std::nullopt);
 }
 
@@ -372,7 +372,8 @@ TEST(ErrorCodes, OnlyTheDocumentedOnesAreFatal) {
   std::set<std::string_view> fatal;
   for (const ErrorCode code : allErrorCodes())
     if (isFatal(code)) fatal.insert(wireName(code));
-  EXPECT_EQ(fatal, (std::set<std::string_view>{"version_mismatch", "server_full", "idle_timeout", "shutting_down"}));
+  EXPECT_EQ(fatal, (std::set<std::string_view>{"version_mismatch", "server_full", "idle_timeout", "shutting_down",
+                                            "unauthorized", "origin_not_allowed"}));
 }
 
 TEST(LimitsValidate, AcceptsTheDefaultsAndNamesABadLimit) {

@@ -1,5 +1,6 @@
 // The server over real sockets on loopback: HTTP endpoints, the static file guard, and
 // WebSocket sessions with a Beast client (protocol/README.md sections 4, 7, 8, 10).
+#include "server_harness.hpp"
 #include "test_support.hpp"
 
 #include "apbr/protocol/frame.hpp"
@@ -14,20 +15,6 @@
 #include "apbr/server/config.hpp"
 #include "apbr/server/server.hpp"
 
-// GCC 12 with -fsanitize=address reports -Wmaybe-uninitialized falsely inside Beast's HTTP
-// parser (boost::optional in basic_parser::content_length); the pragma covers Beast's code only.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
-#include <boost/asio/ip/tcp.hpp>
-#include <boost/asio/read.hpp>
-#include <boost/asio/write.hpp>
-#include <boost/beast/core.hpp>
-#include <boost/beast/websocket.hpp>
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic pop
-#endif
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 #include <OpenImageIO/imageio.h>
@@ -44,15 +31,7 @@
 
 namespace {
 
-namespace beast = boost::beast;
-namespace websocket = beast::websocket;
-namespace net = boost::asio;
-using tcp = net::ip::tcp;
-using namespace std::chrono_literals;
-
-// Renders on llvmpipe with 2 shared cores take well under a second at these sizes; the bound is
-// for a loaded CI machine, and a test that hits it fails instead of hanging.
-constexpr auto kReplyTimeout = 60s;
+using namespace apbr::test; // the harness: httpGet, WsClient, startSession, metric, kReplyTimeout
 
 class ServerFixture : public ::testing::Test {
 protected:
@@ -60,18 +39,8 @@ protected:
     dir_ = new apbr::test::TempDir();
     std::filesystem::create_directories(*dir_ / "data");
     std::filesystem::create_directories(*dir_ / "static");
-    apbr::renderer::SynthOptions options;
-    options.dims = {48, 24, 24};
-    options.steps = 1;
-    options.brickSize = 16;
-    options.threads = 2;
-    apbr::renderer::StoreWriteOptions storeOptions;
-    storeOptions.threads = 2;
-    apbr::renderer::writeSyntheticScene(*dir_ / "data" / "tiny.zarr", options, storeOptions);
-    // Four steps, for playback.
-    options.dims = {32, 16, 16};
-    options.steps = 4;
-    apbr::renderer::writeSyntheticScene(*dir_ / "data" / "steps.zarr", options, storeOptions);
+    writeTestStore(*dir_ / "data" / "tiny.zarr", {48, 24, 24}, 1);
+    writeTestStore(*dir_ / "data" / "steps.zarr", {32, 16, 16}, 4); // four steps, for playback
     std::ofstream(*dir_ / "static" / "index.html") << "<!doctype html><title>test</title>\n";
     std::ofstream(*dir_ / "secret.txt") << "secret\n";
     apbr::server::ServerConfig config;
@@ -100,119 +69,11 @@ protected:
 apbr::test::TempDir* ServerFixture::dir_ = nullptr;
 apbr::server::Server* ServerFixture::server_ = nullptr;
 
-struct HttpReply {
-  int status = 0;
-  std::string contentType;
-  std::string body;
-};
-
-/// One GET over a raw socket, read to the end (Connection: close). The reply is parsed by hand:
-/// the target goes out exactly as given ('..' included), and the test needs no HTTP parser.
-HttpReply httpGet(unsigned short port, const std::string& target) {
-  net::io_context ioc;
-  tcp::socket socket(ioc);
-  socket.connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-  const std::string request = "GET " + target + " HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
-  net::write(socket, net::buffer(request));
-  std::string raw;
-  beast::error_code ec;
-  net::read(socket, net::dynamic_buffer(raw), ec); // ends with eof once the server has replied
-  HttpReply reply;
-  const auto headerEnd = raw.find("\r\n\r\n");
-  if (raw.size() < 12 || headerEnd == std::string::npos) return reply;
-  reply.status = std::stoi(raw.substr(9, 3)); // "HTTP/1.1 200 OK"
-  std::istringstream headers(raw.substr(0, headerEnd));
-  for (std::string line; std::getline(headers, line);) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    const std::string key = "Content-Type: ";
-    if (line.rfind(key, 0) == 0) reply.contentType = line.substr(key.size());
-  }
-  reply.body = raw.substr(headerEnd + 4);
-  return reply;
-}
-
 bool isRequest(const apbr::protocol::RequestId& id, const std::string& expected) {
   return id && std::holds_alternative<std::string>(*id) && std::get<std::string>(*id) == expected;
 }
 
-struct Message {
-  bool binary = false;
-  std::string data;
-};
-
-/// A WebSocket client whose reads are bounded by kReplyTimeout.
-class WsClient {
-public:
-  explicit WsClient(unsigned short port) : ws_(ioc_) {
-    beast::get_lowest_layer(ws_).connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-    ws_.handshake("127.0.0.1:" + std::to_string(port), "/ws");
-  }
-
-  void send(const std::string& text) {
-    ws_.text(true);
-    ws_.write(net::buffer(text));
-  }
-
-  std::optional<Message> read() {
-    beast::flat_buffer buffer;
-    bool done = false;
-    beast::error_code ec;
-    ws_.async_read(buffer, [&](beast::error_code e, std::size_t) {
-      ec = e;
-      done = true;
-    });
-    ioc_.restart();
-    ioc_.run_for(kReplyTimeout);
-    if (!done) {
-      beast::get_lowest_layer(ws_).cancel();
-      ioc_.restart();
-      ioc_.run();
-      return std::nullopt;
-    }
-    if (ec) return std::nullopt;
-    return Message{ws_.got_binary(), beast::buffers_to_string(buffer.data())};
-  }
-
-  /// The next text message of the given type, skipping frames and stats.
-  std::optional<nlohmann::json> readText(const std::string& type) {
-    for (int i = 0; i < 64; ++i) { // bound: far more than any exchange here sends in between
-      auto message = read();
-      if (!message) return std::nullopt;
-      if (message->binary) continue;
-      auto j = nlohmann::json::parse(message->data);
-      if (j.at("type") == type) return j;
-    }
-    return std::nullopt;
-  }
-
-  /// The next binary frame, skipping text messages (stats).
-  std::optional<std::string> readFrame() {
-    for (int i = 0; i < 64; ++i) {
-      auto message = read();
-      if (!message) return std::nullopt;
-      if (message->binary) return message->data;
-    }
-    return std::nullopt;
-  }
-
-  void drop() { beast::get_lowest_layer(ws_).close(); }
-
-private:
-  net::io_context ioc_;
-  websocket::stream<beast::tcp_stream> ws_;
-};
-
-const std::string kHello = R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":48,"height":32}})";
-const std::string kOpen = R"({"type":"open","id":2,"dataset":"tiny"})";
 const std::string kCamera = R"({"type":"camera","id":"cam","eye":[40,-30,30],"target":[12,6,6],"up":[0,0,1]})";
-
-void startSession(WsClient& client) {
-  client.send(kHello);
-  ASSERT_TRUE(client.readText("welcome"));
-  ASSERT_TRUE(client.readText("datasets"));
-  client.send(kOpen);
-  ASSERT_TRUE(client.readText("opened"));
-}
 
 struct DecodedImage {
   apbr::protocol::FrameHeader header;
@@ -275,21 +136,11 @@ std::optional<DecodedImage> readFramesUntil(WsClient& client, const std::functio
   return std::nullopt;
 }
 
-/// The value of one Prometheus sample line ("name value").
-double metric(const std::string& body, const std::string& name) {
-  const auto at = body.find("\n" + name + " ");
-  if (at == std::string::npos) return -1.0;
-  return std::stod(body.substr(at + name.size() + 2));
-}
-
 bool blank(const DecodedImage& image) {
   if (image.rgb.empty()) return true;
   const auto [lo, hi] = std::minmax_element(image.rgb.begin(), image.rgb.end());
   return *hi - *lo < 16; // JPEG noise on a flat background stays far below this
 }
-
-#define REQUIRE_GPU() \
-  if (!apbr::renderer::gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"
 
 TEST_F(ServerFixture, HealthzAnswersOk) {
   const auto res = httpGet(port(), "/healthz");

@@ -103,7 +103,8 @@ protected:
     // reaches the budget, which the run checks is never passed.
     server_ = std::make_unique<ServerProcess>(
         std::vector<std::string>{"--port", "0", "--data-root", roots.string(), "--gpu-budget-mb", "128",
-                                 "--session-budget-mb", "32", "--max-sessions", "8", "--log-level", "warn"},
+                                 "--session-budget-mb", "32", "--max-sessions", "8", "--max-sessions-per-address", "64",
+                                 "--log-level", "warn"},
         testOutputDir() / "client_server_test.server.log");
   }
   static void TearDownTestSuite() {

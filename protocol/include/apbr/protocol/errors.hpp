@@ -11,7 +11,8 @@
 namespace apbr::protocol {
 
 /// The closed list of error codes. The first eight come from the parsers, the rest from the
-/// server's own checks; the wire names are the snake_case spellings (wireName).
+/// server's own checks (the last two, added later, from its access checks at connection); the
+/// wire names are the snake_case spellings (wireName).
 enum class ErrorCode : std::uint8_t {
   BadJson,
   TooLarge,
@@ -32,6 +33,8 @@ enum class ErrorCode : std::uint8_t {
   ShuttingDown,
   DataError,
   Internal,
+  Unauthorized,
+  OriginNotAllowed,
 };
 
 std::string_view wireName(ErrorCode code);
@@ -39,7 +42,8 @@ std::optional<ErrorCode> errorCodeFromName(std::string_view name);
 /// Every code, in declaration order (for the spec test and for documentation tools).
 std::span<const ErrorCode> allErrorCodes();
 /// The codes after which the server closes the connection (README section 10): a version it
-/// does not speak, admission refused, the idle timeout, shutdown. Every other error leaves the
+/// does not speak, admission refused, a missing token or a refused origin, the idle timeout,
+/// shutdown. Every other error leaves the
 /// session going.
 bool isFatal(ErrorCode code);
 

@@ -31,12 +31,39 @@ struct ServerConfig {
   std::int64_t particleCacheMb = 128;           // each session's particle-set cache (host RAM)
   std::int64_t maxMessageBytes = std::int64_t{1} << 20;
   int maxUnackedFrames = 2;
+  int maxMessagesPerSecond = 240;               // per session (protocol README 8)
+  int maxImageSize = 4096;                      // largest frame width or height, pixels
   std::filesystem::path staticRoot;             // empty: the built-in default (the web client)
   std::string logLevel = "info";                // spdlog level names
+
+  // Security (server/README.md "Security").
+  /// A file holding the token that /ws, /api/* and /metrics require (whitespace around it
+  /// trimmed); empty: no token. APBR_AUTH_TOKEN in the environment overrides it (loadAuthToken).
+  std::filesystem::path authTokenFile;
+  /// The token itself, read by loadAuthToken() at start, never from the JSON and never logged.
+  std::string authToken;
+  /// Exact origins ("https://viz.example.org") whose pages may open sessions and call the API;
+  /// "*" allows any. A request without Origin (a tool) and a same-origin page are always allowed.
+  std::vector<std::string> allowedOrigins;
+  int maxSessionsPerAddress = 16;               // WebSocket connections at once per client address
+  /// false: the client address is the peer's; true: the first address of X-Forwarded-For (only
+  /// behind a proxy that sets it, such as the ingress: anyone else could forge it).
+  bool trustForwardedFor = false;
+  /// PEM files; both or neither. Set: the port serves HTTPS and WSS only.
+  std::filesystem::path tlsCertFile;
+  std::filesystem::path tlsKeyFile;
 
   /// Throws ConfigError naming the first value outside its range.
   void validate() const;
 };
+
+/// The shortest token accepted: shorter ones are guessable.
+inline constexpr std::size_t kMinAuthTokenLength = 16;
+
+/// Sets config.authToken from APBR_AUTH_TOKEN when that is set and non-empty, else from
+/// authTokenFile (trimmed) when one is named. ConfigError when the file cannot be read or the
+/// token is shorter than kMinAuthTokenLength; the message never contains the token.
+void loadAuthToken(ServerConfig& config);
 
 /// Reads the keys of `j` over `config`. Relative paths are taken relative to `baseDir` (the
 /// config file's folder). Throws ConfigError for unknown keys and wrong types.

@@ -37,6 +37,12 @@ apbr_test_suite(renderer/adaptive DEPS apbr_renderer_adaptive apbr_renderer_part
 apbr_test_suite(renderer/stability DEPS apbr_renderer_gl apbr_renderer_reference apbr_renderer_image apbr_renderer_adaptive apbr_renderer_particles)
 apbr_test_suite(protocol DEPS apbr_protocol)
 apbr_test_suite(server DEPS apbr_server)
+# The fault tests (tests/server/faults_test.cpp) run apbr-server as a child process: a fault
+# must not take the test process down with it.
+if(TARGET test_server)
+  add_dependencies(test_server apbr-server)
+  target_compile_definitions(test_server PRIVATE APBR_TOOL_SERVER="$<TARGET_FILE:apbr-server>")
+endif()
 apbr_test_suite(tools DEPS apbr_renderer)
 if(TARGET test_tools)
   add_dependencies(test_tools apbr)

@@ -215,6 +215,17 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
       result.stats.method == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr : protocol::RenderMethod::Opbr;
   result.width = image.width;
   result.height = image.height;
+  if (result.stats.refused) {
+    // Nothing fitted: the renderer handed back its previous image (another size, an older view)
+    // or the background. Sent as a frame it would pass for the answer to this request, so the
+    // session is told instead (protocol/README.md 10) and keeps the last frame it was sent.
+    result.ok = false;
+    result.errorCode = protocol::ErrorCode::BudgetExceeded;
+    result.errorMessage = "frame: " + std::to_string(job.width) + "x" + std::to_string(job.height) +
+                          " pixels do not fit the session's GPU budget of " + std::to_string(result.stats.budget) +
+                          " bytes (" + result.stats.fallback + ")";
+    return result;
+  }
   if (result.stats.unchanged) {
     result.unchanged = true; // nothing rendered: nothing to encode or send
     return result;

@@ -780,6 +780,7 @@ private:
     const int width = std::max(1, int(std::lround(w * scale)));
     const int height = std::max(1, int(std::lround(h * scale)));
     const bool changed = width != width_ || height != height_;
+    if (changed) frameRefusalSent_ = false; // a new size is a new question for the budget
     width_ = width;
     height_ = height;
     return changed;
@@ -1157,13 +1158,18 @@ private:
     inFlight_.reset();
     if (!result.ok) {
       refining_ = false;
-      replyError(result.errorCode, result.errorMessage, job.requestId);
+      // A frame nothing fits is refused again on every step while playing: said once, until a
+      // frame renders again.
+      const bool refusedAgain = result.errorCode == protocol::ErrorCode::BudgetExceeded && frameRefusalSent_;
+      if (result.errorCode == protocol::ErrorCode::BudgetExceeded) frameRefusalSent_ = true;
+      if (!refusedAgain) replyError(result.errorCode, result.errorMessage, job.requestId);
       if (script_ && script_->waitFrame && job.viewSerial >= *script_->waitFrame) {
         script_->waitFrame.reset();
         finishScript(protocol::ScriptStatus::Failed);
       }
       return submitIfReady();
     }
+    frameRefusalSent_ = false;
     const auto& stats = result.stats;
     rendererSkipped_ = stats.stepsSkipped;
     // README 5.7: forced I-PBR beyond the budget is answered once with budget_exceeded, and
@@ -1443,7 +1449,8 @@ private:
   bool dirty_ = false;     // a change not yet submitted
   bool refining_ = false;  // the view is unchanged and below its target: keep refining
   bool still_ = false;     // the view's target is reached
-  bool budgetErrorSent_ = false;
+  bool budgetErrorSent_ = false;   // forced I-PBR over the budget, said once per mode or dataset
+  bool frameRefusalSent_ = false;  // a frame nothing fits, said once until a frame renders
   std::optional<InFlight> inFlight_;
   bool renderInFlight_ = false; // at most one job per session: the worker's queue stays bounded
   std::int64_t framesSent_ = 0;

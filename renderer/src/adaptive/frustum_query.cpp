@@ -30,7 +30,14 @@ FrustumQuery::FrustumQuery(const Camera& camera, int width, int height, const Gr
   const double aspect = static_cast<double>(width) / height;
   // Clip coordinates of an index-space point: what the GPU would compute for it.
   const glm::dmat4 clipFromIndex = camera.projectionMatrix(aspect) * camera.viewMatrix() * grid.worldFromIndex();
-  APBR_CHECK(std::abs(glm::determinant(clipFromIndex)) > 0.0, "singular grid transform");
+  // Camera::validate() takes each number on its own; together they can still make a view volume
+  // that double precision cannot project (an ortho height of 1e-300): a bad request, not a defect.
+  const auto unprojectable = [] {
+    return RequestError("camera: the view cannot be projected in double precision (ortho_height, fov_y_deg, near or "
+                        "far too extreme for this volume)");
+  };
+  const double determinant = glm::determinant(clipFromIndex);
+  if (!(std::abs(determinant) > 0.0) || !std::isfinite(determinant)) throw unprojectable();
 
   // Gribb and Hartmann: -w <= x, y, z <= w (GL clip space) are the half-spaces row3 +- row_i >= 0.
   const glm::dvec4 r0 = row(clipFromIndex, 0), r1 = row(clipFromIndex, 1), r2 = row(clipFromIndex, 2),
@@ -43,6 +50,8 @@ FrustumQuery::FrustumQuery(const Camera& camera, int width, int height, const Gr
     const glm::dvec4 ndc((c & 1) ? 1.0 : -1.0, (c & 2) ? 1.0 : -1.0, (c & 4) ? 1.0 : -1.0, 1.0);
     const glm::dvec4 p = indexFromClip * ndc;
     corners_[static_cast<std::size_t>(c)] = glm::dvec3(p) / p.w;
+    const glm::dvec3& corner = corners_[static_cast<std::size_t>(c)];
+    if (!std::isfinite(corner.x) || !std::isfinite(corner.y) || !std::isfinite(corner.z)) throw unprojectable();
   }
 
   auto addAxis = [&](const glm::dvec3& direction) {

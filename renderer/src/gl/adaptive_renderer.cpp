@@ -56,7 +56,9 @@ constexpr int kCoarserTries = 3;
 /// Reads bricks into the host cache on a background thread, so the chunked GPU uploads of an
 /// I-PBR switch find them there (disk -> host off the render thread). The queue holds at most
 /// `limit` keys; request() replaces it (the newest view wins: stale reads are dropped on purpose).
-/// A failed read is logged and skipped: the render thread's own read of that brick reports it.
+/// A failed read is skipped: the render thread's own read of that brick reports it. The first
+/// failure of a request is logged as a warning, the rest at debug level: a store that went away
+/// fails every read, and one line says so as well as `limit` of them.
 class BrickPrefetcher {
 public:
   BrickPrefetcher(BrickCache& cache, std::size_t limit) : cache_(cache), limit_(limit), thread_([this] { run(); }) {}
@@ -76,6 +78,7 @@ public:
     {
       std::lock_guard lock(mutex_);
       queue_.assign(keys.begin(), keys.end());
+      failureLogged_ = false;
     }
     wake_.notify_all();
   }
@@ -93,13 +96,19 @@ private:
       const BrickKey key = queue_.front();
       queue_.pop_front();
       lock.unlock();
+      std::string failure;
       try {
         (void)cache_.get(key);
       } catch (const std::exception& e) {
-        spdlog::warn("brick prefetch of field {} step {} brick ({}, {}, {}) failed: {}", key.field, key.step, key.brick[0],
-                     key.brick[1], key.brick[2], e.what());
+        failure = e.what();
       }
       lock.lock();
+      if (!failure.empty()) {
+        spdlog::log(failureLogged_ ? spdlog::level::debug : spdlog::level::warn,
+                    "brick prefetch of field {} step {} brick ({}, {}, {}) failed: {}", key.field, key.step, key.brick[0],
+                    key.brick[1], key.brick[2], failure);
+        failureLogged_ = true;
+      }
     }
   }
 
@@ -108,6 +117,7 @@ private:
   std::mutex mutex_;
   std::condition_variable wake_;
   std::deque<BrickKey> queue_; // at most limit_ keys
+  bool failureLogged_ = false;  // since the newest request
   bool stop_ = false;
   std::thread thread_; // last: started once the members it reads exist
 };
@@ -713,6 +723,7 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
     if (m.opbrRefinement) m.opbrRefinement->restart();
     m.lastMethod.reset();
     s.fallback = std::string("frame refused by the budget, previous image returned: ") + e.what();
+    s.refused = true;
   }
 
   Image image;

@@ -271,6 +271,27 @@ TEST(FrustumQuery, FramedVolumeIsAllVisibleAndAViewAwaySeesNothing) {
   EXPECT_EQ(std::count(none.begin(), none.end(), 1), 0);
 }
 
+// A camera that passes Camera::validate but whose projection cannot be inverted in double
+// precision (a view 1e-300 high) is the caller's error, named as the camera's, not a defect.
+TEST(FrustumQuery, AViewTooSmallToProjectIsARequestError) {
+  GridGeometry grid;
+  grid.dims = {64, 32, 48};
+  glm::dvec3 lo, hi;
+  grid.worldBounds(lo, hi);
+  Camera camera = frameBox(lo, hi, 1.5);
+  camera.projection = Projection::Orthographic;
+  camera.orthoHeight = 1e-300;
+  ASSERT_NO_THROW(camera.validate());
+  try {
+    const FrustumQuery query(camera, 64, 64, grid);
+    ADD_FAILURE() << "a 1e-300 high view was accepted";
+  } catch (const RequestError& e) {
+    EXPECT_NE(std::string(e.what()).find("camera"), std::string::npos) << e.what();
+  }
+  camera.orthoHeight = 1.0; // the same camera with a usable height is fine
+  EXPECT_NO_THROW(FrustumQuery(camera, 64, 64, grid));
+}
+
 TEST(FrustumQuery, BricksBehindTheEyeOrPastTheFarPlaneAreNotVisible) {
   GridGeometry grid;
   grid.dims = {64, 64, 64};

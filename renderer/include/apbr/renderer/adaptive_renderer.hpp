@@ -110,6 +110,9 @@ struct AdaptiveFrameStats {
   std::optional<SwitchRecord> lastSwitch; // the newest record (pending, completed, cancelled or failed)
   /// Why the frame did not do what the policy wanted (a refused upload, a fallback), empty if none.
   std::string fallback;
+  /// Nothing fitted the budget, not even O-PBR with the bricks freed: the image returned is the
+  /// previous one (or the background), not this request's; `fallback` says why.
+  bool refused = false;
   BrickCacheStats cache;
   double seconds = 0.0;
   /// The step whose data made this image: the requested one, or while playing the newest ready

@@ -43,8 +43,9 @@ public:
   /// distance that holds a sample, far above the rounding of the plane and corner arithmetic.
   static constexpr double kRelativeTolerance = 1e-9;
 
-  /// Throws RequestError for an invalid camera (Camera::validate); width, height > 0 and an
-  /// invertible grid transform are preconditions.
+  /// Throws RequestError for an invalid camera (Camera::validate) and for a valid one whose view
+  /// of this grid double precision cannot project (a singular or overflowing clip transform);
+  /// width, height > 0 are preconditions.
   FrustumQuery(const Camera& camera, int width, int height, const GridGeometry& grid);
 
   /// Whether the box (index space) meets the frustum, closed sets, within the tolerance above.

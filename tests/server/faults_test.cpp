@@ -7,6 +7,7 @@
 // no GPU memory charged, the server still answers /healthz and exits cleanly, and the data on disk
 // is as the test left it.
 #include "server_harness.hpp"
+#include "server_process.hpp"
 
 #include "apbr/protocol/frame.hpp"
 #include "apbr/renderer/zarr_store.hpp"
@@ -46,96 +47,13 @@ constexpr int kMovesPerCheck = 3;    // frames a healthy session must get in eac
 
 std::string testName() { return ::testing::UnitTest::GetInstance()->current_test_info()->name(); }
 
-/// apbr-server as a child process on port 0: its "listening on" line is read from stdout (at
-/// most kStartSeconds), its log (stderr) goes to a file under the test output folder.
-class ServerProcess {
+/// apbr-server as a child process (tests/support/server_process.hpp), its log under the test
+/// output folder named after the test.
+class ServerProcess : public apbr::test::ServerProcess {
 public:
-  static constexpr int kStartSeconds = 60;
-
   explicit ServerProcess(const std::vector<std::string>& args)
-      : log_(apbr::test::testOutputDir() / ("faults_test." + testName() + ".server.log")) {
-    int out[2];
-    if (pipe(out) != 0) throw std::runtime_error("pipe failed");
-    pid_ = fork();
-    if (pid_ < 0) throw std::runtime_error("fork failed");
-    if (pid_ == 0) {
-      dup2(out[1], STDOUT_FILENO);
-      const int err = ::open(log_.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      if (err >= 0) dup2(err, STDERR_FILENO);
-      close(out[0]);
-      std::vector<std::string> copy = args;
-      std::string program = APBR_TOOL_SERVER;
-      std::vector<char*> argv{program.data()};
-      for (auto& a : copy) argv.push_back(a.data());
-      argv.push_back(nullptr);
-      execv(program.c_str(), argv.data());
-      _exit(127);
-    }
-    close(out[1]);
-    std::string line;
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(kStartSeconds);
-    while (line.find('\n') == std::string::npos && std::chrono::steady_clock::now() < deadline) {
-      pollfd p{out[0], POLLIN, 0};
-      if (poll(&p, 1, 200) <= 0) continue;
-      char c[256];
-      const auto n = read(out[0], c, sizeof c);
-      if (n <= 0) break;
-      line.append(c, std::size_t(n));
-    }
-    close(out[0]);
-    const auto colon = line.rfind(':');
-    if (line.rfind("listening on http://", 0) != 0 || colon == std::string::npos) {
-      stop();
-      throw std::runtime_error("apbr-server did not start: '" + line + "' (log: " + log_.string() + ")");
-    }
-    port_ = static_cast<unsigned short>(std::stoi(line.substr(colon + 1)));
-  }
-  ~ServerProcess() { stop(); }
-  ServerProcess(const ServerProcess&) = delete;
-  ServerProcess& operator=(const ServerProcess&) = delete;
-
-  unsigned short port() const { return port_; }
-  /// True while the process has not exited (a crash shows here).
-  bool running() {
-    if (pid_ <= 0) return false;
-    int status = 0;
-    if (waitpid(pid_, &status, WNOHANG) == 0) return true;
-    exitStatus_ = status;
-    pid_ = -1;
-    return false;
-  }
-  std::string log() const {
-    std::ifstream in(log_);
-    return std::string(std::istreambuf_iterator<char>(in), {});
-  }
-  const std::filesystem::path& logPath() const { return log_; }
-
-  /// SIGTERM, then the exit status (waitpid's); a server that does not stop within the bound
-  /// is killed and reported as such.
-  int stop() {
-    if (pid_ > 0) {
-      kill(pid_, SIGTERM);
-      const auto deadline = std::chrono::steady_clock::now() + kSettleTimeout;
-      int status = 0;
-      while (waitpid(pid_, &status, WNOHANG) == 0) {
-        if (std::chrono::steady_clock::now() > deadline) {
-          kill(pid_, SIGKILL);
-          waitpid(pid_, &status, 0);
-          break;
-        }
-        std::this_thread::sleep_for(20ms);
-      }
-      exitStatus_ = status;
-      pid_ = -1;
-    }
-    return exitStatus_;
-  }
-
-private:
-  std::filesystem::path log_;
-  pid_t pid_ = -1;
-  unsigned short port_ = 0;
-  int exitStatus_ = -1;
+      : apbr::test::ServerProcess(APBR_TOOL_SERVER, args,
+                                  apbr::test::testOutputDir() / ("faults_test." + testName() + ".server.log")) {}
 };
 
 /// Stops the server and expects a clean exit: no crash, no hang (and under the sanitizers no
@@ -213,63 +131,7 @@ bool isRequest(const apbr::protocol::RequestId& id, const std::string& expected)
   return id && std::holds_alternative<std::string>(*id) && std::get<std::string>(*id) == expected;
 }
 
-/// A WebSocket client whose reads are bounded by kReplyTimeout.
-class WsClient {
-public:
-  explicit WsClient(unsigned short port) : ws_(ioc_) {
-    beast::get_lowest_layer(ws_).connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-    ws_.handshake("127.0.0.1:" + std::to_string(port), "/ws");
-  }
-
-  void send(const std::string& text) {
-    ws_.text(true);
-    ws_.write(net::buffer(text));
-  }
-
-  struct Message {
-    bool binary = false;
-    std::string data;
-  };
-
-  std::optional<Message> read() {
-    beast::flat_buffer buffer;
-    bool done = false;
-    beast::error_code ec;
-    ws_.async_read(buffer, [&](beast::error_code e, std::size_t) {
-      ec = e;
-      done = true;
-    });
-    ioc_.restart();
-    ioc_.run_for(kReplyTimeout);
-    if (!done) {
-      beast::get_lowest_layer(ws_).cancel();
-      ioc_.restart();
-      ioc_.run();
-      return std::nullopt;
-    }
-    if (ec) return std::nullopt;
-    return Message{ws_.got_binary(), beast::buffers_to_string(buffer.data())};
-  }
-
-  /// A WebSocket close handshake: the way a well-behaved client leaves.
-  void close() {
-    beast::error_code ec;
-    ws_.close(websocket::close_code::normal, ec);
-  }
-
-  /// The TCP connection reset (SO_LINGER 0): no close frame, no FIN, unread data discarded, as
-  /// when a browser tab is killed or the network drops.
-  void vanish() {
-    auto& socket = beast::get_lowest_layer(ws_).socket();
-    beast::error_code ec;
-    socket.set_option(net::socket_base::linger(true, 0), ec);
-    socket.close(ec);
-  }
-
-private:
-  net::io_context ioc_;
-  websocket::stream<beast::tcp_stream> ws_;
-};
+using apbr::test::WsClient;
 
 /// What answered a request: the first frame showing it, or the error about it.
 struct Outcome {
@@ -403,7 +265,7 @@ private:
   // between (a view's refinement frames, stats, histograms).
   static constexpr int kMessageBound = 256;
 
-  apbr::protocol::FrameHeader frame(const WsClient::Message& message) {
+  apbr::protocol::FrameHeader frame(const apbr::test::Message& message) {
     const auto decoded = apbr::protocol::decodeFrame(
         std::span(reinterpret_cast<const std::byte*>(message.data.data()), message.data.size()));
     ++frames;

@@ -173,6 +173,21 @@ public:
 
   void drop() { beast::get_lowest_layer(ws_).close(); }
 
+  /// A WebSocket close handshake: the way a well-behaved client leaves.
+  void close() {
+    beast::error_code ec;
+    ws_.close(websocket::close_code::normal, ec);
+  }
+
+  /// The TCP connection reset (SO_LINGER 0): no close frame, no FIN, unread data discarded, as
+  /// when a browser tab is killed or the network drops.
+  void vanish() {
+    auto& socket = beast::get_lowest_layer(ws_).socket();
+    beast::error_code ec;
+    socket.set_option(net::socket_base::linger(true, 0), ec);
+    socket.close(ec);
+  }
+
 private:
   net::io_context ioc_;
   websocket::stream<Stream> ws_;

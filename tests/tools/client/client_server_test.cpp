@@ -3,82 +3,19 @@
 // bad scripts and server errors turned into clear failures.
 #include "apbr/renderer/image.hpp"
 
+#include "server_process.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include <chrono>
-#include <csignal>
-#include <fcntl.h>
 #include <fstream>
 #include <map>
-#include <poll.h>
 #include <sstream>
-#include <sys/wait.h>
-#include <unistd.h>
 
 namespace apbr::test {
 namespace {
-
-/// apbr-server as a child process: started on port 0, its "listening on" line read from stdout
-/// (at most kStartSeconds), stopped with SIGTERM.
-class ServerProcess {
-public:
-  static constexpr int kStartSeconds = 60;
-
-  ServerProcess(const std::vector<std::string>& args, const std::filesystem::path& log) {
-    int out[2];
-    if (pipe(out) != 0) throw std::runtime_error("pipe failed");
-    pid_ = fork();
-    if (pid_ < 0) throw std::runtime_error("fork failed");
-    if (pid_ == 0) {
-      dup2(out[1], STDOUT_FILENO);
-      const int err = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-      if (err >= 0) dup2(err, STDERR_FILENO);
-      close(out[0]);
-      std::vector<char*> argv;
-      std::string program = APBR_TOOL_SERVER;
-      argv.push_back(program.data());
-      std::vector<std::string> copy = args;
-      for (auto& a : copy) argv.push_back(a.data());
-      argv.push_back(nullptr);
-      execv(program.c_str(), argv.data());
-      _exit(127);
-    }
-    close(out[1]);
-    std::string line;
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(kStartSeconds);
-    while (line.find('\n') == std::string::npos && std::chrono::steady_clock::now() < deadline) {
-      pollfd p{out[0], POLLIN, 0};
-      if (poll(&p, 1, 200) <= 0) continue;
-      char c[256];
-      const auto n = read(out[0], c, sizeof c);
-      if (n <= 0) break;
-      line.append(c, std::size_t(n));
-    }
-    close(out[0]);
-    const auto colon = line.rfind(':');
-    if (line.rfind("listening on http://", 0) != 0 || colon == std::string::npos) {
-      stop();
-      throw std::runtime_error("apbr-server did not start: '" + line + "' (log: " + log.string() + ")");
-    }
-    port_ = std::stoi(line.substr(colon + 1));
-  }
-  ~ServerProcess() { stop(); }
-  void stop() {
-    if (pid_ <= 0) return;
-    kill(pid_, SIGTERM);
-    int status = 0;
-    waitpid(pid_, &status, 0);
-    pid_ = -1;
-  }
-  std::string url() const { return "ws://127.0.0.1:" + std::to_string(port_) + "/ws"; }
-
-private:
-  pid_t pid_ = -1;
-  int port_ = 0;
-};
 
 std::string quoted(const std::filesystem::path& p) { return "'" + p.string() + "'"; }
 
@@ -102,7 +39,7 @@ protected:
     // Four sessions of 32 MiB each fill the 128 MiB total exactly: the sum of what they may use
     // reaches the budget, which the run checks is never passed.
     server_ = std::make_unique<ServerProcess>(
-        std::vector<std::string>{"--port", "0", "--data-root", roots.string(), "--gpu-budget-mb", "128",
+        APBR_TOOL_SERVER, std::vector<std::string>{"--port", "0", "--data-root", roots.string(), "--gpu-budget-mb", "128",
                                  "--session-budget-mb", "32", "--max-sessions", "8", "--max-sessions-per-address", "64",
                                  "--log-level", "warn"},
         testOutputDir() / "client_server_test.server.log");

@@ -34,3 +34,14 @@ if(APBR_BUILD_TESTS)
   set_tests_properties(bench_suite_quick PROPERTIES LABELS "bench;slow" TIMEOUT 600
                        ENVIRONMENT "APBR_BENCH_WORK=${CMAKE_BINARY_DIR}/bench-results/ctest-work")
 endif()
+
+# The soak script's short run (issue 9; about 20 s here): 4 sessions for 15 s with 2 bad
+# messages a second each. Only the exit status is asserted: the server lived, every bad message
+# got its expected error, no other error, every session kept rendering, the budget held.
+if(APBR_BUILD_TESTS)
+  add_test(NAME soak_quick
+           COMMAND ${CMAKE_SOURCE_DIR}/bench/soak.sh --sessions 4 --duration 15 --malformed-rate 2 --sample 2
+                   --build ${CMAKE_BINARY_DIR} --out ${CMAKE_BINARY_DIR}/bench-results/soak-quick
+                   --work ${CMAKE_BINARY_DIR}/bench-results/soak-work)
+  set_tests_properties(soak_quick PROPERTIES LABELS "bench" TIMEOUT 300)
+endif()

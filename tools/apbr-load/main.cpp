@@ -1,9 +1,13 @@
 // apbr-load --url ws://HOST:PORT/ws --sessions N --duration SECONDS [--script S.json]... [--json OUT]
+//           [--malformed-rate R --seed S]
 // N concurrent scripted sessions (one io_context, a few threads), each repeating a script of the
 // mix (config/scripts/load-*.json unless --script names others) until the duration ends, while
-// /metrics is sampled at 10 Hz. Prints a summary per session and in total; --json writes it all.
+// /metrics is sampled at 10 Hz. With --malformed-rate each session also sends bad messages
+// (apbr/client/malformed.hpp) and checks every answer. Prints a summary per session and in total;
+// --json writes it all.
 #include "default_scripts.hpp"
 
+#include "apbr/client/malformed.hpp"
 #include "apbr/client/script.hpp"
 #include "apbr/client/session.hpp"
 #include "apbr/client/statistics.hpp"
@@ -64,6 +68,8 @@ int main(int argc, char** argv) {
   int threads = 0;
   double duration = 10.0;
   double metricsInterval = 0.1;
+  double malformedRate = 0.0;
+  std::uint64_t seed = 1;
   app.add_option("--url", url, "Server WebSocket URL, ws://HOST:PORT/ws")->required();
   app.add_option("--sessions", sessions, "Concurrent sessions")->check(CLI::Range(1, kMaxSessions));
   app.add_option("--duration", duration, "Seconds each session runs")->check(CLI::Range(0.1, kMaxDurationSeconds));
@@ -73,6 +79,11 @@ int main(int argc, char** argv) {
   app.add_option("--dataset", dataset, "Dataset to open (default: the first the server lists)");
   app.add_option("--threads", threads, "Network threads (0: min(4, cores))")->check(CLI::Range(0, 64));
   app.add_option("--metrics-interval", metricsInterval, "Seconds between /metrics samples")->check(CLI::Range(0.01, 60.0));
+  app.add_option("--malformed-rate", malformedRate,
+                 "Bad messages per second per session (a Poisson process), each of a kind drawn at random "
+                 "from apbr/client/malformed.hpp, its answer checked (0: none)")
+      ->check(CLI::Range(0.0, apbr::client::kMaxMalformedRate));
+  app.add_option("--seed", seed, "Seed of the bad messages' kinds and times (session i uses seed + i)");
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -100,6 +111,8 @@ int main(int argc, char** argv) {
       options.clientName = "apbr-load " + std::to_string(i);
       options.loop = true;
       options.durationSeconds = duration;
+      options.malformedRate = malformedRate;
+      options.malformedSeed = seed + std::uint64_t(i);
       runner.addSession(std::move(options), results[std::size_t(i)]);
     }
     auto metricsEndpoint = endpoint;
@@ -114,11 +127,17 @@ int main(int argc, char** argv) {
     report["sessions_requested"] = sessions;
     report["duration_s"] = duration;
     report["threads"] = threads;
+    report["malformed_rate"] = malformedRate;
+    report["seed"] = seed;
     json perSession = json::array();
     std::vector<double> allLatencies, fpsList;
     std::int64_t frames = 0, bytes = 0, errors = 0, refusals = 0, failures = 0, connected = 0, withFrames = 0;
     double longestGap = 0.0;
     std::map<std::string, std::int64_t> errorsByCode;
+    std::map<std::string, apbr::client::MalformedCount> malformed;
+    for (const auto kind : apbr::client::allMalformedKinds()) malformed[std::string(apbr::client::malformedKindName(kind))];
+    std::int64_t unexpected = 0, rateLimited = 0, followedByFrame = 0, unansweredAtEnd = 0;
+    std::vector<std::string> unexpectedTexts;
     std::printf("%-4s %-14s %7s %7s %8s %8s %8s %8s %9s %6s %s\n", "id", "script", "frames", "fps", "p50 ms",
                 "p95 ms", "p99 ms", "gap s", "kB", "errors", "notes");
     for (std::size_t i = 0; i < results.size(); ++i) {
@@ -138,6 +157,20 @@ int main(int argc, char** argv) {
       const bool failed = !r.refused && !r.failure.empty();
       failures += failed ? 1 : 0;
       allLatencies.insert(allLatencies.end(), r.latenciesMs.begin(), r.latenciesMs.end());
+      json malformedJson = json::object();
+      std::int64_t malformedSent = 0;
+      for (const auto& [kind, count] : r.malformed) {
+        malformed[kind].sent += count.sent;
+        malformed[kind].answered += count.answered;
+        malformedSent += count.sent;
+        malformedJson[kind] = {{"sent", count.sent}, {"answered", count.answered}};
+      }
+      unexpected += r.unexpectedErrors;
+      rateLimited += r.rateLimited;
+      followedByFrame += r.malformedFollowedByFrame;
+      unansweredAtEnd += r.malformedUnansweredAtEnd;
+      for (const auto& text : r.unexpectedTexts)
+        if (unexpectedTexts.size() < apbr::client::kMaxErrorTexts) unexpectedTexts.push_back("session " + std::to_string(i) + ": " + text);
       std::string notes = r.refused ? "refused" : r.failure;
       if (r.rendererChanges > 0) notes += (notes.empty() ? "" : "; ") + std::to_string(r.rendererChanges) + " switches";
       std::printf("%-4zu %-14s %7lld %7.2f %8s %8s %8s %8.3f %9.1f %6lld %s\n", i, name.c_str(),
@@ -169,7 +202,14 @@ int main(int argc, char** argv) {
                 {"still_frames", r.stillFrames},
                 {"still_timeouts", r.stillTimeouts},
                 {"script_loops", r.loops},
-                {"budget_bytes", r.budgetBytes}};
+                {"budget_bytes", r.budgetBytes},
+                {"malformed", std::move(malformedJson)},
+                {"malformed_sent", malformedSent},
+                {"malformed_followed_by_frame", r.malformedFollowedByFrame},
+                {"malformed_unanswered_at_end", r.malformedUnansweredAtEnd},
+                {"unexpected_errors", r.unexpectedErrors},
+                {"unexpected_texts", r.unexpectedTexts},
+                {"rate_limited", r.rateLimited}};
       if (r.lastStats)
         s["last_stats"] = json::parse(apbr::protocol::serialize(apbr::protocol::ServerMessage{{}, *r.lastStats}));
       perSession.push_back(std::move(s));
@@ -208,7 +248,22 @@ int main(int argc, char** argv) {
                        {"sessions_with_frames", withFrames},
                        {"fps_min", minFps},
                        {"fps_max", maxFps},
-                       {"fairness_jain", fairness}};
+                       {"fairness_jain", fairness},
+                       {"unexpected_errors", unexpected},
+                       {"unexpected_texts", unexpectedTexts},
+                       {"rate_limited", rateLimited}};
+    std::int64_t malformedSent = 0, malformedAnswered = 0;
+    json malformedJson = json::object();
+    for (const auto& [kind, count] : malformed) {
+      malformedSent += count.sent;
+      malformedAnswered += count.answered;
+      malformedJson[kind] = {{"sent", count.sent}, {"answered", count.answered}};
+    }
+    report["malformed"] = {{"sent", malformedSent},
+                           {"answered", malformedAnswered},
+                           {"followed_by_frame", followedByFrame},
+                           {"unanswered_at_end", unansweredAtEnd},
+                           {"by_kind", std::move(malformedJson)}};
     report["metrics"] = {{"samples", metrics.samples.size()},
                          {"interval_s", metricsInterval},
                          {"failures", metrics.failures},
@@ -233,6 +288,20 @@ int main(int argc, char** argv) {
                 metrics.samples.size(), static_cast<long long>(metrics.failures), maxUsed / 1048576.0,
                 budget / 1048576.0, budget > 0.0 ? 100.0 * maxUsed / budget : 0.0, static_cast<long long>(overBudget),
                 maxSessions);
+    if (malformedRate > 0.0) {
+      std::printf("malformed: %lld sent, %lld answered as expected, %lld followed by a frame, %lld unanswered at the "
+                  "end; %lld unexpected errors, %lld rate_limited\n",
+                  static_cast<long long>(malformedSent), static_cast<long long>(malformedAnswered),
+                  static_cast<long long>(followedByFrame), static_cast<long long>(unansweredAtEnd),
+                  static_cast<long long>(unexpected), static_cast<long long>(rateLimited));
+      for (const auto& [kind, count] : malformed)
+        std::printf("  %-24s %6lld sent %6lld answered\n", kind.c_str(), static_cast<long long>(count.sent),
+                    static_cast<long long>(count.answered));
+    } else {
+      std::printf("unexpected errors: %lld, rate_limited: %lld\n", static_cast<long long>(unexpected),
+                  static_cast<long long>(rateLimited));
+    }
+    for (const auto& text : unexpectedTexts) std::printf("  unexpected: %s\n", text.c_str());
     if (!jsonPath.empty()) {
       std::ofstream out(jsonPath);
       out << report.dump(2) << "\n";

@@ -3,6 +3,8 @@
 // handshake, then do_read/on_read; one write in flight with a bounded queue behind it.
 #include "apbr/client/session.hpp"
 
+#include "apbr/client/malformed.hpp"
+
 #include "apbr/protocol/frame.hpp"
 #include "apbr/protocol/json_codec.hpp"
 #include "apbr/protocol/limits.hpp"
@@ -148,8 +150,11 @@ class Session : public std::enable_shared_from_this<Session> {
 public:
   Session(net::io_context& ioc, SessionOptions options, SessionResult& result, std::shared_ptr<RunState> run)
       : resolver_(net::make_strand(ioc)), ws_(resolver_.get_executor()), timer_(resolver_.get_executor()),
-        deadline_(resolver_.get_executor()), options_(std::move(options)), result_(result), run_(std::move(run)),
-        random_(std::random_device{}()) {}
+        deadline_(resolver_.get_executor()), malformedTimer_(resolver_.get_executor()), options_(std::move(options)),
+        result_(result), run_(std::move(run)), random_(std::random_device{}()), malformedRandom_(options_.malformedSeed) {
+    if (!(options_.malformedRate >= 0.0 && options_.malformedRate <= kMaxMalformedRate))
+      throw std::invalid_argument("the malformed rate must be in 0.." + std::to_string(int(kMaxMalformedRate)) + " a second");
+  }
 
   void start() {
     net::dispatch(resolver_.get_executor(), [self = shared_from_this()] { self->resolve(); });
@@ -240,6 +245,7 @@ private:
   void onMessage(const protocol::RequestId& id, const protocol::Welcome& welcome) {
     result_.sessionId = welcome.session;
     result_.budgetBytes = welcome.budgetBytes;
+    limits_ = welcome.limits;
     if (awaiting_ != Awaiting::Welcome || id != protocol::RequestId(awaitedId_)) return;
     // README 4: the datasets message follows; open may be sent at once.
     protocol::Open open;
@@ -259,6 +265,10 @@ private:
     camera_ = opened.camera;
     playback_ = opened.time;
     render_ = opened.render;
+    if (!malformedStarted_ && options_.malformedRate > 0.0 && !openedTransferFunctions_.empty()) {
+      malformedStarted_ = true;
+      scheduleMalformed();
+    }
     if (awaiting_ == Awaiting::Opened && id == protocol::RequestId(awaitedId_)) {
       awaiting_ = Awaiting::Frame; // the open's first frame; awaitedId_ stays
       armTimer(options_.script->frameTimeoutSeconds, "no frame after open");
@@ -284,6 +294,22 @@ private:
   void onMessage(const protocol::RequestId& id, const protocol::ErrorReply& error) {
     const std::string code(protocol::wireName(error.code));
     const std::string text = code + ": " + error.message;
+    if (error.code == protocol::ErrorCode::RateLimited) ++result_.rateLimited;
+    // One bad message awaits its answer at a time, so an error with its request id (null for
+    // those whose id the parser cannot read) answers it. A rate_limited error is not an answer:
+    // the server dropped some message unread, perhaps this one, which then times out.
+    if (malformed_ && id == malformed_->message.answerId && error.code != protocol::ErrorCode::RateLimited) {
+      const std::string kind(malformedKindName(malformed_->message.kind));
+      const auto expected = malformed_->message.expected;
+      malformed_.reset();
+      if (error.code == expected) {
+        ++result_.malformed[kind].answered;
+        return;
+      }
+      unexpected(kind + ": expected " + std::string(protocol::wireName(expected)) + ", got " + text);
+    } else if (error.code != protocol::ErrorCode::RateLimited && error.code != protocol::ErrorCode::ServerFull) {
+      unexpected(text);
+    }
     ++result_.errorCount;
     ++result_.errorsByCode[code];
     if (result_.errors.size() < kMaxErrorTexts) result_.errors.push_back(text);
@@ -323,6 +349,12 @@ private:
     const bool answers = (awaiting_ == Awaiting::Frame || awaiting_ == Awaiting::Opened) &&
                          decoded.header.requestId == protocol::RequestId(awaitedId_);
     if (answers) record.latencyMs = 1000.0 * since(sentAt_, now);
+    // README 5.5: while playing, the server's clock moves the step, and a paused session stays
+    // at the step last shown. The client follows it from the frames, else a time message for
+    // the step the server already shows would wait for a frame that never comes (the server
+    // answers an unchanged state with nothing). A frame that comes while a view change is
+    // awaited may be older than that change, so only the answer and later frames count.
+    if (answers || (awaiting_ != Awaiting::Frame && awaiting_ != Awaiting::Opened)) playback_.step = decoded.header.step;
 
     result_.bytes += record.messageBytes;
     if (decoded.header.renderer == protocol::RenderMethod::Ipbr) ++result_.ipbrFrames;
@@ -330,6 +362,9 @@ private:
     if (lastMethod_ && *lastMethod_ != decoded.header.renderer) ++result_.rendererChanges;
     lastMethod_ = decoded.header.renderer;
     if (decoded.header.still) ++result_.stillFrames;
+    lastFrameId_ = std::max(lastFrameId_, decoded.header.frame);
+    result_.malformedFollowedByFrame += malformedSinceFrame_;
+    malformedSinceFrame_ = 0;
     if (lastFrame_) result_.longestGapSeconds = std::max(result_.longestGapSeconds, since(*lastFrame_, now));
     else result_.firstFrameSeconds = record.seconds;
     lastFrame_ = now;
@@ -357,6 +392,47 @@ private:
         armStillTimer();
       }
     }
+  }
+
+  // ------------------------------------------------------------------ bad messages
+
+  void unexpected(const std::string& text) {
+    ++result_.unexpectedErrors;
+    if (result_.unexpectedTexts.size() < kMaxErrorTexts) result_.unexpectedTexts.push_back(text);
+  }
+
+  /// The next bad message after an exponential gap (a Poisson process at malformedRate).
+  void scheduleMalformed() {
+    std::exponential_distribution<double> gap(options_.malformedRate);
+    malformedTimer_.expires_after(seconds(gap(malformedRandom_)));
+    malformedTimer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      if (ec || self->done_) return;
+      self->sendMalformed();
+      self->scheduleMalformed();
+    });
+  }
+
+  void sendMalformed() {
+    if (malformed_) {
+      if (Clock::now() - malformed_->sentAt < seconds(kMalformedAnswerTimeoutSeconds)) return; // still awaited
+      unexpected(std::string(malformedKindName(malformed_->message.kind)) + ": no answer within " +
+                 std::to_string(int(kMalformedAnswerTimeoutSeconds)) + " s");
+      malformed_.reset();
+    }
+    const auto kinds = allMalformedKinds();
+    std::uniform_int_distribution<std::size_t> pick(0, kinds.size() - 1);
+    MalformedContext context;
+    context.id = nextId_++;
+    context.maxMessageBytes = limits_.maxMessageBytes;
+    context.maxJsonDepth = limits_.maxJsonDepth;
+    context.field = openedTransferFunctions_.front().field;
+    context.lastFrame = lastFrameId_;
+    malformed_ = Outstanding{makeMalformed(kinds[pick(malformedRandom_)], context), Clock::now()};
+    ++result_.malformed[std::string(malformedKindName(malformed_->message.kind))].sent;
+    ++malformedSinceFrame_;
+    // The write queue holds the text from here (up to max_message_bytes); the answer needs only
+    // the kind, the code and the id.
+    sendText(std::move(malformed_->message.text));
   }
 
   void addLatency(double ms) {
@@ -559,10 +635,12 @@ private:
     if (recent_.size() > kRecentRequests) recent_.pop_front();
   }
 
-  void send(protocol::ClientMessage message) {
+  void send(protocol::ClientMessage message) { sendText(protocol::serialize(message)); }
+
+  void sendText(std::string text) {
     if (done_) return; // closing: Beast allows no write beside the close
     if (writes_.size() >= kMaxQueuedWrites) return finish(false, "the server does not read: write queue full");
-    writes_.push_back(protocol::serialize(message));
+    writes_.push_back(std::move(text));
     if (writes_.size() == 1) doWrite();
   }
 
@@ -592,7 +670,10 @@ private:
     if (!failure.empty() && result_.failure.empty()) result_.failure = failure;
     timer_.cancel();
     deadline_.cancel();
+    malformedTimer_.cancel();
     resolver_.cancel();
+    if (malformed_) ++result_.malformedUnansweredAtEnd;
+    malformed_.reset();
     if (!result_.connected) {
       beast::error_code ignored;
       beast::get_lowest_layer(ws_).socket().close(ignored);
@@ -633,6 +714,10 @@ private:
   }
 
   enum class Awaiting { None, Welcome, Opened, Frame, Duration, Still };
+  struct Outstanding {
+    MalformedMessage message;
+    Clock::time_point sentAt;
+  };
   struct Sent {
     Id id = 0;
     std::int64_t command = -1;
@@ -643,11 +728,13 @@ private:
   websocket::stream<beast::tcp_stream> ws_;
   net::steady_timer timer_;    // the current wait's limit
   net::steady_timer deadline_; // the run's duration
+  net::steady_timer malformedTimer_; // the next bad message
   beast::flat_buffer buffer_;  // bounded by read_message_max
   SessionOptions options_;
   SessionResult& result_;
   std::shared_ptr<RunState> run_;
   std::mt19937_64 random_;
+  std::mt19937_64 malformedRandom_;
   std::string host_;
   std::deque<std::string> writes_; // at most kMaxQueuedWrites; front() is in flight
   std::deque<Sent> recent_;        // at most kRecentRequests
@@ -672,6 +759,11 @@ private:
   bool done_ = false;
   bool closeSent_ = false;
   bool finished_ = false;
+  protocol::Limits limits_;                 // welcome.limits
+  std::optional<Outstanding> malformed_;    // the bad message awaiting its answer
+  std::int64_t malformedSinceFrame_ = 0;
+  std::int64_t lastFrameId_ = 0;
+  bool malformedStarted_ = false;
 };
 
 /// GET /metrics over one keep-alive connection, every interval, until no session is left.

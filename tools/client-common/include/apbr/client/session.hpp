@@ -50,6 +50,21 @@ struct SessionOptions {
   std::optional<double> durationSeconds;
   double connectTimeoutSeconds = 10.0;
   FrameSink onFrame;
+  /// Bad messages (malformed.hpp) mixed in once the dataset is open, at this mean rate per
+  /// second (a Poisson process), one awaiting its answer at a time; 0: none. At most
+  /// kMaxMalformedRate: beyond it the server's rate limit, not the parser, would answer.
+  double malformedRate = 0.0;
+  std::uint64_t malformedSeed = 0; // picks the kinds and the gaps: runs with one seed repeat
+};
+
+inline constexpr double kMaxMalformedRate = 100.0;
+/// A bad message unanswered this long counts as unanswered (an unexpected error).
+inline constexpr double kMalformedAnswerTimeoutSeconds = 30.0;
+
+/// Bad messages of one kind, as a session sent them and the server answered.
+struct MalformedCount {
+  std::int64_t sent = 0;
+  std::int64_t answered = 0; // with the expected code and request id
 };
 
 /// At most this many latencies are kept per session (a uniform sample of them all beyond it),
@@ -81,6 +96,17 @@ struct SessionResult {
   std::optional<protocol::Stats> lastStats;
   std::string sessionId;             // welcome.session
   std::int64_t budgetBytes = 0;      // welcome.budget_bytes
+
+  // With SessionOptions::malformedRate. errorCount above counts every error but the expected
+  // answers to bad messages.
+  std::map<std::string, MalformedCount> malformed; // by malformedKindName
+  std::int64_t malformedFollowedByFrame = 0; // bad messages after which a frame still came
+  std::int64_t malformedUnansweredAtEnd = 0; // sent within the answer timeout of the session's end
+  /// Errors answering well-formed messages, answers with the wrong code, bad messages left
+  /// unanswered past kMalformedAnswerTimeoutSeconds; not rate_limited nor server_full.
+  std::int64_t unexpectedErrors = 0;
+  std::vector<std::string> unexpectedTexts;  // the first kMaxErrorTexts
+  std::int64_t rateLimited = 0;              // rate_limited errors
 };
 
 struct MetricsSample {

@@ -40,7 +40,7 @@ void saveFrame(const std::filesystem::path& dir, const std::string& save, const 
 
 int main(int argc, char** argv) {
   CLI::App app{"Run a client script against apbr-server, saving frames and per-frame figures"};
-  std::string url, dataset, scriptPath, out, save = "png";
+  std::string url, dataset, scriptPath, out, save = "png", token;
   double connectTimeout = 10.0;
   app.add_option("--url", url, "Server WebSocket URL, ws://HOST:PORT/ws")->required();
   app.add_option("--dataset", dataset, "Dataset to open (a name from the server's list)")->required();
@@ -49,6 +49,7 @@ int main(int argc, char** argv) {
   app.add_option("--save", save, "png (decoded, through OpenImageIO), encoded (the bytes received) or none")
       ->check(CLI::IsMember({"png", "encoded", "none"}));
   app.add_option("--connect-timeout", connectTimeout, "Seconds to connect and handshake")->check(CLI::Range(0.1, 600.0));
+  app.add_option("--token", token, "The server's access token (default: $APBR_AUTH_TOKEN; none if unset)");
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -61,6 +62,7 @@ int main(int argc, char** argv) {
 
     apbr::client::SessionOptions options;
     options.endpoint = apbr::client::parseUrl(url);
+    options.endpoint.token = apbr::client::authToken(token);
     options.dataset = dataset;
     options.script = script;
     options.connectTimeoutSeconds = connectTimeout;

@@ -62,7 +62,7 @@ std::string firstDataset(const apbr::client::Endpoint& ws) {
 
 int main(int argc, char** argv) {
   CLI::App app{"Load test for apbr-server: many scripted sessions at once"};
-  std::string url, jsonPath, dataset;
+  std::string url, jsonPath, dataset, token;
   std::vector<std::string> scriptPaths;
   int sessions = 16;
   int threads = 0;
@@ -84,6 +84,7 @@ int main(int argc, char** argv) {
                  "from apbr/client/malformed.hpp, its answer checked (0: none)")
       ->check(CLI::Range(0.0, apbr::client::kMaxMalformedRate));
   app.add_option("--seed", seed, "Seed of the bad messages' kinds and times (session i uses seed + i)");
+  app.add_option("--token", token, "The server's access token, for /ws, /api and /metrics (default: $APBR_AUTH_TOKEN)");
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -96,7 +97,8 @@ int main(int argc, char** argv) {
         scripts.emplace_back(path, std::make_shared<const apbr::client::Script>(apbr::client::loadScript(path)));
     }
     if (scripts.empty()) throw std::runtime_error("no scripts");
-    const auto endpoint = apbr::client::parseUrl(url);
+    auto endpoint = apbr::client::parseUrl(url);
+    endpoint.token = apbr::client::authToken(token);
     if (dataset.empty()) dataset = firstDataset(endpoint);
     if (threads == 0) threads = static_cast<int>(std::clamp(std::thread::hardware_concurrency(), 1u, 4u));
 
@@ -307,7 +309,17 @@ int main(int argc, char** argv) {
       out << report.dump(2) << "\n";
       if (!out) throw std::runtime_error("cannot write " + jsonPath);
     }
-    if (connected == 0) throw std::runtime_error("no session connected: " + results.front().failure);
+    // A run in which no session got a single frame measured nothing: a failure, with the reason
+    // the first failed session was given (a refusal, a token the server wants, ...).
+    if (withFrames == 0) {
+      std::string why = "no failure reported";
+      for (const auto& result : results)
+        if (!result.failure.empty()) {
+          why = result.failure;
+          break;
+        }
+      throw std::runtime_error(std::string(connected == 0 ? "no session connected" : "no session got a frame") + ": " + why);
+    }
     return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "apbr-load: %s\n", e.what());

@@ -22,6 +22,7 @@
 #include <charconv>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <deque>
 #include <random>
 #include <sstream>
@@ -81,6 +82,12 @@ std::map<std::string, double> parsePrometheus(std::string_view text) {
   return values;
 }
 
+std::string authToken(const std::string& option) {
+  if (!option.empty()) return option;
+  const char* environment = std::getenv("APBR_AUTH_TOKEN");
+  return environment ? std::string(environment) : std::string();
+}
+
 std::string httpGet(const Endpoint& endpoint, double timeoutSeconds) {
   const std::string where = "http://" + endpoint.host + ":" + endpoint.port + endpoint.target;
   try {
@@ -91,6 +98,7 @@ std::string httpGet(const Endpoint& endpoint, double timeoutSeconds) {
     stream.connect(resolver.resolve(endpoint.host, endpoint.port));
     http::request<http::empty_body> request{http::verb::get, endpoint.target, 11};
     request.set(http::field::host, endpoint.host);
+    if (!endpoint.token.empty()) request.set(http::field::authorization, "Bearer " + endpoint.token);
     http::write(stream, request);
     beast::flat_buffer buffer;
     http::response_parser<http::string_body> parser;
@@ -189,6 +197,10 @@ private:
     ws_.set_option(timeouts);
     ws_.read_message_max(protocol::kMaxServerMessageBytes);
     host_ = options_.endpoint.host + ":" + std::to_string(endpoint.port());
+    if (!options_.endpoint.token.empty())
+      ws_.set_option(websocket::stream_base::decorator([token = options_.endpoint.token](websocket::request_type& request) {
+        request.set(http::field::authorization, "Bearer " + token);
+      }));
     ws_.async_handshake(host_, options_.endpoint.target,
                         beast::bind_front_handler(&Session::onHandshake, shared_from_this()));
   }
@@ -803,6 +815,7 @@ private:
   void request() {
     request_ = {http::verb::get, endpoint_.target, 11};
     request_.set(http::field::host, endpoint_.host);
+    if (!endpoint_.token.empty()) request_.set(http::field::authorization, "Bearer " + endpoint_.token);
     request_.keep_alive(true);
     stream_.expires_after(kMetricsRequestTimeout);
     http::async_write(stream_, request_, [self = shared_from_this()](beast::error_code ec, std::size_t) {

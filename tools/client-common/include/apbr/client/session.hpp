@@ -21,8 +21,12 @@ struct Endpoint {
   std::string host;
   std::string port;
   std::string target; // "/ws"
+  std::string token;  // sent as "Authorization: Bearer TOKEN" on every request; empty: none
 };
 Endpoint parseUrl(const std::string& url);
+/// The token a tool sends: `option` if given, else the APBR_AUTH_TOKEN environment variable
+/// (the server's own, so that one secret serves both), else none.
+std::string authToken(const std::string& option);
 
 /// One received frame, as a session saw it.
 struct FrameRecord {

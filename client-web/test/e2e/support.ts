@@ -41,12 +41,13 @@ export class Server {
   log = "";
   port = 0;
 
-  constructor(private readonly dataRoot: string) {}
+  /** `extraArgs` go on the server's command line after the test's defaults (a token file, ...). */
+  constructor(private readonly dataRoot: string, private readonly extraArgs: string[] = []) {}
 
   /** Starts on `port` (0: a free one) and resolves once the server says where it listens. */
   async start(port = 0): Promise<number> {
     const child = spawn(serverBinary, ["--port", String(port), "--data-root", this.dataRoot, "--static-root", staticRoot,
-                                       "--log-level", "info", "--session-budget-mb", "256", "--gpu-budget-mb", "1024"],
+                                       "--log-level", "info", "--session-budget-mb", "256", "--gpu-budget-mb", "1024", ...this.extraArgs],
                         { stdio: ["ignore", "pipe", "pipe"] });
     this.child = child;
     this.port = await new Promise<number>((resolvePromise, reject) => {

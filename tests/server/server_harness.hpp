@@ -3,6 +3,7 @@
 // client whose reads are bounded, the first messages of a session, small test stores, and the
 // Prometheus sample reader. Everything is inline: several test files include it.
 #include "test_support.hpp"
+#include "require_gpu.hpp"
 
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/synthetic_scene.hpp"
@@ -234,5 +235,3 @@ inline double metric(const std::string& body, const std::string& name) {
 
 } // namespace apbr::test
 
-#define REQUIRE_GPU() \
-  if (!apbr::renderer::gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"

@@ -5,6 +5,7 @@
 // zoom in / out / in reuses sets, the disk cache serves a new renderer, and an unreadable brick
 // fails its frame only.
 #include "adaptive_series_scene.hpp"
+#include "require_gpu.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
@@ -17,11 +18,6 @@
 
 namespace apbr::renderer {
 namespace {
-
-#define REQUIRE_GPU()                                                                                                  \
-  do {                                                                                                                 \
-    if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";                                                         \
-  } while (false)
 
 constexpr int kSize = 32;
 constexpr int kSets = 4; // Lr

@@ -4,6 +4,7 @@
 // once refined, and a TF change restarts with new particles or bricks. Budgets are derived in
 // each test from the scene's own S_D and the bytes O-PBR needs, so the thresholds are exact.
 #include "adaptive_test_scene.hpp"
+#include "require_gpu.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/frustum.hpp"
 #include "apbr/renderer/gpu_context.hpp"
@@ -18,11 +19,6 @@
 
 namespace apbr::renderer {
 namespace {
-
-#define REQUIRE_GPU()                                          \
-  do {                                                         \
-    if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"; \
-  } while (false)
 
 constexpr int kSize = 32;
 constexpr double kMargin = 0.1;

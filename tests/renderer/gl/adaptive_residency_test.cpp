@@ -2,6 +2,7 @@
 // exactly what the residency charges, a zoomed-in view uploads only its visible bricks and still
 // renders the reference's image, and bricks leaving the view stay resident for the next zoom.
 #include "adaptive_test_scene.hpp"
+#include "require_gpu.hpp"
 #include "apbr/renderer/adaptive.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/frustum.hpp"
@@ -17,11 +18,6 @@
 
 namespace apbr::renderer {
 namespace {
-
-#define REQUIRE_GPU()                                          \
-  do {                                                         \
-    if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"; \
-  } while (false)
 
 constexpr int kSize = 40;
 

@@ -1,12 +1,10 @@
 #include "apbr/renderer/gpu_context.hpp"
+#include "require_gpu.hpp"
 #include "gl/gl_objects.hpp"
 
 #include <gtest/gtest.h>
 
 using namespace apbr::renderer;
-
-#define REQUIRE_GPU() \
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"
 
 TEST(GlObjects, BuffersAndTexturesChargeTheirBytesUntilDestroyed) {
   REQUIRE_GPU();

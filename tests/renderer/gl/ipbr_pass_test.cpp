@@ -2,6 +2,7 @@
 // (renderReference), the ground truth. Stochastic results are checked statistically: every bound
 // is derived in the test from the per-pixel error dispersion it measures (STYLE.md habit 11).
 #include "apbr/renderer/brick_cache.hpp"
+#include "require_gpu.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
@@ -25,11 +26,6 @@
 
 namespace apbr::renderer {
 namespace {
-
-#define REQUIRE_GPU()                                             \
-  do {                                                            \
-    if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"; \
-  } while (false)
 
 using VoxelFunction = std::function<double(std::int64_t, std::int64_t, std::int64_t)>;
 

@@ -134,7 +134,7 @@ std::size_t twins(const ParticleSet& a, const ParticleSet& b) {
 }
 
 TEST(OpbrGenerator, GpuAndCpuSetsAreTheSameUpToFloatRounding) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   GeneratorFixture f(rampVolume(24, 8), rampLayers(), 0.25);
   for (int e : {0, 5}) {
     const ParticleSet cpu = f.cpu(e), gpu = f.gpu(e);
@@ -150,7 +150,7 @@ TEST(OpbrGenerator, GpuAndCpuSetsAreTheSameUpToFloatRounding) {
 }
 
 TEST(OpbrGenerator, GpuAndCpuSetsAgreeStatisticallyAndWithTheIntegralOfRho) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   constexpr std::int64_t n = 24;
   GeneratorFixture f(rampVolume(n, 8), rampLayers(), 0.35);
   const double crossSection = 10.0 * 0.8 * 9.0 * 1.25;
@@ -178,7 +178,7 @@ TEST(OpbrGenerator, GpuAndCpuSetsAgreeStatisticallyAndWithTheIntegralOfRho) {
 }
 
 TEST(OpbrGenerator, BrickBatchesOfAnySizeMakeTheSameSet) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   GeneratorFixture f(rampVolume(24, 4), rampLayers(), 0.35);
   int allBricks = 0, fewBricks = 0;
   const ParticleSet all = f.gpu(2, f.account, &allBricks);
@@ -196,7 +196,7 @@ TEST(OpbrGenerator, BrickBatchesOfAnySizeMakeTheSameSet) {
 }
 
 TEST(OpbrGenerator, TheGpuSetCapKeepsThePrefixAndCapsCellsLikeTheCpu) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   GeneratorFixture f(rampVolume(16, 8), rampLayers(), 0.1);
   f.settings.maxPerCell = 12;
   f.settings.maxParticles = 10000;
@@ -214,7 +214,7 @@ TEST(OpbrGenerator, TheGpuSetCapKeepsThePrefixAndCapsCellsLikeTheCpu) {
 }
 
 TEST(OpbrGenerator, AnExtremeReferenceStepCapsEveryCellOnTheGpuLikeOnTheCpu) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   // dtRef 1e-30 makes the candidate means pass 2^32 (uint() of such a float is undefined: the
   // cells came out empty); 1e-300 is 0 as a float, so the extinction itself is inf and the
   // thinning test must not compare inf with inf. Either way every occupied cell is capped.

@@ -57,7 +57,7 @@ std::unique_ptr<MemoryDataset> brainSizedVolume(std::string& what) {
 }
 
 TEST(OpbrMeasurement, DISABLED_GenerationAndProjectionRates) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   std::string what;
   const auto data = brainSizedVolume(what);
   BrickCache cache(*data, std::int64_t{1} << 30);

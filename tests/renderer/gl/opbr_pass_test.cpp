@@ -75,7 +75,7 @@ std::unique_ptr<OpbrFixture> slabFixture(double alpha, double pixelRadius) {
 double rmse(const Image& a, const Image& b) { return compareImages(a, b).rmse; }
 
 TEST(OpbrPass, ASlabCoversEachPixelWithProbabilityOneMinusExpSigmaL) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   // Sub-pixel particles (r = 0.45 px: pi r^2 = 0.64 of a pixel, the Bernoulli footprint) and
   // pixel-covering discs (r = 1.8 px) must both give coverage 1 - exp(-sigma L), L = 8.
   for (double pixelRadius : {0.45, 1.8}) {
@@ -106,7 +106,7 @@ TEST(OpbrPass, ASlabCoversEachPixelWithProbabilityOneMinusExpSigmaL) {
 }
 
 TEST(OpbrPass, CpuAndGpuGenerationGiveTheSameImage) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   // Both generators draw the same random numbers in the same order, so their sets (and images)
   // differ only where float rounding flips a comparison: a handful of particles per set.
   OpbrFixture f(Volume({24, 24, 24}, 8, {gaussian({11.5, 12.0, 11.0}, 5.0)}), {FieldLayer{0, rampTf(0.2, 0.5)}});
@@ -124,7 +124,7 @@ TEST(OpbrPass, CpuAndGpuGenerationGiveTheSameImage) {
 }
 
 TEST(OpbrPass, ConvergesWithLrToTheReferenceUpToTheFootprintBias) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({32, 32, 32}, 16, {gaussian({15.5, 15.0, 16.0}, 6.0)}), {FieldLayer{0, rampTf(0.15, 0.4)}});
   f.camera.fovYDegrees = 16.0; // the blob fills most of the view
   const Image expected = f.reference();
@@ -161,7 +161,7 @@ TEST(OpbrPass, ConvergesWithLrToTheReferenceUpToTheFootprintBias) {
 }
 
 TEST(OpbrPass, TheSameSeedGivesTheSameImageAndAnotherSeedAnother) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)}), {FieldLayer{0, rampTf(0.2, 0.6)}});
   f.settings.ensembles = 3;
   for (bool gpu : {true, false}) {
@@ -178,7 +178,7 @@ TEST(OpbrPass, TheSameSeedGivesTheSameImageAndAnotherSeedAnother) {
 }
 
 TEST(OpbrPass, AlphaZeroEverywhereDrawsTheBackgroundAndNoParticles) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({8, 8, 8}, 4, {constant(0.5)}), {FieldLayer{0, constantTf(0.0)}});
   f.settings.base.background = {0.1, 0.2, 0.3, 1.0};
   GpuRenderStats stats;
@@ -207,7 +207,7 @@ struct WarningCounter {
 };
 
 TEST(OpbrPass, AlphaOneIsCappedFiniteAndWarnedOncePerRender) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({12, 12, 12}, 4, {constant(0.5)}), {FieldLayer{0, constantTf(1.0)}});
   f.settings.particles.radius = 0.1;
   f.settings.particles.maxPerCell = 6;
@@ -236,7 +236,7 @@ TEST(OpbrPass, AlphaOneIsCappedFiniteAndWarnedOncePerRender) {
 }
 
 TEST(OpbrPass, TwoFieldsAndATranslucentMeshAgreeWithTheReference) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({32, 32, 32}, 16, {gaussian({11.0, 15.5, 15.5}, 5.0), gaussian({20.0, 15.5, 15.5}, 5.0)}),
                 {FieldLayer{0, rampTf(0.2, 0.4, {0.2, 0.4, 1.0}, {0.3, 0.9, 1.0})},
                  FieldLayer{1, rampTf(0.2, 0.4, {1.0, 0.3, 0.1}, {1.0, 0.9, 0.3})}});
@@ -263,7 +263,7 @@ TEST(OpbrPass, TwoFieldsAndATranslucentMeshAgreeWithTheReference) {
 }
 
 TEST(OpbrPass, ACameraInsideTheVolumeRendersWhatSurroundsIt) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({20, 20, 20}, 8, {constant(0.5)}), {FieldLayer{0, constantTf(0.05)}});
   f.camera = Camera{};
   f.camera.eye = {0.0, 0.0, 0.0};
@@ -288,7 +288,7 @@ TEST(OpbrPass, ACameraInsideTheVolumeRendersWhatSurroundsIt) {
 }
 
 TEST(OpbrPass, AOneVoxelGridRendersItsCell) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({1, 1, 1}, 4, {constant(0.5)}, glm::dvec3(4.0)), {FieldLayer{0, constantTf(0.3)}}); // 4^3 world units
   f.settings.ensembles = 64;
   f.settings.particles.radius = 0.5; // about 29 particles per set: under maxPerCell
@@ -308,7 +308,7 @@ TEST(OpbrPass, AOneVoxelGridRendersItsCell) {
 }
 
 TEST(OpbrPass, ParticleBytesAreTheAccountsParticleUseAndAllIsFreedAfter) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)}), {FieldLayer{0, rampTf(0.2, 0.6)}});
   for (bool gpu : {true, false}) {
     f.settings.particles.generator = gpu ? ParticleGenerator::Gpu : ParticleGenerator::Cpu;
@@ -327,7 +327,7 @@ TEST(OpbrPass, ParticleBytesAreTheAccountsParticleUseAndAllIsFreedAfter) {
 }
 
 TEST(OpbrPass, ReleaseFreesEverythingThePassHolds) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   GpuContext context;
   GpuMemoryAccount account("opbr-release", std::int64_t{1} << 28);
   Volume volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)});
@@ -343,7 +343,7 @@ TEST(OpbrPass, ReleaseFreesEverythingThePassHolds) {
 }
 
 TEST(OpbrPass, SetsThatDoNotFitAreGeneratedPerEnsembleWithTheSameImage) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({24, 24, 24}, 8, {gaussian({11.5, 11.5, 11.5}, 5.0)}), {FieldLayer{0, rampTf(0.2, 0.5)}});
   f.settings.ensembles = 8;
   f.settings.particles.radius = 0.1; // sets of about 230 KiB, large next to the 256 KiB below
@@ -368,7 +368,7 @@ TEST(OpbrPass, SetsThatDoNotFitAreGeneratedPerEnsembleWithTheSameImage) {
 }
 
 TEST(OpbrPass, ABudgetBelowOneSetThrowsAndHoldsNothing) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({24, 24, 24}, 8, {gaussian({11.5, 11.5, 11.5}, 5.0)}), {FieldLayer{0, rampTf(0.2, 0.5)}});
   f.settings.ensembles = 2;
   GpuRenderStats stats;
@@ -386,7 +386,7 @@ TEST(OpbrPass, ABudgetBelowOneSetThrowsAndHoldsNothing) {
 }
 
 TEST(OpbrPass, AColourOnlyTfEditReusesTheParticles) {
-  OPBR_REQUIRE_GPU();
+  REQUIRE_GPU();
   OpbrFixture f(Volume({16, 16, 16}, 8, {gaussian({7.5, 7.5, 7.5}, 4.0)}), {FieldLayer{0, rampTf(0.2, 0.6)}});
   f.settings.ensembles = 2;
   const Image before = f.render();

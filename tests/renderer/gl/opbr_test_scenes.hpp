@@ -2,6 +2,7 @@
 // Scenes shared by the O-PBR tests (opbr_*_test.cpp): small in-memory volumes centred on the
 // origin, their TFs, and writing the images of a failing comparison.
 #include "apbr/renderer/brick_cache.hpp"
+#include "require_gpu.hpp"
 #include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/image.hpp"
@@ -18,11 +19,6 @@
 #include <vector>
 
 namespace apbr::renderer::opbr_test {
-
-#define OPBR_REQUIRE_GPU()                                     \
-  do {                                                         \
-    if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here"; \
-  } while (false)
 
 using VoxelFunction = std::function<double(std::int64_t, std::int64_t, std::int64_t)>;
 

@@ -124,6 +124,15 @@ public:
     ws_.write(net::buffer(text));
   }
 
+  /// A send that may meet a closed connection: a server that refuses a message from its frame
+  /// header closes while the rest is still being written (EPIPE or a reset), which is no failure.
+  beast::error_code trySend(const std::string& text) {
+    beast::error_code ec;
+    ws_.text(true);
+    ws_.write(net::buffer(text), ec);
+    return ec;
+  }
+
   std::optional<Message> read() {
     beast::flat_buffer buffer;
     bool done = false;

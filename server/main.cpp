@@ -61,8 +61,8 @@ int main(int argc, char** argv) {
   std::optional<bool> trustForwardedFor;
   std::vector<std::string> allowedOrigins;
   std::optional<std::int64_t> gpuBudget, sessionBudget, maxMessageBytes;
-  std::optional<double> idleTimeout, resolutionScaleMoving;
-  std::optional<std::int64_t> particleCacheMb;
+  std::optional<double> idleTimeout, resolutionScaleMoving, datasetRescan;
+  std::optional<std::int64_t> particleCacheMb, brickCacheMb;
   std::vector<std::string> dataRoots;
   int threads = 2;
   app.add_option("--config", configFile, "Config file (JSON, see config/server.json)")->check(CLI::ExistingFile);
@@ -78,6 +78,8 @@ int main(int argc, char** argv) {
   app.add_option("--resolution-scale-moving", resolutionScaleMoving,
                  "Fraction of the width and height rendered while the view moves (0.1..1)");
   app.add_option("--particle-cache-mb", particleCacheMb, "Host RAM for each session's cached particle sets, MiB");
+  app.add_option("--brick-cache-mb", brickCacheMb, "Host RAM for each open dataset's brick cache, shared by its sessions, MiB");
+  app.add_option("--dataset-rescan-s", datasetRescan, "Scan the data roots again when asked after this many seconds (0: never)");
   app.add_option("--max-message-bytes", maxMessageBytes, "Largest client message");
   app.add_option("--max-unacked-frames", maxUnacked, "Frames in flight per session");
   app.add_option("--max-messages-per-second", maxMessagesPerSecond, "Messages a session may send in any second");
@@ -110,6 +112,8 @@ int main(int argc, char** argv) {
     if (jpegStill) config.jpegQualityStill = *jpegStill;
     if (resolutionScaleMoving) config.resolutionScaleMoving = *resolutionScaleMoving;
     if (particleCacheMb) config.particleCacheMb = *particleCacheMb;
+    if (brickCacheMb) config.brickCacheMb = *brickCacheMb;
+    if (datasetRescan) config.datasetRescanSeconds = *datasetRescan;
     if (maxMessageBytes) config.maxMessageBytes = *maxMessageBytes;
     if (maxUnacked) config.maxUnackedFrames = *maxUnacked;
     if (maxMessagesPerSecond) config.maxMessagesPerSecond = *maxMessagesPerSecond;

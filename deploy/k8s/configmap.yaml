@@ -24,6 +24,8 @@ data:
       "jpeg_quality_still": 95,
       "resolution_scale_moving": 0.5,
       "particle_cache_mb": 128,
+      "brick_cache_mb": 256,
+      "dataset_rescan_s": 10,
       "max_message_bytes": 1048576,
       "max_unacked_frames": 2,
       "max_messages_per_second": 240,

@@ -47,6 +47,8 @@ void ServerConfig::validate() const {
   requireRange(jpegQualityStill >= 1 && jpegQualityStill <= 100, "jpeg_quality_still must be in 1..100");
   requireRange(resolutionScaleMoving >= 0.1 && resolutionScaleMoving <= 1.0, "resolution_scale_moving must be in [0.1, 1]");
   requireRange(particleCacheMb >= 0 && particleCacheMb <= (1 << 20), "particle_cache_mb must be in 0..1048576");
+  requireRange(brickCacheMb >= 0 && brickCacheMb <= (1 << 20), "brick_cache_mb must be in 0..1048576");
+  requireRange(datasetRescanSeconds >= 0.0 && datasetRescanSeconds <= 86400.0, "dataset_rescan_s must be in [0, 86400]");
   requireRange(maxMessageBytes >= 1024 && maxMessageBytes <= 67108864, "max_message_bytes must be in 1024..67108864");
   requireRange(maxUnackedFrames >= 1 && maxUnackedFrames <= 64, "max_unacked_frames must be in 1..64");
   requireRange(maxMessagesPerSecond >= 1 && maxMessagesPerSecond <= 1000000, "max_messages_per_second must be in 1..1000000");
@@ -86,6 +88,8 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     else if (key == "jpeg_quality_still") config.jpegQualityStill = number<int>(j, key);
     else if (key == "resolution_scale_moving") config.resolutionScaleMoving = number<double>(j, key);
     else if (key == "particle_cache_mb") config.particleCacheMb = number<std::int64_t>(j, key);
+    else if (key == "brick_cache_mb") config.brickCacheMb = number<std::int64_t>(j, key);
+    else if (key == "dataset_rescan_s") config.datasetRescanSeconds = number<double>(j, key);
     else if (key == "max_message_bytes") config.maxMessageBytes = number<std::int64_t>(j, key);
     else if (key == "max_unacked_frames") config.maxUnackedFrames = number<int>(j, key);
     else if (key == "static_root") {

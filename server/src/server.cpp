@@ -66,7 +66,6 @@ constexpr std::size_t kReadPauseQueueLength = 16;
 // at most 64) with a stats message each. A client this far behind is disconnected.
 constexpr std::size_t kMaxQueuedMessages = kReadPauseQueueLength + 2 + 2 * 64;
 constexpr auto kStatsInterval = std::chrono::milliseconds(250); // stats at most 4 a second
-constexpr std::int64_t kBrickCacheBytes = std::int64_t{256} << 20; // host RAM per opened dataset
 constexpr int kDefaultHistogramBins = 256;  // README 5.10, the histograms after open
 // Histograms waiting per session: one per field after open, plus a few requests.
 constexpr std::size_t kMaxPendingHistograms = protocol::kMaxFieldsPerDataset + 16;
@@ -268,7 +267,9 @@ public:
     const auto canonical = std::filesystem::canonical(staticRoot_, ec);
     if (ec) spdlog::warn("static_root '{}' does not exist: only the API is served", staticRoot_.string());
     else staticRoot_ = canonical;
-    scanDatasets();
+    std::lock_guard lock(catalogMutex_);
+    catalog_ = scanDatasets({});
+    lastScan_ = std::chrono::steady_clock::now();
   }
 
   const ServerConfig& config() const { return config_; }
@@ -276,11 +277,51 @@ public:
   const std::filesystem::path& staticRoot() const { return staticRoot_; }
   RenderWorker& worker() { return worker_; }
   Metrics& metrics() { return metrics_; }
-  const protocol::DatasetList& datasets() const { return datasets_; }
-  const std::filesystem::path* datasetPath(const std::string& name) const {
-    const auto it = datasetPaths_.find(name);
-    return it == datasetPaths_.end() ? nullptr : &it->second;
+  /// The datasets served now: the data roots are scanned again when the last scan is older than
+  /// dataset_rescan_s (0: never), so stores added or removed while the server runs are seen.
+  protocol::DatasetList datasets() {
+    std::lock_guard lock(catalogMutex_);
+    rescanIfDue();
+    return catalog_.list;
   }
+  /// The store of the dataset named `name`, resolved under a root; nothing if none is served.
+  /// A name not in the last scan triggers a rescan when one is due: a store just written can be
+  /// opened at once.
+  std::optional<std::filesystem::path> datasetPath(const std::string& name) {
+    std::lock_guard lock(catalogMutex_);
+    if (!catalog_.paths.count(name)) rescanIfDue();
+    const auto it = catalog_.paths.find(name);
+    if (it == catalog_.paths.end()) return std::nullopt;
+    return it->second;
+  }
+
+  /// The open dataset at `path`, shared by every session that views the same store: one copy of
+  /// its metadata and meshes and one host brick cache (brick_cache_mb), however many sessions
+  /// view it. The store's metadata is read again each time, so a store that went away is a
+  /// DataError and one replaced on disk (another identity) is opened afresh; sessions holding
+  /// the old one keep it until they let go.
+  std::shared_ptr<OpenDataset> openDataset(const std::filesystem::path& path) {
+    const auto identity = renderer::particleDatasetIdentity(renderer::ZarrStore(path), path.string());
+    if (auto live = findOpen(path, identity)) return live;
+    // Read outside the lock: the meshes may take a while, and other opens need not wait.
+    auto dataset = std::make_shared<OpenDataset>(path, config_.brickCacheMb << 20);
+    if (auto live = findOpen(path, identity)) return live; // another session opened it meanwhile
+    std::lock_guard lock(openMutex_);
+    open_.push_back({path, identity, dataset});
+    return dataset;
+  }
+  /// The open datasets and the bytes their host brick caches hold, for /metrics.
+  std::pair<std::int64_t, std::int64_t> openDatasetUse() {
+    std::lock_guard lock(openMutex_);
+    std::int64_t count = 0, bytes = 0;
+    for (const auto& entry : open_)
+      if (const auto live = entry.dataset.lock()) {
+        ++count;
+        bytes += live->cache.stats().bytes;
+      }
+    return {count, bytes};
+  }
+
   std::uint64_t nextSessionId() { return ++lastSessionId_; }
 
   /// Why a request to a guarded endpoint (/ws, /api/*, /metrics) is refused, if it is.
@@ -394,14 +435,38 @@ public:
         << "# TYPE apbr_gpu_budget_used_bytes gauge\napbr_gpu_budget_used_bytes " << worker_.usedBytes() << "\n"
         << "# HELP apbr_gpu_budget_bytes The server's total GPU budget.\n# TYPE apbr_gpu_budget_bytes gauge\n"
         << "apbr_gpu_budget_bytes " << worker_.limitBytes() << "\n";
+    const auto [openCount, cacheBytes] = openDatasetUse();
+    out << "# HELP apbr_open_datasets Datasets open, each shared by the sessions viewing it.\n"
+        << "# TYPE apbr_open_datasets gauge\napbr_open_datasets " << openCount << "\n"
+        << "# HELP apbr_brick_cache_bytes Host RAM held by the open datasets' brick caches.\n"
+        << "# TYPE apbr_brick_cache_bytes gauge\napbr_brick_cache_bytes " << cacheBytes << "\n";
     return out.str();
   }
 
 private:
-  void scanDatasets() {
+  /// The datasets and their resolved stores, from one scan of the data roots.
+  struct Catalog {
+    protocol::DatasetList list;
+    std::map<std::string, std::filesystem::path> paths;
+  };
+
+  void rescanIfDue() {
+    if (config_.datasetRescanSeconds <= 0.0) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (now - lastScan_ < std::chrono::duration<double>(config_.datasetRescanSeconds)) return;
+    catalog_ = scanDatasets(catalog_);
+    lastScan_ = now;
+  }
+
+  /// Scans the data roots; `previous` is the last scan's result, so that only what changed is
+  /// logged at info level. Reads each store's metadata (at most kMaxDatasets stores).
+  Catalog scanDatasets(const Catalog& previous) const {
     // A store is served only where it really lies under a root: a symlink in a root that leads
     // elsewhere on disk is not followed (README "Security": nothing else readable through the
     // service). A link to a store in another root is fine.
+    const bool first = lastScan_ == std::chrono::steady_clock::time_point{};
+    const auto level = first ? spdlog::level::info : spdlog::level::debug; // problems: once, at start
+    Catalog catalog;
     std::vector<std::filesystem::path> canonicalRoots;
     for (const auto& root : config_.dataRoots) {
       std::error_code ec;
@@ -412,7 +477,7 @@ private:
       std::error_code ec;
       std::filesystem::directory_iterator it(root, ec), end;
       if (ec) {
-        spdlog::warn("data root '{}': {}", root.string(), ec.message());
+        if (first) spdlog::warn("data root '{}': {}", root.string(), ec.message());
         continue;
       }
       for (; it != end; it.increment(ec)) {
@@ -426,37 +491,60 @@ private:
         const auto real = std::filesystem::canonical(path, ec);
         if (ec || std::none_of(canonicalRoots.begin(), canonicalRoots.end(),
                                [&](const auto& r) { return isUnder(real, r); })) {
-          spdlog::warn("{} leads outside the data roots{}: not served", path.string(), ec ? "" : " (" + real.string() + ")");
+          spdlog::log(first ? spdlog::level::warn : spdlog::level::debug, "{} leads outside the data roots{}: not served",
+                      path.string(), ec ? "" : " (" + real.string() + ")");
           ec.clear();
           continue;
         }
-        if (datasetPaths_.count(name)) {
-          spdlog::warn("dataset '{}' at {} hides nothing: an earlier root has it", name, path.string());
+        if (catalog.paths.count(name)) {
+          spdlog::log(level, "dataset '{}' at {} hides nothing: an earlier root has it", name, path.string());
           continue;
         }
-        if (datasets_.list.size() >= static_cast<std::size_t>(protocol::kMaxDatasets)) {
-          spdlog::warn("more than {} datasets: the rest are not served", protocol::kMaxDatasets);
-          return;
+        if (catalog.list.list.size() >= static_cast<std::size_t>(protocol::kMaxDatasets)) {
+          spdlog::log(first ? spdlog::level::warn : spdlog::level::debug, "more than {} datasets: the rest are not served",
+                      protocol::kMaxDatasets);
+          return catalog;
         }
         try {
           // The resolved path: a link changed after the scan cannot lead a session elsewhere.
           const renderer::ZarrStore store(real);
-          datasets_.list.push_back(describe(name, store.info()));
-          datasetPaths_[name] = real;
-          spdlog::info("dataset '{}': {}", name, path.string());
+          catalog.list.list.push_back(describe(name, store.info()));
+          catalog.paths[name] = real;
+          if (first || !previous.paths.count(name)) spdlog::info("dataset '{}': {}", name, path.string());
         } catch (const std::exception& e) {
           spdlog::debug("{} is not a dataset store: {}", path.string(), e.what());
         }
       }
     }
+    for (const auto& [name, path] : previous.paths)
+      if (!catalog.paths.count(name)) spdlog::info("dataset '{}' is no longer in the data roots ({})", name, path.string());
+    return catalog;
   }
 
   const ServerConfig config_;
   RenderWorker& worker_;
   protocol::Limits limits_;
   std::filesystem::path staticRoot_;
-  protocol::DatasetList datasets_;
-  std::map<std::string, std::filesystem::path> datasetPaths_;
+  std::mutex catalogMutex_; // guards catalog_ and lastScan_; held during a rescan
+  Catalog catalog_;
+  std::chrono::steady_clock::time_point lastScan_{};
+  /// A live open dataset of `path` with this identity, if any; prunes the ones no session holds.
+  std::shared_ptr<OpenDataset> findOpen(const std::filesystem::path& path, std::uint64_t identity) {
+    std::lock_guard lock(openMutex_);
+    std::erase_if(open_, [](const OpenEntry& entry) { return entry.dataset.expired(); });
+    for (const auto& entry : open_)
+      if (entry.path == path && entry.identity == identity)
+        if (auto live = entry.dataset.lock()) return live;
+    return nullptr;
+  }
+  struct OpenEntry {
+    std::filesystem::path path;
+    std::uint64_t identity = 0;
+    std::weak_ptr<OpenDataset> dataset;
+  };
+  std::mutex openMutex_;
+  // Bound: one per (store, identity) some session holds (at most max_sessions); pruned at each open.
+  std::vector<OpenEntry> open_;
   Metrics metrics_;
   std::atomic<std::uint64_t> lastSessionId_{0};
   net::thread_pool histogramPool_{1};
@@ -805,10 +893,10 @@ private:
 
   void dispatch(const protocol::RequestId& id, const protocol::Open& open) {
     requireHello(id, "open");
-    const auto* path = state_->datasetPath(open.dataset);
+    const auto path = state_->datasetPath(open.dataset);
     if (!path) throw error(protocol::ErrorCode::UnknownDataset, "open.dataset: no dataset named '" + open.dataset + "'", id);
     // Opening reads only the store's metadata and meshes: small, so it stays on this thread.
-    auto dataset = std::make_shared<OpenDataset>(*path, kBrickCacheBytes);
+    auto dataset = state_->openDataset(*path);
     const auto& info = dataset->store.info();
     glm::dvec3 lo, hi;
     info.grid.worldBounds(lo, hi);

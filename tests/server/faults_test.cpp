@@ -355,14 +355,13 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
   REQUIRE_GPU();
   apbr::test::TempDir dir;
   const auto root = dir / "data";
-  const auto store = writeStore(root, "flow", {48, 32, 32}, 4, 16);
+  const auto store = writeStore(root, "flow", {48, 32, 32}, 5, 16);
   const auto before = snapshot(root);
   ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "256", "--session-budget-mb", "64"}));
 
-  // `cached` views step 1 before its brick breaks: its host brick cache (256 MiB a dataset) and
-  // the GPU hold the brick, so it goes on rendering step 1 from memory. `other` stays on step 0.
-  // `hit` opened the store before the fault but never read steps 1..3: each step it asks for
-  // after its brick broke must be read from the disk.
+  // The three sessions share one open dataset and its host brick cache. `cached` views step 1,
+  // `other` stays on step 0. Nobody has read steps 2..4: each step `hit` asks for after its brick
+  // broke must be read from the disk.
   Session cached(server.port(), "cached"), other(server.port(), "other"), hit(server.port(), "hit");
   ASSERT_TRUE(cached.start("flow") && other.start("flow") && hit.start("flow"));
   ASSERT_TRUE(cached.request(timeStep(1)).frame);
@@ -373,11 +372,11 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
     std::function<std::string(const std::string&)> damage; // the broken file's bytes from the good ones
   };
   const std::vector<Fault> faults{
-      {1, "truncated to half its length", [](const std::string& good) { return good.substr(0, good.size() / 2); }},
+      {2, "truncated to half its length", [](const std::string& good) { return good.substr(0, good.size() / 2); }},
       // Blosc's 16-byte header kept, the block offsets and compressed blocks garbage.
-      {2, "garbage after an intact header",
+      {3, "garbage after an intact header",
        [](const std::string& good) { return good.substr(0, 16) + std::string(good.size() - 16, '\xff'); }},
-      {3, "longer than its header says", [](const std::string& good) { return good + std::string(100, '\0'); }},
+      {4, "longer than its header says", [](const std::string& good) { return good + std::string(100, '\0'); }},
   };
   for (const auto& fault : faults) {
     SCOPED_TRACE(fault.what);

@@ -29,6 +29,8 @@ struct ServerConfig {
   int jpegQualityStill = 95;
   double resolutionScaleMoving = 0.5;           // of the width and height while the view moves
   std::int64_t particleCacheMb = 128;           // each session's particle-set cache (host RAM)
+  std::int64_t brickCacheMb = 256;              // each open dataset's brick cache (host RAM), shared by its sessions
+  double datasetRescanSeconds = 10.0;           // data roots scanned again when asked after this long; 0: never
   std::int64_t maxMessageBytes = std::int64_t{1} << 20;
   int maxUnackedFrames = 2;
   int maxMessagesPerSecond = 240;               // per session (protocol README 8)

@@ -12,6 +12,7 @@
 #include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_memory.hpp"
+#include "apbr/renderer/histogram.hpp"
 #include "apbr/renderer/mesh.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
@@ -19,6 +20,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <functional>
+#include <list>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -29,6 +31,27 @@
 
 namespace apbr::server {
 
+/// The histograms already computed from one open dataset, by field, step and bins: an LRU of
+/// at most kMaxEntries (each at most kMaxHistogramBins counts, 32 KiB), so at most 8 MiB.
+/// Thread-safe; a histogram is computed outside the lock, so a slow one blocks no reader.
+class HistogramCache {
+public:
+  static constexpr std::size_t kMaxEntries = 256;
+  struct Key {
+    std::size_t field = 0;
+    std::int64_t step = 0;
+    int bins = 0;
+    auto operator<=>(const Key&) const = default;
+  };
+  /// The cached histogram, or `compute()`'s (kept); `cached` says which.
+  renderer::FieldHistogram get(const Key& key, const std::function<renderer::FieldHistogram()>& compute, bool& cached);
+
+private:
+  std::mutex mutex_;
+  std::list<std::pair<Key, renderer::FieldHistogram>> entries_; // most recently used first
+  std::map<Key, decltype(entries_)::iterator> index_;
+};
+
 /// An opened dataset: the store, its host brick cache and its meshes, shared by the session
 /// that opened it and the jobs in flight (a job keeps it alive if the session opens another).
 struct OpenDataset {
@@ -36,6 +59,7 @@ struct OpenDataset {
   renderer::ZarrStore store;
   renderer::BrickCache cache;
   std::vector<renderer::TriangleMesh> meshes;
+  HistogramCache histograms;
 };
 
 /// How the session's AdaptiveRenderer refines; a change makes a new renderer (the old one's GPU

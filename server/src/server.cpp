@@ -240,6 +240,8 @@ struct Metrics {
   std::atomic<std::int64_t> errors{0};
   std::atomic<std::int64_t> framesDropped{0};
   std::atomic<std::int64_t> framesUnchanged{0}; // requests that needed no frame: nothing changed
+  std::atomic<std::int64_t> histogramsComputed{0};
+  std::atomic<std::int64_t> histogramsCached{0}; // served from an open dataset's histogram cache
   std::array<std::atomic<std::int64_t>, kRefusalNames.size()> refusals{};
   void refuse(Refusal reason) { refusals[static_cast<std::size_t>(reason)].fetch_add(1); }
   std::mutex renderMutex;
@@ -415,6 +417,10 @@ public:
         << "# TYPE apbr_frames_dropped_total counter\napbr_frames_dropped_total " << metrics_.framesDropped.load()
         << "\n# HELP apbr_frames_unchanged_total Requests answered with nothing: the view was refined and unchanged.\n"
         << "# TYPE apbr_frames_unchanged_total counter\napbr_frames_unchanged_total " << metrics_.framesUnchanged.load()
+        << "\n# HELP apbr_histograms_total Histograms answered, computed from the bricks or from the cache.\n"
+        << "# TYPE apbr_histograms_total counter\napbr_histograms_total{source=\"computed\"} "
+        << metrics_.histogramsComputed.load() << "\napbr_histograms_total{source=\"cached\"} "
+        << metrics_.histogramsCached.load()
         << "\n# HELP apbr_refusals_total Requests, connections and messages refused, by reason.\n"
         << "# TYPE apbr_refusals_total counter\n";
     for (std::size_t i = 0; i < kRefusalNames.size(); ++i)
@@ -1037,6 +1043,7 @@ private:
     std::optional<protocol::Histogram> histogram;
     protocol::ErrorCode code = protocol::ErrorCode::Internal;
     std::string error;
+    bool cached = false; // served from the dataset's histogram cache
   };
 
   /// Queued for the server's histogram thread, one job of this session at a time; the answers
@@ -1054,9 +1061,12 @@ private:
       HistogramResult result;
       result.id = job.id;
       try {
-        // The renderer library reads the step through the dataset's host brick cache, which
-        // keeps the bricks for the renders that follow.
-        const auto computed = renderer::computeHistogram(job.dataset->cache, job.field, job.step, job.bins);
+        // Computed once per open dataset: the renderer library reads the step through the
+        // dataset's host brick cache, which keeps the bricks for the renders that follow.
+        const auto computed = job.dataset->histograms.get(
+            {job.field, job.step, job.bins},
+            [&] { return renderer::computeHistogram(job.dataset->cache, job.field, job.step, job.bins); },
+            result.cached);
         protocol::Histogram histogram;
         histogram.field = job.dataset->store.info().fields[job.field].name;
         histogram.step = job.step;
@@ -1086,6 +1096,7 @@ private:
 
   void onHistogram(HistogramResult result) {
     histograms_.pop_front();
+    if (result.histogram) (result.cached ? state_->metrics().histogramsCached : state_->metrics().histogramsComputed)++;
     if (closing_) return;
     if (result.histogram) sendMessage(result.id, std::move(*result.histogram));
     else replyError(result.code, "histogram: " + result.error, result.id);

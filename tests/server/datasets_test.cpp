@@ -70,7 +70,7 @@ struct Viewer {
     client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":32}})");
     EXPECT_TRUE(client.readText("welcome"));
     client.send(json{{"type", "open"}, {"id", "open"}, {"dataset", dataset}}.dump());
-    std::size_t histograms = 0, fields = 0;
+    std::size_t fields = 0;
     for (int i = 0; i < 16; ++i) { // bound: far more than the replies to one open
       const auto message = client.read();
       if (!message) break;
@@ -84,8 +84,8 @@ struct Viewer {
         reply = j;
         fields = j.at("transfer_functions").size();
       }
-      if (j.at("type") == "histogram") ++histograms;
-      if (opened() && histograms == fields) break;
+      if (j.at("type") == "histogram") histograms.push_back(j.at("bins"));
+      if (opened() && histograms.size() == fields) break;
     }
   }
   bool opened() const { return code() == "opened"; }
@@ -96,6 +96,7 @@ struct Viewer {
   }
   WsClient client;
   json reply;
+  std::vector<json> histograms; // the bins of each, in the order received
 };
 
 TEST(Datasets, SessionsViewingOneStoreShareItsOpenDatasetAndBrickCache) {
@@ -112,12 +113,18 @@ TEST(Datasets, SessionsViewingOneStoreShareItsOpenDatasetAndBrickCache) {
     EXPECT_EQ(metricOf(port, "apbr_open_datasets"), 1.0);
     const double one = metricOf(port, "apbr_brick_cache_bytes"); // step 0's bricks, read once
     EXPECT_GT(one, 0.0);
-    // The second session's histograms of the same step come from the bricks the first read:
-    // one open dataset, and its cache holds no more than before.
+    const double fields = static_cast<double>(a.reply.at("transfer_functions").size());
+    EXPECT_EQ(metricOf(port, "apbr_histograms_total{source=\"computed\"}"), fields);
+    EXPECT_EQ(metricOf(port, "apbr_histograms_total{source=\"cached\"}"), 0.0);
+    // The second session shares the open dataset: its brick cache holds no more than before,
+    // and the histograms of the same step are the ones already computed.
     Viewer b(port, "tiny");
     ASSERT_TRUE(b.opened()) << b.reply.dump();
     EXPECT_EQ(metricOf(port, "apbr_open_datasets"), 1.0);
     EXPECT_EQ(metricOf(port, "apbr_brick_cache_bytes"), one);
+    EXPECT_EQ(metricOf(port, "apbr_histograms_total{source=\"computed\"}"), fields);
+    EXPECT_EQ(metricOf(port, "apbr_histograms_total{source=\"cached\"}"), fields);
+    EXPECT_EQ(b.histograms, a.histograms);
 
     Viewer c(port, "other");
     ASSERT_TRUE(c.opened());

@@ -561,7 +561,10 @@ TEST(Faults, StoreMovedAwayOrBrickReplacedByAFolderIsADataErrorUntilRestored) {
   const auto root = dir / "data";
   const auto store = writeStore(root, "flow", {48, 32, 32}, 3, 16);
   const auto before = snapshot(root);
-  ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "256", "--session-budget-mb", "64"}));
+  // No rescans: a rescan while the store is away would drop it from the list, and a late open
+  // would get unknown_dataset instead of reaching the missing files (datasets_test.cpp tests
+  // rescans).
+  ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "256", "--session-budget-mb", "64", "--dataset-rescan-s", "0"}));
   Session a(server.port(), "a"), hit(server.port(), "hit");
   ASSERT_TRUE(a.start("flow") && hit.start("flow"));
   // `a` has rendered step 0 before the store goes: its bricks are in memory (host cache, GPU).

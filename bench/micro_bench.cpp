@@ -80,6 +80,7 @@ void storeBrickRead(benchmark::State& state) {
   info.brickSize = 64;
   StoreWriteOptions options;
   options.compressor = static_cast<Compressor>(state.range(0));
+  options.checksums = state.range(1) != 0; // the CRC-32 checked on every read
   {
     ZarrStoreWriter writer(path, info, options);
     auto reader = data.slabReader(0, 0);
@@ -95,7 +96,8 @@ void storeBrickRead(benchmark::State& state) {
   state.SetBytesProcessed(state.iterations() * 64 * 64 * 64);
   std::filesystem::remove_all(path);
 }
-BENCHMARK(storeBrickRead)->Arg(int(Compressor::None))->Arg(int(Compressor::BloscLz4))->Arg(int(Compressor::BloscZstd));
+// Args: compressor (None, BloscLz4, BloscZstd), checksums (0, 1).
+BENCHMARK(storeBrickRead)->ArgsProduct({{int(Compressor::None), int(Compressor::BloscLz4), int(Compressor::BloscZstd)}, {0, 1}});
 
 void cpuParticleGeneration(benchmark::State& state) {
   MemoryDataset data = blob(64);

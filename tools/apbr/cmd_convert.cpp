@@ -20,6 +20,7 @@ struct ConvertOptions {
   std::int64_t rawSkip = 0;
   std::vector<std::string> meshes;
   std::string compressor = "lz4";
+  bool checksums = true;
   std::int64_t brickSize = 64;
   std::string nonUniform = "resample";
   std::optional<double> missingValue;
@@ -61,6 +62,7 @@ Command convertCommand() {
     sub->add_option("--raw-skip", o->rawSkip, "Raw input: header bytes to skip")->check(CLI::NonNegativeNumber);
     sub->add_option("--mesh", o->meshes, "Triangle mesh (OBJ, PLY, STL) to store with the dataset");
     sub->add_option("--compressor", o->compressor, "Brick compression")->check(CLI::IsMember({"none", "lz4", "zstd"}));
+    sub->add_option("--checksums", o->checksums, "A CRC-32 behind every brick, checked on every read (true/false)");
     sub->add_option("--brick-size", o->brickSize, "Brick edge in voxels")->check(CLI::Range(8, 256));
     sub->add_option("--non-uniform", o->nonUniform, "A non-uniform axis is resampled or rejected")
         ->check(CLI::IsMember({"resample", "reject"}));
@@ -103,6 +105,7 @@ Command convertCommand() {
       request.meshes = o->meshes;
       request.brickSize = o->brickSize;
       request.write.compressor = renderer::parseCompressorName(o->compressor);
+      request.write.checksums = o->checksums;
       request.write.threads = o->threads;
       request.nonUniform = o->nonUniform == "reject" ? renderer::NonUniformAxis::Reject : renderer::NonUniformAxis::Resample;
       request.missingValue = o->missingValue;

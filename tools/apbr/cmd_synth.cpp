@@ -16,6 +16,7 @@ struct SynthCliOptions {
   std::int64_t steps = 8;
   std::int64_t seed = 1;
   std::string compressor = "lz4";
+  bool checksums = true;
   int threads = 0;
 };
 } // namespace
@@ -29,6 +30,7 @@ Command synthCommand() {
     sub->add_option("--steps", o->steps, "Time steps")->check(CLI::PositiveNumber);
     sub->add_option("--seed", o->seed, "Random seed")->check(CLI::NonNegativeNumber);
     sub->add_option("--compressor", o->compressor, "Brick compression")->check(CLI::IsMember({"none", "lz4", "zstd"}));
+    sub->add_option("--checksums", o->checksums, "A CRC-32 behind every brick, checked on every read (true/false)");
     sub->add_option("--threads", o->threads, "Threads (0: all cores)")->check(CLI::Range(0, 1024));
     return [=] {
       if (!sub->parsed()) return;
@@ -39,6 +41,7 @@ Command synthCommand() {
       options.threads = o->threads;
       renderer::StoreWriteOptions write;
       write.compressor = renderer::parseCompressorName(o->compressor);
+      write.checksums = o->checksums;
       write.threads = o->threads;
       Progress progress("generating");
       write.progress = [&progress](std::int64_t done, std::int64_t total) { progress.update(done, total); };

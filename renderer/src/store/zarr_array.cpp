@@ -5,6 +5,11 @@
 #include "store/file_io.hpp"
 #include "store/store_layout.hpp"
 
+#include <zlib.h>
+
+#include <cstring>
+#include <limits>
+
 namespace apbr::renderer::store {
 
 nlohmann::json readJsonFile(const std::filesystem::path& file) {
@@ -20,14 +25,48 @@ void writeJsonFile(const std::filesystem::path& file, const nlohmann::json& json
   writeFile(file, std::as_bytes(std::span(text.data(), text.size())), "metadata file");
 }
 
+std::uint32_t crc32Of(std::span<const std::byte> bytes) {
+  uLong crc = crc32(0L, Z_NULL, 0);
+  const auto* data = reinterpret_cast<const Bytef*>(bytes.data());
+  std::size_t left = bytes.size();
+  while (left > 0) { // zlib takes at most a uInt at a time
+    const auto n = static_cast<uInt>(std::min<std::size_t>(left, std::numeric_limits<uInt>::max()));
+    crc = crc32(crc, data, n);
+    data += n;
+    left -= n;
+  }
+  return static_cast<std::uint32_t>(crc);
+}
+
+namespace {
+
+void putLittleEndian(std::uint32_t value, std::byte* out) {
+  for (int i = 0; i < 4; ++i) out[i] = static_cast<std::byte>((value >> (8 * i)) & 0xffu);
+}
+
+std::uint32_t getLittleEndian(const std::byte* in) {
+  std::uint32_t value = 0;
+  for (int i = 0; i < 4; ++i) value |= static_cast<std::uint32_t>(in[i]) << (8 * i);
+  return value;
+}
+
+} // namespace
+
+void prependChecksum(std::span<const std::byte> data, std::span<std::byte> out) {
+  putLittleEndian(crc32Of(data), out.data());
+  std::memcpy(out.data() + checksumBytes, data.data(), data.size());
+}
+
 nlohmann::json zarrArrayJson(const std::vector<std::int64_t>& shape, const std::vector<std::int64_t>& chunks,
-                             std::string_view dtype, const nlohmann::json& fillValue, Compressor compressor, int level) {
+                             std::string_view dtype, const nlohmann::json& fillValue, Compressor compressor, int level,
+                             bool checksum) {
   nlohmann::json codec = nullptr;
   if (compressor != Compressor::None)
     // shuffle 1 is byte shuffle; blocksize 0 lets Blosc choose (numcodecs' defaults).
     codec = {{"id", "blosc"}, {"cname", bloscCodecName(compressor)}, {"clevel", level}, {"shuffle", 1}, {"blocksize", 0}};
   return {{"zarr_format", 2},     {"shape", shape},   {"chunks", chunks},  {"dtype", std::string(dtype)},
-          {"compressor", codec},  {"fill_value", fillValue}, {"order", "C"}, {"filters", nullptr},
+          {"compressor", codec},  {"fill_value", fillValue}, {"order", "C"},
+          {"filters", checksum ? nlohmann::json::array({{{"id", "crc32"}}}) : nlohmann::json(nullptr)},
           {"dimension_separator", "."}};
 }
 
@@ -85,8 +124,18 @@ void ZarrArray::parse(const nlohmann::json& meta, const std::filesystem::path& f
   dtype_ = meta.at("dtype").get<std::string>();
   if (meta.value("order", "") != "C") throw DataError(where + "order is not \"C\" (Fortran order is not supported)");
   if (meta.contains("filters") && !meta.at("filters").is_null() &&
-      !(meta.at("filters").is_array() && meta.at("filters").empty()))
-    throw DataError(where + "filters are not supported (found " + meta.at("filters").dump() + ")");
+      !(meta.at("filters").is_array() && meta.at("filters").empty())) {
+    const nlohmann::json& filters = meta.at("filters");
+    const bool oneCrc = filters.is_array() && filters.size() == 1 && filters[0].is_object() &&
+                        filters[0].value("id", "") == "crc32";
+    const std::string location = oneCrc && filters[0].contains("location") && filters[0].at("location").is_string()
+                                     ? filters[0].at("location").get<std::string>()
+                                     : "start";
+    if (!oneCrc || (location != "start" && location != "end"))
+      throw DataError(where + "filters are not supported (found " + filters.dump() +
+                      "; only one {\"id\": \"crc32\"} is)");
+    checksum_ = location == "start" ? Checksum::Start : Checksum::End;
+  }
   if (!meta.contains("compressor")) throw DataError(where + "compressor is missing");
   const nlohmann::json& codec = meta.at("compressor");
   if (!codec.is_null()) {
@@ -124,12 +173,25 @@ std::filesystem::path ZarrArray::chunkFile(std::span<const std::int64_t> index) 
 
 void ZarrArray::readChunk(std::span<const std::int64_t> index, std::span<std::byte> out) const {
   const std::filesystem::path file = chunkFile(index);
-  if (!compressed_) {
-    readFileExact(file, out, "chunk");
+  if (checksum_ == Checksum::None) {
+    if (!compressed_) readFileExact(file, out, "chunk");
+    else bloscDecompress(readFile(file, out.size() + bloscOverhead, "chunk"), out, file);
     return;
   }
-  const std::vector<std::byte> encoded = readFile(file, out.size() + bloscOverhead, "chunk");
-  bloscDecompress(encoded, out, file);
+  std::vector<std::byte> decoded(out.size() + checksumBytes);
+  if (!compressed_) readFileExact(file, decoded, "chunk");
+  else bloscDecompress(readFile(file, decoded.size() + bloscOverhead, "chunk"), decoded, file);
+  const std::size_t at = checksum_ == Checksum::Start ? 0 : out.size();
+  const std::size_t dataAt = checksum_ == Checksum::Start ? checksumBytes : 0;
+  const auto data = std::span<const std::byte>(decoded).subspan(dataAt, out.size());
+  const std::uint32_t stored = getLittleEndian(decoded.data() + at);
+  const std::uint32_t computed = crc32Of(data);
+  if (stored != computed) {
+    char detail[64];
+    std::snprintf(detail, sizeof detail, "stored %08x, computed %08x", stored, computed);
+    throw DataError("chunk " + quoted(file) + " is damaged: its CRC-32 does not match (" + detail + ")");
+  }
+  std::memcpy(out.data(), data.data(), out.size());
 }
 
 } // namespace apbr::renderer::store

@@ -17,10 +17,21 @@ namespace apbr::renderer::store {
 nlohmann::json readJsonFile(const std::filesystem::path& file);
 void writeJsonFile(const std::filesystem::path& file, const nlohmann::json& json);
 
-/// The .zarray this store writes: order C, no filters, "." separator, Blosc with byte shuffle or
-/// no compressor. `fillValue` is a number or "NaN" (Zarr's JSON spelling of a float NaN).
+/// The .zarray this store writes: order C, "." separator, Blosc with byte shuffle or no
+/// compressor, and with `checksum` the one filter numcodecs calls "crc32" (below). `fillValue` is
+/// a number or "NaN" (Zarr's JSON spelling of a float NaN).
 nlohmann::json zarrArrayJson(const std::vector<std::int64_t>& shape, const std::vector<std::int64_t>& chunks,
-                             std::string_view dtype, const nlohmann::json& fillValue, Compressor compressor, int level);
+                             std::string_view dtype, const nlohmann::json& fillValue, Compressor compressor, int level,
+                             bool checksum = false);
+
+/// The "crc32" filter (numcodecs' CRC32, Zarr v2): the chunk's bytes behind their zlib CRC-32 as
+/// 4 bytes little-endian ("location": "start", the default) or after them ("end"). It is applied
+/// before the compressor, so it checks the decoded bytes: damage the decompressor cannot see
+/// (a flipped byte inside a literal run) is caught too.
+inline constexpr std::size_t checksumBytes = 4;
+std::uint32_t crc32Of(std::span<const std::byte> bytes);
+/// `data` with its checksum at the start, into `out` (data.size() + checksumBytes).
+void prependChecksum(std::span<const std::byte> data, std::span<std::byte> out);
 
 /// The name of a chunk inside its array's directory: indices joined by the separator.
 std::filesystem::path chunkName(std::span<const std::int64_t> index, char separator);
@@ -29,7 +40,8 @@ std::filesystem::path chunkName(std::span<const std::int64_t> index, char separa
 class ZarrArray {
 public:
   /// Reads `dir`/.zarray. Throws DataError naming the file if it is missing, not Zarr v2, not C
-  /// order, has filters, a compressor other than Blosc, or a separator other than "." or "/".
+  /// order, has filters other than one "crc32", a compressor other than Blosc, or a separator
+  /// other than "." or "/".
   explicit ZarrArray(std::filesystem::path dir);
 
   const std::filesystem::path& dir() const { return dir_; }
@@ -38,6 +50,7 @@ public:
   const std::vector<std::int64_t>& chunks() const { return chunks_; }
   const std::string& dtype() const { return dtype_; }
   bool compressed() const { return compressed_; }
+  bool checksummed() const { return checksum_ != Checksum::None; }
 
   /// DataError naming .zarray unless shape and chunks are exactly these.
   void requireLayout(const std::vector<std::int64_t>& shape, const std::vector<std::int64_t>& chunks) const;
@@ -46,7 +59,8 @@ public:
 
   std::filesystem::path chunkFile(std::span<const std::int64_t> index) const;
   /// Reads one whole chunk (every chunk, edge chunks too, is chunks() in size) into `out`, which
-  /// holds exactly that many elements. A missing file is an error, never fill values.
+  /// holds exactly that many elements. A missing file is an error, never fill values; so is a
+  /// checksum that does not match, naming the file.
   void readChunk(std::span<const std::int64_t> index, std::span<std::byte> out) const;
 
 private:
@@ -57,6 +71,7 @@ private:
   std::vector<std::int64_t> chunks_;
   std::string dtype_;
   bool compressed_ = false;
+  enum class Checksum { None, Start, End } checksum_ = Checksum::None;
   char separator_ = '.';
 };
 

@@ -101,6 +101,7 @@ private:
 /// Per-thread buffers: one brick as stored and, when compressing, its worst-case Blosc output.
 struct WorkerBuffers {
   std::vector<std::byte> brick;
+  std::vector<std::byte> checked; // the brick behind its CRC-32 (StoreWriteOptions::checksums)
   std::vector<std::byte> packed;
   store::ValueRange range;
 };
@@ -166,7 +167,8 @@ struct ZarrStoreWriter::Impl {
       makeDirectory(root / f.name);
       store::writeJsonFile(root / f.name / ".zarray",
                            store::zarrArrayJson({info.stepCount(), d[2], d[1], d[0]}, {1, b, b, b}, zarrDtype(f.type),
-                                                fillValueJson(f.type), options.compressor, options.compressionLevel));
+                                                fillValueJson(f.type), options.compressor, options.compressionLevel,
+                                                options.checksums));
       const fs::path ranges = root / store::brickRangeGroup / f.name;
       makeDirectory(ranges);
       store::writeJsonFile(ranges / ".zarray",
@@ -208,8 +210,12 @@ struct ZarrStoreWriter::Impl {
     ranges[at + 1] = r.max;
 
     std::span<const std::byte> encoded = w.brick;
+    if (options.checksums) {
+      store::prependChecksum(w.brick, w.checked);
+      encoded = w.checked;
+    }
     if (options.compressor != Compressor::None)
-      encoded = std::span(w.packed).first(store::bloscCompress(options.compressor, options.compressionLevel, bpv, w.brick, w.packed));
+      encoded = std::span(w.packed).first(store::bloscCompress(options.compressor, options.compressionLevel, bpv, encoded, w.packed));
     const std::int64_t index[] = {step, bz, by, bx};
     store::writeFile(partial.path() / f.name / store::chunkName(index, '.'), encoded, "chunk");
   }
@@ -269,13 +275,15 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
   const std::size_t bpv = bytesPerVoxel(f.type);
   const Index3 counts = s.info.brickGrid().counts();
   const std::size_t sliceBytes = static_cast<std::size_t>(d[0] * d[1]) * bpv;
-  // Memory bound of a step: this one slab of B slices, plus two bricks per worker thread.
+  // Memory bound of a step: this one slab of B slices, plus three bricks per worker thread.
   std::vector<std::byte> slab(sliceBytes * static_cast<std::size_t>(std::min(b, d[2])));
   std::vector<WorkerBuffers> workers(static_cast<std::size_t>(s.threadCount(counts[0] * counts[1])));
   const std::size_t brickBytes = static_cast<std::size_t>(b * b * b) * bpv;
   for (WorkerBuffers& w : workers) {
     w.brick.resize(brickBytes);
-    if (s.options.compressor != Compressor::None) w.packed.resize(brickBytes + store::bloscOverhead);
+    const std::size_t encodedBytes = brickBytes + (s.options.checksums ? store::checksumBytes : 0);
+    if (s.options.checksums) w.checked.resize(encodedBytes);
+    if (s.options.compressor != Compressor::None) w.packed.resize(encodedBytes + store::bloscOverhead);
   }
   std::vector<float> ranges(static_cast<std::size_t>(s.info.brickGrid().count()) * 2);
 

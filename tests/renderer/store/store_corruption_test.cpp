@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include <fstream>
+#include <algorithm>
 #include <functional>
 #include <random>
 
@@ -36,14 +37,20 @@ void editJson(const fs::path& file, const std::function<void(nlohmann::json&)>& 
   std::ofstream(file, std::ios::trunc) << j.dump();
 }
 
-/// A small float32 store (3 x 2 x 1 bricks of 16, one step) to damage.
+/// A brick's decoded bytes: 16^3 float32 voxels, behind their 4-byte CRC-32 when checksummed.
+constexpr std::size_t kBrickBytes = 16u * 16 * 16 * 4;
+constexpr std::size_t kChecksummedBrickBytes = kBrickBytes + 4;
+
+/// A small float32 store (3 x 2 x 1 bricks of 16, one step) to damage; its bricks checksummed
+/// (the writer's default) unless `checksums` is false.
 class StoreCorruption : public testing::Test {
 protected:
-  void write(Compressor compressor) {
+  void write(Compressor compressor, bool checksums = true) {
     data_ = std::make_unique<MemoryDataset>(singleFieldInfo(ScalarType::Float32, {40, 20, 5}, 16, 1));
     fillPattern(*data_);
     renderer::StoreWriteOptions options;
     options.compressor = compressor;
+    options.checksums = checksums;
     writeStore(*data_, path(), options);
   }
   fs::path path() const { return dir_ / "s.zarr"; }
@@ -110,8 +117,10 @@ TEST_F(StoreCorruption, EverySingleByteHeaderFlipIsAnErrorOrACleanRead) {
   EXPECT_GT(errors, 20) << "most header damage is detected";
 }
 
-TEST_F(StoreCorruption, PayloadDamageIsAnErrorOrACleanRead) {
-  write(Compressor::BloscZstd);
+TEST_F(StoreCorruption, PayloadDamageWithoutChecksumsIsAnErrorOrACleanRead) {
+  // Without checksums some damage decodes to other voxels: what must never happen is a crash or
+  // an over-read (this runs under ASan too).
+  write(Compressor::BloscZstd, false);
   const std::vector<char> original = readBytes(chunk());
   ASSERT_GT(original.size(), 64u);
   std::mt19937 random(1234);
@@ -131,24 +140,76 @@ TEST_F(StoreCorruption, PayloadDamageIsAnErrorOrACleanRead) {
   }
 }
 
+TEST_F(StoreCorruption, PayloadDamageWithChecksumsIsAnErrorOrTheSameVoxels) {
+  // With the CRC-32 behind every brick, damage that still decompresses is caught as well: each
+  // read either fails naming the chunk or returns exactly the voxels written.
+  for (const Compressor compressor : {Compressor::BloscLz4, Compressor::BloscZstd}) {
+    write(compressor);
+    const auto good = ZarrStore(path()).readBrick(0, 0, {2, 1, 0});
+    const std::vector<char> original = readBytes(chunk());
+    ASSERT_GT(original.size(), 64u);
+    std::mt19937 random(1234);
+    int checksumErrors = 0;
+    for (int trial = 0; trial < 200; ++trial) {
+      std::vector<char> bytes = original;
+      const std::size_t at = 16 + random() % (bytes.size() - 16); // past Blosc's header
+      bytes[at] = static_cast<char>(bytes[at] ^ static_cast<char>(1 + random() % 255));
+      writeBytes(chunk(), bytes);
+      const ZarrStore store(path());
+      try {
+        const auto read = store.readBrick(0, 0, {2, 1, 0});
+        ASSERT_EQ(read.byteSize(), good.byteSize());
+        EXPECT_TRUE(std::equal(read.data(), read.data() + read.byteSize(), good.data()))
+            << "byte " << at << " damaged: other voxels read back with no error";
+      } catch (const renderer::DataError& e) {
+        EXPECT_NE(std::string(e.what()).find("0.0.1.2"), std::string::npos) << e.what();
+        if (std::string(e.what()).find("CRC-32") != std::string::npos) ++checksumErrors;
+      }
+    }
+    // The checksum, not only the decompressor, is what finds some of them.
+    EXPECT_GT(checksumErrors, 0);
+    fs::remove_all(path());
+  }
+}
+
+TEST_F(StoreCorruption, AnyFlippedByteOfAnUncompressedChecksummedChunkIsACrcError) {
+  write(Compressor::None);
+  const std::vector<char> original = readBytes(chunk());
+  ASSERT_EQ(original.size(), kChecksummedBrickBytes);
+  for (std::size_t at = 0; at < original.size(); at += 97) {
+    std::vector<char> bytes = original;
+    bytes[at] = static_cast<char>(bytes[at] ^ 0x01);
+    writeBytes(chunk(), bytes);
+    SCOPED_TRACE("flipped byte " + std::to_string(at));
+    readDamagedBrick("CRC-32 does not match");
+  }
+  writeBytes(chunk(), original);
+  EXPECT_NO_THROW(ZarrStore(path()).readBrick(0, 0, {2, 1, 0}));
+}
+
 TEST_F(StoreCorruption, CompressedChunkLargerThanAnyEncodingIsADataError) {
   write(Compressor::BloscLz4);
   std::vector<char> bytes = readBytes(chunk());
-  bytes.resize(16 * 16 * 16 * 4 + 17, 'x');
+  bytes.resize(kChecksummedBrickBytes + 17, 'x');
   writeBytes(chunk(), bytes);
   readDamagedBrick("more than the");
 }
 
 TEST_F(StoreCorruption, UncompressedChunkOfTheWrongSizeIsADataError) {
-  write(Compressor::None);
-  std::vector<char> bytes = readBytes(chunk());
-  ASSERT_EQ(bytes.size(), 16u * 16 * 16 * 4);
-  bytes.push_back(0);
-  writeBytes(chunk(), bytes);
-  readDamagedBrick("expected exactly 16384");
-  bytes.resize(100);
-  writeBytes(chunk(), bytes);
-  readDamagedBrick("is 100 bytes");
+  for (const bool checksums : {true, false}) {
+    SCOPED_TRACE(checksums ? "checksummed" : "no checksums");
+    write(Compressor::None, checksums);
+    const std::size_t size = checksums ? kChecksummedBrickBytes : kBrickBytes;
+    std::vector<char> bytes = readBytes(chunk());
+    ASSERT_EQ(bytes.size(), size);
+    bytes.push_back(0);
+    writeBytes(chunk(), bytes);
+    readDamagedBrick("expected exactly " + std::to_string(size));
+    bytes.resize(100);
+    writeBytes(chunk(), bytes);
+    readDamagedBrick("is 100 bytes");
+    fs::remove_all(path());
+  }
 }
 
 TEST_F(StoreCorruption, DirectoryWhereAChunkShouldBeIsADataError) {

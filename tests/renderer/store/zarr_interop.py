@@ -147,19 +147,20 @@ def check(path):
 def write(path, nx, ny, nz, steps, brick):
     root = zarr.open_group(path, mode="w-")
     shape = (steps, nz, ny, nx)
-    codecs = {  # one field per way of storing chunks, and one with nested chunk directories
-        "u8": (numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE), "."),
-        "u16": (numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE), "."),
-        "i16": (None, "."),
-        "f32": (numcodecs.Blosc(cname="lz4", clevel=1, shuffle=numcodecs.Blosc.BITSHUFFLE), "/"),
+    codecs = {  # one field per way of storing chunks, two with numcodecs' CRC32 filter, one nested
+        "u8": (numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE), ".", None),
+        "u16": (numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.SHUFFLE), ".", [numcodecs.CRC32()]),
+        "i16": (None, ".", [numcodecs.CRC32()]),
+        "f32": (numcodecs.Blosc(cname="lz4", clevel=1, shuffle=numcodecs.Blosc.BITSHUFFLE), "/", None),
     }
     ranges = root.create_group("brick_range")
     fields = []
     for index, (name, dtype, missing, units) in enumerate(FIELDS):
         values = pattern(index, dtype, missing, shape, brick)
-        compressor, separator = codecs[name]
+        compressor, separator, filters = codecs[name]
         a = root.create_dataset(name, shape=shape, chunks=(1, brick, brick, brick), dtype=dtype,
-                                compressor=compressor, fill_value=np.nan if dtype == "<f4" else 0, order="C",
+                                compressor=compressor, filters=filters,
+                                fill_value=np.nan if dtype == "<f4" else 0, order="C",
                                 dimension_separator=separator, write_empty_chunks=True)
         a[:] = values
         r = brick_ranges(values, dtype, missing, brick)

@@ -2,6 +2,8 @@
 
 #include "test_support.hpp"
 
+#include "store/zarr_array.hpp"
+
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
@@ -147,7 +149,7 @@ TEST(ZarrStoreWriter, WritesTheZarrMetadataTheLayoutSpecifies) {
   EXPECT_EQ(a.at("dtype"), "<f4");
   EXPECT_EQ(a.at("order"), "C");
   EXPECT_EQ(a.at("fill_value"), "NaN");
-  EXPECT_TRUE(a.at("filters").is_null());
+  EXPECT_EQ(a.at("filters"), nlohmann::json::parse(R"([{"id": "crc32"}])")); // StoreWriteOptions::checksums
   EXPECT_EQ(a.at("dimension_separator"), ".");
   EXPECT_EQ(a.at("compressor"),
             nlohmann::json({{"id", "blosc"}, {"cname", "zstd"}, {"clevel", 3}, {"shuffle", 1}, {"blocksize", 0}}));
@@ -157,6 +159,64 @@ TEST(ZarrStoreWriter, WritesTheZarrMetadataTheLayoutSpecifies) {
   EXPECT_TRUE(r.at("compressor").is_null());
   EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/f32/1.0.1.2"));
   EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/brick_range/f32/1.0.0.0.0"));
+}
+
+TEST(ZarrChecksum, Crc32IsZlibsAndSitsLittleEndianBeforeTheBrick) {
+  // The standard check value of CRC-32 (IEEE 802.3, as zlib and numcodecs compute it).
+  const std::string check = "123456789";
+  EXPECT_EQ(renderer::store::crc32Of(std::as_bytes(std::span(check.data(), check.size()))), 0xCBF43926u);
+
+  TempDir dir;
+  MemoryDataset data(singleFieldInfo(ScalarType::UInt16, {8, 8, 8}, 8, 1));
+  fillPattern(data);
+  StoreWriteOptions options;
+  options.compressor = Compressor::None;
+  writeStore(data, dir / "s.zarr", options);
+  std::ifstream in(dir / "s.zarr/u16/0.0.0.0", std::ios::binary);
+  const std::vector<char> file{std::istreambuf_iterator<char>(in), {}};
+  ASSERT_EQ(file.size(), 4u + 8 * 8 * 8 * 2);
+  const auto voxels = std::as_bytes(std::span(file).subspan(4));
+  const std::uint32_t crc = renderer::store::crc32Of(voxels);
+  for (int i = 0; i < 4; ++i) EXPECT_EQ(static_cast<unsigned char>(file[static_cast<std::size_t>(i)]), (crc >> (8 * i)) & 0xffu);
+  const BrickData brick = ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0});
+  EXPECT_TRUE(std::equal(voxels.begin(), voxels.end(), brick.data()));
+}
+
+TEST(ZarrChecksum, AChecksumAtTheEndIsReadAndOtherFiltersAreRefused) {
+  TempDir dir;
+  MemoryDataset data(singleFieldInfo(ScalarType::UInt16, {8, 8, 8}, 8, 1));
+  fillPattern(data);
+  StoreWriteOptions options;
+  options.compressor = Compressor::None;
+  writeStore(data, dir / "s.zarr", options);
+  const BrickData good = ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0});
+  // numcodecs' CRC32(location="end"): the same 4 bytes after the voxels.
+  const auto chunk = dir / "s.zarr/u16/0.0.0.0";
+  std::vector<char> file;
+  {
+    std::ifstream in(chunk, std::ios::binary);
+    file.assign(std::istreambuf_iterator<char>(in), {});
+  }
+  std::rotate(file.begin(), file.begin() + 4, file.end());
+  std::ofstream(chunk, std::ios::binary | std::ios::trunc).write(file.data(), static_cast<std::streamsize>(file.size()));
+  const auto meta = dir / "s.zarr/u16/.zarray";
+  auto setFilters = [&](const char* filters) {
+    auto j = readJson(meta);
+    j["filters"] = nlohmann::json::parse(filters);
+    std::ofstream(meta, std::ios::trunc) << j.dump();
+  };
+  setFilters(R"([{"id": "crc32", "location": "end"}])");
+  const BrickData atEnd = ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0});
+  EXPECT_TRUE(std::equal(good.data(), good.data() + good.byteSize(), atEnd.data()));
+  // Read as if the checksum came first, the same bytes do not check.
+  setFilters(R"([{"id": "crc32"}])");
+  expectDataError([&] { ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0}); }, "CRC-32 does not match");
+  for (const char* filters : {R"([{"id": "adler32"}])", R"([{"id": "crc32"}, {"id": "crc32"}])",
+                              R"([{"id": "crc32", "location": "middle"}])", R"({"id": "crc32"})"}) {
+    SCOPED_TRACE(filters);
+    setFilters(filters);
+    expectDataError([&] { ZarrStore store(dir / "s.zarr"); }, "filters are not supported");
+  }
 }
 
 TEST(ZarrStoreWriter, IntegerFieldsHaveFillValueZero) {
@@ -173,7 +233,9 @@ TEST(ZarrStoreWriter, EdgeChunksAreFullSizeAndPaddedWithTheFillValue) {
   fillPattern(data);
   StoreWriteOptions options;
   options.compressor = Compressor::None;
+  options.checksums = false; // the chunk file is then exactly the brick's voxels
   writeStore(data, dir / "s.zarr", options);
+  EXPECT_TRUE(readJson(dir / "s.zarr/f32/.zarray").at("filters").is_null());
   const std::filesystem::path chunk = dir / "s.zarr/f32/0.0.0.1";
   ASSERT_EQ(std::filesystem::file_size(chunk), 4u * 4 * 4 * 4);
   std::ifstream in(chunk, std::ios::binary);
@@ -300,8 +362,8 @@ TEST(ZarrStore, StoredBytesCountsTheChunkFiles) {
   StoreWriteOptions options;
   options.compressor = Compressor::None;
   writeStore(data, dir / "s.zarr", options);
-  // 27 bricks a step, 2 steps, 512 voxels of 2 bytes each.
-  EXPECT_EQ(ZarrStore(dir / "s.zarr").storedBytes(), 27 * 2 * 512 * 2);
+  // 27 bricks a step, 2 steps, 512 voxels of 2 bytes each behind a 4-byte CRC-32.
+  EXPECT_EQ(ZarrStore(dir / "s.zarr").storedBytes(), 27 * 2 * (512 * 2 + 4));
 }
 
 TEST(ZarrStoreWriter, ReportsProgressAfterEachSlab) {

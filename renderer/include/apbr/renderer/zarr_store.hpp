@@ -25,6 +25,9 @@ struct StoreWriteOptions {
   Compressor compressor = Compressor::BloscLz4;
   int compressionLevel = 5;
   int threads = 0; // 0: hardware concurrency
+  /// Each brick chunk behind its CRC-32 (the Zarr v2 "crc32" filter of numcodecs), checked on
+  /// every read: damage that still decompresses is a DataError, not wrong voxels.
+  bool checksums = true;
   /// Called after each slab with (voxels written so far, voxels in total) for progress bars.
   std::function<void(std::int64_t, std::int64_t)> progress;
 };

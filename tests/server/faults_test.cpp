@@ -355,12 +355,12 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
   REQUIRE_GPU();
   apbr::test::TempDir dir;
   const auto root = dir / "data";
-  const auto store = writeStore(root, "flow", {48, 32, 32}, 5, 16);
+  const auto store = writeStore(root, "flow", {48, 32, 32}, 6, 16);
   const auto before = snapshot(root);
   ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "256", "--session-budget-mb", "64"}));
 
   // The three sessions share one open dataset and its host brick cache. `cached` views step 1,
-  // `other` stays on step 0. Nobody has read steps 2..4: each step `hit` asks for after its brick
+  // `other` stays on step 0. Nobody has read steps 2..5: each step `hit` asks for after its brick
   // broke must be read from the disk.
   Session cached(server.port(), "cached"), other(server.port(), "other"), hit(server.port(), "hit");
   ASSERT_TRUE(cached.start("flow") && other.start("flow") && hit.start("flow"));
@@ -377,6 +377,12 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
       {3, "garbage after an intact header",
        [](const std::string& good) { return good.substr(0, 16) + std::string(good.size() - 16, '\xff'); }},
       {4, "longer than its header says", [](const std::string& good) { return good + std::string(100, '\0'); }},
+      // LZ4 ends in literals: the file still decompresses, to other voxels. The brick's CRC-32
+      // is what finds it.
+      {5, "its last byte flipped", [](std::string bytes) {
+         bytes.back() = static_cast<char>(bytes.back() ^ 0x01);
+         return bytes;
+       }},
   };
   for (const auto& fault : faults) {
     SCOPED_TRACE(fault.what);

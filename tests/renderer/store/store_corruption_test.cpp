@@ -172,6 +172,28 @@ TEST_F(StoreCorruption, PayloadDamageWithChecksumsIsAnErrorOrTheSameVoxels) {
   }
 }
 
+TEST_F(StoreCorruption, TheLastByteFlippedDecodesToOtherVoxelsUnlessChecksummed) {
+  // An LZ4 stream ends in literals, so the chunk's last byte is a voxel byte (or a byte of a
+  // block Blosc stored as is): flipped, it decompresses cleanly to different voxels.
+  for (const bool checksums : {false, true}) {
+    SCOPED_TRACE(checksums ? "checksummed" : "no checksums");
+    write(Compressor::BloscLz4, checksums);
+    const auto good = ZarrStore(path()).readBrick(0, 0, {2, 1, 0});
+    std::vector<char> bytes = readBytes(chunk());
+    bytes.back() = static_cast<char>(bytes.back() ^ 0x01);
+    writeBytes(chunk(), bytes);
+    if (checksums) {
+      readDamagedBrick("CRC-32 does not match");
+    } else {
+      const auto read = ZarrStore(path()).readBrick(0, 0, {2, 1, 0});
+      ASSERT_EQ(read.byteSize(), good.byteSize());
+      EXPECT_FALSE(std::equal(read.data(), read.data() + read.byteSize(), good.data()))
+          << "the flip should have changed a voxel";
+    }
+    fs::remove_all(path());
+  }
+}
+
 TEST_F(StoreCorruption, AnyFlippedByteOfAnUncompressedChecksummedChunkIsACrcError) {
   write(Compressor::None);
   const std::vector<char> original = readBytes(chunk());

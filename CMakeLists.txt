@@ -32,6 +32,7 @@ find_package(assimp REQUIRED)
 find_package(embree 3 REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
+pkg_check_modules(DEFLATE REQUIRED IMPORTED_TARGET libdeflate) # its CRC-32 uses PCLMUL: 5x zlib's
 # Debian 12's OpenImageIOConfig.cmake names /usr/include/opencv4, which exists only with OpenCV's
 # -dev package; its pkg-config file is correct.
 pkg_check_modules(EPOXY REQUIRED IMPORTED_TARGET epoxy)

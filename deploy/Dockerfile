@@ -53,7 +53,7 @@ RUN apt-get update -qq \
  && apt-get install -y -qq --no-install-recommends \
       libstdc++6 libgcc-s1 libc6 \
       libopenimageio2.4 libepoxy0 libblosc1 libturbojpeg0 libspdlog1.10 libfmt9 \
-      libniftiio2 libhdf5-103-1 libassimp5 libembree3-3 libtbb12 zlib1g libssl3 \
+      libniftiio2 libhdf5-103-1 libassimp5 libembree3-3 libtbb12 zlib1g libdeflate0 libssl3 \
       libegl1 libgl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libgbm1 \
       ca-certificates \
  && rm -rf /var/lib/apt/lists/*

@@ -9,7 +9,7 @@ build_packages=(
   libboost-dev libboost-system-dev libssl-dev
   libglm-dev nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
   libopenimageio-dev openimageio-tools libturbojpeg0-dev
-  libblosc-dev zlib1g-dev libhdf5-dev libnifti2-dev
+  libblosc-dev libdeflate-dev zlib1g-dev libhdf5-dev libnifti2-dev
   libassimp-dev libembree-dev libtbb-dev
   libepoxy-dev libegl-dev libgl-dev libegl-mesa0 libgl1-mesa-dri libgbm1
   libgtest-dev libgmock-dev libbenchmark-dev

@@ -39,7 +39,7 @@ apbr_embed_files(apbr_renderer_core "${CMAKE_SOURCE_DIR}/config/tf/*.json" NAME_
                  ${CMAKE_CURRENT_SOURCE_DIR}/src/core/presets.cpp.in presets.cpp)
 
 apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
-apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC ZLIB::ZLIB)
+apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC PkgConfig::DEFLATE)
 apbr_renderer_component(adaptive DEPS apbr_renderer_store)
 apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)
 target_link_libraries(apbr_renderer_io PRIVATE apbr_nifti ${HDF5_C_LIBRARIES} assimp::assimp)

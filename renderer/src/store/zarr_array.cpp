@@ -5,10 +5,11 @@
 #include "store/file_io.hpp"
 #include "store/store_layout.hpp"
 
-#include <zlib.h>
+#include <libdeflate.h>
 
+#include <cstdio>
 #include <cstring>
-#include <limits>
+#include <memory>
 
 namespace apbr::renderer::store {
 
@@ -26,16 +27,7 @@ void writeJsonFile(const std::filesystem::path& file, const nlohmann::json& json
 }
 
 std::uint32_t crc32Of(std::span<const std::byte> bytes) {
-  uLong crc = crc32(0L, Z_NULL, 0);
-  const auto* data = reinterpret_cast<const Bytef*>(bytes.data());
-  std::size_t left = bytes.size();
-  while (left > 0) { // zlib takes at most a uInt at a time
-    const auto n = static_cast<uInt>(std::min<std::size_t>(left, std::numeric_limits<uInt>::max()));
-    crc = crc32(crc, data, n);
-    data += n;
-    left -= n;
-  }
-  return static_cast<std::uint32_t>(crc);
+  return libdeflate_crc32(0, bytes.data(), bytes.size()); // zlib's CRC-32, computed with PCLMUL where present
 }
 
 namespace {
@@ -178,12 +170,15 @@ void ZarrArray::readChunk(std::span<const std::int64_t> index, std::span<std::by
     else bloscDecompress(readFile(file, out.size() + bloscOverhead, "chunk"), out, file);
     return;
   }
-  std::vector<std::byte> decoded(out.size() + checksumBytes);
+  // Not zeroed first: every byte is read or decompressed into, or the read fails.
+  const std::size_t size = out.size() + checksumBytes;
+  const auto buffer = std::make_unique_for_overwrite<std::byte[]>(size);
+  const std::span<std::byte> decoded(buffer.get(), size);
   if (!compressed_) readFileExact(file, decoded, "chunk");
-  else bloscDecompress(readFile(file, decoded.size() + bloscOverhead, "chunk"), decoded, file);
+  else bloscDecompress(readFile(file, size + bloscOverhead, "chunk"), decoded, file);
   const std::size_t at = checksum_ == Checksum::Start ? 0 : out.size();
   const std::size_t dataAt = checksum_ == Checksum::Start ? checksumBytes : 0;
-  const auto data = std::span<const std::byte>(decoded).subspan(dataAt, out.size());
+  const auto data = std::span<const std::byte>(decoded.data() + dataAt, out.size());
   const std::uint32_t stored = getLittleEndian(decoded.data() + at);
   const std::uint32_t computed = crc32Of(data);
   if (stored != computed) {

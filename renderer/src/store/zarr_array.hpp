@@ -24,7 +24,7 @@ nlohmann::json zarrArrayJson(const std::vector<std::int64_t>& shape, const std::
                              std::string_view dtype, const nlohmann::json& fillValue, Compressor compressor, int level,
                              bool checksum = false);
 
-/// The "crc32" filter (numcodecs' CRC32, Zarr v2): the chunk's bytes behind their zlib CRC-32 as
+/// The "crc32" filter (numcodecs' CRC32, Zarr v2): the chunk's bytes behind their CRC-32 (zlib's) as
 /// 4 bytes little-endian ("location": "start", the default) or after them ("end"). It is applied
 /// before the compressor, so it checks the decoded bytes: damage the decompressor cannot see
 /// (a flipped byte inside a literal run) is caught too.

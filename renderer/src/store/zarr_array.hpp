@@ -50,7 +50,6 @@ public:
   const std::vector<std::int64_t>& chunks() const { return chunks_; }
   const std::string& dtype() const { return dtype_; }
   bool compressed() const { return compressed_; }
-  bool checksummed() const { return checksum_ != Checksum::None; }
 
   /// DataError naming .zarray unless shape and chunks are exactly these.
   void requireLayout(const std::vector<std::int64_t>& shape, const std::vector<std::int64_t>& chunks) const;

@@ -161,17 +161,22 @@ TEST(ZarrStoreWriter, WritesTheZarrMetadataTheLayoutSpecifies) {
   EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/brick_range/f32/1.0.0.0.0"));
 }
 
+/// A store of one uncompressed, checksummed 8^3 uint16 brick: its chunk file is the CRC and the voxels.
+void writeOneUncompressedBrick(const std::filesystem::path& path) {
+  MemoryDataset data(singleFieldInfo(ScalarType::UInt16, {8, 8, 8}, 8, 1));
+  fillPattern(data);
+  StoreWriteOptions options;
+  options.compressor = Compressor::None;
+  writeStore(data, path, options);
+}
+
 TEST(ZarrChecksum, Crc32IsZlibsAndSitsLittleEndianBeforeTheBrick) {
   // The standard check value of CRC-32 (IEEE 802.3, as zlib and numcodecs compute it).
   const std::string check = "123456789";
   EXPECT_EQ(renderer::store::crc32Of(std::as_bytes(std::span(check.data(), check.size()))), 0xCBF43926u);
 
   TempDir dir;
-  MemoryDataset data(singleFieldInfo(ScalarType::UInt16, {8, 8, 8}, 8, 1));
-  fillPattern(data);
-  StoreWriteOptions options;
-  options.compressor = Compressor::None;
-  writeStore(data, dir / "s.zarr", options);
+  writeOneUncompressedBrick(dir / "s.zarr");
   std::ifstream in(dir / "s.zarr/u16/0.0.0.0", std::ios::binary);
   const std::vector<char> file{std::istreambuf_iterator<char>(in), {}};
   ASSERT_EQ(file.size(), 4u + 8 * 8 * 8 * 2);
@@ -184,11 +189,7 @@ TEST(ZarrChecksum, Crc32IsZlibsAndSitsLittleEndianBeforeTheBrick) {
 
 TEST(ZarrChecksum, AChecksumAtTheEndIsReadAndOtherFiltersAreRefused) {
   TempDir dir;
-  MemoryDataset data(singleFieldInfo(ScalarType::UInt16, {8, 8, 8}, 8, 1));
-  fillPattern(data);
-  StoreWriteOptions options;
-  options.compressor = Compressor::None;
-  writeStore(data, dir / "s.zarr", options);
+  writeOneUncompressedBrick(dir / "s.zarr");
   const BrickData good = ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0});
   // numcodecs' CRC32(location="end"): the same 4 bytes after the voxels.
   const auto chunk = dir / "s.zarr/u16/0.0.0.0";

@@ -41,6 +41,8 @@ apbr_embed_files(apbr_renderer_core "${CMAKE_SOURCE_DIR}/config/tf/*.json" NAME_
 apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
 apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC PkgConfig::DEFLATE)
 apbr_renderer_component(adaptive DEPS apbr_renderer_store)
+# The renderer interface's shared request checks and names (renderer.hpp).
+apbr_renderer_component(frame DEPS apbr_renderer_store)
 apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)
 target_link_libraries(apbr_renderer_io PRIVATE apbr_nifti ${HDF5_C_LIBRARIES} assimp::assimp)
 target_include_directories(apbr_renderer_io SYSTEM PRIVATE ${HDF5_C_INCLUDE_DIRS})
@@ -58,6 +60,6 @@ target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)
 target_link_libraries(apbr_renderer INTERFACE apbr_renderer_core apbr_renderer_image apbr_renderer_store
-                      apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl
+                      apbr_renderer_frame apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl
                       apbr_renderer_adaptive)
 add_library(apbr::renderer ALIAS apbr_renderer)

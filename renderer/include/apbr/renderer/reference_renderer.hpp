@@ -5,43 +5,15 @@
 #include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/image.hpp"
 #include "apbr/renderer/mesh.hpp"
+#include "apbr/renderer/renderer.hpp"
 #include "apbr/renderer/transfer_function.hpp"
 
 #include <vector>
 
 namespace apbr::renderer {
 
-/// Blinn-Phong headlight shading, used identically by every renderer (volume samples and mesh
-/// hits): with the light along the view ray, l = v = h = -direction, and two-sided,
-///   c' = c * (ambient + diffuse * |n.l|) + specular * |n.h|^shininess   (specular is white).
-/// A sample whose gradient is zero or not finite has no direction: c' = c * (ambient + diffuse).
-/// With `enabled` false, c' = c.
-struct Shading {
-  bool enabled = true;
-  double ambient = 0.3;
-  double diffuse = 0.6;
-  double specular = 0.3;
-  double shininess = 32.0;
-};
-
-struct RenderSettings {
-  int width = 512;
-  int height = 512;
-  /// Sample spacing along the ray as a fraction of the grid's smallest spacing.
-  double stepFraction = 0.5;
-  /// Rays stop once the transmittance falls below this (the rest changes a pixel by less).
-  double terminationTransmittance = 1e-4;
-  Shading shading;
-  glm::dvec4 background{0.0}; // premultiplied, composited behind everything
-  int threads = 0;            // 0: hardware concurrency; the image does not depend on it
-  /// Skip samples whose interpolation voxels lie only in bricks empty under every layer's TF.
-  /// Exact: the image is bit-identical either way (only ReferenceStats and the time change).
-  bool skipEmptyBricks = true;
-};
-
 /// Limits renderReference enforces (RequestError beyond them): they bound one render's work.
-inline constexpr int kMaxReferenceImageSide = 16384;
-inline constexpr double kMinStepFraction = 1e-3;
+inline constexpr int kMaxReferenceImageSide = kMaxImageSide;
 
 struct ReferenceStats {
   std::int64_t samples = 0;        // volume samples evaluated

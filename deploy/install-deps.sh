@@ -6,7 +6,7 @@ set -euo pipefail
 
 build_packages=(
   build-essential cmake ninja-build pkg-config git
-  libboost-dev libboost-system-dev libssl-dev
+  libboost-dev libboost-system-dev libssl-dev openssl
   libglm-dev nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
   libopenimageio-dev openimageio-tools libturbojpeg0-dev
   libblosc-dev libdeflate-dev zlib1g-dev libhdf5-dev libnifti2-dev

@@ -3,6 +3,9 @@
 # Usage: deploy/test.sh [--asan]   (--asan: Debug build with AddressSanitizer + UBSan)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# In CI every test resource is present (llvmpipe, ../shared/data, chromium, the web client), so a
+# test that would skip for want of one fails instead (tests/support/test_support.hpp).
+if [ "${CI:-}" = "true" ]; then export APBR_REQUIRE_ALL="${APBR_REQUIRE_ALL:-1}"; fi
 preset=release
 test_env=()
 if [ "${1:-}" = "--asan" ]; then

@@ -454,7 +454,7 @@ public:
 
 #define REQUIRE_CERTIFICATE(dir, certificate)                                      \
   const auto certificate = selfSignedCertificate(dir);                             \
-  if (!certificate) GTEST_SKIP() << "no openssl command to make a test certificate"
+  APBR_REQUIRE_RESOURCE(certificate.has_value(), "no openssl command to make a test certificate")
 
 TEST_F(Security, TlsServesHttpsAndTheSameChecks) {
   TempDir dir;

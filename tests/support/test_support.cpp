@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <random>
+#include <string_view>
 #include <sys/wait.h>
 
 namespace apbr::test {
@@ -29,6 +30,16 @@ std::filesystem::path sharedData(const std::string& relative) {
   std::filesystem::path root = APBR_SHARED_DATA;
   if (!std::filesystem::exists(root / "README.md")) return {};
   return relative.empty() ? root : root / relative;
+}
+
+bool missingResourcesFail() {
+  const char* value = std::getenv("APBR_REQUIRE_ALL");
+  return value != nullptr && std::string_view(value) == "1";
+}
+
+std::string missingResourceNote() {
+  return missingResourcesFail() ? " (a failure: APBR_REQUIRE_ALL=1 requires every test resource)"
+                                : " (skipped; APBR_REQUIRE_ALL=1 makes this a failure, as in CI)";
 }
 
 std::filesystem::path sourceDir() { return APBR_SOURCE_DIR; }

@@ -184,7 +184,7 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
   auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   r = runCommand(apbrCommand("render --renderer ipbr --estimator expected --ensembles 1" + common + (dir / "gpu.exr").string()));
-  if (r.output.find("no headless OpenGL") != std::string::npos) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  APBR_REQUIRE_RESOURCE(r.output.find("no headless OpenGL") == std::string::npos, "no EGL/GL 4.5 here: " << r.output);
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto d = renderer::compareImages(renderer::readImage((dir / "ref.exr").string()),
                                          renderer::readImage((dir / "gpu.exr").string()));

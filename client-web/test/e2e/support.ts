@@ -1,7 +1,7 @@
 // Shared pieces of the end-to-end tests: a real apbr-server on a free port, Debian's chromium
 // driven by playwright-core, and image comparisons on the canvas's pixels.
 import { type ChildProcess, spawn } from "node:child_process";
-import { mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
@@ -20,6 +20,20 @@ export const outputDir = process.env.APBR_TEST_OUTPUT ? join(process.env.APBR_TE
 
 /** Longest wait for one server start, one page state or one frame (llvmpipe on a busy 2-core VM). */
 export const WAIT_MS = 60_000;
+
+/**
+ * What these tests need that may be absent on a developer's machine: the server and tool
+ * builds, chromium, the bundled client. Returns the skip reason ("missing: ..."), or false when
+ * all are there. Under APBR_REQUIRE_ALL=1 (CI, which always has them) a missing one throws,
+ * so the file fails instead of passing as skipped.
+ */
+export function missingResources(): string | false {
+  const missing = [serverBinary, apbrTool, chromiumPath, join(staticRoot, "index.html")].filter((p) => !existsSync(p));
+  if (missing.length === 0) return false;
+  const reason = `missing: ${missing.join(", ")}`;
+  if (process.env.APBR_REQUIRE_ALL === "1") throw new Error(`${reason} (APBR_REQUIRE_ALL=1 requires every test resource)`);
+  return `${reason} (skipped; APBR_REQUIRE_ALL=1 makes this a failure, as in CI)`;
+}
 
 export function tempDir(prefix: string): string {
   return mkdtempSync(join(tmpdir(), prefix));

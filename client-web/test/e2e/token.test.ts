@@ -2,15 +2,15 @@
 // opened without it shows the server's refusal to the user and does not retry; opened with
 // ?token= it connects and draws frames, and the token never appears on screen.
 import assert from "node:assert/strict";
-import { existsSync, writeFileSync } from "node:fs";
+import { writeFileSync } from "node:fs";
 import { join } from "node:path";
 import { after, before, test } from "node:test";
 import type { BrowserContext, Page } from "playwright-core";
-import { apbrTool, chromiumPath, debugState, launchBrowser, removeDir, run, screenshot, Server, serverBinary, staticRoot,
+import { apbrTool, missingResources, debugState, launchBrowser, removeDir, run, screenshot, Server,
          tempDir, waitForState } from "./support.js";
 
-const missing = [serverBinary, apbrTool, chromiumPath, join(staticRoot, "index.html")].filter((p) => !existsSync(p));
-const skip = missing.length > 0 ? `missing: ${missing.join(", ")}` : false;
+// ctest reads "# SKIP missing:" as skipped (tests/client-web/CMakeLists.txt).
+const skip = missingResources();
 
 const token = "e2e-token-0123456789abcdef";
 let dataRoot = "";

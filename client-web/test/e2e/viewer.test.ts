@@ -6,16 +6,14 @@
 // "changed" image must differ from the previous one by clearly more than two renders of one
 // unchanged view differ (measured here, not assumed).
 import assert from "node:assert/strict";
-import { existsSync } from "node:fs";
 import { join } from "node:path";
 import { after, before, test } from "node:test";
 import type { BrowserContext, Page } from "playwright-core";
-import { apbrTool, canvasPixels, chromiumPath, debugState, launchBrowser, mean, meanAbsDifference, removeDir, run,
-         screenshot, Server, serverBinary, staticRoot, tempDir, waitForFrameAfter, waitForSettled, waitForState } from "./support.js";
+import { apbrTool, missingResources, canvasPixels, debugState, launchBrowser, mean, meanAbsDifference, removeDir, run,
+         screenshot, Server, tempDir, waitForFrameAfter, waitForSettled, waitForState } from "./support.js";
 
-const missing = [serverBinary, apbrTool, chromiumPath, join(staticRoot, "index.html")].filter((p) => !existsSync(p));
 // ctest reads "# SKIP missing:" as skipped (tests/client-web/CMakeLists.txt).
-const skip = missing.length > 0 ? `missing: ${missing.join(", ")}` : false;
+const skip = missingResources();
 
 let dataRoot = "";
 let profile = "";

@@ -190,18 +190,32 @@ std::int64_t GpuContext::freeDeviceMemory() const {
   return -1;
 }
 
-bool gpuAvailable() {
-  static std::once_flag once;
-  static bool available = false; // computed once; creating a context is expensive
-  std::call_once(once, [] {
+namespace {
+
+/// The probe behind gpuAvailable(): computed once, since creating a context is expensive.
+struct GpuProbe {
+  bool available = false;
+  std::string reason;
+};
+
+const GpuProbe& gpuProbe() {
+  static const GpuProbe probe = [] {
+    GpuProbe result;
     try {
-      GpuContext probe;
-      available = true;
-    } catch (const Error&) {
-      available = false;
+      GpuContext context;
+      result.available = true;
+    } catch (const Error& e) {
+      result.reason = e.what();
     }
-  });
-  return available;
+    return result;
+  }();
+  return probe;
 }
+
+} // namespace
+
+bool gpuAvailable() { return gpuProbe().available; }
+
+std::string gpuUnavailableReason() { return gpuProbe().reason; }
 
 } // namespace apbr::renderer

@@ -2,6 +2,7 @@
 // running average of older PBVR code stops changing after a few hundred passes).
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 
@@ -38,7 +39,7 @@ Image renderConstantScene(const glm::dvec4& background, int ensembles) {
 } // namespace
 
 TEST(EnsembleAccumulation, FourThousandNinetySixEnsemblesOfAConstantGiveTheConstant) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   // Values with few significant bits sum exactly in float: the mean is exact.
   const glm::dvec4 exact(0.25, 0.5, 0.75, 1.0);
   const Image a = renderConstantScene(exact, 4096);

@@ -5,6 +5,7 @@
 #include "adaptive_series_scene.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/gpu_context.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 #include <iostream>
@@ -13,7 +14,7 @@ namespace apbr::renderer {
 namespace {
 
 TEST(AdaptiveOutOfCore, AStepFourTimesTheBudgetRendersAcrossZoomsAndPlayback) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   constexpr std::int64_t kEdge = 64, kSteps = 4;
   constexpr int kSize = 32;
   const auto data = makeSeries(kEdge, kSteps);

@@ -1,5 +1,6 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_context.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 
@@ -8,7 +9,7 @@
 using namespace apbr::renderer;
 
 TEST(GpuContext, CreatesAHeadlessGl45CoreContext) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   const auto& info = context.info();
   EXPECT_FALSE(info.renderer.empty());
@@ -18,18 +19,18 @@ TEST(GpuContext, CreatesAHeadlessGl45CoreContext) {
 }
 
 TEST(GpuContext, SoftwarePreferenceGivesLlvmpipe) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   try {
     GpuContext context(GpuContextOptions{GpuPreference::Software});
     EXPECT_TRUE(context.info().software) << context.info().renderer;
     EXPECT_EQ(context.freeDeviceMemory(), -1) << "llvmpipe reports no device memory";
   } catch (const Error& e) {
-    GTEST_SKIP() << "no software EGL device: " << e.what();
+    APBR_REQUIRE_RESOURCE(false, "no software EGL device: " << e.what());
   }
 }
 
 TEST(GpuContext, MovesBetweenThreads) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   context.releaseCurrent();
   bool ok = false;

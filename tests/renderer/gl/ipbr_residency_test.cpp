@@ -11,6 +11,7 @@
 #include "gl/mesh_pass.hpp"
 #include "gl/scene_buffers.hpp"
 #include "test_support.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 
@@ -50,7 +51,7 @@ struct Grid {
 };
 
 TEST(IpbrResidency, SlotsHoldTheBrickAndItsApronClampedAtTheGridFaces) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   GpuMemoryAccount account("residency", 64 << 20);
   for (ScalarType type : {ScalarType::UInt8, ScalarType::UInt16, ScalarType::Int16, ScalarType::Float32}) {
@@ -96,7 +97,7 @@ TEST(IpbrResidency, SlotsHoldTheBrickAndItsApronClampedAtTheGridFaces) {
 }
 
 TEST(IpbrResidency, IntegerMissingValuesBecomeNaN) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   GpuMemoryAccount account("residency", 64 << 20);
   Grid grid(ScalarType::UInt16, 30.0); // voxel (9, 1, 0) holds 30
@@ -134,7 +135,7 @@ Image renderWith(gl::IpbrPass& pass, GpuMemoryAccount& account, BrickCache& cach
 }
 
 TEST(IpbrResidency, SeveralAtlasesRenderTheSameImageAndTooManyAreRefused) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   GpuMemoryAccount account("residency", 64 << 20);
   // Two fields (float and uint8) of a smooth blob, so both format groups are used.

@@ -1,6 +1,7 @@
 #include "apbr/renderer/gpu_context.hpp"
 #include "gl/mesh_pass.hpp"
 #include "gl/scene_buffers.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 
@@ -52,7 +53,7 @@ struct MeshPassFixture {
 } // namespace
 
 TEST(MeshPass, AnOpaqueSurfaceWritesItsColourAndRayDistanceEverywhere) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   MeshPassFixture f;
   gl::MeshPass pass(f.account, {square(1.0f)});
   std::vector<float> colour, distance;
@@ -67,7 +68,7 @@ TEST(MeshPass, AnOpaqueSurfaceWritesItsColourAndRayDistanceEverywhere) {
 }
 
 TEST(MeshPass, SurvivalRateIsTheOpacityAndEnsemblesAreIndependent) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   MeshPassFixture f;
   gl::MeshPass pass(f.account, {square(0.3f)});
   std::vector<float> colour, distance, first;
@@ -90,7 +91,7 @@ TEST(MeshPass, SurvivalRateIsTheOpacityAndEnsemblesAreIndependent) {
 }
 
 TEST(MeshPass, NoMeshesLeaveNoSurface) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   MeshPassFixture f;
   gl::MeshPass pass(f.account, {});
   std::vector<float> colour, distance;

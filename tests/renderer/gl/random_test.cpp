@@ -4,6 +4,7 @@
 #include "core/random.hpp"
 #include "gl/gl_objects.hpp"
 #include "gl/shader_sources.hpp"
+#include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
 
@@ -13,7 +14,7 @@
 using namespace apbr::renderer;
 
 TEST(Random, GlslStreamMatchesCpuBitForBit) {
-  if (!gpuAvailable()) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  REQUIRE_GPU();
   GpuContext context;
   GpuMemoryAccount account("test", 1 << 20);
   constexpr int kKeys = 1024, kPerKey = 4;

@@ -16,7 +16,7 @@ StressScene smallScene() {
 
 TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheReference) {
   Gpu* gpu = Gpu::get();
-  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
   StressScene scene = smallScene();
   const Camera camera = scene.framingCamera();
   RenderSettings base;
@@ -41,7 +41,7 @@ TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheRefer
 
 TEST(EnsembleStress, MoreThanFourThousandNinetySixIsRefused) {
   Gpu* gpu = Gpu::get();
-  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
   StressScene scene = smallScene();
   for (const int n : {0, 4097, -1}) {
     GpuRenderSettings s;

@@ -40,7 +40,7 @@ INSTANTIATE_TEST_SUITE_P(Alphas, OpacityStress, ::testing::Values(0.0, 1e-9, 0.5
 
 TEST(OpacityStress, AlphaZeroGivesExactlyTheBackgroundOnTheGpu) {
   Gpu* gpu = Gpu::get();
-  if (!gpu) GTEST_SKIP() << "no EGL/GL 4.5 here";
+  APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
   StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
   scene.layers[0].tf = StressScene::constantTf(0.0, 1.0);
   for (const auto method : {GpuMethod::Opbr, GpuMethod::Ipbr}) {

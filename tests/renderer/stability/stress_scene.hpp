@@ -174,7 +174,14 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
   const Image reference = renderReference(*scene.cache, 0, scene.layers, o.meshes, camera, base);
   EXPECT_TRUE(finiteAndInRange(reference)) << "reference";
   Gpu* gpu = Gpu::get();
-  if (!gpu) return reference; // the GL half needs EGL/GL 4.5; the reference half ran
+  if (!gpu) { // the GL half needs EGL/GL 4.5; the reference half ran, and the log says the rest did not
+    if (::apbr::test::missingResourcesFail())
+      ADD_FAILURE() << "no EGL/GL 4.5 here: " << gpuUnavailableReason() << ::apbr::test::missingResourceNote();
+    else
+      std::printf("only the reference half ran: no EGL/GL 4.5 here (%s)%s\n", gpuUnavailableReason().c_str(),
+                  ::apbr::test::missingResourceNote().c_str());
+    return reference;
+  }
   GpuRenderStats stats;
   auto render = [&](GpuMethod method, IpbrEstimator estimator, int ensembles, std::uint32_t seed) {
     GpuRenderSettings s;

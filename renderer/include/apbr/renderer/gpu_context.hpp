@@ -56,5 +56,7 @@ private:
 
 /// True when a GL 4.5 context can be created here (tests skip GPU cases cleanly otherwise).
 bool gpuAvailable();
+/// Why gpuAvailable() is false: the error of the probe's context creation; empty when it is true.
+std::string gpuUnavailableReason();
 
 } // namespace apbr::renderer

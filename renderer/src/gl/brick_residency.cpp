@@ -208,184 +208,26 @@ std::int64_t BrickResidency::update(BrickCache& bricks, std::int64_t step, const
 std::int64_t BrickResidency::updateOnce(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                                         const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible,
                                         std::int64_t maxUploads) {
-  APBR_CHECK(layers.size() <= 32, "at most 32 field layers");
+  APBR_CHECK(layers.size() <= static_cast<std::size_t>(kMaxLayers), "at most kMaxLayers field layers");
   APBR_CHECK(maxUploads != 0, "an update uploads at least one slot when any is missing");
   const DatasetInfo& info = bricks.source().info();
   const BrickGrid& grid = occupancy.grid();
   APBR_CHECK(grid.dims == info.grid.dims && grid.brickSize == info.brickSize, "occupancy of another dataset");
-  Identity identity{&bricks.source(), nlohmann::json(info).dump(), step};
-  if (!(identity == identity_) || brickCount_ != grid.count()) {
-    release();
-    identity_ = std::move(identity);
-    brickCount_ = grid.count();
-    const Index3 e = residentSlotExtent(grid);
-    extent_ = glm::ivec3(static_cast<int>(e[0]), static_cast<int>(e[1]), static_cast<int>(e[2]));
-  }
+  adoptSource(bricks, step, grid);
   if (maxTextureSize_ == 0) glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &maxTextureSize_);
   try {
     std::vector<std::size_t> fields;
     for (const FieldLayer& layer : layers) fields.push_back(layer.field);
     std::sort(fields.begin(), fields.end());
     fields.erase(std::unique(fields.begin(), fields.end()), fields.end());
-    // A field whose content changed (its brick ranges) keeps nothing.
-    for (std::size_t field : fields) {
-      std::vector<std::uint32_t> ranges;
-      ranges.reserve(static_cast<std::size_t>(2 * brickCount_));
-      for (std::int64_t b = 0; b < brickCount_; ++b) {
-        const BrickRange r = bricks.source().brickRange(field, step, grid.fromLinear(b));
-        ranges.push_back(std::bit_cast<std::uint32_t>(r.min));
-        ranges.push_back(std::bit_cast<std::uint32_t>(r.max));
-      }
-      auto& known = ranges_[field];
-      if (known != ranges) {
-        for (std::int64_t b = 0; b < brickCount_; ++b) dropEntry(entryKey(field, b));
-        known = std::move(ranges);
-      }
-    }
-    fields_ = fields;
+    dropChangedFields(bricks, step, grid, fields);
+    fields_ = std::move(fields);
     ++generation_;
-
-    // The wanted (field, brick) slots, per format group.
-    std::vector<std::int64_t> all;
-    if (!visible) {
-      for (std::int64_t b = 0; b < brickCount_; ++b)
-        if (occupancy.occupied(grid.fromLinear(b))) all.push_back(b);
-      visible = &all;
-    }
-    std::array<std::vector<std::int64_t>, kResidentFormatCount> wanted;
-    for (std::int64_t b : *visible) {
-      APBR_CHECK(b >= 0 && b < brickCount_, "visible brick outside the grid");
-      const Index3 brick = grid.fromLinear(b);
-      for (std::size_t f : fields) {
-        bool needed = false;
-        for (std::size_t i = 0; i < layers.size() && !needed; ++i) needed = layers[i].field == f && occupancy.occupied(i, brick);
-        if (needed) wanted[static_cast<std::size_t>(atlasFormatOf(info.fields[f]))].push_back(entryKey(f, b));
-      }
-    }
-
-    // Per group: reallocate when the wanted set outgrows it, else make room by evicting the least
-    // recently wanted bricks that are not wanted now.
-    glm::ivec3 maxSlots;
-    for (int a = 0; a < 3; ++a) {
-      maxSlots[a] = maxTextureSize_ / extent_[a];
-      if (maxSlots[a] < 1)
-        throw GpuBudgetExceeded("a brick of " + std::to_string(grid.brickSize) + " voxels with its apron exceeds the GPU's " +
-                                std::to_string(maxTextureSize_) + "^3 3D-texture limit");
-    }
-    const std::int64_t slotTexels = std::int64_t{extent_.x} * extent_.y * extent_.z;
-    std::vector<std::pair<AtlasFormat, glm::ivec3>> newAtlases;
-    for (int g = 0; g < kResidentFormatCount; ++g) {
-      const auto format = static_cast<AtlasFormat>(g);
-      const auto& want = wanted[static_cast<std::size_t>(g)];
-      for (std::int64_t key : want) {
-        const auto it = entries_.find(key);
-        if (it != entries_.end()) it->second.lastWanted = generation_;
-      }
-      std::int64_t capacity = 0;
-      for (const Atlas& a : atlases_)
-        if (a.format == format) capacity += std::int64_t{a.slots.x} * a.slots.y * a.slots.z;
-      const auto wantedCount = static_cast<std::int64_t>(want.size());
-      if (wantedCount > capacity) {
-        const std::int64_t slotBytes = slotTexels * residentFormatBytes(format);
-        const std::int64_t perAtlas =
-            std::max<std::int64_t>(1, std::min(std::int64_t{maxSlots.x} * maxSlots.y * maxSlots.z, maxAtlasBytes_ / slotBytes));
-        // Grow by atlases for the deficit while the shader's atlas count allows: the wanted
-        // bricks already resident stay (a zoom out re-uploads none of the zoomed-in view), the
-        // unwanted ones give their slots, and the group then holds exactly the wanted count.
-        const std::vector<glm::ivec3> extra = planAtlases(wantedCount - capacity, perAtlas, maxSlots);
-        if (atlases_.size() + newAtlases.size() + extra.size() <= static_cast<std::size_t>(kMaxAtlases)) {
-          std::vector<std::int64_t> unwanted;
-          for (const auto& [key, entry] : entries_)
-            if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format) unwanted.push_back(key);
-          for (std::int64_t key : unwanted) dropEntry(key);
-          for (const glm::ivec3& slots : extra) newAtlases.emplace_back(format, slots);
-        } else {
-          removeGroup(format); // before charging the new atlases: the budget must hold the new set, not both
-          for (const glm::ivec3& slots : planAtlases(wantedCount, perAtlas, maxSlots)) newAtlases.emplace_back(format, slots);
-        }
-        continue;
-      }
-      std::int64_t missing = 0;
-      for (std::int64_t key : want) missing += entries_.count(key) == 0 ? 1 : 0;
-      auto& freeSlots = free_[static_cast<std::size_t>(g)];
-      if (static_cast<std::int64_t>(freeSlots.size()) < missing) {
-        std::vector<std::pair<std::int64_t, std::int64_t>> evictable; // (last wanted, key)
-        for (const auto& [key, entry] : entries_)
-          if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format) evictable.emplace_back(entry.lastWanted, key);
-        std::sort(evictable.begin(), evictable.end());
-        for (const auto& [when, key] : evictable) {
-          if (static_cast<std::int64_t>(freeSlots.size()) >= missing) break;
-          dropEntry(key);
-        }
-      }
-      APBR_CHECK(static_cast<std::int64_t>(freeSlots.size()) >= missing, "a group with room for the wanted bricks");
-    }
-    if (atlases_.size() + newAtlases.size() > static_cast<std::size_t>(kMaxAtlases))
-      throw GpuBudgetExceeded("the visible bricks need more than " + std::to_string(kMaxAtlases) + " atlas textures");
-
-    // Refuse before allocating anything when the new atlases and the table cannot fit; the old
-    // table goes first, as it is rebuilt anyway.
-    tableBuffer_ = Buffer();
-    table_.clear();
-    complete_ = false;
-    std::int64_t needed = brickTableBytes(brickCount_, fields.size());
-    for (const auto& [format, slots] : newAtlases)
-      needed += std::int64_t{slots.x} * slots.y * slots.z * slotTexels * residentFormatBytes(format);
-    if (needed > account_.available())
-      throw GpuBudgetExceeded("I-PBR bricks need " + std::to_string(needed) + " more bytes; account '" + account_.name() +
-                              "' has " + std::to_string(account_.available()) + " left");
-    for (const auto& [format, slots] : newAtlases) {
-      Atlas atlas;
-      atlas.format = format;
-      atlas.slots = slots;
-      atlas.texture = Texture::create3D(account_, GpuMemoryUse::Bricks, internalFormatOf(format), slots.x * extent_.x,
-                                        slots.y * extent_.y, slots.z * extent_.z);
-      // texelFetch only, but a complete texture needs a non-mipmap filter.
-      glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MIN_FILTER, GL_NEAREST);
-      glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MAG_FILTER, GL_NEAREST);
-      const auto index = static_cast<std::uint32_t>(atlases_.size());
-      atlases_.push_back(std::move(atlas));
-      // Slots handed out lowest first (pop_back), so a fresh group fills its atlases in order.
-      auto& freeSlots = free_[static_cast<std::size_t>(format)];
-      for (std::int64_t s = std::int64_t{slots.x} * slots.y * slots.z - 1; s >= 0; --s) freeSlots.push_back({index, s});
-    }
-
-    // Slots for the missing bricks; the uploads follow, at most maxUploads now.
-    pending_.clear();
-    for (int g = 0; g < kResidentFormatCount; ++g)
-      for (std::int64_t key : wanted[static_cast<std::size_t>(g)]) {
-        auto it = entries_.find(key);
-        if (it == entries_.end()) {
-          auto& freeSlots = free_[static_cast<std::size_t>(g)];
-          Entry entry;
-          entry.field = static_cast<std::size_t>(key / brickCount_);
-          entry.brick = key % brickCount_;
-          entry.at = freeSlots.back();
-          freeSlots.pop_back();
-          it = entries_.emplace(key, entry).first;
-        }
-        it->second.lastWanted = generation_;
-        if (!it->second.uploaded) pending_.push_back(key);
-      }
-    std::int64_t uploaded = 0;
-    GLint alignment = 4;
-    glGetIntegerv(GL_UNPACK_ALIGNMENT, &alignment);
-    glPixelStorei(GL_UNPACK_ALIGNMENT, 1); // R8 / R16 rows of any length
-    glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
-    try {
-      while (!pending_.empty() && (maxUploads < 0 || uploaded < maxUploads)) {
-        Entry& entry = entries_.at(pending_.back());
-        uploadSlot(bricks, entry);
-        pending_.pop_back();
-        ++uploaded;
-      }
-      checkError("brick upload");
-    } catch (...) {
-      glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
-      throw;
-    }
-    glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
-    if (uploaded > 0) ++uploads_;
+    const WantedSlots wanted = wantedSlots(info, layers, occupancy, visible);
+    const std::vector<NewAtlas> newAtlases = planGroups(wanted, grid.brickSize);
+    allocateAtlases(newAtlases);
+    assignSlots(wanted);
+    if (uploadPending(bricks, maxUploads) > 0) ++uploads_;
     if (pending_.empty()) {
       buildTable(layers, occupancy);
       complete_ = true;
@@ -395,6 +237,198 @@ std::int64_t BrickResidency::updateOnce(BrickCache& bricks, std::int64_t step, c
     throw;
   }
   return static_cast<std::int64_t>(pending_.size());
+}
+
+void BrickResidency::adoptSource(BrickCache& bricks, std::int64_t step, const BrickGrid& grid) {
+  Identity identity{&bricks.source(), nlohmann::json(bricks.source().info()).dump(), step};
+  if (identity == identity_ && brickCount_ == grid.count()) return;
+  release();
+  identity_ = std::move(identity);
+  brickCount_ = grid.count();
+  const Index3 e = residentSlotExtent(grid);
+  extent_ = glm::ivec3(static_cast<int>(e[0]), static_cast<int>(e[1]), static_cast<int>(e[2]));
+}
+
+void BrickResidency::dropChangedFields(BrickCache& bricks, std::int64_t step, const BrickGrid& grid,
+                                       const std::vector<std::size_t>& fields) {
+  for (std::size_t field : fields) {
+    std::vector<std::uint32_t> ranges;
+    ranges.reserve(static_cast<std::size_t>(2 * brickCount_));
+    for (std::int64_t b = 0; b < brickCount_; ++b) {
+      const BrickRange r = bricks.source().brickRange(field, step, grid.fromLinear(b));
+      ranges.push_back(std::bit_cast<std::uint32_t>(r.min));
+      ranges.push_back(std::bit_cast<std::uint32_t>(r.max));
+    }
+    auto& known = ranges_[field];
+    if (known != ranges) {
+      for (std::int64_t b = 0; b < brickCount_; ++b) dropEntry(entryKey(field, b));
+      known = std::move(ranges);
+    }
+  }
+}
+
+BrickResidency::WantedSlots BrickResidency::wantedSlots(const DatasetInfo& info, const std::vector<FieldLayer>& layers,
+                                                        const BrickOccupancy& occupancy,
+                                                        const std::vector<std::int64_t>* visible) const {
+  const BrickGrid& grid = occupancy.grid();
+  std::vector<std::int64_t> all;
+  if (!visible) {
+    for (std::int64_t b = 0; b < brickCount_; ++b)
+      if (occupancy.occupied(grid.fromLinear(b))) all.push_back(b);
+    visible = &all;
+  }
+  WantedSlots wanted;
+  for (std::int64_t b : *visible) {
+    APBR_CHECK(b >= 0 && b < brickCount_, "visible brick outside the grid");
+    const Index3 brick = grid.fromLinear(b);
+    for (std::size_t f : fields_) {
+      bool needed = false;
+      for (std::size_t i = 0; i < layers.size() && !needed; ++i)
+        needed = layers[i].field == f && occupancy.occupied(i, brick);
+      if (needed) wanted[static_cast<std::size_t>(atlasFormatOf(info.fields[f]))].push_back(entryKey(f, b));
+    }
+  }
+  return wanted;
+}
+
+std::vector<BrickResidency::NewAtlas> BrickResidency::planGroups(const WantedSlots& wanted, std::int64_t brickSize) {
+  glm::ivec3 maxSlots;
+  for (int a = 0; a < 3; ++a) {
+    maxSlots[a] = maxTextureSize_ / extent_[a];
+    if (maxSlots[a] < 1)
+      throw GpuBudgetExceeded("a brick of " + std::to_string(brickSize) + " voxels with its apron exceeds the GPU's " +
+                              std::to_string(maxTextureSize_) + "^3 3D-texture limit");
+  }
+  std::vector<NewAtlas> newAtlases;
+  for (int g = 0; g < kResidentFormatCount; ++g) {
+    const auto format = static_cast<AtlasFormat>(g);
+    const auto& want = wanted[static_cast<std::size_t>(g)];
+    for (std::int64_t key : want) {
+      const auto it = entries_.find(key);
+      if (it != entries_.end()) it->second.lastWanted = generation_;
+    }
+    std::int64_t capacity = 0;
+    for (const Atlas& a : atlases_)
+      if (a.format == format) capacity += std::int64_t{a.slots.x} * a.slots.y * a.slots.z;
+    const auto wantedCount = static_cast<std::int64_t>(want.size());
+    if (wantedCount > capacity)
+      growGroup(format, wantedCount, capacity, maxSlots, newAtlases);
+    else
+      makeRoom(format, want);
+  }
+  if (atlases_.size() + newAtlases.size() > static_cast<std::size_t>(kMaxAtlases))
+    throw GpuBudgetExceeded("the visible bricks need more than " + std::to_string(kMaxAtlases) + " atlas textures");
+  return newAtlases;
+}
+
+void BrickResidency::growGroup(AtlasFormat format, std::int64_t wantedCount, std::int64_t capacity,
+                               const glm::ivec3& maxSlots, std::vector<NewAtlas>& newAtlases) {
+  const std::int64_t slotBytes = slotTexels() * residentFormatBytes(format);
+  const std::int64_t perAtlas = std::max<std::int64_t>(
+      1, std::min(std::int64_t{maxSlots.x} * maxSlots.y * maxSlots.z, maxAtlasBytes_ / slotBytes));
+  // Grow by atlases for the deficit while the shader's atlas count allows: the wanted bricks
+  // already resident stay (a zoom out re-uploads none of the zoomed-in view), the unwanted ones
+  // give their slots, and the group then holds exactly the wanted count.
+  const std::vector<glm::ivec3> extra = planAtlases(wantedCount - capacity, perAtlas, maxSlots);
+  if (atlases_.size() + newAtlases.size() + extra.size() <= static_cast<std::size_t>(kMaxAtlases)) {
+    std::vector<std::int64_t> unwanted;
+    for (const auto& [key, entry] : entries_)
+      if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format) unwanted.push_back(key);
+    for (std::int64_t key : unwanted) dropEntry(key);
+    for (const glm::ivec3& slots : extra) newAtlases.push_back({format, slots});
+  } else {
+    removeGroup(format); // before charging the new atlases: the budget must hold the new set, not both
+    for (const glm::ivec3& slots : planAtlases(wantedCount, perAtlas, maxSlots)) newAtlases.push_back({format, slots});
+  }
+}
+
+void BrickResidency::makeRoom(AtlasFormat format, const std::vector<std::int64_t>& want) {
+  std::int64_t missing = 0;
+  for (std::int64_t key : want) missing += entries_.count(key) == 0 ? 1 : 0;
+  auto& freeSlots = free_[static_cast<std::size_t>(format)];
+  if (static_cast<std::int64_t>(freeSlots.size()) < missing) {
+    std::vector<std::pair<std::int64_t, std::int64_t>> evictable; // (last wanted, key)
+    for (const auto& [key, entry] : entries_)
+      if (entry.lastWanted < generation_ && atlases_[entry.at.atlas].format == format)
+        evictable.emplace_back(entry.lastWanted, key);
+    std::sort(evictable.begin(), evictable.end());
+    for (const auto& [when, key] : evictable) {
+      if (static_cast<std::int64_t>(freeSlots.size()) >= missing) break;
+      dropEntry(key);
+    }
+  }
+  APBR_CHECK(static_cast<std::int64_t>(freeSlots.size()) >= missing, "a group with room for the wanted bricks");
+}
+
+void BrickResidency::allocateAtlases(const std::vector<NewAtlas>& newAtlases) {
+  // Refuse before allocating anything when the new atlases and the table cannot fit; the old
+  // table goes first, as it is rebuilt anyway.
+  tableBuffer_ = Buffer();
+  table_.clear();
+  complete_ = false;
+  std::int64_t needed = brickTableBytes(brickCount_, fields_.size());
+  for (const NewAtlas& n : newAtlases)
+    needed += std::int64_t{n.slots.x} * n.slots.y * n.slots.z * slotTexels() * residentFormatBytes(n.format);
+  if (needed > account_.available())
+    throw GpuBudgetExceeded("I-PBR bricks need " + std::to_string(needed) + " more bytes; account '" + account_.name() +
+                            "' has " + std::to_string(account_.available()) + " left");
+  for (const NewAtlas& n : newAtlases) {
+    Atlas atlas;
+    atlas.format = n.format;
+    atlas.slots = n.slots;
+    atlas.texture = Texture::create3D(account_, GpuMemoryUse::Bricks, internalFormatOf(n.format), n.slots.x * extent_.x,
+                                      n.slots.y * extent_.y, n.slots.z * extent_.z);
+    // texelFetch only, but a complete texture needs a non-mipmap filter.
+    glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTextureParameteri(atlas.texture.get(), GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    const auto index = static_cast<std::uint32_t>(atlases_.size());
+    atlases_.push_back(std::move(atlas));
+    // Slots handed out lowest first (pop_back), so a fresh group fills its atlases in order.
+    auto& freeSlots = free_[static_cast<std::size_t>(n.format)];
+    for (std::int64_t s = std::int64_t{n.slots.x} * n.slots.y * n.slots.z - 1; s >= 0; --s)
+      freeSlots.push_back({index, s});
+  }
+}
+
+void BrickResidency::assignSlots(const WantedSlots& wanted) {
+  pending_.clear();
+  for (int g = 0; g < kResidentFormatCount; ++g)
+    for (std::int64_t key : wanted[static_cast<std::size_t>(g)]) {
+      auto it = entries_.find(key);
+      if (it == entries_.end()) {
+        auto& freeSlots = free_[static_cast<std::size_t>(g)];
+        Entry entry;
+        entry.field = static_cast<std::size_t>(key / brickCount_);
+        entry.brick = key % brickCount_;
+        entry.at = freeSlots.back();
+        freeSlots.pop_back();
+        it = entries_.emplace(key, entry).first;
+      }
+      it->second.lastWanted = generation_;
+      if (!it->second.uploaded) pending_.push_back(key);
+    }
+}
+
+std::int64_t BrickResidency::uploadPending(BrickCache& bricks, std::int64_t maxUploads) {
+  std::int64_t uploaded = 0;
+  GLint alignment = 4;
+  glGetIntegerv(GL_UNPACK_ALIGNMENT, &alignment);
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1); // R8 / R16 rows of any length
+  glBindBuffer(GL_PIXEL_UNPACK_BUFFER, 0);
+  try {
+    while (!pending_.empty() && (maxUploads < 0 || uploaded < maxUploads)) {
+      Entry& entry = entries_.at(pending_.back());
+      uploadSlot(bricks, entry);
+      pending_.pop_back();
+      ++uploaded;
+    }
+    checkError("brick upload");
+  } catch (...) {
+    glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
+    throw;
+  }
+  glPixelStorei(GL_UNPACK_ALIGNMENT, alignment);
+  return uploaded;
 }
 
 void BrickResidency::uploadSlot(BrickCache& bricks, Entry& entry) {
@@ -477,7 +511,8 @@ void BrickResidency::buildTable(const std::vector<FieldLayer>& layers, const Bri
 void BrickResidency::bind(unsigned tableBinding) const {
   APBR_CHECK(complete_, "binding an incomplete brick residency");
   for (int a = 0; a < kMaxAtlases; ++a)
-    glBindTextureUnit(static_cast<GLuint>(a), a < static_cast<int>(atlases_.size()) ? atlases_[static_cast<std::size_t>(a)].texture.get() : 0);
+    glBindTextureUnit(kFirstAtlasUnit + static_cast<GLuint>(a),
+                      a < static_cast<int>(atlases_.size()) ? atlases_[static_cast<std::size_t>(a)].texture.get() : 0);
   glBindBufferBase(GL_SHADER_STORAGE_BUFFER, tableBinding, tableBuffer_.get());
 }
 

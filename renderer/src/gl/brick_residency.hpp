@@ -7,6 +7,7 @@
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/brick_occupancy.hpp"
 #include "gl/gl_objects.hpp"
+#include "gl/shader_shared.hpp"
 
 #include <glm/glm.hpp>
 
@@ -22,32 +23,9 @@ namespace apbr::renderer::gl {
 /// Voxels of apron on every side of a slot; the rule and its reason are in adaptive.hpp
 /// (kResidentBrickApron), the one place the estimate of S_D and this residency share.
 inline constexpr int kBrickApron = static_cast<int>(kResidentBrickApron);
-/// Atlas textures a shader can see at once (texture units 0 .. kMaxAtlases - 1). With slots of
-/// 68^3 voxels (64^3 bricks) and 2048^3 atlases that is 8 x 27,000 bricks, far beyond any budget.
-inline constexpr int kMaxAtlases = 8;
 /// An atlas is kept below this size: one huge allocation is more likely to fail than several.
 inline constexpr std::int64_t kMaxAtlasBytes = std::int64_t{1} << 30;
-/// Slot entry of a brick that is not resident for that layer's field.
-inline constexpr std::uint32_t kEmptySlot = 0xFFFFFFFFu;
-
-/// Header of the brick table SSBO (std430); the GLSL twin is BrickTableBlock in ipbr.comp. After
-/// it come ivec4 entries: [0, brickCount) with x the bit mask of occupied, resident layers per brick
-/// (BrickGrid linear order), then one run of brickCount slot entries per resident field:
-/// (atlas or kEmptySlot, then the texel offset that turns a grid voxel index into the slot's
-/// texel, xyz). The offsets are precomputed here so the shader does no integer division.
-struct BrickTableHeader {
-  glm::ivec4 brickGrid;                       // bricks per axis xyz, brick size in voxels
-  glm::ivec4 slotExtent;                      // texels per slot along xyz, atlas count
-  glm::vec4 atlasScale[kMaxAtlases];          // x: value of a texel of 1.0 (255 R8, 65535 R16, 1 R32F)
-  std::uint32_t layerSlotBase[32];            // per layer: index of its field's slot run in entries
-  glm::vec4 layerValueRange[32];              // per layer: x, y = TF valueLow, valueHigh (where
-                                              // -Inf / +Inf voxels clamp to, as the reference)
-};
-static_assert(sizeof(BrickTableHeader) == 32 + kMaxAtlases * 16 + 32 * 4 + 32 * 16);
-static_assert(sizeof(BrickTableHeader) % 16 == 0, "the ivec4 entries follow");
-static_assert(offsetof(BrickTableHeader, atlasScale) == 32);
-static_assert(offsetof(BrickTableHeader, layerSlotBase) == 32 + kMaxAtlases * 16);
-static_assert(offsetof(BrickTableHeader, layerValueRange) == 32 + kMaxAtlases * 16 + 32 * 4);
+// kMaxAtlases, kEmptySlot and BrickTableHeader, which the shader shares, are in shader_shared.hpp.
 
 /// How a field's voxels are stored in an atlas: the GL-free rule of adaptive.hpp (residentFormatOf).
 using AtlasFormat = ResidentFormat;
@@ -85,7 +63,8 @@ public:
                       std::int64_t maxUploads = kUnlimited);
   /// Every wanted brick of the last update() is uploaded and the table matches it.
   bool complete() const { return complete_; }
-  /// Binds the atlases to texture units 0 .. kMaxAtlases - 1 and the table at `tableBinding`.
+  /// Binds the atlases to texture units kFirstAtlasUnit .. + kMaxAtlases - 1 and the table at
+  /// `tableBinding`.
   /// Requires complete().
   void bind(unsigned tableBinding) const;
   int atlasCount() const { return static_cast<int>(atlases_.size()); }
@@ -132,8 +111,36 @@ private:
   std::int64_t entryKey(std::size_t field, std::int64_t brick) const {
     return static_cast<std::int64_t>(field) * brickCount_ + brick;
   }
+  /// Entry keys of the wanted (field, brick) slots, per format group.
+  using WantedSlots = std::array<std::vector<std::int64_t>, kResidentFormatCount>;
+  struct NewAtlas {
+    AtlasFormat format = AtlasFormat::R8;
+    glm::ivec3 slots{1};
+  };
+  std::int64_t slotTexels() const { return std::int64_t{extent_.x} * extent_.y * extent_.z; }
+  /// One try of update(); the functions after it are its steps, in order.
   std::int64_t updateOnce(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                           const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible, std::int64_t maxUploads);
+  /// Another source, description or step: drops everything and takes the new one's slot extent.
+  void adoptSource(BrickCache& bricks, std::int64_t step, const BrickGrid& grid);
+  /// A field whose content changed (its brick ranges) keeps nothing.
+  void dropChangedFields(BrickCache& bricks, std::int64_t step, const BrickGrid& grid,
+                         const std::vector<std::size_t>& fields);
+  WantedSlots wantedSlots(const DatasetInfo& info, const std::vector<FieldLayer>& layers,
+                          const BrickOccupancy& occupancy, const std::vector<std::int64_t>* visible) const;
+  /// Per group: the atlases to add where the wanted set outgrows it, else room made by evicting the
+  /// least recently wanted bricks that are not wanted now.
+  std::vector<NewAtlas> planGroups(const WantedSlots& wanted, std::int64_t brickSize);
+  void growGroup(AtlasFormat format, std::int64_t wantedCount, std::int64_t capacity, const glm::ivec3& maxSlots,
+                 std::vector<NewAtlas>& newAtlases);
+  void makeRoom(AtlasFormat format, const std::vector<std::int64_t>& want);
+  /// Drops the table and allocates the new atlases, refusing first where they and the new table
+  /// do not fit.
+  void allocateAtlases(const std::vector<NewAtlas>& newAtlases);
+  /// Slots for the missing wanted bricks; pending_ lists those not yet uploaded.
+  void assignSlots(const WantedSlots& wanted);
+  /// Uploads at most maxUploads pending slots (kUnlimited: all); returns how many.
+  std::int64_t uploadPending(BrickCache& bricks, std::int64_t maxUploads);
   void dropEntry(std::int64_t key);
   void removeGroup(AtlasFormat format);
   void uploadSlot(BrickCache& bricks, Entry& entry);

@@ -1,6 +1,7 @@
 #include "gl/ipbr_pass.hpp"
 
 #include "gl/brick_residency.hpp"
+#include "gl/shader_shared.hpp"
 #include "gl/shader_sources.hpp"
 
 #include <algorithm>
@@ -8,13 +9,6 @@
 #include <string>
 
 namespace apbr::renderer::gl {
-
-namespace {
-// Bindings of ipbr.comp beyond the shared ones (0-3) and the mesh pass's (4); image units 0-3
-// and texture units 0 .. kMaxAtlases - 1 are set per dispatch.
-constexpr unsigned kBrickTableBinding = 5;
-constexpr GLuint kGroupSize = 8; // local_size_x/y of ipbr.comp
-} // namespace
 
 struct IpbrPass::Impl {
   Impl(GpuMemoryAccount& account, std::int64_t maxAtlasBytes) : residency(account, maxAtlasBytes) {}
@@ -66,13 +60,9 @@ std::int64_t IpbrPass::uploadedBricks() const { return impl_->residency.uploaded
 void IpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator) {
   const Program& program = impl_->program(estimator);
   glUseProgram(program.get());
-  impl_->residency.bind(kBrickTableBinding);
-  glBindImageTexture(0, accumulator.sumTexture(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_RGBA32F);
-  glBindImageTexture(1, accumulator.depthTexture(), 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_R32F);
-  glBindImageTexture(2, meshes.colourTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_RGBA32F);
-  glBindImageTexture(3, meshes.distanceTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_R32F);
-  const auto groups = [](int pixels) { return (static_cast<GLuint>(pixels) + kGroupSize - 1) / kGroupSize; };
-  glDispatchCompute(groups(accumulator.width()), groups(accumulator.height()), 1);
+  impl_->residency.bind(kBrickTable);
+  bindFusionImages(accumulator, meshes);
+  glDispatchCompute(pixelGroups(accumulator.width()), pixelGroups(accumulator.height()), 1);
   // The next ensemble's pass reads the sum, the mesh pass overwrites the textures read here, and
   // the accumulator reads back with glGetTextureImage.
   glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT | GL_TEXTURE_FETCH_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |

@@ -1,5 +1,6 @@
 #include "gl/mesh_pass.hpp"
 
+#include "gl/ensemble_accumulator.hpp"
 #include "gl/shader_shared.hpp"
 #include "gl/shader_sources.hpp"
 
@@ -39,12 +40,12 @@ MeshPass::MeshPass(GpuMemoryAccount& account, const std::vector<TriangleMesh>& m
   glCreateVertexArrays(1, &vao);
   vertexArray_ = VertexArray(vao);
   glVertexArrayVertexBuffer(vao, 0, vertices_.get(), 0, sizeof(MeshVertex));
-  glEnableVertexArrayAttrib(vao, 0);
-  glEnableVertexArrayAttrib(vao, 1);
-  glVertexArrayAttribFormat(vao, 0, 4, GL_FLOAT, GL_FALSE, offsetof(MeshVertex, positionAndMesh));
-  glVertexArrayAttribFormat(vao, 1, 4, GL_FLOAT, GL_FALSE, offsetof(MeshVertex, faceNormal));
-  glVertexArrayAttribBinding(vao, 0, 0);
-  glVertexArrayAttribBinding(vao, 1, 0);
+  glEnableVertexArrayAttrib(vao, kMeshPositionAttribute);
+  glEnableVertexArrayAttrib(vao, kMeshNormalAttribute);
+  glVertexArrayAttribFormat(vao, kMeshPositionAttribute, 4, GL_FLOAT, GL_FALSE, offsetof(MeshVertex, positionAndMesh));
+  glVertexArrayAttribFormat(vao, kMeshNormalAttribute, 4, GL_FLOAT, GL_FALSE, offsetof(MeshVertex, faceNormal));
+  glVertexArrayAttribBinding(vao, kMeshPositionAttribute, 0);
+  glVertexArrayAttribBinding(vao, kMeshNormalAttribute, 0);
   checkError("mesh upload");
 }
 
@@ -60,7 +61,10 @@ void MeshPass::ensureTargets(int width, int height) {
   glNamedFramebufferTexture(fbo, GL_COLOR_ATTACHMENT0, colour_.get(), 0);
   glNamedFramebufferTexture(fbo, GL_COLOR_ATTACHMENT1, distance_.get(), 0);
   glNamedFramebufferTexture(fbo, GL_DEPTH_ATTACHMENT, depth_.get(), 0);
-  const GLenum buffers[] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1};
+  // Draw buffer i takes the fragment output at location i.
+  GLenum buffers[2] = {};
+  buffers[kMeshColourOutput] = GL_COLOR_ATTACHMENT0;
+  buffers[kMeshDistanceOutput] = GL_COLOR_ATTACHMENT1;
   glNamedFramebufferDrawBuffers(fbo, 2, buffers);
   if (glCheckNamedFramebufferStatus(fbo, GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
     throw Error("mesh pass framebuffer incomplete");
@@ -84,13 +88,20 @@ void MeshPass::render(int width, int height) {
   glDisable(GL_CULL_FACE); // surfaces are two-sided, as in the reference
   glDisable(GL_BLEND);
   glUseProgram(program_.get());
-  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, meshColours_.get());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kMeshColours, meshColours_.get());
   glBindVertexArray(vertexArray_.get());
   glDrawArrays(GL_TRIANGLES, 0, vertexCount_);
   glBindVertexArray(0);
   glBindFramebuffer(GL_FRAMEBUFFER, 0);
   glMemoryBarrier(GL_TEXTURE_FETCH_BARRIER_BIT | GL_SHADER_IMAGE_ACCESS_BARRIER_BIT);
   checkError("mesh pass");
+}
+
+void bindFusionImages(const EnsembleAccumulator& accumulator, const MeshPass& meshes) {
+  glBindImageTexture(kSumImage, accumulator.sumTexture(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_RGBA32F);
+  glBindImageTexture(kDepthImage, accumulator.depthTexture(), 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_R32F);
+  glBindImageTexture(kSurfaceColourImage, meshes.colourTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_RGBA32F);
+  glBindImageTexture(kSurfaceDistanceImage, meshes.distanceTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_R32F);
 }
 
 } // namespace apbr::renderer::gl

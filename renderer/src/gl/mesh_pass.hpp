@@ -8,6 +8,8 @@
 
 namespace apbr::renderer::gl {
 
+class EnsembleAccumulator;
+
 class MeshPass {
 public:
   /// Uploads the meshes (charged as GpuMemoryUse::Meshes), expanded per triangle with flat normals.
@@ -37,5 +39,10 @@ private:
   Texture depth_;
   Framebuffer framebuffer_;
 };
+
+/// Binds what every pass fusing volume and meshes uses at its image unit (ImageUnit in
+/// shader_shared.hpp): the accumulator's sum (read-write) and depth (write-only), and the mesh
+/// pass's surface colour and distance (read-only).
+void bindFusionImages(const EnsembleAccumulator& accumulator, const MeshPass& meshes);
 
 } // namespace apbr::renderer::gl

@@ -3,6 +3,7 @@
 #include "core/parallel.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "gl/shader_shared.hpp"
 #include "gl/shader_sources.hpp"
 
 #include <glm/gtc/type_ptr.hpp>
@@ -11,6 +12,7 @@
 #include <atomic>
 #include <exception>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <thread>
 
@@ -23,11 +25,10 @@ using particles::GenerationPlan;
 /// A batch holds at most this many cells: 64 MB of counts, and at most 16384 scan blocks, which
 /// the single-invocation block scan (opbr_scan.comp mode 1) runs through in microseconds.
 constexpr std::int64_t kMaxBatchCells = std::int64_t{1} << 24;
-constexpr std::int64_t kScanBlock = 1024; // counts per scan work group (256 invocations x 4)
+static_assert(kMaxBatchCells / kScanBlock <= 16384);
 /// Staged bricks stay within 1 GiB: GL guarantees SSBOs of only 128 MiB (drivers allow GiBs,
 /// not always more), and a quarter of the budget is the other bound.
 constexpr std::int64_t kMaxStagingBytes = std::int64_t{1} << 30;
-constexpr std::int64_t kGenerateGroup = 64;
 
 /// The generators' shared constants, handed to the shaders so that they have one source.
 std::string generationDefines() {
@@ -39,13 +40,9 @@ std::string generationDefines() {
 
 GLint location(GLuint program, const char* name) { return glGetUniformLocation(program, name); }
 
-struct BatchHeader {
-  std::uint32_t cappedCells;
-  std::uint32_t candidatesLow;
-  std::uint32_t candidatesHigh;
-  std::uint32_t unused;
-};
-static_assert(sizeof(BatchHeader) == 16); // BatchBlock's fixed part in opbr_generate.comp
+/// Scan blocks, and work groups of opbr_generate.comp, for `cells` cells.
+std::int64_t scanBlocks(std::int64_t cells) { return (cells + kScanBlock - 1) / kScanBlock; }
+std::int64_t generateGroups(std::int64_t cells) { return (cells + kGenerateGroupSize - 1) / kGenerateGroupSize; }
 
 } // namespace
 
@@ -115,7 +112,8 @@ void OpbrGpuGenerator::ensureStaging(const GenerationPlan& plan) {
   releaseStaging();
   const std::int64_t cellsPerBrick = plan.brickGrid.brickSize * plan.brickGrid.brickSize * plan.brickGrid.brickSize;
   const auto padded = static_cast<std::int64_t>(plan.paddedVoxels());
-  const std::int64_t perBrick = padded * 4 + cellsPerBrick * 4 + 16 + (cellsPerBrick / kScanBlock + 1) * 4;
+  const std::int64_t perBrick =
+      padded * 4 + cellsPerBrick * 4 + std::int64_t{sizeof(glm::ivec4)} + (cellsPerBrick / kScanBlock + 1) * 4;
   // A quarter of what the account has left: the particles need the rest.
   const std::int64_t byBudget = account_.available() / 4 / perBrick;
   const std::int64_t byCells = kMaxBatchCells / cellsPerBrick;
@@ -125,11 +123,12 @@ void OpbrGpuGenerator::ensureStaging(const GenerationPlan& plan) {
       1, std::min({static_cast<std::int64_t>(allBricks), byBudget, kMaxStagingBytes / (padded * 4)}));
   const auto bricks = std::max<std::int64_t>(1, std::min({static_cast<std::int64_t>(mostBricks), slots, byCells}));
   const std::int64_t cells = bricks * cellsPerBrick;
-  const std::int64_t blocks = (cells + kScanBlock - 1) / kScanBlock;
+  const std::int64_t blocks = scanBlocks(cells);
   APBR_CHECK(blocks <= 65535, "bricks too large for one scan dispatch");
   // Locals first: if one does not fit, the others go with them.
   Buffer voxels(account_, GpuMemoryUse::Bricks, slots * padded * 4);
-  Buffer batch(account_, GpuMemoryUse::Scratch, 16 + slots * 16);
+  Buffer batch(account_, GpuMemoryUse::Scratch,
+               std::int64_t{sizeof(GenerationBatchHeader)} + slots * std::int64_t{sizeof(glm::ivec4)});
   Buffer counts(account_, GpuMemoryUse::Scratch, cells * 4);
   Buffer blockSums(account_, GpuMemoryUse::Scratch, (blocks + 1) * 4);
   voxels_ = std::move(voxels);
@@ -165,7 +164,7 @@ void OpbrGpuGenerator::stage(BrickCache& bricks, std::int64_t step, const Genera
       const Index3 b = plan.brickGrid.voxelBegin(layer.bricks[firstBrick + done + i]);
       origins[i] = glm::ivec4(static_cast<int>(b[0]), static_cast<int>(b[1]), static_cast<int>(b[2]), 0);
     }
-    glNamedBufferSubData(batch_.get(), static_cast<GLintptr>(16 + slot * sizeof(glm::ivec4)),
+    glNamedBufferSubData(batch_.get(), static_cast<GLintptr>(sizeof(GenerationBatchHeader) + slot * sizeof(glm::ivec4)),
                          static_cast<GLsizeiptr>(n * sizeof(glm::ivec4)), origins.data());
     done += n;
   }
@@ -181,42 +180,12 @@ SetLayout OpbrGpuGenerator::generate(BrickCache& bricks, std::int64_t step, cons
   if (batchBricks_ == 0) return layout; // nothing occupied
 
   const GLuint gp = generate_.get();
-  const GLuint sp = scan_.get();
-  const std::int64_t size = plan.brickGrid.brickSize;
-  const std::int64_t cellsPerBrick = size * size * size;
-  glProgramUniform3i(gp, location(gp, "gridDims"), static_cast<GLint>(plan.dims[0]), static_cast<GLint>(plan.dims[1]),
-                     static_cast<GLint>(plan.dims[2]));
-  glProgramUniform1i(gp, location(gp, "brickSize"), static_cast<GLint>(size));
-  glProgramUniform1i(gp, location(gp, "paddedEdge"), plan.paddedEdge());
-  glProgramUniform1ui(gp, location(gp, "ensemble"), static_cast<GLuint>(ensemble));
-  glProgramUniform1ui(gp, location(gp, "seed"), seed);
-  glProgramUniform1f(gp, location(gp, "meanScale"), plan.meanScale);
-  glProgramUniform1ui(gp, location(gp, "maxPerCell"), plan.maxPerCell);
-  glProgramUniform1ui(gp, location(gp, "maxCandidates"), plan.maxCandidates);
-  glProgramUniformMatrix4fv(gp, location(gp, "worldFromIndex"), 1, GL_FALSE, glm::value_ptr(plan.worldFromIndex));
-  glProgramUniformMatrix3fv(gp, location(gp, "gradientToWorld"), 1, GL_FALSE, glm::value_ptr(plan.gradientToWorld));
-  const GLint widthLocation = location(gp, "dispatchWidth");
-  const BatchHeader zero{};
+  setPlanUniforms(plan, ensemble, seed);
+  const GenerationBatchHeader zero{};
   glNamedBufferSubData(batch_.get(), 0, sizeof(zero), &zero);
-  // Every layer's bricks in their own slots, when they fit: staged once for all the sets.
-  std::vector<std::size_t> layerSlot;
-  std::size_t allBricks = 0;
-  StagedBricks identity{&bricks, step, {}};
-  for (const auto& layer : plan.layers) {
-    layerSlot.push_back(allBricks);
-    allBricks += layer.bricks.size();
-    identity.layers.emplace_back(layer.field, layer.infLow, layer.infHigh, layer.missingValue, layer.bricks);
-  }
-  const bool whole = allBricks <= slots_;
-  if (whole && staged_ != identity) {
-    staged_.reset();
-    for (std::size_t l = 0; l < plan.layers.size(); ++l)
-      stage(bricks, step, plan, plan.layers[l], 0, plan.layers[l].bricks.size(), layerSlot[l]);
-    staged_ = std::move(identity);
-  } else if (!whole) {
-    staged_.reset();
-  }
-
+  const std::optional<std::vector<std::size_t>> layerSlot = stageWhole(bricks, step, plan);
+  const bool whole = layerSlot.has_value();
+  const std::int64_t cellsPerBrick = plan.brickGrid.brickSize * plan.brickGrid.brickSize * plan.brickGrid.brickSize;
   std::int64_t total = 0;
   for (std::size_t l = 0; l < plan.layers.size(); ++l) {
     layout.layerBegin[l] = total;
@@ -228,58 +197,19 @@ SetLayout OpbrGpuGenerator::generate(BrickCache& bricks, std::int64_t step, cons
     for (std::size_t start = 0; start < layer.bricks.size() && !layout.capReached; start += batch) {
       const std::size_t n = std::min(layer.bricks.size() - start, batch);
       if (!whole) stage(bricks, step, plan, layer, start, n, 0);
-      glProgramUniform1ui(gp, location(gp, "slotBase"), static_cast<GLuint>(whole ? layerSlot[l] + start : 0));
-
+      glProgramUniform1ui(gp, location(gp, "slotBase"), static_cast<GLuint>(whole ? (*layerSlot)[l] + start : 0));
       const std::int64_t cells = static_cast<std::int64_t>(n) * cellsPerBrick;
-      const std::int64_t blocks = (cells + kScanBlock - 1) / kScanBlock;
-      const std::int64_t groups = (cells + kGenerateGroup - 1) / kGenerateGroup;
-      auto bindGeneration = [&] {
-        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, voxels_.get());
-        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 4, batch_.get());
-        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 5, counts_.get());
-      };
-      // 1. Count the kept particles per cell.
-      bindGeneration();
-      glUseProgram(gp);
-      glProgramUniform1ui(gp, location(gp, "cellCount"), static_cast<GLuint>(cells));
-      glProgramUniform1ui(gp, location(gp, "countMode"), 1u);
-      dispatchLinear(gp, widthLocation, groups);
-      glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
-      // 2. Counts to offsets, and the batch's total.
-      glUseProgram(sp);
-      glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 0, blockSums_.get());
-      glProgramUniform1ui(sp, location(sp, "count"), static_cast<GLuint>(cells));
-      glProgramUniform1ui(sp, location(sp, "blockCount"), static_cast<GLuint>(blocks));
-      for (GLuint mode : {0u, 1u, 2u}) {
-        glProgramUniform1ui(sp, location(sp, "mode"), mode);
-        glDispatchCompute(mode == 1u ? 1u : static_cast<GLuint>(blocks), 1, 1);
-        glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
-      }
-      glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
-      std::uint32_t batchTotal = 0;
-      glGetNamedBufferSubData(blockSums_.get(), static_cast<GLintptr>(blocks * 4), 4, &batchTotal);
-      const std::int64_t wanted = total + static_cast<std::int64_t>(batchTotal);
+      const std::int64_t batchTotal = countBatch(cells);
+      const std::int64_t wanted = total + batchTotal;
       const std::int64_t kept = std::min(wanted, plan.maxParticles);
       layout.capReached = wanted > plan.maxParticles;
-      // 3. Write the particles at their offsets.
-      if (kept > total) {
-        target.reserve(account_, kept, total, plan.maxParticles);
-        bindGeneration();
-        glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 6, target.get());
-        glUseProgram(gp);
-        glProgramUniform1ui(gp, location(gp, "countMode"), 0u);
-        glProgramUniform1ui(gp, location(gp, "outputBase"), static_cast<GLuint>(total));
-        glProgramUniform1ui(gp, location(gp, "outputLimit"), static_cast<GLuint>(kept));
-        glProgramUniform1ui(gp, location(gp, "batchTotal"), batchTotal);
-        dispatchLinear(gp, widthLocation, groups);
-        glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT | GL_BUFFER_UPDATE_BARRIER_BIT);
-      }
+      if (kept > total) writeBatch(cells, total, kept, batchTotal, plan, target);
       total = kept;
     }
   }
   layout.layerBegin.back() = total;
   layout.count = total;
-  BatchHeader header{};
+  GenerationBatchHeader header{};
   glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
   glGetNamedBufferSubData(batch_.get(), 0, sizeof(header), &header);
   layout.cappedCells = header.cappedCells;
@@ -287,6 +217,93 @@ SetLayout OpbrGpuGenerator::generate(BrickCache& bricks, std::int64_t step, cons
   glUseProgram(0);
   checkError("O-PBR particle generation");
   return layout;
+}
+
+void OpbrGpuGenerator::setPlanUniforms(const GenerationPlan& plan, int ensemble, std::uint32_t seed) {
+  const GLuint gp = generate_.get();
+  glProgramUniform3i(gp, location(gp, "gridDims"), static_cast<GLint>(plan.dims[0]), static_cast<GLint>(plan.dims[1]),
+                     static_cast<GLint>(plan.dims[2]));
+  glProgramUniform1i(gp, location(gp, "brickSize"), static_cast<GLint>(plan.brickGrid.brickSize));
+  glProgramUniform1i(gp, location(gp, "paddedEdge"), plan.paddedEdge());
+  glProgramUniform1ui(gp, location(gp, "ensemble"), static_cast<GLuint>(ensemble));
+  glProgramUniform1ui(gp, location(gp, "seed"), seed);
+  glProgramUniform1f(gp, location(gp, "meanScale"), plan.meanScale);
+  glProgramUniform1ui(gp, location(gp, "maxPerCell"), plan.maxPerCell);
+  glProgramUniform1ui(gp, location(gp, "maxCandidates"), plan.maxCandidates);
+  glProgramUniformMatrix4fv(gp, location(gp, "worldFromIndex"), 1, GL_FALSE, glm::value_ptr(plan.worldFromIndex));
+  glProgramUniformMatrix3fv(gp, location(gp, "gradientToWorld"), 1, GL_FALSE, glm::value_ptr(plan.gradientToWorld));
+}
+
+std::optional<std::vector<std::size_t>> OpbrGpuGenerator::stageWhole(BrickCache& bricks, std::int64_t step,
+                                                                     const GenerationPlan& plan) {
+  std::vector<std::size_t> layerSlot;
+  std::size_t allBricks = 0;
+  StagedBricks identity{&bricks, step, {}};
+  for (const auto& layer : plan.layers) {
+    layerSlot.push_back(allBricks);
+    allBricks += layer.bricks.size();
+    identity.layers.emplace_back(layer.field, layer.infLow, layer.infHigh, layer.missingValue, layer.bricks);
+  }
+  if (allBricks > slots_) {
+    staged_.reset();
+    return std::nullopt;
+  }
+  if (staged_ != identity) {
+    staged_.reset();
+    for (std::size_t l = 0; l < plan.layers.size(); ++l)
+      stage(bricks, step, plan, plan.layers[l], 0, plan.layers[l].bricks.size(), layerSlot[l]);
+    staged_ = std::move(identity);
+  }
+  return layerSlot;
+}
+
+void OpbrGpuGenerator::bindBatch() const {
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kPaddedVoxels, voxels_.get());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kGenerationBatch, batch_.get());
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kCellCounts, counts_.get());
+}
+
+std::int64_t OpbrGpuGenerator::countBatch(std::int64_t cells) {
+  const GLuint gp = generate_.get();
+  const GLuint sp = scan_.get();
+  const std::int64_t blocks = scanBlocks(cells);
+  // 1. Count the kept particles per cell.
+  bindBatch();
+  glUseProgram(gp);
+  glProgramUniform1ui(gp, location(gp, "cellCount"), static_cast<GLuint>(cells));
+  glProgramUniform1ui(gp, location(gp, "countMode"), 1u);
+  dispatchLinear(gp, location(gp, "dispatchWidth"), generateGroups(cells));
+  glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+  // 2. Counts to offsets, and the batch's total.
+  glUseProgram(sp);
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kScanBlockSums, blockSums_.get());
+  glProgramUniform1ui(sp, location(sp, "count"), static_cast<GLuint>(cells));
+  glProgramUniform1ui(sp, location(sp, "blockCount"), static_cast<GLuint>(blocks));
+  for (GLuint mode : {0u, 1u, 2u}) {
+    glProgramUniform1ui(sp, location(sp, "mode"), mode);
+    glDispatchCompute(mode == 1u ? 1u : static_cast<GLuint>(blocks), 1, 1);
+    glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT);
+  }
+  glMemoryBarrier(GL_BUFFER_UPDATE_BARRIER_BIT);
+  std::uint32_t batchTotal = 0;
+  glGetNamedBufferSubData(blockSums_.get(), static_cast<GLintptr>(blocks * 4), 4, &batchTotal);
+  return batchTotal;
+}
+
+void OpbrGpuGenerator::writeBatch(std::int64_t cells, std::int64_t total, std::int64_t kept, std::int64_t batchTotal,
+                                  const GenerationPlan& plan, ParticleBuffer& target) {
+  // 3. Write the particles at their offsets.
+  const GLuint gp = generate_.get();
+  target.reserve(account_, kept, total, plan.maxParticles);
+  bindBatch();
+  glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kParticles, target.get());
+  glUseProgram(gp);
+  glProgramUniform1ui(gp, location(gp, "countMode"), 0u);
+  glProgramUniform1ui(gp, location(gp, "outputBase"), static_cast<GLuint>(total));
+  glProgramUniform1ui(gp, location(gp, "outputLimit"), static_cast<GLuint>(kept));
+  glProgramUniform1ui(gp, location(gp, "batchTotal"), static_cast<GLuint>(batchTotal));
+  dispatchLinear(gp, location(gp, "dispatchWidth"), generateGroups(cells));
+  glMemoryBarrier(GL_SHADER_STORAGE_BARRIER_BIT | GL_BUFFER_UPDATE_BARRIER_BIT);
 }
 
 } // namespace apbr::renderer::gl

@@ -78,6 +78,19 @@ private:
   /// into staging slots from `firstSlot` on.
   void stage(BrickCache& bricks, std::int64_t step, const particles::GenerationPlan& plan,
              const particles::LayerPlan& layer, std::size_t firstBrick, std::size_t count, std::size_t firstSlot);
+  void setPlanUniforms(const particles::GenerationPlan& plan, int ensemble, std::uint32_t seed);
+  /// Every layer's bricks in their own slots, when they fit: staged once for all the sets (kept
+  /// while the plan's bricks are those staged). Returns each layer's first slot, or nullopt where
+  /// they do not fit (the bricks are then staged batch by batch).
+  std::optional<std::vector<std::size_t>> stageWhole(BrickCache& bricks, std::int64_t step,
+                                                     const particles::GenerationPlan& plan);
+  void bindBatch() const;
+  /// The count pass and the scan over a batch of `cells`: returns the particles the batch keeps.
+  std::int64_t countBatch(std::int64_t cells);
+  /// The write pass: the batch's `batchTotal` particles from index `total` on, those from `kept`
+  /// on dropped (the set cap).
+  void writeBatch(std::int64_t cells, std::int64_t total, std::int64_t kept, std::int64_t batchTotal,
+                  const particles::GenerationPlan& plan, ParticleBuffer& target);
 
   GpuMemoryAccount& account_;
   Program generate_;

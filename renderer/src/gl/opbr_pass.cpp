@@ -6,6 +6,7 @@
 #include "apbr/renderer/particles.hpp"
 #include "gl/opbr_generator.hpp"
 #include "gl/scene_buffers.hpp"
+#include "gl/shader_shared.hpp"
 #include "gl/shader_sources.hpp"
 
 #include <spdlog/spdlog.h>
@@ -25,7 +26,6 @@ namespace {
 /// invocation under about 4400 pixel visits (its bounding box); only particles within 1/64 of
 /// the default view distance of the eye (a camera inside the volume) reach it.
 constexpr float kMaxFootprintPixels = 32.0f;
-constexpr std::int64_t kParticleGroup = 64; // opbr_splat.comp's local size
 
 /// What a prepared set of particles depends on. The TF's colour is not part of it: particles
 /// store their scalar and the colour is looked up at projection, so a colour edit reuses them.
@@ -55,9 +55,38 @@ struct ResidentSet {
   SetLayout layout;
 };
 
+PreparedKey preparedKey(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                        const ParticleSettings& particles, double radius, int repetitions, std::uint32_t seed) {
+  PreparedKey key;
+  key.source = &bricks.source();
+  key.step = step;
+  for (const FieldLayer& layer : layers) {
+    LayerKey lk;
+    lk.field = layer.field;
+    for (const OpacityPoint& p : layer.tf.opacityPoints()) lk.opacity.emplace_back(p.value, p.alpha);
+    lk.dtRef = layer.tf.dtRef();
+    lk.quantisation = particleScalarQuantisation(bricks.source(), step, layer);
+    key.layers.push_back(std::move(lk));
+  }
+  key.radius = radius;
+  key.repetitions = repetitions;
+  key.seed = seed;
+  key.maxPerCell = particles.maxPerCell;
+  key.maxParticles = particles.maxParticles;
+  key.gpuGeneration = (particles.generator == ParticleGenerator::Gpu);
+  return key;
+}
+
 GLint location(GLuint program, const char* name) { return glGetUniformLocation(program, name); }
 
 double mebibytes(double bytes) { return bytes / double(1 << 20); }
+
+/// Adds one set's counts to a render's statistics.
+void addSetStats(GpuRenderStats& stats, const SetLayout& layout) {
+  stats.particles += layout.count;
+  stats.cappedCells += layout.cappedCells;
+  stats.particleCapReached = stats.particleCapReached || layout.capReached;
+}
 
 } // namespace
 
@@ -96,11 +125,7 @@ struct OpbrPass::Impl {
 
   void releaseSets() {
     sets.clear();
-    scratch.reset();
-    scratchSet = -1;
-    hostSet = ParticleSet{};
-    hostSetIndex = -1;
-    generator.releaseStaging();
+    releaseGenerationBuffers();
     key.reset();
     plan.reset();
     layers.clear();
@@ -153,9 +178,7 @@ struct OpbrPass::Impl {
         releaseGenerationBuffers();
         if (stats) {
           stats->generationSeconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-          stats->particles += layout.count;
-          stats->cappedCells += layout.cappedCells;
-          stats->particleCapReached = stats->particleCapReached || layout.capReached;
+          addSetStats(*stats, layout);
           stats->particleBytes = account.used(GpuMemoryUse::Particles);
         }
         warnOfCaps(layout.cappedCells, layout.capReached);
@@ -192,6 +215,16 @@ struct OpbrPass::Impl {
     scratchSet = e;
   }
 
+  /// The statistics of the resident sets made so far.
+  void reportResidentSets(GpuRenderStats& out) {
+    out.particles = 0;
+    out.cappedCells = 0;
+    out.particleCapReached = false;
+    for (const ResidentSet& s : sets) addSetStats(out, s.layout);
+    out.particleBytes = account.used(GpuMemoryUse::Particles);
+    warnOfCaps(out.cappedCells, out.particleCapReached);
+  }
+
   void warnOfCaps(std::int64_t cappedCells, bool capReached) {
     if (warned || (cappedCells == 0 && !capReached)) return;
     warned = true;
@@ -220,14 +253,11 @@ struct OpbrPass::Impl {
   }
 
   void project(EnsembleAccumulator& acc, const MeshPass& meshes, const SetLayout& layout, GLuint buffer) {
-    const auto groupsX = static_cast<GLuint>((acc.width() + 7) / 8), groupsY = static_cast<GLuint>((acc.height() + 7) / 8);
-    glBindImageTexture(0, acc.sumTexture(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_RGBA32F);
-    glBindImageTexture(1, depthKeys.get(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_R32UI);
-    glBindImageTexture(2, winners.get(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_R32UI);
-    glBindImageTexture(3, acc.depthTexture(), 0, GL_FALSE, 0, GL_WRITE_ONLY, GL_R32F);
-    glBindImageTexture(4, meshes.colourTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_RGBA32F);
-    glBindImageTexture(5, meshes.distanceTexture(), 0, GL_FALSE, 0, GL_READ_ONLY, GL_R32F);
-    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, 6, buffer);
+    const GLuint groupsX = pixelGroups(acc.width()), groupsY = pixelGroups(acc.height());
+    bindFusionImages(acc, meshes);
+    glBindImageTexture(kDepthKeysImage, depthKeys.get(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_R32UI);
+    glBindImageTexture(kWinnersImage, winners.get(), 0, GL_FALSE, 0, GL_READ_WRITE, GL_R32UI);
+    glBindBufferBase(GL_SHADER_STORAGE_BUFFER, kParticles, buffer);
     glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT | GL_TEXTURE_FETCH_BARRIER_BIT | GL_SHADER_STORAGE_BARRIER_BIT);
 
     glUseProgram(clear.get());
@@ -240,7 +270,7 @@ struct OpbrPass::Impl {
       glProgramUniform1ui(sp, location(sp, "particleCount"), static_cast<GLuint>(layout.count));
       glProgramUniform1f(sp, location(sp, "radius"), static_cast<float>(radius));
       const GLint widthLocation = location(sp, "dispatchWidth");
-      const std::int64_t groups = (layout.count + kParticleGroup - 1) / kParticleGroup;
+      const std::int64_t groups = (layout.count + kSplatGroupSize - 1) / kSplatGroupSize;
       for (GLuint pass : {0u, 1u}) { // nearest depth per pixel, then the lowest index at it
         glProgramUniform1ui(sp, location(sp, "winnerPass"), pass);
         dispatchLinear(sp, widthLocation, groups);
@@ -251,15 +281,15 @@ struct OpbrPass::Impl {
     const GLuint rp = resolve.get();
     glUseProgram(rp);
     const std::size_t layerCount = layout.layerBegin.empty() ? 0 : layout.layerBegin.size() - 1;
-    std::vector<GLuint> begins(33, static_cast<GLuint>(layout.count));
-    std::vector<GLfloat> quantisation(64, 0.0f);
+    std::vector<GLuint> begins(kMaxLayers + 1, static_cast<GLuint>(layout.count));
+    std::vector<GLfloat> quantisation(2 * kMaxLayers, 0.0f);
     for (std::size_t l = 0; l < layerCount; ++l) {
       begins[l] = static_cast<GLuint>(layout.layerBegin[l]);
       quantisation[2 * l] = layout.quantisation[l].low;
       quantisation[2 * l + 1] = layout.quantisation[l].scale;
     }
-    glProgramUniform1uiv(rp, location(rp, "layerBegin"), 33, begins.data());
-    glProgramUniform2fv(rp, location(rp, "quantisation"), 32, quantisation.data());
+    glProgramUniform1uiv(rp, location(rp, "layerBegin"), kMaxLayers + 1, begins.data());
+    glProgramUniform2fv(rp, location(rp, "quantisation"), kMaxLayers, quantisation.data());
     glProgramUniform1ui(rp, location(rp, "layerCount"), static_cast<GLuint>(layerCount));
     glDispatchCompute(groupsX, groupsY, 1);
     // The next ensemble's mesh pass draws into textures this pass read, and read-back follows.
@@ -282,39 +312,10 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
   d.stats = &stats;
   d.warned = false;
 
-  PreparedKey key;
-  key.source = &bricks.source();
-  key.step = step;
-  for (const FieldLayer& layer : layers) {
-    LayerKey lk;
-    lk.field = layer.field;
-    for (const OpacityPoint& p : layer.tf.opacityPoints()) lk.opacity.emplace_back(p.value, p.alpha);
-    lk.dtRef = layer.tf.dtRef();
-    lk.quantisation = particleScalarQuantisation(bricks.source(), step, layer);
-    key.layers.push_back(std::move(lk));
-  }
-  key.radius = radius;
-  key.repetitions = repetitions;
-  key.seed = seed;
-  key.maxPerCell = particles.maxPerCell;
-  key.maxParticles = particles.maxParticles;
-  key.gpuGeneration = (particles.generator == ParticleGenerator::Gpu);
-
-  auto report = [&] {
-    stats.particles = 0;
-    stats.cappedCells = 0;
-    stats.particleCapReached = false;
-    for (const ResidentSet& s : d.sets) {
-      stats.particles += s.layout.count;
-      stats.cappedCells += s.layout.cappedCells;
-      stats.particleCapReached = stats.particleCapReached || s.layout.capReached;
-    }
-    stats.particleBytes = d.account.used(GpuMemoryUse::Particles);
-    d.warnOfCaps(stats.cappedCells, stats.particleCapReached);
-  };
+  PreparedKey key = preparedKey(bricks, step, layers, particles, radius, repetitions, seed);
   if (d.key && *d.key == key && !d.perEnsemble && !d.sets.empty()) {
     d.layers = layers; // the colour TF may have changed; the sets have not
-    report();
+    d.reportResidentSets(stats);
     return;
   }
 
@@ -376,7 +377,7 @@ void OpbrPass::prepare(BrickCache& bricks, std::int64_t step, const std::vector<
     }
     if (d.gpuGeneration) glFinish(); // generation time is measured to the GPU's end
     d.key = std::move(key);
-    report();
+    d.reportResidentSets(stats);
   } catch (...) {
     d.releaseSets();
     throw;
@@ -400,9 +401,7 @@ void OpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& 
       if (d.stats) {
         if (generated)
           d.stats->generationSeconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-        d.stats->particles += d.scratchLayout.count;
-        d.stats->cappedCells += d.scratchLayout.cappedCells;
-        d.stats->particleCapReached = d.stats->particleCapReached || d.scratchLayout.capReached;
+        addSetStats(*d.stats, d.scratchLayout);
         d.stats->particleBytes = d.account.used(GpuMemoryUse::Particles);
       }
       d.warnOfCaps(d.scratchLayout.cappedCells, d.scratchLayout.capReached);

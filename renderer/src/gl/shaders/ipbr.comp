@@ -1,32 +1,35 @@
 // I-PBR (DESIGN.md 2): one invocation per pixel marches the pixel's ray through the resident
 // bricks with the CPU reference's sampling rule (renderer/src/reference/reference_renderer.cpp,
 // rules 1-9) and adds this ensemble's premultiplied RGBA into the accumulator's sum.
-// IPBR_EXPECTED selects the expected estimator (the samples composited front to back: no volume
-// variance); without it, the stochastic one (the first Bernoulli birth gives the pixel).
+// IPBR_EXPECTED selects the expected estimator (marchExpected: the samples composited front to
+// back, no volume variance); without it, the stochastic one (marchStochastic: the first Bernoulli
+// birth gives the pixel). Both visit the same samples (volumeRay, startMarch, nextSample) and
+// sample them alike (sampleLayer, shadedColour).
 // Composed after shared.glsl, random.glsl and shading.glsl.
-layout(local_size_x = 8, local_size_y = 8) in;
+layout(local_size_x = APBR_PIXEL_GROUP, local_size_y = APBR_PIXEL_GROUP) in;
 
-layout(rgba32f, binding = 0) uniform image2D sumImage;
-layout(r32f, binding = 1) writeonly uniform image2D depthImage;
-layout(rgba32f, binding = 2) readonly uniform image2D surfaceColourImage;   // MeshPass colour
-layout(r32f, binding = 3) readonly uniform image2D surfaceDistanceImage;    // MeshPass ray distance
-layout(binding = 0) uniform sampler3D atlases[8];                          // kMaxAtlases
+layout(rgba32f, binding = APBR_IMAGE_SUM) uniform image2D sumImage;
+layout(r32f, binding = APBR_IMAGE_DEPTH) writeonly uniform image2D depthImage;
+// MeshPass's colour and ray distance of the surviving surface
+layout(rgba32f, binding = APBR_IMAGE_SURFACE_COLOUR) readonly uniform image2D surfaceColourImage;
+layout(r32f, binding = APBR_IMAGE_SURFACE_DISTANCE) readonly uniform image2D surfaceDistanceImage;
+layout(binding = APBR_FIRST_ATLAS_UNIT) uniform sampler3D atlases[APBR_MAX_ATLASES];
 
-// The C++ twin is BrickTableHeader in renderer/src/gl/brick_residency.hpp.
-layout(std430, binding = 5) readonly buffer BrickTableBlock {
-  ivec4 brickGrid;            // bricks per axis, brick size
-  ivec4 slotExtent;           // texels per slot per axis, atlas count
-  vec4 atlasScale[8];         // x: voxel value of a texel of 1.0
-  uint layerSlotBase[32];     // per layer: start of its field's slot entries in `entries`
-  vec4 layerValueRange[32];   // per layer: the TF's value range (where -Inf / +Inf voxels go)
-  ivec4 entries[];            // per brick: x the occupied-and-resident layer mask; then per field and brick:
-                              // (atlas or -1, texel offset from a grid voxel to its slot texel)
+// The C++ twin is BrickTableHeader in renderer/src/gl/shader_shared.hpp.
+layout(std430, binding = APBR_BINDING_BRICK_TABLE) readonly buffer BrickTableBlock {
+  ivec4 brickGrid;                        // bricks per axis, brick size
+  ivec4 slotExtent;                       // texels per slot per axis, atlas count
+  vec4 atlasScale[APBR_MAX_ATLASES];      // x: voxel value of a texel of 1.0
+  uint layerSlotBase[APBR_MAX_LAYERS];    // per layer: start of its field's slot entries in `entries`
+  vec4 layerValueRange[APBR_MAX_LAYERS];  // per layer: the TF's value range (where -Inf / +Inf go)
+  ivec4 entries[];  // per brick: x the occupied-and-resident layer mask; then per field and brick:
+                    // (atlas or kEmptySlot, texel offset from a grid voxel to its slot texel)
 } bricks;
 
 #ifndef IPBR_ATLAS_COUNT
-#define IPBR_ATLAS_COUNT 8
+#define IPBR_ATLAS_COUNT APBR_MAX_ATLASES
 #endif
-const int kEmptySlot = -1;
+const int kEmptySlot = APBR_EMPTY_SLOT;
 #define IPBR_INFINITY uintBitsToFloat(0x7F800000u)
 
 // Bit tests rather than isnan/isinf, which fast-math compilers may fold away.
@@ -257,213 +260,306 @@ vec3 shadedColour(uint layer, SlotRef slot, vec3 p, float value, float corners[8
   return shade(c, gradientToWorld * g, direction);
 }
 
-void main() {
-  ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
-  if (pixel.x >= frame.image.x || pixel.y >= frame.image.y) return;
-  vec3 origin, direction;
-  pixelRay(vec2(pixel) + 0.5, origin, direction);
-  float tFar = (frame.limits.x - frame.forward.w) / dot(direction, frame.forward.xyz); // Camera::farDistance
-  float tSurface = imageLoad(surfaceDistanceImage, pixel).r; // +inf: no surviving surface
-  bool hasSurface = !isInfinite(tSurface);
+// The pixel's ray in index space and the stretch of it the volume fills (rule 2: the box
+// [-0.5, dims - 0.5] in index space; the map is affine, so t is unchanged).
+struct VolumeRay {
+  ivec2 pixel;
+  vec3 direction;          // world, unit
+  vec3 o, d;               // origin and direction in index space
+  vec3 boxLow, boxHigh;
+  float from, to;          // ray distances where the volume starts and ends
+  float tSurface;          // the mesh pass's surviving surface (+inf: none)
+  bool hasSurface;
+  mat3 gradientToWorld;    // f_world(x) = f_index(M^-1 x) => grad_world = M^-T grad_index
+};
 
-  // Rule 2: the box [-0.5, dims - 0.5] in index space; the map is affine, so t is unchanged.
-  vec3 o = (frame.indexFromWorld * vec4(origin, 1.0)).xyz;
-  vec3 d = mat3(frame.indexFromWorld) * direction;
-  vec3 boxLow = vec3(-0.5), boxHigh = frame.gridDims.xyz - 0.5;
+VolumeRay volumeRay(ivec2 pixel) {
+  VolumeRay r;
+  r.pixel = pixel;
+  vec3 origin;
+  pixelRay(vec2(pixel) + 0.5, origin, r.direction);
+  float tFar = (frame.limits.x - frame.forward.w) / dot(r.direction, frame.forward.xyz); // Camera::farDistance
+  r.tSurface = imageLoad(surfaceDistanceImage, pixel).r; // +inf: no surviving surface
+  r.hasSurface = !isInfinite(r.tSurface);
+
+  r.o = (frame.indexFromWorld * vec4(origin, 1.0)).xyz;
+  r.d = mat3(frame.indexFromWorld) * r.direction;
+  r.boxLow = vec3(-0.5);
+  r.boxHigh = frame.gridDims.xyz - 0.5;
   float tIn = -IPBR_INFINITY, tOut = IPBR_INFINITY;
   for (int a = 0; a < 3; ++a) {
-    if (d[a] == 0.0) {
-      if (o[a] < boxLow[a] || o[a] > boxHigh[a]) tOut = -IPBR_INFINITY;
+    if (r.d[a] == 0.0) {
+      if (r.o[a] < r.boxLow[a] || r.o[a] > r.boxHigh[a]) tOut = -IPBR_INFINITY;
       continue;
     }
-    float t1 = (boxLow[a] - o[a]) / d[a], t2 = (boxHigh[a] - o[a]) / d[a];
+    float t1 = (r.boxLow[a] - r.o[a]) / r.d[a], t2 = (r.boxHigh[a] - r.o[a]) / r.d[a];
     tIn = max(tIn, min(t1, t2));
     tOut = min(tOut, max(t1, t2));
   }
-  float from = max(tIn, 0.0);
+  r.from = max(tIn, 0.0);
   // The surviving surface is opaque in this ensemble: the volume ends there.
-  float to = min(min(tOut, tFar), hasSurface ? tSurface : IPBR_INFINITY);
-  // f_world(x) = f_index(M^-1 x) => grad_world = M^-T grad_index.
-  mat3 gradientToWorld = transpose(mat3(frame.indexFromWorld));
+  r.to = min(min(tOut, tFar), r.hasSurface ? r.tSurface : IPBR_INFINITY);
+  r.gradientToWorld = transpose(mat3(frame.indexFromWorld));
+  return r;
+}
 
+// Rule 3: n equal segments of length h, one sample at each midpoint standing for its segment,
+// visited in order (k) with the brick the sample lies in.
+struct RayMarch {
+  int n;
+  float h;
+  int k;
+  float tMid;              // sample k's ray distance
+  vec3 p;                  // and its index point
+  // The current brick and the region of points p whose clamped lower corner lies in it
+  // (open towards the grid's faces): a sample inside it needs no new look-up.
+  int brick;
+  uint mask;               // its occupied, resident layers
+  vec3 regionLow, regionHigh;
+  float exitT;             // where the ray leaves the region (set for an empty brick only)
+};
+
+RayMarch startMarch(VolumeRay r) {
+  RayMarch m;
+  m.n = 0;
+  m.h = 0.0;
+  if (frame.image.w > 0 && r.to > r.from) {
+    float dt = frame.gridDims.w;
+    m.n = max(1, int(ceil((r.to - r.from) / dt)));
+    m.h = (r.to - r.from) / float(m.n);
+  }
+  m.k = 0;
+  m.tMid = 0.0;
+  m.p = vec3(0.0);
+  m.brick = -1;
+  m.mask = 0u;
+  m.regionLow = vec3(0.0);
+  m.regionHigh = vec3(-1.0);
+  m.exitT = 0.0;
+  return m;
+}
+
+// The brick of point m.p, its layer mask and region; for an empty brick also where the ray
+// leaves the region.
+void lookUpBrick(VolumeRay r, inout RayMarch m) {
+  int brickSize = bricks.brickGrid.w;
+  ivec3 counts = bricks.brickGrid.xyz;
+  vec3 brickScale = vec3(1.0 / float(brickSize));
+  vec3 lastVoxel = frame.gridDims.xyz - 1.0;
+  // floor((v + 0.5) / S) for an integer voxel v: the half keeps the float product off the
+  // integer boundaries, so no integer division is needed.
+  vec3 b = floor((clamp(floor(m.p), vec3(0.0), lastVoxel) + 0.5) * brickScale);
+  ivec3 ib = ivec3(b);
+  m.brick = (ib.z * counts.y + ib.y) * counts.x + ib.x;
+  m.mask = uint(bricks.entries[m.brick].x);
+  vec3 low = b * float(brickSize), high = low + float(brickSize);
+  bvec3 first = equal(ib, ivec3(0)), last = equal(ib, counts - 1);
+  m.regionLow = mix(low, vec3(-1e30), first);
+  m.regionHigh = mix(high, vec3(1e30), last);
+  if (m.mask != 0u) return;
+  m.exitT = IPBR_INFINITY;
+  for (int a = 0; a < 3; ++a) {
+    if (r.d[a] > 0.0 && !last[a]) m.exitT = min(m.exitT, (high[a] - r.o[a]) / r.d[a]);
+    if (r.d[a] < 0.0 && !first[a]) m.exitT = min(m.exitT, (low[a] - r.o[a]) / r.d[a]);
+  }
+}
+
+// Moves the march to its next sample, from m.k on, in a brick occupied under some layer; false
+// past the last sample. Empty under every layer, every sample has alpha exactly 0
+// (BrickOccupancy): the march jumps in whole segments, so sample positions (and the RNG
+// counters) stay those of a full march; to the last midpoint before the exit, so rounding can
+// make it re-test one sample but never drop one.
+bool nextSample(VolumeRay r, inout RayMarch m) {
+  while (m.k < m.n) {
+    m.tMid = r.from + (float(m.k) + 0.5) * m.h;
+    m.p = clamp(r.o + m.tMid * r.d, r.boxLow, r.boxHigh);
+    if (any(lessThan(m.p, m.regionLow)) || any(greaterThanEqual(m.p, m.regionHigh))) lookUpBrick(r, m);
+    if (m.mask != 0u) return true;
+    int next = isInfinite(m.exitT) ? m.n : int(min(floor((m.exitT - r.from) / m.h - 0.5), float(m.n)));
+    m.k = max(m.k + 1, next);
+  }
+  return false;
+}
+
+// The layers at one sample as independent media in one segment: alpha = 1 - prod(1 - a_i).
+struct Segment {
+  float transmittance;     // prod(1 - a_i)
+  float singleAlpha;       // the latest a_i
+  int contributing;        // layers with a_i > 0
+};
+
+Segment emptySegment() { return Segment(1.0, 0.0, 0); }
+
+void addLayer(inout Segment s, float a) {
+  s.transmittance *= 1.0 - a;
+  s.singleAlpha = a;
+  ++s.contributing;
+}
+
+// One layer keeps its own a_i without the rounding of 1 - (1 - a).
+float segmentAlpha(Segment s) { return s.contributing == 1 ? s.singleAlpha : 1.0 - s.transmittance; }
+
+// The ray passes the segment; true where early termination (rule 7) ends it: what is left
+// changes the pixel by less than the threshold.
+bool passSegment(inout float transmittance, Segment s) {
+  transmittance *= s.transmittance;
+  return transmittance <= 0.0 || transmittance < frame.limits.y;
+}
+
+// ---- The stochastic estimator: the first Bernoulli birth gives the pixel.
+
+Segment sampleAlphas(RayMarch m) {
+  Segment s = emptySegment();
+  for (int i = 0; i < frame.image.w; ++i) {
+    float a, sigma, value, corners[8];
+    SlotRef slot;
+    if (sampleLayer(uint(i), m.mask, m.brick, m.p, m.h, false, a, sigma, value, slot, corners)) addLayer(s, a);
+  }
+  return s;
+}
+
+// The colour of a birth at the march's sample, where `contributing` layers add alpha: the birth
+// belongs to layer i with probability sigma_i / sum sigma (equal shares when every sigma rounds
+// to 0), so in expectation the colour is the reference's mix.
+vec3 birthColour(VolumeRay r, RayMarch m, int contributing, uint key) {
+  RandomStream pickStream = RandomStream(key, 2u * uint(m.k) + 1u);
+  float u = uniform01(pickStream), sumSigma = 0.0;
+  for (int i = 0; i < frame.image.w && contributing > 1; ++i) {
+    float a, sigma, value, corners[8];
+    SlotRef slot;
+    if (sampleLayer(uint(i), m.mask, m.brick, m.p, m.h, true, a, sigma, value, slot, corners)) sumSigma += sigma;
+  }
+  float pick = u * (sumSigma > 0.0 ? sumSigma : float(contributing)), cumulative = 0.0;
+  for (int i = 0; i < frame.image.w; ++i) {
+    float a, sigma, value, corners[8];
+    SlotRef slot;
+    if (!sampleLayer(uint(i), m.mask, m.brick, m.p, m.h, true, a, sigma, value, slot, corners)) continue;
+    cumulative += sumSigma > 0.0 ? sigma : 1.0;
+    if (pick < cumulative || --contributing == 0)
+      return shadedColour(uint(i), slot, m.p, value, corners, r.gradientToWorld, r.direction);
+  }
+  return vec3(0.0);
+}
+
+vec4 marchStochastic(VolumeRay r, out float depth) {
+  uint key = hashKey(uint(r.pixel.x), uint(r.pixel.y), uint(frame.image.z) ^ (frame.keys.y << 16), frame.keys.x);
+  float transmittance = 1.0;
+  bool terminated = false, born = false;
+  int bornLayers = 0;
+  RayMarch m = startMarch(r);
+  for (; nextSample(r, m); ++m.k) {
+    Segment s = sampleAlphas(m);
+    if (s.contributing == 0) continue;
+    // Counters 2k and 2k + 1: keyed on the sample, not on how many were tested, so skipping
+    // empty bricks draws the same numbers as a full march.
+    RandomStream birth = RandomStream(key, 2u * uint(m.k));
+    if (uniform01(birth) < segmentAlpha(s)) {
+      born = true; // m stays at the birth's sample
+      bornLayers = s.contributing;
+      break;
+    }
+    if (passSegment(transmittance, s)) {
+      terminated = true;
+      break;
+    }
+  }
+  depth = IPBR_INFINITY;
+  if (born) {
+    // The colour is found after the loop, once per ray rather than inside the march.
+    depth = m.tMid;
+    return vec4(birthColour(r, m, bornLayers, key), 1.0);
+  }
+  if (!terminated && r.hasSurface) {
+    depth = r.tSurface;
+    return vec4(imageLoad(surfaceColourImage, r.pixel).rgb, 1.0);
+  }
+  return frame.background;
+}
+
+// ---- The expected estimator: the samples composited front to back.
+
+// The shaded colours of the contributing layers at one sample, summed for the mix.
+struct ColourMix {
+  float sumSigma;
+  vec3 sumSigmaColour, sumColour, singleColour;
+};
+
+// The extinctions weigh the colours only where several layers meet, so only then are they found.
+Segment sampleColours(VolumeRay r, RayMarch m, out ColourMix c) {
+  Segment s = emptySegment();
+  c = ColourMix(0.0, vec3(0.0), vec3(0.0), vec3(0.0));
+  int layerCount = frame.image.w;
+  for (int i = 0; i < layerCount; ++i) {
+    float a, sigma, value, corners[8];
+    SlotRef slot;
+    if (!sampleLayer(uint(i), m.mask, m.brick, m.p, m.h, layerCount > 1, a, sigma, value, slot, corners)) continue;
+    addLayer(s, a);
+    c.sumSigma += sigma;
+    vec3 colour = shadedColour(uint(i), slot, m.p, value, corners, r.gradientToWorld, r.direction);
+    c.sumSigmaColour += sigma * colour;
+    c.sumColour += colour;
+    c.singleColour = colour;
+  }
+  return s;
+}
+
+// The reference's mix: weighted by extinction, equal shares when every sigma rounds to 0.
+vec3 mixedColour(ColourMix c, int contributing) {
+  return contributing == 1 ? c.singleColour
+         : c.sumSigma > 0.0 ? c.sumSigmaColour / c.sumSigma : c.sumColour / float(contributing);
+}
+
+// Rule 8: where the opacity reaches 0.5 inside the march's segment, which it enters at opacity
+// `before` and transmittance t0; inside it T falls as T0 exp(-sigma s) with exp(-sigma h) = 1 - alpha.
+float halfOpacityDepth(VolumeRay r, RayMarch m, float alpha, float before, float t0) {
+  float s = 0.0;
+  if (alpha < 1.0) {
+    s = m.h * log(1.0 - (0.5 - before) / t0) / log(1.0 - alpha);
+    s = isMissing(s) || isInfinite(s) ? 0.0 : clamp(s, 0.0, m.h);
+  }
+  return r.from + float(m.k) * m.h + s;
+}
+
+vec4 marchExpected(VolumeRay r, out float depth) {
   float transmittance = 1.0;
   bool terminated = false;
-  float depth = IPBR_INFINITY;
-#ifdef IPBR_EXPECTED
+  depth = IPBR_INFINITY;
   vec3 colourSum = vec3(0.0);
   float opacity = 0.0; // summed directly, as the reference: 1 - T cancels for thin media
-#else
-  bool born = false;
-  int bornSample = 0, bornBrick = 0, bornLayers = 0;
-  uint bornMask = 0u;
-  vec3 bornPoint = vec3(0.0), bornColour = vec3(0.0);
-  uint key = hashKey(uint(pixel.x), uint(pixel.y), uint(frame.image.z) ^ (frame.keys.y << 16), frame.keys.x);
-#endif
-
-  int layerCount = frame.image.w;
-  float h = 0.0; // the segment length
-  if (layerCount > 0 && to > from) {
-    // Rule 3: n equal segments, one sample at each midpoint standing for its segment.
-    float dt = frame.gridDims.w;
-    int n = max(1, int(ceil((to - from) / dt)));
-    h = (to - from) / float(n);
-    int brickSize = bricks.brickGrid.w;
-    ivec3 counts = bricks.brickGrid.xyz;
-    vec3 brickScale = vec3(1.0 / float(brickSize));
-    vec3 lastVoxel = frame.gridDims.xyz - 1.0;
-    // The current brick and the region of points p whose clamped lower corner lies in it
-    // (open towards the grid's faces): a sample inside it needs no new look-up.
-    int brick = -1;
-    uint mask = 0u;
-    vec3 regionLow = vec3(0.0), regionHigh = vec3(-1.0);
-    float exitT = 0.0;
-    for (int k = 0; k < n;) {
-      float tMid = from + (float(k) + 0.5) * h;
-      vec3 p = clamp(o + tMid * d, boxLow, boxHigh);
-      if (any(lessThan(p, regionLow)) || any(greaterThanEqual(p, regionHigh))) {
-        // floor((v + 0.5) / S) for an integer voxel v: the half keeps the float product off the
-        // integer boundaries, so no integer division is needed.
-        vec3 b = floor((clamp(floor(p), vec3(0.0), lastVoxel) + 0.5) * brickScale);
-        ivec3 ib = ivec3(b);
-        brick = (ib.z * counts.y + ib.y) * counts.x + ib.x;
-        mask = uint(bricks.entries[brick].x);
-        vec3 low = b * float(brickSize), high = low + float(brickSize);
-        bvec3 first = equal(ib, ivec3(0)), last = equal(ib, counts - 1);
-        regionLow = mix(low, vec3(-1e30), first);
-        regionHigh = mix(high, vec3(1e30), last);
-        if (mask == 0u) {
-          // Where the ray leaves the region.
-          exitT = IPBR_INFINITY;
-          for (int a = 0; a < 3; ++a) {
-            if (d[a] > 0.0 && !last[a]) exitT = min(exitT, (high[a] - o[a]) / d[a]);
-            if (d[a] < 0.0 && !first[a]) exitT = min(exitT, (low[a] - o[a]) / d[a]);
-          }
-        }
-      }
-      if (mask == 0u) {
-        // Empty under every layer: every sample here has alpha exactly 0 (BrickOccupancy). Jump
-        // in whole segments, so sample positions (and the RNG counters) stay those of a full
-        // march; to the last midpoint before the exit, so rounding can make us re-test one
-        // sample but never drop one.
-        int next = isInfinite(exitT) ? n : int(min(floor((exitT - from) / h - 0.5), float(n)));
-        k = max(k + 1, next);
-        continue;
-      }
-      float segmentTransmittance = 1.0, singleAlpha = 0.0;
-      int contributing = 0;
-#ifdef IPBR_EXPECTED
-      float sumSigma = 0.0;
-      vec3 sumSigmaColour = vec3(0.0), sumColour = vec3(0.0), singleColour = vec3(0.0);
-#endif
-      for (int i = 0; i < layerCount; ++i) {
-        float a, sigma, value, corners[8];
-        SlotRef slot;
-#ifdef IPBR_EXPECTED
-        if (!sampleLayer(uint(i), mask, brick, p, h, layerCount > 1, a, sigma, value, slot, corners)) continue;
-#else
-        if (!sampleLayer(uint(i), mask, brick, p, h, false, a, sigma, value, slot, corners)) continue;
-#endif
-        segmentTransmittance *= 1.0 - a;
-        singleAlpha = a;
-        ++contributing;
-#ifdef IPBR_EXPECTED
-        sumSigma += sigma;
-        vec3 c = shadedColour(uint(i), slot, p, value, corners, gradientToWorld, direction);
-        sumSigmaColour += sigma * c;
-        sumColour += c;
-        singleColour = c;
-#endif
-      }
-      if (contributing > 0) {
-        // Independent media in one segment: alpha = 1 - prod(1 - a_i); one layer keeps its own
-        // a_i without the rounding of 1 - (1 - a).
-        float alpha = contributing == 1 ? singleAlpha : 1.0 - segmentTransmittance;
-#ifdef IPBR_EXPECTED
-        vec3 colour = contributing == 1 ? singleColour
-                      : sumSigma > 0.0 ? sumSigmaColour / sumSigma : sumColour / float(contributing);
-        float before = opacity, t0 = transmittance;
-        float w = t0 * alpha;
-        colourSum += w * colour;
-        opacity += w;
-        if (isInfinite(depth) && before < 0.5 && opacity >= 0.5) {
-          // Rule 8: inside the segment T falls as T0 exp(-sigma s) with exp(-sigma h) = 1 - alpha.
-          float s = 0.0;
-          if (alpha < 1.0) {
-            s = h * log(1.0 - (0.5 - before) / t0) / log(1.0 - alpha);
-            s = isMissing(s) || isInfinite(s) ? 0.0 : clamp(s, 0.0, h);
-          }
-          depth = from + float(k) * h + s;
-        }
-#else
-        // Counters 2k and 2k + 1: keyed on the sample, not on how many were tested, so skipping
-        // empty bricks draws the same numbers as a full march.
-        RandomStream birth = RandomStream(key, 2u * uint(k));
-        if (uniform01(birth) < alpha) {
-          // The colour is found after the loop, once per ray rather than inside the march.
-          born = true;
-          bornSample = k;
-          bornPoint = p;
-          bornBrick = brick;
-          bornMask = mask;
-          bornLayers = contributing;
-          depth = tMid;
-          break;
-        }
-#endif
-        transmittance *= segmentTransmittance;
-        // Early termination (rule 7): what is left changes the pixel by less than the threshold.
-        if (transmittance <= 0.0 || transmittance < frame.limits.y) {
-          terminated = true;
-          break;
-        }
-      }
-      ++k;
+  for (RayMarch m = startMarch(r); nextSample(r, m); ++m.k) {
+    ColourMix colours;
+    Segment s = sampleColours(r, m, colours);
+    if (s.contributing == 0) continue;
+    float alpha = segmentAlpha(s);
+    vec3 colour = mixedColour(colours, s.contributing);
+    float before = opacity, t0 = transmittance;
+    float w = t0 * alpha;
+    colourSum += w * colour;
+    opacity += w;
+    if (isInfinite(depth) && before < 0.5 && opacity >= 0.5) depth = halfOpacityDepth(r, m, alpha, before, t0);
+    if (passSegment(transmittance, s)) {
+      terminated = true;
+      break;
     }
   }
-
-#ifndef IPBR_EXPECTED
-  if (born) {
-    // The birth belongs to layer i with probability sigma_i / sum sigma (equal shares when every
-    // sigma rounds to 0): in expectation the colour is the reference's mix.
-    RandomStream pickStream = RandomStream(key, 2u * uint(bornSample) + 1u);
-    float u = uniform01(pickStream), sumSigma = 0.0;
-    for (int i = 0; i < layerCount && bornLayers > 1; ++i) {
-      float a, sigma, value, corners[8];
-      SlotRef slot;
-      if (sampleLayer(uint(i), bornMask, bornBrick, bornPoint, h, true, a, sigma, value, slot, corners)) sumSigma += sigma;
-    }
-    float pick = u * (sumSigma > 0.0 ? sumSigma : float(bornLayers)), cumulative = 0.0;
-    for (int i = 0; i < layerCount; ++i) {
-      float a, sigma, value, corners[8];
-      SlotRef slot;
-      if (!sampleLayer(uint(i), bornMask, bornBrick, bornPoint, h, true, a, sigma, value, slot, corners)) continue;
-      cumulative += sumSigma > 0.0 ? sigma : 1.0;
-      if (pick < cumulative || --bornLayers == 0) {
-        bornColour = shadedColour(uint(i), slot, bornPoint, value, corners, gradientToWorld, direction);
-        break;
-      }
-    }
+  if (!terminated && r.hasSurface) { // the surviving surface is opaque in this ensemble
+    vec3 surface = imageLoad(surfaceColourImage, r.pixel).rgb;
+    if (isInfinite(depth) && opacity < 0.5) depth = r.tSurface;
+    return vec4(colourSum + transmittance * surface, opacity + transmittance);
   }
-#endif
+  // The reference composites only the background behind a terminated ray.
+  return vec4(colourSum, opacity) + transmittance * frame.background;
+}
 
-  vec4 rgba;
+void main() {
+  ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
+  if (pixel.x >= frame.image.x || pixel.y >= frame.image.y) return;
+  VolumeRay r = volumeRay(pixel);
+  float depth;
 #ifdef IPBR_EXPECTED
-  if (!terminated && hasSurface) { // the surviving surface is opaque in this ensemble
-    vec3 surface = imageLoad(surfaceColourImage, pixel).rgb;
-    if (isInfinite(depth) && opacity < 0.5) depth = tSurface;
-    rgba = vec4(colourSum + transmittance * surface, opacity + transmittance);
-  } else { // the reference composites only the background behind a terminated ray
-    rgba = vec4(colourSum, opacity) + transmittance * frame.background;
-  }
+  vec4 rgba = marchExpected(r, depth);
 #else
-  if (born) {
-    rgba = vec4(bornColour, 1.0);
-  } else if (!terminated && hasSurface) {
-    rgba = vec4(imageLoad(surfaceColourImage, pixel).rgb, 1.0);
-    depth = tSurface;
-  } else {
-    rgba = frame.background;
-  }
+  vec4 rgba = marchStochastic(r, depth);
 #endif
   imageStore(sumImage, pixel, imageLoad(sumImage, pixel) + rgba);
   imageStore(depthImage, pixel, vec4(depth));

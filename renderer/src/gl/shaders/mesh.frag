@@ -5,9 +5,11 @@
 in vec3 worldPosition;
 flat in vec3 normal;
 flat in uint meshIndex;
-layout(std430, binding = 4) readonly buffer MeshColourBlock { vec4 meshColours[]; }; // rgb, opacity
-layout(location = 0) out vec4 outColour;
-layout(location = 1) out float outDistance;
+layout(std430, binding = APBR_BINDING_MESH_COLOURS) readonly buffer MeshColourBlock {
+  vec4 meshColours[]; // rgb, opacity
+};
+layout(location = APBR_MESH_COLOUR_OUTPUT) out vec4 outColour;
+layout(location = APBR_MESH_DISTANCE_OUTPUT) out float outDistance;
 void main() {
   vec4 co = meshColours[meshIndex];
   RandomStream s = randomStream(hashKey(uint(gl_FragCoord.x), uint(gl_FragCoord.y), uint(gl_PrimitiveID) ^ (meshIndex << 24),

@@ -1,10 +1,10 @@
 // O-PBR projection, step 1: each pixel's depth key starts at the mesh pass's surviving surface
 // (its ray distance's float bits: non-negative floats order as unsigned integers, +inf above
 // all), so the surface occludes particles behind it; no particle has won yet.
-layout(local_size_x = 8, local_size_y = 8) in;
-layout(r32f, binding = 5) readonly uniform image2D meshDistance;
-layout(r32ui, binding = 1) writeonly uniform uimage2D depthKeys;
-layout(r32ui, binding = 2) writeonly uniform uimage2D winners;
+layout(local_size_x = APBR_PIXEL_GROUP, local_size_y = APBR_PIXEL_GROUP) in;
+layout(r32f, binding = APBR_IMAGE_SURFACE_DISTANCE) readonly uniform image2D meshDistance;
+layout(r32ui, binding = APBR_IMAGE_DEPTH_KEYS) writeonly uniform uimage2D depthKeys;
+layout(r32ui, binding = APBR_IMAGE_WINNERS) writeonly uniform uimage2D winners;
 void main() {
   ivec2 p = ivec2(gl_GlobalInvocationID.xy);
   if (any(greaterThanEqual(p, frame.image.xy))) return;

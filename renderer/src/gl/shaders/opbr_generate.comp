@@ -4,18 +4,20 @@
 // sum turns the counts into offsets, countMode 0 writes the particles at those offsets. Both runs
 // are this one program, so they take the same decisions; the order of a set is then that of the
 // CPU generator (brick, cell x fastest, draw), not that of atomics.
-layout(local_size_x = 64) in;
+layout(local_size_x = APBR_GENERATE_GROUP) in;
 
-layout(std430, binding = 0) readonly buffer VoxelBlock { float voxels[]; };
-layout(std430, binding = 4) buffer BatchBlock {
+layout(std430, binding = APBR_BINDING_PADDED_VOXELS) readonly buffer VoxelBlock { float voxels[]; };
+// The C++ twin of the fixed part is GenerationBatchHeader (renderer/src/gl/shader_shared.hpp).
+layout(std430, binding = APBR_BINDING_GENERATION_BATCH) buffer BatchBlock {
   uint cappedCells;
   uint candidatesLow; // 64-bit count of examined candidates, carried by hand
   uint candidatesHigh;
   uint unused;
   ivec4 slotOrigin[]; // first voxel of each slot's brick
 } batch;
-layout(std430, binding = 5) buffer CountBlock { uint cellCounts[]; }; // counts, then exclusive offsets
-layout(std430, binding = 6) writeonly buffer ParticleOutBlock { ParticleGpu outParticles[]; };
+// Per cell: counts, then exclusive offsets.
+layout(std430, binding = APBR_BINDING_CELL_COUNTS) buffer CountBlock { uint cellCounts[]; };
+layout(std430, binding = APBR_BINDING_PARTICLES) writeonly buffer ParticleOutBlock { ParticleGpu outParticles[]; };
 
 uniform int brickSize;
 uniform int paddedEdge;
@@ -46,7 +48,7 @@ float voxelAt(ivec3 g) {
 }
 
 void main() {
-  uint id = (gl_WorkGroupID.y * dispatchWidth + gl_WorkGroupID.x) * 64u + gl_LocalInvocationIndex;
+  uint id = (gl_WorkGroupID.y * dispatchWidth + gl_WorkGroupID.x) * gl_WorkGroupSize.x + gl_LocalInvocationIndex;
   if (id >= cellCount) return;
   uint edge = uint(brickSize);
   uint perBrick = edge * edge * edge;

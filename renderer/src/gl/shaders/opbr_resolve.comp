@@ -2,16 +2,16 @@
 // layer, at its scalar) shaded with its normal and the pixel's ray, with alpha 1; else the
 // surviving mesh surface; else the background. Added into the ensemble sum (one invocation per
 // pixel, so no atomics) with the hit's ray distance as the ensemble's depth.
-layout(local_size_x = 8, local_size_y = 8) in;
-layout(std430, binding = 6) readonly buffer ParticleBlock { ParticleGpu particles[]; };
-layout(rgba32f, binding = 0) uniform image2D sumImage;
-layout(r32ui, binding = 1) readonly uniform uimage2D depthKeys;
-layout(r32ui, binding = 2) readonly uniform uimage2D winners;
-layout(r32f, binding = 3) writeonly uniform image2D depthImage;
-layout(rgba32f, binding = 4) readonly uniform image2D meshColour;
-layout(r32f, binding = 5) readonly uniform image2D meshDistance;
-uniform uint layerBegin[33]; // the set's layer ranges (ParticleSet::layerBegin)
-uniform vec2 quantisation[32];
+layout(local_size_x = APBR_PIXEL_GROUP, local_size_y = APBR_PIXEL_GROUP) in;
+layout(std430, binding = APBR_BINDING_PARTICLES) readonly buffer ParticleBlock { ParticleGpu particles[]; };
+layout(rgba32f, binding = APBR_IMAGE_SUM) uniform image2D sumImage;
+layout(r32ui, binding = APBR_IMAGE_DEPTH_KEYS) readonly uniform uimage2D depthKeys;
+layout(r32ui, binding = APBR_IMAGE_WINNERS) readonly uniform uimage2D winners;
+layout(r32f, binding = APBR_IMAGE_DEPTH) writeonly uniform image2D depthImage;
+layout(rgba32f, binding = APBR_IMAGE_SURFACE_COLOUR) readonly uniform image2D meshColour;
+layout(r32f, binding = APBR_IMAGE_SURFACE_DISTANCE) readonly uniform image2D meshDistance;
+uniform uint layerBegin[APBR_MAX_LAYERS + 1]; // the set's layer ranges (ParticleSet::layerBegin)
+uniform vec2 quantisation[APBR_MAX_LAYERS];
 uniform uint layerCount;
 
 void main() {

@@ -1,22 +1,28 @@
 // Exclusive prefix sum of a batch's per-cell particle counts, in three modes: 0 scans each block
-// of 1024 counts in place and writes the block's total; 1 (one invocation: at most 16384 blocks,
-// a few microseconds) scans the block totals and writes the grand total after them; 2 adds each
-// block's offset to its counts.
-layout(local_size_x = 256) in;
+// of kBlock counts (APBR_SCAN_VALUES_PER_INVOCATION per invocation) in place and writes the
+// block's total; 1 (one invocation: at most 16384 blocks, a few microseconds) scans the block
+// totals and writes the grand total after them; 2 adds each block's offset to its counts.
+layout(local_size_x = APBR_SCAN_GROUP) in;
 
-layout(std430, binding = 5) buffer DataBlock { uint data[]; };
-layout(std430, binding = 0) buffer BlockSumBlock { uint blockSums[]; }; // blockCount + 1 entries
+layout(std430, binding = APBR_BINDING_CELL_COUNTS) buffer DataBlock { uint data[]; };
+layout(std430, binding = APBR_BINDING_SCAN_BLOCK_SUMS) buffer BlockSumBlock {
+  uint blockSums[]; // blockCount + 1 entries
+};
+
+const uint kGroup = uint(APBR_SCAN_GROUP);
+const uint kPerInvocation = uint(APBR_SCAN_VALUES_PER_INVOCATION);
+const uint kBlock = kGroup * kPerInvocation;
 
 uniform uint count;
 uniform uint blockCount;
 uniform uint mode;
 
-shared uint partial[256];
+shared uint partial[APBR_SCAN_GROUP];
 
 void main() {
   uint t = gl_LocalInvocationIndex;
   uint g = gl_WorkGroupID.x;
-  uint base = g * 1024u + t * 4u;
+  uint base = g * kBlock + t * kPerInvocation;
   if (mode == 1u) {
     if (g != 0u || t != 0u) return;
     uint sum = 0u;
@@ -30,29 +36,29 @@ void main() {
   }
   if (mode == 2u) {
     uint offset = blockSums[g];
-    for (uint i = 0u; i < 4u; ++i)
+    for (uint i = 0u; i < kPerInvocation; ++i)
       if (base + i < count) data[base + i] += offset;
     return;
   }
-  uint v[4];
+  uint v[APBR_SCAN_VALUES_PER_INVOCATION];
   uint sum = 0u;
-  for (uint i = 0u; i < 4u; ++i) {
+  for (uint i = 0u; i < kPerInvocation; ++i) {
     v[i] = base + i < count ? data[base + i] : 0u;
     sum += v[i];
   }
   partial[t] = sum;
   barrier();
-  // Hillis-Steele inclusive scan of the 256 thread sums.
-  for (uint offset = 1u; offset < 256u; offset <<= 1u) {
+  // Hillis-Steele inclusive scan of the group's invocation sums.
+  for (uint offset = 1u; offset < kGroup; offset <<= 1u) {
     uint add = t >= offset ? partial[t - offset] : 0u;
     barrier();
     partial[t] += add;
     barrier();
   }
   uint running = partial[t] - sum;
-  for (uint i = 0u; i < 4u; ++i) {
+  for (uint i = 0u; i < kPerInvocation; ++i) {
     if (base + i < count) data[base + i] = running;
     running += v[i];
   }
-  if (t == 255u) blockSums[g] = partial[255];
+  if (t == kGroup - 1u) blockSums[g] = partial[kGroup - 1u];
 }

@@ -12,10 +12,10 @@
 // which keeps the expected coverage; otherwise every pixel whose ray passes within r is covered.
 // The footprint's reach is clamped at OPBR_MAX_FOOTPRINT pixels (r shrunk to fit): a particle
 // that close to the eye is drawn smaller than it is, which bounds one invocation's work.
-layout(local_size_x = 64) in;
-layout(std430, binding = 6) readonly buffer ParticleBlock { ParticleGpu particles[]; };
-layout(r32ui, binding = 1) uniform uimage2D depthKeys;
-layout(r32ui, binding = 2) uniform uimage2D winners;
+layout(local_size_x = APBR_SPLAT_GROUP) in;
+layout(std430, binding = APBR_BINDING_PARTICLES) readonly buffer ParticleBlock { ParticleGpu particles[]; };
+layout(r32ui, binding = APBR_IMAGE_DEPTH_KEYS) uniform uimage2D depthKeys;
+layout(r32ui, binding = APBR_IMAGE_WINNERS) uniform uimage2D winners;
 uniform uint particleCount;
 uniform uint dispatchWidth;
 uniform float radius;
@@ -27,7 +27,7 @@ void visit(ivec2 px, uint key, uint index) {
 }
 
 void main() {
-  uint i = (gl_WorkGroupID.y * dispatchWidth + gl_WorkGroupID.x) * 64u + gl_LocalInvocationIndex;
+  uint i = (gl_WorkGroupID.y * dispatchWidth + gl_WorkGroupID.x) * gl_WorkGroupSize.x + gl_LocalInvocationIndex;
   if (i >= particleCount) return;
   vec3 p = particles[i].position;
   if (any(isnan(p))) return; // an unfilled slot

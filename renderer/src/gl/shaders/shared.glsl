@@ -1,5 +1,6 @@
-// Declarations shared by every program; the C++ twins are in renderer/src/gl/shader_shared.hpp.
-layout(std140, binding = 0) uniform FrameUniformBlock {
+// Declarations shared by every program; the C++ twins are in renderer/src/gl/shader_shared.hpp,
+// which also defines the APBR_* constants (composeShader puts them ahead of every program).
+layout(std140, binding = APBR_BINDING_FRAME_UNIFORMS) uniform FrameUniformBlock {
   mat4 indexFromWorld;
   mat4 worldFromIndex;
   mat4 clipFromWorld;
@@ -25,9 +26,9 @@ struct LayerGpu {
   float maxAlpha;
   uint unused;
 };
-layout(std430, binding = 1) readonly buffer LayerBlock { LayerGpu layers[]; };
-layout(std430, binding = 2) readonly buffer ColourPointBlock { vec4 colourPoints[]; };
-layout(std430, binding = 3) readonly buffer OpacityPointBlock { vec2 opacityPoints[]; };
+layout(std430, binding = APBR_BINDING_LAYERS) readonly buffer LayerBlock { LayerGpu layers[]; };
+layout(std430, binding = APBR_BINDING_COLOUR_POINTS) readonly buffer ColourPointBlock { vec4 colourPoints[]; };
+layout(std430, binding = APBR_BINDING_OPACITY_POINTS) readonly buffer OpacityPointBlock { vec2 opacityPoints[]; };
 
 // The ray through pixel centre (px, py), as Camera::pixelRay: origin on the near plane.
 void pixelRay(vec2 pixel, out vec3 origin, out vec3 direction) {
@@ -45,33 +46,26 @@ void pixelRay(vec2 pixel, out vec3 origin, out vec3 direction) {
 
 // Piecewise-linear TF, clamped at the end points, exactly as TransferFunction on the CPU:
 // right-continuous, so at a step (two points at one value) the value takes the later point.
-vec3 tfColour(uint layer, float value) {
-  uint b = layers[layer].colourBegin, n = layers[layer].colourCount;
-  if (value < colourPoints[b].x) return colourPoints[b].yzw;
-  for (uint i = 1u; i < n; ++i) {
-    vec4 p1 = colourPoints[b + i];
-    if (value < p1.x) {
-      vec4 p0 = colourPoints[b + i - 1u];
-      float w = p1.x > p0.x ? (value - p0.x) / (p1.x - p0.x) : 1.0;
-      return mix(p0.yzw, p1.yzw, w);
-    }
-  }
-  return colourPoints[b + n - 1u].yzw;
-}
+// The body of both lookups: `points` holds one `Point` (value, channels) per control point,
+// `begin` and `count` name the layer's range of them (GLSL cannot pass a buffer array).
+#define APBR_TF_LOOKUP(points, Point, begin, count, channels)      \
+  uint b = layers[layer].begin, n = layers[layer].count;           \
+  if (value < points[b].x) return points[b].channels;              \
+  for (uint i = 1u; i < n; ++i) {                                  \
+    Point p1 = points[b + i];                                      \
+    if (value < p1.x) {                                            \
+      Point p0 = points[b + i - 1u];                               \
+      float w = p1.x > p0.x ? (value - p0.x) / (p1.x - p0.x) : 1.0; \
+      return mix(p0.channels, p1.channels, w);                     \
+    }                                                              \
+  }                                                                \
+  return points[b + n - 1u].channels
+
+vec3 tfColour(uint layer, float value) { APBR_TF_LOOKUP(colourPoints, vec4, colourBegin, colourCount, yzw); }
 
 float tfAlpha(uint layer, float value) {
   if (isnan(value)) return 0.0;
-  uint b = layers[layer].opacityBegin, n = layers[layer].opacityCount;
-  if (value < opacityPoints[b].x) return opacityPoints[b].y;
-  for (uint i = 1u; i < n; ++i) {
-    vec2 p1 = opacityPoints[b + i];
-    if (value < p1.x) {
-      vec2 p0 = opacityPoints[b + i - 1u];
-      float w = p1.x > p0.x ? (value - p0.x) / (p1.x - p0.x) : 1.0;
-      return mix(p0.y, p1.y, w);
-    }
-  }
-  return opacityPoints[b + n - 1u].y;
+  APBR_TF_LOOKUP(opacityPoints, vec2, opacityBegin, opacityCount, y);
 }
 
 // a = 1 - (1 - a_tf)^(dt / dtRef); exactly 1 for a_tf = 1 and 0 for a_tf = 0.

@@ -63,7 +63,10 @@ struct FieldSample {
   v[7] = texelFetch(s, t + ivec3(1, 1, 1), 0).r
 
 // Programs are built for the number of atlases in use (IPBR_ATLAS_COUNT), so the usual single
-// atlas costs no test at all.
+// atlas costs no test at all. The tests below name atlases 1 .. 7.
+#if APBR_MAX_ATLASES > 8
+#error "fetchCorners and fetchApron test at most 8 atlases"
+#endif
 void fetchCorners(uint atlas, ivec3 t, out float v[8]) {
 #if IPBR_ATLAS_COUNT > 1
   if (atlas == 1u) { IPBR_FETCH_CORNERS(atlases[1]); return; }

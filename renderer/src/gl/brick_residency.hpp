@@ -161,7 +161,6 @@ private:
   std::vector<std::int64_t> pending_;                             // entry keys to upload, in order
   std::int64_t generation_ = 0;
   bool complete_ = false;
-  BrickTableHeader header_{};
   std::vector<glm::ivec4> table_; // header + entries, as uploaded
   Buffer tableBuffer_;
   std::vector<std::byte> staging_; // one slot: the upload's whole host-side footprint

@@ -28,6 +28,9 @@ PathLike = Union[str, Path]
 
 #: Pause between tries while a restarting server is not listening yet.
 RECONNECT_RETRY_SECONDS = 0.25
+#: A wait for a frame this long without one asks the server whether it has more to send
+#: (Session.frame); short against a frame's time on llvmpipe, long against a stats round trip.
+QUIET_SECONDS = 0.5
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,7 @@ class Session:
         self.histograms: Dict[str, Histogram] = {}
         #: The last frame :meth:`frame` returned.
         self.last_frame: Optional[Frame] = None
+        self._newest: Optional[Tuple[Any, FrameHeader]] = None  # the newest frame received
         #: Connections made (1 after connect, +1 per reconnect).
         self.connections = 0
 
@@ -151,6 +155,7 @@ class Session:
                             device_pixel_ratio=self._device_pixel_ratio, **self._options)
         self._run(core.connect(self.timeout))
         self._core = core
+        self._newest = None  # frame ids start again at 1 on a new connection
         self.connections += 1
 
     def close(self) -> None:
@@ -510,18 +515,43 @@ class Session:
         sends no more than ``max_unacked_frames`` ahead of the acks). With ``current``, frames
         that show an older view than the last change made through this session are skipped
         (and acknowledged). Raises an error the server sent meanwhile, TimeoutError after
-        ``timeout`` seconds (default: the session's)."""
+        ``timeout`` seconds (default: the session's).
+
+        A change can end where a frame already sent shows it (a camera moved and moved back
+        while that frame rendered): the server then sends nothing more, and that frame carries
+        an older message's id. So when no frame has come for ``QUIET_SECONDS``, the session asks
+        for ``stats``: a server that is idle (``still``) and has sent nothing beyond the newest
+        frame received has nothing more to show, and that newest frame is returned."""
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while True:
             remaining = max(0.0, deadline - time.monotonic())
-            raw = self._call(lambda core: core.next_frame(remaining))
+            try:
+                raw = self._call(lambda core: core.next_frame(min(remaining, QUIET_SECONDS)))
+            except TimeoutError:
+                if remaining <= QUIET_SECONDS:
+                    raise
+                if current and self._newest is not None and self._server_is_done():
+                    return self._deliver(self._newest)
+                continue
             header = FrameHeader.from_json(raw.header)
             self._call(lambda core: core.ack(header.frame))
+            self._newest = (raw, header)
             if current and not self._is_current(header):
                 continue
-            frame = Frame(decode_image(raw.image, header), header, raw.image)
-            self.last_frame = frame
-            return frame
+            return self._deliver(self._newest)
+
+    def _deliver(self, newest: Tuple[Any, FrameHeader]) -> Frame:
+        raw, header = newest
+        if self.last_frame is not None and self.last_frame.data is raw.image:
+            return self.last_frame
+        frame = Frame(decode_image(raw.image, header), header, raw.image)
+        self.last_frame = frame
+        return frame
+
+    def _server_is_done(self) -> bool:
+        stats = self.stats()
+        newest = self._newest[1].frame if self._newest is not None else 0
+        return bool(stats["still"]) and stats["frames_sent"] == newest and self._core.frames_waiting() == 0  # type: ignore[union-attr]
 
     def still_frame(self, timeout: Optional[float] = None) -> Frame:
         """The refined frame of the current view (header ``still: true``): the target quality

@@ -96,16 +96,17 @@ class ServerProcess:
     its "listening on http://ADDR:PORT/" line, its log in ``log``."""
 
     def __init__(self, binary: Path, data_root: Path, log: Path, port: int = 0, token: Optional[str] = None,
-                 extra: Optional[List[str]] = None) -> None:
+                 options: Optional[Dict[str, str]] = None) -> None:
         env = dict(os.environ)
         env.pop("APBR_AUTH_TOKEN", None)
         if token is not None:
             env["APBR_AUTH_TOKEN"] = token
         self.log = log
         self._log_file = open(log, "ab")
+        options = {"--port": str(port), "--data-root": str(data_root), "--log-level": "info",
+                   "--session-budget-mb": "256", "--gpu-budget-mb": "1024", **(options or {})}
         self.process = subprocess.Popen(
-            [str(binary), "--port", str(port), "--data-root", str(data_root), "--log-level", "info",
-             "--session-budget-mb", "256", "--gpu-budget-mb", "1024", *(extra or [])],
+            [str(binary), *[a for pair in options.items() for a in pair]],
             stdout=subprocess.PIPE, stderr=self._log_file, env=env)
         line = self._read_line(START_SECONDS)
         match = re.match(r"listening on http://([^/]+):(\d+)/", line)
@@ -147,11 +148,12 @@ class ServerProcess:
 
 @pytest.fixture(scope="session")
 def start_server(server_binary, data_root, output_dir):
-    """Starts a server (``start_server(port=0, token=None)``); every one is stopped at the end."""
+    """Starts a server (``start_server(port=0, token=None, options={"--flag": "value"})``); every
+    one is stopped at the end."""
     started: List[ServerProcess] = []
 
-    def start(port: int = 0, token: Optional[str] = None, extra: Optional[List[str]] = None) -> ServerProcess:
-        server = ServerProcess(server_binary, data_root, output_dir / f"server-{len(started)}.log", port, token, extra)
+    def start(port: int = 0, token: Optional[str] = None, options: Optional[Dict[str, str]] = None) -> ServerProcess:
+        server = ServerProcess(server_binary, data_root, output_dir / f"server-{len(started)}.log", port, token, options)
         started.append(server)
         return server
 
@@ -218,15 +220,17 @@ def schema() -> SchemaCheck:
 
 @pytest.fixture
 def connect(server, schema) -> Callable[..., Session]:
-    """``connect(url=None, **options)``: a connected Session (96 x 96 by default) whose every
-    message sent and received is checked against the schema; closed after the test."""
+    """``connect(url=None, check_sent=True, **options)``: a connected Session (96 x 96 by default)
+    whose every message sent and received is checked against the schema (sent ones only with
+    ``check_sent``: a test that sends a bad message on purpose); closed after the test."""
     sessions: List[Session] = []
     first_problem = len(schema.problems)
 
-    def make(url: Optional[str] = None, **options) -> Session:
+    def make(url: Optional[str] = None, check_sent: bool = True, **options) -> Session:
         options.setdefault("viewport", VIEWPORT)
         options.setdefault("timeout", 60.0)
-        session = Session(url or server.url, on_send=schema.on_send, on_receive=schema.on_receive, **options)
+        session = Session(url or server.url, on_send=schema.on_send if check_sent else schema.sent.append,
+                          on_receive=schema.on_receive, **options)
         sessions.append(session)
         session.connect()
         return session

@@ -98,10 +98,10 @@ class AsyncSession:
         self._reader = asyncio.get_running_loop().create_task(self._read())
         hello_id = self.new_id()
         self._inbox[hello_id] = []
-        await self.send({"type": "hello", "id": hello_id, "protocol": PROTOCOL_VERSION,
-                         "viewport": {"width": self.viewport[0], "height": self.viewport[1]},
-                         "device_pixel_ratio": self.device_pixel_ratio, "client": self.client})
         try:
+            await self.send({"type": "hello", "id": hello_id, "protocol": PROTOCOL_VERSION,
+                             "viewport": {"width": self.viewport[0], "height": self.viewport[1]},
+                             "device_pixel_ratio": self.device_pixel_ratio, "client": self.client})
             replies = await self._wait_replies(hello_id, "datasets", timeout)
         except SessionClosed:
             # A refusal (unauthorized, server_full) comes as one error and a close, possibly
@@ -254,7 +254,8 @@ class AsyncSession:
             if reason is None:
                 reason = SessionClosed("connection closed by the server")
             if fatal is not None:
-                reason = SessionClosed(f"closed by the server: {fatal}", fatal)
+                # The server's reason wins over a failed send that noticed the close first.
+                self.closed = SessionClosed(f"closed by the server: {fatal}", fatal)
             self._mark_closed(reason)
             async with self._changed:  # type: ignore[union-attr]
                 self._changed.notify_all()  # type: ignore[union-attr]

@@ -559,7 +559,7 @@ class Session:
         frame returned is already that frame, it is returned again."""
         last = self.last_frame
         if (last is not None and last.header.still and self._is_current(last.header)
-                and self._core is not None and self._core.frames_waiting() == 0):
+                and self._core is not None and self._core.closed is None and self._core.frames_waiting() == 0):
             return last
         deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while True:

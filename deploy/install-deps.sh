@@ -22,6 +22,9 @@ command -v npm >/dev/null 2>&1 || build_packages+=(npm)
 
 # tests/deploy (manifest schemas) and tests/fuzz (clang's libFuzzer runtime).
 build_packages+=(python3-kubernetes python3-yaml clang libclang-rt-14-dev)
+# client-python: the package's dependencies, and its tests (pytest; OpenImageIO's bindings read
+# apbr render's float images, cjpeg encodes as the server does, venv + pip install the package).
+build_packages+=(python3-websockets python3-pil python3-pytest python3-openimageio libjpeg-turbo-progs python3-venv python3-pip)
 
 missing=()
 for p in "${build_packages[@]}"; do

@@ -66,3 +66,4 @@ if(TARGET test_tools_client)
 endif()
 
 add_subdirectory(client-web)
+add_subdirectory(client-python)

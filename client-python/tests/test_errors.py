@@ -79,7 +79,8 @@ def test_a_token_protected_server_refuses_a_session_without_the_token(start_serv
     server = start_server(token=TOKEN)
     for token in (None, "not-the-token-at-all-0123456789"):
         with pytest.raises(ServerError) as caught:
-            Session(server.url, token=token, timeout=30).connect()
+            with Session(server.url, token=token, timeout=30):
+                pass
         assert caught.value.code == "unauthorized" and caught.value.fatal
 
 

@@ -12,7 +12,7 @@ import asyncio
 import collections
 import json
 from dataclasses import dataclass
-from typing import Any, Callable, Deque, Dict, List, Optional, Sequence, Set, Tuple
+from typing import Any, Callable, Deque, Dict, List, Optional, Tuple
 from urllib.parse import urlsplit
 
 import websockets
@@ -30,6 +30,8 @@ MAX_PENDING_ERRORS = 256
 #: The largest server message read: section 11, "server messages are read with fixed bounds: at
 #: most 64 MiB".
 MAX_SERVER_MESSAGE_BYTES = 64 << 20
+
+_WEBSOCKETS_MAJOR = int(websockets.__version__.split(".")[0])
 
 SendHook = Callable[[str], None]
 ReceiveHook = Callable[[str, Dict[str, Any]], None]
@@ -90,9 +92,11 @@ class AsyncSession:
         :class:`SessionClosed` or ``OSError`` when it cannot be reached."""
         self._changed = asyncio.Condition()
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else None
+        # websockets 14 made its new client the default, which names the option differently.
+        header_option = "additional_headers" if _WEBSOCKETS_MAJOR >= 14 else "extra_headers"
         self._ws = await asyncio.wait_for(
-            websockets.connect(self.url, extra_headers=headers, max_size=MAX_SERVER_MESSAGE_BYTES,
-                               ping_interval=None, compression=None, open_timeout=timeout),
+            websockets.connect(self.url, max_size=MAX_SERVER_MESSAGE_BYTES, ping_interval=None,
+                               compression=None, open_timeout=timeout, **{header_option: headers}),
             timeout)
         self.closed = None
         self._reader = asyncio.get_running_loop().create_task(self._read())

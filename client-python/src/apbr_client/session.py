@@ -138,7 +138,11 @@ class Session:
     # -- lifetime ---------------------------------------------------------------------------
 
     def __enter__(self) -> "Session":
-        self.connect()
+        try:
+            self.connect()
+        except BaseException:
+            self.close()  # no __exit__ follows a failed __enter__: stop the session's thread here
+            raise
         return self
 
     def __exit__(self, *exc: Any) -> None:

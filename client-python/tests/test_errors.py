@@ -65,21 +65,21 @@ def test_a_view_change_before_open_is_not_open(connect):
     expect_error("not_open", s.step, 1)
 
 
-def test_a_frame_the_budget_cannot_hold_is_budget_exceeded_from_frame(start_server):
+def test_a_frame_the_budget_cannot_hold_is_budget_exceeded_from_frame(start_server, schema):
     # 1 MiB per session holds no 1024 x 1024 float accumulation buffer: the server refuses the
     # frame with budget_exceeded and sends none (section 5.7); frame() raises it.
     server = start_server(options={"--session-budget-mb": "1"})
-    with Session(server.url, viewport=(2048, 2048), timeout=30) as s:
+    with Session(server.url, viewport=(2048, 2048), timeout=30, on_send=schema.on_send) as s:
         s.open("sample")
         error = expect_error("budget_exceeded", s.frame)
         assert "budget" in error.message
 
 
-def test_a_token_protected_server_refuses_a_session_without_the_token(start_server):
+def test_a_token_protected_server_refuses_a_session_without_the_token(start_server, schema):
     server = start_server(token=TOKEN)
     for token in (None, "not-the-token-at-all-0123456789"):
         with pytest.raises(ServerError) as caught:
-            with Session(server.url, token=token, timeout=30):
+            with Session(server.url, token=token, timeout=30, on_send=schema.on_send):
                 pass
         assert caught.value.code == "unauthorized" and caught.value.fatal
 

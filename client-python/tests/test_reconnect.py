@@ -30,9 +30,9 @@ def test_the_session_reconnects_after_a_restart_and_shows_the_same_view(start_se
         second.stop()
 
 
-def test_without_auto_reconnect_a_lost_connection_raises_session_closed(start_server):
+def test_without_auto_reconnect_a_lost_connection_raises_session_closed(start_server, schema):
     server = start_server()
-    with Session(server.url, viewport=(64, 48), auto_reconnect=False) as s:
+    with Session(server.url, viewport=(64, 48), auto_reconnect=False, on_send=schema.on_send) as s:
         s.open("sample")
         server.stop()
         with pytest.raises(SessionClosed):

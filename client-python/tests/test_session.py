@@ -39,7 +39,6 @@ def test_open_returns_the_session_state_and_a_histogram_per_field(connect):
 
 def test_frame_is_an_rgb_array_with_its_header(connect):
     s = connect()
-    opened_id = None
     s.open("sample")
     frame = s.frame()
     assert isinstance(frame, Frame) and isinstance(frame.header, FrameHeader)
@@ -47,7 +46,7 @@ def test_frame_is_an_rgb_array_with_its_header(connect):
     assert image.dtype == np.uint8 and image.shape == (header.height, header.width, 3)
     assert header.step == 0 and header.renderer in ("opbr", "ipbr") and header.ensembles >= 1
     assert header.codec == "jpeg" and header.script_command is None
-    assert opened_id is None or header.request_id == opened_id
+    assert isinstance(header.request_id, int)  # the open's id: the frame shows its effect
 
 
 def test_frames_are_acknowledged_as_they_are_taken(connect):
@@ -55,7 +54,7 @@ def test_frames_are_acknowledged_as_they_are_taken(connect):
     # are not acknowledged, so the window fills and stays full; taking them opens it again.
     s = connect()
     window = s.welcome["limits"]["max_unacked_frames"]
-    s.quality(ensembles=16)
+    s.quality(ensembles=64)  # many refinement frames: more than the window
     s.open("sample")
     deadline = time.monotonic() + 30
     while s._core.frames_waiting() < window and time.monotonic() < deadline:
@@ -63,7 +62,7 @@ def test_frames_are_acknowledged_as_they_are_taken(connect):
     time.sleep(1.0)  # long enough for several more refinement frames, were they sent
     assert s._core.frames_waiting() == window
     still = s.still_frame()
-    assert still.header.ensembles == 16
+    assert still.header.ensembles == 64
     assert still.header.frame > window
     assert s.stats()["frames_sent"] == still.header.frame
 
@@ -230,11 +229,11 @@ def test_async_session_is_usable_from_asyncio(server, schema):
     assert asyncio.run(run())["type"] == "pong"
 
 
-def test_session_works_inside_a_running_event_loop(server):
+def test_session_works_inside_a_running_event_loop(server, schema):
     # A notebook cell runs with an event loop already running in its thread: the session's own
     # loop runs on its own thread, so its blocking calls work there too.
     async def cell():
-        with Session(server.url, viewport=(64, 64)) as s:
+        with Session(server.url, viewport=(64, 64), on_send=schema.on_send) as s:
             s.open("sample")
             return s.frame()
 

@@ -28,6 +28,10 @@ class PathFrame:
     step: int
 
 
+def _v(a: Sequence[float]) -> Vec3:
+    return (a[0], a[1], a[2])
+
+
 def _add(a: Vec3, b: Vec3) -> Vec3:
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
@@ -77,12 +81,12 @@ def _round_half_away(x: float) -> int:
 
 def _check_camera(camera: Dict[str, Any], where: str) -> None:
     eye, target, up = camera["eye"], camera["target"], camera["up"]
-    view = _sub(tuple(target), tuple(eye))
+    view = _sub(_v(target), _v(eye))
     if _dot(view, view) == 0.0:
         raise ValueError(f"{where}: camera eye equals target")
     cross = (view[1] * up[2] - view[2] * up[1], view[2] * up[0] - view[0] * up[2],
              view[0] * up[1] - view[1] * up[0])
-    if _dot(tuple(up), tuple(up)) == 0.0 or _dot(cross, cross) == 0.0:
+    if _dot(_v(up), _v(up)) == 0.0 or _dot(cross, cross) == 0.0:
         raise ValueError(f"{where}: camera up is zero or parallel to the view direction")
     if not camera["far"] > camera["near"]:
         raise ValueError(f"{where}: camera far must be beyond near")
@@ -173,17 +177,17 @@ class CameraPath:
             # At the ends, mirror the neighbour's time so that the spline stays defined.
             t0 = k0.time if i > 0 else a.time - (b.time - a.time)
             t3 = k3.time if i + 2 < len(keys) else b.time + (b.time - a.time)
-            eye = _catmull_rom(tuple(k0.camera["eye"]), tuple(ca["eye"]), tuple(cb["eye"]), tuple(k3.camera["eye"]),
+            eye = _catmull_rom(_v(k0.camera["eye"]), _v(ca["eye"]), _v(cb["eye"]), _v(k3.camera["eye"]),
                                t0, a.time, b.time, t3, t)
-            target = _catmull_rom(tuple(k0.camera["target"]), tuple(ca["target"]), tuple(cb["target"]),
-                                  tuple(k3.camera["target"]), t0, a.time, b.time, t3, t)
+            target = _catmull_rom(_v(k0.camera["target"]), _v(ca["target"]), _v(cb["target"]),
+                                  _v(k3.camera["target"]), t0, a.time, b.time, t3, t)
         else:
-            eye = _mix(tuple(ca["eye"]), tuple(cb["eye"]), w)
-            target = _mix(tuple(ca["target"]), tuple(cb["target"]), w)
+            eye = _mix(_v(ca["eye"]), _v(cb["eye"]), w)
+            target = _mix(_v(ca["target"]), _v(cb["target"]), w)
         forward = _normalize(_sub(target, eye))
-        up = _mix(tuple(ca["up"]), tuple(cb["up"]), w)
+        up = _mix(_v(ca["up"]), _v(cb["up"]), w)
         up = _sub(up, _scale(forward, _dot(up, forward)))
-        up = _normalize(up) if math.sqrt(_dot(up, up)) > 1e-9 else tuple(ca["up"])
+        up = _normalize(up) if math.sqrt(_dot(up, up)) > 1e-9 else _v(ca["up"])
         camera = dict(ca)
         camera.update(eye=list(eye), target=list(target), up=list(up),
                       fov_y_deg=lerp(ca["fov_y_deg"], cb["fov_y_deg"]),

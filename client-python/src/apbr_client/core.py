@@ -95,8 +95,9 @@ class AsyncSession:
         # websockets 14 made its new client the default, which names the option differently.
         header_option = "additional_headers" if _WEBSOCKETS_MAJOR >= 14 else "extra_headers"
         self._ws = await asyncio.wait_for(
-            websockets.connect(self.url, max_size=MAX_SERVER_MESSAGE_BYTES, ping_interval=None,
-                               compression=None, open_timeout=timeout, **{header_option: headers}),
+            websockets.connect(self.url, max_size=MAX_SERVER_MESSAGE_BYTES,  # type: ignore[attr-defined]
+                               ping_interval=None, compression=None, open_timeout=timeout,
+                               **{header_option: headers}),
             timeout)
         self.closed = None
         self._reader = asyncio.get_running_loop().create_task(self._read())
@@ -147,8 +148,9 @@ class AsyncSession:
         try:
             await self._ws.send(text)
         except websockets.exceptions.ConnectionClosed as e:
-            self._mark_closed(SessionClosed(f"connection closed: {e}"))
-            raise self.closed from None
+            reason = SessionClosed(f"connection closed: {e}")
+            self._mark_closed(reason)
+            raise reason from None
 
     async def request(self, message: Dict[str, Any], answer: str, timeout: float) -> List[Dict[str, Any]]:
         """Sends ``message`` with a new id and returns every reply carrying that id up to and

@@ -75,7 +75,7 @@ def decode_frame(message: bytes) -> Tuple[Dict[str, Any], bytes]:
     image = bytes(message[4 + length:])
     if header.get("image_bytes") != len(image):
         raise FrameFormatError(f"frame: image_bytes {header.get('image_bytes')} but {len(image)} bytes follow")
-    signature = {"jpeg": JPEG_SIGNATURE, "png": PNG_SIGNATURE}.get(header.get("codec"))
+    signature = {"jpeg": JPEG_SIGNATURE, "png": PNG_SIGNATURE}.get(str(header.get("codec")))
     if signature is None or not image.startswith(signature):
         raise FrameFormatError(f"frame: the image does not start with the {header.get('codec')} signature")
     return header, image

@@ -111,7 +111,9 @@ class Session:
         self.timeout = float(timeout)
         self.auto_reconnect = auto_reconnect
         self.reconnect_timeout = float(reconnect_timeout)
-        self._options = dict(client=client, on_send=on_send, on_receive=on_receive)
+        self._client = client
+        self._on_send = on_send
+        self._on_receive = on_receive
         self._viewport = (int(viewport[0]), int(viewport[1]))
         self._device_pixel_ratio = float(device_pixel_ratio)
         self._core: Optional[AsyncSession] = None
@@ -156,7 +158,8 @@ class Session:
             self._thread.start()
         self._closed_by_user = False
         core = AsyncSession(self.url, self.token, viewport=self._viewport,
-                            device_pixel_ratio=self._device_pixel_ratio, **self._options)
+                            device_pixel_ratio=self._device_pixel_ratio, client=self._client,
+                            on_send=self._on_send, on_receive=self._on_receive)
         self._run(core.connect(self.timeout))
         self._core = core
         self._newest = None  # frame ids start again at 1 on a new connection
@@ -344,10 +347,11 @@ class Session:
             camera = full_camera(eye)
         else:
             camera = dict(self._camera) if self._camera is not None else {}
-            given = dict(eye=eye, target=target, up=up, projection=projection, fov_y_deg=fov_y_deg,
-                         ortho_height=ortho_height, near=near, far=far)
-            camera.update({k: (list(map(float, v)) if k in ("eye", "target", "up") else v)
-                           for k, v in given.items() if v is not None})
+            for key, vector in (("eye", eye), ("target", target), ("up", up)):
+                if vector is not None:
+                    camera[key] = [float(v) for v in vector]
+            scalars = dict(projection=projection, fov_y_deg=fov_y_deg, ortho_height=ortho_height, near=near, far=far)
+            camera.update({k: v for k, v in scalars.items() if v is not None})
             if "eye" not in camera or "target" not in camera:
                 raise ValueError("camera: eye and target are required before a dataset is open")
             camera = full_camera(camera)
@@ -464,7 +468,7 @@ class Session:
         estimated ``psnr_db``; other render settings may come along (``estimator="expected"``)."""
         if (ensembles is None) == (psnr_db is None):
             raise ValueError("quality: give exactly one of ensembles and psnr_db")
-        target = {"ensembles": int(ensembles)} if ensembles is not None else {"psnr_db": float(psnr_db)}  # type: ignore[arg-type]
+        target: Dict[str, Any] = {"ensembles": int(ensembles)} if ensembles is not None else {"psnr_db": float(psnr_db or 0)}
         return self.render(target_quality=target, **settings)
 
     def resize(self, width: int, height: int, device_pixel_ratio: Optional[float] = None) -> Optional[int]:

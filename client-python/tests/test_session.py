@@ -57,10 +57,10 @@ def test_frames_are_acknowledged_as_they_are_taken(connect):
     s.quality(ensembles=64)  # many refinement frames: more than the window
     s.open("sample")
     deadline = time.monotonic() + 30
-    while s._core.frames_waiting() < window and time.monotonic() < deadline:
+    while s.frames_waiting < window and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(1.0)  # long enough for several more refinement frames, were they sent
-    assert s._core.frames_waiting() == window
+    assert s.frames_waiting == window
     still = s.still_frame()
     assert still.header.ensembles == 64
     assert still.header.frame > window

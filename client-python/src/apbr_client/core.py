@@ -180,6 +180,31 @@ class AsyncSession:
         finally:
             self._inbox.pop(rid, None)
 
+    async def open(self, name: str, timeout: float) -> Tuple[int, Dict[str, Any], List[Dict[str, Any]]]:
+        """Sends ``open`` and waits for ``opened`` and the histogram of every field that follows
+        it (section 4, step 3). Returns the request id (the first frames carry it), ``opened``
+        and the histogram messages."""
+        rid = self.new_id()
+        inbox = self._inbox[rid] = []
+        try:
+            await self.send({"type": "open", "id": rid, "dataset": name})
+            opened = (await self._wait_replies(rid, "opened", timeout))[-1]
+            fields = len(opened["transfer_functions"])
+
+            def answered() -> bool:
+                return self.closed is not None or sum(m["type"] in ("histogram", "error") for m in inbox) >= fields
+
+            await self._wait(answered, timeout, f"the {fields} histograms after opening {name!r}")
+            for message in inbox:
+                if message["type"] == "error":
+                    raise ServerError.from_message(message)
+            histograms = [m for m in inbox if m["type"] == "histogram"]
+            if len(histograms) < fields:
+                raise self._closed_error()
+            return rid, opened, histograms
+        finally:
+            self._inbox.pop(rid, None)
+
     async def ack(self, frame: int) -> None:
         """Acknowledges every frame up to ``frame`` (section 8)."""
         await self.send({"type": "ack", "frame": frame})

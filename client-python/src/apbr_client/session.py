@@ -298,27 +298,10 @@ class Session:
     # -- requests -----------------------------------------------------------------------------
 
     async def _open_on(self, core: AsyncSession, name: str) -> Dict[str, Any]:
-        rid = core.new_id()
-        core._inbox[rid] = []
-        try:
-            await core.send({"type": "open", "id": rid, "dataset": name})
-            replies = await core._wait_replies(rid, "opened", self.timeout)
-            opened = replies[-1]
-            fields = len(opened["transfer_functions"])
-            # One histogram per field follows (section 4, step 3).
-            await core._wait(lambda: sum(m["type"] in ("histogram", "error") for m in core._inbox[rid]) >= fields,
-                             self.timeout, f"the {fields} histograms after opening {name!r}")
-            histograms = {}
-            for m in core._inbox[rid]:
-                if m["type"] == "error":
-                    raise ServerError.from_message(m)
-                if m["type"] == "histogram":
-                    histograms[m["field"]] = Histogram.from_message(m)
-        finally:
-            core._inbox.pop(rid, None)
+        rid, opened, histograms = await core.open(name, self.timeout)
         self._dataset = name
         self.opened = opened
-        self.histograms = histograms
+        self.histograms = {m["field"]: Histogram.from_message(m) for m in histograms}
         self._camera = full_camera(opened["camera"])
         self._time = dict(opened["time"])
         self._transfer_functions = {}
@@ -507,6 +490,12 @@ class Session:
         start = time.monotonic()
         self._call(lambda core: core.request({"type": "ping"}, "pong", self.timeout))
         return time.monotonic() - start
+
+    @property
+    def frames_waiting(self) -> int:
+        """Frames received and not taken yet (at most ``max_unacked_frames``: they are not
+        acknowledged until taken)."""
+        return self._core.frames_waiting() if self._core is not None else 0
 
     def pending_errors(self) -> List[ServerError]:
         """Errors received that no call has raised yet (raised, oldest first, by :meth:`frame`)."""

@@ -40,19 +40,23 @@ apbr_embed_files(apbr_renderer_core "${CMAKE_SOURCE_DIR}/config/tf/*.json" NAME_
 
 apbr_renderer_component(image DEPS apbr_renderer_core PkgConfig::OIIO)
 apbr_renderer_component(store DEPS apbr_renderer_core PkgConfig::BLOSC PkgConfig::DEFLATE)
-apbr_renderer_component(adaptive DEPS apbr_renderer_store)
-# The renderer interface's shared request checks and names (renderer.hpp).
+# The renderer interface's shared request checks and names (renderer.hpp): every back end and
+# the adaptive controller link it.
 apbr_renderer_component(frame DEPS apbr_renderer_store)
 apbr_renderer_component(io DEPS apbr_renderer_store ZLIB::ZLIB)
 target_link_libraries(apbr_renderer_io PRIVATE apbr_nifti ${HDF5_C_LIBRARIES} assimp::assimp)
 target_include_directories(apbr_renderer_io SYSTEM PRIVATE ${HDF5_C_INCLUDE_DIRS})
 apbr_renderer_component(synth DEPS apbr_renderer_store)
-apbr_renderer_component(reference DEPS apbr_renderer_store apbr_renderer_image)
+apbr_renderer_component(reference DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 apbr_renderer_component(particles DEPS apbr_renderer_store)
+# The adaptive controller (APBR's decisions and frame loop, its background threads), GL-free: it
+# drives a back end through ProgressiveBackend (src/adaptive/progressive_backend.hpp).
+apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_frame apbr_renderer_particles)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
-apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles apbr_renderer_adaptive)
+apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles
+                        apbr_renderer_adaptive)
 # Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
 apbr_embed_files(apbr_renderer_gl "${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shaders/*" NAME apbr_glsl shader_entries
                  ${CMAKE_CURRENT_SOURCE_DIR}/src/gl/shader_sources.cpp.in shader_sources.cpp)

@@ -7,6 +7,7 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
+#include "apbr/renderer/renderer.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
 #include <nlohmann/json.hpp>
@@ -57,50 +58,68 @@ glm::vec3 parseColour(const std::string& text) {
   return {float(v[0]), float(v[1]), float(v[2])};
 }
 
-/// Renders frames with one renderer set up once (the GPU context and caches are reused).
+/// The back end --renderer names: the reference for "reference", the GL back end otherwise.
+std::unique_ptr<renderer::Renderer> makeRenderer(const RenderOptions& o, std::unique_ptr<renderer::GpuContext>& context,
+                                                 std::unique_ptr<renderer::GpuMemoryAccount>& account) {
+  if (o.renderer == "reference") return std::make_unique<renderer::ReferenceRenderer>();
+  renderer::GpuContextOptions contextOptions;
+  contextOptions.preference = o.gpu == "hardware"   ? renderer::GpuPreference::Hardware
+                              : o.gpu == "software" ? renderer::GpuPreference::Software
+                                                    : renderer::GpuPreference::Any;
+  context = std::make_unique<renderer::GpuContext>(contextOptions);
+  account = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
+  std::fprintf(stderr, "GL renderer: %s\n", context->info().renderer.c_str());
+  return std::make_unique<renderer::GpuRenderer>(*context, *account);
+}
+
+/// The request's settings from the options: the method, ensembles and estimator are ignored by
+/// the reference.
+renderer::FrameSettings frameSettings(const RenderOptions& o, const renderer::RenderSettings& base) {
+  renderer::FrameSettings s;
+  s.base = base;
+  s.method = o.renderer == "opbr" ? renderer::Method::Opbr : renderer::Method::Ipbr;
+  s.ensembles = s.method == renderer::Method::Opbr ? o.lr : o.ensembles;
+  s.estimator = o.estimator == "expected" ? renderer::IpbrEstimator::Expected : renderer::IpbrEstimator::Stochastic;
+  s.seed = o.seed;
+  s.particles.radius = o.radius;
+  return s;
+}
+
+void printStats(const RenderOptions& o, const renderer::FrameSettings& s, const renderer::FrameStats& stats) {
+  const int width = s.base.width, height = s.base.height;
+  if (stats.backend == renderer::Backend::Reference)
+    std::fprintf(stderr, "reference %dx%d: %.3f s (%lld samples, %lld skipped in empty bricks)\n", width, height, stats.seconds,
+                 (long long)stats.samples, (long long)stats.skippedSamples);
+  else if (s.method == renderer::Method::Opbr)
+    std::fprintf(stderr, "opbr %dx%d Lr %d: %.3f s (generation %.3f s, %lld particles, %.1f MB%s)\n", width, height,
+                 stats.ensembles, stats.seconds, stats.generationSeconds, (long long)stats.particles, stats.particleBytes / 1e6,
+                 stats.particleCapReached ? ", particle cap reached" : "");
+  else
+    std::fprintf(stderr, "ipbr %dx%d N %d (%s): %.3f s (%lld bricks resident, %.1f MB, %lld empty skipped)\n", width, height,
+                 stats.ensembles, o.estimator.c_str(), stats.seconds, (long long)stats.residentBricks, stats.brickBytes / 1e6,
+                 (long long)stats.skippedBricks);
+}
+
+/// Renders frames of one scene with one back end set up once (the GPU context and caches are
+/// reused): per frame only the step, the camera and the frame number (an RNG key) change.
 class FrameRenderer {
 public:
-  FrameRenderer(const RenderOptions& o, renderer::ZarrStore& store)
-      : o_(o), cache_(store, o.cacheMegabytes << 20) {
-    if (o.renderer == "reference") return;
-    renderer::GpuContextOptions contextOptions;
-    contextOptions.preference = o.gpu == "hardware"   ? renderer::GpuPreference::Hardware
-                                : o.gpu == "software" ? renderer::GpuPreference::Software
-                                                      : renderer::GpuPreference::Any;
-    context_ = std::make_unique<renderer::GpuContext>(contextOptions);
-    account_ = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
-    gpu_ = std::make_unique<renderer::GpuRenderer>(*context_, *account_);
-    std::fprintf(stderr, "GL renderer: %s\n", context_->info().renderer.c_str());
+  FrameRenderer(const RenderOptions& o, renderer::ZarrStore& store, std::vector<renderer::FieldLayer> layers,
+                std::vector<renderer::TriangleMesh> meshes, const renderer::RenderSettings& base)
+      : o_(o), cache_(store, o.cacheMegabytes << 20), renderer_(makeRenderer(o, context_, account_)) {
+    request_.scene.bricks = &cache_;
+    request_.scene.layers = std::move(layers);
+    request_.scene.meshes = std::move(meshes);
+    request_.settings = frameSettings(o, base);
   }
 
-  renderer::Image render(std::int64_t step, const std::vector<renderer::FieldLayer>& layers,
-                         const std::vector<renderer::TriangleMesh>& meshes, const renderer::Camera& camera,
-                         const renderer::RenderSettings& base) {
-    if (!gpu_) {
-      renderer::ReferenceStats stats;
-      auto image = renderer::renderReference(cache_, step, layers, meshes, camera, base, &stats);
-      std::fprintf(stderr, "reference %dx%d: %.3f s (%lld samples, %lld skipped in empty bricks)\n", base.width,
-                   base.height, stats.seconds, (long long)stats.samples, (long long)stats.skippedSamples);
-      return image;
-    }
-    renderer::GpuRenderSettings s;
-    s.base = base;
-    s.method = o_.renderer == "opbr" ? renderer::GpuMethod::Opbr : renderer::GpuMethod::Ipbr;
-    s.ensembles = s.method == renderer::GpuMethod::Opbr ? o_.lr : o_.ensembles;
-    s.estimator = o_.estimator == "expected" ? renderer::IpbrEstimator::Expected : renderer::IpbrEstimator::Stochastic;
-    s.seed = o_.seed;
-    s.frame = frame_++;
-    s.particles.radius = o_.radius;
-    renderer::GpuRenderStats stats;
-    auto image = gpu_->render(cache_, step, layers, meshes, camera, s, &stats);
-    if (s.method == renderer::GpuMethod::Opbr)
-      std::fprintf(stderr, "opbr %dx%d Lr %d: %.3f s (generation %.3f s, %lld particles, %.1f MB%s)\n", base.width,
-                   base.height, stats.ensembles, stats.seconds, stats.generationSeconds, (long long)stats.particles,
-                   stats.particleBytes / 1e6, stats.particleCapReached ? ", particle cap reached" : "");
-    else
-      std::fprintf(stderr, "ipbr %dx%d N %d (%s): %.3f s (%lld bricks resident, %.1f MB, %lld empty skipped)\n", base.width,
-                   base.height, stats.ensembles, o_.estimator.c_str(), stats.seconds, (long long)stats.residentBricks,
-                   stats.brickBytes / 1e6, (long long)stats.skippedBricks);
+  renderer::Image render(std::int64_t step, const renderer::Camera& camera) {
+    request_.scene.step = step;
+    request_.camera = camera;
+    request_.settings.frame = frame_++;
+    renderer::FrameStats stats;
+    renderer::Image image = renderer_->render(request_, &stats);
+    printStats(o_, request_.settings, stats);
     return image;
   }
 
@@ -109,7 +128,8 @@ private:
   renderer::BrickCache cache_;
   std::unique_ptr<renderer::GpuContext> context_;
   std::unique_ptr<renderer::GpuMemoryAccount> account_;
-  std::unique_ptr<renderer::GpuRenderer> gpu_;
+  std::unique_ptr<renderer::Renderer> renderer_; // after the context and account: destroyed before them
+  renderer::FrameRequest request_;
   std::uint32_t frame_ = 0;
 };
 
@@ -173,11 +193,11 @@ Command renderCommand() {
           throw renderer::RequestError("step " + std::to_string(step) + " is past the last step (" +
                                        std::to_string(info.stepCount() - 1) + ")");
       };
-      FrameRenderer frames(*o, store);
+      FrameRenderer frames(*o, store, std::move(layers), std::move(meshes), base);
       if (o->script.empty()) {
         checkStep(o->step);
         const auto camera = o->camera.empty() ? defaultCamera(info, aspect) : loadCamera(o->camera);
-        renderer::writeImage(frames.render(o->step, layers, meshes, camera, base), o->out);
+        renderer::writeImage(frames.render(o->step, camera), o->out);
         std::printf("%s\n", o->out.c_str());
         return;
       }
@@ -197,7 +217,7 @@ Command renderCommand() {
         char name[32];
         std::snprintf(name, sizeof name, "frame_%05lld.png", (long long)i);
         const auto file = (std::filesystem::path(o->out) / name).string();
-        renderer::writeImage(frames.render(frame.step, layers, meshes, frame.camera, base), file);
+        renderer::writeImage(frames.render(frame.step, frame.camera), file);
         std::printf("%s\n", file.c_str());
       }
     };

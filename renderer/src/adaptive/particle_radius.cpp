@@ -1,4 +1,4 @@
-#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/particle_radius.hpp"
 #include "apbr/renderer/errors.hpp"
 
 #include <cmath>

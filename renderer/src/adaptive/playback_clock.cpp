@@ -1,4 +1,4 @@
-#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/playback_clock.hpp"
 
 #include "apbr/renderer/errors.hpp"
 

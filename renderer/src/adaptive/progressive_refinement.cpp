@@ -1,4 +1,4 @@
-#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/progressive_refinement.hpp"
 
 #include "apbr/renderer/errors.hpp"
 

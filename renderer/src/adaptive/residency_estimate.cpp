@@ -1,4 +1,4 @@
-#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/residency_estimate.hpp"
 
 #include "apbr/renderer/errors.hpp"
 

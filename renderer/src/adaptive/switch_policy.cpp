@@ -1,4 +1,4 @@
-#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/switch_policy.hpp"
 
 #include "apbr/renderer/errors.hpp"
 
@@ -35,11 +35,11 @@ void SwitchPolicySettings::validate() const {
   if (historyLimit < 1) throw RequestError("switch policy: history limit must be at least 1 (the pending request)");
 }
 
-SwitchPolicy::SwitchPolicy(const SwitchPolicySettings& settings, GpuMethod initial) : settings_(settings), current_(initial) {
+SwitchPolicy::SwitchPolicy(const SwitchPolicySettings& settings, Method initial) : settings_(settings), current_(initial) {
   settings_.validate();
 }
 
-std::optional<GpuMethod> SwitchPolicy::pending() const {
+std::optional<Method> SwitchPolicy::pending() const {
   if (!pending_) return std::nullopt;
   return history_.back().to;
 }
@@ -53,7 +53,7 @@ void SwitchPolicy::advanceClock(double now) {
   lastNow_ = now;
 }
 
-void SwitchPolicy::request(GpuMethod to, SwitchReason reason, double now) {
+void SwitchPolicy::request(Method to, SwitchReason reason, double now) {
   SwitchRecord record;
   record.from = current_;
   record.to = to;
@@ -82,21 +82,21 @@ SwitchDecision SwitchPolicy::update(std::int64_t dataBytes, std::int64_t gpuByte
 
   // The method the session is heading for: the pending one, else the one in use. Hysteresis is
   // relative to it, so a pending I-PBR request survives S_D inside the band.
-  const GpuMethod heading = pending_ ? history_.back().to : current_;
-  GpuMethod want = heading;
+  const Method heading = pending_ ? history_.back().to : current_;
+  Method want = heading;
   SwitchReason reason = SwitchReason::Forced;
-  if (mode_ == ModeRequest::Opbr) want = GpuMethod::Opbr;
-  else if (mode_ == ModeRequest::Ipbr) want = GpuMethod::Ipbr;
-  else if (heading == GpuMethod::Opbr) {
+  if (mode_ == ModeRequest::Opbr) want = Method::Opbr;
+  else if (mode_ == ModeRequest::Ipbr) want = Method::Ipbr;
+  else if (heading == Method::Opbr) {
     // Integer comparison first, so that margin 0 is the paper's S_D < S_GPU exactly.
     const bool enter = dataBytes < gpuBytes &&
                        static_cast<double>(dataBytes) < (1.0 - settings_.margin) * static_cast<double>(gpuBytes);
     if (enter) {
-      want = GpuMethod::Ipbr;
+      want = Method::Ipbr;
       reason = SwitchReason::Fits;
     }
   } else if (dataBytes >= gpuBytes) {
-    want = GpuMethod::Opbr;
+    want = Method::Opbr;
     reason = SwitchReason::DoesNotFit;
   }
 
@@ -119,7 +119,7 @@ SwitchDecision SwitchPolicy::update(std::int64_t dataBytes, std::int64_t gpuByte
   return decision;
 }
 
-bool SwitchPolicy::reportReady(GpuMethod method, double now) {
+bool SwitchPolicy::reportReady(Method method, double now) {
   if (!pending_ || history_.back().to != method) return false;
   advanceClock(now);
   endPending(SwitchOutcome::Completed, now);
@@ -129,7 +129,7 @@ bool SwitchPolicy::reportReady(GpuMethod method, double now) {
   return true;
 }
 
-bool SwitchPolicy::reportFailed(GpuMethod method, double now) {
+bool SwitchPolicy::reportFailed(Method method, double now) {
   if (!pending_ || history_.back().to != method) return false;
   advanceClock(now);
   endPending(SwitchOutcome::Failed, now);

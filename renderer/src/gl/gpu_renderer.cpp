@@ -11,31 +11,10 @@
 #include "gl/scene_buffers.hpp"
 
 #include <chrono>
-#include <cmath>
 #include <exception>
 #include <optional>
 
 namespace apbr::renderer {
-
-namespace {
-
-void validate(const GpuRenderSettings& s, const std::vector<FieldLayer>& layers, const DatasetInfo& info) {
-  if (s.base.width < 1 || s.base.height < 1 || s.base.width > 16384 || s.base.height > 16384)
-    throw RequestError("image size must be 1..16384 on each side");
-  // 4096 ensembles keep the float sum of values in [0, 1] exact to about 2^-12 relative.
-  if (s.ensembles < 1 || s.ensembles > 4096) throw RequestError("ensembles must be 1..4096");
-  if (!(s.base.stepFraction >= 1e-3 && s.base.stepFraction <= 16.0))
-    throw RequestError("step fraction must be in [0.001, 16]");
-  if (!(s.particles.radius >= 0.0) || !std::isfinite(s.particles.radius))
-    throw RequestError("particle radius must be finite and >= 0");
-  if (s.particles.maxPerCell < 1 || s.particles.maxParticles < 1)
-    throw RequestError("particle caps must be positive");
-  if (layers.size() > 32) throw RequestError("at most 32 field layers");
-  for (const auto& layer : layers)
-    if (layer.field >= info.fields.size()) throw RequestError("field layer names field " + std::to_string(layer.field) + ", which the dataset lacks");
-}
-
-} // namespace
 
 struct GpuRenderer::Impl {
   GpuContext& context;
@@ -45,6 +24,77 @@ struct GpuRenderer::Impl {
   std::optional<gl::EnsembleAccumulator> accumulator;
 
   Impl(GpuContext& c, GpuMemoryAccount& a) : context(c), account(a) {}
+
+  /// A validated request: the accumulator for the size, the frame's buffers, the method's data,
+  /// then the ensembles.
+  Image render(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+               const std::vector<TriangleMesh>& meshes, const Camera& camera, const FrameSettings& settings,
+               std::chrono::steady_clock::time_point start, FrameStats* statsOut) {
+    const DatasetInfo& info = bricks.source().info();
+    FrameStats stats;
+    stats.backend = Backend::Gl;
+    stats.method = settings.method;
+
+    if (!accumulator || accumulator->width() != settings.base.width || accumulator->height() != settings.base.height) {
+      accumulator.reset(); // release the old targets before charging new ones
+      accumulator.emplace(account, settings.base.width, settings.base.height);
+    }
+    accumulator->clear();
+    const BrickOccupancy occupancy(bricks.source(), step, layers);
+    stats.skippedBricks = occupancy.grid().count() - occupancy.occupiedCount();
+    gl::TransferFunctionBuffers tfBuffers(account, layers);
+    gl::FrameUniformBuffer uniforms(account);
+    gl::MeshPass meshPass(account, meshes);
+    gl::FrameKeys keys{settings.seed, settings.frame, static_cast<std::uint32_t>(step), 0};
+    // Whatever runs out of the budget below (a pass's data, or the mesh targets after the
+    // particles took the room), nothing stays allocated, as render() promises: the method's
+    // data goes with the exception.
+    struct ReleaseOnThrow {
+      Impl& impl;
+      int pending = std::uncaught_exceptions();
+      ~ReleaseOnThrow() {
+        if (std::uncaught_exceptions() <= pending) return;
+        impl.opbr.release();
+        impl.ipbr.release();
+      }
+    } releaseOnThrow{*this};
+
+    prepareMethod(bricks, step, layers, occupancy, camera, settings, stats);
+    tfBuffers.bind();
+    gl::drawEnsembles(*accumulator, uniforms, meshPass, camera, info.grid, settings.base, static_cast<int>(layers.size()), keys,
+                      0, settings.ensembles, [&](int e) {
+                        if (settings.method == Method::Ipbr) ipbr.renderEnsemble(*accumulator, meshPass, settings.estimator);
+                        else opbr.renderEnsemble(*accumulator, meshPass, e);
+                      });
+    Image image = accumulator->resolve(); // waits for the GPU
+    stats.ensembles = accumulator->ensembles();
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (statsOut) *statsOut = stats;
+    return image;
+  }
+
+  /// The method's data resident, the other method's released.
+  void prepareMethod(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                     const BrickOccupancy& occupancy, const Camera& camera, const FrameSettings& settings, FrameStats& stats) {
+    const GridGeometry& grid = bricks.source().info().grid;
+    if (settings.method == Method::Ipbr) {
+      opbr.release();
+      // Only the bricks inside the view frustum: every sample a pixel's ray takes lies inside it.
+      const FrustumQuery frustum(camera, settings.base.width, settings.base.height, grid);
+      ipbr.prepareVisible(bricks, step, layers, occupancy, frustum.visibleBricks(occupancy), -1, stats);
+      return;
+    }
+    ipbr.release();
+    const double radius = settings.particles.radius > 0.0
+                              ? settings.particles.radius
+                              : defaultParticleRadius(camera, settings.base.width, settings.base.height, grid);
+    const auto generationStart = std::chrono::steady_clock::now();
+    ParticleSettings particles = settings.particles;
+    if (particles.generator == ParticleGenerator::Auto)
+      particles.generator = context.info().software ? ParticleGenerator::Cpu : ParticleGenerator::Gpu;
+    opbr.prepare(bricks, step, layers, occupancy, particles, radius, settings.ensembles, settings.seed, stats);
+    stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - generationStart).count();
+  }
 };
 
 GpuRenderer::GpuRenderer(GpuContext& context, GpuMemoryAccount& account)
@@ -52,70 +102,21 @@ GpuRenderer::GpuRenderer(GpuContext& context, GpuMemoryAccount& account)
 
 GpuRenderer::~GpuRenderer() = default;
 
-Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                          const std::vector<TriangleMesh>& meshes, const Camera& camera,
-                          const GpuRenderSettings& settings, GpuRenderStats* statsOut) {
+Image GpuRenderer::render(const FrameRequest& request, FrameStats* stats) {
   const auto start = std::chrono::steady_clock::now();
-  const DatasetInfo& info = bricks.source().info();
-  validate(settings, layers, info);
+  validateFrameRequest(request);
+  const FrameScene& scene = request.scene;
+  return impl_->render(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings, start, stats);
+}
+
+Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+                          const std::vector<TriangleMesh>& meshes, const Camera& camera, const GpuRenderSettings& settings,
+                          GpuRenderStats* stats) {
+  const auto start = std::chrono::steady_clock::now();
+  validateFrameSettings(settings);
+  validateFrameScene(bricks.source().info(), step, layers);
   camera.validate();
-  if (step < 0 || step >= info.stepCount()) throw RequestError("step " + std::to_string(step) + " is out of range");
-  GpuRenderStats stats;
-  stats.method = settings.method;
-
-  auto& acc = impl_->accumulator;
-  if (!acc || acc->width() != settings.base.width || acc->height() != settings.base.height) {
-    acc.reset(); // release the old targets before charging new ones
-    acc.emplace(impl_->account, settings.base.width, settings.base.height);
-  }
-  acc->clear();
-  const BrickOccupancy occupancy(bricks.source(), step, layers);
-  stats.skippedBricks = occupancy.grid().count() - occupancy.occupiedCount();
-  gl::TransferFunctionBuffers tfBuffers(impl_->account, layers);
-  gl::FrameUniformBuffer uniforms(impl_->account);
-  gl::MeshPass meshPass(impl_->account, meshes);
-  gl::FrameKeys keys{settings.seed, settings.frame, static_cast<std::uint32_t>(step), 0};
-  // Whatever runs out of the budget below (a pass's data, or the mesh targets after the
-  // particles took the room), nothing stays allocated, as render() promises: the method's
-  // data goes with the exception.
-  struct ReleaseOnThrow {
-    Impl& impl;
-    int pending = std::uncaught_exceptions();
-    ~ReleaseOnThrow() {
-      if (std::uncaught_exceptions() <= pending) return;
-      impl.opbr.release();
-      impl.ipbr.release();
-    }
-  } releaseOnThrow{*impl_};
-
-  if (settings.method == GpuMethod::Ipbr) {
-    impl_->opbr.release();
-    // Only the bricks inside the view frustum: every sample a pixel's ray takes lies inside it.
-    const FrustumQuery frustum(camera, settings.base.width, settings.base.height, info.grid);
-    impl_->ipbr.prepareVisible(bricks, step, layers, occupancy, frustum.visibleBricks(occupancy), -1, stats);
-  } else {
-    impl_->ipbr.release();
-    const double radius = settings.particles.radius > 0.0
-                              ? settings.particles.radius
-                              : defaultParticleRadius(camera, settings.base.width, settings.base.height, info.grid);
-    const auto genStart = std::chrono::steady_clock::now();
-    ParticleSettings particles = settings.particles;
-    if (particles.generator == ParticleGenerator::Auto)
-      particles.generator = impl_->context.info().software ? ParticleGenerator::Cpu : ParticleGenerator::Gpu;
-    impl_->opbr.prepare(bricks, step, layers, occupancy, particles, radius, settings.ensembles, settings.seed, stats);
-    stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - genStart).count();
-  }
-  tfBuffers.bind();
-  gl::drawEnsembles(*acc, uniforms, meshPass, camera, info.grid, settings.base, static_cast<int>(layers.size()), keys, 0,
-                    settings.ensembles, [&](int e) {
-                      if (settings.method == GpuMethod::Ipbr) impl_->ipbr.renderEnsemble(*acc, meshPass, settings.estimator);
-                      else impl_->opbr.renderEnsemble(*acc, meshPass, e);
-                    });
-  Image image = acc->resolve(); // waits for the GPU
-  stats.ensembles = acc->ensembles();
-  stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  if (statsOut) *statsOut = stats;
-  return image;
+  return impl_->render(bricks, step, layers, meshes, camera, settings, start, stats);
 }
 
 namespace gl {
@@ -134,22 +135,5 @@ void drawEnsembles(EnsembleAccumulator& accumulator, FrameUniformBuffer& uniform
 }
 
 } // namespace gl
-
-double defaultParticleRadius(const Camera& camera, int width, int height, const GridGeometry& grid) {
-  // One pixel's world footprint at the volume's centre: a particle of that radius covers about
-  // one pixel there (its disc's area pi r^2 is about the pixel's area times pi / 4 ... 1).
-  glm::dvec3 lo, hi;
-  grid.worldBounds(lo, hi);
-  const glm::dvec3 centre = 0.5 * (lo + hi);
-  double worldPerPixel;
-  if (camera.projection == Projection::Orthographic) {
-    worldPerPixel = camera.orthoHeight / height;
-  } else {
-    const double distance = std::max(glm::length(centre - camera.eye), camera.nearPlane);
-    worldPerPixel = 2.0 * distance * std::tan(glm::radians(camera.fovYDegrees) * 0.5) / height;
-  }
-  (void)width;
-  return 0.5 * worldPerPixel;
-}
 
 } // namespace apbr::renderer

@@ -1,11 +1,13 @@
 #include "particles/generation_plan.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/render_limits.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <string>
 
 namespace apbr::renderer {
 
@@ -39,7 +41,7 @@ GenerationPlan makeGenerationPlan(const BrickSource& source, std::int64_t step, 
   const DatasetInfo& info = source.info();
   if (!(radius > 0.0) || !std::isfinite(radius)) throw RequestError("particle radius must be positive and finite");
   if (step < 0 || step >= info.stepCount()) throw RequestError("step " + std::to_string(step) + " is out of range");
-  if (layers.size() > 32) throw RequestError("at most 32 field layers");
+  if (layers.size() > kMaxFieldLayers) throw RequestError("at most " + std::to_string(kMaxFieldLayers) + " field layers");
   GenerationPlan plan;
   plan.dims = info.grid.dims;
   plan.brickGrid = info.brickGrid();

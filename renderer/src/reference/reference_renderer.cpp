@@ -91,22 +91,6 @@ constexpr double kInfinity = std::numeric_limits<double>::infinity();
 
 bool finite(double v) { return std::isfinite(v); }
 
-void validate(const RenderSettings& s) {
-  auto fail = [](const std::string& what) { throw RequestError("reference render settings: " + what); };
-  if (s.width < 1 || s.height < 1 || s.width > kMaxReferenceImageSide || s.height > kMaxReferenceImageSide)
-    fail("image size must be in [1, " + std::to_string(kMaxReferenceImageSide) + "] per side");
-  if (!finite(s.stepFraction) || s.stepFraction < kMinStepFraction)
-    fail("stepFraction must be finite and at least " + std::to_string(kMinStepFraction));
-  if (!(s.terminationTransmittance >= 0.0 && s.terminationTransmittance <= 1.0))
-    fail("terminationTransmittance must be in [0, 1]");
-  const Shading& sh = s.shading;
-  for (double v : {sh.ambient, sh.diffuse, sh.specular, sh.shininess})
-    if (!(finite(v) && v >= 0.0)) fail("shading coefficients must be finite and non-negative");
-  for (int c = 0; c < 4; ++c)
-    if (!(s.background[c] >= 0.0 && s.background[c] <= 1.0)) fail("background components must be in [0, 1]");
-  if (s.threads < 0) fail("threads must be >= 0");
-}
-
 /// Blinn-Phong headlight, two-sided (see Shading): with the light at the eye, h = l = -d.
 glm::dvec3 shade(const glm::dvec3& c, const glm::dvec3& normal, bool hasNormal, const glm::dvec3& direction,
                  const Shading& s) {
@@ -157,9 +141,10 @@ struct ThreadState {
   std::int64_t skipped = 0;
 };
 
-class ReferenceRenderer {
+/// One render's fixed state (camera, grid maps, volume and mesh models) and the per-pixel rules.
+class RayCaster {
 public:
-  ReferenceRenderer(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+  RayCaster(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                     const std::vector<TriangleMesh>& meshes, const Camera& camera, const RenderSettings& settings)
       : bricks_(bricks), step_(step), meshes_(meshes), camera_(camera), settings_(settings),
         volume_(bricks.source(), step, layers, settings.skipEmptyBricks && !layers.empty()), meshScene_(meshes) {
@@ -333,14 +318,9 @@ private:
   double dt_ = 1.0;
 };
 
-void validateScene(const DatasetInfo& info, std::int64_t step, const std::vector<FieldLayer>& layers) {
-  if (step < 0 || step >= info.stepCount())
-    throw RequestError("reference render: step " + std::to_string(step) + " out of range (dataset has " +
-                       std::to_string(info.stepCount()) + " steps)");
-  for (const FieldLayer& layer : layers)
-    if (layer.field >= info.fields.size())
-      throw RequestError("reference render: field " + std::to_string(layer.field) + " out of range (dataset has " +
-                         std::to_string(info.fields.size()) + " fields)");
+/// The one check the reference adds to validateFrameRequest's: its rays are mapped into index
+/// space by the inverse of the grid's placement, which must exist.
+void validateGrid(const DatasetInfo& info) {
   const glm::dmat4 m = info.grid.worldFromIndex();
   bool affine = m[0][3] == 0.0 && m[1][3] == 0.0 && m[2][3] == 0.0 && m[3][3] == 1.0;
   for (int c = 0; c < 4; ++c)
@@ -350,33 +330,61 @@ void validateScene(const DatasetInfo& info, std::int64_t step, const std::vector
     throw DataError("dataset '" + info.name + "': the grid's placement is not an invertible affine map");
 }
 
+/// Renders a validated request: rows handed out through one counter; a pixel's value never
+/// depends on which thread computed it, so the image is the same for any thread count.
+Image castRays(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
+               const std::vector<TriangleMesh>& meshes, const Camera& camera, const RenderSettings& settings,
+               ReferenceStats& stats) {
+  RayCaster caster(bricks, step, layers, meshes, camera, settings);
+  Image image(settings.width, settings.height);
+  std::atomic<int> nextRow{0};
+  std::atomic<std::int64_t> samples{0}, skipped{0};
+  runWorkers(workerCount(settings.threads, settings.height), [&](int, const std::atomic<bool>& failed) {
+    ThreadState state = caster.makeThreadState();
+    for (int y = nextRow++; y < settings.height && !failed; y = nextRow++) caster.renderRow(y, state, image);
+    samples += state.samples;
+    skipped += state.skipped;
+  });
+  stats.samples = samples;
+  stats.skippedSamples = skipped;
+  return image;
+}
+
+double secondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
 } // namespace
 
 Image renderReference(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                       const std::vector<TriangleMesh>& meshes, const Camera& camera, const RenderSettings& settings,
                       ReferenceStats* stats) {
   const auto started = std::chrono::steady_clock::now();
+  validateRenderSettings(settings);
+  validateFrameScene(bricks.source().info(), step, layers);
   camera.validate();
-  validate(settings);
-  validateScene(bricks.source().info(), step, layers);
+  validateGrid(bricks.source().info());
+  ReferenceStats counted;
+  Image image = castRays(bricks, step, layers, meshes, camera, settings, counted);
+  counted.seconds = secondsSince(started);
+  if (stats) *stats = counted;
+  return image;
+}
 
-  ReferenceRenderer renderer(bricks, step, layers, meshes, camera, settings);
-  Image image(settings.width, settings.height);
-
-  // Rows are handed out through one counter; a pixel's value never depends on which thread
-  // computed it, so the image is the same for any thread count.
-  std::atomic<int> nextRow{0};
-  std::atomic<std::int64_t> samples{0}, skipped{0};
-  runWorkers(workerCount(settings.threads, settings.height), [&](int, const std::atomic<bool>& failed) {
-    ThreadState state = renderer.makeThreadState();
-    for (int y = nextRow++; y < settings.height && !failed; y = nextRow++) renderer.renderRow(y, state, image);
-    samples += state.samples;
-    skipped += state.skipped;
-  });
+Image ReferenceRenderer::render(const FrameRequest& request, FrameStats* stats) {
+  const auto started = std::chrono::steady_clock::now();
+  validateFrameRequest(request);
+  const FrameScene& scene = request.scene;
+  validateGrid(scene.bricks->source().info());
+  ReferenceStats counted;
+  Image image = castRays(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings.base, counted);
   if (stats) {
-    stats->samples = samples;
-    stats->skippedSamples = skipped;
-    stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    *stats = FrameStats{};
+    stats->backend = Backend::Reference;
+    stats->method = request.settings.method;
+    stats->samples = counted.samples;
+    stats->skippedSamples = counted.skippedSamples;
+    stats->seconds = secondsSince(started);
   }
   return image;
 }

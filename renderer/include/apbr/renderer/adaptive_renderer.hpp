@@ -2,9 +2,11 @@
 // APBR's frame loop (DESIGN.md 2, APBR; issue 4): per frame the visible occupied bricks and S_D,
 // S_GPU, the switch policy's decision, and one progressive-refinement step rendered with the
 // method in use. Switching to I-PBR never freezes the view: O-PBR frames keep coming while the
-// visible bricks stream disk -> host on a background thread (BrickPrefetcher) and host -> GPU in
-// bounded chunks per frame on the GL thread. Switching back is immediate while the particle sets
-// are still resident; each method's data is released only when the budget needs the room.
+// visible bricks stream disk -> host on a background thread (BrickPrefetcher) and host -> device
+// in bounded chunks per frame on the render thread. Switching back is immediate while the
+// particle sets are still resident; each method's data is released only when the budget needs
+// the room. The controller is GL-free (renderer/src/adaptive); the back end it drives implements
+// ProgressiveBackend (the GL one in renderer/src/gl).
 #include "apbr/renderer/adaptive.hpp"
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/camera.hpp"
@@ -67,7 +69,7 @@ struct AdaptiveFrameRequest {
   std::int64_t step = 0;
   std::vector<FieldLayer> layers;
   std::vector<TriangleMesh> meshes;
-  GpuRenderSettings render;
+  FrameSettings render;
   ModeRequest mode = ModeRequest::Auto;
   std::uint64_t sceneRevision = 0;
   /// Time-series playback. While true the frame is O-PBR from `step`'s particle sets, generated
@@ -88,7 +90,7 @@ struct AdaptiveFrameRequest {
 };
 
 struct AdaptiveFrameStats {
-  GpuMethod method = GpuMethod::Opbr;  // what rendered this frame's image
+  Method method = Method::Opbr;  // what rendered this frame's image
   bool unchanged = false;              // refinement done and nothing changed: no work, same image
   int ensemblesThisFrame = 0;
   int ensembles = 0;                   // accumulated in the image
@@ -105,7 +107,7 @@ struct AdaptiveFrameStats {
   std::int64_t residentBricks = 0;     // (field, brick) slots
   std::int64_t uploadedBricks = 0;     // this frame
   std::int64_t bricksMissing = 0;      // of a pending I-PBR switch, after this frame
-  std::optional<GpuMethod> preparing;  // a switch in progress
+  std::optional<Method> preparing;  // a switch in progress
   std::int64_t switchCount = 0;
   std::optional<SwitchRecord> lastSwitch; // the newest record (pending, completed, cancelled or failed)
   /// Why the frame did not do what the policy wanted (a refused upload, a fallback), empty if none.
@@ -127,11 +129,19 @@ struct AdaptiveFrameStats {
   ParticleCacheStats particleCache;
 };
 
-/// Drives the GL passes: construct, call and destroy it on the thread where `context` is
-/// current. Not thread-safe; its prefetch thread touches only the BrickCache (thread-safe).
+class ProgressiveBackend; // the back end's side (renderer/src/adaptive/progressive_backend.hpp)
+
+/// The APBR controller: decides per frame (the policy, the refinement, playback) and drives a
+/// back end's resident data and accumulation. Not thread-safe; its background threads (brick
+/// prefetch, playback generation) touch only the BrickCache and the particle cache (thread-safe).
 class AdaptiveRenderer {
 public:
+  /// On the GL back end: construct, call and destroy it on the thread where `context` is current.
   AdaptiveRenderer(GpuContext& context, GpuMemoryAccount& account, BrickCache& bricks,
+                   const AdaptiveRendererSettings& settings = {});
+  /// On any back end that implements the progressive interface (renderer/README.md), used on
+  /// the threads it requires.
+  AdaptiveRenderer(std::unique_ptr<ProgressiveBackend> backend, BrickCache& bricks,
                    const AdaptiveRendererSettings& settings = {});
   ~AdaptiveRenderer();
   AdaptiveRenderer(const AdaptiveRenderer&) = delete;

@@ -24,16 +24,22 @@ using GpuMethod = Method;
 using GpuRenderSettings = FrameSettings;
 using GpuRenderStats = FrameStats;
 
-class GpuRenderer {
+/// The GL back end of the common interface: one finished image per call (the accumulator and
+/// the method's passes are kept between calls, the other method's data is released).
+class GpuRenderer final : public Renderer {
 public:
   GpuRenderer(GpuContext& context, GpuMemoryAccount& account);
-  ~GpuRenderer();
-  GpuRenderer(const GpuRenderer&) = delete;
-  GpuRenderer& operator=(const GpuRenderer&) = delete;
+  ~GpuRenderer() override;
 
-  /// Renders one step of the scene. Throws RequestError for invalid settings (naming them),
+  Backend backend() const override { return Backend::Gl; }
+
+  /// Renders one step of the scene. Throws RequestError for an invalid request (naming it),
   /// GpuBudgetExceeded when the account cannot hold what the method needs (nothing stays
   /// allocated), DataError for unreadable bricks.
+  Image render(const FrameRequest& request, FrameStats* stats = nullptr) override;
+
+  /// The same render with the request's parts passed apart (the form from before FrameRequest,
+  /// kept for its callers): the same checks and the same image.
   Image render(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                const std::vector<TriangleMesh>& meshes, const Camera& camera, const GpuRenderSettings& settings,
                GpuRenderStats* stats = nullptr);
@@ -42,8 +48,5 @@ private:
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
-
-/// The radius `ParticleSettings::radius = 0` resolves to for this camera, image and volume.
-double defaultParticleRadius(const Camera& camera, int width, int height, const GridGeometry& grid);
 
 } // namespace apbr::renderer

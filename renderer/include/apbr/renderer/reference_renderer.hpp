@@ -12,7 +12,7 @@
 
 namespace apbr::renderer {
 
-/// Limits renderReference enforces (RequestError beyond them): they bound one render's work.
+/// The image side renderReference accepts: the common bound (render_limits.hpp).
 inline constexpr int kMaxReferenceImageSide = kMaxImageSide;
 
 struct ReferenceStats {
@@ -27,10 +27,20 @@ struct ReferenceStats {
 /// segments, so the real step is at most dt.
 double referenceStepLength(const GridGeometry& grid, double stepFraction);
 
+/// The reference as a back end of the common interface (renderer.hpp): it renders the request's
+/// scene as renderReference does and ignores the method, ensembles, estimator, seed and particle
+/// settings (its FrameStats carry the samples, the skipped samples and the time).
+class ReferenceRenderer final : public Renderer {
+public:
+  Backend backend() const override { return Backend::Reference; }
+  Image render(const FrameRequest& request, FrameStats* stats = nullptr) override;
+};
+
 /// Renders one step: emission-absorption in double precision over every field layer and mesh
 /// (meshes composited exactly in depth order with the volume samples). See the .cpp for the
-/// sampling rule. Throws RequestError for a bad camera, settings, layer, step or mesh, DataError
-/// if a brick cannot be read.
+/// sampling rule. Throws RequestError for a bad camera, settings, layer, step or mesh (the checks
+/// of validateFrameRequest), DataError if a brick cannot be read. The same image as
+/// ReferenceRenderer::render of the same scene, camera and base settings.
 Image renderReference(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                       const std::vector<TriangleMesh>& meshes, const Camera& camera,
                       const RenderSettings& settings, ReferenceStats* stats = nullptr);

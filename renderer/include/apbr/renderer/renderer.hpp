@@ -125,8 +125,25 @@ struct FrameStats {
 /// The checks every back end makes before it renders (RequestError naming the bad part): a
 /// scene with bricks, a step and layer fields inside the dataset, at most kMaxFieldLayers
 /// layers, a valid camera, image sides and ensembles within render_limits.hpp, a finite step
-/// fraction in [kMinStepFraction, kMaxStepFraction], finite non-negative particle settings.
+/// fraction in [kMinStepFraction, kMaxStepFraction], finite non-negative particle settings,
+/// shading and background as validateRenderSettings says.
 void validateFrameRequest(const FrameRequest& request);
+/// Its parts, for callers that hold a request's pieces apart (the adaptive controller, the entry
+/// points from before FrameRequest): each makes exactly the checks validateFrameRequest makes
+/// for its part, with the same messages.
+/// RenderSettings: image sides in [1, kMaxImageSide], the step fraction, a termination
+/// transmittance in [0, 1], finite non-negative shading coefficients, background components in
+/// [0, 1], threads >= 0.
+void validateRenderSettings(const RenderSettings& settings);
+/// FrameSettings: its base, ensembles in [1, kMaxEnsembles], the particle radius and caps.
+void validateFrameSettings(const FrameSettings& settings);
+/// The scene's selection of one dataset: the step, at most kMaxFieldLayers layers, each naming
+/// a field the dataset has.
+void validateFrameScene(const DatasetInfo& info, std::int64_t step, const std::vector<FieldLayer>& layers);
+
+/// The radius `ParticleSettings::radius = 0` resolves to for this camera, image and volume: one
+/// pixel's world footprint at the volume's centre (every back end that draws particles uses it).
+double defaultParticleRadius(const Camera& camera, int width, int height, const GridGeometry& grid);
 
 /// A back end. Not thread-safe: one caller at a time (a back end may use threads inside).
 class Renderer {

@@ -1,0 +1,417 @@
+// AdaptiveRenderer: the APBR frame loop (see the header), GL-free. It decides; the back end
+// (ProgressiveBackend) holds the data and draws. Unlike Renderer::render (one finished image per
+// call, the other method released), the accumulation here lives across frames for progressive
+// refinement, and both methods' data may stay resident together.
+#include "apbr/renderer/adaptive_renderer.hpp"
+
+#include "adaptive/brick_prefetcher.hpp"
+#include "adaptive/particle_sets.hpp"
+#include "adaptive/playback_step.hpp"
+#include "adaptive/progressive_backend.hpp"
+#include "adaptive/step_generator.hpp"
+#include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/frustum.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <string>
+
+namespace apbr::renderer {
+
+void AdaptiveRendererSettings::validate() const {
+  policy.validate();
+  refinement.validate();
+  if (uploadsPerFrame < 1) throw RequestError("adaptive renderer: uploads per frame must be >= 1");
+  if (prefetchQueueLimit < 1) throw RequestError("adaptive renderer: prefetch queue limit must be >= 1");
+  if (particleCacheBytes < 0) throw RequestError("adaptive renderer: particle cache bytes must be >= 0");
+  if (!particleCacheDirectory.empty() && particleDiskCacheBytes < 1)
+    throw RequestError("adaptive renderer: particle disk cache bytes must be >= 1");
+  if (prefetchSteps < 1 || prefetchSteps > PlaybackSettings::kMaxPrefetch)
+    throw RequestError("adaptive renderer: prefetch steps must be 1.." + std::to_string(PlaybackSettings::kMaxPrefetch));
+}
+
+namespace {
+
+/// Radius doublings tried when the particle sets do not fit the budget (64x fewer particles).
+constexpr int kCoarserTries = 3;
+
+/// What one frame sees: the occupied bricks, those in the view frustum, and both together.
+struct FrameView {
+  FrameView(const BrickSource& source, const AdaptiveFrameRequest& r)
+      : occupancy(source, r.step, r.layers),
+        frustum(r.camera, r.render.base.width, r.render.base.height, source.info().grid),
+        visible(frustum.visibleBricks(occupancy)) {}
+  BrickOccupancy occupancy;
+  FrustumQuery frustum;
+  std::vector<std::int64_t> visible;
+};
+
+void appendFallback(std::string& fallback, const std::string& why) { fallback = (fallback.empty() ? "" : fallback + "; ") + why; }
+
+} // namespace
+
+struct AdaptiveRenderer::Impl {
+  Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& bc, const AdaptiveRendererSettings& s)
+      : backend(std::move(b)), account(backend->account()), bricks(bc), settings(s), policy(s.policy),
+        ipbrRefinement(s.refinement),
+        particleSets(bc, ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
+        maxSetParticles(backend->maxParticlesPerSet()), prefetcher(bc, s.prefetchQueueLimit),
+        stepGenerator([this](const ParticleSetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
+          particleSets.generateStep(spec, step, stale);
+        }) {
+    backend->setParticleProvider([this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
+      return particleSets.merged(plan, step, e, seed, preparingRadius);
+    });
+  }
+
+  std::unique_ptr<ProgressiveBackend> backend; // first: destroyed last, once the threads below stop
+  GpuMemoryAccount& account;
+  BrickCache& bricks;
+  AdaptiveRendererSettings settings;
+  SwitchPolicy policy;
+  ProgressiveRefinement ipbrRefinement;
+  std::optional<ProgressiveRefinement> opbrRefinement; // targets capped at Lr, remade when Lr changes
+  int opbrSets = 0;
+  std::optional<std::uint64_t> meshRevision; // of the meshes the back end holds; none: none held
+  std::string lastLayers;
+  std::uint64_t revision = 0;       // sceneRevision with the layer changes folded in
+  std::uint64_t callerRevision = 0;
+  std::optional<Image> lastImage;
+  std::optional<Method> lastMethod;
+  CachedParticleSets particleSets;
+  std::int64_t maxSetParticles = 0; // ProgressiveBackend::maxParticlesPerSet
+  double preparingRadius = 1.0;     // the radius of the sets the back end asks the provider for
+  std::int64_t stepsSkipped = 0;
+  struct Shown {
+    std::int64_t step = 0;
+    std::string signature; // ParticleSetSpec::signature
+  };
+  std::optional<Shown> opbrShown;       // playback: the step whose sets the back end holds now
+  std::optional<double> residentRadius; // of the sets the back end holds, if any
+  BrickPrefetcher prefetcher;           // its thread stops before the cache's users go
+  StepGenerator stepGenerator;          // last: its thread stops first (it uses the members above)
+
+  const DatasetInfo& info() const { return bricks.source().info(); }
+
+  /// The request checks every back end makes (validateFrameRequest's parts).
+  void validate(const AdaptiveFrameRequest& r) const {
+    validateFrameSettings(r.render);
+    validateFrameScene(info(), r.step, r.layers);
+    r.camera.validate();
+  }
+
+  double resolvedRadius(const AdaptiveFrameRequest& r) const {
+    if (r.render.particles.radius > 0.0) return r.render.particles.radius;
+    return bucketParticleRadius(defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info().grid));
+  }
+
+  ParticleSetSpec specFor(const AdaptiveFrameRequest& r) const {
+    return makeParticleSetSpec(r.layers, resolvedRadius(r), r.render.ensembles, r.render.seed, r.render.particles.maxPerCell,
+                               std::min(r.render.particles.maxParticles, maxSetParticles));
+  }
+
+  /// Whether `step` can be drawn now without generating anything.
+  bool ready(const ParticleSetSpec& spec, std::int64_t step) const {
+    return (opbrShown && opbrShown->step == step && opbrShown->signature == spec.signature) || particleSets.cached(spec, step);
+  }
+
+  /// Playback: O-PBR from the step's cached sets, made by the generator thread; a step not ready
+  /// shows the newest ready one instead. Only when nothing of this spec was ever ready (the first
+  /// frame, or a TF or radius change) does the frame wait for its step's generation. Paused: no
+  /// change to the request (none returned), and the generator stops.
+  std::optional<AdaptiveFrameRequest> playbackRequest(const AdaptiveFrameRequest& request) {
+    if (!request.playing) {
+      stepGenerator.cancel();
+      return std::nullopt;
+    }
+    const std::int64_t stepCount = info().stepCount();
+    const ParticleSetSpec spec = specFor(request);
+    const bool isReady = ready(spec, request.step);
+    std::vector<std::int64_t> steps = playbackJob(stepCount, request.step, isReady, request.upcomingSteps, settings.prefetchSteps);
+    // A step the generator finished but the cache no longer holds (evicted): make it again.
+    const std::vector<std::int64_t> done = stepGenerator.completed();
+    const bool evicted = !isReady && std::find(done.begin(), done.end(), request.step) != done.end();
+    stepGenerator.request(spec, std::move(steps), evicted);
+    AdaptiveFrameRequest played = request;
+    played.mode = ModeRequest::Opbr;
+    if (isReady) return played;
+    if (const auto failure = stepGenerator.takeFailure(request.step))
+      throw DataError("particles of step " + std::to_string(request.step) + " could not be made: " + *failure);
+    if (opbrShown && opbrShown->signature == spec.signature) {
+      played.step = newestReadyStep(stepCount, opbrShown->step, request.step, stepGenerator.completed(),
+                                    [&](std::int64_t t) { return ready(spec, t); });
+      ++stepsSkipped;
+    }
+    return played;
+  }
+
+  /// S_D and S_GPU for the policy, with what the frame sees.
+  void measure(const AdaptiveFrameRequest& r, const FrameView& view, AdaptiveFrameStats& s) const {
+    s.deviceFreeBytes = backend->deviceFreeBytes();
+    const ResidencyEstimate estimate = estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes);
+    // The particles count as free room too: they are released when the bricks need it, so the
+    // policy compares S_D with everything I-PBR could have, as the paper's rule frees the other
+    // method's data on a switch.
+    const std::int64_t particles = account.used(GpuMemoryUse::Particles);
+    s.gpuBytes = estimate.gpuBytes + particles;
+    if (s.deviceFreeBytes >= 0) s.gpuBytes = std::min(s.gpuBytes, s.deviceFreeBytes + estimate.chargedBrickBytes + particles);
+    s.dataBytes = estimate.dataBytes;
+    s.visibleBricks = estimate.visibleBricks;
+  }
+
+  /// The policy's decision for this frame, and one step of a pending switch: a chunk of the
+  /// bricks for I-PBR (read ahead on the prefetcher), or the particle sets for O-PBR (at once).
+  void advanceSwitch(const AdaptiveFrameRequest& r, const FrameView& view, double now, FrameStats& passStats,
+                     AdaptiveFrameStats& s) {
+    policy.setMode(r.mode);
+    const SwitchDecision decision = policy.update(s.dataBytes, s.gpuBytes, now);
+    if (decision.cancelled) prefetcher.cancel();
+    if (decision.prepare == Method::Ipbr) {
+      if (decision.requested) prefetcher.request(prefetchKeys(view.visible, r.layers, r.step, view.occupancy.grid()));
+      try {
+        s.bricksMissing = prepareIpbr(r, view, settings.uploadsPerFrame, true, passStats, s.fallback);
+        if (s.bricksMissing == 0) policy.reportReady(Method::Ipbr, now);
+      } catch (const GpuBudgetExceeded& e) {
+        policy.reportFailed(Method::Ipbr, now);
+        prefetcher.cancel();
+        s.fallback = std::string("I-PBR preparation refused, staying on O-PBR: ") + e.what();
+      }
+    } else if (decision.prepare == Method::Opbr) {
+      // Immediate: the particle sets are kept while the budget allows, else made again now.
+      try {
+        prepareOpbr(r, view, passStats, s.fallback);
+        policy.reportReady(Method::Opbr, now);
+      } catch (const GpuBudgetExceeded& e) {
+        policy.reportFailed(Method::Opbr, now);
+        s.fallback = std::string("O-PBR preparation refused, staying on I-PBR: ") + e.what();
+      }
+    }
+  }
+
+  /// The method in use, with all of its visible bricks resident for I-PBR; a refusal there
+  /// falls back to O-PBR for this frame.
+  Method methodThisFrame(const AdaptiveFrameRequest& r, const FrameView& view, FrameStats& passStats, AdaptiveFrameStats& s) {
+    if (policy.current() == Method::Opbr) return Method::Opbr;
+    try {
+      // The view may show bricks not yet resident: all of them now, as the image needs them.
+      prepareIpbr(r, view, -1, true, passStats, s.fallback);
+      return Method::Ipbr;
+    } catch (const GpuBudgetExceeded& e) {
+      s.fallback = std::string("I-PBR bricks refused, this frame in O-PBR: ") + e.what();
+      return Method::Opbr;
+    }
+  }
+
+  /// The frame's ensembles with `method`, or nothing when the refinement is done and nothing
+  /// changed. Where nothing fits, not even O-PBR with the bricks freed, the last image stays,
+  /// and the next frame that fits starts its accumulation afresh.
+  void render(const AdaptiveFrameRequest& r, const FrameView& view, Method method, FrameStats& passStats,
+              AdaptiveFrameStats& s) {
+    try {
+      if (method == Method::Opbr) prepareOpbr(r, view, passStats, s.fallback, policy.pending() == Method::Ipbr);
+      trackRevision(r);
+      refreshMeshes(r);
+      ProgressiveRefinement& refinement = refinementFor(method, r.render.ensembles);
+      const RefinementView refinementView{r.camera, r.render.base.width, r.render.base.height, r.step, method, revision};
+      // A method change, or a failed frame before, starts the other method's accumulation afresh.
+      if (lastMethod != method || !lastImage) refinement.restart();
+      const RefinementStep plan = refinement.plan(refinementView);
+      s.method = method;
+      if (plan.ensembles == 0 && lastImage) {
+        s.unchanged = true;
+        s.ensembles = plan.accumulated;
+        s.refined = true;
+        return;
+      }
+      accumulate(r, method, plan, passStats, s);
+    } catch (const GpuBudgetExceeded& e) {
+      ipbrRefinement.restart();
+      if (opbrRefinement) opbrRefinement->restart();
+      lastMethod.reset();
+      s.fallback = std::string("frame refused by the budget, previous image returned: ") + e.what();
+      s.refused = true;
+    }
+  }
+
+  /// A TF or field edit of the layers counts as a scene change, as a new sceneRevision does.
+  void trackRevision(const AdaptiveFrameRequest& r) {
+    const std::string layers = layersSignature(r.layers);
+    if (layers != lastLayers || r.sceneRevision != callerRevision) {
+      lastLayers = layers;
+      callerRevision = r.sceneRevision;
+      ++revision;
+    }
+  }
+
+  void refreshMeshes(const AdaptiveFrameRequest& r) {
+    if (meshRevision == revision) return;
+    meshRevision.reset(); // until the new ones are held: a refusal leaves none
+    backend->setMeshes(r.meshes);
+    meshRevision = revision;
+  }
+
+  /// The plan's ensembles into the accumulation, and the refined image read back.
+  void accumulate(const AdaptiveFrameRequest& r, Method method, const RefinementStep& plan, const FrameStats& passStats,
+                  AdaptiveFrameStats& s) {
+    backend->accumulate(EnsembleBatch{.method = method,
+                                      .camera = r.camera,
+                                      .grid = info().grid,
+                                      .layers = r.layers,
+                                      .step = r.step,
+                                      .settings = r.render,
+                                      .first = plan.accumulated - plan.ensembles,
+                                      .count = plan.ensembles,
+                                      .restart = plan.restart});
+    lastImage = backend->resolve(); // waits for the device
+    lastMethod = method;
+    s.ensemblesThisFrame = plan.ensembles;
+    if (method == Method::Opbr) s.particles = passStats.particles;
+    s.ensembles = backend->accumulatedEnsembles();
+    s.refined = plan.done;
+  }
+
+  /// The latest image, or the background where none was ever rendered.
+  Image currentImage(const AdaptiveFrameRequest& r) const {
+    if (lastImage) return *lastImage;
+    Image image(r.render.base.width, r.render.base.height);
+    for (std::size_t i = 0; i < image.pixelCount(); ++i)
+      for (int c = 0; c < 4; ++c) image.rgba[4 * i + static_cast<std::size_t>(c)] = static_cast<float>(r.render.base.background[c]);
+    return image;
+  }
+
+  /// The figures after the frame: memory, residency, the switch, the caches, playback.
+  void report(std::int64_t uploadedBefore, std::int64_t step, AdaptiveFrameStats& s) const {
+    s.budget = account.limit();
+    s.used = account.used();
+    s.particleBytes = account.used(GpuMemoryUse::Particles);
+    s.brickBytes = backend->brickBytes();
+    s.residentBricks = backend->residentBricks();
+    s.uploadedBricks = backend->uploadedBricks() - uploadedBefore;
+    s.preparing = policy.pending();
+    s.switchCount = policy.switchCount();
+    if (!policy.history().empty()) s.lastSwitch = policy.history().back();
+    s.cache = bricks.stats();
+    s.step = step;
+    s.stepsSkipped = stepsSkipped;
+    s.particleCache = particleSets.stats();
+    s.particleCacheHits = s.particleCache.memoryHits + s.particleCache.diskHits;
+    s.particleCacheMisses = s.particleCache.misses;
+  }
+
+  /// Prepares the particle sets, freeing the bricks first if the budget needs their room. With
+  /// `keepRadius` (a switch to I-PBR is pending) the resident sets' radius is kept although the
+  /// zoom moved the automatic one: those frames only bridge the switch, and new sets for them
+  /// would stall it (a whole generation in one frame).
+  void prepareOpbr(const AdaptiveFrameRequest& r, const FrameView& view, FrameStats& stats, std::string& fallback,
+                   bool keepRadius = false) {
+    const double radius = keepRadius && residentRadius ? *residentRadius : resolvedRadius(r);
+    ParticleSettings particles = r.render.particles;
+    // CPU sets go through the particle cache (the back end's provider); playback generates on
+    // the CPU in the background, so it must draw the CPU sets. A hardware GPU generates faster
+    // than the cache pays back otherwise.
+    if (particles.generator == ParticleGenerator::Auto) particles.generator = backend->automaticGenerator();
+    if (r.playing) particles.generator = ParticleGenerator::Cpu;
+    opbrShown.reset();
+    // What does not fit falls back: first the bricks go, then the particles get coarser (each
+    // doubling of the radius makes a quarter of the particles), at most kCoarserTries times.
+    double used = radius;
+    for (int coarser = 0;;) {
+      preparingRadius = used;
+      try {
+        backend->prepareParticles(bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles, r.render.seed,
+                                  stats);
+        break;
+      } catch (const GpuBudgetExceeded&) {
+        if (backend->brickBytes() > 0) {
+          backend->releaseBricks();
+          fallback = "I-PBR bricks released to make room for the O-PBR particles";
+          continue;
+        }
+        if (coarser++ == kCoarserTries) throw;
+        used *= 2.0;
+      }
+    }
+    if (used != radius)
+      appendFallback(fallback, "O-PBR particles coarsened from radius " + std::to_string(radius) + " to " + std::to_string(used) +
+                                   " to fit the budget");
+    residentRadius = used;
+    if (r.playing && used == radius) opbrShown = Shown{r.step, specFor(r).signature};
+  }
+
+  /// Makes the visible bricks resident, at most `maxUploads` slots now, freeing the particles
+  /// if the budget needs their room and `mayReleaseParticles`; then every missing slot is
+  /// uploaded now (a longer frame, never a gap). Returns the slots still missing.
+  std::int64_t prepareIpbr(const AdaptiveFrameRequest& r, const FrameView& view, std::int64_t maxUploads, bool mayReleaseParticles,
+                           FrameStats& stats, std::string& fallback) {
+    try {
+      return backend->prepareBricks(bricks, r.step, r.layers, view.occupancy, view.visible, maxUploads, stats);
+    } catch (const GpuBudgetExceeded&) {
+      if (!mayReleaseParticles || account.used(GpuMemoryUse::Particles) == 0) throw;
+      releaseParticles();
+      fallback = "O-PBR particles released to make room for the I-PBR bricks";
+      return backend->prepareBricks(bricks, r.step, r.layers, view.occupancy, view.visible, -1, stats);
+    }
+  }
+
+  void releaseParticles() {
+    backend->releaseParticles();
+    opbrShown.reset();
+    residentRadius.reset();
+  }
+
+  ProgressiveRefinement& refinementFor(Method method, int sets) {
+    if (method == Method::Ipbr) return ipbrRefinement;
+    if (!opbrRefinement || opbrSets != sets) {
+      RefinementSettings r = settings.refinement;
+      r.maxEnsembles = sets;
+      r.targetEnsembles = std::min(r.targetEnsembles == 0 ? sets : r.targetEnsembles, sets);
+      r.movingEnsembles = std::min(r.movingEnsembles, sets);
+      r.stillEnsemblesPerFrame = std::min(r.stillEnsemblesPerFrame, sets);
+      opbrRefinement.emplace(r);
+      opbrSets = sets;
+    }
+    return *opbrRefinement;
+  }
+};
+
+AdaptiveRenderer::AdaptiveRenderer(std::unique_ptr<ProgressiveBackend> backend, BrickCache& bricks,
+                                   const AdaptiveRendererSettings& settings) {
+  settings.validate();
+  APBR_CHECK(backend != nullptr, "an adaptive renderer needs a back end");
+  impl_ = std::make_unique<Impl>(std::move(backend), bricks, settings);
+}
+
+AdaptiveRenderer::~AdaptiveRenderer() = default;
+
+const SwitchPolicy& AdaptiveRenderer::policy() const { return impl_->policy; }
+std::int64_t AdaptiveRenderer::uploadedBricks() const { return impl_->backend->uploadedBricks(); }
+
+bool AdaptiveRenderer::stepReady(const AdaptiveFrameRequest& request, std::int64_t step) const {
+  return impl_->ready(impl_->specFor(request), step);
+}
+
+Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* statsOut) {
+  const auto start = std::chrono::steady_clock::now();
+  Impl& m = *impl_;
+  m.validate(request);
+  AdaptiveFrameStats s;
+  // While playing, the step shown (the newest ready one) and O-PBR forced; else the request.
+  const std::optional<AdaptiveFrameRequest> played = m.playbackRequest(request);
+  const AdaptiveFrameRequest& r = played ? *played : request;
+  const std::int64_t uploadedBefore = m.backend->uploadedBricks();
+
+  const FrameView view(m.bricks.source(), r);
+  m.measure(r, view, s);
+  FrameStats passStats; // the back end's counts: alive until the ensembles are drawn
+  m.advanceSwitch(r, view, now, passStats, s);
+  const Method method = m.methodThisFrame(r, view, passStats, s);
+  m.render(r, view, method, passStats, s);
+
+  Image image = m.currentImage(r);
+  m.report(uploadedBefore, r.step, s);
+  s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  if (statsOut) *statsOut = s;
+  return image;
+}
+
+} // namespace apbr::renderer

@@ -27,7 +27,8 @@ void AdaptiveRendererSettings::validate() const {
   if (!particleCacheDirectory.empty() && particleDiskCacheBytes < 1)
     throw RequestError("adaptive renderer: particle disk cache bytes must be >= 1");
   if (prefetchSteps < 1 || prefetchSteps > PlaybackSettings::kMaxPrefetch)
-    throw RequestError("adaptive renderer: prefetch steps must be 1.." + std::to_string(PlaybackSettings::kMaxPrefetch));
+    throw RequestError("adaptive renderer: prefetch steps must be 1.." +
+                       std::to_string(PlaybackSettings::kMaxPrefetch));
 }
 
 namespace {
@@ -46,7 +47,9 @@ struct FrameView {
   std::vector<std::int64_t> visible;
 };
 
-void appendFallback(std::string& fallback, const std::string& why) { fallback = (fallback.empty() ? "" : fallback + "; ") + why; }
+void appendFallback(std::string& fallback, const std::string& why) {
+  fallback = (fallback.empty() ? "" : fallback + "; ") + why;
+}
 
 } // namespace
 
@@ -54,14 +57,16 @@ struct AdaptiveRenderer::Impl {
   Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& bc, const AdaptiveRendererSettings& s)
       : backend(std::move(b)), account(backend->account()), bricks(bc), settings(s), policy(s.policy),
         ipbrRefinement(s.refinement),
-        particleSets(bc, ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
+        particleSets(bc,
+                     ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
         maxSetParticles(backend->maxParticlesPerSet()), prefetcher(bc, s.prefetchQueueLimit),
         stepGenerator([this](const ParticleSetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
           particleSets.generateStep(spec, step, stale);
         }) {
-    backend->setParticleProvider([this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
-      return particleSets.merged(plan, step, e, seed, preparingRadius);
-    });
+    backend->setParticleProvider(
+        [this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
+          return particleSets.merged(plan, step, e, seed, preparingRadius);
+        });
   }
 
   std::unique_ptr<ProgressiveBackend> backend; // first: destroyed last, once the threads below stop
@@ -74,7 +79,7 @@ struct AdaptiveRenderer::Impl {
   int opbrSets = 0;
   std::optional<std::uint64_t> meshRevision; // of the meshes the back end holds; none: none held
   std::string lastLayers;
-  std::uint64_t revision = 0;       // sceneRevision with the layer changes folded in
+  std::uint64_t revision = 0; // sceneRevision with the layer changes folded in
   std::uint64_t callerRevision = 0;
   std::optional<Image> lastImage;
   std::optional<Method> lastMethod;
@@ -102,17 +107,20 @@ struct AdaptiveRenderer::Impl {
 
   double resolvedRadius(const AdaptiveFrameRequest& r) const {
     if (r.render.particles.radius > 0.0) return r.render.particles.radius;
-    return bucketParticleRadius(defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info().grid));
+    return bucketParticleRadius(
+        defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info().grid));
   }
 
   ParticleSetSpec specFor(const AdaptiveFrameRequest& r) const {
-    return makeParticleSetSpec(r.layers, resolvedRadius(r), r.render.ensembles, r.render.seed, r.render.particles.maxPerCell,
+    return makeParticleSetSpec(r.layers, resolvedRadius(r), r.render.ensembles, r.render.seed,
+                               r.render.particles.maxPerCell,
                                std::min(r.render.particles.maxParticles, maxSetParticles));
   }
 
   /// Whether `step` can be drawn now without generating anything.
   bool ready(const ParticleSetSpec& spec, std::int64_t step) const {
-    return (opbrShown && opbrShown->step == step && opbrShown->signature == spec.signature) || particleSets.cached(spec, step);
+    return (opbrShown && opbrShown->step == step && opbrShown->signature == spec.signature) ||
+           particleSets.cached(spec, step);
   }
 
   /// Playback: O-PBR from the step's cached sets, made by the generator thread; a step not ready
@@ -127,7 +135,8 @@ struct AdaptiveRenderer::Impl {
     const std::int64_t stepCount = info().stepCount();
     const ParticleSetSpec spec = specFor(request);
     const bool isReady = ready(spec, request.step);
-    std::vector<std::int64_t> steps = playbackJob(stepCount, request.step, isReady, request.upcomingSteps, settings.prefetchSteps);
+    std::vector<std::int64_t> steps =
+        playbackJob(stepCount, request.step, isReady, request.upcomingSteps, settings.prefetchSteps);
     // A step the generator finished but the cache no longer holds (evicted): make it again.
     const std::vector<std::int64_t> done = stepGenerator.completed();
     const bool evicted = !isReady && std::find(done.begin(), done.end(), request.step) != done.end();
@@ -148,13 +157,15 @@ struct AdaptiveRenderer::Impl {
   /// S_D and S_GPU for the policy, with what the frame sees.
   void measure(const AdaptiveFrameRequest& r, const FrameView& view, AdaptiveFrameStats& s) const {
     s.deviceFreeBytes = backend->deviceFreeBytes();
-    const ResidencyEstimate estimate = estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes);
+    const ResidencyEstimate estimate =
+        estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes);
     // The particles count as free room too: they are released when the bricks need it, so the
     // policy compares S_D with everything I-PBR could have, as the paper's rule frees the other
     // method's data on a switch.
     const std::int64_t particles = account.used(GpuMemoryUse::Particles);
     s.gpuBytes = estimate.gpuBytes + particles;
-    if (s.deviceFreeBytes >= 0) s.gpuBytes = std::min(s.gpuBytes, s.deviceFreeBytes + estimate.chargedBrickBytes + particles);
+    if (s.deviceFreeBytes >= 0)
+      s.gpuBytes = std::min(s.gpuBytes, s.deviceFreeBytes + estimate.chargedBrickBytes + particles);
     s.dataBytes = estimate.dataBytes;
     s.visibleBricks = estimate.visibleBricks;
   }
@@ -190,7 +201,8 @@ struct AdaptiveRenderer::Impl {
 
   /// The method in use, with all of its visible bricks resident for I-PBR; a refusal there
   /// falls back to O-PBR for this frame.
-  Method methodThisFrame(const AdaptiveFrameRequest& r, const FrameView& view, FrameStats& passStats, AdaptiveFrameStats& s) {
+  Method methodThisFrame(const AdaptiveFrameRequest& r, const FrameView& view, FrameStats& passStats,
+                         AdaptiveFrameStats& s) {
     if (policy.current() == Method::Opbr) return Method::Opbr;
     try {
       // The view may show bricks not yet resident: all of them now, as the image needs them.
@@ -212,7 +224,8 @@ struct AdaptiveRenderer::Impl {
       trackRevision(r);
       refreshMeshes(r);
       ProgressiveRefinement& refinement = refinementFor(method, r.render.ensembles);
-      const RefinementView refinementView{r.camera, r.render.base.width, r.render.base.height, r.step, method, revision};
+      const RefinementView refinementView{r.camera, r.render.base.width, r.render.base.height, r.step, method,
+                                          revision};
       // A method change, or a failed frame before, starts the other method's accumulation afresh.
       if (lastMethod != method || !lastImage) refinement.restart();
       const RefinementStep plan = refinement.plan(refinementView);
@@ -275,7 +288,8 @@ struct AdaptiveRenderer::Impl {
     if (lastImage) return *lastImage;
     Image image(r.render.base.width, r.render.base.height);
     for (std::size_t i = 0; i < image.pixelCount(); ++i)
-      for (int c = 0; c < 4; ++c) image.rgba[4 * i + static_cast<std::size_t>(c)] = static_cast<float>(r.render.base.background[c]);
+      for (int c = 0; c < 4; ++c)
+        image.rgba[4 * i + static_cast<std::size_t>(c)] = static_cast<float>(r.render.base.background[c]);
     return image;
   }
 
@@ -318,8 +332,8 @@ struct AdaptiveRenderer::Impl {
     for (int coarser = 0;;) {
       preparingRadius = used;
       try {
-        backend->prepareParticles(bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles, r.render.seed,
-                                  stats);
+        backend->prepareParticles(bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles,
+                                  r.render.seed, stats);
         break;
       } catch (const GpuBudgetExceeded&) {
         if (backend->brickBytes() > 0) {
@@ -332,8 +346,8 @@ struct AdaptiveRenderer::Impl {
       }
     }
     if (used != radius)
-      appendFallback(fallback, "O-PBR particles coarsened from radius " + std::to_string(radius) + " to " + std::to_string(used) +
-                                   " to fit the budget");
+      appendFallback(fallback, "O-PBR particles coarsened from radius " + std::to_string(radius) + " to " +
+                                   std::to_string(used) + " to fit the budget");
     residentRadius = used;
     if (r.playing && used == radius) opbrShown = Shown{r.step, specFor(r).signature};
   }
@@ -341,8 +355,8 @@ struct AdaptiveRenderer::Impl {
   /// Makes the visible bricks resident, at most `maxUploads` slots now, freeing the particles
   /// if the budget needs their room and `mayReleaseParticles`; then every missing slot is
   /// uploaded now (a longer frame, never a gap). Returns the slots still missing.
-  std::int64_t prepareIpbr(const AdaptiveFrameRequest& r, const FrameView& view, std::int64_t maxUploads, bool mayReleaseParticles,
-                           FrameStats& stats, std::string& fallback) {
+  std::int64_t prepareIpbr(const AdaptiveFrameRequest& r, const FrameView& view, std::int64_t maxUploads,
+                           bool mayReleaseParticles, FrameStats& stats, std::string& fallback) {
     try {
       return backend->prepareBricks(bricks, r.step, r.layers, view.occupancy, view.visible, maxUploads, stats);
     } catch (const GpuBudgetExceeded&) {

@@ -1,9 +1,8 @@
 #include "adaptive/brick_prefetcher.hpp"
 
-#include <spdlog/spdlog.h>
-
 #include <exception>
 #include <set>
+#include <spdlog/spdlog.h>
 #include <string>
 
 namespace apbr::renderer {

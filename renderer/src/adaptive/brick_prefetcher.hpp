@@ -39,7 +39,7 @@ private:
   std::mutex mutex_;
   std::condition_variable wake_;
   std::deque<BrickKey> queue_; // at most limit_ keys
-  bool failureLogged_ = false;  // since the newest request
+  bool failureLogged_ = false; // since the newest request
   bool stop_ = false;
   std::thread thread_; // last: started once the members it reads exist
 };

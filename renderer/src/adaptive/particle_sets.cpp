@@ -2,10 +2,9 @@
 
 #include "apbr/renderer/transfer_function.hpp"
 
-#include <nlohmann/json.hpp>
-
 #include <algorithm>
 #include <bit>
+#include <nlohmann/json.hpp>
 
 namespace apbr::renderer {
 
@@ -24,9 +23,11 @@ ParticleSetSpec makeParticleSetSpec(const std::vector<FieldLayer>& layers, doubl
   spec.seed = seed;
   spec.maxPerCell = maxPerCell;
   spec.maxParticles = maxParticles;
-  spec.signature = nlohmann::json{layersSignature(layers), std::bit_cast<std::uint64_t>(spec.radius), spec.sets, spec.seed,
-                                  spec.maxPerCell, spec.maxParticles}
-                       .dump();
+  spec.signature =
+      nlohmann::json{
+          layersSignature(layers), std::bit_cast<std::uint64_t>(spec.radius), spec.sets, spec.seed, spec.maxPerCell,
+          spec.maxParticles}
+          .dump();
   return spec;
 }
 
@@ -54,21 +55,23 @@ ParticleSetKey CachedParticleSets::key(std::size_t field, std::size_t layer, con
 ParticleSetKey CachedParticleSets::key(const particles::GenerationPlan& plan, std::size_t layer, std::int64_t step,
                                        int ensemble, std::uint32_t seed, double radius) const {
   const particles::LayerPlan& lp = plan.layers[layer];
-  return key(lp.field, layer, *lp.tf, lp.quantisation, step, ensemble, seed, radius, plan.maxPerCell, plan.maxParticles);
+  return key(lp.field, layer, *lp.tf, lp.quantisation, step, ensemble, seed, radius, plan.maxPerCell,
+             plan.maxParticles);
 }
 
 // Generated alone, the plan's other layers have no bricks, so the layer keeps its own RNG stream
 // (cellKey includes the layer index) and the particles are those the whole plan would give it.
-std::shared_ptr<const ParticleSet> CachedParticleSets::layerSet(const particles::GenerationPlan& plan, std::size_t layer,
-                                                                std::int64_t step, int ensemble, std::uint32_t seed,
-                                                                double radius) {
+std::shared_ptr<const ParticleSet> CachedParticleSets::layerSet(const particles::GenerationPlan& plan,
+                                                                std::size_t layer, std::int64_t step, int ensemble,
+                                                                std::uint32_t seed, double radius) {
   return cache_.getOrCreate(key(plan, layer, step, ensemble, seed, radius), [&] {
     particles::GenerationPlan single = plan;
     single.layers.resize(layer + 1);
     for (std::size_t j = 0; j < layer; ++j) single.layers[j].bricks.clear();
     ParticleSet all = particles::generateSet(bricks_, step, single, ensemble, seed, 0);
     ParticleSet one;
-    one.particles.assign(all.particles.begin() + all.layerBegin[layer], all.particles.begin() + all.layerBegin[layer + 1]);
+    one.particles.assign(all.particles.begin() + all.layerBegin[layer],
+                         all.particles.begin() + all.layerBegin[layer + 1]);
     one.layerBegin = {0, static_cast<std::int64_t>(one.particles.size())};
     one.quantisation = {all.quantisation[layer]};
     one.candidates = all.candidates;
@@ -104,7 +107,8 @@ bool CachedParticleSets::cached(const ParticleSetSpec& spec, std::int64_t step) 
     const FieldLayer& layer = spec.layers[l];
     const ScalarQuantisation q = particleScalarQuantisation(bricks_.source(), step, layer);
     for (int e = 0; e < spec.sets; ++e)
-      if (!cache_.contains(key(layer.field, l, layer.tf, q, step, e, spec.seed, spec.radius, spec.maxPerCell, spec.maxParticles)))
+      if (!cache_.contains(
+              key(layer.field, l, layer.tf, q, step, e, spec.seed, spec.radius, spec.maxPerCell, spec.maxParticles)))
         return false;
   }
   return true;
@@ -112,12 +116,13 @@ bool CachedParticleSets::cached(const ParticleSetSpec& spec, std::int64_t step) 
 
 void CachedParticleSets::generateStep(const ParticleSetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
   const BrickOccupancy occupancy(bricks_.source(), step, spec.layers);
-  particles::GenerationPlan plan = particles::makeGenerationPlan(bricks_.source(), step, spec.layers, occupancy, spec.radius,
-                                                                 spec.maxPerCell, spec.maxParticles);
+  particles::GenerationPlan plan = particles::makeGenerationPlan(bricks_.source(), step, spec.layers, occupancy,
+                                                                 spec.radius, spec.maxPerCell, spec.maxParticles);
   for (int e = 0; e < spec.sets; ++e)
     for (std::size_t l = 0; l < plan.layers.size(); ++l) {
       if (stale) return;
-      if (!cache_.contains(key(plan, l, step, e, spec.seed, spec.radius))) (void)layerSet(plan, l, step, e, spec.seed, spec.radius);
+      if (!cache_.contains(key(plan, l, step, e, spec.seed, spec.radius)))
+        (void)layerSet(plan, l, step, e, spec.seed, spec.radius);
     }
 }
 

@@ -54,14 +54,14 @@ public:
   ParticleCacheStats stats() const { return cache_.stats(); }
 
 private:
-  ParticleSetKey key(std::size_t field, std::size_t layer, const TransferFunction& tf, const ScalarQuantisation& quantisation,
-                     std::int64_t step, int ensemble, std::uint32_t seed, double radius, std::int64_t maxPerCell,
-                     std::int64_t maxParticles) const;
+  ParticleSetKey key(std::size_t field, std::size_t layer, const TransferFunction& tf,
+                     const ScalarQuantisation& quantisation, std::int64_t step, int ensemble, std::uint32_t seed,
+                     double radius, std::int64_t maxPerCell, std::int64_t maxParticles) const;
   ParticleSetKey key(const particles::GenerationPlan& plan, std::size_t layer, std::int64_t step, int ensemble,
                      std::uint32_t seed, double radius) const;
   /// Layer `layer`'s part of set `ensemble`, from the cache or generated alone.
-  std::shared_ptr<const ParticleSet> layerSet(const particles::GenerationPlan& plan, std::size_t layer, std::int64_t step,
-                                              int ensemble, std::uint32_t seed, double radius);
+  std::shared_ptr<const ParticleSet> layerSet(const particles::GenerationPlan& plan, std::size_t layer,
+                                              std::int64_t step, int ensemble, std::uint32_t seed, double radius);
 
   BrickCache& bricks_;
   ParticleCache cache_;

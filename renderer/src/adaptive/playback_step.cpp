@@ -16,7 +16,8 @@ std::vector<std::int64_t> playbackJob(std::int64_t stepCount, std::int64_t reque
 }
 
 std::int64_t newestReadyStep(std::int64_t stepCount, std::int64_t lastShown, std::int64_t requested,
-                             const std::vector<std::int64_t>& completed, const std::function<bool(std::int64_t)>& ready) {
+                             const std::vector<std::int64_t>& completed,
+                             const std::function<bool(std::int64_t)>& ready) {
   const std::int64_t n = stepCount;
   auto forward = [n, lastShown](std::int64_t t) { return ((t - lastShown) % n + n) % n; };
   std::int64_t newest = lastShown;

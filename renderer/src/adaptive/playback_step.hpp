@@ -17,6 +17,7 @@ std::vector<std::int64_t> playbackJob(std::int64_t stepCount, std::int64_t reque
 /// between `lastShown` and `requested` in play order (forward, wrapping for a loop), else
 /// `lastShown` again. Playback never goes back, nor ahead of the request.
 std::int64_t newestReadyStep(std::int64_t stepCount, std::int64_t lastShown, std::int64_t requested,
-                             const std::vector<std::int64_t>& completed, const std::function<bool(std::int64_t)>& ready);
+                             const std::vector<std::int64_t>& completed,
+                             const std::function<bool(std::int64_t)>& ready);
 
 } // namespace apbr::renderer

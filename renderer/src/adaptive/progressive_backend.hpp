@@ -24,8 +24,8 @@ namespace apbr::renderer {
 
 /// Where a back end takes the CPU-generated O-PBR set `ensemble` of `plan` (for `step`) from:
 /// the adaptive controller's particle cache. It returns what particles::generateSet would.
-using ParticleSetProvider =
-    std::function<ParticleSet(const particles::GenerationPlan& plan, std::int64_t step, int ensemble, std::uint32_t seed)>;
+using ParticleSetProvider = std::function<ParticleSet(const particles::GenerationPlan& plan, std::int64_t step,
+                                                      int ensemble, std::uint32_t seed)>;
 
 /// One frame's ensembles [first, first + count) of `method`, added to the accumulation. The
 /// ensemble index keys the RNG (with settings.seed, settings.frame and the step), so a frame

@@ -1,9 +1,8 @@
 #include "adaptive/step_generator.hpp"
 
-#include <spdlog/spdlog.h>
-
 #include <algorithm>
 #include <exception>
+#include <spdlog/spdlog.h>
 
 namespace apbr::renderer {
 
@@ -21,7 +20,8 @@ StepGenerator::~StepGenerator() {
 
 void StepGenerator::request(const ParticleSetSpec& spec, std::vector<std::int64_t> steps, bool again) {
   std::lock_guard lock(mutex_);
-  if (!again && spec_ && spec_->signature == spec.signature && steps == steps_ && reported_.empty()) return; // the same job
+  if (!again && spec_ && spec_->signature == spec.signature && steps == steps_ && reported_.empty())
+    return; // the same job
 
   reported_.clear(); // reported failures are tried again from this request on
   if (!spec_ || spec_->signature != spec.signature) {

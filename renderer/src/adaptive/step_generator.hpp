@@ -53,10 +53,10 @@ private:
   std::optional<ParticleSetSpec> spec_;
   std::vector<std::int64_t> steps_; // the job: at most prefetchSteps + 1 (the caller's bound)
   std::size_t next_ = 0;
-  std::atomic<bool> stale_{false};  // a newer job (or the end) came: drop the rest of this one
+  std::atomic<bool> stale_{false};             // a newer job (or the end) came: drop the rest of this one
   std::deque<std::int64_t> completed_;         // at most kCompletedLimit
   std::map<std::int64_t, std::string> failed_; // at most kFailedLimit
-  std::set<std::int64_t> reported_; // failures taken since the last request (at most kFailedLimit)
+  std::set<std::int64_t> reported_;            // failures taken since the last request (at most kFailedLimit)
   bool stop_ = false;
   std::thread thread_; // last: started once the members it reads exist
 };

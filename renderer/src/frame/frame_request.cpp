@@ -12,9 +12,12 @@ namespace apbr::renderer {
 
 std::string_view backendName(Backend backend) {
   switch (backend) {
-  case Backend::Reference: return "reference";
-  case Backend::Gl: return "gl";
-  case Backend::Cpu: return "cpu";
+  case Backend::Reference:
+    return "reference";
+  case Backend::Gl:
+    return "gl";
+  case Backend::Cpu:
+    return "cpu";
   }
   return "unknown";
 }
@@ -33,7 +36,8 @@ void validateRenderSettings(const RenderSettings& s) {
   for (double v : {sh.ambient, sh.diffuse, sh.specular, sh.shininess})
     if (!(std::isfinite(v) && v >= 0.0)) throw RequestError("shading coefficients must be finite and non-negative");
   for (int c = 0; c < 4; ++c)
-    if (!(s.background[c] >= 0.0 && s.background[c] <= 1.0)) throw RequestError("background components must be in [0, 1]");
+    if (!(s.background[c] >= 0.0 && s.background[c] <= 1.0))
+      throw RequestError("background components must be in [0, 1]");
   if (s.threads < 0) throw RequestError("threads must be >= 0");
 }
 
@@ -47,7 +51,8 @@ void validateFrameSettings(const FrameSettings& s) {
 }
 
 void validateFrameScene(const DatasetInfo& info, std::int64_t step, const std::vector<FieldLayer>& layers) {
-  if (layers.size() > kMaxFieldLayers) throw RequestError("at most " + std::to_string(kMaxFieldLayers) + " field layers");
+  if (layers.size() > kMaxFieldLayers)
+    throw RequestError("at most " + std::to_string(kMaxFieldLayers) + " field layers");
   for (const auto& layer : layers)
     if (layer.field >= info.fields.size())
       throw RequestError("field layer names field " + std::to_string(layer.field) + ", which the dataset lacks");

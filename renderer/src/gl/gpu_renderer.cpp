@@ -1,5 +1,6 @@
-// GpuRenderer: validates a request, prepares the method's GPU data, and runs the ensemble loop
-// (mesh pass, then the method's pass, per ensemble) into the float accumulator.
+// GpuRenderer, the GL back end of the Renderer interface: checks a request (validateFrameRequest),
+// prepares the method's GPU data, and runs the ensemble loop (mesh pass, then the method's pass,
+// per ensemble) into the float accumulator.
 #include "apbr/renderer/gpu_renderer.hpp"
 
 #include "apbr/renderer/frustum.hpp"

@@ -25,15 +25,17 @@ std::int64_t ProgressiveGlBackend::maxParticlesPerSet() const {
   return largestBlock > 0 ? largestBlock / std::int64_t(sizeof(Particle)) : std::numeric_limits<std::int64_t>::max();
 }
 
-std::int64_t ProgressiveGlBackend::prepareBricks(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                                                 const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible,
-                                                 std::int64_t maxUploads, FrameStats& stats) {
+std::int64_t ProgressiveGlBackend::prepareBricks(BrickCache& bricks, std::int64_t step,
+                                                 const std::vector<FieldLayer>& layers, const BrickOccupancy& occupancy,
+                                                 const std::vector<std::int64_t>& visible, std::int64_t maxUploads,
+                                                 FrameStats& stats) {
   return ipbr_.prepareVisible(bricks, step, layers, occupancy, visible, maxUploads, stats);
 }
 
-void ProgressiveGlBackend::prepareParticles(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                                            const BrickOccupancy& occupancy, const ParticleSettings& particles, double radius,
-                                            int sets, std::uint32_t seed, FrameStats& stats) {
+void ProgressiveGlBackend::prepareParticles(BrickCache& bricks, std::int64_t step,
+                                            const std::vector<FieldLayer>& layers, const BrickOccupancy& occupancy,
+                                            const ParticleSettings& particles, double radius, int sets,
+                                            std::uint32_t seed, FrameStats& stats) {
   opbr_.prepare(bricks, step, layers, occupancy, particles, radius, sets, seed, stats);
 }
 
@@ -54,10 +56,12 @@ void ProgressiveGlBackend::accumulate(const EnsembleBatch& batch) {
   FrameUniformBuffer uniforms(account_);
   const FrameKeys keys{batch.settings.seed, batch.settings.frame, static_cast<std::uint32_t>(batch.step), 0};
   tfBuffers.bind();
-  drawEnsembles(*accumulator_, uniforms, *meshes_, batch.camera, batch.grid, base, static_cast<int>(batch.layers.size()), keys,
-                batch.first, batch.count, [&](int e) {
-                  if (batch.method == Method::Ipbr) ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator);
-                  else opbr_.renderEnsemble(*accumulator_, *meshes_, e);
+  drawEnsembles(*accumulator_, uniforms, *meshes_, batch.camera, batch.grid, base,
+                static_cast<int>(batch.layers.size()), keys, batch.first, batch.count, [&](int e) {
+                  if (batch.method == Method::Ipbr)
+                    ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator);
+                  else
+                    opbr_.renderEnsemble(*accumulator_, *meshes_, e);
                 });
 }
 
@@ -74,6 +78,7 @@ Image ProgressiveGlBackend::resolve() {
 // The settings are checked before any GL object is made for them.
 AdaptiveRenderer::AdaptiveRenderer(GpuContext& context, GpuMemoryAccount& account, BrickCache& bricks,
                                    const AdaptiveRendererSettings& settings)
-    : AdaptiveRenderer((settings.validate(), std::make_unique<gl::ProgressiveGlBackend>(context, account)), bricks, settings) {}
+    : AdaptiveRenderer((settings.validate(), std::make_unique<gl::ProgressiveGlBackend>(context, account)), bricks,
+                       settings) {}
 
 } // namespace apbr::renderer

@@ -27,8 +27,8 @@ public:
   std::int64_t maxParticlesPerSet() const override;
 
   std::int64_t prepareBricks(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                             const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible, std::int64_t maxUploads,
-                             FrameStats& stats) override;
+                             const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible,
+                             std::int64_t maxUploads, FrameStats& stats) override;
   void releaseBricks() override { ipbr_.release(); }
   std::int64_t brickBytes() const override { return ipbr_.bytes(); }
   std::int64_t residentBricks() const override { return ipbr_.residentBricks(); }

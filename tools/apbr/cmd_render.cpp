@@ -13,12 +13,11 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
-#include <sstream>
-
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <sstream>
 
 namespace apbr::cli {
 

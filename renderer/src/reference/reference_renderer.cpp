@@ -145,7 +145,7 @@ struct ThreadState {
 class RayCaster {
 public:
   RayCaster(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                    const std::vector<TriangleMesh>& meshes, const Camera& camera, const RenderSettings& settings)
+            const std::vector<TriangleMesh>& meshes, const Camera& camera, const RenderSettings& settings)
       : bricks_(bricks), step_(step), meshes_(meshes), camera_(camera), settings_(settings),
         volume_(bricks.source(), step, layers, settings.skipEmptyBricks && !layers.empty()), meshScene_(meshes) {
     const GridGeometry& grid = bricks.source().info().grid;

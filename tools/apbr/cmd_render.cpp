@@ -87,16 +87,16 @@ renderer::FrameSettings frameSettings(const RenderOptions& o, const renderer::Re
 void printStats(const RenderOptions& o, const renderer::FrameSettings& s, const renderer::FrameStats& stats) {
   const int width = s.base.width, height = s.base.height;
   if (stats.backend == renderer::Backend::Reference)
-    std::fprintf(stderr, "reference %dx%d: %.3f s (%lld samples, %lld skipped in empty bricks)\n", width, height, stats.seconds,
-                 (long long)stats.samples, (long long)stats.skippedSamples);
+    std::fprintf(stderr, "reference %dx%d: %.3f s (%lld samples, %lld skipped in empty bricks)\n", width, height,
+                 stats.seconds, (long long)stats.samples, (long long)stats.skippedSamples);
   else if (s.method == renderer::Method::Opbr)
     std::fprintf(stderr, "opbr %dx%d Lr %d: %.3f s (generation %.3f s, %lld particles, %.1f MB%s)\n", width, height,
-                 stats.ensembles, stats.seconds, stats.generationSeconds, (long long)stats.particles, stats.particleBytes / 1e6,
-                 stats.particleCapReached ? ", particle cap reached" : "");
+                 stats.ensembles, stats.seconds, stats.generationSeconds, (long long)stats.particles,
+                 stats.particleBytes / 1e6, stats.particleCapReached ? ", particle cap reached" : "");
   else
-    std::fprintf(stderr, "ipbr %dx%d N %d (%s): %.3f s (%lld bricks resident, %.1f MB, %lld empty skipped)\n", width, height,
-                 stats.ensembles, o.estimator.c_str(), stats.seconds, (long long)stats.residentBricks, stats.brickBytes / 1e6,
-                 (long long)stats.skippedBricks);
+    std::fprintf(stderr, "ipbr %dx%d N %d (%s): %.3f s (%lld bricks resident, %.1f MB, %lld empty skipped)\n", width,
+                 height, stats.ensembles, o.estimator.c_str(), stats.seconds, (long long)stats.residentBricks,
+                 stats.brickBytes / 1e6, (long long)stats.skippedBricks);
 }
 
 /// Renders frames of one scene with one back end set up once (the GPU context and caches are

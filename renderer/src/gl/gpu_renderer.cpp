@@ -62,10 +62,12 @@ struct GpuRenderer::Impl {
 
     prepareMethod(bricks, step, layers, occupancy, camera, settings, stats);
     tfBuffers.bind();
-    gl::drawEnsembles(*accumulator, uniforms, meshPass, camera, info.grid, settings.base, static_cast<int>(layers.size()), keys,
-                      0, settings.ensembles, [&](int e) {
-                        if (settings.method == Method::Ipbr) ipbr.renderEnsemble(*accumulator, meshPass, settings.estimator);
-                        else opbr.renderEnsemble(*accumulator, meshPass, e);
+    gl::drawEnsembles(*accumulator, uniforms, meshPass, camera, info.grid, settings.base,
+                      static_cast<int>(layers.size()), keys, 0, settings.ensembles, [&](int e) {
+                        if (settings.method == Method::Ipbr)
+                          ipbr.renderEnsemble(*accumulator, meshPass, settings.estimator);
+                        else
+                          opbr.renderEnsemble(*accumulator, meshPass, e);
                       });
     Image image = accumulator->resolve(); // waits for the GPU
     stats.ensembles = accumulator->ensembles();
@@ -76,7 +78,8 @@ struct GpuRenderer::Impl {
 
   /// The method's data resident, the other method's released.
   void prepareMethod(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                     const BrickOccupancy& occupancy, const Camera& camera, const FrameSettings& settings, FrameStats& stats) {
+                     const BrickOccupancy& occupancy, const Camera& camera, const FrameSettings& settings,
+                     FrameStats& stats) {
     const GridGeometry& grid = bricks.source().info().grid;
     if (settings.method == Method::Ipbr) {
       opbr.release();
@@ -107,12 +110,13 @@ Image GpuRenderer::render(const FrameRequest& request, FrameStats* stats) {
   const auto start = std::chrono::steady_clock::now();
   validateFrameRequest(request);
   const FrameScene& scene = request.scene;
-  return impl_->render(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings, start, stats);
+  return impl_->render(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings, start,
+                       stats);
 }
 
 Image GpuRenderer::render(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
-                          const std::vector<TriangleMesh>& meshes, const Camera& camera, const GpuRenderSettings& settings,
-                          GpuRenderStats* stats) {
+                          const std::vector<TriangleMesh>& meshes, const Camera& camera,
+                          const GpuRenderSettings& settings, GpuRenderStats* stats) {
   const auto start = std::chrono::steady_clock::now();
   validateFrameSettings(settings);
   validateFrameScene(bricks.source().info(), step, layers);

@@ -41,7 +41,8 @@ GenerationPlan makeGenerationPlan(const BrickSource& source, std::int64_t step, 
   const DatasetInfo& info = source.info();
   if (!(radius > 0.0) || !std::isfinite(radius)) throw RequestError("particle radius must be positive and finite");
   if (step < 0 || step >= info.stepCount()) throw RequestError("step " + std::to_string(step) + " is out of range");
-  if (layers.size() > kMaxFieldLayers) throw RequestError("at most " + std::to_string(kMaxFieldLayers) + " field layers");
+  if (layers.size() > kMaxFieldLayers)
+    throw RequestError("at most " + std::to_string(kMaxFieldLayers) + " field layers");
   GenerationPlan plan;
   plan.dims = info.grid.dims;
   plan.brickGrid = info.brickGrid();

@@ -377,7 +377,8 @@ Image ReferenceRenderer::render(const FrameRequest& request, FrameStats* stats) 
   const FrameScene& scene = request.scene;
   validateGrid(scene.bricks->source().info());
   ReferenceStats counted;
-  Image image = castRays(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings.base, counted);
+  Image image =
+      castRays(*scene.bricks, scene.step, scene.layers, scene.meshes, request.camera, request.settings.base, counted);
   if (stats) {
     *stats = FrameStats{};
     stats->backend = Backend::Reference;

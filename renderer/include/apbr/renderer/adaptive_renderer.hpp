@@ -90,7 +90,7 @@ struct AdaptiveFrameRequest {
 };
 
 struct AdaptiveFrameStats {
-  Method method = Method::Opbr;  // what rendered this frame's image
+  Method method = Method::Opbr;        // what rendered this frame's image
   bool unchanged = false;              // refinement done and nothing changed: no work, same image
   int ensemblesThisFrame = 0;
   int ensembles = 0;                   // accumulated in the image
@@ -107,7 +107,7 @@ struct AdaptiveFrameStats {
   std::int64_t residentBricks = 0;     // (field, brick) slots
   std::int64_t uploadedBricks = 0;     // this frame
   std::int64_t bricksMissing = 0;      // of a pending I-PBR switch, after this frame
-  std::optional<Method> preparing;  // a switch in progress
+  std::optional<Method> preparing;     // a switch in progress
   std::int64_t switchCount = 0;
   std::optional<SwitchRecord> lastSwitch; // the newest record (pending, completed, cancelled or failed)
   /// Why the frame did not do what the policy wanted (a refused upload, a fallback), empty if none.

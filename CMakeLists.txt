@@ -69,6 +69,7 @@ set(APBR_SHARED_DATA "${CMAKE_SOURCE_DIR}/../shared/data" CACHE PATH "Real datas
 
 add_subdirectory(protocol)
 add_subdirectory(renderer)
+add_subdirectory(bridge)
 add_subdirectory(server)
 add_subdirectory(tools)
 add_subdirectory(bench)

@@ -1,21 +1,23 @@
 // apbr-server [--config FILE] [--port P] [--bind ADDR] [--data-root DIR]... [one flag per config key]
 // With no data roots it serves the embedded sample, generated on first run into
 // ${XDG_CACHE_HOME:-~/.cache}/apbr/sample.zarr.
+#include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/server/config.hpp"
 #include "apbr/server/server.hpp"
 
-#include "apbr/renderer/synthetic_scene.hpp"
-
 #include <CLI/CLI.hpp>
-#include <spdlog/sinks/stdout_color_sinks.h>
-#include <spdlog/spdlog.h>
-
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <functional>
 #include <iostream>
+#include <memory>
 #include <optional>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+#include <string>
+#include <vector>
 
 namespace {
 
@@ -50,49 +52,86 @@ std::filesystem::path ensureSample() {
   return root;
 }
 
+/// The flags of the config keys. Each is read into an optional and applied after the config
+/// file, so that a flag wins over the file and the file over the defaults.
+class ConfigFlags {
+public:
+  explicit ConfigFlags(CLI::App& app) : app_(app) {}
+
+  /// A flag for `field`, read as T (a string for paths).
+  template <typename T, typename Field>
+  void add(const std::string& name, Field apbr::server::ServerConfig::*field, const std::string& description) {
+    auto value = std::make_shared<std::optional<T>>();
+    app_.add_option(name, *value, description);
+    apply_.push_back([value, field](apbr::server::ServerConfig& config) {
+      if (*value) config.*field = **value;
+    });
+  }
+  /// A repeatable flag for a list key: given at least once, it replaces the file's list.
+  template <typename Field>
+  void addList(const std::string& name, Field apbr::server::ServerConfig::*field, const std::string& description) {
+    auto values = std::make_shared<std::vector<std::string>>();
+    app_.add_option(name, *values, description);
+    apply_.push_back([values, field](apbr::server::ServerConfig& config) {
+      if (!values->empty()) (config.*field).assign(values->begin(), values->end());
+    });
+  }
+  void applyTo(apbr::server::ServerConfig& config) const {
+    for (const auto& apply : apply_) apply(config);
+  }
+
+private:
+  CLI::App& app_;
+  std::vector<std::function<void(apbr::server::ServerConfig&)>> apply_;
+};
+
+void addConfigFlags(ConfigFlags& flags) {
+  using C = apbr::server::ServerConfig;
+  flags.add<std::string>("--bind", &C::bind, "Address to listen on");
+  flags.add<int>("--port", &C::port, "Port (0: pick a free one)");
+  flags.addList("--data-root", &C::dataRoots, "Folder whose stores are the datasets (repeatable)");
+  flags.add<std::int64_t>("--gpu-budget-mb", &C::gpuBudgetMb, "GPU memory for all sessions, MiB");
+  flags.add<std::int64_t>("--session-budget-mb", &C::sessionBudgetMb, "GPU memory per session, MiB");
+  flags.add<int>("--max-sessions", &C::maxSessions, "Most sessions at once");
+  flags.add<double>("--idle-timeout-s", &C::idleTimeoutSeconds, "Close a session silent for this long");
+  flags.add<int>("--jpeg-quality-moving", &C::jpegQualityMoving, "JPEG quality while the view moves");
+  flags.add<int>("--jpeg-quality-still", &C::jpegQualityStill, "JPEG quality when still");
+  flags.add<double>("--resolution-scale-moving", &C::resolutionScaleMoving,
+                    "Fraction of the width and height rendered while the view moves (0.1..1)");
+  flags.add<std::int64_t>("--particle-cache-mb", &C::particleCacheMb,
+                          "Host RAM for each session's cached particle sets, MiB");
+  flags.add<std::int64_t>("--brick-cache-mb", &C::brickCacheMb,
+                          "Host RAM for each open dataset's brick cache, shared by its sessions, MiB");
+  flags.add<double>("--dataset-rescan-s", &C::datasetRescanSeconds,
+                    "Scan the data roots again when asked after this many seconds (0: never)");
+  flags.add<std::int64_t>("--max-message-bytes", &C::maxMessageBytes, "Largest client message");
+  flags.add<int>("--max-unacked-frames", &C::maxUnackedFrames, "Frames in flight per session");
+  flags.add<int>("--max-messages-per-second", &C::maxMessagesPerSecond, "Messages a session may send in any second");
+  flags.add<int>("--max-image-size", &C::maxImageSize, "Largest frame width or height, pixels");
+  flags.add<int>("--max-sessions-per-address", &C::maxSessionsPerAddress,
+                 "WebSocket connections at once per client address");
+  flags.add<bool>("--trust-forwarded-for", &C::trustForwardedFor,
+                  "true: the client address is X-Forwarded-For's first (only behind a proxy that sets it)");
+  flags.addList("--allowed-origin", &C::allowedOrigins,
+                "Origin whose pages may connect, e.g. https://viz.example.org, or * (repeatable)");
+  flags.add<std::string>("--auth-token-file", &C::authTokenFile,
+                         "File holding the token clients must present (or APBR_AUTH_TOKEN)");
+  flags.add<std::string>("--tls-cert-file", &C::tlsCertFile,
+                         "PEM certificate chain: serve HTTPS and WSS only (with --tls-key-file)");
+  flags.add<std::string>("--tls-key-file", &C::tlsKeyFile, "PEM private key of --tls-cert-file");
+  flags.add<std::string>("--static-root", &C::staticRoot, "Folder of the web client's files");
+  flags.add<std::string>("--log-level", &C::logLevel, "trace, debug, info, warn, err, critical, off");
+}
+
 } // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"APBR remote volume-rendering server"};
   std::string configFile;
-  std::optional<std::string> bind, staticRoot, logLevel, authTokenFile, tlsCertFile, tlsKeyFile;
-  std::optional<int> port, maxSessions, jpegMoving, jpegStill, maxUnacked, maxMessagesPerSecond, maxImageSize,
-      maxSessionsPerAddress;
-  std::optional<bool> trustForwardedFor;
-  std::vector<std::string> allowedOrigins;
-  std::optional<std::int64_t> gpuBudget, sessionBudget, maxMessageBytes;
-  std::optional<double> idleTimeout, resolutionScaleMoving, datasetRescan;
-  std::optional<std::int64_t> particleCacheMb, brickCacheMb;
-  std::vector<std::string> dataRoots;
   int threads = 2;
   app.add_option("--config", configFile, "Config file (JSON, see config/server.json)")->check(CLI::ExistingFile);
-  app.add_option("--bind", bind, "Address to listen on");
-  app.add_option("--port", port, "Port (0: pick a free one)");
-  app.add_option("--data-root", dataRoots, "Folder whose stores are the datasets (repeatable)");
-  app.add_option("--gpu-budget-mb", gpuBudget, "GPU memory for all sessions, MiB");
-  app.add_option("--session-budget-mb", sessionBudget, "GPU memory per session, MiB");
-  app.add_option("--max-sessions", maxSessions, "Most sessions at once");
-  app.add_option("--idle-timeout-s", idleTimeout, "Close a session silent for this long");
-  app.add_option("--jpeg-quality-moving", jpegMoving, "JPEG quality while the view moves");
-  app.add_option("--jpeg-quality-still", jpegStill, "JPEG quality when still");
-  app.add_option("--resolution-scale-moving", resolutionScaleMoving,
-                 "Fraction of the width and height rendered while the view moves (0.1..1)");
-  app.add_option("--particle-cache-mb", particleCacheMb, "Host RAM for each session's cached particle sets, MiB");
-  app.add_option("--brick-cache-mb", brickCacheMb, "Host RAM for each open dataset's brick cache, shared by its sessions, MiB");
-  app.add_option("--dataset-rescan-s", datasetRescan, "Scan the data roots again when asked after this many seconds (0: never)");
-  app.add_option("--max-message-bytes", maxMessageBytes, "Largest client message");
-  app.add_option("--max-unacked-frames", maxUnacked, "Frames in flight per session");
-  app.add_option("--max-messages-per-second", maxMessagesPerSecond, "Messages a session may send in any second");
-  app.add_option("--max-image-size", maxImageSize, "Largest frame width or height, pixels");
-  app.add_option("--max-sessions-per-address", maxSessionsPerAddress, "WebSocket connections at once per client address");
-  app.add_option("--trust-forwarded-for", trustForwardedFor,
-                 "true: the client address is X-Forwarded-For's first (only behind a proxy that sets it)");
-  app.add_option("--allowed-origin", allowedOrigins, "Origin whose pages may connect, e.g. https://viz.example.org, or * (repeatable)");
-  app.add_option("--auth-token-file", authTokenFile, "File holding the token clients must present (or APBR_AUTH_TOKEN)");
-  app.add_option("--tls-cert-file", tlsCertFile, "PEM certificate chain: serve HTTPS and WSS only (with --tls-key-file)");
-  app.add_option("--tls-key-file", tlsKeyFile, "PEM private key of --tls-cert-file");
-  app.add_option("--static-root", staticRoot, "Folder of the web client's files");
-  app.add_option("--log-level", logLevel, "trace, debug, info, warn, err, critical, off");
+  ConfigFlags flags(app);
+  addConfigFlags(flags);
   app.add_option("--threads", threads, "Network threads")->check(CLI::Range(1, 64));
   CLI11_PARSE(app, argc, argv);
   // Logs go to stderr: stdout carries only the "listening on" line that tools and tests read.
@@ -101,31 +140,7 @@ int main(int argc, char** argv) {
   try {
     apbr::server::ServerConfig config;
     if (!configFile.empty()) apbr::server::applyConfigFile(configFile, config);
-    if (bind) config.bind = *bind;
-    if (port) config.port = *port;
-    if (!dataRoots.empty()) config.dataRoots.assign(dataRoots.begin(), dataRoots.end());
-    if (gpuBudget) config.gpuBudgetMb = *gpuBudget;
-    if (sessionBudget) config.sessionBudgetMb = *sessionBudget;
-    if (maxSessions) config.maxSessions = *maxSessions;
-    if (idleTimeout) config.idleTimeoutSeconds = *idleTimeout;
-    if (jpegMoving) config.jpegQualityMoving = *jpegMoving;
-    if (jpegStill) config.jpegQualityStill = *jpegStill;
-    if (resolutionScaleMoving) config.resolutionScaleMoving = *resolutionScaleMoving;
-    if (particleCacheMb) config.particleCacheMb = *particleCacheMb;
-    if (brickCacheMb) config.brickCacheMb = *brickCacheMb;
-    if (datasetRescan) config.datasetRescanSeconds = *datasetRescan;
-    if (maxMessageBytes) config.maxMessageBytes = *maxMessageBytes;
-    if (maxUnacked) config.maxUnackedFrames = *maxUnacked;
-    if (maxMessagesPerSecond) config.maxMessagesPerSecond = *maxMessagesPerSecond;
-    if (maxImageSize) config.maxImageSize = *maxImageSize;
-    if (maxSessionsPerAddress) config.maxSessionsPerAddress = *maxSessionsPerAddress;
-    if (trustForwardedFor) config.trustForwardedFor = *trustForwardedFor;
-    if (!allowedOrigins.empty()) config.allowedOrigins = allowedOrigins;
-    if (authTokenFile) config.authTokenFile = *authTokenFile;
-    if (tlsCertFile) config.tlsCertFile = *tlsCertFile;
-    if (tlsKeyFile) config.tlsKeyFile = *tlsKeyFile;
-    if (staticRoot) config.staticRoot = *staticRoot;
-    if (logLevel) config.logLevel = *logLevel;
+    flags.applyTo(config);
     apbr::server::loadAuthToken(config);
     config.validate();
     spdlog::set_level(spdlog::level::from_str(config.logLevel));
@@ -141,7 +156,8 @@ int main(int argc, char** argv) {
 
     apbr::server::Server server(config);
     server.start(threads);
-    std::cout << "listening on " << (config.tlsCertFile.empty() ? "http" : "https") << "://" << server.address() << ":" << server.port() << "/" << std::endl;
+    std::cout << "listening on " << (config.tlsCertFile.empty() ? "http" : "https") << "://" << server.address() << ":"
+              << server.port() << "/" << std::endl;
     int signal = 0;
     sigwait(&signals, &signal);
     spdlog::info("signal {}: stopping", signal);

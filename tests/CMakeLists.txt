@@ -36,7 +36,14 @@ apbr_test_suite(renderer/gl DEPS apbr_renderer_gl apbr_renderer_reference apbr_r
 apbr_test_suite(renderer/adaptive DEPS apbr_renderer_adaptive apbr_renderer_particles)
 apbr_test_suite(renderer/stability DEPS apbr_renderer_gl apbr_renderer_reference apbr_renderer_image apbr_renderer_adaptive apbr_renderer_particles)
 apbr_test_suite(protocol DEPS apbr_protocol)
+apbr_test_suite(bridge DEPS apbr_bridge)
 apbr_test_suite(server DEPS apbr_server)
+# The server's parts without sockets or GL (the controller against a fake transport and a fake
+# renderer, access control, the catalog, metrics): no Beast, seconds to run.
+apbr_test_suite(server/units DEPS apbr_server_core apbr_renderer_synth)
+if(TARGET test_server_units)
+  target_include_directories(test_server_units PRIVATE ${CMAKE_SOURCE_DIR}/server/src)
+endif()
 # The fault tests (tests/server/faults_test.cpp) run apbr-server as a child process: a fault
 # must not take the test process down with it.
 if(TARGET test_server)

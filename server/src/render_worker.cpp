@@ -1,7 +1,8 @@
 #include "render_worker.hpp"
 
+#include "apbr/bridge/errors.hpp"
+#include "apbr/bridge/render.hpp"
 #include "apbr/renderer/adaptive.hpp"
-#include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/server/frame_encoding.hpp"
 
@@ -19,35 +20,6 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
 }
 
 } // namespace
-
-OpenDataset::OpenDataset(const std::filesystem::path& path, std::int64_t cacheBytes)
-    : store(path), cache(store, cacheBytes) {
-  for (std::size_t m = 0; m < store.info().meshes.size(); ++m) meshes.push_back(store.readMesh(m));
-}
-
-renderer::FieldHistogram HistogramCache::get(const Key& key, const std::function<renderer::FieldHistogram()>& compute,
-                                             bool& cached) {
-  {
-    std::lock_guard lock(mutex_);
-    if (const auto it = index_.find(key); it != index_.end()) {
-      entries_.splice(entries_.begin(), entries_, it->second);
-      cached = true;
-      return it->second->second;
-    }
-  }
-  auto computed = compute();
-  cached = false;
-  std::lock_guard lock(mutex_);
-  if (!index_.count(key)) {
-    entries_.emplace_front(key, computed);
-    index_[key] = entries_.begin();
-    if (entries_.size() > kMaxEntries) {
-      index_.erase(entries_.back().first);
-      entries_.pop_back();
-    }
-  }
-  return computed;
-}
 
 RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions)
     : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)),
@@ -101,112 +73,111 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
   wake_.notify_all();
 }
 
+RenderWorker::Taken RenderWorker::take() {
+  Taken taken;
+  std::unique_lock lock(mutex_);
+  // No timeout: every state change (job, removal, stop) notifies.
+  wake_.wait(lock, [&] {
+    if (stopping_) return true;
+    for (const auto& [id, slot] : slots_)
+      if (slot.removed || slot.job) return true;
+    return false;
+  });
+  for (auto it = slots_.begin(); it != slots_.end();) {
+    if (it->second.removed) {
+      taken.removed.push_back(it->first);
+      it = slots_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  taken.stop = stopping_;
+  if (taken.stop) return taken;
+  // Round-robin: the first session after the last one served that has a job, wrapping.
+  auto pick = slots_.upper_bound(lastServed_);
+  for (std::size_t n = 0; n < slots_.size() && !taken.job; ++n, ++pick) {
+    if (pick == slots_.end()) pick = slots_.begin();
+    if (pick->second.job) {
+      taken.session = pick->first;
+      taken.job = std::move(pick->second.job);
+      pick->second.job.reset();
+      taken.done = std::move(pick->second.done);
+      taken.budget = pick->second.budgetBytes;
+      lastServed_ = taken.session;
+    }
+  }
+  return taken;
+}
+
+renderer::GpuContext& RenderWorker::context() {
+  if (!context_ && contextError_.empty()) {
+    try {
+      context_ = std::make_unique<renderer::GpuContext>();
+      spdlog::info("render worker: GL renderer {}", context_->info().renderer);
+      std::lock_guard lock(mutex_);
+      glRenderer_ = context_->info().renderer;
+    } catch (const std::exception& e) {
+      contextError_ = e.what();
+      spdlog::error("render worker: no GPU context: {}", contextError_);
+    }
+  }
+  if (!context_) throw std::runtime_error("no GPU context: " + contextError_);
+  return *context_;
+}
+
+void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job) {
+  if (gpu.renderer && gpu.dataset == job.dataset && gpu.refinement == job.refinement) return;
+  auto& gpuContext = context();
+  gpu.renderer.reset(); // free the old renderer's GPU memory before the new one charges
+  if (!gpu.account)
+    gpu.account = std::make_unique<renderer::GpuMemoryAccount>("session " + std::to_string(session), budget, &account_);
+  renderer::AdaptiveRendererSettings settings;
+  settings.refinement.movingEnsembles = job.refinement.movingEnsembles;
+  settings.refinement.targetEnsembles = job.refinement.targetEnsembles;
+  settings.refinement.targetRmse = job.refinement.targetRmse;
+  settings.refinement.stillEnsemblesPerFrame =
+      std::max(settings.refinement.stillEnsemblesPerFrame, job.refinement.movingEnsembles);
+  settings.particleCacheBytes = job.refinement.particleCacheBytes;
+  gpu.dataset = job.dataset;
+  gpu.refinement = job.refinement;
+  gpu.renderer = std::make_unique<renderer::AdaptiveRenderer>(gpuContext, *gpu.account, job.dataset->cache, settings);
+}
+
 void RenderWorker::run() {
-  std::unique_ptr<renderer::GpuContext> context;
-  std::string contextError;
   std::map<std::uint64_t, SessionGpu> sessions; // touched on this thread only
   for (;;) {
-    std::uint64_t session = 0;
-    std::optional<RenderJob> job;
-    RenderCallback done;
-    std::int64_t budget = 0;
-    std::vector<std::uint64_t> removed;
-    {
-      std::unique_lock lock(mutex_);
-      // No timeout: every state change (job, removal, stop) notifies.
-      wake_.wait(lock, [&] {
-        if (stopping_) return true;
-        for (const auto& [id, slot] : slots_)
-          if (slot.removed || slot.job) return true;
-        return false;
-      });
-      for (auto it = slots_.begin(); it != slots_.end();) {
-        if (it->second.removed) {
-          removed.push_back(it->first);
-          it = slots_.erase(it);
-        } else {
-          ++it;
-        }
-      }
-      if (stopping_) break;
-      // Round-robin: the first session after the last one served that has a job, wrapping.
-      auto pick = slots_.upper_bound(lastServed_);
-      for (std::size_t n = 0; n < slots_.size() && !job; ++n, ++pick) {
-        if (pick == slots_.end()) pick = slots_.begin();
-        if (pick->second.job) {
-          session = pick->first;
-          job = std::move(pick->second.job);
-          pick->second.job.reset();
-          done = std::move(pick->second.done);
-          budget = pick->second.budgetBytes;
-          lastServed_ = session;
-        }
-      }
-    }
+    auto taken = take();
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
     // stays charged: the session's GPU memory is back in the server's account after this.
-    for (auto id : removed) sessions.erase(id);
-    if (!job) continue;
+    for (auto id : taken.removed) sessions.erase(id);
+    if (taken.stop) break;
+    if (!taken.job) continue;
 
     RenderResult result;
     try {
-      if (!context && contextError.empty()) {
-        try {
-          context = std::make_unique<renderer::GpuContext>();
-          spdlog::info("render worker: GL renderer {}", context->info().renderer);
-          std::lock_guard lock(mutex_);
-          glRenderer_ = context->info().renderer;
-        } catch (const std::exception& e) {
-          contextError = e.what();
-          spdlog::error("render worker: no GPU context: {}", contextError);
-        }
-      }
-      if (!context) throw std::runtime_error("no GPU context: " + contextError);
-      auto& gpu = sessions[session];
-      if (!gpu.renderer || gpu.dataset != job->dataset || !(gpu.refinement == job->refinement)) {
-        gpu.renderer.reset(); // free the old renderer's GPU memory before the new one charges
-        if (!gpu.account)
-          gpu.account =
-              std::make_unique<renderer::GpuMemoryAccount>("session " + std::to_string(session), budget, &account_);
-        renderer::AdaptiveRendererSettings settings;
-        settings.refinement.movingEnsembles = job->refinement.movingEnsembles;
-        settings.refinement.targetEnsembles = job->refinement.targetEnsembles;
-        settings.refinement.targetRmse = job->refinement.targetRmse;
-        settings.refinement.stillEnsemblesPerFrame =
-            std::max(settings.refinement.stillEnsemblesPerFrame, job->refinement.movingEnsembles);
-        settings.particleCacheBytes = job->refinement.particleCacheBytes;
-        gpu.dataset = job->dataset;
-        gpu.refinement = job->refinement;
-        gpu.renderer =
-            std::make_unique<renderer::AdaptiveRenderer>(*context, *gpu.account, job->dataset->cache, settings);
-      }
-      result = render(gpu, *job);
-    } catch (const renderer::GpuBudgetExceeded& e) {
-      result.errorCode = protocol::ErrorCode::BudgetExceeded;
-      result.errorMessage = e.what();
-    } catch (const renderer::RequestError& e) {
-      result.errorCode = protocol::ErrorCode::BadValue;
-      result.errorMessage = e.what();
-    } catch (const renderer::DataError& e) {
-      result.errorCode = protocol::ErrorCode::DataError;
-      result.errorMessage = e.what();
-    } catch (const std::exception& e) {
-      result.errorCode = protocol::ErrorCode::Internal;
-      result.errorMessage = e.what();
+      (void)context(); // no context: every job fails with the reason
+      auto& gpu = sessions[taken.session];
+      prepare(gpu, taken.session, taken.budget, *taken.job);
+      result = render(gpu, *taken.job);
+    } catch (...) {
+      const auto error = bridge::toProtocolError(std::current_exception());
+      result.errorCode = error.code();
+      result.errorMessage = error.what();
     }
     {
       // A session removed while its job ran gets no result; its GPU memory goes next round.
       std::lock_guard lock(mutex_);
-      auto it = slots_.find(session);
+      auto it = slots_.find(taken.session);
       if (it == slots_.end() || it->second.removed) continue;
     }
     try {
-      done(std::move(result));
+      taken.done(std::move(result));
     } catch (const std::exception& e) {
-      spdlog::error("render worker: session {}: result callback failed: {}", session, e.what());
+      spdlog::error("render worker: session {}: result callback failed: {}", taken.session, e.what());
     }
   }
   sessions.clear(); // GPU objects go while the context still exists
+  context_.reset();
 }
 
 RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
@@ -235,8 +206,7 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
   const auto image = gpu.renderer->frame(request, now, &result.stats);
   result.renderMs = millisecondsSince(renderStart);
   result.ok = true;
-  result.method =
-      result.stats.method == renderer::GpuMethod::Ipbr ? protocol::RenderMethod::Ipbr : protocol::RenderMethod::Opbr;
+  result.method = bridge::toProtocol(result.stats.method);
   result.width = image.width;
   result.height = image.height;
   if (result.stats.refused) {

@@ -5,22 +5,14 @@
 // network threads only submit jobs and receive results through callbacks; they never wait on a
 // render. The worker decides nothing about what to render: the session says which view, size,
 // step and settings, the AdaptiveRenderer picks the method and the ensembles.
-#include "apbr/protocol/errors.hpp"
-#include "apbr/protocol/messages.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
-#include "apbr/renderer/brick_cache.hpp"
-#include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_memory.hpp"
-#include "apbr/renderer/histogram.hpp"
-#include "apbr/renderer/mesh.hpp"
-#include "apbr/renderer/zarr_store.hpp"
+#include "render_service.hpp"
 
 #include <chrono>
 #include <condition_variable>
 #include <cstdint>
-#include <functional>
-#include <list>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -31,88 +23,7 @@
 
 namespace apbr::server {
 
-/// The histograms already computed from one open dataset, by field, step and bins: an LRU of
-/// at most kMaxEntries (each at most kMaxHistogramBins counts, 32 KiB), so at most 8 MiB.
-/// Thread-safe; a histogram is computed outside the lock, so a slow one blocks no reader.
-class HistogramCache {
-public:
-  static constexpr std::size_t kMaxEntries = 256;
-  struct Key {
-    std::size_t field = 0;
-    std::int64_t step = 0;
-    int bins = 0;
-    auto operator<=>(const Key&) const = default;
-  };
-  /// The cached histogram, or `compute()`'s (kept); `cached` says which.
-  renderer::FieldHistogram get(const Key& key, const std::function<renderer::FieldHistogram()>& compute, bool& cached);
-
-private:
-  std::mutex mutex_;
-  std::list<std::pair<Key, renderer::FieldHistogram>> entries_; // most recently used first
-  std::map<Key, decltype(entries_)::iterator> index_;
-};
-
-/// An opened dataset: the store, its host brick cache and its meshes, shared by the session
-/// that opened it and the jobs in flight (a job keeps it alive if the session opens another).
-struct OpenDataset {
-  OpenDataset(const std::filesystem::path& path, std::int64_t cacheBytes);
-  renderer::ZarrStore store;
-  renderer::BrickCache cache;
-  std::vector<renderer::TriangleMesh> meshes;
-  HistogramCache histograms;
-};
-
-/// How the session's AdaptiveRenderer refines; a change makes a new renderer (the old one's GPU
-/// memory is freed first), which render messages do rarely.
-struct RefinementKey {
-  int movingEnsembles = 2; // I-PBR ensembles per frame while the view changes
-  int targetEnsembles = 256;
-  double targetRmse = 0.0; // 0: the ensemble target alone
-  std::int64_t particleCacheBytes = 0;
-  bool operator==(const RefinementKey&) const = default;
-};
-
-struct RenderJob {
-  std::shared_ptr<OpenDataset> dataset;
-  std::int64_t step = 0;
-  std::vector<renderer::FieldLayer> layers;
-  renderer::Camera camera;
-  int width = 1; // of this frame: reduced while moving
-  int height = 1;
-  int fullWidth = 1;  // the session's full size: the O-PBR particle radius follows it, so
-  int fullHeight = 1; // that moving and still frames share one particle set
-  renderer::IpbrEstimator estimator = renderer::IpbrEstimator::Stochastic;
-  int lr = 2; // O-PBR particle sets
-  RefinementKey refinement;
-  renderer::ModeRequest mode = renderer::ModeRequest::Auto;
-  std::uint64_t sceneRevision = 0; // bumped by the session for render-setting changes
-  std::uint32_t frameKey = 0;      // part of the RNG key, so successive frames differ
-  bool playing = false;
-  std::vector<std::int64_t> upcomingSteps;
-  protocol::Codec codec = protocol::Codec::Jpeg;
-  int jpegQuality = 75;
-};
-
-/// What the worker sends back: an encoded frame, "unchanged" (refined and nothing changed: no
-/// image), or the error that replaced it.
-struct RenderResult {
-  bool ok = false;
-  protocol::ErrorCode errorCode = protocol::ErrorCode::Internal;
-  std::string errorMessage;
-  bool unchanged = false;
-  std::vector<unsigned char> image; // JPEG or PNG bytes, as `codec`
-  protocol::Codec codec = protocol::Codec::Jpeg;
-  int width = 0;
-  int height = 0;
-  protocol::RenderMethod method = protocol::RenderMethod::Opbr;
-  renderer::AdaptiveFrameStats stats;
-  double renderMs = 0.0;
-  double encodeMs = 0.0;
-};
-
-using RenderCallback = std::function<void(RenderResult)>; // called on the worker thread
-
-class RenderWorker {
+class RenderWorker final : public RenderService {
 public:
   /// `totalBudgetBytes` is the server account's limit; `maxSessions` bounds the job slots.
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions);
@@ -122,17 +33,15 @@ public:
 
   /// Registers a session with its budget (a child account of the server's). False when the
   /// slots are full.
-  bool addSession(std::uint64_t session, std::int64_t budgetBytes);
+  bool addSession(std::uint64_t session, std::int64_t budgetBytes) override;
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
-  void removeSession(std::uint64_t session);
-  /// Replaces the session's pending job; `done` is called once for the job that runs, and never
-  /// for one that was replaced or whose session was removed.
-  void submit(std::uint64_t session, RenderJob job, RenderCallback done);
+  void removeSession(std::uint64_t session) override;
+  void submit(std::uint64_t session, RenderJob job, RenderCallback done) override;
   /// Stops the thread after the job in progress; later calls do nothing.
   void stop();
 
-  std::int64_t usedBytes() const { return account_.used(); }
-  std::int64_t limitBytes() const { return account_.limit(); }
+  std::int64_t usedBytes() const override { return account_.used(); }
+  std::int64_t limitBytes() const override { return account_.limit(); }
   /// The GL renderer string, once the context exists (empty before the first frame).
   std::string glRenderer() const;
 
@@ -153,7 +62,23 @@ private:
     std::unique_ptr<renderer::AdaptiveRenderer> renderer;
   };
 
+  /// What the worker takes from the slots in one round.
+  struct Taken {
+    std::uint64_t session = 0;
+    std::optional<RenderJob> job;
+    RenderCallback done;
+    std::int64_t budget = 0;
+    std::vector<std::uint64_t> removed; // sessions whose GPU memory is to be freed
+    bool stop = false;
+  };
+
   void run();
+  /// Waits for a job, a removal or stop; the job is the next session's after the last served.
+  Taken take();
+  /// The worker thread's GL context, made on first use; throws when there is none.
+  renderer::GpuContext& context();
+  /// Makes the session's renderer when it has none or its dataset or refinement changed.
+  void prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job);
   RenderResult render(SessionGpu& gpu, const RenderJob& job);
 
   renderer::GpuMemoryAccount account_; // the server's total; outlives every session account
@@ -165,6 +90,9 @@ private:
   std::uint64_t lastServed_ = 0;        // round-robin: the next job comes from the next session id
   bool stopping_ = false;
   std::string glRenderer_;
+  // The worker thread's only: the context (after the sessions' renderers, which it outlives).
+  std::unique_ptr<renderer::GpuContext> context_;
+  std::string contextError_;
   std::thread thread_; // last: starts after everything above exists
 };
 

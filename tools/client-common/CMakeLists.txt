@@ -3,6 +3,6 @@
 find_package(Boost 1.74 REQUIRED COMPONENTS system)
 add_library(apbr_client_common STATIC src/malformed.cpp src/script.cpp src/session.cpp src/statistics.cpp)
 target_include_directories(apbr_client_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(apbr_client_common PUBLIC apbr_translate apbr::protocol apbr_renderer_core apbr_renderer_image
+target_link_libraries(apbr_client_common PUBLIC apbr_bridge apbr::protocol apbr_renderer_core apbr_renderer_image
                                          Boost::system Threads::Threads nlohmann_json::nlohmann_json)
 apbr_warnings(apbr_client_common)

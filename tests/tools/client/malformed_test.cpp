@@ -5,7 +5,7 @@
 
 #include "apbr/protocol/json_codec.hpp"
 #include "apbr/renderer/errors.hpp"
-#include "apbr/server/translate.hpp"
+#include "apbr/bridge/translate.hpp"
 
 #include <gtest/gtest.h>
 
@@ -78,7 +78,7 @@ TEST(Malformed, ImpossibleCamerasFailTheServersTranslation) {
     EXPECT_EQ(m.expected, protocol::ErrorCode::BadValue);
     const auto message = protocol::parseClientMessage(m.text, limitsOf(c));
     const auto& camera = std::get<protocol::Camera>(message.payload);
-    EXPECT_THROW((void)server::toRenderer(camera), renderer::RequestError) << malformedKindName(kind);
+    EXPECT_THROW((void)bridge::toRenderer(camera), renderer::RequestError) << malformedKindName(kind);
   }
 }
 
@@ -92,7 +92,7 @@ TEST(Malformed, UnsortedPointsFailTheServersTranslation) {
   field.name = c.field;
   field.valueMin = 0.0;
   field.valueMax = 10.0;
-  EXPECT_THROW((void)server::toRenderer(tf, field, 1.0), renderer::RequestError);
+  EXPECT_THROW((void)bridge::toRenderer(tf, field, 1.0), renderer::RequestError);
 }
 
 TEST(Malformed, SizesFollowTheAnnouncedLimits) {

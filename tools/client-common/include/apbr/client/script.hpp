@@ -5,7 +5,7 @@
 // to the opened view, TF edits) are read here, as strictly: an unknown key is an error.
 #include "apbr/protocol/messages.hpp"
 #include "apbr/renderer/camera_path.hpp"
-#include "apbr/server/translate.hpp"
+#include "apbr/bridge/translate.hpp"
 
 #include <cstdint>
 #include <stdexcept>
@@ -78,8 +78,8 @@ Script parseScript(std::string_view text, const std::string& name);
 Script loadScript(const std::string& path);
 
 // The renderer's camera as a protocol camera message, and back (validated: RequestError).
-using server::toProtocol;
-using server::toRenderer;
+using bridge::toProtocol;
+using bridge::toRenderer;
 
 /// The cameras an orbit or zoom command visits, relative to `opened` (the session's camera after
 /// open). Throws renderer::RequestError when a camera comes out impossible (up parallel to the

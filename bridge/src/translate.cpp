@@ -1,13 +1,25 @@
-#include "apbr/server/translate.hpp"
+#include "apbr/bridge/translate.hpp"
 
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/presets.hpp"
 
+#include <array>
 #include <nlohmann/json.hpp>
-
 #include <variant>
 
-namespace apbr::server {
+namespace apbr::bridge {
+
+namespace {
+
+/// The camera fields the protocol and the renderer spell alike.
+template <typename From, typename To> void copyLens(const From& from, To& to) {
+  to.fovYDegrees = from.fovYDegrees;
+  to.orthoHeight = from.orthoHeight;
+  to.nearPlane = from.nearPlane;
+  to.farPlane = from.farPlane;
+}
+
+} // namespace
 
 protocol::TransferFunction toProtocol(const std::string& field, const renderer::TransferFunction& tf) {
   protocol::TransferFunctionPoints points;
@@ -19,7 +31,7 @@ protocol::TransferFunction toProtocol(const std::string& field, const renderer::
 }
 
 renderer::TransferFunction toRenderer(const protocol::TransferFunction& message, const renderer::FieldInfo& field,
-                                        double defaultDtRef) {
+                                      double defaultDtRef) {
   nlohmann::json j;
   if (const auto* preset = std::get_if<protocol::TransferFunctionPreset>(&message.definition)) {
     const auto text = renderer::transferFunctionPresetJson(preset->name);
@@ -43,11 +55,8 @@ renderer::Camera toRenderer(const protocol::Camera& c) {
   camera.target = {c.target[0], c.target[1], c.target[2]};
   camera.up = {c.up[0], c.up[1], c.up[2]};
   camera.projection = c.projection == protocol::Projection::Orthographic ? renderer::Projection::Orthographic
-                                                                          : renderer::Projection::Perspective;
-  camera.fovYDegrees = c.fovYDegrees;
-  camera.orthoHeight = c.orthoHeight;
-  camera.nearPlane = c.nearPlane;
-  camera.farPlane = c.farPlane;
+                                                                         : renderer::Projection::Perspective;
+  copyLens(c, camera);
   camera.validate(); // RequestError -> bad_value (README 5.4)
   return camera;
 }
@@ -58,12 +67,52 @@ protocol::Camera toProtocol(const renderer::Camera& c) {
   camera.target = {c.target.x, c.target.y, c.target.z};
   camera.up = {c.up.x, c.up.y, c.up.z};
   camera.projection = c.projection == renderer::Projection::Orthographic ? protocol::Projection::Orthographic
-                                                                          : protocol::Projection::Perspective;
-  camera.fovYDegrees = c.fovYDegrees;
-  camera.orthoHeight = c.orthoHeight;
-  camera.nearPlane = c.nearPlane;
-  camera.farPlane = c.farPlane;
+                                                                         : protocol::Projection::Perspective;
+  copyLens(c, camera);
   return camera;
 }
 
-} // namespace apbr::server
+protocol::FieldType toProtocol(renderer::ScalarType type) {
+  switch (type) {
+  case renderer::ScalarType::UInt8:
+    return protocol::FieldType::UInt8;
+  case renderer::ScalarType::UInt16:
+    return protocol::FieldType::UInt16;
+  case renderer::ScalarType::Int16:
+    return protocol::FieldType::Int16;
+  case renderer::ScalarType::Float32:
+    return protocol::FieldType::Float32;
+  }
+  return protocol::FieldType::Float32;
+}
+
+protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info) {
+  protocol::DatasetDescription d;
+  d.name = name;
+  d.description = info.description;
+  d.dims = {info.grid.dims[0], info.grid.dims[1], info.grid.dims[2]};
+  d.spacing = {info.grid.spacing.x, info.grid.spacing.y, info.grid.spacing.z};
+  glm::dvec3 lo, hi;
+  info.grid.worldBounds(lo, hi);
+  d.boundsMin = {lo.x, lo.y, lo.z};
+  d.boundsMax = {hi.x, hi.y, hi.z};
+  for (const auto& field : info.fields)
+    d.fields.push_back(
+        {field.name, toProtocol(field.type), std::array<double, 2>{field.valueMin, field.valueMax}, field.units});
+  d.steps = info.stepCount();
+  d.timeValues = info.timeValues;
+  for (const auto& mesh : info.meshes)
+    d.meshes.push_back({mesh.name, {mesh.colour.r, mesh.colour.g, mesh.colour.b}, mesh.opacity});
+  return d;
+}
+
+protocol::Histogram toProtocol(const std::string& field, std::int64_t step, const renderer::FieldHistogram& histogram) {
+  protocol::Histogram message;
+  message.field = field;
+  message.step = step;
+  message.bins = histogram.bins;
+  message.range = histogram.range;
+  return message;
+}
+
+} // namespace apbr::bridge

@@ -1,15 +1,17 @@
 #pragma once
-// The one place protocol messages meet renderer types (DESIGN.md 3: the renderer knows no
-// messages, the protocol no renderer): the server translates what clients send, and the client
-// tools translate the cameras their scripts compute.
+// Protocol messages as renderer types and back (DESIGN.md 3: the renderer knows no messages, the
+// protocol no renderer): the server translates what clients send, and the client tools translate
+// the cameras their scripts compute.
 #include "apbr/protocol/messages.hpp"
 #include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/dataset.hpp"
+#include "apbr/renderer/histogram.hpp"
 #include "apbr/renderer/transfer_function.hpp"
 
+#include <cstdint>
 #include <string>
 
-namespace apbr::server {
+namespace apbr::bridge {
 
 /// A camera message as a renderer camera, validated (RequestError names the problem).
 renderer::Camera toRenderer(const protocol::Camera& camera);
@@ -23,4 +25,10 @@ renderer::TransferFunction toRenderer(const protocol::TransferFunction& message,
 /// A renderer TF as the points message for `field`, in data values.
 protocol::TransferFunction toProtocol(const std::string& field, const renderer::TransferFunction& tf);
 
-} // namespace apbr::server
+protocol::FieldType toProtocol(renderer::ScalarType type);
+/// A dataset as the datasets message describes it: grid, world bounds, fields, steps, meshes.
+protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info);
+/// A field's histogram at `step` as the histogram message.
+protocol::Histogram toProtocol(const std::string& field, std::int64_t step, const renderer::FieldHistogram& histogram);
+
+} // namespace apbr::bridge

@@ -1,0 +1,87 @@
+#include "metrics.hpp"
+
+#include <sstream>
+
+namespace apbr::server {
+
+std::optional<Refusal> refusalOf(protocol::ErrorCode code) {
+  switch (code) {
+  case protocol::ErrorCode::Unauthorized:
+    return Refusal::Unauthorized;
+  case protocol::ErrorCode::OriginNotAllowed:
+    return Refusal::Origin;
+  case protocol::ErrorCode::RateLimited:
+    return Refusal::RateLimited;
+  case protocol::ErrorCode::TooLarge:
+    return Refusal::TooLarge;
+  case protocol::ErrorCode::ServerFull:
+    return Refusal::ServerFull;
+  default:
+    return std::nullopt;
+  }
+}
+
+void Metrics::addFrame(std::int64_t bytes, double renderSeconds, double encodeSeconds,
+                       std::optional<double> latencySeconds) {
+  framesSent.fetch_add(1);
+  bytesSent.fetch_add(bytes);
+  std::lock_guard lock(timesMutex);
+  renderSecondsSum += renderSeconds;
+  ++renderCount;
+  encodeSecondsSum += encodeSeconds;
+  if (latencySeconds) {
+    latencySecondsSum += *latencySeconds;
+    ++latencyCount;
+  }
+}
+
+namespace {
+
+/// One sample with its HELP and TYPE lines.
+void sample(std::ostringstream& out, std::string_view name, std::string_view type, std::string_view help, auto value) {
+  out << "# HELP " << name << ' ' << help << "\n# TYPE " << name << ' ' << type << '\n' << name << ' ' << value << '\n';
+}
+
+void summary(std::ostringstream& out, std::string_view name, std::string_view help, double sum, std::int64_t count) {
+  out << "# HELP " << name << ' ' << help << "\n# TYPE " << name << " summary\n"
+      << name << "_sum " << sum << '\n'
+      << name << "_count " << count << '\n';
+}
+
+} // namespace
+
+std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
+  std::ostringstream out;
+  sample(out, "apbr_sessions", "gauge", "Admitted WebSocket sessions.", gauges.sessions);
+  sample(out, "apbr_frames_sent_total", "counter", "Frames sent to clients.", m.framesSent.load());
+  sample(out, "apbr_bytes_sent_total", "counter", "Bytes of frame messages sent.", m.bytesSent.load());
+  sample(out, "apbr_errors_total", "counter", "Error replies sent.", m.errors.load());
+  sample(out, "apbr_frames_dropped_total", "counter", "View states replaced by newer ones before being sent.",
+         m.framesDropped.load());
+  sample(out, "apbr_frames_unchanged_total", "counter",
+         "Requests answered with nothing: the view was refined and unchanged.", m.framesUnchanged.load());
+  out << "# HELP apbr_histograms_total Histograms answered, computed from the bricks or from the cache.\n"
+      << "# TYPE apbr_histograms_total counter\napbr_histograms_total{source=\"computed\"} "
+      << m.histogramsComputed.load() << "\napbr_histograms_total{source=\"cached\"} " << m.histogramsCached.load()
+      << '\n'
+      << "# HELP apbr_refusals_total Requests, connections and messages refused, by reason.\n"
+      << "# TYPE apbr_refusals_total counter\n";
+  for (std::size_t i = 0; i < kRefusalNames.size(); ++i)
+    out << "apbr_refusals_total{reason=\"" << kRefusalNames[i] << "\"} " << m.refusals[i].load() << '\n';
+  {
+    std::lock_guard lock(m.timesMutex);
+    summary(out, "apbr_render_seconds", "Render time per frame.", m.renderSecondsSum, m.renderCount);
+    summary(out, "apbr_encode_seconds", "Image encoding time per frame.", m.encodeSecondsSum, m.renderCount);
+    summary(out, "apbr_frame_latency_seconds", "From a view-changing message to the first frame showing it.",
+            m.latencySecondsSum, m.latencyCount);
+  }
+  sample(out, "apbr_gpu_budget_used_bytes", "gauge", "GPU memory charged over all sessions.", gauges.gpuUsedBytes);
+  sample(out, "apbr_gpu_budget_bytes", "gauge", "The server's total GPU budget.", gauges.gpuBudgetBytes);
+  sample(out, "apbr_open_datasets", "gauge", "Datasets open, each shared by the sessions viewing it.",
+         gauges.openDatasets);
+  sample(out, "apbr_brick_cache_bytes", "gauge", "Host RAM held by the open datasets' brick caches.",
+         gauges.brickCacheBytes);
+  return out.str();
+}
+
+} // namespace apbr::server

@@ -1,0 +1,68 @@
+#pragma once
+// The server's counters and the Prometheus text of /metrics (server/README.md).
+#include "apbr/protocol/errors.hpp"
+
+#include <array>
+#include <atomic>
+#include <cstdint>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <string_view>
+
+namespace apbr::server {
+
+/// Why a request or a message was refused, one label of apbr_refusals_total each.
+enum class Refusal : std::uint8_t {
+  Unauthorized,
+  Origin,
+  RateLimited,
+  TooLarge,
+  ServerFull,
+  AddressLimit,
+  TlsHandshake
+};
+inline constexpr std::array<std::string_view, 7> kRefusalNames{
+    "unauthorized", "origin", "rate_limited", "too_large", "server_full", "address_limit", "tls_handshake"};
+static_assert(kRefusalNames.size() == static_cast<std::size_t>(Refusal::TlsHandshake) + 1, "one name per reason");
+inline std::string_view refusalName(Refusal reason) { return kRefusalNames[static_cast<std::size_t>(reason)]; }
+
+/// The refusal an error reply stands for, if it is one.
+std::optional<Refusal> refusalOf(protocol::ErrorCode code);
+
+struct Metrics {
+  std::atomic<std::int64_t> framesSent{0};
+  std::atomic<std::int64_t> bytesSent{0};
+  std::atomic<std::int64_t> errors{0};
+  std::atomic<std::int64_t> framesDropped{0};
+  std::atomic<std::int64_t> framesUnchanged{0}; // requests that needed no frame: nothing changed
+  std::atomic<std::int64_t> histogramsComputed{0};
+  std::atomic<std::int64_t> histogramsCached{0}; // served from an open dataset's histogram cache
+  std::array<std::atomic<std::int64_t>, kRefusalNames.size()> refusals{};
+
+  void refuse(Refusal reason) { refusals[static_cast<std::size_t>(reason)].fetch_add(1); }
+  /// One frame sent: its bytes, render and encode times, and the latency when it is the first
+  /// frame showing a change.
+  void addFrame(std::int64_t bytes, double renderSeconds, double encodeSeconds, std::optional<double> latencySeconds);
+
+  mutable std::mutex timesMutex; // guards the sums below, read together
+  double renderSecondsSum = 0.0;
+  double encodeSecondsSum = 0.0;
+  std::int64_t renderCount = 0; // also the encode count: every frame sent is encoded once
+  double latencySecondsSum = 0.0;
+  std::int64_t latencyCount = 0;
+};
+
+/// The gauges /metrics shows next to the counters, read when it is asked.
+struct MetricsGauges {
+  int sessions = 0;
+  std::int64_t gpuUsedBytes = 0;
+  std::int64_t gpuBudgetBytes = 0;
+  std::int64_t openDatasets = 0;
+  std::int64_t brickCacheBytes = 0;
+};
+
+/// The Prometheus text format (version 0.0.4) of every counter and gauge.
+std::string metricsText(const Metrics& metrics, const MetricsGauges& gauges);
+
+} // namespace apbr::server

@@ -1,0 +1,85 @@
+#pragma once
+// What a session asks of the renderer and what comes back, and the interface of the one that
+// renders (RenderWorker: one GL thread for the server; the controller's unit tests: a fake).
+#include "apbr/protocol/errors.hpp"
+#include "apbr/protocol/messages.hpp"
+#include "apbr/renderer/adaptive.hpp"
+#include "apbr/renderer/adaptive_renderer.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/camera.hpp"
+#include "apbr/renderer/renderer.hpp"
+#include "open_dataset.hpp"
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace apbr::server {
+
+/// How the session's AdaptiveRenderer refines; a change makes a new renderer (the old one's GPU
+/// memory is freed first), which render messages do rarely.
+struct RefinementKey {
+  int movingEnsembles = 2; // I-PBR ensembles per frame while the view changes
+  int targetEnsembles = 256;
+  double targetRmse = 0.0; // 0: the ensemble target alone
+  std::int64_t particleCacheBytes = 0;
+  bool operator==(const RefinementKey&) const = default;
+};
+
+struct RenderJob {
+  std::shared_ptr<OpenDataset> dataset;
+  std::int64_t step = 0;
+  std::vector<renderer::FieldLayer> layers;
+  renderer::Camera camera;
+  int width = 1; // of this frame: reduced while moving
+  int height = 1;
+  int fullWidth = 1;  // the session's full size: the O-PBR particle radius follows it, so
+  int fullHeight = 1; // that moving and still frames share one particle set
+  renderer::IpbrEstimator estimator = renderer::IpbrEstimator::Stochastic;
+  int lr = 2; // O-PBR particle sets
+  RefinementKey refinement;
+  renderer::ModeRequest mode = renderer::ModeRequest::Auto;
+  std::uint64_t sceneRevision = 0; // bumped by the session for render-setting changes
+  std::uint32_t frameKey = 0;      // part of the RNG key, so successive frames differ
+  bool playing = false;
+  std::vector<std::int64_t> upcomingSteps;
+  protocol::Codec codec = protocol::Codec::Jpeg;
+  int jpegQuality = 75;
+};
+
+/// What comes back: an encoded frame, "unchanged" (refined and nothing changed: no image), or
+/// the error that replaced it.
+struct RenderResult {
+  bool ok = false;
+  protocol::ErrorCode errorCode = protocol::ErrorCode::Internal;
+  std::string errorMessage;
+  bool unchanged = false;
+  std::vector<unsigned char> image; // JPEG or PNG bytes, as `codec`
+  protocol::Codec codec = protocol::Codec::Jpeg;
+  int width = 0;
+  int height = 0;
+  protocol::RenderMethod method = protocol::RenderMethod::Opbr;
+  renderer::AdaptiveFrameStats stats;
+  double renderMs = 0.0;
+  double encodeMs = 0.0;
+};
+
+using RenderCallback = std::function<void(RenderResult)>; // called on the renderer's thread
+
+class RenderService {
+public:
+  virtual ~RenderService() = default;
+  /// Registers a session with its GPU budget. False when the slots are full.
+  virtual bool addSession(std::uint64_t session, std::int64_t budgetBytes) = 0;
+  /// Drops the session's pending job and frees its GPU memory.
+  virtual void removeSession(std::uint64_t session) = 0;
+  /// Replaces the session's pending job; `done` is called once for the job that runs, and never
+  /// for one that was replaced or whose session was removed.
+  virtual void submit(std::uint64_t session, RenderJob job, RenderCallback done) = 0;
+  virtual std::int64_t usedBytes() const = 0;  // GPU bytes charged over all sessions
+  virtual std::int64_t limitBytes() const = 0; // the server's GPU budget
+};
+
+} // namespace apbr::server

@@ -1,0 +1,71 @@
+#pragma once
+// What every connection shares (Beast's shared_state): the configuration, the dataset catalog
+// and the open datasets, the render service, the histogram thread, the counters, admission
+// (sessions and GPU budgets) and access control. No Beast.
+#include "access.hpp"
+#include "apbr/protocol/limits.hpp"
+#include "apbr/server/config.hpp"
+#include "background_thread.hpp"
+#include "dataset_catalog.hpp"
+#include "metrics.hpp"
+#include "render_service.hpp"
+
+#include <atomic>
+#include <cstdint>
+#include <filesystem>
+#include <mutex>
+#include <optional>
+#include <string>
+
+namespace apbr::server {
+
+class SharedState {
+public:
+  /// Validates the limits (std::invalid_argument), resolves the static root and scans the data roots.
+  SharedState(const ServerConfig& config, RenderService& render);
+
+  const ServerConfig& config() const { return config_; }
+  const protocol::Limits& limits() const { return limits_; }
+  const std::filesystem::path& staticRoot() const { return staticRoot_; }
+  RenderService& render() { return render_; }
+  Metrics& metrics() { return metrics_; }
+  DatasetCatalog& catalog() { return catalog_; }
+  OpenDatasets& openDatasets() { return open_; }
+  /// The server's one histogram thread; each session has at most one job in it.
+  BackgroundThread& histogramThread() { return histograms_; }
+  /// Abandons queued histograms and joins the thread: no result is posted to a stopped server.
+  void stopBackground() { histograms_.stop(); }
+
+  std::uint64_t nextSessionId() { return ++lastSessionId_; }
+
+  /// Why a request to a guarded endpoint (/ws, /api/*, /metrics) is refused, if it is.
+  std::optional<AccessRefusal> checkAccess(const RequestHeaders& request) const {
+    return server::checkAccess(request, config_.allowedOrigins, config_.authToken);
+  }
+  /// max_sessions_per_address: counted from the upgrade until the connection ends.
+  AddressCounter& addresses() { return addresses_; }
+
+  /// The session's GPU budget, or nothing when it cannot be admitted (README 4, server_full).
+  std::optional<std::int64_t> admit(std::uint64_t session);
+  void release(std::uint64_t session, std::int64_t budget);
+  int sessions() const;
+
+  std::string metricsText();
+
+private:
+  const ServerConfig config_;
+  RenderService& render_;
+  protocol::Limits limits_;
+  std::filesystem::path staticRoot_;
+  DatasetCatalog catalog_;
+  OpenDatasets open_;
+  Metrics metrics_;
+  AddressCounter addresses_;
+  std::atomic<std::uint64_t> lastSessionId_{0};
+  mutable std::mutex mutex_; // guards sessions_ and reserved_
+  int sessions_ = 0;
+  std::int64_t reserved_ = 0;   // sum of the admitted sessions' budgets
+  BackgroundThread histograms_; // last: its thread stops first
+};
+
+} // namespace apbr::server

@@ -1,0 +1,246 @@
+#include "websocket_session.hpp"
+
+#include "session_controller.hpp"
+
+#include <chrono>
+#include <deque>
+
+namespace apbr::server {
+
+namespace {
+
+// Written bounds (STYLE.md habit 8). A session stops reading while this many messages wait to
+// be written (back-pressure on a client that sends faster than it reads); one message causes
+// at most 2 replies.
+constexpr std::size_t kReadPauseQueueLength = 16;
+// The queue's bound: the read pause, plus the frames flow control allows (max_unacked_frames is
+// at most 64) with a stats message each. A client this far behind is disconnected.
+constexpr std::size_t kMaxQueuedMessages = kReadPauseQueueLength + 2 + 2 * 64;
+
+net::steady_timer::duration durationOf(double seconds) {
+  return std::chrono::duration_cast<net::steady_timer::duration>(std::chrono::duration<double>(seconds));
+}
+
+class WebSocketSession final : public std::enable_shared_from_this<WebSocketSession>, public SessionTransport {
+public:
+  WebSocketSession(WebSocketStream&& ws, std::shared_ptr<SharedState> state, std::string address)
+      : ws_(std::move(ws)), state_(std::move(state)), idle_(ws_.get_executor()), playTimer_(ws_.get_executor()),
+        scriptTimer_(ws_.get_executor()), address_(std::move(address)) {
+    controller_.emplace(*state_, *this, state_->nextSessionId());
+  }
+
+  ~WebSocketSession() override {
+    controller_.reset(); // the budget goes back first, then the address's count
+    if (!address_.empty()) state_->addresses().release(address_);
+  }
+
+  void run(http::request<http::string_body> request, std::optional<AccessRefusal> refused) {
+    refused_ = std::move(refused);
+    // Beast's suggested server timeouts (30 s handshake, pings on an idle connection so that a
+    // dead peer is found); the session's own idle timeout is the timer below.
+    ws_.visit([&](auto& ws) {
+      ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+      ws.set_option(websocket::stream_base::decorator(
+          [](websocket::response_type& res) { res.set(http::field::server, "apbr-server " APBR_VERSION); }));
+      // Twice the protocol limit, so that an oversized message still reaches the parser and gets
+      // its too_large reply; beyond this Beast closes the connection.
+      ws.read_message_max(static_cast<std::uint64_t>(state_->limits().maxMessageBytes) * 2);
+      ws.async_accept(request, beast::bind_front_handler(&WebSocketSession::onAccept, shared_from_this()));
+    });
+  }
+
+  // ----- SessionTransport
+
+  void send(bool binary, std::string bytes) override {
+    if (closing_ && !closeAfterWrite_) return;
+    if (queue_.size() >= kMaxQueuedMessages) {
+      spdlog::warn("session {}: {} messages queued, the client does not read: closing", controller_->id(),
+                   queue_.size());
+      closing_ = true;
+      ws_.closeSocket();
+      return;
+    }
+    queue_.push_back({binary, std::move(bytes)});
+    if (queue_.size() == 1) doWrite();
+  }
+
+  void closeAfterWrites() override {
+    closing_ = true;
+    closeAfterWrite_ = true;
+    stopTimers();
+  }
+
+  bool closing() const override { return closing_; }
+
+  Post post() override {
+    return [weak = weak_from_this(), executor = ws_.get_executor()](Task task) {
+      net::post(executor, [weak, task = std::move(task)] {
+        if (auto self = weak.lock()) guarded(self->controller_->id(), task);
+      });
+    };
+  }
+
+  void startTimer(SessionTimer timer, double seconds, Task fire) override {
+    auto& t = timerOf(timer);
+    t.expires_after(durationOf(seconds));
+    t.async_wait([weak = weak_from_this(), fire = std::move(fire)](beast::error_code ec) {
+      auto self = weak.lock();
+      if (ec || !self || self->closing_) return;
+      guarded(self->controller_->id(), fire);
+    });
+  }
+
+  void cancelTimer(SessionTimer timer) override { timerOf(timer).cancel(); }
+
+private:
+  struct Outgoing {
+    bool binary = false;
+    std::string bytes;
+  };
+
+  net::steady_timer& timerOf(SessionTimer timer) { return timer == SessionTimer::Playback ? playTimer_ : scriptTimer_; }
+
+  void onAccept(beast::error_code ec) {
+    if (ec) return fail(ec, "websocket accept");
+    if (refused_) {
+      // The error, then close code 1008 with the reason, so that a browser (which sees neither
+      // an HTTP status nor headers of a refused upgrade) can tell the user why.
+      const auto reason = protocol::wireName(refused_->code);
+      closeReason_ = websocket::close_reason(websocket::close_code::policy_error,
+                                             beast::string_view(reason.data(), reason.size()));
+      state_->metrics().refuse(refused_->reason);
+      controller_->sendError(refused_->code, "connection: " + refused_->message, {});
+      return;
+    }
+    armIdleTimer();
+    doRead();
+  }
+
+  void doRead() {
+    ws_.visit([&](auto& ws) {
+      ws.async_read(buffer_, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
+    });
+  }
+
+  void stopTimers() {
+    idle_.cancel();
+    playTimer_.cancel();
+    scriptTimer_.cancel();
+  }
+
+  void onRead(beast::error_code ec, std::size_t) {
+    if (ec) {
+      // Beyond twice max_message_bytes Beast closes the connection itself (see run()).
+      if (ec == websocket::error::message_too_big) state_->metrics().refuse(Refusal::TooLarge);
+      stopTimers();
+      return fail(ec, "websocket read");
+    }
+    if (!ws_.gotText()) {
+      // README 1: a client never sends binary frames.
+      buffer_.consume(buffer_.size());
+      closing_ = true;
+      stopTimers();
+      closeWith(websocket::close_code::unknown_data);
+      return;
+    }
+    std::string text = beast::buffers_to_string(buffer_.data());
+    buffer_.consume(buffer_.size());
+    if (!closing_ && admitMessage()) {
+      armIdleTimer();
+      guarded(controller_->id(), [&] { controller_->handle(text); }); // handle() replies to every error itself
+    }
+    if (queue_.size() >= kReadPauseQueueLength) {
+      readPaused_ = true; // onWrite resumes once the queue has drained below the mark
+      return;
+    }
+    doRead();
+  }
+
+  /// README 8: at most max_messages_per_second in any one-second window; the excess is dropped
+  /// with a rate_limited error, at most one such error a second.
+  bool admitMessage() {
+    const auto now = std::chrono::steady_clock::now();
+    while (!recentMessages_.empty() && now - recentMessages_.front() >= std::chrono::seconds(1))
+      recentMessages_.pop_front();
+    const auto limit = state_->limits().maxMessagesPerSecond;
+    if (recentMessages_.size() < static_cast<std::size_t>(limit)) {
+      recentMessages_.push_back(now);
+      return true;
+    }
+    state_->metrics().refuse(Refusal::RateLimited); // every message dropped, not only those reported
+    if (!lastRateLimitError_ || now - *lastRateLimitError_ >= std::chrono::seconds(1)) {
+      lastRateLimitError_ = now;
+      controller_->sendError(protocol::ErrorCode::RateLimited,
+                             "message: over " + std::to_string(limit) + " messages a second, dropped", {});
+    }
+    return false;
+  }
+
+  void armIdleTimer() {
+    const double seconds = state_->config().idleTimeoutSeconds;
+    idle_.expires_after(durationOf(seconds));
+    idle_.async_wait([weak = weak_from_this(), seconds](beast::error_code ec) {
+      auto self = weak.lock();
+      if (ec || !self || self->closing_) return;
+      self->controller_->replyError(protocol::ErrorCode::IdleTimeout,
+                                    "no message for " + std::to_string(seconds) + " s", {});
+    });
+  }
+
+  void doWrite() {
+    ws_.visit([&](auto& ws) {
+      ws.binary(queue_.front().binary);
+      ws.async_write(net::buffer(queue_.front().bytes),
+                     beast::bind_front_handler(&WebSocketSession::onWrite, shared_from_this()));
+    });
+  }
+
+  void onWrite(beast::error_code ec, std::size_t) {
+    if (ec) return fail(ec, "websocket write");
+    queue_.pop_front();
+    if (readPaused_ && queue_.size() < kReadPauseQueueLength) {
+      readPaused_ = false;
+      doRead();
+    }
+    if (!queue_.empty()) return doWrite();
+    if (closeAfterWrite_) {
+      closeAfterWrite_ = false;
+      closeWith(closeReason_);
+    }
+  }
+
+  void closeWith(const websocket::close_reason& reason) {
+    ws_.visit([&](auto& ws) {
+      ws.async_close(reason, [self = shared_from_this()](beast::error_code e) {
+        if (e) fail(e, "websocket close");
+      });
+    });
+  }
+
+  WebSocketStream ws_;
+  beast::flat_buffer buffer_;
+  std::shared_ptr<SharedState> state_;
+  net::steady_timer idle_;
+  net::steady_timer playTimer_;
+  net::steady_timer scriptTimer_;
+  std::deque<Outgoing> queue_; // at most kMaxQueuedMessages; front() is the write in flight
+  bool closing_ = false;
+  bool closeAfterWrite_ = false;
+  websocket::close_reason closeReason_{websocket::close_code::normal}; // sent after a fatal error
+  const std::string address_;            // counted in the AddressCounter while the session lives; empty: not
+  std::optional<AccessRefusal> refused_; // set: the session only sends this and closes
+  bool readPaused_ = false;
+  std::deque<std::chrono::steady_clock::time_point> recentMessages_; // at most max_messages_per_second
+  std::optional<std::chrono::steady_clock::time_point> lastRateLimitError_;
+  std::optional<SessionController> controller_; // last: it talks to everything above
+};
+
+} // namespace
+
+void startWebSocketSession(WebSocketStream&& ws, std::shared_ptr<SharedState> state, std::string address,
+                           http::request<http::string_body> request, std::optional<AccessRefusal> refused) {
+  std::make_shared<WebSocketSession>(std::move(ws), std::move(state), std::move(address))
+      ->run(std::move(request), std::move(refused));
+}
+
+} // namespace apbr::server

@@ -1,0 +1,71 @@
+// The /metrics text: every sample with its HELP and TYPE, the values as counted.
+#include "metrics.hpp"
+
+#include <gtest/gtest.h>
+
+namespace apbr::server {
+namespace {
+
+bool hasLine(const std::string& text, const std::string& line) {
+  return text.find("\n" + line + "\n") != std::string::npos || text.starts_with(line + "\n");
+}
+
+TEST(MetricsText, CountersGaugesAndSummariesAsCounted) {
+  Metrics m;
+  m.errors = 3;
+  m.framesDropped = 4;
+  m.framesUnchanged = 5;
+  m.histogramsComputed = 6;
+  m.histogramsCached = 7;
+  m.refuse(Refusal::Origin);
+  m.refuse(Refusal::Origin);
+  m.refuse(Refusal::TlsHandshake);
+  m.addFrame(1000, 0.5, 0.25, 0.75);
+  m.addFrame(500, 0.5, 0.25, std::nullopt);
+  MetricsGauges gauges{2, 100, 2000, 1, 4096};
+  const auto text = metricsText(m, gauges);
+  EXPECT_TRUE(hasLine(text, "# HELP apbr_sessions Admitted WebSocket sessions."));
+  EXPECT_TRUE(hasLine(text, "# TYPE apbr_sessions gauge"));
+  EXPECT_TRUE(hasLine(text, "apbr_sessions 2"));
+  EXPECT_TRUE(hasLine(text, "# TYPE apbr_frames_sent_total counter"));
+  EXPECT_TRUE(hasLine(text, "apbr_frames_sent_total 2"));
+  EXPECT_TRUE(hasLine(text, "apbr_bytes_sent_total 1500"));
+  EXPECT_TRUE(hasLine(text, "apbr_errors_total 3"));
+  EXPECT_TRUE(hasLine(text, "apbr_frames_dropped_total 4"));
+  EXPECT_TRUE(hasLine(text, "apbr_frames_unchanged_total 5"));
+  EXPECT_TRUE(hasLine(text, "apbr_histograms_total{source=\"computed\"} 6"));
+  EXPECT_TRUE(hasLine(text, "apbr_histograms_total{source=\"cached\"} 7"));
+  EXPECT_TRUE(hasLine(text, "apbr_refusals_total{reason=\"origin\"} 2"));
+  EXPECT_TRUE(hasLine(text, "apbr_refusals_total{reason=\"tls_handshake\"} 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_refusals_total{reason=\"unauthorized\"} 0"));
+  EXPECT_TRUE(hasLine(text, "# TYPE apbr_render_seconds summary"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_seconds_sum 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_seconds_count 2"));
+  EXPECT_TRUE(hasLine(text, "apbr_encode_seconds_sum 0.5"));
+  EXPECT_TRUE(hasLine(text, "apbr_frame_latency_seconds_sum 0.75"));
+  EXPECT_TRUE(hasLine(text, "apbr_frame_latency_seconds_count 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_gpu_budget_used_bytes 100"));
+  EXPECT_TRUE(hasLine(text, "apbr_gpu_budget_bytes 2000"));
+  EXPECT_TRUE(hasLine(text, "apbr_open_datasets 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_brick_cache_bytes 4096"));
+  EXPECT_TRUE(text.ends_with("\n"));
+}
+
+TEST(MetricsText, EveryRefusalHasItsLabel) {
+  const auto text = metricsText(Metrics{}, {});
+  for (const auto name : kRefusalNames)
+    EXPECT_TRUE(hasLine(text, "apbr_refusals_total{reason=\"" + std::string(name) + "\"} 0")) << name;
+}
+
+TEST(MetricsText, RefusalCodesAreTheAccessAndAdmissionOnes) {
+  EXPECT_EQ(refusalOf(protocol::ErrorCode::Unauthorized), Refusal::Unauthorized);
+  EXPECT_EQ(refusalOf(protocol::ErrorCode::OriginNotAllowed), Refusal::Origin);
+  EXPECT_EQ(refusalOf(protocol::ErrorCode::RateLimited), Refusal::RateLimited);
+  EXPECT_EQ(refusalOf(protocol::ErrorCode::TooLarge), Refusal::TooLarge);
+  EXPECT_EQ(refusalOf(protocol::ErrorCode::ServerFull), Refusal::ServerFull);
+  EXPECT_FALSE(refusalOf(protocol::ErrorCode::BadValue));
+  EXPECT_FALSE(refusalOf(protocol::ErrorCode::IdleTimeout));
+}
+
+} // namespace
+} // namespace apbr::server

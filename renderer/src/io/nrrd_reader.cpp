@@ -239,43 +239,61 @@ std::vector<std::filesystem::path> dataFiles(const NrrdHeader& header, std::int6
   return files;
 }
 
-} // namespace
+// The array the header describes: its element type, the size of each axis and what each axis is.
+struct NrrdArray {
+  InputType type{};
+  std::int64_t dimension = 0;
+  std::size_t axisCount = 0; // the dimension, as an index bound
+  std::vector<std::int64_t> sizes;
+  std::vector<std::string> kinds;                    // empty without a 'kinds' field
+  std::vector<std::optional<glm::dvec3>> directions; // empty without 'space directions'
+};
 
-std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, const ReadOptions& options) {
-  const NrrdHeader header = readHeader(path);
-  const std::string& source = header.name;
-
+NrrdArray readArray(const NrrdHeader& header) {
+  NrrdArray array;
   const auto typeName = header.get("type");
   const auto type = parseInputType(typeName);
   if (!type) header.fail("type '" + typeName + "' is not supported (integers of 8 to 64 bits, float, double)");
-  const std::int64_t dimension = parseInteger(header, "dimension", header.get("dimension"));
-  if (dimension < 2 || dimension > 4) header.fail("dimension " + std::to_string(dimension) + " is not supported (2, 3 or 4)");
-  const auto dimensionCount = static_cast<std::size_t>(dimension);
-  std::vector<std::int64_t> sizes;
-  for (double s : parseNumbers(header, "sizes", dimensionCount)) {
+  array.type = *type;
+  array.dimension = parseInteger(header, "dimension", header.get("dimension"));
+  if (array.dimension < 2 || array.dimension > 4)
+    header.fail("dimension " + std::to_string(array.dimension) + " is not supported (2, 3 or 4)");
+  array.axisCount = static_cast<std::size_t>(array.dimension);
+  for (double s : parseNumbers(header, "sizes", array.axisCount)) {
     // Bounded before the cast, which is undefined for values beyond int64; from 2^53 on, a
     // double no longer holds every integer anyway (checkedVoxelCount bounds the product).
     if (!(s >= 1) || s != std::floor(s) || s > 9007199254740992.0)
       header.fail("'sizes' must be positive integers below 2^53");
-    sizes.push_back(static_cast<std::int64_t>(s));
+    array.sizes.push_back(static_cast<std::int64_t>(s));
   }
-  std::vector<std::string> kinds;
   if (header.has("kinds")) {
-    kinds = splitWords(header.get("kinds"));
-    if (kinds.size() != dimensionCount) header.fail("'kinds' has " + std::to_string(kinds.size()) + " entries");
+    array.kinds = splitWords(header.get("kinds"));
+    if (array.kinds.size() != array.axisCount) header.fail("'kinds' has " + std::to_string(array.kinds.size()) + " entries");
   }
-  std::vector<std::optional<glm::dvec3>> directions;
-  if (header.has("space directions")) directions = parseVectors(header, "space directions", dimensionCount);
+  if (header.has("space directions")) array.directions = parseVectors(header, "space directions", array.axisCount);
+  return array;
+}
 
-  // Which axes are x, y, z and which holds time steps. A leading component axis of size 1 (or
-  // a leading `none` direction) is dropped; more than one component is not a scalar volume.
-  std::vector<std::size_t> spatial;
+// Which axes of the array are x, y, z and which holds the time steps.
+struct AxisRoles {
+  std::vector<std::size_t> spatial; // the array axes of x, y (and z), in that order
   std::optional<std::size_t> timeAxis;
+  Index3 dims{1, 1, 1};
+  std::int64_t steps = 1;
+};
+
+// A leading component axis of size 1 (or a leading `none` direction) is dropped; more than one
+// component is not a scalar volume.
+AxisRoles assignAxisRoles(const NrrdHeader& header, const NrrdArray& array) {
+  const std::int64_t dimension = array.dimension;
+  const auto& sizes = array.sizes;
+  const auto& kinds = array.kinds;
+  AxisRoles roles;
   std::size_t firstAxis = 0;
   if (dimension == 4 && !kinds.empty() && kinds[0] == "time")
     header.fail("time is the fastest axis (kinds: time ...); steps must be the slowest axis to be read one at a time");
   const bool leadingComponents = (!kinds.empty() && isComponentKind(kinds[0])) ||
-                                 (dimension == 4 && !directions.empty() && !directions[0]);
+                                 (dimension == 4 && !array.directions.empty() && !array.directions[0]);
   if (dimension == 4 && leadingComponents) {
     if (sizes[0] != 1)
       header.fail("axis 0 holds " + std::to_string(sizes[0]) + " values per voxel (" +
@@ -283,87 +301,122 @@ std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, co
                   "); only scalar volumes are supported");
     firstAxis = 1;
   } else if (dimension == 4) {
-    timeAxis = 3;
+    roles.timeAxis = 3;
   } else if (leadingComponents && dimension == 3 && sizes[0] != 1) {
     header.fail("axis 0 holds " + std::to_string(sizes[0]) + " values per voxel (kind " + kinds[0] +
                 "); only scalar volumes are supported");
   }
-  for (std::size_t a = firstAxis; a < dimensionCount && spatial.size() < 3; ++a)
-    if (a != timeAxis) spatial.push_back(a);
-  if (dimension == 3 && leadingComponents) spatial = {1, 2}; // a 2-D image with one component
-  Index3 dims{1, 1, 1};
-  for (std::size_t i = 0; i < spatial.size(); ++i) dims[i] = sizes[spatial[i]];
-  const std::int64_t steps = timeAxis ? sizes[*timeAxis] : 1;
+  for (std::size_t a = firstAxis; a < array.axisCount && roles.spatial.size() < 3; ++a)
+    if (a != roles.timeAxis) roles.spatial.push_back(a);
+  if (dimension == 3 && leadingComponents) roles.spatial = {1, 2}; // a 2-D image with one component
+  for (std::size_t i = 0; i < roles.spatial.size(); ++i) roles.dims[i] = sizes[roles.spatial[i]];
+  roles.steps = roles.timeAxis ? sizes[*roles.timeAxis] : 1;
+  return roles;
+}
 
-  VolumeDescription description;
-  description.source = source;
-  StreamVolumeLayout layout;
-  layout.decoder.input = *type;
+// The per-axis placement fields besides the space directions; each empty when absent.
+struct AxisPlacementFields {
+  std::vector<double> spacings, mins, maxs;
+  std::vector<std::string> centers;
+};
 
-  // Placement: space directions (and origin), else spacings (and axis mins), else axis
-  // mins/maxs, else unit spacing.
+AxisPlacementFields readAxisPlacementFields(const NrrdHeader& header, std::size_t axisCount) {
+  AxisPlacementFields fields;
+  if (header.has("spacings")) fields.spacings = parseNumbers(header, "spacings", axisCount);
+  if (header.has("axis mins")) fields.mins = parseNumbers(header, "axis mins", axisCount);
+  if (header.has("axis maxs")) fields.maxs = parseNumbers(header, "axis maxs", axisCount);
+  if (header.has("centers")) fields.centers = splitWords(header.get("centers"));
+  return fields;
+}
+
+// One axis without a space direction: the spacing between samples and the first sample's position.
+struct AxisSpacing {
+  double spacing = 1.0;
+  double start = 0.0;
+};
+
+// Spacings (and axis mins), else axis mins/maxs, else unit spacing. Cell-centred samples sit half
+// a spacing inside the axis's range.
+AxisSpacing axisSpacing(const AxisPlacementFields& fields, std::size_t a, std::int64_t size) {
+  const auto& spacings = fields.spacings;
+  const auto& mins = fields.mins;
+  const auto& maxs = fields.maxs;
+  const bool cell = a < fields.centers.size() && fields.centers[a] == "cell";
+  AxisSpacing axis;
+  if (!spacings.empty() && std::isfinite(spacings[a]) && spacings[a] != 0.0) {
+    axis.spacing = spacings[a];
+    if (!mins.empty() && std::isfinite(mins[a])) axis.start = mins[a] + (cell ? axis.spacing / 2 : 0.0);
+  } else if (!mins.empty() && !maxs.empty() && std::isfinite(mins[a]) && std::isfinite(maxs[a]) &&
+             maxs[a] != mins[a] && (cell || size > 1)) {
+    const double n = static_cast<double>(size);
+    axis.spacing = (maxs[a] - mins[a]) / (cell ? n : n - 1);
+    axis.start = mins[a] + (cell ? axis.spacing / 2 : 0.0);
+  }
+  return axis;
+}
+
+// Placement: space directions (and origin), else per-axis spacings (axisSpacing); a 'space
+// origin' overrides the origin either way.
+GridGeometry placeGrid(const NrrdHeader& header, const NrrdArray& array, const AxisRoles& roles,
+                       const AxisPlacementFields& fields, std::vector<std::string>& notes) {
   glm::dmat3 axes(1.0);
   glm::dvec3 origin(0.0);
-  std::vector<double> spacings, mins, maxs;
-  if (header.has("spacings")) spacings = parseNumbers(header, "spacings", dimensionCount);
-  if (header.has("axis mins")) mins = parseNumbers(header, "axis mins", dimensionCount);
-  if (header.has("axis maxs")) maxs = parseNumbers(header, "axis maxs", dimensionCount);
-  std::vector<std::string> centers;
-  if (header.has("centers")) centers = splitWords(header.get("centers"));
-  const bool spaceKnown = !directions.empty();
-  for (std::size_t i = 0; i < spatial.size(); ++i) {
-    const std::size_t a = spatial[i];
-    const bool cell = a < centers.size() && centers[a] == "cell";
+  const bool spaceKnown = !array.directions.empty();
+  for (std::size_t i = 0; i < roles.spatial.size(); ++i) {
+    const std::size_t a = roles.spatial[i];
+    const int column = static_cast<int>(i);
     if (spaceKnown) {
-      if (!directions[a]) header.fail("spatial axis " + std::to_string(a) + " has no space direction");
-      axes[static_cast<int>(i)] = *directions[a];
+      if (!array.directions[a]) header.fail("spatial axis " + std::to_string(a) + " has no space direction");
+      axes[column] = *array.directions[a];
     } else {
-      double spacing = 1.0;
-      double start = 0.0;
-      if (!spacings.empty() && std::isfinite(spacings[a]) && spacings[a] != 0.0) {
-        spacing = spacings[a];
-        if (!mins.empty() && std::isfinite(mins[a])) start = mins[a] + (cell ? spacing / 2 : 0.0);
-      } else if (!mins.empty() && !maxs.empty() && std::isfinite(mins[a]) && std::isfinite(maxs[a]) &&
-                 maxs[a] != mins[a] && (cell || sizes[a] > 1)) {
-        const double n = static_cast<double>(sizes[a]);
-        spacing = (maxs[a] - mins[a]) / (cell ? n : n - 1);
-        start = mins[a] + (cell ? spacing / 2 : 0.0);
-      }
-      axes[static_cast<int>(i)] = glm::dvec3(0.0);
-      axes[static_cast<int>(i)][static_cast<int>(i)] = spacing;
-      origin[static_cast<int>(i)] = start;
+      const AxisSpacing axis = axisSpacing(fields, a, array.sizes[a]);
+      axes[column] = glm::dvec3(0.0);
+      axes[column][column] = axis.spacing;
+      origin[column] = axis.start;
     }
   }
-  if (spaceKnown && spatial.size() == 2) axes[2] = glm::normalize(glm::cross(axes[0], axes[1]));
+  if (spaceKnown && roles.spatial.size() == 2) axes[2] = glm::normalize(glm::cross(axes[0], axes[1]));
   if (header.has("space origin")) {
     const auto o = parseVectors(header, "space origin", 1);
     if (!o[0]) header.fail("'space origin' is none");
     origin = *o[0];
   }
-  if (!spaceKnown && spacings.empty() && mins.empty())
-    description.notes.push_back(source + ": the header gives no spacing; unit spacing assumed");
-  description.grid = gridFromAffine(dims, axes, origin, source);
+  if (!spaceKnown && fields.spacings.empty() && fields.mins.empty())
+    notes.push_back(header.name + ": the header gives no spacing; unit spacing assumed");
+  return gridFromAffine(roles.dims, axes, origin, header.name);
+}
 
-  description.timeValues.assign(static_cast<std::size_t>(steps), 0.0);
-  for (std::int64_t t = 0; t < steps; ++t) {
+// One value per step: the time axis's spacing (from its axis min, else 0) where it has one, else
+// the step's index.
+std::vector<double> timeValues(const AxisRoles& roles, const AxisPlacementFields& fields) {
+  const auto& spacings = fields.spacings;
+  const auto& mins = fields.mins;
+  std::vector<double> values(static_cast<std::size_t>(roles.steps), 0.0);
+  for (std::int64_t t = 0; t < roles.steps; ++t) {
     double value = static_cast<double>(t);
-    if (timeAxis && !spacings.empty() && std::isfinite(spacings[*timeAxis]) && spacings[*timeAxis] > 0)
-      value = (mins.empty() || !std::isfinite(mins[*timeAxis]) ? 0.0 : mins[*timeAxis]) +
-              static_cast<double>(t) * spacings[*timeAxis];
-    description.timeValues[static_cast<std::size_t>(t)] = value;
+    if (roles.timeAxis && !spacings.empty() && std::isfinite(spacings[*roles.timeAxis]) && spacings[*roles.timeAxis] > 0)
+      value = (mins.empty() || !std::isfinite(mins[*roles.timeAxis]) ? 0.0 : mins[*roles.timeAxis]) +
+              static_cast<double>(t) * spacings[*roles.timeAxis];
+    values[static_cast<std::size_t>(t)] = value;
   }
-  if (timeAxis) description.notes.push_back(source + ": axis 3 (" + std::to_string(steps) + " samples) read as time steps");
+  return values;
+}
 
-  // Encoding and byte order.
-  const std::string encoding = header.has("encoding") ? header.get("encoding") : std::string("raw");
+struct NrrdEncoding {
   bool gzip = false;
-  if (encoding == "gzip" || encoding == "gz") gzip = true;
+  bool swapBytes = false; // the file's byte order is not this machine's
+};
+
+NrrdEncoding readEncoding(const NrrdHeader& header, InputType type, std::vector<std::string>& notes) {
+  NrrdEncoding result;
+  const std::string encoding = header.has("encoding") ? header.get("encoding") : std::string("raw");
+  if (encoding == "gzip" || encoding == "gz") result.gzip = true;
   else if (encoding != "raw")
     header.fail("encoding '" + encoding + "' is not supported (raw, gzip)");
   bool bigEndian = std::endian::native == std::endian::big;
-  if (inputTypeBytes(*type) > 1) {
+  if (inputTypeBytes(type) > 1) {
     if (!header.has("endian")) {
-      description.notes.push_back(source + ": no 'endian' field; little-endian assumed");
+      notes.push_back(header.name + ": no 'endian' field; little-endian assumed");
       bigEndian = false;
     } else {
       const std::string& endian = header.get("endian");
@@ -371,78 +424,139 @@ std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, co
       bigEndian = endian == "big";
     }
   }
-  layout.decoder.swapBytes = bigEndian != (std::endian::native == std::endian::big);
-  chooseOutput(description, layout.decoder, options);
+  result.swapBytes = bigEndian != (std::endian::native == std::endian::big);
+  return result;
+}
 
-  const std::int64_t voxels = checkedVoxelCount(dims, steps, inputTypeBytes(*type), source);
-  const std::int64_t dataBytes = voxels * static_cast<std::int64_t>(inputTypeBytes(*type));
-  description.voxelBytes = dataBytes;
-  const std::int64_t byteSkip = header.has("byte skip") ? parseInteger(header, "byte skip", header.get("byte skip")) : 0;
-  const std::int64_t lineSkip = header.has("line skip") ? parseInteger(header, "line skip", header.get("line skip")) : 0;
-  if (byteSkip < -1) header.fail("'byte skip' must be -1 or more");
-  if (byteSkip == -1 && gzip) header.fail("'byte skip: -1' is only defined for raw encoding");
-  if (lineSkip < 0) header.fail("'line skip' must not be negative");
-  if (lineSkip > 0 && gzip) header.fail("'line skip' with gzip encoding is not supported");
+// 'byte skip' (-1: the data is the file's end) and 'line skip', applied to every data file.
+struct NrrdSkips {
+  std::int64_t bytes = 0;
+  std::int64_t lines = 0;
+};
 
+NrrdSkips readSkips(const NrrdHeader& header, bool gzip) {
+  NrrdSkips skips;
+  skips.bytes = header.has("byte skip") ? parseInteger(header, "byte skip", header.get("byte skip")) : 0;
+  skips.lines = header.has("line skip") ? parseInteger(header, "line skip", header.get("line skip")) : 0;
+  if (skips.bytes < -1) header.fail("'byte skip' must be -1 or more");
+  if (skips.bytes == -1 && gzip) header.fail("'byte skip: -1' is only defined for raw encoding");
+  if (skips.lines < 0) header.fail("'line skip' must not be negative");
+  if (skips.lines > 0 && gzip) header.fail("'line skip' with gzip encoding is not supported");
+  return skips;
+}
+
+// Where the voxels are: the parts in reading order, and the bytes of every file read (header
+// included) for the description.
+struct NrrdData {
   std::vector<StreamPart> parts;
   std::int64_t fileBytes = 0;
-  if (!header.has("data file")) {
-    parts.push_back({path, gzip, header.dataOffset, byteSkip, dataBytes});
-    fileBytes = fileSize(path);
-  } else {
-    fileBytes = header.headerBytes;
-    std::int64_t subdim = dimension;
-    const auto files = dataFiles(header, subdim, dimension);
-    if (subdim < 1 || subdim > dimension) header.fail("data file sub-dimension " + std::to_string(subdim) + " is out of range");
-    std::int64_t perFile = static_cast<std::int64_t>(inputTypeBytes(*type));
-    for (std::int64_t a = 0; a < subdim; ++a) perFile *= sizes[static_cast<std::size_t>(a)];
-    if (perFile * static_cast<std::int64_t>(files.size()) != dataBytes)
-      header.fail(std::to_string(files.size()) + " data files of " + std::to_string(perFile) + " bytes each do not make the " +
-                  std::to_string(dataBytes) + " bytes the sizes need");
-    for (std::size_t i = 0; i < files.size(); ++i) {
-      StreamPart part{files[i], gzip, 0, byteSkip, perFile};
-      std::int64_t size = 0;
-      try {
-        size = fileSize(files[i]);
-      } catch (const DataError& e) {
-        header.fail(std::string("data file ") + std::to_string(i + 1) + " of " + std::to_string(files.size()) + ": " + e.what());
-      }
-      fileBytes += size;
-      parts.push_back(part);
+};
+
+// Attached data: the header's own file, from the blank line on.
+NrrdData attachedData(const NrrdHeader& header, bool gzip, std::int64_t byteSkip, std::int64_t dataBytes) {
+  NrrdData data;
+  data.parts.push_back({header.path, gzip, header.dataOffset, byteSkip, dataBytes});
+  data.fileBytes = fileSize(header.path);
+  return data;
+}
+
+// Detached data: one file, or several that each hold the same number of the fastest axes.
+NrrdData detachedData(const NrrdHeader& header, const NrrdArray& array, bool gzip, std::int64_t byteSkip,
+                      std::int64_t dataBytes) {
+  const std::int64_t dimension = array.dimension;
+  NrrdData data;
+  data.fileBytes = header.headerBytes;
+  std::int64_t subdim = dimension;
+  const auto files = dataFiles(header, subdim, dimension);
+  if (subdim < 1 || subdim > dimension) header.fail("data file sub-dimension " + std::to_string(subdim) + " is out of range");
+  std::int64_t perFile = static_cast<std::int64_t>(inputTypeBytes(array.type));
+  for (std::int64_t a = 0; a < subdim; ++a) perFile *= array.sizes[static_cast<std::size_t>(a)];
+  if (perFile * static_cast<std::int64_t>(files.size()) != dataBytes)
+    header.fail(std::to_string(files.size()) + " data files of " + std::to_string(perFile) + " bytes each do not make the " +
+                std::to_string(dataBytes) + " bytes the sizes need");
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    StreamPart part{files[i], gzip, 0, byteSkip, perFile};
+    std::int64_t size = 0;
+    try {
+      size = fileSize(files[i]);
+    } catch (const DataError& e) {
+      header.fail(std::string("data file ") + std::to_string(i + 1) + " of " + std::to_string(files.size()) + ": " + e.what());
     }
+    data.fileBytes += size;
+    data.parts.push_back(part);
   }
-  // Line skips count newline characters in the file; byte skip -1 means the data is the file's end.
+  return data;
+}
+
+// Line skips count newline characters in the file: the part's data starts after them.
+void skipLines(const NrrdHeader& header, StreamPart& part, std::int64_t lineSkip) {
+  FilePtr file = openFile(part.path);
+  if (fseeko(file.get(), static_cast<off_t>(part.fileOffset), SEEK_SET) != 0)
+    header.fail("cannot seek in " + displayName(part.path));
+  std::int64_t lines = 0;
+  for (int c = 0; lines < lineSkip && (c = std::fgetc(file.get())) != EOF;) {
+    ++part.fileOffset;
+    if (c == '\n') ++lines;
+  }
+  if (lines < lineSkip) header.fail(displayName(part.path) + " has fewer lines than 'line skip' " + std::to_string(lineSkip));
+}
+
+// Raw parts: line skips applied, byte skip -1 (the data is the file's end) resolved, and each
+// file checked to hold what the header says. Gzip parts are checked as they are decompressed.
+void placeRawParts(const NrrdHeader& header, std::vector<StreamPart>& parts, bool gzip, std::int64_t lineSkip) {
   for (auto& part : parts) {
     if (gzip) continue;
     const std::int64_t size = fileSize(part.path);
-    if (lineSkip > 0) {
-      FilePtr file = openFile(part.path);
-      if (fseeko(file.get(), static_cast<off_t>(part.fileOffset), SEEK_SET) != 0)
-        header.fail("cannot seek in " + displayName(part.path));
-      std::int64_t lines = 0;
-      for (int c = 0; lines < lineSkip && (c = std::fgetc(file.get())) != EOF;) {
-        ++part.fileOffset;
-        if (c == '\n') ++lines;
-      }
-      if (lines < lineSkip) header.fail(displayName(part.path) + " has fewer lines than 'line skip' " + std::to_string(lineSkip));
-    }
+    if (lineSkip > 0) skipLines(header, part, lineSkip);
     if (part.skip == -1) part.skip = size - part.fileOffset - part.bytes;
     const std::int64_t needed = part.fileOffset + part.skip + part.bytes;
     if (part.skip < 0 || size < needed)
-      throw DataError(displayName(part.path) + ": truncated: holds " + std::to_string(size) + " bytes, the header " + source +
-                      " needs " + std::to_string(needed));
+      throw DataError(displayName(part.path) + ": truncated: holds " + std::to_string(size) + " bytes, the header " +
+                      header.name + " needs " + std::to_string(needed));
   }
-  description.fileBytes = fileBytes;
-  layout.description = std::move(description);
+}
+
+std::function<std::unique_ptr<ByteStream>()> streamOpener(std::vector<StreamPart> parts) {
   if (parts.size() == 1) {
     const StreamPart part = parts[0];
-    layout.open = [part]() -> std::unique_ptr<ByteStream> {
+    return [part]() -> std::unique_ptr<ByteStream> {
       return part.gzip ? openGzipStream(part.path, part.skip, part.fileOffset)
                        : openRawStream(part.path, part.fileOffset + part.skip);
     };
-  } else {
-    layout.open = [parts]() { return openConcatenatedStream(parts); };
   }
+  return [parts]() { return openConcatenatedStream(parts); };
+}
+
+} // namespace
+
+std::unique_ptr<VolumeBase> openNrrdVolume(const std::filesystem::path& path, const ReadOptions& options) {
+  const NrrdHeader header = readHeader(path);
+  const NrrdArray array = readArray(header);
+  const AxisRoles roles = assignAxisRoles(header, array);
+
+  StreamVolumeLayout layout;
+  layout.decoder.input = array.type;
+  VolumeDescription& description = layout.description;
+  description.source = header.name;
+  const AxisPlacementFields placement = readAxisPlacementFields(header, array.axisCount);
+  description.grid = placeGrid(header, array, roles, placement, description.notes);
+  description.timeValues = timeValues(roles, placement);
+  if (roles.timeAxis)
+    description.notes.push_back(header.name + ": axis 3 (" + std::to_string(roles.steps) + " samples) read as time steps");
+
+  const NrrdEncoding encoding = readEncoding(header, array.type, description.notes);
+  layout.decoder.swapBytes = encoding.swapBytes;
+  chooseOutput(description, layout.decoder, options);
+
+  const std::int64_t voxels = checkedVoxelCount(roles.dims, roles.steps, inputTypeBytes(array.type), header.name);
+  const std::int64_t dataBytes = voxels * static_cast<std::int64_t>(inputTypeBytes(array.type));
+  description.voxelBytes = dataBytes;
+  const NrrdSkips skips = readSkips(header, encoding.gzip);
+  NrrdData data = header.has("data file") ? detachedData(header, array, encoding.gzip, skips.bytes, dataBytes)
+                                          : attachedData(header, encoding.gzip, skips.bytes, dataBytes);
+  placeRawParts(header, data.parts, encoding.gzip, skips.lines);
+  description.fileBytes = data.fileBytes;
+  layout.open = streamOpener(std::move(data.parts));
   return makeStreamVolume(std::move(layout));
 }
 

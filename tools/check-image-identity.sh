@@ -18,7 +18,7 @@
 # (default: a new folder under /tmp, printed at the end).
 set -euo pipefail
 
-usage() { sed -n '2,19p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
+usage() { sed -n '2,18p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
 [[ $# -ge 1 && ( $1 == -h || $1 == --help ) ]] && usage 0
 [[ $# -eq 2 || $# -eq 3 ]] || usage 2
 for binary in "$1" "$2"; do

@@ -53,7 +53,7 @@ target_link_libraries(apbr_renderer_reference PRIVATE embree)
 apbr_renderer_component(particles DEPS apbr_renderer_store)
 # The adaptive controller (APBR's decisions and frame loop, its background threads), GL-free: it
 # drives a back end through ProgressiveBackend (src/adaptive/progressive_backend.hpp).
-apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_frame apbr_renderer_particles)
+apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles
                         apbr_renderer_adaptive)

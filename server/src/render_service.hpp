@@ -47,7 +47,16 @@ struct RenderJob {
   std::vector<std::int64_t> upcomingSteps;
   protocol::Codec codec = protocol::Codec::Jpeg;
   int jpegQuality = 75;
+  /// The quality when the frame turns out to be the last of its view (reachesTarget) and
+  /// `mayBeFinal`: a full-size frame not played may meet the target at once, and it then stays
+  /// on screen, so it is encoded at the still quality whatever the job was asked as.
+  int jpegQualityFinal = 95;
+  bool mayBeFinal = false;
 };
+
+/// A frame is the last of its view when the refinement reached its target and no switch is
+/// pending (the other method's frames are yet to come); the session also asks for full size.
+inline bool reachesTarget(const renderer::AdaptiveFrameStats& stats) { return stats.refined && !stats.preparing; }
 
 /// What comes back: an encoded frame, "unchanged" (refined and nothing changed: no image), or
 /// the error that replaced it.

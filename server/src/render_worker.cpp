@@ -227,7 +227,8 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
   const auto encodeStart = std::chrono::steady_clock::now();
   const auto rgb = compositeRgb8(image, {kFrameBackground[0], kFrameBackground[1], kFrameBackground[2]});
   result.codec = job.codec;
-  result.image = job.codec == protocol::Codec::Png ? encodePng(rgb) : encodeJpeg(rgb, job.jpegQuality);
+  const int quality = job.mayBeFinal && reachesTarget(result.stats) ? job.jpegQualityFinal : job.jpegQuality;
+  result.image = job.codec == protocol::Codec::Png ? encodePng(rgb) : encodeJpeg(rgb, quality);
   result.encodeMs = millisecondsSince(encodeStart);
   return result;
 }

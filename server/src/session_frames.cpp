@@ -83,6 +83,8 @@ void SessionController::submit(FrameKind kind, RenderJob job) {
   job.frameKey = static_cast<std::uint32_t>(framesSent_ + 1);
   job.codec = render_.codec;
   job.jpegQuality = static_cast<int>(kind == FrameKind::Still ? render_.jpegQualityStill : render_.jpegQualityMoving);
+  job.jpegQualityFinal = static_cast<int>(render_.jpegQualityStill);
+  job.mayBeFinal = kind != FrameKind::Playing && !reduced;
 
   InFlight flight;
   flight.kind = kind;
@@ -129,7 +131,7 @@ void SessionController::onRendered(RenderResult result) {
   }
   // A frame is the last of its view when its target is reached at the full size.
   // A pending switch is not still: the other method's frames are yet to come.
-  const bool still = job.kind != FrameKind::Playing && !job.reduced && stats.refined && !stats.preparing;
+  const bool still = job.kind != FrameKind::Playing && !job.reduced && reachesTarget(stats);
   if (job.kind != FrameKind::Playing && job.viewSerial == view_.serial)
     view_.on(still ? ViewEvent::TargetReached : ViewEvent::BelowTarget);
   sendFrame(job, result, still);

@@ -236,7 +236,7 @@ struct AdaptiveRenderer::Impl {
         s.refined = true;
         return;
       }
-      accumulate(r, method, plan, passStats, s);
+      accumulate(r, method, refinement, plan, passStats, s);
     } catch (const GpuBudgetExceeded& e) {
       ipbrRefinement.restart();
       if (opbrRefinement) opbrRefinement->restart();
@@ -264,8 +264,8 @@ struct AdaptiveRenderer::Impl {
   }
 
   /// The plan's ensembles into the accumulation, and the refined image read back.
-  void accumulate(const AdaptiveFrameRequest& r, Method method, const RefinementStep& plan, const FrameStats& passStats,
-                  AdaptiveFrameStats& s) {
+  void accumulate(const AdaptiveFrameRequest& r, Method method, ProgressiveRefinement& refinement,
+                  const RefinementStep& plan, const FrameStats& passStats, AdaptiveFrameStats& s) {
     backend->accumulate(EnsembleBatch{.method = method,
                                       .camera = r.camera,
                                       .grid = info().grid,
@@ -275,12 +275,37 @@ struct AdaptiveRenderer::Impl {
                                       .first = plan.accumulated - plan.ensembles,
                                       .count = plan.ensembles,
                                       .restart = plan.restart});
-    lastImage = backend->resolve(); // waits for the device
+    Image refined = backend->resolve(); // waits for the device
+    std::optional<Image> previous;
+    if (!plan.restart && lastMethod == method) previous = std::move(lastImage);
+    lastImage = std::move(refined);
     lastMethod = method;
+    reportQuality(r, method, plan, previous, *lastImage, refinement);
     s.ensemblesThisFrame = plan.ensembles;
     if (method == Method::Opbr) s.particles = passStats.particles;
     s.ensembles = backend->accumulatedEnsembles();
-    s.refined = plan.done;
+    // The error estimate just reported may meet an RMSE target: this image is then the final one.
+    s.refined = plan.done || refinement.done();
+  }
+
+  /// Feeds the refinement's error estimate, without which an RMSE (PSNR) target never ends a
+  /// refinement. I-PBR's expected estimator without meshes has no variance: every ensemble is
+  /// the same image. Otherwise the change this frame's ensembles made to the refined image
+  /// estimates the per-ensemble variance (ProgressiveRefinement's comment derives it).
+  static void reportQuality(const AdaptiveFrameRequest& r, Method method, const RefinementStep& plan,
+                            const std::optional<Image>& previous, const Image& current,
+                            ProgressiveRefinement& refinement) {
+    if (method == Method::Ipbr && r.render.estimator == IpbrEstimator::Expected && r.meshes.empty()) {
+      refinement.reportVariance(0.0);
+      return;
+    }
+    if (plan.restart || !previous || previous->rgba.size() != current.rgba.size() || current.rgba.empty()) return;
+    double sum = 0.0;
+    for (std::size_t i = 0; i < current.rgba.size(); ++i) {
+      const double d = static_cast<double>(current.rgba[i]) - previous->rgba[i];
+      sum += d * d;
+    }
+    refinement.reportDifference(sum / static_cast<double>(current.rgba.size()));
   }
 
   /// The latest image, or the background where none was ever rendered.

@@ -8,11 +8,13 @@
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/frustum.hpp"
 #include "apbr/renderer/gpu_context.hpp"
+#include "apbr/renderer/image.hpp"
 
 #include <gtest/gtest.h>
 
 #include <atomic>
 #include <chrono>
+#include <cstdio>
 #include <iostream>
 #include <random>
 #include <thread>
@@ -262,6 +264,45 @@ TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
     EXPECT_FALSE(stats.unchanged);
     EXPECT_EQ(stats.ensembles, 1) << "a moved camera restarts";
   }
+}
+
+TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {
+  REQUIRE_GPU();
+  GpuContext context;
+  AdaptiveScene scene;
+  GpuMemoryAccount account("quality", std::int64_t{64} << 20);
+  AdaptiveRendererSettings settings = rendererSettings(1 << 20);
+  settings.refinement.targetEnsembles = 0; // the RMSE target alone ends it (a PSNR target from a client)
+  settings.refinement.maxEnsembles = 256;
+  const double target = 0.01;              // 40 dB
+  settings.refinement.targetRmse = target;
+  AdaptiveRenderer renderer(context, account, *scene.cache, settings);
+  double now = 0.0;
+
+  // The expected estimator without meshes has no variance: its first frame is final.
+  AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Ipbr);
+  AdaptiveFrameStats stats;
+  const Image expected = renderer.frame(r, now += 0.1, &stats);
+  EXPECT_TRUE(stats.refined);
+  EXPECT_EQ(stats.ensembles, settings.refinement.movingEnsembles);
+
+  // The stochastic one refines until the estimated RMSE is under the target, well before the
+  // 256-ensemble bound; the estimate averages about 4096 squared pixel differences per frame
+  // (relative spread a few per cent), so the real RMSE against the expected image, its mean,
+  // is under 1.5x the target.
+  r.render.estimator = IpbrEstimator::Stochastic;
+  Image last;
+  int frames = 0;
+  do {
+    last = renderer.frame(r, now += 0.1, &stats);
+    ASSERT_LT(++frames, 40);
+  } while (!stats.refined);
+  EXPECT_LT(stats.ensembles, settings.refinement.maxEnsembles) << "the target, not the bound, ended it";
+  const double rmse = compareImages(last, expected).rmse;
+  std::printf("RMSE target %.4f: %d ensembles in %d frames, real RMSE %.4f\n", target, stats.ensembles, frames, rmse);
+  EXPECT_LT(rmse, 1.5 * target);
+  renderer.frame(r, now += 0.1, &stats);
+  EXPECT_TRUE(stats.unchanged) << "nothing more is rendered once the target is met";
 }
 
 TEST(AdaptiveRenderer, ATransferFunctionChangeRegeneratesParticlesAndUploadsNewBricks) {

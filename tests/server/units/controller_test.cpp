@@ -129,6 +129,32 @@ TEST_F(ControllerTest, OpenSendsOpenedAndHistogramsAndSubmitsAReducedMovingFrame
   EXPECT_EQ(controller->view().inFlight->kind, FrameKind::Moving);
 }
 
+TEST_F(ControllerTest, AReducedMovingFrameIsNeverTheLastOfItsView) {
+  openTiny();
+  EXPECT_FALSE(render.jobs[0].mayBeFinal) << "reduced: a full-size refinement follows";
+}
+
+/// Moving frames at full size (resolution_scale_moving 1).
+class FullSizeMovingTest : public ControllerTest {
+protected:
+  void SetUp() override {
+    config.resolutionScaleMoving = 1.0;
+    ControllerTest::SetUp();
+  }
+};
+
+TEST_F(FullSizeMovingTest, AMovingFrameThatMeetsTheTargetIsEncodedAtTheStillQuality) {
+  // A full-size moving frame may be the last of its view (the expected estimator meets any
+  // target at once) and then stays on screen: the worker encodes it at the still quality when
+  // its result reaches the target.
+  openTiny();
+  const auto& job = render.jobs[0];
+  EXPECT_EQ(job.width, 48);
+  EXPECT_EQ(job.jpegQuality, config.jpegQualityMoving);
+  EXPECT_TRUE(job.mayBeFinal);
+  EXPECT_EQ(job.jpegQualityFinal, config.jpegQualityStill);
+}
+
 TEST_F(ControllerTest, MovingFrameIsFollowedByFullSizeRefinementUntilTheTarget) {
   openTiny();
   complete(false);

@@ -51,6 +51,11 @@ apbr_renderer_component(reference DEPS apbr_renderer_store apbr_renderer_image)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
 apbr_renderer_component(particles DEPS apbr_renderer_store)
+# The CPU back end (threads through oneTBB, SIMD through Highway); reuses the reference's Embree
+# mesh scene and the particle generator.
+find_package(TBB REQUIRED)
+find_package(HWY REQUIRED)
+apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles TBB::tbb hwy::hwy)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_particles apbr_renderer_adaptive)
 # Embed renderer/src/gl/shaders/* so the back end needs no files at run time.
@@ -60,6 +65,6 @@ target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)
 target_link_libraries(apbr_renderer INTERFACE apbr_renderer_core apbr_renderer_image apbr_renderer_store
-                      apbr_renderer_frame apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl
+                      apbr_renderer_frame apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl apbr_renderer_cpu
                       apbr_renderer_adaptive)
 add_library(apbr::renderer ALIAS apbr_renderer)

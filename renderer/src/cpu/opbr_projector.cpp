@@ -1,0 +1,351 @@
+#include "cpu/opbr_projector.hpp"
+
+#include "core/random.hpp"
+
+#include <tbb/parallel_for.h>
+
+#include <glm/gtc/constants.hpp>
+
+#include <algorithm>
+#include <bit>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+namespace apbr::renderer::cpu {
+
+namespace {
+
+/// Largest reach of a footprint in pixels, as the GL pass (opbr_pass.cpp): bounds one
+/// particle's work; only particles very close to the eye reach it.
+constexpr float kMaxFootprintPixels = 32.0f;
+/// Screen tiles of 64 x 64 pixels: a tile's 64-bit depth keys (32 KiB) stay in L1/L2 while its
+/// bins are applied.
+constexpr int kTileSide = 64;
+/// Particles per binning task: fixed, so the bins (and so nothing at all) depend on threads.
+constexpr std::size_t kChunk = std::size_t{1} << 16;
+
+/// One covered pixel: the depth key (the ray distance's float bits, then the particle index, so
+/// the 64-bit minimum is the GL pass's two-step "nearest, then lowest index") and the pixel.
+struct Fragment {
+  std::uint64_t key;
+  std::uint32_t pixel;
+};
+
+std::uint64_t depthKey(float t, std::uint32_t index) {
+  return (static_cast<std::uint64_t>(std::bit_cast<std::uint32_t>(t)) << 32) | index;
+}
+
+/// The per-pixel rays and camera terms the footprint test uses (float, as the GL pass).
+struct ProjectionCamera {
+  glm::mat4 clipFromWorld{1.0f};
+  glm::vec3 eye{0.0f}, forward{0.0f};
+  float nearPlane = 0.0f, focal = 0.0f;
+  bool perspective = true;
+  int width = 0, height = 0;
+  std::vector<glm::vec3> origins, directions; // per pixel
+};
+
+ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
+  ProjectionCamera pc;
+  glm::dmat4 flipY(1.0); // image row 0 at the top, as Camera::pixelRay
+  flipY[1][1] = -1.0;
+  pc.clipFromWorld = glm::mat4(flipY * camera.projectionMatrix(double(width) / double(height)) * camera.viewMatrix());
+  pc.eye = glm::vec3(camera.eye);
+  pc.forward = glm::vec3(glm::normalize(camera.target - camera.eye));
+  pc.nearPlane = static_cast<float>(camera.nearPlane);
+  pc.perspective = camera.projection == Projection::Perspective;
+  const double half = pc.perspective ? std::tan(glm::radians(camera.fovYDegrees) * 0.5) : 0.5 * camera.orthoHeight;
+  pc.focal = static_cast<float>(height / (2.0 * half));
+  pc.width = width;
+  pc.height = height;
+  pc.origins.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
+  pc.directions.resize(pc.origins.size());
+  for (int y = 0; y < height; ++y)
+    for (int x = 0; x < width; ++x) {
+      const Ray ray = camera.pixelRay(x + 0.5, y + 0.5, width, height);
+      const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+      pc.origins[p] = glm::vec3(ray.origin);
+      pc.directions[p] = glm::vec3(ray.direction);
+    }
+  return pc;
+}
+
+/// opbr_splat.comp for one particle: every pixel its footprint covers, into the tile bins.
+template <typename Emit>
+void splat(const ProjectionCamera& pc, const Particle& particle, std::uint32_t index, std::uint32_t ensemble,
+           std::uint32_t seed, float radius, Emit&& emit) {
+  const glm::vec3 p = particle.position;
+  if (std::isnan(p.x) || std::isnan(p.y) || std::isnan(p.z)) return;
+  const glm::vec4 clip = pc.clipFromWorld * glm::vec4(p, 1.0f);
+  if (!(clip.w > 0.0f) || clip.z < -clip.w || clip.z > clip.w) return;
+  float t, area, reach;
+  if (pc.perspective) {
+    const glm::vec3 toParticle = p - pc.eye;
+    const float s = glm::length(toParticle);
+    const float cosTheta = glm::dot(toParticle / s, pc.forward);
+    t = s - pc.nearPlane / cosTheta;
+    const float scale = radius * pc.focal / (s * cosTheta);
+    area = glm::pi<float>() * scale * scale / cosTheta;
+    reach = scale / cosTheta;
+  } else {
+    t = glm::dot(p - pc.eye, pc.forward) - pc.nearPlane;
+    reach = radius * pc.focal;
+    area = glm::pi<float>() * reach * reach;
+  }
+  if (!(t >= 0.0f)) return;
+  const std::uint64_t key = depthKey(t, index);
+  const float cx = (clip.x / clip.w * 0.5f + 0.5f) * static_cast<float>(pc.width);
+  const float cy = (clip.y / clip.w * 0.5f + 0.5f) * static_cast<float>(pc.height);
+  if (area < 1.0f) {
+    // Under a pixel: the pixel holding the centre, with probability equal to the area, which
+    // keeps the expected coverage (the GL pass's key and draw).
+    const std::uint32_t k = hashKey(index, ensemble, seed, 0x6f706272u);
+    if (static_cast<float>(pcgHash(k ^ pcgHash(0u)) >> 8) * 0x1.0p-24f >= area) return;
+    const int px = static_cast<int>(std::floor(cx)), py = static_cast<int>(std::floor(cy));
+    if (px >= 0 && py >= 0 && px < pc.width && py < pc.height) emit(px, py, key);
+    return;
+  }
+  const float r = radius * std::min(1.0f, kMaxFootprintPixels / reach);
+  reach = std::min(reach, kMaxFootprintPixels) + 1.0f;
+  const int x0 = std::max(static_cast<int>(std::floor(cx - reach)), 0);
+  const int y0 = std::max(static_cast<int>(std::floor(cy - reach)), 0);
+  const int x1 = std::min(static_cast<int>(std::ceil(cx + reach)), pc.width - 1);
+  const int y1 = std::min(static_cast<int>(std::ceil(cy + reach)), pc.height - 1);
+  for (int y = y0; y <= y1; ++y)
+    for (int x = x0; x <= x1; ++x) {
+      const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
+      // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
+      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= r) emit(x, y, key);
+    }
+}
+
+/// The particle's unit normal (particleNormal), or zero where it has none.
+glm::vec3 normalOf(std::uint32_t attributes) {
+  const std::optional<glm::vec3> n = particleNormal(attributes);
+  return n ? *n : glm::vec3(0.0f);
+}
+
+} // namespace
+
+double pixelParticleRadius(const Camera& camera, int height, const GridGeometry& grid) {
+  glm::dvec3 lo, hi;
+  grid.worldBounds(lo, hi);
+  const glm::dvec3 centre = 0.5 * (lo + hi);
+  double worldPerPixel;
+  if (camera.projection == Projection::Orthographic) {
+    worldPerPixel = camera.orthoHeight / height;
+  } else {
+    const double distance = std::max(glm::length(centre - camera.eye), camera.nearPlane);
+    worldPerPixel = 2.0 * distance * std::tan(glm::radians(camera.fovYDegrees) * 0.5) / height;
+  }
+  return 0.5 * worldPerPixel;
+}
+
+/// What the sets depend on: the TF's colour is not part of it (particles keep their scalar and
+/// the colour is applied at projection), so a colour edit reuses them.
+struct ParticleSets::Key {
+  struct Layer {
+    std::size_t field = 0;
+    std::vector<std::pair<double, double>> opacity;
+    double dtRef = 0.0;
+    bool operator==(const Layer&) const = default;
+  };
+  const BrickSource* source = nullptr; // a source's steps are immutable (as for BrickCache)
+  std::int64_t step = 0;
+  std::vector<Layer> layers;
+  double radius = 0.0;
+  std::uint32_t seed = 0;
+  std::int64_t maxPerCell = 0, maxParticles = 0;
+  bool operator==(const Key&) const = default;
+};
+
+ParticleSets::ParticleSets(GpuMemoryAccount& account) : account_(account) {}
+ParticleSets::~ParticleSets() { release(); }
+
+void ParticleSets::release() {
+  sets_.clear();
+  if (bytes_ > 0) account_.release(GpuMemoryUse::Particles, bytes_);
+  bytes_ = 0;
+  key_.reset();
+}
+
+void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& occupancy, double radius, int count,
+                           int threads, FrameStats& stats) {
+  Key key;
+  key.source = &request.scene.bricks->source();
+  key.step = request.scene.step;
+  for (const FieldLayer& layer : request.scene.layers) {
+    Key::Layer l;
+    l.field = layer.field;
+    for (const OpacityPoint& p : layer.tf.opacityPoints()) l.opacity.emplace_back(p.value, p.alpha);
+    l.dtRef = layer.tf.dtRef();
+    key.layers.push_back(std::move(l));
+  }
+  key.radius = radius;
+  key.seed = request.settings.seed;
+  key.maxPerCell = request.settings.particles.maxPerCell;
+  key.maxParticles = request.settings.particles.maxParticles;
+  if (!key_ || !(*key_ == key)) release();
+
+  ParticleGenerationSettings generation;
+  generation.radius = radius;
+  generation.maxPerCell = key.maxPerCell;
+  generation.maxParticles = key.maxParticles;
+  generation.seed = key.seed;
+  generation.threads = threads;
+  const auto started = std::chrono::steady_clock::now();
+  try {
+    while (static_cast<int>(sets_.size()) < count) {
+      ParticleSet set = generateParticles(*request.scene.bricks, request.scene.step, request.scene.layers, occupancy,
+                                          static_cast<int>(sets_.size()), generation);
+      const auto bytes = static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
+      account_.charge(GpuMemoryUse::Particles, bytes); // throws GpuBudgetExceeded
+      bytes_ += bytes;
+      sets_.push_back(std::move(set));
+    }
+  } catch (...) {
+    release(); // nothing stays charged
+    throw;
+  }
+  key_ = std::make_unique<Key>(std::move(key));
+  stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  stats.particles = 0;
+  for (int e = 0; e < count; ++e) {
+    const ParticleSet& s = sets_[static_cast<std::size_t>(e)];
+    stats.particles += static_cast<std::int64_t>(s.particles.size());
+    stats.cappedCells += s.cappedCells;
+    stats.particleCapReached = stats.particleCapReached || s.capReached;
+  }
+  stats.particleBytes = bytes_;
+}
+
+Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radiusWorld,
+                       std::int64_t* projected) {
+  const FrameRequest& request = *setup.request;
+  const FrameSettings& settings = request.settings;
+  const int width = settings.base.width, height = settings.base.height;
+  const ProjectionCamera pc = makeProjection(request.camera, width, height);
+  const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
+  const auto tileCount = static_cast<std::size_t>(tilesX * tilesY);
+  const auto radius = static_cast<float>(radiusWorld);
+  const int ensembles = settings.ensembles;
+  const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
+
+  // The meshes' stochastic transparency, as in I-PBR (mesh.frag's keys): per pixel and set, the
+  // surviving surface's distance and shaded colour.
+  std::vector<float> meshDistance;
+  std::vector<glm::vec3> meshColour;
+  if (setup.meshes) {
+    meshDistance.assign(pixels * static_cast<std::size_t>(ensembles), std::numeric_limits<float>::infinity());
+    meshColour.assign(meshDistance.size(), glm::vec3(0.0f));
+    tbb::parallel_for(0, height, [&](int y) {
+      std::vector<reference::MeshHit> hits;
+      for (int x = 0; x < width; ++x) {
+        const Ray ray = request.camera.pixelRay(x + 0.5, y + 0.5, width, height);
+        setup.meshes->intersectAll(ray, request.camera.farDistance(ray), hits);
+        const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+        for (int e = 0; e < ensembles; ++e) {
+          const std::uint32_t ensembleKey = pcgHash(settings.seed) ^ static_cast<std::uint32_t>(e) ^ (settings.frame << 16);
+          for (const reference::MeshHit& hit : hits) {
+            const TriangleMesh& mesh = request.scene.meshes[hit.mesh];
+            const std::uint32_t key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
+                                              hit.primitive ^ (hit.mesh << 24), ensembleKey);
+            if (!(static_cast<float>(pcgHash(key ^ pcgHash(0u)) >> 8) * 0x1.0p-24f < mesh.opacity)) continue;
+            glm::vec3 c = mesh.colour;
+            if (setup.shading) {
+              const float nl = std::min(std::abs(static_cast<float>(glm::dot(hit.normal, ray.direction))), 1.0f);
+              c = c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
+            }
+            const std::size_t at = static_cast<std::size_t>(e) * pixels + p;
+            meshDistance[at] = static_cast<float>(hit.t);
+            meshColour[at] = c;
+            break;
+          }
+        }
+      }
+    });
+  }
+
+  std::vector<glm::vec4> sum(pixels, glm::vec4(0.0f));
+  std::vector<float> depth(pixels, std::numeric_limits<float>::infinity());
+  std::vector<std::uint64_t> winners(pixels);
+  std::int64_t fragments = 0;
+  const glm::vec4 background(settings.base.background);
+  for (int e = 0; e < ensembles; ++e) {
+    const ParticleSet& set = sets[static_cast<std::size_t>(e)];
+    const std::size_t count = set.particles.size();
+    const std::size_t chunks = (count + kChunk - 1) / kChunk;
+    // Binning: chunk c's fragments for tile t in bins[c * tiles + t].
+    std::vector<std::vector<Fragment>> bins(chunks * tileCount);
+    tbb::parallel_for(std::size_t{0}, chunks, [&](std::size_t c) {
+      const std::size_t end = std::min(count, (c + 1) * kChunk);
+      for (std::size_t i = c * kChunk; i < end; ++i)
+        splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), settings.seed, radius,
+              [&](int x, int y, std::uint64_t key) {
+                const std::size_t tile = static_cast<std::size_t>((y / kTileSide) * tilesX + x / kTileSide);
+                bins[c * tileCount + tile].push_back(
+                    {key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
+              });
+    });
+    for (const auto& bin : bins) fragments += static_cast<std::int64_t>(bin.size());
+    // Depth test and resolve per tile: a tile's pixels are one task's alone.
+    tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
+      const int tx = static_cast<int>(tile) % tilesX, ty = static_cast<int>(tile) / tilesX;
+      const int x0 = tx * kTileSide, y0 = ty * kTileSide;
+      const int x1 = std::min(width, x0 + kTileSide), y1 = std::min(height, y0 + kTileSide);
+      for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+          const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+          // The surviving surface occludes the particles behind it (opbr_clear.comp).
+          const float t = setup.meshes ? meshDistance[static_cast<std::size_t>(e) * pixels + p]
+                                       : std::numeric_limits<float>::infinity();
+          winners[p] = depthKey(t, 0xffffffffu);
+        }
+      for (std::size_t c = 0; c < chunks; ++c)
+        for (const Fragment& f : bins[c * tileCount + tile]) winners[f.pixel] = std::min(winners[f.pixel], f.key);
+      for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+          const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+          const auto index = static_cast<std::uint32_t>(winners[p] & 0xffffffffu);
+          const float t = std::bit_cast<float>(static_cast<std::uint32_t>(winners[p] >> 32));
+          glm::vec4 rgba;
+          if (index != 0xffffffffu) {
+            std::size_t layer = 0;
+            for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
+              if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
+            const std::uint32_t attributes = set.particles[index].attributes;
+            const float value = set.quantisation[layer].decode(particleScalarCode(attributes));
+            glm::vec3 c = setup.tfs[layer].colour(value);
+            if (setup.shading) {
+              const glm::vec3 n = normalOf(attributes);
+              const float length = glm::length(n);
+              if (!(length > 0.0f)) {
+                c *= setup.ambient + setup.diffuse;
+              } else {
+                const float nl = std::min(std::abs(glm::dot(n / length, pc.directions[p])), 1.0f);
+                c = c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
+              }
+            }
+            rgba = glm::vec4(c, 1.0f);
+          } else if (t < std::numeric_limits<float>::infinity()) {
+            rgba = glm::vec4(meshColour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
+          } else {
+            rgba = background;
+          }
+          sum[p] += rgba;
+          depth[p] = t; // as the GL pass: the last set's depth
+        }
+    });
+  }
+  if (projected) *projected = fragments;
+  Image image(width, height);
+  const float inverse = 1.0f / static_cast<float>(ensembles);
+  for (std::size_t p = 0; p < pixels; ++p) {
+    for (int c = 0; c < 4; ++c) image.rgba[4 * p + static_cast<std::size_t>(c)] = sum[p][c] * inverse;
+    image.depth[p] = depth[p];
+  }
+  return image;
+}
+
+} // namespace apbr::renderer::cpu

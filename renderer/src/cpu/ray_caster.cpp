@@ -1,0 +1,645 @@
+#include "cpu/ray_caster.hpp"
+
+#include "core/random.hpp"
+#include "cpu/simd_samples.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace apbr::renderer::cpu {
+
+namespace {
+
+constexpr double kInfinity = std::numeric_limits<double>::infinity();
+
+/// Uniform in [0, 1) for counter `counter` of stream `key`: RandomStream's value, drawn at any
+/// counter directly (random.glsl: RandomStream(key, counter) then uniform01).
+float uniformAt(std::uint32_t key, std::uint32_t counter) {
+  return static_cast<float>(pcgHash(key ^ pcgHash(counter)) >> 8) * 0x1.0p-24f;
+}
+
+/// A layer's contribution at one sample.
+struct LayerSample {
+  float a = 0.0f;
+  float sigma = 0.0f;
+  glm::vec3 colour{0.0f};
+};
+
+/// Reads and interpolates one layer's field at one index point from its block.
+class LayerReader {
+public:
+  LayerReader(const FrameSetup& s, const VoxelBlock& block, std::size_t layer)
+      : setup_(s), block_(block), tf_(s.tfs[layer]), missing_(s.missingValues[layer]) {}
+
+  /// Rule 4 and 5 at p for a segment of length h: false where the layer adds nothing.
+  bool sample(const glm::dvec3& p, float h, bool withSigma, bool withColour, const glm::vec3& direction,
+              LayerSample& out) const {
+    switch (block_.type) {
+    case ScalarType::UInt8: return sampleTyped<std::uint8_t>(p, h, withSigma, withColour, direction, out);
+    case ScalarType::UInt16: return sampleTyped<std::uint16_t>(p, h, withSigma, withColour, direction, out);
+    case ScalarType::Int16: return sampleTyped<std::int16_t>(p, h, withSigma, withColour, direction, out);
+    case ScalarType::Float32: return sampleTyped<float>(p, h, withSigma, withColour, direction, out);
+    }
+    return false;
+  }
+
+private:
+  std::int64_t offsetOf(const std::array<std::int64_t, 3>& lo) const {
+    const std::int64_t e = block_.edge;
+    return ((lo[2] - block_.origin[2]) * e + (lo[1] - block_.origin[1])) * e + (lo[0] - block_.origin[0]);
+  }
+
+  template <typename T> void corners(std::int64_t offset, float v[8]) const {
+    const T* d = static_cast<const T*>(block_.data()) + offset;
+    const std::int64_t e = block_.edge, e2 = e * e;
+    v[0] = static_cast<float>(d[0]);
+    v[1] = static_cast<float>(d[1]);
+    v[2] = static_cast<float>(d[e]);
+    v[3] = static_cast<float>(d[e + 1]);
+    v[4] = static_cast<float>(d[e2]);
+    v[5] = static_cast<float>(d[e2 + 1]);
+    v[6] = static_cast<float>(d[e2 + e]);
+    v[7] = static_cast<float>(d[e2 + e + 1]);
+  }
+
+  template <typename T> float voxel(std::int64_t offset) const {
+    return static_cast<float>(static_cast<const T*>(block_.data())[offset]);
+  }
+
+  /// reference::interpolate for a block holding special voxels: missing corners dropped and the
+  /// rest renormalised, infinities as the TF's end values, the result clamped to the corners.
+  template <typename T> bool interpolateChecked(const glm::dvec3& p, float& value, float& weight, float v[8]) const {
+    const std::array<std::int64_t, 3> lo{static_cast<std::int64_t>(std::floor(p.x)), static_cast<std::int64_t>(std::floor(p.y)),
+                                         static_cast<std::int64_t>(std::floor(p.z))};
+    const float fx = static_cast<float>(p.x - static_cast<double>(lo[0]));
+    const float fy = static_cast<float>(p.y - static_cast<double>(lo[1]));
+    const float fz = static_cast<float>(p.z - static_cast<double>(lo[2]));
+    const std::int64_t offset = offsetOf(lo);
+    const std::int64_t e = block_.edge, e2 = e * e;
+    const std::int64_t at[8] = {0, 1, e, e + 1, e2, e2 + 1, e2 + e, e2 + e + 1};
+    bool allValid = true;
+    float low = std::numeric_limits<float>::infinity(), high = -low;
+    for (int c = 0; c < 8; ++c) {
+      const T raw = static_cast<const T*>(block_.data())[offset + at[c]];
+      float x = static_cast<float>(raw);
+      if (std::isnan(x) || (missing_ && static_cast<float>(raw) == *missing_)) {
+        x = std::numeric_limits<float>::quiet_NaN();
+        allValid = false;
+      } else {
+        if (std::isinf(x)) x = x > 0.0f ? tf_.infHigh() : tf_.infLow();
+        low = std::min(low, x);
+        high = std::max(high, x);
+      }
+      v[c] = x;
+    }
+    if (allValid) {
+      value = trilinear(v, fx, fy, fz);
+      weight = 1.0f;
+    } else {
+      float sum = 0.0f;
+      weight = 0.0f;
+      for (int c = 0; c < 8; ++c) {
+        if (std::isnan(v[c])) continue;
+        const float w = ((c & 1) ? fx : 1.0f - fx) * ((c & 2) ? fy : 1.0f - fy) * ((c & 4) ? fz : 1.0f - fz);
+        sum += w * v[c];
+        weight += w;
+      }
+      if (!(weight > 0.0f)) return false;
+      value = sum / weight;
+      weight = std::min(weight, 1.0f);
+    }
+    value = std::clamp(value, low, high);
+    return true;
+  }
+
+  static float lerp(float a, float b, float t) { return a + t * (b - a); }
+  /// The reference's nested lerps: equal corners give exactly their value.
+  static float trilinear(const float v[8], float fx, float fy, float fz) {
+    const float c00 = lerp(v[0], v[1], fx), c10 = lerp(v[2], v[3], fx);
+    const float c01 = lerp(v[4], v[5], fx), c11 = lerp(v[6], v[7], fx);
+    return lerp(lerp(c00, c10, fy), lerp(c01, c11, fy), fz);
+  }
+  static float lerp2(float a00, float a10, float a01, float a11, float s, float t) {
+    return lerp(lerp(a00, a10, s), lerp(a01, a11, s), t);
+  }
+
+  /// Rule 5's central differences from the 32 voxels they share (ipbr.comp's sharedGradient):
+  /// each side value is a bilinear mix of a slice with the sample's own fractions. Only for
+  /// blocks without special voxels.
+  template <typename T> glm::vec3 sharedGradient(std::int64_t offset, const float v[8], float fx, float fy, float fz) const {
+    const std::int64_t e = block_.edge, e2 = e * e;
+    float ex[8], ey[8], ez[8];
+    for (int c = 0; c < 8; ++c) {
+      const std::int64_t bx = c & 1, by = (c >> 1) & 1, bz = c >> 2;
+      const std::int64_t sx = 3 * bx - 1, sy = 3 * by - 1, sz = 3 * bz - 1;
+      ex[c] = voxel<T>(offset + bz * e2 + by * e + sx);
+      ey[c] = voxel<T>(offset + bz * e2 + sy * e + bx);
+      ez[c] = voxel<T>(offset + sz * e2 + by * e + bx);
+    }
+    glm::vec3 g;
+    const float xm = lerp2(ex[0], ex[2], ex[4], ex[6], fy, fz), x0 = lerp2(v[0], v[2], v[4], v[6], fy, fz);
+    const float x1 = lerp2(v[1], v[3], v[5], v[7], fy, fz), x2 = lerp2(ex[1], ex[3], ex[5], ex[7], fy, fz);
+    g.x = 0.5f * (lerp(x1, x2, fx) - lerp(xm, x0, fx));
+    const float ym = lerp2(ey[0], ey[1], ey[4], ey[5], fx, fz), y0 = lerp2(v[0], v[1], v[4], v[5], fx, fz);
+    const float y1 = lerp2(v[2], v[3], v[6], v[7], fx, fz), y2 = lerp2(ey[2], ey[3], ey[6], ey[7], fx, fz);
+    g.y = 0.5f * (lerp(y1, y2, fy) - lerp(ym, y0, fy));
+    const float zm = lerp2(ez[0], ez[1], ez[2], ez[3], fx, fy), z0 = lerp2(v[0], v[1], v[2], v[3], fx, fy);
+    const float z1 = lerp2(v[4], v[5], v[6], v[7], fx, fy), z2 = lerp2(ez[4], ez[5], ez[6], ez[7], fx, fy);
+    g.z = 0.5f * (lerp(z1, z2, fz) - lerp(zm, z0, fz));
+    return g;
+  }
+
+  /// Rule 5 with one-sided differences where a side has no valid voxel (reference worldNormal).
+  template <typename T> glm::vec3 checkedGradient(const glm::dvec3& p, float centre) const {
+    glm::vec3 g(0.0f);
+    float scratch[8];
+    for (int a = 0; a < 3; ++a) {
+      glm::dvec3 plus = p, minus = p;
+      plus[a] += 1.0;
+      minus[a] -= 1.0;
+      float vp = 0, wp = 0, vm = 0, wm = 0;
+      const bool hp = interpolateChecked<T>(plus, vp, wp, scratch) && wp > 0.0f;
+      const bool hm = interpolateChecked<T>(minus, vm, wm, scratch) && wm > 0.0f;
+      g[a] = hp && hm ? 0.5f * (vp - vm) : hp ? vp - centre : hm ? centre - vm : 0.0f;
+    }
+    return g;
+  }
+
+  glm::vec3 shade(const glm::vec3& c, const glm::vec3& indexGradient, const glm::vec3& direction) const {
+    const glm::vec3 g = setup_.gradientToWorld * indexGradient;
+    const float length = glm::length(g);
+    if (!(length > 0.0f) || !std::isfinite(length)) return c * (setup_.ambient + setup_.diffuse);
+    const float nl = std::min(std::abs(glm::dot(g / length, direction)), 1.0f);
+    return c * (setup_.ambient + setup_.diffuse * nl) + glm::vec3(setup_.specular * std::pow(nl, setup_.shininess));
+  }
+
+  template <typename T>
+  bool sampleTyped(const glm::dvec3& p, float h, bool withSigma, bool withColour, const glm::vec3& direction,
+                   LayerSample& out) const {
+    float v[8];
+    float value = 0.0f, weight = 1.0f;
+    std::int64_t offset = 0;
+    float fx = 0, fy = 0, fz = 0;
+    if (!block_.special) {
+      const std::array<std::int64_t, 3> lo{static_cast<std::int64_t>(std::floor(p.x)), static_cast<std::int64_t>(std::floor(p.y)),
+                                           static_cast<std::int64_t>(std::floor(p.z))};
+      fx = static_cast<float>(p.x - static_cast<double>(lo[0]));
+      fy = static_cast<float>(p.y - static_cast<double>(lo[1]));
+      fz = static_cast<float>(p.z - static_cast<double>(lo[2]));
+      offset = offsetOf(lo);
+      corners<T>(offset, v);
+      value = trilinear(v, fx, fy, fz);
+    } else if (!interpolateChecked<T>(p, value, weight, v)) {
+      return false;
+    }
+    const float alphaTf = tf_.alpha(value);
+    out.a = tf_.corrected(alphaTf, weight * h);
+    if (!(out.a > 0.0f)) return false;
+    out.sigma = withSigma ? tf_.extinction(alphaTf) * weight : 0.0f;
+    if (withColour) {
+      out.colour = tf_.colour(value);
+      if (setup_.shading) {
+        const glm::vec3 g = block_.special ? checkedGradient<T>(p, value) : sharedGradient<T>(offset, v, fx, fy, fz);
+        out.colour = shade(out.colour, g, direction);
+      }
+    }
+    return true;
+  }
+
+  const FrameSetup& setup_;
+  const VoxelBlock& block_;
+  const DenseTransferFunction& tf_;
+  const std::optional<float>& missing_;
+};
+
+/// All layers at one sample (rule 4's fusion of independent media).
+struct Sample {
+  float alpha = 0.0f;           // 1 - prod(1 - a_i), or the single layer's own a_i
+  float transmittance = 1.0f;   // prod(1 - a_i)
+  int contributing = 0;
+  glm::vec3 colour{0.0f};       // the extinction-weighted mix (only when asked for)
+};
+
+/// The march state of one brick region along one ray interval.
+struct BrickCursor {
+  std::int64_t brick = -1;
+  std::uint32_t mask = 0;
+  glm::dvec3 low{0.0}, high{-1.0};
+};
+
+class PixelRenderer {
+public:
+  PixelRenderer(const FrameSetup& setup, TileCounters& counters)
+      : s_(setup), r_(setup.request->settings), counters_(counters) {
+    layers_ = setup.tfs.size();
+    ensembles_ = r_.method == Method::Ipbr ? r_.ensembles : 1;
+    if (r_.estimator == IpbrEstimator::Stochastic || setup.meshes) state_.resize(static_cast<std::size_t>(ensembles_));
+  }
+
+  void render(int x, int y, float* rgba, float* depthOut);
+
+private:
+  struct EnsembleState {
+    std::uint32_t key = 0;
+    bool open = true;       // still marching
+    int survivor = -1;      // index into hits_ of this ensemble's surviving surface, -1: none
+    float depth = std::numeric_limits<float>::infinity();
+  };
+
+  /// Rule 4 at p: every layer's contribution, fused.
+  void evaluate(const glm::dvec3& p, float h, std::uint32_t mask, std::int64_t brick, bool withColour,
+                const glm::vec3& direction, Sample& out, LayerSample* perLayer = nullptr, int* which = nullptr) const {
+    out = Sample{};
+    const bool withSigma = layers_ > 1;
+    float singleAlpha = 0.0f, sumSigma = 0.0f;
+    glm::vec3 sumSigmaColour(0.0f), sumColour(0.0f), singleColour(0.0f);
+    for (std::size_t i = 0; i < layers_; ++i) {
+      if (!((mask >> i) & 1u)) continue;
+      const VoxelBlock* block = s_.layerBlocks[static_cast<std::size_t>(brick) * layers_ + i];
+      if (!block) continue;
+      LayerSample ls;
+      if (!LayerReader(s_, *block, i).sample(p, h, withSigma || perLayer, withColour, direction, ls)) continue;
+      out.transmittance *= 1.0f - ls.a;
+      singleAlpha = ls.a;
+      if (perLayer) {
+        perLayer[out.contributing] = ls;
+        which[out.contributing] = static_cast<int>(i);
+      }
+      ++out.contributing;
+      if (withColour) {
+        sumSigma += ls.sigma;
+        sumSigmaColour += ls.sigma * ls.colour;
+        sumColour += ls.colour;
+        singleColour = ls.colour;
+      }
+    }
+    if (out.contributing == 0) return;
+    out.alpha = out.contributing == 1 ? singleAlpha : 1.0f - out.transmittance;
+    if (out.contributing == 1) out.transmittance = 1.0f - singleAlpha;
+    if (withColour)
+      out.colour = out.contributing == 1 ? singleColour
+                   : sumSigma > 0.0f  ? sumSigmaColour / sumSigma
+                                      : sumColour / static_cast<float>(out.contributing);
+  }
+
+  /// Moves the cursor to the brick holding p's clamped lower corner and returns the first sample
+  /// index that may lie outside it: samples before it are at least one segment length h inside
+  /// the region, far beyond rounding, so they need no test (the 3-D DDA's exit distance).
+  std::int64_t enterBrick(const glm::dvec3& p, const glm::dvec3& ob, const glm::dvec3& d, double h, std::int64_t k,
+                          std::int64_t n, BrickCursor& c) const {
+    std::array<std::int64_t, 3> b{};
+    for (int a = 0; a < 3; ++a) {
+      const double q = std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[static_cast<std::size_t>(a)] - 1));
+      b[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(q) / s_.brickSize;
+    }
+    c.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
+    c.mask = s_.brickMask[static_cast<std::size_t>(c.brick)];
+    double exitT = kInfinity;
+    for (int a = 0; a < 3; ++a) {
+      const auto ua = static_cast<std::size_t>(a);
+      const double low = static_cast<double>(b[ua] * s_.brickSize), high = low + static_cast<double>(s_.brickSize);
+      const bool first = b[ua] == 0, last = b[ua] == s_.brickCounts[ua] - 1;
+      if (d[a] > 0.0 && !last) exitT = std::min(exitT, (high - ob[a]) / d[a]);
+      if (d[a] < 0.0 && !first) exitT = std::min(exitT, (low - ob[a]) / d[a]);
+    }
+    if (exitT == kInfinity) return n;
+    const double next = std::floor(exitT / h - 0.5);
+    return next >= static_cast<double>(n) ? n : std::max(k + 1, static_cast<std::int64_t>(next));
+  }
+
+  /// Rule 3 over [from, to] (world t): n equal segments, a sample at each midpoint. `visit(k, t0,
+  /// h, sample, p, brick, mask)` gets every sample with alpha > 0 and returns false to stop.
+  template <typename Visit>
+  bool march(double from, double to, const glm::dvec3& o, const glm::dvec3& d, bool withColour,
+             const glm::vec3& direction, Visit&& visit) {
+    const double length = to - from;
+    const auto n = std::max<std::int64_t>(1, static_cast<std::int64_t>(std::ceil(length / s_.dt)));
+    const double h = length / static_cast<double>(n);
+    const auto hf = static_cast<float>(h);
+    // Positions from the interval's start, so that t stays small where it is rounded.
+    const glm::dvec3 ob = o + from * d;
+    BrickCursor cursor;
+    std::int64_t check = 0;
+    const bool simd = s_.simd && layers_ == 1;
+    if (simd) {
+      batch_.tf = &s_.tfs[0];
+      batch_.stride = h * d;
+      batch_.length = hf;
+      batch_.colour = withColour;
+      batch_.shading = s_.shading;
+      batch_.ambient = s_.ambient;
+      batch_.diffuse = s_.diffuse;
+      batch_.specular = s_.specular;
+      batch_.shininess = s_.shininess;
+      batch_.gradientToWorld = s_.gradientToWorld;
+      batch_.direction = direction;
+    }
+    for (std::int64_t k = 0; k < n;) {
+      const glm::dvec3 p = ob + ((static_cast<double>(k) + 0.5) * h) * d;
+      if (k >= check) {
+        check = enterBrick(p, ob, d, h, k, n, cursor);
+        if (cursor.mask == 0) {
+          // Empty under every layer: whole segments skipped, so the positions (and the RNG
+          // counters) of the samples after the gap are those of a full march.
+          counters_.skipped += check - k;
+          k = check;
+          continue;
+        }
+      }
+      const VoxelBlock* block = simd ? s_.layerBlocks[static_cast<std::size_t>(cursor.brick)] : nullptr;
+      if (block && !block->special) {
+        // The run [k, check) lies in this brick: SIMD batches of it, composited in order.
+        while (k < check) {
+          const int count = static_cast<int>(std::min<std::int64_t>(kSampleBatch, check - k));
+          batch_.block = block;
+          batch_.count = count;
+          batch_.first = ob + ((static_cast<double>(k) + 0.5) * h) * d -
+                         glm::dvec3(block->origin[0], block->origin[1], block->origin[2]);
+          sampleBatch(batch_);
+          counters_.samples += count;
+          for (int j = 0; j < count; ++j) {
+            if (!(batch_.alpha[j] > 0.0f)) continue;
+            Sample sample;
+            sample.alpha = batch_.alpha[j];
+            sample.transmittance = 1.0f - sample.alpha;
+            sample.contributing = 1;
+            sample.colour = {batch_.red[j], batch_.green[j], batch_.blue[j]};
+            const std::int64_t kj = k + j;
+            const glm::dvec3 pj = ob + ((static_cast<double>(kj) + 0.5) * h) * d;
+            if (!visit(kBase_ + kj, from + static_cast<double>(kj) * h, h, sample, pj, cursor.brick, cursor.mask)) {
+              kBase_ += n;
+              return false;
+            }
+          }
+          k += count;
+        }
+        continue;
+      }
+      ++counters_.samples;
+      Sample sample;
+      evaluate(p, hf, cursor.mask, cursor.brick, withColour, direction, sample);
+      if (sample.contributing > 0 &&
+          !visit(kBase_ + k, from + static_cast<double>(k) * h, h, sample, p, cursor.brick, cursor.mask)) {
+        kBase_ += n;
+        return false;
+      }
+      ++k;
+    }
+    kBase_ += n;
+    return true;
+  }
+
+  glm::vec3 meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const;
+  void survivors(int x, int y);
+  void renderExpected(int x, int y, const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& direction, double spanBegin,
+                      double spanEnd, float* rgba, float* depth);
+  void renderStochastic(int x, int y, const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& direction, double spanBegin,
+                        double spanEnd, float* rgba, float* depth);
+
+  const FrameSetup& s_;
+  const FrameSettings& r_;
+  TileCounters& counters_;
+  std::size_t layers_ = 0;
+  int ensembles_ = 1;
+  std::int64_t kBase_ = 0;
+  std::vector<EnsembleState> state_;
+  std::vector<reference::MeshHit> hits_;
+  SampleBatch batch_;
+};
+
+glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {
+  const TriangleMesh& mesh = s_.request->scene.meshes[hit.mesh];
+  const glm::vec3 c = mesh.colour;
+  if (!s_.shading) return c;
+  const float nl = std::min(std::abs(static_cast<float>(glm::dot(hit.normal, direction))), 1.0f);
+  return c * (s_.ambient + s_.diffuse * nl) + glm::vec3(s_.specular * std::pow(nl, s_.shininess));
+}
+
+/// Stochastic transparency (mesh.frag): each hit survives with its mesh's opacity, keyed as the
+/// GL mesh pass keys its fragments; the nearest survivor is the ensemble's surface.
+void PixelRenderer::survivors(int x, int y) {
+  for (int e = 0; e < ensembles_; ++e) {
+    EnsembleState& st = state_[static_cast<std::size_t>(e)];
+    st.survivor = -1;
+    const std::uint32_t ensembleKey = pcgHash(r_.seed) ^ static_cast<std::uint32_t>(e) ^ (r_.frame << 16);
+    for (std::size_t j = 0; j < hits_.size(); ++j) {
+      const reference::MeshHit& hit = hits_[j];
+      const float opacity = s_.request->scene.meshes[hit.mesh].opacity;
+      const std::uint32_t key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
+                                        hit.primitive ^ (hit.mesh << 24), ensembleKey);
+      if (uniformAt(key, 0) < opacity) {
+        st.survivor = static_cast<int>(j);
+        break;
+      }
+    }
+  }
+}
+
+void PixelRenderer::render(int x, int y, float* rgba, float* depth) {
+  const FrameRequest& q = *s_.request;
+  const int w = r_.base.width, hgt = r_.base.height;
+  const Ray ray = q.camera.pixelRay(x + 0.5, y + 0.5, w, hgt);
+  const double tFar = q.camera.farDistance(ray);
+  const glm::dvec3 o = glm::dvec3(s_.indexFromWorld * glm::dvec4(ray.origin, 1.0));
+  const glm::dvec3 d = glm::dmat3(s_.indexFromWorld) * ray.direction;
+  double spanBegin = 0.0, spanEnd = -1.0;
+  if (layers_ > 0) {
+    double tIn = -kInfinity, tOut = kInfinity;
+    for (int a = 0; a < 3; ++a) {
+      if (d[a] == 0.0) {
+        if (o[a] < s_.boxLow[a] || o[a] > s_.boxHigh[a]) tOut = -kInfinity;
+        continue;
+      }
+      const double t1 = (s_.boxLow[a] - o[a]) / d[a], t2 = (s_.boxHigh[a] - o[a]) / d[a];
+      tIn = std::max(tIn, std::min(t1, t2));
+      tOut = std::min(tOut, std::max(t1, t2));
+    }
+    spanBegin = std::max(tIn, 0.0);
+    spanEnd = std::min(tOut, tFar);
+  }
+  hits_.clear();
+  if (s_.meshes) {
+    s_.meshes->intersectAll(ray, tFar, hits_);
+    survivors(x, y);
+  }
+  kBase_ = 0;
+  if (r_.estimator == IpbrEstimator::Expected)
+    renderExpected(x, y, o, d, ray.direction, spanBegin, spanEnd, rgba, depth);
+  else
+    renderStochastic(x, y, o, d, ray.direction, spanBegin, spanEnd, rgba, depth);
+}
+
+/// The expected estimator: the samples composited front to back (rules 7 and 8). With meshes,
+/// each ensemble's surviving surface is opaque and the volume is composited exactly up to it:
+/// one march serves every ensemble, each taking the accumulation as it stands at its surface.
+void PixelRenderer::renderExpected(int, int, const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& direction,
+                                   double spanBegin, double spanEnd, float* rgba, float* depthOut) {
+  glm::vec3 colour(0.0f);
+  float opacity = 0.0f, transmittance = 1.0f;
+  double depth = kInfinity;
+  bool terminated = false;
+  const glm::vec3 dir(direction);
+  auto visit = [&](std::int64_t, double start, double h, const Sample& sm, const glm::dvec3&, std::int64_t, std::uint32_t) {
+    const float before = opacity, t0 = transmittance;
+    const float weight = t0 * sm.alpha;
+    colour += weight * sm.colour;
+    opacity += weight;
+    if (depth == kInfinity && before < 0.5f && opacity >= 0.5f) {
+      double s = 0.0;
+      if (sm.alpha < 1.0f) {
+        s = h * std::log1p(-(0.5 - static_cast<double>(before)) / static_cast<double>(t0)) / std::log1p(-static_cast<double>(sm.alpha));
+        s = std::isfinite(s) ? std::clamp(s, 0.0, h) : 0.0;
+      }
+      depth = start + s;
+    }
+    transmittance = t0 * sm.transmittance;
+    if (transmittance <= 0.0f || transmittance < s_.termination) {
+      terminated = true;
+      return false;
+    }
+    return true;
+  };
+
+  const glm::vec4 bg(r_.base.background);
+  glm::vec4 sum(0.0f);
+  int closed = 0; // ensembles whose result is in `sum`
+  double cursor = spanBegin;
+  for (std::size_t j = 0; j < hits_.size() && !terminated; ++j) {
+    const reference::MeshHit& hit = hits_[j];
+    if (cursor < spanEnd && hit.t > cursor) {
+      const double end = std::min(hit.t, spanEnd);
+      march(cursor, end, o, d, true, dir, visit);
+      cursor = end;
+    }
+    if (terminated) break;
+    // The ensembles whose surface this is end here, the surface opaque behind the volume.
+    int here = 0;
+    for (const EnsembleState& st : state_) here += st.survivor == static_cast<int>(j) ? 1 : 0;
+    if (here > 0) {
+      const glm::vec3 surface = meshColour(hit, direction);
+      sum += static_cast<float>(here) * glm::vec4(colour + transmittance * surface, opacity + transmittance);
+      closed += here;
+      if (static_cast<std::size_t>(ensembles_ - 1) < state_.size() && state_.back().survivor == static_cast<int>(j) &&
+          depth == kInfinity)
+        depth = hit.t;
+    }
+    if (closed == ensembles_) break;
+  }
+  if (!terminated && closed < ensembles_ && cursor < spanEnd) march(cursor, spanEnd, o, d, true, dir, visit);
+  // The rest (no surviving surface, or terminated first) see the volume and the background.
+  sum += static_cast<float>(ensembles_ - closed) * (glm::vec4(colour, opacity) + transmittance * bg);
+  const glm::vec4 result = sum / static_cast<float>(ensembles_);
+  rgba[0] = result.r;
+  rgba[1] = result.g;
+  rgba[2] = result.b;
+  rgba[3] = result.a;
+  *depthOut = static_cast<float>(depth);
+}
+
+/// The stochastic estimator (ipbr.comp without IPBR_EXPECTED): at each sample a particle is born
+/// with probability alpha, drawn from counter 2k of the ensemble's pixel key; the first birth
+/// gives the pixel. All ensembles share one march (their samples and alphas are the same; only
+/// the draws differ), which runs until every ensemble is born, met its surface or terminated.
+void PixelRenderer::renderStochastic(int x, int y, const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& direction,
+                                     double spanBegin, double spanEnd, float* rgba, float* depthOut) {
+  const glm::vec3 dir(direction);
+  glm::vec4 sum(0.0f);
+  int open = ensembles_;
+  for (int e = 0; e < ensembles_; ++e) {
+    EnsembleState& st = state_[static_cast<std::size_t>(e)];
+    st.key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
+                     static_cast<std::uint32_t>(e) ^ (r_.frame << 16), r_.seed);
+    st.open = true;
+    st.depth = std::numeric_limits<float>::infinity();
+  }
+  float transmittance = 1.0f;
+  bool terminated = false;
+  LayerSample perLayer[kMaxFieldLayers];
+  int which[kMaxFieldLayers];
+  auto visit = [&](std::int64_t k, double start, double h, const Sample& sm, const glm::dvec3& p, std::int64_t brick,
+                   std::uint32_t mask) {
+    const auto counter = static_cast<std::uint32_t>(2 * k);
+    bool coloured = false;
+    Sample full;
+    for (EnsembleState& st : state_) {
+      if (!st.open || !(uniformAt(st.key, counter) < sm.alpha)) continue;
+      if (!coloured) { // once per sample, for every ensemble born here
+        evaluate(p, static_cast<float>(h), mask, brick, true, dir, full, perLayer, which);
+        coloured = true;
+      }
+      glm::vec3 c = perLayer[0].colour;
+      if (full.contributing > 1) {
+        // The birth belongs to layer i with probability sigma_i / sum sigma (equal shares when
+        // every sigma rounds to 0), drawn from counter 2k + 1: in expectation the reference's mix.
+        float sumSigma = 0.0f;
+        for (int i = 0; i < full.contributing; ++i) sumSigma += perLayer[i].sigma;
+        const float u = uniformAt(st.key, counter + 1u);
+        const float pick = u * (sumSigma > 0.0f ? sumSigma : static_cast<float>(full.contributing));
+        float cumulative = 0.0f;
+        for (int i = 0; i < full.contributing; ++i) {
+          cumulative += sumSigma > 0.0f ? perLayer[i].sigma : 1.0f;
+          c = perLayer[i].colour;
+          if (pick < cumulative) break;
+        }
+      }
+      sum += glm::vec4(c, 1.0f);
+      st.open = false;
+      st.depth = static_cast<float>(start + 0.5 * h);
+      --open;
+    }
+    (void)which;
+    if (open == 0) return false;
+    transmittance *= sm.transmittance;
+    if (transmittance <= 0.0f || transmittance < s_.termination) {
+      terminated = true;
+      return false;
+    }
+    return true;
+  };
+
+  double cursor = spanBegin;
+  for (std::size_t j = 0; j < hits_.size() && open > 0 && !terminated; ++j) {
+    const reference::MeshHit& hit = hits_[j];
+    if (cursor < spanEnd && hit.t > cursor) {
+      const double end = std::min(hit.t, spanEnd);
+      march(cursor, end, o, d, false, dir, visit);
+      cursor = end;
+    }
+    if (open == 0 || terminated) break;
+    bool coloured = false;
+    glm::vec3 surface(0.0f);
+    for (EnsembleState& st : state_) {
+      if (!st.open || st.survivor != static_cast<int>(j)) continue;
+      if (!coloured) surface = meshColour(hit, direction);
+      coloured = true;
+      sum += glm::vec4(surface, 1.0f);
+      st.open = false;
+      st.depth = static_cast<float>(hit.t);
+      --open;
+    }
+  }
+  if (open > 0 && !terminated && cursor < spanEnd) march(cursor, spanEnd, o, d, false, dir, visit);
+  const glm::vec4 bg(r_.base.background);
+  sum += static_cast<float>(open) * bg;
+  const glm::vec4 result = sum / static_cast<float>(ensembles_);
+  rgba[0] = result.r;
+  rgba[1] = result.g;
+  rgba[2] = result.b;
+  rgba[3] = result.a;
+  *depthOut = state_.back().depth; // as the GL pass: the last ensemble's depth
+}
+
+} // namespace
+
+void renderTile(const FrameSetup& setup, int x0, int x1, int y0, int y1, Image& image, TileCounters& counters) {
+  PixelRenderer pixel(setup, counters);
+  const auto width = static_cast<std::size_t>(image.width);
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const std::size_t p = static_cast<std::size_t>(y) * width + static_cast<std::size_t>(x);
+      pixel.render(x, y, &image.rgba[4 * p], &image.depth[p]);
+    }
+}
+
+} // namespace apbr::renderer::cpu

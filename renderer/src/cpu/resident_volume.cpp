@@ -1,0 +1,160 @@
+#include "cpu/resident_volume.hpp"
+
+#include "apbr/renderer/errors.hpp"
+
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <type_traits>
+
+namespace apbr::renderer::cpu {
+
+namespace {
+
+template <typename T> bool holdsSpecial(const std::byte* bytes, std::size_t count, const std::optional<double>& missing) {
+  const T* v = reinterpret_cast<const T*>(bytes);
+  for (std::size_t i = 0; i < count; ++i) {
+    if constexpr (std::is_floating_point_v<T>) {
+      if (!std::isfinite(v[i])) return true;
+    }
+    if (missing && static_cast<double>(v[i]) == *missing) return true;
+  }
+  return false;
+}
+
+} // namespace
+
+ResidentVolume::ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step)
+    : account_(account), source_(source), step_(step) {
+  const DatasetInfo& info = source->info();
+  blocks_.resize(info.fields.size());
+  for (auto& perField : blocks_) perField.resize(static_cast<std::size_t>(info.brickGrid().count()));
+}
+
+ResidentVolume::~ResidentVolume() { clear(); }
+
+void ResidentVolume::clear() {
+  for (auto& perField : blocks_)
+    for (auto& slot : perField) slot.reset();
+  if (bytes_ > 0) account_.release(GpuMemoryUse::Bricks, bytes_);
+  bytes_ = 0;
+  count_ = 0;
+}
+
+std::unique_ptr<VoxelBlock> ResidentVolume::build(BrickCache& cache, std::size_t field, const Index3& brick) const {
+  const DatasetInfo& info = source_->info();
+  const BrickGrid grid = info.brickGrid();
+  const Index3 counts = grid.counts();
+  const std::int64_t size = grid.brickSize;
+  auto made = std::make_unique<VoxelBlock>();
+  made->type = info.fields[field].type;
+  made->edge = size + 2 * kBlockMargin;
+  const std::int64_t edge = made->edge;
+  const std::size_t elementBytes = bytesPerVoxel(made->type);
+  made->bytes.resize(static_cast<std::size_t>(edge * edge * edge) * elementBytes);
+
+  // Per axis and block voxel: which of the 3 neighbouring bricks holds its (clamped) grid voxel,
+  // and where in that brick.
+  std::array<std::vector<int>, 3> which;
+  std::array<std::vector<std::int64_t>, 3> local;
+  for (int a = 0; a < 3; ++a) {
+    made->origin[static_cast<std::size_t>(a)] = brick[static_cast<std::size_t>(a)] * size - kBlockMargin;
+    for (std::int64_t i = 0; i < edge; ++i) {
+      const std::int64_t g = std::clamp(made->origin[static_cast<std::size_t>(a)] + i, std::int64_t{0},
+                                        info.grid.dims[static_cast<std::size_t>(a)] - 1);
+      const std::int64_t b = g / size;
+      which[static_cast<std::size_t>(a)].push_back(static_cast<int>(b - brick[static_cast<std::size_t>(a)] + 1));
+      local[static_cast<std::size_t>(a)].push_back(g - b * size);
+    }
+  }
+  std::array<std::shared_ptr<const BrickData>, 27> neighbours;
+  for (int z = 0; z < 3; ++z)
+    for (int y = 0; y < 3; ++y)
+      for (int x = 0; x < 3; ++x) {
+        const Index3 b{brick[0] + x - 1, brick[1] + y - 1, brick[2] + z - 1};
+        bool used = true;
+        for (int a = 0; a < 3; ++a) {
+          const int want = a == 0 ? x : a == 1 ? y : z;
+          used = used && std::find(which[static_cast<std::size_t>(a)].begin(), which[static_cast<std::size_t>(a)].end(), want) !=
+                             which[static_cast<std::size_t>(a)].end();
+        }
+        if (!used) continue;
+        auto data = cache.get(BrickKey{field, step_, b});
+        if (!data || data->edge() != size || data->type() != made->type)
+          throw DataError("brick (" + std::to_string(b[0]) + ", " + std::to_string(b[1]) + ", " + std::to_string(b[2]) +
+                          ") of field " + std::to_string(field) + " has the wrong size or type");
+        neighbours[static_cast<std::size_t>((z * 3 + y) * 3 + x)] = std::move(data);
+      }
+  (void)counts;
+  std::byte* out = made->bytes.data();
+  for (std::int64_t k = 0; k < edge; ++k)
+    for (std::int64_t j = 0; j < edge; ++j)
+      for (std::int64_t i = 0; i < edge; ++i) {
+        const int n = (which[2][static_cast<std::size_t>(k)] * 3 + which[1][static_cast<std::size_t>(j)]) * 3 +
+                      which[0][static_cast<std::size_t>(i)];
+        const BrickData& src = *neighbours[static_cast<std::size_t>(n)];
+        const std::size_t at = src.linear(local[0][static_cast<std::size_t>(i)], local[1][static_cast<std::size_t>(j)],
+                                          local[2][static_cast<std::size_t>(k)]);
+        std::memcpy(out, src.data() + at * elementBytes, elementBytes);
+        out += elementBytes;
+      }
+  const std::optional<double>& missing = info.fields[field].missingValue;
+  const std::size_t count = static_cast<std::size_t>(edge * edge * edge);
+  switch (made->type) {
+  case ScalarType::UInt8: made->special = holdsSpecial<std::uint8_t>(made->bytes.data(), count, missing); break;
+  case ScalarType::UInt16: made->special = holdsSpecial<std::uint16_t>(made->bytes.data(), count, missing); break;
+  case ScalarType::Int16: made->special = holdsSpecial<std::int16_t>(made->bytes.data(), count, missing); break;
+  case ScalarType::Float32: made->special = holdsSpecial<float>(made->bytes.data(), count, missing); break;
+  }
+  return made;
+}
+
+void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std::uint8_t>>& needed) {
+  const BrickGrid grid = source_->info().brickGrid();
+  // Free what is no longer needed first, so the new blocks can use its room.
+  std::vector<std::pair<std::size_t, std::int64_t>> missing;
+  std::int64_t freed = 0;
+  for (std::size_t f = 0; f < blocks_.size(); ++f)
+    for (std::size_t b = 0; b < blocks_[f].size(); ++b) {
+      const bool want = f < needed.size() && needed[f][b] != 0;
+      if (!want && blocks_[f][b]) {
+        freed += static_cast<std::int64_t>(blocks_[f][b]->bytes.size());
+        blocks_[f][b].reset();
+        --count_;
+      } else if (want && !blocks_[f][b]) {
+        missing.emplace_back(f, static_cast<std::int64_t>(b));
+      }
+    }
+  if (freed > 0) {
+    account_.release(GpuMemoryUse::Bricks, freed);
+    bytes_ -= freed;
+  }
+  if (missing.empty()) return;
+  std::int64_t add = 0;
+  for (const auto& m : missing) {
+    const std::int64_t edge = grid.brickSize + 2 * kBlockMargin;
+    add += edge * edge * edge * static_cast<std::int64_t>(bytesPerVoxel(source_->info().fields[m.first].type));
+  }
+  try {
+    account_.charge(GpuMemoryUse::Bricks, add);
+  } catch (...) {
+    clear();
+    throw;
+  }
+  bytes_ += add;
+  try {
+    tbb::parallel_for(std::size_t{0}, missing.size(), [&](std::size_t i) {
+      const auto [field, brick] = missing[i];
+      blocks_[field][static_cast<std::size_t>(brick)] = build(cache, field, grid.fromLinear(brick));
+    });
+  } catch (...) {
+    clear();
+    throw;
+  }
+  count_ += static_cast<std::int64_t>(missing.size());
+}
+
+} // namespace apbr::renderer::cpu

@@ -1,0 +1,283 @@
+// The SIMD sample batch (simd_samples.hpp), compiled once per instruction set by Highway's
+// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH).
+#undef HWY_TARGET_INCLUDE
+#define HWY_TARGET_INCLUDE "cpu/simd_samples.cpp"
+// Fewer targets build faster on small machines: AVX-512, AVX2 and SSE4 cover x86 CPUs of the
+// last decade; the emulated 128-bit target stays as the fallback.
+#ifndef HWY_DISABLED_TARGETS
+#define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
+#endif
+#include <hwy/foreach_target.h> // must come before highway.h
+
+#include <hwy/highway.h>
+// Per-target include guards: after highway.h, re-included for every target.
+#include <hwy/contrib/math/math-inl.h>
+
+#include "cpu/simd_samples.hpp"
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+
+HWY_BEFORE_NAMESPACE();
+namespace apbr::renderer::cpu::HWY_NAMESPACE {
+namespace hn = hwy::HWY_NAMESPACE;
+
+using DF = hn::ScalableTag<float>;
+using DI = hn::RebindToSigned<DF>;
+using DU = hn::RebindToUnsigned<DF>;
+using VF = hn::Vec<DF>;
+using VI = hn::Vec<DI>;
+using MF = hn::Mask<DF>;
+
+/// Voxels x and x + 1 (pair) or x - 1 .. x + 2 (quad) of the rows at `index` (voxel index in
+/// the block), per lane. Byte-sized and 16-bit voxels come four or two to a 32-bit gather.
+template <typename T> struct Rows;
+
+template <> struct Rows<std::uint8_t> {
+  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+    const DI di;
+    const DF df;
+    const DU du;
+    const auto w = hn::BitCast(du, hn::GatherOffset(di, static_cast<const std::int32_t*>(base), hn::Sub(index, hn::Set(di, 1))));
+    const auto mask = hn::Set(du, 0xFFu);
+    m = hn::ConvertTo(df, hn::BitCast(di, hn::And(w, mask)));
+    v0 = hn::ConvertTo(df, hn::BitCast(di, hn::And(hn::ShiftRight<8>(w), mask)));
+    v1 = hn::ConvertTo(df, hn::BitCast(di, hn::And(hn::ShiftRight<16>(w), mask)));
+    v2 = hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<24>(w)));
+  }
+  static void pair(const void* base, VI index, VF& v0, VF& v1) {
+    VF m, v2;
+    quad(base, index, m, v0, v1, v2); // the same one gather: x - 1 .. x + 2 stay inside the block
+  }
+};
+
+template <bool kSigned> struct Rows16 {
+  /// The two 16-bit voxels at `index`, index + 1.
+  static void two(const void* base, VI index, VF& a, VF& b) {
+    const DI di;
+    const DF df;
+    const auto w = hn::GatherOffset(di, static_cast<const std::int32_t*>(base), hn::Add(index, index));
+    if constexpr (kSigned) {
+      a = hn::ConvertTo(df, hn::ShiftRight<16>(hn::ShiftLeft<16>(w)));
+      b = hn::ConvertTo(df, hn::ShiftRight<16>(w));
+    } else {
+      const DU du;
+      const auto u = hn::BitCast(du, w);
+      a = hn::ConvertTo(df, hn::BitCast(di, hn::And(u, hn::Set(du, 0xFFFFu))));
+      b = hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<16>(u)));
+    }
+  }
+  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+    const DI di;
+    two(base, hn::Sub(index, hn::Set(di, 1)), m, v0);
+    two(base, hn::Add(index, hn::Set(di, 1)), v1, v2);
+  }
+  static void pair(const void* base, VI index, VF& v0, VF& v1) { two(base, index, v0, v1); }
+};
+template <> struct Rows<std::uint16_t> : Rows16<false> {};
+template <> struct Rows<std::int16_t> : Rows16<true> {};
+
+template <> struct Rows<float> {
+  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+    const DI di;
+    const DF df;
+    const float* p = static_cast<const float*>(base);
+    m = hn::GatherIndex(df, p, hn::Sub(index, hn::Set(di, 1)));
+    v0 = hn::GatherIndex(df, p, index);
+    v1 = hn::GatherIndex(df, p, hn::Add(index, hn::Set(di, 1)));
+    v2 = hn::GatherIndex(df, p, hn::Add(index, hn::Set(di, 2)));
+  }
+  static void pair(const void* base, VI index, VF& v0, VF& v1) {
+    const DI di;
+    const DF df;
+    const float* p = static_cast<const float*>(base);
+    v0 = hn::GatherIndex(df, p, index);
+    v1 = hn::GatherIndex(df, p, hn::Add(index, hn::Set(di, 1)));
+  }
+};
+
+VF lerp(VF a, VF b, VF t) { return hn::MulAdd(t, hn::Sub(b, a), a); }
+// Named functions, not lambdas: GCC does not give a lambda its enclosing function's target.
+VF lerp2(VF a00, VF a10, VF a01, VF a11, VF s, VF t) { return lerp(lerp(a00, a10, s), lerp(a01, a11, s), t); }
+
+/// A piecewise-linear function's segment per lane (DenseSegments::segment), and which lanes lie
+/// below the first or at or above the last knot.
+struct Segments {
+  VI index;
+  MF below, above;
+};
+
+Segments findSegments(const DenseSegments& s, VF v) {
+  const DF df;
+  const DI di;
+  const std::vector<float>& knots = s.knots();
+  const int n = static_cast<int>(knots.size());
+  Segments out;
+  out.below = hn::Not(hn::Ge(v, hn::Set(df, knots.front())));
+  out.above = hn::Ge(v, hn::Set(df, knots.back()));
+  if (n == 1) {
+    out.index = hn::Zero(di);
+    return out;
+  }
+  const MF inside = hn::Not(hn::Or(out.below, out.above));
+  const auto cellF = hn::Mul(hn::Sub(v, hn::Set(df, s.low())), hn::Set(df, s.scale()));
+  // Clamp in float first: out-of-range floats do not convert to a defined integer.
+  const auto clamped = hn::Min(hn::Max(cellF, hn::Zero(df)), hn::Set(df, float(DenseSegments::kCells - 1)));
+  VI seg = hn::GatherIndex(di, s.cellSegments().data(), hn::ConvertTo(di, clamped));
+  const VI lastSegment = hn::Set(di, n - 2);
+  seg = hn::Min(seg, lastSegment);
+  const auto insideI = hn::RebindMask(di, inside);
+  // Exact whatever the table's rounding, as segmentFrom: forward while the next knot is <= v,
+  // back while this one is > v. Each loop runs at most n - 1 times.
+  for (int i = 0; i < n; ++i) {
+    const VI next = hn::Add(seg, hn::Set(di, 1));
+    const auto step = hn::And(hn::And(insideI, hn::Lt(seg, lastSegment)),
+                              hn::RebindMask(di, hn::Ge(v, hn::GatherIndex(df, knots.data(), next))));
+    if (hn::AllFalse(di, step)) break;
+    seg = hn::IfThenElse(step, next, seg);
+  }
+  for (int i = 0; i < n; ++i) {
+    const auto step = hn::And(hn::And(insideI, hn::Gt(seg, hn::Zero(di))),
+                              hn::RebindMask(di, hn::Lt(v, hn::GatherIndex(df, knots.data(), seg))));
+    if (hn::AllFalse(di, step)) break;
+    seg = hn::Sub(seg, hn::IfThenElseZero(step, hn::Set(di, 1)));
+  }
+  out.index = hn::IfThenElseZero(insideI, seg);
+  return out;
+}
+
+VF segmentValue(const DenseSegments& s, const Segments& seg, VF v, int c) {
+  const DF df;
+  const VF x0 = hn::GatherIndex(df, s.knots().data(), seg.index);
+  const VF t = hn::Mul(hn::Sub(v, x0), hn::GatherIndex(df, s.inverseWidths().data(), seg.index));
+  VF y = hn::MulAdd(t, hn::GatherIndex(df, s.rises(c).data(), seg.index), hn::GatherIndex(df, s.starts(c).data(), seg.index));
+  y = hn::Min(hn::Max(y, hn::Zero(df)), hn::Set(df, 1.0f));
+  y = hn::IfThenElse(seg.above, hn::Set(df, s.back(c)), y);
+  return hn::IfThenElse(seg.below, hn::Set(df, s.front(c)), y);
+}
+
+template <typename T> void sampleTyped(SampleBatch& b) {
+  const DF df;
+  const DI di;
+  const int lanes = static_cast<int>(hn::Lanes(df));
+  const VoxelBlock& block = *b.block;
+  const void* base = block.data();
+  const auto edge = static_cast<std::int32_t>(block.edge);
+  const VI vE = hn::Set(di, edge), vE2 = hn::Set(di, edge * edge);
+  const VF lowestF = hn::Set(df, 1.0f);
+  const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
+  const DenseTransferFunction& tf = *b.tf;
+  const VF ratio = hn::Set(df, b.length * tf.inverseDtRef());
+  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df), half = hn::Set(df, 0.5f);
+  const glm::vec3 first(b.first), stride(b.stride);
+  alignas(64) float laneIndex[64];
+  for (int i = 0; i < lanes; ++i) laneIndex[i] = float(i);
+  const VF iota = hn::Load(df, laneIndex);
+
+  for (int start = 0; start < b.count; start += lanes) {
+    const VF k = hn::Add(iota, hn::Set(df, float(start)));
+    // The walk puts every sample's lower corner in the brick, block-local 1 .. edge - 3 (the
+    // scalar path decides that in double). A sample on a brick face may round across it in
+    // float: the clamp to [1, edge - 2) keeps its corner in the block, where it interpolates
+    // with a fraction a rounding away from the scalar path's instead of reading outside.
+    const VF px = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.x), hn::Set(df, first.x)), lowestF), highestF);
+    const VF py = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.y), hn::Set(df, first.y)), lowestF), highestF);
+    const VF pz = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.z), hn::Set(df, first.z)), lowestF), highestF);
+    const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
+    const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
+    const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
+    const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, vE), ly), vE), lx);
+    // Corner c = dx + 2 dy + 4 dz, and for the gradient the x - 1 / x + 2 voxels of each row.
+    VF v[8], ex[8], ey[8], ez[8];
+    for (int i = 0; i < 8; ++i) v[i] = ex[i] = ey[i] = ez[i] = zero;
+    const VI rows[4] = {at, hn::Add(at, vE), hn::Add(at, vE2), hn::Add(hn::Add(at, vE), vE2)};
+    const bool gradient = b.colour && b.shading;
+    for (int r = 0; r < 4; ++r) {
+      if (gradient) Rows<T>::quad(base, rows[r], ex[2 * r], v[2 * r], v[2 * r + 1], ex[2 * r + 1]);
+      else Rows<T>::pair(base, rows[r], v[2 * r], v[2 * r + 1]);
+    }
+    const VF value = lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy),
+                          lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
+    const Segments os = findSegments(tf.opacity(), value);
+    const VF alphaTf = segmentValue(tf.opacity(), os, value, 0);
+    VF a = hn::Neg(hn::CallExpm1(df, hn::Mul(hn::CallLog1p(df, hn::Neg(alphaTf)), ratio)));
+    a = hn::Min(hn::Max(a, zero), one);
+    a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
+    a = hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
+    hn::Store(a, df, b.alpha + start);
+    if (!b.colour) continue;
+
+    const Segments cs = findSegments(tf.colours(), value);
+    VF c[3] = {segmentValue(tf.colours(), cs, value, 0), segmentValue(tf.colours(), cs, value, 1),
+               segmentValue(tf.colours(), cs, value, 2)};
+    if (b.shading) {
+      // The rows y - 1, y + 2 (x, x + 1 at z, z + 1) and z - 1, z + 2 (x, x + 1 at y, y + 1);
+      // ey / ez entries as in ray_caster.cpp's sharedGradient (bit 1: side in y; bit 2: in z).
+      const VI yMinus = hn::Sub(at, vE), yPlus = hn::Add(at, hn::Add(vE, vE));
+      const VI zMinus = hn::Sub(at, vE2), zPlus = hn::Add(at, hn::Add(vE2, vE2));
+      Rows<T>::pair(base, yMinus, ey[0], ey[1]);
+      Rows<T>::pair(base, hn::Add(yMinus, vE2), ey[4], ey[5]);
+      Rows<T>::pair(base, yPlus, ey[2], ey[3]);
+      Rows<T>::pair(base, hn::Add(yPlus, vE2), ey[6], ey[7]);
+      Rows<T>::pair(base, zMinus, ez[0], ez[1]);
+      Rows<T>::pair(base, hn::Add(zMinus, vE), ez[2], ez[3]);
+      Rows<T>::pair(base, zPlus, ez[4], ez[5]);
+      Rows<T>::pair(base, hn::Add(zPlus, vE), ez[6], ez[7]);
+      // ex[2r] is x - 1 and ex[2r + 1] is x + 2 of row r = (y, z) bits.
+      const VF xm = lerp2(ex[0], ex[2], ex[4], ex[6], fy, fz), x0 = lerp2(v[0], v[2], v[4], v[6], fy, fz);
+      const VF x1 = lerp2(v[1], v[3], v[5], v[7], fy, fz), x2 = lerp2(ex[1], ex[3], ex[5], ex[7], fy, fz);
+      const VF gx = hn::Mul(half, hn::Sub(lerp(x1, x2, fx), lerp(xm, x0, fx)));
+      const VF ym = lerp2(ey[0], ey[1], ey[4], ey[5], fx, fz), y0 = lerp2(v[0], v[1], v[4], v[5], fx, fz);
+      const VF y1 = lerp2(v[2], v[3], v[6], v[7], fx, fz), y2 = lerp2(ey[2], ey[3], ey[6], ey[7], fx, fz);
+      const VF gy = hn::Mul(half, hn::Sub(lerp(y1, y2, fy), lerp(ym, y0, fy)));
+      const VF zm = lerp2(ez[0], ez[1], ez[2], ez[3], fx, fy), z0 = lerp2(v[0], v[1], v[2], v[3], fx, fy);
+      const VF z1 = lerp2(v[4], v[5], v[6], v[7], fx, fy), z2 = lerp2(ez[4], ez[5], ez[6], ez[7], fx, fy);
+      const VF gz = hn::Mul(half, hn::Sub(lerp(z1, z2, fz), lerp(zm, z0, fz)));
+      const glm::mat3& m = b.gradientToWorld;
+      VF w[3];
+      for (int r = 0; r < 3; ++r)
+        w[r] = hn::MulAdd(hn::Set(df, m[2][r]), gz, hn::MulAdd(hn::Set(df, m[1][r]), gy, hn::Mul(hn::Set(df, m[0][r]), gx)));
+      const VF length = hn::Sqrt(hn::MulAdd(w[0], w[0], hn::MulAdd(w[1], w[1], hn::Mul(w[2], w[2]))));
+      const MF hasNormal = hn::And(hn::Gt(length, zero), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+      const VF dot = hn::MulAdd(w[0], hn::Set(df, b.direction.x),
+                                hn::MulAdd(w[1], hn::Set(df, b.direction.y), hn::Mul(w[2], hn::Set(df, b.direction.z))));
+      const VF nl = hn::IfThenElseZero(hasNormal, hn::Min(hn::Div(hn::Abs(dot), length), one));
+      const VF specular = hn::IfThenElseZero(
+          hn::Gt(nl, zero), hn::Mul(hn::Set(df, b.specular), hn::CallExp(df, hn::Mul(hn::Set(df, b.shininess), hn::CallLog(df, nl)))));
+      const VF lit = hn::MulAdd(hn::Set(df, b.diffuse), nl, hn::Set(df, b.ambient));
+      const VF unlit = hn::Set(df, b.ambient + b.diffuse);
+      for (VF& ch : c) ch = hn::IfThenElse(hasNormal, hn::MulAdd(ch, lit, specular), hn::Mul(ch, unlit));
+    }
+    hn::Store(c[0], df, b.red + start);
+    hn::Store(c[1], df, b.green + start);
+    hn::Store(c[2], df, b.blue + start);
+  }
+}
+
+void SampleBatchImpl(SampleBatch& batch) {
+  switch (batch.block->type) {
+  case ScalarType::UInt8: sampleTyped<std::uint8_t>(batch); break;
+  case ScalarType::UInt16: sampleTyped<std::uint16_t>(batch); break;
+  case ScalarType::Int16: sampleTyped<std::int16_t>(batch); break;
+  case ScalarType::Float32: sampleTyped<float>(batch); break;
+  }
+}
+
+const char* TargetNameImpl() { return hwy::TargetName(HWY_TARGET); }
+
+} // namespace apbr::renderer::cpu::HWY_NAMESPACE
+HWY_AFTER_NAMESPACE();
+
+#if HWY_ONCE
+namespace apbr::renderer::cpu {
+
+HWY_EXPORT(SampleBatchImpl);
+HWY_EXPORT(TargetNameImpl);
+
+void sampleBatch(SampleBatch& batch) { HWY_DYNAMIC_DISPATCH(SampleBatchImpl)(batch); }
+const char* simdTargetName() { return HWY_DYNAMIC_DISPATCH(TargetNameImpl)(); }
+
+} // namespace apbr::renderer::cpu
+#endif

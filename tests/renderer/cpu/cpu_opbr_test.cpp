@@ -1,0 +1,186 @@
+// O-PBR on the CPU back end (CpuRenderer, Method::Opbr) against closed forms and the reference,
+// with the bounds of the GL back end's O-PBR tests (tests/renderer/gl/opbr_pass_test.cpp):
+// coverage 1 - exp(-sigma L) within the Bernoulli variance, and convergence with Lr up to the
+// footprint bias, which must stay below the noise at Lr = 64.
+#include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
+#include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/memory_dataset.hpp"
+#include "apbr/renderer/particles.hpp"
+#include "apbr/renderer/reference_renderer.hpp"
+#include "test_support.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <functional>
+#include <iostream>
+#include <memory>
+#include <numbers>
+
+namespace apbr::renderer {
+namespace {
+
+using VoxelFunction = std::function<double(std::int64_t, std::int64_t, std::int64_t)>;
+
+struct Volume {
+  std::unique_ptr<MemoryDataset> data;
+  std::unique_ptr<BrickCache> cache;
+
+  Volume(Index3 dims, std::int64_t brickSize, const VoxelFunction& field) {
+    DatasetInfo info;
+    info.name = "cpu-opbr-test";
+    info.grid.dims = dims;
+    info.grid.spacing = glm::dvec3(1.0);
+    for (int a = 0; a < 3; ++a) info.grid.origin[a] = -0.5 * static_cast<double>(dims[a] - 1);
+    info.brickSize = brickSize;
+    info.fields.push_back({"f0", ScalarType::Float32, 0.0, 1.0, std::nullopt, ""});
+    data = std::make_unique<MemoryDataset>(info);
+    for (std::int64_t z = 0; z < dims[2]; ++z)
+      for (std::int64_t y = 0; y < dims[1]; ++y)
+        for (std::int64_t x = 0; x < dims[0]; ++x) data->set(0, 0, {x, y, z}, field(x, y, z));
+    data->updateValueRanges();
+    cache = std::make_unique<BrickCache>(*data, std::int64_t{1} << 30);
+  }
+};
+
+VoxelFunction gaussian(glm::dvec3 centre, double s) {
+  return [=](std::int64_t x, std::int64_t y, std::int64_t z) {
+    const glm::dvec3 d = glm::dvec3(double(x), double(y), double(z)) - centre;
+    return std::exp(-glm::dot(d, d) / (2.0 * s * s));
+  };
+}
+
+TransferFunction rampTf(double threshold, double top) {
+  return TransferFunction({{threshold, {0.1, 0.3, 1.0}}, {1.0, {1.0, 0.6, 0.1}}}, {{0.0, 0.0}, {threshold, 0.0}, {1.0, top}}, 1.0);
+}
+
+TransferFunction constantTf(double alpha) { return TransferFunction({{0.0, {0.8, 0.5, 0.2}}}, {{0.0, alpha}, {1.0, alpha}}, 1.0); }
+
+double meanChannel(const Image& image, int channel) {
+  double sum = 0.0;
+  for (std::size_t p = 0; p < image.pixelCount(); ++p) sum += image.rgba[4 * p + static_cast<std::size_t>(channel)];
+  return sum / double(image.pixelCount());
+}
+
+struct Fixture {
+  Volume volume;
+  GpuMemoryAccount account{"cpu-opbr-test", std::int64_t{1} << 30};
+  std::unique_ptr<CpuRenderer> renderer = std::make_unique<CpuRenderer>(account, 2);
+  FrameRequest request;
+
+  Fixture(Volume v, TransferFunction tf) : volume(std::move(v)) {
+    request.scene.bricks = volume.cache.get();
+    request.scene.layers = {{0, std::move(tf)}};
+    glm::dvec3 lo, hi;
+    volume.data->info().grid.worldBounds(lo, hi);
+    request.camera = frameBox(lo, hi, 1.0);
+    request.settings.method = Method::Opbr;
+    request.settings.base.width = 48;
+    request.settings.base.height = 48;
+    request.settings.base.threads = 2;
+    request.settings.ensembles = 16;
+  }
+  Image render(FrameStats* stats = nullptr) { return renderer->render(request, stats); }
+  Image reference() const {
+    return renderReference(*request.scene.bricks, 0, request.scene.layers, {}, request.camera, request.settings.base);
+  }
+};
+
+TEST(CpuOpbr, ASlabCoversEachPixelWithProbabilityOneMinusExpSigmaL) {
+  // Sub-pixel particles (r = 0.45 px: the Bernoulli footprint) and pixel-covering discs (1.8 px).
+  for (double pixelRadius : {0.45, 1.8}) {
+    Fixture f(Volume({24, 24, 8}, 8, [](std::int64_t, std::int64_t, std::int64_t) { return 0.5; }), constantTf(0.1));
+    Camera& c = f.request.camera;
+    c = Camera{};
+    c.projection = Projection::Orthographic;
+    c.eye = {0.0, 0.0, 20.0};
+    c.target = {0.0, 0.0, 0.0};
+    c.orthoHeight = 12.0;
+    c.nearPlane = 1.0;
+    c.farPlane = 100.0;
+    f.request.settings.base.width = 32;
+    f.request.settings.base.height = 32;
+    f.request.settings.particles.radius = pixelRadius * c.orthoHeight / 32.0;
+    f.request.settings.ensembles = 64;
+    FrameStats stats;
+    const Image image = f.render(&stats);
+    const double sigma = -std::log1p(-0.1), coverage = 1.0 - std::exp(-sigma * 8.0);
+    // Each pixel is Bernoulli(coverage) per set; a disc correlates the pixels it covers, so the
+    // independent count is divided by its area in pixels (at least 1), doubled for overlaps.
+    const double footprint = 2.0 * std::max(1.0, std::numbers::pi * pixelRadius * pixelRadius);
+    const double samples = double(image.pixelCount()) * 64.0 / footprint;
+    const double alpha = meanChannel(image, 3);
+    EXPECT_NEAR(alpha, coverage, 5.0 * std::sqrt(coverage * (1.0 - coverage) / samples)) << "r = " << pixelRadius << " px";
+    // A constant field has no gradient: every particle is c (ambient + diffuse) = 0.9 c.
+    EXPECT_NEAR(meanChannel(image, 0), 0.9 * 0.8 * alpha, 1e-4);
+    const double expected = 64.0 * expectedParticleCount(sigma, 24.0 * 24.0 * 8.0, f.request.settings.particles.radius);
+    EXPECT_NEAR(double(stats.particles), expected, 5.0 * std::sqrt(expected));
+    EXPECT_EQ(stats.particleBytes, f.account.used(GpuMemoryUse::Particles));
+    EXPECT_EQ(f.account.used(GpuMemoryUse::Bricks), 0) << "O-PBR holds no voxel copies";
+  }
+}
+
+TEST(CpuOpbr, ConvergesWithLrToTheReferenceUpToTheFootprintBias) {
+  Fixture f(Volume({32, 32, 32}, 16, gaussian({15.5, 15.0, 16.0}, 6.0)), rampTf(0.15, 0.4));
+  f.request.camera.fovYDegrees = 16.0;
+  const Image expected = f.reference();
+  f.request.settings.ensembles = 4;
+  const Image four = f.render();
+  f.request.settings.ensembles = 64;
+  const Image a = f.render();
+  f.request.settings.seed = 2;
+  const Image b = f.render();
+  // a and b are independent estimates of one expectation: their difference is noise alone
+  // (per-pixel variance 2 v / 64), their mean carries the whole bias plus noise v / 128.
+  Image mean = a;
+  for (std::size_t i = 0; i < mean.rgba.size(); ++i) mean.rgba[i] = 0.5f * (a.rgba[i] + b.rgba[i]);
+  const double e4 = compareImages(four, expected).rmse, e64 = compareImages(a, expected).rmse;
+  const double noise64 = compareImages(a, b).rmse / std::sqrt(2.0);
+  const double biasSquared = std::pow(compareImages(mean, expected).rmse, 2) - 0.5 * noise64 * noise64;
+  const double resolution = 2.0 * std::sqrt(2.0 / (4.0 * double(a.pixelCount()))) * noise64 * noise64;
+  const double biasBound = std::sqrt(std::max(0.0, biasSquared) + resolution);
+  std::cout << "  O-PBR RMSE Lr=4 " << e4 << ", Lr=64 " << e64 << " (noise alone " << noise64 << "); bias below "
+            << biasBound << "\n";
+  EXPECT_LT(e64, 0.5 * e4);
+  EXPECT_GT(-20.0 * std::log10(e64), 32.0) << "PSNR at Lr = 64";
+  EXPECT_LT(biasBound, 0.5 * e64) << "at Lr = 64 the error is still mostly noise";
+}
+
+TEST(CpuOpbr, TheImageDependsOnTheSeedButNotOnTheThreadCount) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  f.request.settings.ensembles = 3;
+  f.request.settings.base.threads = 1;
+  const Image a = f.render();
+  f.renderer = std::make_unique<CpuRenderer>(f.account, 2); // nothing cached
+  f.request.settings.base.threads = 2;
+  const Image b = f.render();
+  f.request.settings.seed = 2;
+  const Image c = f.render();
+  EXPECT_EQ(a.rgba, b.rgba);
+  EXPECT_NE(a.rgba, c.rgba);
+}
+
+TEST(CpuOpbr, AlphaZeroEverywhereDrawsTheBackgroundAndNoParticles) {
+  Fixture f(Volume({8, 8, 8}, 4, [](std::int64_t, std::int64_t, std::int64_t) { return 0.5; }), constantTf(0.0));
+  f.request.settings.base.background = {0.1, 0.2, 0.3, 1.0};
+  FrameStats stats;
+  const Image image = f.render(&stats);
+  EXPECT_EQ(stats.particles, 0);
+  for (std::size_t p = 0; p < image.pixelCount(); ++p) {
+    ASSERT_FLOAT_EQ(image.rgba[4 * p + 0], 0.1f);
+    ASSERT_FLOAT_EQ(image.rgba[4 * p + 2], 0.3f);
+    ASSERT_TRUE(std::isinf(image.depth[p]));
+  }
+}
+
+TEST(CpuOpbr, ABudgetBelowOneSetThrowsAndHoldsNothing) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  GpuMemoryAccount small("small", 1024);
+  CpuRenderer renderer(small, 1);
+  EXPECT_THROW(renderer.render(f.request), GpuBudgetExceeded);
+  EXPECT_EQ(small.used(), 0);
+}
+
+} // namespace
+} // namespace apbr::renderer

@@ -1,0 +1,539 @@
+// The CPU back end (CpuRenderer, I-PBR) against the double-precision reference (renderReference),
+// the ground truth. The expected estimator follows the reference's sampling rule in float, so it
+// must match it to 100 dB; the stochastic one is checked statistically, with bounds derived in
+// the test from the estimator's variance (STYLE.md habit 11).
+#include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
+#include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/memory_dataset.hpp"
+#include "apbr/renderer/reference_renderer.hpp"
+#include "test_support.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <functional>
+#include <iostream>
+#include <limits>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace apbr::renderer {
+namespace {
+
+using VoxelFunction = std::function<double(std::int64_t, std::int64_t, std::int64_t)>;
+
+struct FieldSpec {
+  ScalarType type = ScalarType::Float32;
+  VoxelFunction value;
+  std::optional<double> missingValue;
+};
+
+/// A dataset in RAM, centred on the world origin, and the cache every renderer reads it through.
+struct Volume {
+  std::unique_ptr<MemoryDataset> data;
+  std::unique_ptr<BrickCache> cache;
+
+  Volume(Index3 dims, glm::dvec3 spacing, std::int64_t brickSize, const std::vector<FieldSpec>& fields) {
+    DatasetInfo info;
+    info.name = "cpu-test";
+    info.grid.dims = dims;
+    info.grid.spacing = spacing;
+    for (int a = 0; a < 3; ++a) info.grid.origin[a] = -spacing[a] * 0.5 * static_cast<double>(dims[a] - 1);
+    info.brickSize = brickSize;
+    for (std::size_t f = 0; f < fields.size(); ++f) {
+      std::string name("f");
+      name.append(std::to_string(f));
+      info.fields.push_back({name, fields[f].type, 0.0, 1.0, fields[f].missingValue, ""});
+    }
+    data = std::make_unique<MemoryDataset>(info);
+    for (std::size_t f = 0; f < fields.size(); ++f)
+      for (std::int64_t z = 0; z < dims[2]; ++z)
+        for (std::int64_t y = 0; y < dims[1]; ++y)
+          for (std::int64_t x = 0; x < dims[0]; ++x) data->set(f, 0, {x, y, z}, fields[f].value(x, y, z));
+    data->updateValueRanges();
+    cache = std::make_unique<BrickCache>(*data, std::int64_t{1} << 30);
+  }
+  const GridGeometry& grid() const { return data->info().grid; }
+  Camera framingCamera(double aspect = 1.0) const {
+    glm::dvec3 lo, hi;
+    grid().worldBounds(lo, hi);
+    return frameBox(lo, hi, aspect);
+  }
+};
+
+/// A Gaussian blob in [0, 1] (float field) of radius about 6.7 voxels above the TF's threshold.
+double blob(std::int64_t x, std::int64_t y, std::int64_t z) {
+  const double dx = double(x) - 22.0, dy = double(y) - 24.0, dz = double(z) - 20.0;
+  return std::exp(-(dx * dx + dy * dy + dz * dz) / (2.0 * 4.0 * 4.0));
+}
+
+/// A torus in 0..255 (uint8 field) around (28, 22, 22), axis along z, tube about 2.4 voxels.
+double ring(std::int64_t x, std::int64_t y, std::int64_t z) {
+  const double dx = double(x) - 28.0, dy = double(y) - 22.0, dz = double(z) - 22.0;
+  const double radial = std::sqrt(dx * dx + dy * dy) - 6.0;
+  return std::round(255.0 * std::exp(-(radial * radial + dz * dz) / (2.0 * 2.0 * 2.0)));
+}
+
+TransferFunction blobTf() {
+  return TransferFunction({{0.0, {1.0, 0.2, 0.1}}, {1.0, {1.0, 0.9, 0.2}}}, {{0.0, 0.0}, {0.25, 0.0}, {1.0, 0.35}}, 1.0);
+}
+TransferFunction ringTf() {
+  return TransferFunction({{0.0, {0.1, 0.3, 1.0}}, {255.0, {0.2, 1.0, 0.9}}}, {{0.0, 0.0}, {80.0, 0.0}, {255.0, 0.5}}, 1.0);
+}
+
+/// Two fields, float and uint8, on a non-cubic grid with unequal spacing; brick size 8 gives
+/// 6 x 6 x 5 bricks, the corner ones empty under both TFs (with their neighbourhoods).
+struct TwoFieldScene {
+  Volume volume;
+  std::vector<FieldLayer> layers;
+  Camera camera;
+  explicit TwoFieldScene(std::int64_t brickSize = 8)
+      : volume({48, 44, 40}, {1.0, 0.9, 1.2}, brickSize,
+               {{ScalarType::Float32, blob, {}}, {ScalarType::UInt8, ring, {}}}),
+        layers{{0, blobTf()}, {1, ringTf()}}, camera(volume.framingCamera()) {
+    camera.fovYDegrees = 16.0; // the two features fill most of the view
+  }
+};
+
+FrameRequest requestFor(Volume& v, const std::vector<FieldLayer>& layers, const Camera& camera, int size,
+                        IpbrEstimator estimator, int ensembles, bool shading = true) {
+  FrameRequest r;
+  r.scene.bricks = v.cache.get();
+  r.scene.layers = layers;
+  r.camera = camera;
+  r.settings.base.width = size;
+  r.settings.base.height = size;
+  r.settings.base.threads = 2;
+  r.settings.base.shading.enabled = shading;
+  r.settings.method = Method::Ipbr;
+  r.settings.estimator = estimator;
+  r.settings.ensembles = ensembles;
+  return r;
+}
+
+Image reference(const FrameRequest& r) {
+  return renderReference(*r.scene.bricks, r.scene.step, r.scene.layers, r.scene.meshes, r.camera, r.settings.base);
+}
+
+/// One account and renderer per test.
+struct Cpu {
+  GpuMemoryAccount account{"cpu-test", std::int64_t{512} << 20};
+  std::unique_ptr<CpuRenderer> renderer = std::make_unique<CpuRenderer>(account, 2);
+};
+
+/// Writes actual, expected and difference images into testOutputDir() and returns where.
+std::string writeFailureImages(const std::string& name, const Image& actual, const Image& expected) {
+  const auto dir = test::testOutputDir();
+  const std::string a = (dir / (name + "_actual.exr")).string(), e = (dir / (name + "_expected.exr")).string(),
+                    d = (dir / (name + "_difference.png")).string();
+  writeImage(actual, a);
+  writeImage(expected, e);
+  writeImage(differenceImage(actual, expected, 1000.0f), d);
+  return a + ", " + e + ", " + d;
+}
+
+void expectPsnrAtLeast(const std::string& name, const Image& actual, const Image& expected, double minimumDb) {
+  const ImageDifference d = compareImages(actual, expected);
+  std::cout << "  [" << name << "] PSNR " << d.psnr << " dB, RMSE " << d.rmse << ", max error " << d.maxError << "\n";
+  if (d.psnr >= minimumDb) return;
+  ADD_FAILURE() << name << ": PSNR " << d.psnr << " dB below " << minimumDb << " dB; images: "
+                << writeFailureImages(name, actual, expected);
+}
+
+bool identical(const Image& a, const Image& b) {
+  return a.rgba.size() == b.rgba.size() && std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * sizeof(float)) == 0 &&
+         std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * sizeof(float)) == 0;
+}
+
+/// Mean squared error over pixels (each pixel's mean over RGBA) and its relative standard
+/// error, from the dispersion of the per-pixel errors (pixels have independent RNG keys).
+struct ErrorStats {
+  double mse = 0.0;
+  double relativeStandardError = 0.0;
+};
+ErrorStats errorStats(const Image& a, const Image& b) {
+  const std::size_t n = a.pixelCount();
+  double sum = 0.0, sumSquares = 0.0;
+  for (std::size_t p = 0; p < n; ++p) {
+    double e = 0.0;
+    for (int c = 0; c < 4; ++c) {
+      const double d = double(a.rgba[4 * p + c]) - double(b.rgba[4 * p + c]);
+      e += 0.25 * d * d;
+    }
+    sum += e;
+    sumSquares += e * e;
+  }
+  const double mean = sum / double(n);
+  const double variance = sumSquares / double(n) - mean * mean;
+  return {mean, mean > 0.0 ? std::sqrt(std::max(variance, 0.0) / double(n)) / mean : 0.0};
+}
+
+// --- the expected estimator against the reference -----------------------------------------------
+
+TEST(CpuExpected, TwoFusedLayersMatchTheReferenceTo100DbShadedAndUnshaded) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  for (bool shading : {false, true}) {
+    const FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 64, IpbrEstimator::Expected, 1, shading);
+    FrameStats stats;
+    const Image actual = cpu.renderer->render(r, &stats);
+    EXPECT_EQ(stats.backend, Backend::Cpu);
+    EXPECT_GT(stats.skippedBricks, 0) << "the scene is meant to have empty bricks";
+    EXPECT_GT(stats.skippedSamples, 0) << "empty bricks are skipped by the march";
+    EXPECT_GT(stats.samples, 0);
+    EXPECT_EQ(stats.brickBytes, cpu.account.used(GpuMemoryUse::Bricks));
+    expectPsnrAtLeast(shading ? "cpu_expected_two_layers_shaded" : "cpu_expected_two_layers", actual, reference(r), 100.0);
+  }
+}
+
+TEST(CpuExpected, EachLayerAloneMatchesTheReferenceTo100Db) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  for (std::size_t i = 0; i < 2; ++i) {
+    const FrameRequest r = requestFor(scene.volume, {scene.layers[i]}, scene.camera, 48, IpbrEstimator::Expected, 1);
+    expectPsnrAtLeast("cpu_expected_layer_" + std::to_string(i), cpu.renderer->render(r), reference(r), 100.0);
+  }
+}
+
+TEST(CpuExpected, BricksOfOneVoxelLayerAndTheGridsFacesMatchTheReference) {
+  // Brick size 16 on a grid that is not a multiple of it (edge bricks are partial), seen from
+  // close up so rays run along faces and through the partial bricks.
+  TwoFieldScene scene(16);
+  scene.camera.fovYDegrees = 40.0;
+  Cpu cpu;
+  const FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, IpbrEstimator::Expected, 1);
+  expectPsnrAtLeast("cpu_expected_brick16", cpu.renderer->render(r), reference(r), 100.0);
+}
+
+TEST(CpuExpected, EveryScalarTypeAndMissingValuesMatchTheReference) {
+  const auto nan = std::numeric_limits<double>::quiet_NaN();
+  const auto inf = std::numeric_limits<double>::infinity();
+  // Holes of missing voxels in the blob, and infinities (which count as the TF's end values).
+  auto holed = [&](double missing) {
+    return [=](std::int64_t x, std::int64_t y, std::int64_t z) {
+      if ((x + 2 * y + 3 * z) % 11 == 0) return missing;
+      return blob(x, y, z);
+    };
+  };
+  auto scaled = [](double scale, double missing) {
+    return [=](std::int64_t x, std::int64_t y, std::int64_t z) {
+      if ((x + 2 * y + 3 * z) % 11 == 0) return missing;
+      return std::round(scale * blob(x, y, z));
+    };
+  };
+  struct Case {
+    std::string name;
+    FieldSpec field;
+    double scale;
+  };
+  const std::vector<Case> cases{
+      {"float_nan", {ScalarType::Float32, holed(nan), {}}, 1.0},
+      {"float_inf", {ScalarType::Float32, [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+                       return (x + y + z) % 13 == 0 ? (x % 2 ? inf : -inf) : blob(x, y, z);
+                     }, {}}, 1.0},
+      {"uint16_missing", {ScalarType::UInt16, scaled(60000.0, 65535.0), 65535.0}, 60000.0},
+      {"int16_missing", {ScalarType::Int16, scaled(30000.0, -32768.0), -32768.0}, 30000.0},
+      {"uint8", {ScalarType::UInt8, scaled(250.0, 0.0), {}}, 250.0},
+  };
+  for (const Case& c : cases) {
+    Volume v({40, 40, 36}, {1.0, 1.0, 1.0}, 8, {c.field});
+    const TransferFunction tf({{0.0, {1.0, 0.2, 0.1}}, {c.scale, {1.0, 0.9, 0.2}}},
+                              {{0.0, 0.0}, {0.25 * c.scale, 0.0}, {c.scale, 0.35}}, 1.0);
+    Camera camera = v.framingCamera();
+    camera.fovYDegrees = 20.0;
+    Cpu cpu;
+    const FrameRequest r = requestFor(v, {{0, tf}}, camera, 48, IpbrEstimator::Expected, 1);
+    expectPsnrAtLeast("cpu_expected_" + c.name, cpu.renderer->render(r), reference(r), 100.0);
+  }
+}
+
+TEST(CpuExpected, DepthIsWhereTheOpacityReachesOneHalf) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  const FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, IpbrEstimator::Expected, 1);
+  const Image actual = cpu.renderer->render(r);
+  const Image expected = reference(r);
+  int both = 0, mismatched = 0;
+  for (std::size_t p = 0; p < actual.pixelCount(); ++p) {
+    const bool a = std::isfinite(actual.depth[p]), e = std::isfinite(expected.depth[p]);
+    if (a != e && std::abs(expected.rgba[4 * p + 3] - 0.5f) > 1e-4f) ++mismatched;
+    if (a && e) {
+      ++both;
+      EXPECT_NEAR(actual.depth[p], expected.depth[p], 1e-4 * (1.0 + expected.depth[p])) << "pixel " << p;
+    }
+  }
+  EXPECT_EQ(mismatched, 0);
+  EXPECT_GT(both, 20);
+}
+
+TEST(CpuExpected, TheImageIsTheSameForAnyThreadCount) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 40, IpbrEstimator::Expected, 1);
+  r.settings.base.threads = 1;
+  const Image one = cpu.renderer->render(r);
+  for (int threads : {2, 3}) {
+    r.settings.base.threads = threads;
+    EXPECT_TRUE(identical(one, cpu.renderer->render(r))) << threads << " threads";
+  }
+  r.settings.estimator = IpbrEstimator::Stochastic;
+  r.settings.ensembles = 4;
+  r.settings.base.threads = 1;
+  const Image stochasticOne = cpu.renderer->render(r);
+  r.settings.base.threads = 3;
+  EXPECT_TRUE(identical(stochasticOne, cpu.renderer->render(r))) << "stochastic, 3 threads";
+}
+
+TEST(CpuExpected, AlphaZeroEverywhereGivesExactlyTheBackground) {
+  TwoFieldScene scene;
+  const TransferFunction clear({{0.0, {1.0, 1.0, 1.0}}}, {{0.0, 0.0}}, 1.0);
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, {{0, clear}}, scene.camera, 16, IpbrEstimator::Expected, 1);
+  r.settings.base.background = {0.1, 0.2, 0.3, 1.0};
+  FrameStats stats;
+  const Image image = cpu.renderer->render(r, &stats);
+  EXPECT_EQ(stats.samples, 0);
+  EXPECT_EQ(stats.residentBricks, 0);
+  for (std::size_t p = 0; p < image.pixelCount(); ++p)
+    for (int c = 0; c < 4; ++c) ASSERT_EQ(image.rgba[4 * p + c], static_cast<float>(r.settings.base.background[c]));
+}
+
+// --- the SIMD path against the scalar one ------------------------------------------------------
+
+TEST(CpuSimd, TheSimdPathMatchesTheScalarPathForEveryScalarTypeShadedAndNot) {
+  std::cout << "  SIMD target: " << CpuRenderer::simdTarget() << "\n";
+  struct Case {
+    std::string name;
+    ScalarType type;
+    double scale;
+    double offset;
+  };
+  const std::vector<Case> cases{{"uint8", ScalarType::UInt8, 250.0, 0.0},
+                                {"uint16", ScalarType::UInt16, 60000.0, 0.0},
+                                {"int16", ScalarType::Int16, 30000.0, -10000.0},
+                                {"float", ScalarType::Float32, 1.0, 0.0}};
+  for (const Case& c : cases) {
+    Volume v({40, 40, 36}, {1.0, 0.9, 1.1}, 8,
+             {{c.type, [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+                 const double b = blob(x, y, z);
+                 return c.type == ScalarType::Float32 ? b : std::round(c.scale * b + c.offset);
+               }, {}}});
+    const double lo = c.offset, hi = c.offset + c.scale;
+    const TransferFunction tf({{lo, {1.0, 0.2, 0.1}}, {lo + 0.5 * (hi - lo), {0.2, 0.9, 0.4}}, {hi, {1.0, 0.9, 0.2}}},
+                              {{lo, 0.0}, {lo + 0.2 * (hi - lo), 0.0}, {lo + 0.6 * (hi - lo), 0.3}, {hi, 0.5}}, 1.0);
+    Camera camera = v.framingCamera();
+    camera.fovYDegrees = 20.0;
+    GpuMemoryAccount account("simd", std::int64_t{256} << 20);
+    CpuRenderer simd(account, 2, true), scalar(account, 2, false);
+    for (bool shading : {false, true}) {
+      const FrameRequest r = requestFor(v, {{0, tf}}, camera, 48, IpbrEstimator::Expected, 1, shading);
+      const Image fast = simd.render(r), slow = scalar.render(r);
+      const std::string name = "cpu_simd_" + c.name + (shading ? "_shaded" : "");
+      // Float rounding only (FMA, Highway's log1p / expm1 / exp / log, float positions within a
+      // block): far below 1e-5 RMSE.
+      expectPsnrAtLeast(name + "_vs_scalar", fast, slow, 100.0);
+      expectPsnrAtLeast(name + "_vs_reference", fast, reference(r), 100.0);
+    }
+  }
+}
+
+// --- requests and memory ------------------------------------------------------------------------
+
+TEST(CpuRequests, BadRequestsAreRejectedWithRequestError) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  const FrameRequest good = requestFor(scene.volume, scene.layers, scene.camera, 8, IpbrEstimator::Expected, 1);
+  std::vector<std::pair<std::string, std::function<void(FrameRequest&)>>> bad{
+      {"no bricks", [](FrameRequest& r) { r.scene.bricks = nullptr; }},
+      {"zero width", [](FrameRequest& r) { r.settings.base.width = 0; }},
+      {"zero ensembles", [](FrameRequest& r) { r.settings.ensembles = 0; }},
+      {"too many ensembles", [](FrameRequest& r) { r.settings.ensembles = kMaxEnsembles + 1; }},
+      {"step out of range", [](FrameRequest& r) { r.scene.step = 1; }},
+      {"field out of range", [](FrameRequest& r) { r.scene.layers[0].field = 7; }},
+      {"step fraction", [](FrameRequest& r) { r.settings.base.stepFraction = 0.0; }},
+      {"NaN step fraction", [](FrameRequest& r) { r.settings.base.stepFraction = std::nan(""); }},
+      {"negative shading", [](FrameRequest& r) { r.settings.base.shading.diffuse = -1.0; }},
+      {"background", [](FrameRequest& r) { r.settings.base.background.a = 2.0; }},
+      {"negative threads", [](FrameRequest& r) { r.settings.base.threads = -1; }},
+      {"bad camera", [](FrameRequest& r) { r.camera.target = r.camera.eye; }},
+  };
+  for (auto& [name, change] : bad) {
+    FrameRequest r = good;
+    change(r);
+    EXPECT_THROW(cpu.renderer->render(r), RequestError) << name;
+  }
+  EXPECT_NO_THROW(cpu.renderer->render(good));
+}
+
+TEST(CpuResidency, ABudgetTooSmallThrowsAndHoldsNothingAndTheBytesAreReleased) {
+  TwoFieldScene scene;
+  {
+    GpuMemoryAccount small("small", 4096);
+    CpuRenderer renderer(small, 1);
+    const FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 8, IpbrEstimator::Expected, 1);
+    EXPECT_THROW(renderer.render(r), GpuBudgetExceeded);
+    EXPECT_EQ(small.used(), 0);
+  }
+  GpuMemoryAccount account("big", std::int64_t{64} << 20);
+  {
+    CpuRenderer renderer(account, 1);
+    FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 8, IpbrEstimator::Expected, 1);
+    FrameStats first, second;
+    renderer.render(r, &first);
+    EXPECT_GT(first.brickBytes, 0);
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), first.brickBytes);
+    // Only the ring's layer: the blob's blocks are freed.
+    r.scene.layers = {scene.layers[1]};
+    renderer.render(r, &second);
+    EXPECT_LT(second.brickBytes, first.brickBytes);
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), second.brickBytes);
+  }
+  EXPECT_EQ(account.used(), 0);
+}
+
+// --- the stochastic estimator -------------------------------------------------------------------
+
+TEST(CpuStochastic, TheMeanOverNEnsemblesIsWithinTheBernoulliVarianceOfTheExpectedImage) {
+  // Per pixel, each ensemble's alpha is a Bernoulli draw (born or not) whose probability is the
+  // expected image's alpha A (the same samples and termination): the mean of N draws has
+  // variance A (1 - A) / N. Z = sum over pixels of (mean - A)^2 / (A (1 - A) / N) has
+  // expectation M (the pixel count) and variance sum_i ((1 + 3 (N - 2) p q) / (N p q) - 1), the
+  // binomial's fourth central moment; the pixels are independent (their own RNG keys).
+  // Colour channels lie in [0, 1], so their variance is at most mu (1 - mu) (Bhatia-Davis) and
+  // the same Z is at most M in expectation.
+  TwoFieldScene scene;
+  Cpu cpu;
+  const int n = 16;
+  // Unshaded: the colours then lie in [0, 1] (shading's specular term may pass 1).
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 64, IpbrEstimator::Expected, 1, false);
+  const Image expected = cpu.renderer->render(r);
+  r.settings.estimator = IpbrEstimator::Stochastic;
+  r.settings.ensembles = n;
+  r.settings.seed = 12345;
+  const Image mean = cpu.renderer->render(r);
+  for (int c = 0; c < 4; ++c) {
+    double z = 0.0, expectation = 0.0, variance = 0.0;
+    for (std::size_t p = 0; p < expected.pixelCount(); ++p) {
+      const double mu = expected.rgba[4 * p + c];
+      if (!(mu > 0.02 && mu < 0.98)) continue; // the variance formula's tails are heavy near 0 and 1
+      const double pq = mu * (1.0 - mu), v = pq / n, d = mean.rgba[4 * p + c] - mu;
+      z += d * d / v;
+      expectation += 1.0;
+      variance += (1.0 + 3.0 * (n - 2) * pq) / (n * pq) - 1.0;
+    }
+    std::cout << "  channel " << c << ": Z " << z << " for " << expectation << " pixels (s.d. " << std::sqrt(variance) << ")\n";
+    ASSERT_GT(expectation, 200.0);
+    EXPECT_LT(z, expectation + 5.0 * std::sqrt(variance)) << "channel " << c;
+    if (c == 3) {
+      EXPECT_GT(z, expectation - 5.0 * std::sqrt(variance)) << "alpha is exactly Bernoulli";
+    }
+  }
+}
+
+TEST(CpuStochastic, ErrorAgainstTheReferenceFallsAsOneOverRootN) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, IpbrEstimator::Stochastic, 1);
+  const Image expected = reference(r);
+  const int counts[] = {1, 4, 16, 64};
+  double x[4], y[4], sy[4];
+  for (int i = 0; i < 4; ++i) {
+    // Independent runs (different seeds), so the four errors are independent estimates.
+    r.settings.ensembles = counts[i];
+    r.settings.seed = 1000u + static_cast<std::uint32_t>(i);
+    const ErrorStats e = errorStats(cpu.renderer->render(r), expected);
+    x[i] = std::log(double(counts[i]));
+    y[i] = 0.5 * std::log(e.mse);
+    sy[i] = 0.5 * e.relativeStandardError;
+    std::cout << "  N = " << counts[i] << ": RMSE " << std::sqrt(e.mse) << " (relative s.e. of MSE "
+              << e.relativeStandardError << ")\n";
+  }
+  const double mx = (x[0] + x[1] + x[2] + x[3]) / 4.0, my = (y[0] + y[1] + y[2] + y[3]) / 4.0;
+  double sxx = 0.0, sxy = 0.0, var = 0.0;
+  for (int i = 0; i < 4; ++i) {
+    sxx += (x[i] - mx) * (x[i] - mx);
+    sxy += (x[i] - mx) * (y[i] - my);
+  }
+  for (int i = 0; i < 4; ++i) var += (x[i] - mx) * (x[i] - mx) * sy[i] * sy[i];
+  const double slope = sxy / sxx, slopeError = std::sqrt(var) / sxx;
+  std::cout << "  slope " << slope << " +- " << slopeError << "\n";
+  // Unbiased (the expected estimator matches the reference to 100 dB, a bias far below the noise
+  // at N = 64), so the slope is -0.5 in expectation; its standard error here is about 0.01.
+  EXPECT_NEAR(slope, -0.5, 0.05);
+  EXPECT_NEAR(slope, -0.5, 5.0 * slopeError + 0.005);
+}
+
+TEST(CpuStochastic, TheSameSeedGivesTheSameImageAndAnotherSeedOrFrameAnother) {
+  TwoFieldScene scene;
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 32, IpbrEstimator::Stochastic, 2);
+  r.settings.seed = 7;
+  const Image a = cpu.renderer->render(r);
+  EXPECT_TRUE(identical(a, cpu.renderer->render(r)));
+  r.settings.seed = 8;
+  EXPECT_FALSE(identical(a, cpu.renderer->render(r)));
+  r.settings.seed = 7;
+  r.settings.frame = 1;
+  EXPECT_FALSE(identical(a, cpu.renderer->render(r)));
+}
+
+// --- meshes -------------------------------------------------------------------------------------
+
+TriangleMesh halfPlane(float opacity) {
+  // The plane z = 1 (world) through the blob, for x < 2: it covers the left part of the view
+  // and leaves the ring's right side bare.
+  TriangleMesh m;
+  m.name = "plane";
+  m.positions = {{-200, -200, 1}, {2, -200, 1}, {2, 200, 1}, {-200, 200, 1}};
+  m.triangles = {{0, 1, 2}, {0, 2, 3}};
+  m.colour = {0.8f, 0.8f, 0.85f};
+  m.opacity = opacity;
+  return m;
+}
+
+TEST(CpuFusion, AnOpaqueMeshMatchesTheReferenceTo100Db) {
+  // Opacity 1 survives in every ensemble: the expected estimator is then exact.
+  TwoFieldScene scene;
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, IpbrEstimator::Expected, 1);
+  r.scene.meshes = {halfPlane(1.0f)};
+  expectPsnrAtLeast("cpu_expected_opaque_mesh", cpu.renderer->render(r), reference(r), 100.0);
+}
+
+TEST(CpuFusion, ATranslucentMeshConvergesAsOneOverNAndTheExpectedEstimatorIsCloser) {
+  // Intervals are cut at every mesh hit, surviving or not (the reference's rule 3), so both
+  // estimators are unbiased: MSE(N) = sigma^2 / N, and MSE(64) lies within the measured standard
+  // errors of MSE(4) / 16. The expected estimator's image is the stochastic one's expectation
+  // given the surviving surfaces (Rao-Blackwell): with the same seed its error is lower.
+  TwoFieldScene scene;
+  Cpu cpu;
+  FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, IpbrEstimator::Stochastic, 1);
+  r.scene.meshes = {halfPlane(0.4f)};
+  const Image expected = reference(r);
+  const int counts[] = {4, 64};
+  ErrorStats at[2][2];
+  for (int i = 0; i < 2; ++i)
+    for (int e = 0; e < 2; ++e) {
+      r.settings.estimator = e == 0 ? IpbrEstimator::Stochastic : IpbrEstimator::Expected;
+      r.settings.ensembles = counts[i];
+      r.settings.seed = 77u + static_cast<std::uint32_t>(i);
+      at[e][i] = errorStats(cpu.renderer->render(r), expected);
+      std::cout << "  " << (e == 0 ? "stochastic" : "expected") << " N = " << counts[i] << ": RMSE "
+                << std::sqrt(at[e][i].mse) << " (relative s.e. " << at[e][i].relativeStandardError << ")\n";
+    }
+  for (int e = 0; e < 2; ++e) {
+    const double predicted = at[e][0].mse / 16.0;
+    const double tolerance = 5.0 * std::hypot(at[e][0].relativeStandardError, at[e][1].relativeStandardError);
+    EXPECT_GT(at[e][1].mse, predicted * (1.0 - tolerance)) << (e == 0 ? "stochastic" : "expected");
+    EXPECT_LT(at[e][1].mse, predicted * (1.0 + tolerance)) << (e == 0 ? "stochastic" : "expected");
+  }
+  EXPECT_LT(at[1][0].mse, at[0][0].mse);
+  EXPECT_LT(at[1][1].mse, at[0][1].mse);
+}
+
+} // namespace
+} // namespace apbr::renderer

@@ -1,8 +1,15 @@
 #!/usr/bin/env bash
 # Installs every Debian package the project builds, tests and runs with.
 # Idempotent: when everything is present it only checks (a few seconds) and exits.
-# Usage: deploy/install-deps.sh [--runtime-only]
+# Usage: deploy/install-deps.sh [--runtime-only] [--peers]
+#   --peers: also the comparison peers the benchmarks run against (VTK 9.1 for Python and a
+#   virtual X server for it: bench/peer_vtk.sh); not needed to build, test or run the project.
 set -euo pipefail
+
+peers=0
+for arg in "$@"; do
+  if [ "$arg" = "--peers" ]; then peers=1; fi
+done
 
 build_packages=(
   build-essential cmake ninja-build pkg-config git
@@ -10,7 +17,7 @@ build_packages=(
   libglm-dev nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
   libopenimageio-dev openimageio-tools libturbojpeg0-dev
   libblosc-dev libdeflate-dev zlib1g-dev libhdf5-dev libnifti2-dev
-  libassimp-dev libembree-dev libtbb-dev
+  libassimp-dev libembree-dev libtbb-dev libhwy-dev
   libepoxy-dev libegl-dev libgl-dev libegl-mesa0 libgl1-mesa-dri libgbm1
   libgtest-dev libgmock-dev libbenchmark-dev
   python3 python3-numpy python3-zarr python3-numcodecs python3-nibabel
@@ -22,6 +29,8 @@ command -v npm >/dev/null 2>&1 || build_packages+=(npm)
 
 # tests/deploy (manifest schemas) and tests/fuzz (clang's libFuzzer runtime).
 build_packages+=(python3-kubernetes python3-yaml clang libclang-rt-14-dev)
+
+if [ "$peers" = 1 ]; then build_packages+=(python3-vtk9 xvfb xauth); fi
 
 missing=()
 for p in "${build_packages[@]}"; do

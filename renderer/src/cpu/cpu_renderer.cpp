@@ -98,11 +98,13 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
   std::vector<std::vector<std::uint8_t>> needed(info.fields.size(), std::vector<std::uint8_t>(brickCount, 0));
   cpu::FrameSetup setup;
   setup.request = &request;
+  const cpu::PixelRays rays(request.camera, settings.base.width, settings.base.height);
+  setup.rays = &rays;
   setup.brickMask.assign(brickCount, 0);
   for (std::size_t b = 0; b < brickCount; ++b) {
     const Index3 brick = grid.fromLinear(static_cast<std::int64_t>(b));
     for (std::size_t i = 0; i < layerCount; ++i)
-      if (occupancy.occupied(i, brick)) {
+      if (!settings.base.skipEmptyBricks || occupancy.occupied(i, brick)) {
         setup.brickMask[b] |= 1u << i;
         needed[scene.layers[i].field][b] = 1;
       }
@@ -137,6 +139,30 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
     for (std::size_t i = 0; i < layerCount; ++i)
       if (!opbr && ((setup.brickMask[b] >> i) & 1u))
         setup.layerBlocks[b * layerCount + i] = resident->block(scene.layers[i].field, static_cast<std::int64_t>(b));
+  // Skip cells: empty where every layer's TF is zero on the cell's voxel range.
+  setup.cellSize = cpu::skipCellSize(grid.brickSize);
+  setup.cellsPerBrick = grid.brickSize / setup.cellSize;
+  setup.cellOccupied.assign(brickCount, {});
+  if (!opbr && setup.cellsPerBrick > 1 && settings.base.skipEmptyBricks) {
+    const auto cells = static_cast<std::size_t>(setup.cellsPerBrick * setup.cellsPerBrick * setup.cellsPerBrick);
+    for (std::size_t b = 0; b < brickCount; ++b) {
+      if (setup.brickMask[b] == 0) continue;
+      std::vector<std::uint8_t> occupied(cells, 0);
+      bool known = true;
+      for (std::size_t i = 0; i < layerCount && known; ++i) {
+        const cpu::VoxelBlock* block = setup.layerBlocks[b * layerCount + i];
+        if (!block) continue;
+        if (block->cellLow.size() != cells) {
+          known = false; // special voxels: no ranges, every cell may be occupied
+          break;
+        }
+        const TransferFunction& tf = scene.layers[i].tf;
+        for (std::size_t c = 0; c < cells; ++c)
+          if (!occupied[c] && tf.maxAlpha(block->cellLow[c], block->cellHigh[c]) > 0.0) occupied[c] = 1;
+      }
+      if (known) setup.cellOccupied[b] = std::move(occupied);
+    }
+  }
   setup.dims = info.grid.dims;
   setup.brickCounts = grid.counts();
   setup.brickSize = grid.brickSize;
@@ -193,7 +219,7 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
     stats.ensembles = settings.ensembles;
     stats.residentBricks = resident->residentBlocks();
     stats.brickBytes = resident->bytes();
-    stats.skippedBricks = grid.count() - occupancy.occupiedCount();
+    stats.skippedBricks = settings.base.skipEmptyBricks ? grid.count() - occupancy.occupiedCount() : 0;
     stats.samples = samples;
     stats.skippedSamples = skipped;
     stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();

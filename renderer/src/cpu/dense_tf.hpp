@@ -24,6 +24,8 @@ public:
   /// Table cells over the knot range: 4096 cells make a second knot in one cell rare for TFs
   /// of a few dozen points, and the table fits in L1 (16 KiB).
   static constexpr int kCells = 4096;
+  /// Knots that fit one 512-bit vector of floats.
+  static constexpr std::size_t kRegisterKnots = 16;
 
   template <typename Point, typename Value> DenseSegments(const std::vector<Point>& points, Value valueOf) {
     std::vector<glm::dvec3> values;
@@ -45,6 +47,19 @@ public:
       for (std::size_t c = 0; c < 3; ++c) {
         start_[c][i] = static_cast<float>(values[i][static_cast<int>(c)]);
         rise_[c][i] = static_cast<float>(values[i + 1][static_cast<int>(c)]) - start_[c][i];
+      }
+    }
+    // The same tables padded to one 512-bit vector, for the SIMD path's register lookup.
+    if (n <= kRegisterKnots) {
+      auto pad = [](const std::vector<float>& v, std::array<float, kRegisterKnots>& out) {
+        out.fill(0.0f);
+        std::copy(v.begin(), v.end(), out.begin());
+      };
+      pad(knots_, registerKnots_);
+      pad(inverseWidth_, registerInverseWidths_);
+      for (std::size_t c = 0; c < 3; ++c) {
+        pad(start_[c], registerStarts_[c]);
+        pad(rise_[c], registerRises_[c]);
       }
     }
     low_ = knots_.front();
@@ -87,6 +102,10 @@ public:
   const std::vector<float>& rises(int c) const { return rise_[static_cast<std::size_t>(c)]; }
   float front(int c) const { return front_[static_cast<std::size_t>(c)]; }
   float back(int c) const { return back_[static_cast<std::size_t>(c)]; }
+  const float* registerKnots() const { return registerKnots_.data(); }
+  const float* registerInverseWidths() const { return registerInverseWidths_.data(); }
+  const float* registerStarts(int c) const { return registerStarts_[static_cast<std::size_t>(c)].data(); }
+  const float* registerRises(int c) const { return registerRises_[static_cast<std::size_t>(c)].data(); }
   float low() const { return low_; }
   float scale() const { return scale_; }
 
@@ -105,6 +124,8 @@ private:
   std::array<std::vector<float>, 3> start_, rise_;
   std::array<float, 3> front_{}, back_{};
   std::vector<std::int32_t> cellSegment_;
+  alignas(64) std::array<float, kRegisterKnots> registerKnots_{}, registerInverseWidths_{};
+  alignas(64) std::array<std::array<float, kRegisterKnots>, 3> registerStarts_{}, registerRises_{};
   float low_ = 0.0f, scale_ = 0.0f;
 };
 

@@ -284,14 +284,17 @@ private:
   }
 
   /// Moves the cursor to the brick holding p's clamped lower corner and returns the first sample
-  /// index that may lie outside it: samples before it are at least one segment length h inside
-  /// the region, far beyond rounding, so they need no test (the 3-D DDA's exit distance).
+  /// index that may lie outside what the cursor now says: samples before it are at least one
+  /// segment length h inside the run, far beyond rounding, so they need no test. The run is the
+  /// brick itself where it is empty; in an occupied brick, a 3-D DDA over its skip cells finds
+  /// the longest stretch of empty (cursor.mask = 0) or of occupied cells from p on.
   std::int64_t enterBrick(const glm::dvec3& p, const glm::dvec3& ob, const glm::dvec3& d, double h, std::int64_t k,
                           std::int64_t n, BrickCursor& c) const {
-    std::array<std::int64_t, 3> b{};
+    std::array<std::int64_t, 3> b{}, voxel{};
     for (int a = 0; a < 3; ++a) {
       const double q = std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[static_cast<std::size_t>(a)] - 1));
-      b[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(q) / s_.brickSize;
+      voxel[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(q);
+      b[static_cast<std::size_t>(a)] = voxel[static_cast<std::size_t>(a)] / s_.brickSize;
     }
     c.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
     c.mask = s_.brickMask[static_cast<std::size_t>(c.brick)];
@@ -303,13 +306,60 @@ private:
       if (d[a] > 0.0 && !last) exitT = std::min(exitT, (high - ob[a]) / d[a]);
       if (d[a] < 0.0 && !first) exitT = std::min(exitT, (low - ob[a]) / d[a]);
     }
+    const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(c.brick)];
+    if (c.mask != 0 && !cells.empty()) exitT = std::min(exitT, cellRun(ob, d, b, voxel, cells, c));
     if (exitT == kInfinity) return n;
     const double next = std::floor(exitT / h - 0.5);
     return next >= static_cast<double>(n) ? n : std::max(k + 1, static_cast<std::int64_t>(next));
   }
 
-  /// Rule 3 over [from, to] (world t): n equal segments, a sample at each midpoint. `visit(k, t0,
-  /// h, sample, p, brick, mask)` gets every sample with alpha > 0 and returns false to stop.
+  /// The DDA over the brick's skip cells from the one holding `voxel` (p's clamped lower
+  /// corner): where the ray leaves the stretch of cells that are all empty or all occupied like
+  /// the first (the brick's own exit bounds it; a cell on a grid face is open towards the face,
+  /// as the bricks are). Sets c.mask to 0 for an empty stretch.
+  double cellRun(const glm::dvec3& ob, const glm::dvec3& d, const std::array<std::int64_t, 3>& b,
+                 const std::array<std::int64_t, 3>& voxel, const std::vector<std::uint8_t>& cells, BrickCursor& c) const {
+    const std::int64_t size = s_.cellSize, perBrick = s_.cellsPerBrick;
+    std::array<std::int64_t, 3> cell{}, lastCell{};
+    std::array<double, 3> next{};
+    // Where the ray leaves cell[a] along axis a (infinity towards an open grid face).
+    auto exitAlong = [&](std::size_t ua) {
+      const int a = static_cast<int>(ua);
+      const std::int64_t begin = b[ua] * s_.brickSize;
+      const bool first = b[ua] == 0 && cell[ua] == 0;
+      const bool last = b[ua] == s_.brickCounts[ua] - 1 && cell[ua] == lastCell[ua];
+      const double low = static_cast<double>(begin + cell[ua] * size), high = low + static_cast<double>(size);
+      return d[a] > 0.0 && !last ? (high - ob[a]) / d[a] : d[a] < 0.0 && !first ? (low - ob[a]) / d[a] : kInfinity;
+    };
+    for (std::size_t ua = 0; ua < 3; ++ua) {
+      const std::int64_t begin = b[ua] * s_.brickSize;
+      cell[ua] = (voxel[ua] - begin) / size;
+      // The cell holding the grid's last voxel along a: the one open towards the far face.
+      lastCell[ua] = std::min(perBrick - 1, (s_.dims[ua] - 1 - begin) / size);
+      next[ua] = exitAlong(ua);
+    }
+    auto at = [&] { return cells[static_cast<std::size_t>((cell[2] * perBrick + cell[1]) * perBrick + cell[0])] != 0; };
+    const bool occupied = at();
+    if (!occupied) c.mask = 0;
+    // Every step leaves one cell; at most 3 perBrick steps cross the brick.
+    for (std::int64_t guard = 0; guard < 3 * perBrick + 3; ++guard) {
+      int axis = 0;
+      if (next[1] < next[axis]) axis = 1;
+      if (next[2] < next[axis]) axis = 2;
+      const auto ua = static_cast<std::size_t>(axis);
+      const double t = next[ua];
+      if (t == kInfinity) return kInfinity;
+      cell[ua] += d[axis] > 0.0 ? 1 : -1;
+      if (cell[ua] < 0 || cell[ua] >= perBrick) return t; // the brick's face: its own exit
+      if (at() != occupied) return t;
+      next[ua] = exitAlong(ua);
+    }
+    return next[0] < next[1] ? std::min(next[0], next[2]) : std::min(next[1], next[2]);
+  }
+
+  /// Rule 3 over [from, to] (world t): n equal segments, a sample at each midpoint. `visit(k,
+  /// kInterval, t0, h, sample, brick, mask)` gets every sample with alpha > 0 (k counts over the
+  /// pixel's intervals, kInterval within this one) and returns false to stop.
   template <typename Visit>
   bool march(double from, double to, const glm::dvec3& o, const glm::dvec3& d, bool withColour,
              const glm::vec3& direction, Visit&& visit) {
@@ -319,6 +369,8 @@ private:
     const auto hf = static_cast<float>(h);
     // Positions from the interval's start, so that t stays small where it is rounded.
     const glm::dvec3 ob = o + from * d;
+    intervalStart_ = ob;
+    intervalDirection_ = d;
     BrickCursor cursor;
     std::int64_t check = 0;
     const bool simd = s_.simd && layers_ == 1;
@@ -366,8 +418,7 @@ private:
             sample.contributing = 1;
             sample.colour = {batch_.red[j], batch_.green[j], batch_.blue[j]};
             const std::int64_t kj = k + j;
-            const glm::dvec3 pj = ob + ((static_cast<double>(kj) + 0.5) * h) * d;
-            if (!visit(kBase_ + kj, from + static_cast<double>(kj) * h, h, sample, pj, cursor.brick, cursor.mask)) {
+            if (!visit(kBase_ + kj, kj, from + static_cast<double>(kj) * h, h, sample, cursor.brick, cursor.mask)) {
               kBase_ += n;
               return false;
             }
@@ -380,7 +431,7 @@ private:
       Sample sample;
       evaluate(p, hf, cursor.mask, cursor.brick, withColour, direction, sample);
       if (sample.contributing > 0 &&
-          !visit(kBase_ + k, from + static_cast<double>(k) * h, h, sample, p, cursor.brick, cursor.mask)) {
+          !visit(kBase_ + k, k, from + static_cast<double>(k) * h, h, sample, cursor.brick, cursor.mask)) {
         kBase_ += n;
         return false;
       }
@@ -404,8 +455,14 @@ private:
   int ensembles_ = 1;
   std::int64_t kBase_ = 0;
   std::vector<EnsembleState> state_;
+  /// Index point of sample k of the current interval of length-h segments (as march computes it).
+  glm::dvec3 pointAt(std::int64_t k, double h) const {
+    return intervalStart_ + ((static_cast<double>(k) + 0.5) * h) * intervalDirection_;
+  }
+
   std::vector<reference::MeshHit> hits_;
   SampleBatch batch_;
+  glm::dvec3 intervalStart_{0.0}, intervalDirection_{0.0};
 };
 
 glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {
@@ -437,10 +494,8 @@ void PixelRenderer::survivors(int x, int y) {
 }
 
 void PixelRenderer::render(int x, int y, float* rgba, float* depth) {
-  const FrameRequest& q = *s_.request;
-  const int w = r_.base.width, hgt = r_.base.height;
-  const Ray ray = q.camera.pixelRay(x + 0.5, y + 0.5, w, hgt);
-  const double tFar = q.camera.farDistance(ray);
+  const Ray ray = s_.rays->ray(x, y);
+  const double tFar = s_.rays->farDistance(ray);
   const glm::dvec3 o = glm::dvec3(s_.indexFromWorld * glm::dvec4(ray.origin, 1.0));
   const glm::dvec3 d = glm::dmat3(s_.indexFromWorld) * ray.direction;
   double spanBegin = 0.0, spanEnd = -1.0;
@@ -480,7 +535,7 @@ void PixelRenderer::renderExpected(int, int, const glm::dvec3& o, const glm::dve
   double depth = kInfinity;
   bool terminated = false;
   const glm::vec3 dir(direction);
-  auto visit = [&](std::int64_t, double start, double h, const Sample& sm, const glm::dvec3&, std::int64_t, std::uint32_t) {
+  auto visit = [&](std::int64_t, std::int64_t, double start, double h, const Sample& sm, std::int64_t, std::uint32_t) {
     const float before = opacity, t0 = transmittance;
     const float weight = t0 * sm.alpha;
     colour += weight * sm.colour;
@@ -557,7 +612,7 @@ void PixelRenderer::renderStochastic(int x, int y, const glm::dvec3& o, const gl
   bool terminated = false;
   LayerSample perLayer[kMaxFieldLayers];
   int which[kMaxFieldLayers];
-  auto visit = [&](std::int64_t k, double start, double h, const Sample& sm, const glm::dvec3& p, std::int64_t brick,
+  auto visit = [&](std::int64_t k, std::int64_t kInterval, double start, double h, const Sample& sm, std::int64_t brick,
                    std::uint32_t mask) {
     const auto counter = static_cast<std::uint32_t>(2 * k);
     bool coloured = false;
@@ -565,7 +620,7 @@ void PixelRenderer::renderStochastic(int x, int y, const glm::dvec3& o, const gl
     for (EnsembleState& st : state_) {
       if (!st.open || !(uniformAt(st.key, counter) < sm.alpha)) continue;
       if (!coloured) { // once per sample, for every ensemble born here
-        evaluate(p, static_cast<float>(h), mask, brick, true, dir, full, perLayer, which);
+        evaluate(pointAt(kInterval, h), static_cast<float>(h), mask, brick, true, dir, full, perLayer, which);
         coloured = true;
       }
       glm::vec3 c = perLayer[0].colour;
@@ -631,6 +686,34 @@ void PixelRenderer::renderStochastic(int x, int y, const glm::dvec3& o, const gl
 }
 
 } // namespace
+
+PixelRays::PixelRays(const Camera& camera, int w, int h) : width(w), height(h) {
+  // As Camera's basisOf, pixelRay and farDistance (camera.cpp).
+  forward = glm::normalize(camera.target - camera.eye);
+  right = glm::normalize(glm::cross(forward, camera.up));
+  up = glm::cross(right, forward);
+  eye = camera.eye;
+  perspective = camera.projection == Projection::Perspective;
+  tanY = std::tan(glm::radians(camera.fovYDegrees) * 0.5);
+  halfHeight = 0.5 * camera.orthoHeight;
+  aspect = static_cast<double>(w) / h;
+  nearPlane = camera.nearPlane;
+  farPlane = camera.farPlane;
+}
+
+Ray PixelRays::ray(int px, int py) const {
+  const double x = 2.0 * (px + 0.5) / width - 1.0;
+  const double y = 1.0 - 2.0 * (py + 0.5) / height;
+  Ray r;
+  if (perspective) {
+    r.direction = glm::normalize(forward + (x * tanY * aspect) * right + (y * tanY) * up);
+    r.origin = eye + r.direction * (nearPlane / glm::dot(r.direction, forward));
+  } else {
+    r.direction = forward;
+    r.origin = eye + nearPlane * forward + (x * halfHeight * aspect) * right + (y * halfHeight) * up;
+  }
+  return r;
+}
 
 void renderTile(const FrameSetup& setup, int x0, int x1, int y0, int y1, Image& image, TileCounters& counters) {
   PixelRenderer pixel(setup, counters);

@@ -23,12 +23,29 @@ namespace apbr::renderer::cpu {
 /// smaller threshold (the default 1e-4, as the reference), never for a larger one.
 inline constexpr double kMaxTerminationTransmittance = 1.0 / 1024.0;
 
+/// Camera::pixelRay and Camera::farDistance with the camera's basis and tangent computed once
+/// per frame instead of once per pixel; the same double operations, so the same rays.
+struct PixelRays {
+  explicit PixelRays(const Camera& camera, int width, int height);
+  Ray ray(int x, int y) const;
+  double farDistance(const Ray& ray) const { return (farPlane - nearPlane) / glm::dot(ray.direction, forward); }
+
+  glm::dvec3 eye{0.0}, forward{0.0}, right{0.0}, up{0.0};
+  bool perspective = true;
+  double tanY = 0.0, halfHeight = 0.0, aspect = 1.0, nearPlane = 0.0, farPlane = 0.0;
+  int width = 1, height = 1;
+};
+
 /// Everything fixed during one frame, shared read-only by every tile.
 struct FrameSetup {
   const FrameRequest* request = nullptr;
+  const PixelRays* rays = nullptr;
   std::vector<DenseTransferFunction> tfs;          // per layer
   std::vector<const VoxelBlock*> layerBlocks;      // [brick * layers + layer], null: nothing there
   std::vector<std::uint32_t> brickMask;            // per brick: layers occupied there
+  /// Per brick: per skip cell, whether any layer can be non-zero there (empty: every cell may be).
+  std::vector<std::vector<std::uint8_t>> cellOccupied;
+  std::int64_t cellSize = 1, cellsPerBrick = 1;    // skip cell side (voxels) and cells per brick side
   std::vector<std::optional<float>> missingValues; // per layer: its field's missing value
   std::array<std::int64_t, 3> dims{};
   std::array<std::int64_t, 3> brickCounts{};

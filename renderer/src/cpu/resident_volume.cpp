@@ -7,12 +7,42 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <type_traits>
 
 namespace apbr::renderer::cpu {
 
 namespace {
+
+/// Fills the block's per-cell voxel ranges: cell c covers lower corners brick-local
+/// [c C, (c + 1) C), which read block voxels from c C - 2 + margin - 1 ... (the low side one
+/// further than a stencil needs, for the grid's first cell whose corner may be at -1) to
+/// (c + 1) C + 1 + margin.
+template <typename T> void cellRanges(VoxelBlock& block, std::int64_t brickSize) {
+  const std::int64_t c = skipCellSize(brickSize), cells = brickSize / c, e = block.edge;
+  const T* v = reinterpret_cast<const T*>(block.bytes.data());
+  block.cellLow.assign(static_cast<std::size_t>(cells * cells * cells), 0.0f);
+  block.cellHigh.assign(block.cellLow.size(), 0.0f);
+  for (std::int64_t cz = 0; cz < cells; ++cz)
+    for (std::int64_t cy = 0; cy < cells; ++cy)
+      for (std::int64_t cx = 0; cx < cells; ++cx) {
+        const std::int64_t x0 = cx * c + kBlockMargin - 2, x1 = std::min((cx + 1) * c + kBlockMargin + 1, e - 1);
+        const std::int64_t y0 = cy * c + kBlockMargin - 2, y1 = std::min((cy + 1) * c + kBlockMargin + 1, e - 1);
+        const std::int64_t z0 = cz * c + kBlockMargin - 2, z1 = std::min((cz + 1) * c + kBlockMargin + 1, e - 1);
+        float low = std::numeric_limits<float>::infinity(), high = -low;
+        for (std::int64_t z = z0; z <= z1; ++z)
+          for (std::int64_t y = y0; y <= y1; ++y)
+            for (std::int64_t x = x0; x <= x1; ++x) {
+              const float value = static_cast<float>(v[(z * e + y) * e + x]);
+              low = std::min(low, value);
+              high = std::max(high, value);
+            }
+        const auto i = static_cast<std::size_t>((cz * cells + cy) * cells + cx);
+        block.cellLow[i] = low;
+        block.cellHigh[i] = high;
+      }
+}
 
 template <typename T> bool holdsSpecial(const std::byte* bytes, std::size_t count, const std::optional<double>& missing) {
   const T* v = reinterpret_cast<const T*>(bytes);
@@ -26,6 +56,12 @@ template <typename T> bool holdsSpecial(const std::byte* bytes, std::size_t coun
 }
 
 } // namespace
+
+std::int64_t skipCellSize(std::int64_t brickSize) {
+  for (std::int64_t c : {8, 4, 2})
+    if (brickSize % c == 0 && brickSize > c) return c;
+  return brickSize;
+}
 
 ResidentVolume::ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step)
     : account_(account), source_(source), step_(step) {
@@ -108,6 +144,14 @@ std::unique_ptr<VoxelBlock> ResidentVolume::build(BrickCache& cache, std::size_t
   case ScalarType::UInt16: made->special = holdsSpecial<std::uint16_t>(made->bytes.data(), count, missing); break;
   case ScalarType::Int16: made->special = holdsSpecial<std::int16_t>(made->bytes.data(), count, missing); break;
   case ScalarType::Float32: made->special = holdsSpecial<float>(made->bytes.data(), count, missing); break;
+  }
+  if (!made->special) {
+    switch (made->type) {
+    case ScalarType::UInt8: cellRanges<std::uint8_t>(*made, size); break;
+    case ScalarType::UInt16: cellRanges<std::uint16_t>(*made, size); break;
+    case ScalarType::Int16: cellRanges<std::int16_t>(*made, size); break;
+    case ScalarType::Float32: cellRanges<float>(*made, size); break;
+    }
   }
   return made;
 }

@@ -20,12 +20,21 @@ namespace apbr::renderer::cpu {
 /// difference reads one further; above, trilinear reads +1 and the difference +2.
 inline constexpr std::int64_t kBlockMargin = 2;
 
+/// Empty space inside a brick is skipped by cells of this many voxels a side (or the largest of
+/// 4, 2 dividing the brick size; the whole brick if none does): an 8^3 cell of a 64^3 brick
+/// skips the air around a head that its brick, which also holds skin, cannot.
+std::int64_t skipCellSize(std::int64_t brickSize);
+
 struct VoxelBlock {
   ScalarType type = ScalarType::UInt8;
   std::int64_t edge = 0;            // brick size + 2 margins
   std::array<std::int64_t, 3> origin{}; // grid voxel of block voxel (0, 0, 0)
   /// The block holds a voxel the fast path cannot take: NaN, +-Inf, or the field's missing value.
   bool special = false;
+  /// Per skip cell (x fastest, skipCellSize voxels a side): the range of every voxel a sample
+  /// whose lower corner lies in the cell reads (its trilinear and central-difference stencils),
+  /// so a TF that is zero on it makes every such sample's alpha zero. Empty for special blocks.
+  std::vector<float> cellLow, cellHigh;
   std::vector<std::byte> bytes;
   const void* data() const { return bytes.data(); }
 };

@@ -36,7 +36,7 @@ using MF = hn::Mask<DF>;
 template <typename T> struct Rows;
 
 template <> struct Rows<std::uint8_t> {
-  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+  static HWY_INLINE void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
     const DI di;
     const DF df;
     const DU du;
@@ -47,7 +47,7 @@ template <> struct Rows<std::uint8_t> {
     v1 = hn::ConvertTo(df, hn::BitCast(di, hn::And(hn::ShiftRight<16>(w), mask)));
     v2 = hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<24>(w)));
   }
-  static void pair(const void* base, VI index, VF& v0, VF& v1) {
+  static HWY_INLINE void pair(const void* base, VI index, VF& v0, VF& v1) {
     VF m, v2;
     quad(base, index, m, v0, v1, v2); // the same one gather: x - 1 .. x + 2 stay inside the block
   }
@@ -55,7 +55,7 @@ template <> struct Rows<std::uint8_t> {
 
 template <bool kSigned> struct Rows16 {
   /// The two 16-bit voxels at `index`, index + 1.
-  static void two(const void* base, VI index, VF& a, VF& b) {
+  static HWY_INLINE void two(const void* base, VI index, VF& a, VF& b) {
     const DI di;
     const DF df;
     const auto w = hn::GatherOffset(di, static_cast<const std::int32_t*>(base), hn::Add(index, index));
@@ -69,18 +69,18 @@ template <bool kSigned> struct Rows16 {
       b = hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<16>(u)));
     }
   }
-  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+  static HWY_INLINE void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
     const DI di;
     two(base, hn::Sub(index, hn::Set(di, 1)), m, v0);
     two(base, hn::Add(index, hn::Set(di, 1)), v1, v2);
   }
-  static void pair(const void* base, VI index, VF& v0, VF& v1) { two(base, index, v0, v1); }
+  static HWY_INLINE void pair(const void* base, VI index, VF& v0, VF& v1) { two(base, index, v0, v1); }
 };
 template <> struct Rows<std::uint16_t> : Rows16<false> {};
 template <> struct Rows<std::int16_t> : Rows16<true> {};
 
 template <> struct Rows<float> {
-  static void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
+  static HWY_INLINE void quad(const void* base, VI index, VF& m, VF& v0, VF& v1, VF& v2) {
     const DI di;
     const DF df;
     const float* p = static_cast<const float*>(base);
@@ -89,7 +89,7 @@ template <> struct Rows<float> {
     v1 = hn::GatherIndex(df, p, hn::Add(index, hn::Set(di, 1)));
     v2 = hn::GatherIndex(df, p, hn::Add(index, hn::Set(di, 2)));
   }
-  static void pair(const void* base, VI index, VF& v0, VF& v1) {
+  static HWY_INLINE void pair(const void* base, VI index, VF& v0, VF& v1) {
     const DI di;
     const DF df;
     const float* p = static_cast<const float*>(base);
@@ -98,9 +98,9 @@ template <> struct Rows<float> {
   }
 };
 
-VF lerp(VF a, VF b, VF t) { return hn::MulAdd(t, hn::Sub(b, a), a); }
+HWY_INLINE VF lerp(VF a, VF b, VF t) { return hn::MulAdd(t, hn::Sub(b, a), a); }
 // Named functions, not lambdas: GCC does not give a lambda its enclosing function's target.
-VF lerp2(VF a00, VF a10, VF a01, VF a11, VF s, VF t) { return lerp(lerp(a00, a10, s), lerp(a01, a11, s), t); }
+HWY_INLINE VF lerp2(VF a00, VF a10, VF a01, VF a11, VF s, VF t) { return lerp(lerp(a00, a10, s), lerp(a01, a11, s), t); }
 
 /// A piecewise-linear function's segment per lane (DenseSegments::segment), and which lanes lie
 /// below the first or at or above the last knot.
@@ -109,11 +109,45 @@ struct Segments {
   MF below, above;
 };
 
-Segments findSegments(const DenseSegments& s, VF v) {
+/// Most knots held in registers: a TF with at most one vector of knots (16 with AVX-512, 8 with
+/// AVX2) finds its segments by comparisons and its coefficients by lane permutes instead of the
+/// dense table's gathers. Both give the same segment (the one holding v, steps right-continuous).
+constexpr int kMaxRegisterKnots = static_cast<int>(DenseSegments::kRegisterKnots);
+
+/// One function's tables for one batch.
+struct Lookup {
+  const DenseSegments* s = nullptr;
+  int n = 0;
+  bool inRegisters = false;
+  VF knots, inverseWidths, starts[3], rises[3];
+  VF inner[kMaxRegisterKnots]; // knots 1 .. n - 2, broadcast
+};
+
+HWY_INLINE void makeLookup(const DenseSegments& s, int channels, Lookup& l) {
+  const DF df;
+  l.s = &s;
+  l.n = static_cast<int>(s.knots().size());
+  l.inRegisters = l.n <= static_cast<int>(hn::Lanes(df)) && l.n <= kMaxRegisterKnots;
+  l.knots = l.inverseWidths = hn::Zero(df);
+  for (int c = 0; c < 3; ++c) l.starts[c] = l.rises[c] = hn::Zero(df);
+  for (VF& v : l.inner) v = hn::Zero(df);
+  if (!l.inRegisters) return;
+  // The padded tables are 64-byte aligned and at least one vector long.
+  l.knots = hn::Load(df, s.registerKnots());
+  l.inverseWidths = hn::Load(df, s.registerInverseWidths());
+  for (int c = 0; c < channels; ++c) {
+    l.starts[c] = hn::Load(df, s.registerStarts(c));
+    l.rises[c] = hn::Load(df, s.registerRises(c));
+  }
+  for (int i = 1; i + 1 < l.n; ++i) l.inner[i] = hn::Set(df, s.knots()[static_cast<std::size_t>(i)]);
+}
+
+HWY_INLINE Segments findSegments(const Lookup& l, VF v) {
   const DF df;
   const DI di;
+  const DenseSegments& s = *l.s;
   const std::vector<float>& knots = s.knots();
-  const int n = static_cast<int>(knots.size());
+  const int n = l.n;
   Segments out;
   out.below = hn::Not(hn::Ge(v, hn::Set(df, knots.front())));
   out.above = hn::Ge(v, hn::Set(df, knots.back()));
@@ -121,14 +155,21 @@ Segments findSegments(const DenseSegments& s, VF v) {
     out.index = hn::Zero(di);
     return out;
   }
-  const MF inside = hn::Not(hn::Or(out.below, out.above));
+  const auto insideI = hn::RebindMask(di, hn::Not(hn::Or(out.below, out.above)));
+  if (l.inRegisters) {
+    // Inside [knot 0, knot n - 1): the segment is the number of inner knots <= v.
+    VI seg = hn::Zero(di);
+    for (int i = 1; i + 1 < n; ++i)
+      seg = hn::Sub(seg, hn::VecFromMask(di, hn::RebindMask(di, hn::Ge(v, l.inner[i])))); // true is -1
+    out.index = hn::IfThenElseZero(insideI, seg);
+    return out;
+  }
   const auto cellF = hn::Mul(hn::Sub(v, hn::Set(df, s.low())), hn::Set(df, s.scale()));
   // Clamp in float first: out-of-range floats do not convert to a defined integer.
   const auto clamped = hn::Min(hn::Max(cellF, hn::Zero(df)), hn::Set(df, float(DenseSegments::kCells - 1)));
   VI seg = hn::GatherIndex(di, s.cellSegments().data(), hn::ConvertTo(di, clamped));
   const VI lastSegment = hn::Set(di, n - 2);
   seg = hn::Min(seg, lastSegment);
-  const auto insideI = hn::RebindMask(di, inside);
   // Exact whatever the table's rounding, as segmentFrom: forward while the next knot is <= v,
   // back while this one is > v. Each loop runs at most n - 1 times.
   for (int i = 0; i < n; ++i) {
@@ -148,17 +189,30 @@ Segments findSegments(const DenseSegments& s, VF v) {
   return out;
 }
 
-VF segmentValue(const DenseSegments& s, const Segments& seg, VF v, int c) {
+/// Channel c at v: TransferFunction's p0 + t (p1 - p0), clamped to [0, 1], constant outside.
+HWY_INLINE VF segmentValue(const Lookup& l, const Segments& seg, VF v, int c) {
   const DF df;
-  const VF x0 = hn::GatherIndex(df, s.knots().data(), seg.index);
-  const VF t = hn::Mul(hn::Sub(v, x0), hn::GatherIndex(df, s.inverseWidths().data(), seg.index));
-  VF y = hn::MulAdd(t, hn::GatherIndex(df, s.rises(c).data(), seg.index), hn::GatherIndex(df, s.starts(c).data(), seg.index));
-  y = hn::Min(hn::Max(y, hn::Zero(df)), hn::Set(df, 1.0f));
+  const DenseSegments& s = *l.s;
+  VF x0, inverseWidth, start, rise;
+  if (l.inRegisters) {
+    const auto idx = hn::IndicesFromVec(df, seg.index);
+    x0 = hn::TableLookupLanes(l.knots, idx);
+    inverseWidth = hn::TableLookupLanes(l.inverseWidths, idx);
+    start = hn::TableLookupLanes(l.starts[c], idx);
+    rise = hn::TableLookupLanes(l.rises[c], idx);
+  } else {
+    x0 = hn::GatherIndex(df, s.knots().data(), seg.index);
+    inverseWidth = hn::GatherIndex(df, s.inverseWidths().data(), seg.index);
+    start = hn::GatherIndex(df, s.starts(c).data(), seg.index);
+    rise = hn::GatherIndex(df, s.rises(c).data(), seg.index);
+  }
+  const VF t = hn::Mul(hn::Sub(v, x0), inverseWidth);
+  VF y = hn::Min(hn::Max(hn::MulAdd(t, rise, start), hn::Zero(df)), hn::Set(df, 1.0f));
   y = hn::IfThenElse(seg.above, hn::Set(df, s.back(c)), y);
   return hn::IfThenElse(seg.below, hn::Set(df, s.front(c)), y);
 }
 
-template <typename T> void sampleTyped(SampleBatch& b) {
+template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const DF df;
   const DI di;
   const int lanes = static_cast<int>(hn::Lanes(df));
@@ -169,12 +223,13 @@ template <typename T> void sampleTyped(SampleBatch& b) {
   const VF lowestF = hn::Set(df, 1.0f);
   const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
   const DenseTransferFunction& tf = *b.tf;
+  Lookup opacity, colour;
+  makeLookup(tf.opacity(), 1, opacity);
+  makeLookup(tf.colours(), 3, colour);
   const VF ratio = hn::Set(df, b.length * tf.inverseDtRef());
   const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df), half = hn::Set(df, 0.5f);
   const glm::vec3 first(b.first), stride(b.stride);
-  alignas(64) float laneIndex[64];
-  for (int i = 0; i < lanes; ++i) laneIndex[i] = float(i);
-  const VF iota = hn::Load(df, laneIndex);
+  const VF iota = hn::Iota(df, 0.0f);
 
   for (int start = 0; start < b.count; start += lanes) {
     const VF k = hn::Add(iota, hn::Set(df, float(start)));
@@ -200,8 +255,8 @@ template <typename T> void sampleTyped(SampleBatch& b) {
     }
     const VF value = lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy),
                           lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
-    const Segments os = findSegments(tf.opacity(), value);
-    const VF alphaTf = segmentValue(tf.opacity(), os, value, 0);
+    const Segments os = findSegments(opacity, value);
+    const VF alphaTf = segmentValue(opacity, os, value, 0);
     VF a = hn::Neg(hn::CallExpm1(df, hn::Mul(hn::CallLog1p(df, hn::Neg(alphaTf)), ratio)));
     a = hn::Min(hn::Max(a, zero), one);
     a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
@@ -209,9 +264,8 @@ template <typename T> void sampleTyped(SampleBatch& b) {
     hn::Store(a, df, b.alpha + start);
     if (!b.colour) continue;
 
-    const Segments cs = findSegments(tf.colours(), value);
-    VF c[3] = {segmentValue(tf.colours(), cs, value, 0), segmentValue(tf.colours(), cs, value, 1),
-               segmentValue(tf.colours(), cs, value, 2)};
+    const Segments cs = findSegments(colour, value);
+    VF c[3] = {segmentValue(colour, cs, value, 0), segmentValue(colour, cs, value, 1), segmentValue(colour, cs, value, 2)};
     if (b.shading) {
       // The rows y - 1, y + 2 (x, x + 1 at z, z + 1) and z - 1, z + 2 (x, x + 1 at y, y + 1);
       // ey / ez entries as in ray_caster.cpp's sharedGradient (bit 1: side in y; bit 2: in z).

@@ -288,6 +288,27 @@ TEST(CpuExpected, TheImageIsTheSameForAnyThreadCount) {
   EXPECT_TRUE(identical(stochasticOne, cpu.renderer->render(r))) << "stochastic, 3 threads";
 }
 
+TEST(CpuSkipping, EmptyBricksAndCellsChangeNoBitOfEitherEstimator) {
+  // Brick size 32: 8^3 skip cells, 4 per brick side, so the walk crosses empty and occupied
+  // cells inside occupied bricks. One layer (the SIMD path) and two (the scalar one).
+  TwoFieldScene scene(32);
+  Cpu cpu;
+  for (std::size_t layers : {std::size_t{1}, std::size_t{2}})
+    for (IpbrEstimator estimator : {IpbrEstimator::Expected, IpbrEstimator::Stochastic}) {
+      const std::vector<FieldLayer> used(scene.layers.begin(), scene.layers.begin() + static_cast<std::ptrdiff_t>(layers));
+      FrameRequest r = requestFor(scene.volume, used, scene.camera, 48, estimator, 4);
+      FrameStats skipping, full;
+      const Image a = cpu.renderer->render(r, &skipping);
+      r.settings.base.skipEmptyBricks = false;
+      const Image b = cpu.renderer->render(r, &full);
+      EXPECT_TRUE(identical(a, b)) << layers << " layers, " << (estimator == IpbrEstimator::Expected ? "expected" : "stochastic");
+      EXPECT_GT(skipping.skippedSamples, 0);
+      EXPECT_EQ(full.skippedSamples, 0);
+      EXPECT_LT(skipping.samples, full.samples);
+      if (estimator == IpbrEstimator::Expected) expectPsnrAtLeast("cpu_skipping_" + std::to_string(layers), a, reference(r), 100.0);
+    }
+}
+
 TEST(CpuExpected, AlphaZeroEverywhereGivesExactlyTheBackground) {
   TwoFieldScene scene;
   const TransferFunction clear({{0.0, {1.0, 1.0, 1.0}}}, {{0.0, 0.0}}, 1.0);

@@ -303,8 +303,8 @@ private:
       const auto ua = static_cast<std::size_t>(a);
       const double low = static_cast<double>(b[ua] * s_.brickSize), high = low + static_cast<double>(s_.brickSize);
       const bool first = b[ua] == 0, last = b[ua] == s_.brickCounts[ua] - 1;
-      if (d[a] > 0.0 && !last) exitT = std::min(exitT, (high - ob[a]) / d[a]);
-      if (d[a] < 0.0 && !first) exitT = std::min(exitT, (low - ob[a]) / d[a]);
+      if (d[a] > 0.0 && !last) exitT = std::min(exitT, (high - ob[a]) * inverseDirection_[a]);
+      if (d[a] < 0.0 && !first) exitT = std::min(exitT, (low - ob[a]) * inverseDirection_[a]);
     }
     const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(c.brick)];
     if (c.mask != 0 && !cells.empty()) exitT = std::min(exitT, cellRun(ob, d, b, voxel, cells, c));
@@ -329,7 +329,10 @@ private:
       const bool first = b[ua] == 0 && cell[ua] == 0;
       const bool last = b[ua] == s_.brickCounts[ua] - 1 && cell[ua] == lastCell[ua];
       const double low = static_cast<double>(begin + cell[ua] * size), high = low + static_cast<double>(size);
-      return d[a] > 0.0 && !last ? (high - ob[a]) / d[a] : d[a] < 0.0 && !first ? (low - ob[a]) / d[a] : kInfinity;
+      // Multiplied by 1 / d: the exits only bound runs, with a whole segment h of margin.
+      return d[a] > 0.0 && !last ? (high - ob[a]) * inverseDirection_[a]
+             : d[a] < 0.0 && !first ? (low - ob[a]) * inverseDirection_[a]
+                                    : kInfinity;
     };
     for (std::size_t ua = 0; ua < 3; ++ua) {
       const std::int64_t begin = b[ua] * s_.brickSize;
@@ -371,6 +374,7 @@ private:
     const glm::dvec3 ob = o + from * d;
     intervalStart_ = ob;
     intervalDirection_ = d;
+    inverseDirection_ = 1.0 / d; // +-inf on an axis the ray does not move along: never used there
     BrickCursor cursor;
     std::int64_t check = 0;
     const bool simd = s_.simd && layers_ == 1;
@@ -462,7 +466,7 @@ private:
 
   std::vector<reference::MeshHit> hits_;
   SampleBatch batch_;
-  glm::dvec3 intervalStart_{0.0}, intervalDirection_{0.0};
+  glm::dvec3 intervalStart_{0.0}, intervalDirection_{0.0}, inverseDirection_{0.0};
 };
 
 glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {

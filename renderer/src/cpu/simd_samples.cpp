@@ -20,6 +20,11 @@
 #include <cstring>
 #include <limits>
 
+// Vectors start as hn::Undefined (no instructions) where zeroing them cost 10% of a frame in
+// profiles; every one read is written first, which GCC cannot always prove across the
+// colour / shading branches.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 HWY_BEFORE_NAMESPACE();
 namespace apbr::renderer::cpu::HWY_NAMESPACE {
 namespace hn = hwy::HWY_NAMESPACE;
@@ -120,7 +125,6 @@ struct Lookup {
   int n = 0;
   bool inRegisters = false;
   VF knots, inverseWidths, starts[3], rises[3];
-  VF inner[kMaxRegisterKnots]; // knots 1 .. n - 2, broadcast
 };
 
 HWY_INLINE void makeLookup(const DenseSegments& s, int channels, Lookup& l) {
@@ -128,9 +132,10 @@ HWY_INLINE void makeLookup(const DenseSegments& s, int channels, Lookup& l) {
   l.s = &s;
   l.n = static_cast<int>(s.knots().size());
   l.inRegisters = l.n <= static_cast<int>(hn::Lanes(df)) && l.n <= kMaxRegisterKnots;
-  l.knots = l.inverseWidths = hn::Zero(df);
-  for (int c = 0; c < 3; ++c) l.starts[c] = l.rises[c] = hn::Zero(df);
-  for (VF& v : l.inner) v = hn::Zero(df);
+  // Undefined: no instructions (zeroing these 1.5 KiB per batch showed in profiles); only the
+  // register path reads them.
+  l.knots = l.inverseWidths = hn::Undefined(df);
+  for (int c = 0; c < 3; ++c) l.starts[c] = l.rises[c] = hn::Undefined(df);
   if (!l.inRegisters) return;
   // The padded tables are 64-byte aligned and at least one vector long.
   l.knots = hn::Load(df, s.registerKnots());
@@ -139,7 +144,6 @@ HWY_INLINE void makeLookup(const DenseSegments& s, int channels, Lookup& l) {
     l.starts[c] = hn::Load(df, s.registerStarts(c));
     l.rises[c] = hn::Load(df, s.registerRises(c));
   }
-  for (int i = 1; i + 1 < l.n; ++i) l.inner[i] = hn::Set(df, s.knots()[static_cast<std::size_t>(i)]);
 }
 
 HWY_INLINE Segments findSegments(const Lookup& l, VF v) {
@@ -160,7 +164,7 @@ HWY_INLINE Segments findSegments(const Lookup& l, VF v) {
     // Inside [knot 0, knot n - 1): the segment is the number of inner knots <= v.
     VI seg = hn::Zero(di);
     for (int i = 1; i + 1 < n; ++i)
-      seg = hn::Sub(seg, hn::VecFromMask(di, hn::RebindMask(di, hn::Ge(v, l.inner[i])))); // true is -1
+      seg = hn::Sub(seg, hn::VecFromMask(di, hn::RebindMask(di, hn::Ge(v, hn::Set(df, knots[static_cast<std::size_t>(i)])))));
     out.index = hn::IfThenElseZero(insideI, seg);
     return out;
   }
@@ -246,7 +250,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
     const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, vE), ly), vE), lx);
     // Corner c = dx + 2 dy + 4 dz, and for the gradient the x - 1 / x + 2 voxels of each row.
     VF v[8], ex[8], ey[8], ez[8];
-    for (int i = 0; i < 8; ++i) v[i] = ex[i] = ey[i] = ez[i] = zero;
+    for (int i = 0; i < 8; ++i) v[i] = ex[i] = ey[i] = ez[i] = hn::Undefined(df); // every read one is set below
     const VI rows[4] = {at, hn::Add(at, vE), hn::Add(at, vE2), hn::Add(hn::Add(at, vE), vE2)};
     const bool gradient = b.colour && b.shading;
     for (int r = 0; r < 4; ++r) {
@@ -257,58 +261,59 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
                           lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
     const Segments os = findSegments(opacity, value);
     const VF alphaTf = segmentValue(opacity, os, value, 0);
-    VF a = hn::Neg(hn::CallExpm1(df, hn::Mul(hn::CallLog1p(df, hn::Neg(alphaTf)), ratio)));
+    VF a = hn::Neg(hn::Expm1(df, hn::Mul(hn::Log1p(df, hn::Neg(alphaTf)), ratio)));
     a = hn::Min(hn::Max(a, zero), one);
     a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
     a = hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
     hn::Store(a, df, b.alpha + start);
-    if (!b.colour) continue;
-
-    const Segments cs = findSegments(colour, value);
-    VF c[3] = {segmentValue(colour, cs, value, 0), segmentValue(colour, cs, value, 1), segmentValue(colour, cs, value, 2)};
-    if (b.shading) {
-      // The rows y - 1, y + 2 (x, x + 1 at z, z + 1) and z - 1, z + 2 (x, x + 1 at y, y + 1);
-      // ey / ez entries as in ray_caster.cpp's sharedGradient (bit 1: side in y; bit 2: in z).
-      const VI yMinus = hn::Sub(at, vE), yPlus = hn::Add(at, hn::Add(vE, vE));
-      const VI zMinus = hn::Sub(at, vE2), zPlus = hn::Add(at, hn::Add(vE2, vE2));
-      Rows<T>::pair(base, yMinus, ey[0], ey[1]);
-      Rows<T>::pair(base, hn::Add(yMinus, vE2), ey[4], ey[5]);
-      Rows<T>::pair(base, yPlus, ey[2], ey[3]);
-      Rows<T>::pair(base, hn::Add(yPlus, vE2), ey[6], ey[7]);
-      Rows<T>::pair(base, zMinus, ez[0], ez[1]);
-      Rows<T>::pair(base, hn::Add(zMinus, vE), ez[2], ez[3]);
-      Rows<T>::pair(base, zPlus, ez[4], ez[5]);
-      Rows<T>::pair(base, hn::Add(zPlus, vE), ez[6], ez[7]);
-      // ex[2r] is x - 1 and ex[2r + 1] is x + 2 of row r = (y, z) bits.
-      const VF xm = lerp2(ex[0], ex[2], ex[4], ex[6], fy, fz), x0 = lerp2(v[0], v[2], v[4], v[6], fy, fz);
-      const VF x1 = lerp2(v[1], v[3], v[5], v[7], fy, fz), x2 = lerp2(ex[1], ex[3], ex[5], ex[7], fy, fz);
-      const VF gx = hn::Mul(half, hn::Sub(lerp(x1, x2, fx), lerp(xm, x0, fx)));
-      const VF ym = lerp2(ey[0], ey[1], ey[4], ey[5], fx, fz), y0 = lerp2(v[0], v[1], v[4], v[5], fx, fz);
-      const VF y1 = lerp2(v[2], v[3], v[6], v[7], fx, fz), y2 = lerp2(ey[2], ey[3], ey[6], ey[7], fx, fz);
-      const VF gy = hn::Mul(half, hn::Sub(lerp(y1, y2, fy), lerp(ym, y0, fy)));
-      const VF zm = lerp2(ez[0], ez[1], ez[2], ez[3], fx, fy), z0 = lerp2(v[0], v[1], v[2], v[3], fx, fy);
-      const VF z1 = lerp2(v[4], v[5], v[6], v[7], fx, fy), z2 = lerp2(ez[4], ez[5], ez[6], ez[7], fx, fy);
-      const VF gz = hn::Mul(half, hn::Sub(lerp(z1, z2, fz), lerp(zm, z0, fz)));
-      const glm::mat3& m = b.gradientToWorld;
-      VF w[3];
-      for (int r = 0; r < 3; ++r)
-        w[r] = hn::MulAdd(hn::Set(df, m[2][r]), gz, hn::MulAdd(hn::Set(df, m[1][r]), gy, hn::Mul(hn::Set(df, m[0][r]), gx)));
-      const VF length = hn::Sqrt(hn::MulAdd(w[0], w[0], hn::MulAdd(w[1], w[1], hn::Mul(w[2], w[2]))));
-      const MF hasNormal = hn::And(hn::Gt(length, zero), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
-      const VF dot = hn::MulAdd(w[0], hn::Set(df, b.direction.x),
-                                hn::MulAdd(w[1], hn::Set(df, b.direction.y), hn::Mul(w[2], hn::Set(df, b.direction.z))));
-      const VF nl = hn::IfThenElseZero(hasNormal, hn::Min(hn::Div(hn::Abs(dot), length), one));
-      const VF specular = hn::IfThenElseZero(
-          hn::Gt(nl, zero), hn::Mul(hn::Set(df, b.specular), hn::CallExp(df, hn::Mul(hn::Set(df, b.shininess), hn::CallLog(df, nl)))));
-      const VF lit = hn::MulAdd(hn::Set(df, b.diffuse), nl, hn::Set(df, b.ambient));
-      const VF unlit = hn::Set(df, b.ambient + b.diffuse);
-      for (VF& ch : c) ch = hn::IfThenElse(hasNormal, hn::MulAdd(ch, lit, specular), hn::Mul(ch, unlit));
+    if (b.colour) {
+      const Segments cs = findSegments(colour, value);
+      VF c[3] = {segmentValue(colour, cs, value, 0), segmentValue(colour, cs, value, 1), segmentValue(colour, cs, value, 2)};
+      if (b.shading) {
+        // The rows y - 1, y + 2 (x, x + 1 at z, z + 1) and z - 1, z + 2 (x, x + 1 at y, y + 1);
+        // ey / ez entries as in ray_caster.cpp's sharedGradient (bit 1: side in y; bit 2: in z).
+        const VI yMinus = hn::Sub(at, vE), yPlus = hn::Add(at, hn::Add(vE, vE));
+        const VI zMinus = hn::Sub(at, vE2), zPlus = hn::Add(at, hn::Add(vE2, vE2));
+        Rows<T>::pair(base, yMinus, ey[0], ey[1]);
+        Rows<T>::pair(base, hn::Add(yMinus, vE2), ey[4], ey[5]);
+        Rows<T>::pair(base, yPlus, ey[2], ey[3]);
+        Rows<T>::pair(base, hn::Add(yPlus, vE2), ey[6], ey[7]);
+        Rows<T>::pair(base, zMinus, ez[0], ez[1]);
+        Rows<T>::pair(base, hn::Add(zMinus, vE), ez[2], ez[3]);
+        Rows<T>::pair(base, zPlus, ez[4], ez[5]);
+        Rows<T>::pair(base, hn::Add(zPlus, vE), ez[6], ez[7]);
+        // ex[2r] is x - 1 and ex[2r + 1] is x + 2 of row r = (y, z) bits.
+        const VF xm = lerp2(ex[0], ex[2], ex[4], ex[6], fy, fz), x0 = lerp2(v[0], v[2], v[4], v[6], fy, fz);
+        const VF x1 = lerp2(v[1], v[3], v[5], v[7], fy, fz), x2 = lerp2(ex[1], ex[3], ex[5], ex[7], fy, fz);
+        const VF gx = hn::Mul(half, hn::Sub(lerp(x1, x2, fx), lerp(xm, x0, fx)));
+        const VF ym = lerp2(ey[0], ey[1], ey[4], ey[5], fx, fz), y0 = lerp2(v[0], v[1], v[4], v[5], fx, fz);
+        const VF y1 = lerp2(v[2], v[3], v[6], v[7], fx, fz), y2 = lerp2(ey[2], ey[3], ey[6], ey[7], fx, fz);
+        const VF gy = hn::Mul(half, hn::Sub(lerp(y1, y2, fy), lerp(ym, y0, fy)));
+        const VF zm = lerp2(ez[0], ez[1], ez[2], ez[3], fx, fy), z0 = lerp2(v[0], v[1], v[2], v[3], fx, fy);
+        const VF z1 = lerp2(v[4], v[5], v[6], v[7], fx, fy), z2 = lerp2(ez[4], ez[5], ez[6], ez[7], fx, fy);
+        const VF gz = hn::Mul(half, hn::Sub(lerp(z1, z2, fz), lerp(zm, z0, fz)));
+        const glm::mat3& m = b.gradientToWorld;
+        VF w[3];
+        for (int r = 0; r < 3; ++r)
+          w[r] = hn::MulAdd(hn::Set(df, m[2][r]), gz, hn::MulAdd(hn::Set(df, m[1][r]), gy, hn::Mul(hn::Set(df, m[0][r]), gx)));
+        const VF length = hn::Sqrt(hn::MulAdd(w[0], w[0], hn::MulAdd(w[1], w[1], hn::Mul(w[2], w[2]))));
+        const MF hasNormal = hn::And(hn::Gt(length, zero), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+        const VF dot = hn::MulAdd(w[0], hn::Set(df, b.direction.x),
+                                  hn::MulAdd(w[1], hn::Set(df, b.direction.y), hn::Mul(w[2], hn::Set(df, b.direction.z))));
+        const VF nl = hn::IfThenElseZero(hasNormal, hn::Min(hn::Div(hn::Abs(dot), length), one));
+        const VF specular = hn::IfThenElseZero(
+            hn::Gt(nl, zero), hn::Mul(hn::Set(df, b.specular), hn::Exp(df, hn::Mul(hn::Set(df, b.shininess), hn::Log(df, nl)))));
+        const VF lit = hn::MulAdd(hn::Set(df, b.diffuse), nl, hn::Set(df, b.ambient));
+        const VF unlit = hn::Set(df, b.ambient + b.diffuse);
+        for (VF& ch : c) ch = hn::IfThenElse(hasNormal, hn::MulAdd(ch, lit, specular), hn::Mul(ch, unlit));
+      }
+      hn::Store(c[0], df, b.red + start);
+      hn::Store(c[1], df, b.green + start);
+      hn::Store(c[2], df, b.blue + start);
     }
-    hn::Store(c[0], df, b.red + start);
-    hn::Store(c[1], df, b.green + start);
-    hn::Store(c[2], df, b.blue + start);
   }
 }
+
 
 void SampleBatchImpl(SampleBatch& batch) {
   switch (batch.block->type) {
@@ -323,6 +328,7 @@ const char* TargetNameImpl() { return hwy::TargetName(HWY_TARGET); }
 
 } // namespace apbr::renderer::cpu::HWY_NAMESPACE
 HWY_AFTER_NAMESPACE();
+#pragma GCC diagnostic pop
 
 #if HWY_ONCE
 namespace apbr::renderer::cpu {

@@ -45,3 +45,9 @@ if(APBR_BUILD_TESTS)
                    --work ${CMAKE_BINARY_DIR}/bench-results/soak-work)
   set_tests_properties(soak_quick PROPERTIES LABELS "bench" TIMEOUT 300)
 endif()
+
+# The CPU back end on ch2 against the reference (issue 14); bench/peer_vtk.sh compares VTK's
+# CPU ray caster on the same view.
+add_executable(apbr-bench-cpu cpu_bench.cpp)
+target_link_libraries(apbr-bench-cpu PRIVATE apbr_renderer_cpu apbr_renderer_io CLI11::CLI11 nlohmann_json::nlohmann_json)
+apbr_warnings(apbr-bench-cpu)

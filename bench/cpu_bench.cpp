@@ -1,0 +1,270 @@
+// apbr-bench-cpu: the CPU back end (CpuRenderer) on the brain MRI ch2 (181x217x181 uint8) at
+// 512x512, unshaded and shaded, step 0.5 voxel, a grey ramp TF with opacity 0 at 40 rising to 0.6
+// at 255 (dt_ref 1): frame time (median, p99) and PSNR against the double-precision reference
+// for the expected estimator, the stochastic one at N = 1, 4, 16 and O-PBR at Lr = 16 (with its
+// particle generation and projection rates). Prints a Markdown table.
+// --export-peer DIR writes what bench/peer_vtk.sh needs to render the same view with VTK: the
+// voxels (raw, x fastest), the scene (JSON: grid, camera, TF, step) and the reference images.
+//
+//   apbr-bench-cpu [--store ch2.zarr | --data ../shared/data --work DIR] [--size 512]
+//                  [--repeats 5] [--threads 0] [--export-peer DIR]
+#include "apbr/renderer/cpu_renderer.hpp"
+#include "apbr/renderer/importers.hpp"
+#include "apbr/renderer/reference_renderer.hpp"
+#include "apbr/renderer/zarr_store.hpp"
+
+#include "bench_statistics.hpp"
+
+#include <CLI/CLI.hpp>
+#include <nlohmann/json.hpp>
+
+#include <chrono>
+#include <ctime>
+#include <cstring>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+
+using namespace apbr::renderer;
+namespace fs = std::filesystem;
+
+namespace {
+
+using apbr::bench::percentile;
+
+/// The benchmark's TF: grey ramp, opacity 0 up to 40, rising linearly to 0.6 at 255, dt_ref 1.
+TransferFunction benchTf() {
+  return TransferFunction({{0.0, glm::dvec3(0.0)}, {255.0, glm::dvec3(1.0)}}, {{0.0, 0.0}, {40.0, 0.0}, {255.0, 0.6}}, 1.0);
+}
+
+fs::path ensureStore(const std::string& store, const fs::path& data, const fs::path& work) {
+  if (!store.empty()) return store;
+  const fs::path path = work / "ch2.zarr";
+  if (!fs::exists(path)) {
+    fs::create_directories(work);
+    ImportRequest request;
+    request.out = path;
+    request.fields = {{"ch2", {(data / "brain/ch2.nii.gz").string()}}};
+    importDataset(request);
+  }
+  return path;
+}
+
+/// Whether the comma-separated `list` names `name`.
+bool listed(const std::string& list, const std::string& name) {
+  std::stringstream stream(list);
+  std::string part;
+  while (std::getline(stream, part, ','))
+    if (part == name) return true;
+  return false;
+}
+
+/// CPU seconds of the whole process (all threads): on a machine shared with other work the
+/// wall time depends on the load, this far less.
+double processCpuSeconds() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
+
+double seconds(std::chrono::steady_clock::time_point since) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - since).count();
+}
+
+void writeFloats(const fs::path& path, const std::vector<float>& values) {
+  std::ofstream out(path, std::ios::binary);
+  out.write(reinterpret_cast<const char*>(values.data()), static_cast<std::streamsize>(values.size() * sizeof(float)));
+}
+
+/// Voxels of field 0, step 0, x fastest, as stored (the benchmark's field is uint8).
+void writeVoxels(const fs::path& path, BrickCache& cache) {
+  const DatasetInfo& info = cache.source().info();
+  const BrickGrid grid = info.brickGrid();
+  const Index3 d = info.grid.dims;
+  const std::size_t element = bytesPerVoxel(info.fields[0].type);
+  std::vector<std::byte> voxels(static_cast<std::size_t>(d[0] * d[1] * d[2]) * element);
+  for (std::int64_t b = 0; b < grid.count(); ++b) {
+    const Index3 brick = grid.fromLinear(b);
+    const auto data = cache.get(BrickKey{0, 0, brick});
+    const Index3 begin = grid.voxelBegin(brick), end = grid.voxelEnd(brick);
+    for (std::int64_t z = begin[2]; z < end[2]; ++z)
+      for (std::int64_t y = begin[1]; y < end[1]; ++y)
+        for (std::int64_t x = begin[0]; x < end[0]; ++x) {
+          const std::size_t at = data->linear(x - begin[0], y - begin[1], z - begin[2]) * element;
+          const std::size_t to = static_cast<std::size_t>((z * d[1] + y) * d[0] + x) * element;
+          std::memcpy(&voxels[to], data->data() + at, element);
+        }
+  }
+  std::ofstream out(path, std::ios::binary);
+  out.write(reinterpret_cast<const char*>(voxels.data()), static_cast<std::streamsize>(voxels.size()));
+}
+
+void exportPeer(const fs::path& dir, BrickCache& cache, const Camera& camera, const RenderSettings& base,
+                const Image& unshaded, const Image& shaded) {
+  fs::create_directories(dir);
+  const DatasetInfo& info = cache.source().info();
+  writeVoxels(dir / "voxels.raw", cache);
+  writeFloats(dir / "reference_unshaded.f32", unshaded.rgba);
+  writeFloats(dir / "reference_shaded.f32", shaded.rgba);
+  nlohmann::json j;
+  j["dims"] = {info.grid.dims[0], info.grid.dims[1], info.grid.dims[2]};
+  j["type"] = std::string(scalarTypeName(info.fields[0].type));
+  const glm::dmat4 m = info.grid.worldFromIndex();
+  std::vector<double> matrix; // row-major, as vtkMatrix4x4::DeepCopy reads it
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) matrix.push_back(m[c][r]);
+  j["world_from_index"] = matrix;
+  j["sample_distance"] = referenceStepLength(info.grid, base.stepFraction);
+  j["width"] = base.width;
+  j["height"] = base.height;
+  j["camera"] = {{"eye", {camera.eye.x, camera.eye.y, camera.eye.z}},
+                 {"target", {camera.target.x, camera.target.y, camera.target.z}},
+                 {"up", {camera.up.x, camera.up.y, camera.up.z}},
+                 {"fov_y_degrees", camera.fovYDegrees},
+                 {"near", camera.nearPlane},
+                 {"far", camera.farPlane}};
+  const TransferFunction tf = benchTf();
+  for (const auto& p : tf.colourPoints()) j["colour"].push_back({p.value, p.colour.r, p.colour.g, p.colour.b});
+  for (const auto& p : tf.opacityPoints()) j["opacity"].push_back({p.value, p.alpha});
+  j["dt_ref"] = tf.dtRef();
+  j["shading"] = {{"ambient", base.shading.ambient}, {"diffuse", base.shading.diffuse},
+                  {"specular", base.shading.specular}, {"shininess", base.shading.shininess}};
+  std::ofstream(dir / "scene.json") << j.dump(2) << "\n";
+}
+
+} // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"CPU back end benchmark: frame time and PSNR against the reference"};
+  std::string store, dataDir = "../shared/data", exportDir;
+  std::string workDir = (fs::temp_directory_path() / "apbr-bench").string();
+  int size = 512, repeats = 5, threads = 0;
+  double termination = 1.0 / 1024.0;
+  std::string only, shadings = "unshaded,shaded";
+  bool noReference = false, noSimd = false;
+  app.add_option("--store", store, "A converted store of ch2 (apbr convert); default: converted into --work");
+  app.add_option("--data", dataDir, "The shared datasets folder");
+  app.add_option("--work", workDir, "Where the converted store is kept between runs");
+  app.add_option("--size", size, "Square image side")->check(CLI::Range(16, 4096));
+  app.add_option("--repeats", repeats, "Timed frames per setting (after one warm-up)")->check(CLI::Range(1, 1000));
+  app.add_option("--threads", threads, "Worker threads (0: all cores)")->check(CLI::Range(0, 1024));
+  app.add_option("--termination", termination, "The CPU renderer's transmittance threshold (the reference uses 1e-4)");
+  app.add_option("--only", only, "Run only the settings whose label contains this (e.g. expected, 'N 16')");
+  app.add_option("--shading", shadings, "unshaded, shaded or both (comma-separated)");
+  app.add_flag("--no-reference", noReference, "Skip the reference render (no PSNR)");
+  app.add_flag("--scalar", noSimd, "The scalar path only (no SIMD)");
+  app.add_option("--export-peer", exportDir, "Write the scene, voxels and reference images for bench/peer_vtk.sh");
+  CLI11_PARSE(app, argc, argv);
+
+  try {
+    ZarrStore source(ensureStore(store, dataDir, workDir));
+    BrickCache cache(source, std::int64_t{1} << 30);
+    const DatasetInfo& info = source.info();
+    glm::dvec3 lo, hi;
+    info.grid.worldBounds(lo, hi);
+    const Camera camera = frameBox(lo, hi, 1.0);
+    const std::vector<FieldLayer> layers{{0, benchTf()}};
+    GpuMemoryAccount account("bench", std::int64_t{4} << 30);
+    CpuRenderer renderer(account, threads, !noSimd);
+
+    std::printf("ch2 %lldx%lldx%lld, %dx%d, step 0.5, CPU termination %.3g, %d repeats, SIMD %s\n\n",
+                static_cast<long long>(info.grid.dims[0]), static_cast<long long>(info.grid.dims[1]),
+                static_cast<long long>(info.grid.dims[2]), size, size, termination, repeats,
+                noSimd ? "off" : std::string(CpuRenderer::simdTarget()).c_str());
+    std::printf("| renderer | shading | median s | p99 s | CPU s/frame | PSNR dB | samples/frame |\n"
+                "|---|---|---|---|---|---|---|\n");
+    Image references[2];
+    struct OpbrRate {
+      const char* shading;
+      std::int64_t particles;
+      double generationSeconds, coldCpuSeconds;
+      std::int64_t bytes;
+      double projectionSeconds = 0.0;
+    };
+    std::vector<OpbrRate> opbrRates;
+    for (int shaded = 0; shaded < 2; ++shaded) {
+      if (!listed(shadings, shaded ? "shaded" : "unshaded")) continue;
+      FrameRequest request;
+      request.scene.bricks = &cache;
+      request.scene.layers = layers;
+      request.camera = camera;
+      request.settings.base.width = size;
+      request.settings.base.height = size;
+      request.settings.base.stepFraction = 0.5;
+      request.settings.base.threads = threads;
+      request.settings.base.shading.enabled = shaded != 0;
+      const char* shadingName = shaded ? "shaded" : "unshaded";
+
+      if (!noReference || !exportDir.empty()) {
+        const auto refStart = std::chrono::steady_clock::now();
+        const double refCpu = processCpuSeconds();
+        ReferenceStats refStats;
+        references[shaded] = renderReference(cache, 0, layers, {}, camera, request.settings.base, &refStats);
+        std::printf("| reference (double) | %s | %.3f | - | %.3f | inf | %lld |\n", shadingName, seconds(refStart),
+                    processCpuSeconds() - refCpu, static_cast<long long>(refStats.samples));
+        std::fflush(stdout);
+      }
+
+      request.settings.base.terminationTransmittance = termination;
+      struct Setting {
+        const char* label;
+        Method method;
+        IpbrEstimator estimator;
+        int ensembles;
+      };
+      const Setting settings[] = {{"cpu ipbr expected", Method::Ipbr, IpbrEstimator::Expected, 1},
+                                  {"cpu ipbr stochastic N 1", Method::Ipbr, IpbrEstimator::Stochastic, 1},
+                                  {"cpu ipbr stochastic N 4", Method::Ipbr, IpbrEstimator::Stochastic, 4},
+                                  {"cpu ipbr stochastic N 16", Method::Ipbr, IpbrEstimator::Stochastic, 16},
+                                  {"cpu opbr Lr 16", Method::Opbr, IpbrEstimator::Stochastic, 16}};
+      for (const Setting& s : settings) {
+        if (!only.empty() && std::string(s.label).find(only) == std::string::npos) continue;
+        request.settings.method = s.method;
+        request.settings.estimator = s.estimator;
+        request.settings.ensembles = s.ensembles;
+        FrameStats stats;
+        // Warm-up: makes the blocks (I-PBR) or the Lr particle sets (O-PBR) resident; later
+        // frames of the same view reuse them, as a still camera or an orbit does.
+        const double coldCpu = processCpuSeconds();
+        Image image = renderer.render(request, &stats);
+        if (s.method == Method::Opbr)
+          opbrRates.push_back({shadingName, stats.particles, stats.generationSeconds, processCpuSeconds() - coldCpu,
+                               stats.particleBytes});
+        std::vector<double> times, cpuTimes;
+        for (int r = 0; r < repeats; ++r) {
+          const auto start = std::chrono::steady_clock::now();
+          const double cpuStart = processCpuSeconds();
+          image = renderer.render(request, &stats);
+          times.push_back(seconds(start));
+          cpuTimes.push_back(processCpuSeconds() - cpuStart);
+        }
+        const double psnr = references[shaded].width > 0 ? compareImages(image, references[shaded]).psnr : NAN;
+        std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", s.label, shadingName, percentile(times, 0.5),
+                    percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
+                    static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
+        if (s.method == Method::Opbr) opbrRates.back().projectionSeconds = percentile(times, 0.5);
+        std::fflush(stdout);
+      }
+    }
+    for (const OpbrRate& r : opbrRates)
+      std::printf("\nO-PBR %s: %lld particles in 16 sets (%.1f MB), generated in %.3f s (%.1f M particles/s), "
+                  "projected in %.4f s a frame (%.1f M particles/s)\n",
+                  r.shading, static_cast<long long>(r.particles), double(r.bytes) / 1e6, r.generationSeconds,
+                  double(r.particles) / r.generationSeconds / 1e6, r.projectionSeconds,
+                  double(r.particles) / r.projectionSeconds / 1e6);
+    if (!exportDir.empty()) {
+      RenderSettings base;
+      base.width = size;
+      base.height = size;
+      base.stepFraction = 0.5;
+      exportPeer(exportDir, cache, camera, base, references[0], references[1]);
+      std::printf("\npeer files written to %s\n", exportDir.c_str());
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "apbr-bench-cpu: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

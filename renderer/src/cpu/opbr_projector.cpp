@@ -272,23 +272,44 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
   std::vector<std::uint64_t> winners(pixels);
   std::int64_t fragments = 0;
   const glm::vec4 background(settings.base.background);
+  std::vector<std::vector<Fragment>> unsorted, sorted;
+  std::vector<std::vector<std::uint32_t>> offsets;
   for (int e = 0; e < ensembles; ++e) {
     const ParticleSet& set = sets[static_cast<std::size_t>(e)];
     const std::size_t count = set.particles.size();
     const std::size_t chunks = (count + kChunk - 1) / kChunk;
     // Binning: chunk c's fragments for tile t in bins[c * tiles + t].
-    std::vector<std::vector<Fragment>> bins(chunks * tileCount);
+    // Binning: each chunk's fragments, then sorted by tile (a counting sort), so tile t's
+    // fragments of chunk c are sorted[c][offsets[c][t] .. offsets[c][t + 1]). The buffers are kept
+    // across sets: after the first set nothing is allocated.
+    if (unsorted.size() < chunks) {
+      unsorted.resize(chunks);
+      sorted.resize(chunks);
+      offsets.resize(chunks);
+    }
     tbb::parallel_for(std::size_t{0}, chunks, [&](std::size_t c) {
+      std::vector<Fragment>& out = unsorted[c];
+      out.clear();
       const std::size_t end = std::min(count, (c + 1) * kChunk);
       for (std::size_t i = c * kChunk; i < end; ++i)
         splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), settings.seed, radius,
               [&](int x, int y, std::uint64_t key) {
-                const std::size_t tile = static_cast<std::size_t>((y / kTileSide) * tilesX + x / kTileSide);
-                bins[c * tileCount + tile].push_back(
-                    {key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
+                out.push_back({key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
               });
+      std::vector<std::uint32_t>& start = offsets[c];
+      start.assign(tileCount + 1, 0);
+      auto tileOf = [&](const Fragment& f) {
+        const std::uint32_t x = f.pixel % static_cast<std::uint32_t>(width), y = f.pixel / static_cast<std::uint32_t>(width);
+        return static_cast<std::size_t>((y / kTileSide) * static_cast<std::uint32_t>(tilesX) + x / kTileSide);
+      };
+      for (const Fragment& f : out) ++start[tileOf(f) + 1];
+      for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
+      std::vector<Fragment>& bins = sorted[c];
+      bins.resize(out.size());
+      std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
+      for (const Fragment& f : out) bins[fill[tileOf(f)]++] = f;
     });
-    for (const auto& bin : bins) fragments += static_cast<std::int64_t>(bin.size());
+    for (std::size_t c = 0; c < chunks; ++c) fragments += static_cast<std::int64_t>(sorted[c].size());
     // Depth test and resolve per tile: a tile's pixels are one task's alone.
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
       const int tx = static_cast<int>(tile) % tilesX, ty = static_cast<int>(tile) / tilesX;
@@ -303,7 +324,10 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
           winners[p] = depthKey(t, 0xffffffffu);
         }
       for (std::size_t c = 0; c < chunks; ++c)
-        for (const Fragment& f : bins[c * tileCount + tile]) winners[f.pixel] = std::min(winners[f.pixel], f.key);
+        for (std::uint32_t i = offsets[c][tile], end = offsets[c][tile + 1]; i < end; ++i) {
+          const Fragment& f = sorted[c][i];
+          winners[f.pixel] = std::min(winners[f.pixel], f.key);
+        }
       for (int y = y0; y < y1; ++y)
         for (int x = x0; x < x1; ++x) {
           const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);

@@ -248,12 +248,17 @@ int main(int argc, char** argv) {
         std::fflush(stdout);
       }
     }
-    for (const OpbrRate& r : opbrRates)
-      std::printf("\nO-PBR %s: %lld particles in 16 sets (%.1f MB), generated in %.3f s (%.1f M particles/s), "
-                  "projected in %.4f s a frame (%.1f M particles/s)\n",
-                  r.shading, static_cast<long long>(r.particles), double(r.bytes) / 1e6, r.generationSeconds,
-                  double(r.particles) / r.generationSeconds / 1e6, r.projectionSeconds,
+    for (const OpbrRate& r : opbrRates) {
+      std::printf("\nO-PBR %s: %lld particles in 16 sets (%.1f MB), ", r.shading, static_cast<long long>(r.particles),
+                  double(r.bytes) / 1e6);
+      if (r.generationSeconds > 0.0)
+        std::printf("generated in %.3f s (%.1f M particles/s), ", r.generationSeconds,
+                    double(r.particles) / r.generationSeconds / 1e6);
+      else
+        std::printf("the sets of the frame before reused, ");
+      std::printf("projected in %.4f s a frame (%.1f M particles/s)\n", r.projectionSeconds,
                   double(r.particles) / r.projectionSeconds / 1e6);
+    }
     if (!exportDir.empty()) {
       RenderSettings base;
       base.width = size;

@@ -54,6 +54,11 @@ apbr_renderer_component(particles DEPS apbr_renderer_store)
 # The adaptive controller (APBR's decisions and frame loop, its background threads), GL-free: it
 # drives a back end through ProgressiveBackend (src/adaptive/progressive_backend.hpp).
 apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles)
+# The CPU back end (threads through oneTBB, SIMD through Highway); reuses the reference's Embree
+# mesh scene and the particle generator.
+find_package(TBB REQUIRED)
+find_package(HWY REQUIRED)
+apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles TBB::tbb hwy::hwy)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles
                         apbr_renderer_adaptive)
@@ -64,6 +69,6 @@ target_link_libraries(apbr_renderer_gl PRIVATE PkgConfig::EPOXY PkgConfig::EGL)
 
 add_library(apbr_renderer INTERFACE)
 target_link_libraries(apbr_renderer INTERFACE apbr_renderer_core apbr_renderer_image apbr_renderer_store
-                      apbr_renderer_frame apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl
+                      apbr_renderer_frame apbr_renderer_io apbr_renderer_synth apbr_renderer_reference apbr_renderer_particles apbr_renderer_gl apbr_renderer_cpu
                       apbr_renderer_adaptive)
 add_library(apbr::renderer ALIAS apbr_renderer)

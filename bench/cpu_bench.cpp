@@ -134,139 +134,157 @@ void exportPeer(const fs::path& dir, BrickCache& cache, const Camera& camera, co
   std::ofstream(dir / "scene.json") << j.dump(2) << "\n";
 }
 
-} // namespace
-
-int main(int argc, char** argv) {
-  CLI::App app{"CPU back end benchmark: frame time and PSNR against the reference"};
+struct Options {
   std::string store, dataDir = "../shared/data", exportDir;
   std::string workDir = (fs::temp_directory_path() / "apbr-bench").string();
   int size = 512, repeats = 5, threads = 0;
   double termination = 1.0 / 1024.0;
   std::string only, shadings = "unshaded,shaded";
   bool noReference = false, noSimd = false;
-  app.add_option("--store", store, "A converted store of ch2 (apbr convert); default: converted into --work");
-  app.add_option("--data", dataDir, "The shared datasets folder");
-  app.add_option("--work", workDir, "Where the converted store is kept between runs");
-  app.add_option("--size", size, "Square image side")->check(CLI::Range(16, 4096));
-  app.add_option("--repeats", repeats, "Timed frames per setting (after one warm-up)")->check(CLI::Range(1, 1000));
-  app.add_option("--threads", threads, "Worker threads (0: all cores)")->check(CLI::Range(0, 1024));
-  app.add_option("--termination", termination, "The CPU renderer's transmittance threshold (the reference uses 1e-4)");
-  app.add_option("--only", only, "Run only the settings whose label contains this (e.g. expected, 'N 16')");
-  app.add_option("--shading", shadings, "unshaded, shaded or both (comma-separated)");
-  app.add_flag("--no-reference", noReference, "Skip the reference render (no PSNR)");
-  app.add_flag("--scalar", noSimd, "The scalar path only (no SIMD)");
-  app.add_option("--export-peer", exportDir, "Write the scene, voxels and reference images for bench/peer_vtk.sh");
+};
+
+struct Setting {
+  const char* label;
+  Method method;
+  IpbrEstimator estimator;
+  int ensembles;
+};
+
+const Setting kSettings[] = {{"cpu ipbr expected", Method::Ipbr, IpbrEstimator::Expected, 1},
+                             {"cpu ipbr stochastic N 1", Method::Ipbr, IpbrEstimator::Stochastic, 1},
+                             {"cpu ipbr stochastic N 4", Method::Ipbr, IpbrEstimator::Stochastic, 4},
+                             {"cpu ipbr stochastic N 16", Method::Ipbr, IpbrEstimator::Stochastic, 16},
+                             {"cpu opbr Lr 16", Method::Opbr, IpbrEstimator::Stochastic, 16}};
+
+struct OpbrRate {
+  const char* shading;
+  std::int64_t particles;
+  double generationSeconds, coldCpuSeconds;
+  std::int64_t bytes;
+  double projectionSeconds = 0.0;
+};
+
+/// The reference image of the request's view, with its row of the table.
+Image timeReference(BrickCache& cache, const FrameRequest& request, const char* shadingName) {
+  const auto refStart = std::chrono::steady_clock::now();
+  const double refCpu = processCpuSeconds();
+  ReferenceStats refStats;
+  Image reference = renderReference(cache, 0, request.scene.layers, {}, request.camera, request.settings.base, &refStats);
+  std::printf("| reference (double) | %s | %.3f | - | %.3f | inf | %lld |\n", shadingName, seconds(refStart),
+              processCpuSeconds() - refCpu, static_cast<long long>(refStats.samples));
+  std::fflush(stdout);
+  return reference;
+}
+
+/// One setting's row: a warm-up frame, then `repeats` timed ones of the same view.
+void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, const char* shadingName,
+                 const Image& reference, int repeats, std::vector<OpbrRate>& opbrRates) {
+  request.settings.method = s.method;
+  request.settings.estimator = s.estimator;
+  request.settings.ensembles = s.ensembles;
+  FrameStats stats;
+  // Warm-up: makes the blocks (I-PBR) or the Lr particle sets (O-PBR) resident; later frames of
+  // the same view reuse them, as a still camera or an orbit does.
+  const double coldCpu = processCpuSeconds();
+  Image image = renderer.render(request, &stats);
+  if (s.method == Method::Opbr)
+    opbrRates.push_back({shadingName, stats.particles, stats.generationSeconds, processCpuSeconds() - coldCpu,
+                         stats.particleBytes});
+  std::vector<double> times, cpuTimes;
+  for (int r = 0; r < repeats; ++r) {
+    const auto start = std::chrono::steady_clock::now();
+    const double cpuStart = processCpuSeconds();
+    image = renderer.render(request, &stats);
+    times.push_back(seconds(start));
+    cpuTimes.push_back(processCpuSeconds() - cpuStart);
+  }
+  const double psnr = reference.width > 0 ? compareImages(image, reference).psnr : NAN;
+  std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", s.label, shadingName, percentile(times, 0.5),
+              percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
+              static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
+  if (s.method == Method::Opbr) opbrRates.back().projectionSeconds = percentile(times, 0.5);
+  std::fflush(stdout);
+}
+
+void printOpbrRates(const std::vector<OpbrRate>& opbrRates) {
+  for (const OpbrRate& r : opbrRates) {
+    std::printf("\nO-PBR %s: %lld particles in 16 sets (%.1f MB), ", r.shading, static_cast<long long>(r.particles),
+                double(r.bytes) / 1e6);
+    if (r.generationSeconds > 0.0)
+      std::printf("generated in %.3f s (%.1f M particles/s), ", r.generationSeconds,
+                  double(r.particles) / r.generationSeconds / 1e6);
+    else
+      std::printf("the sets of the frame before reused, ");
+    std::printf("projected in %.4f s a frame (%.1f M particles/s)\n", r.projectionSeconds,
+                double(r.particles) / r.projectionSeconds / 1e6);
+  }
+}
+
+void run(const Options& o) {
+  ZarrStore source(ensureStore(o.store, o.dataDir, o.workDir));
+  BrickCache cache(source, std::int64_t{1} << 30);
+  const DatasetInfo& info = source.info();
+  glm::dvec3 lo, hi;
+  info.grid.worldBounds(lo, hi);
+  const Camera camera = frameBox(lo, hi, 1.0);
+  GpuMemoryAccount account("bench", std::int64_t{4} << 30);
+  CpuRenderer renderer(account, o.threads, !o.noSimd);
+
+  std::printf("ch2 %lldx%lldx%lld, %dx%d, step 0.5, CPU termination %.3g, %d repeats, SIMD %s\n\n",
+              static_cast<long long>(info.grid.dims[0]), static_cast<long long>(info.grid.dims[1]),
+              static_cast<long long>(info.grid.dims[2]), o.size, o.size, o.termination, o.repeats,
+              o.noSimd ? "off" : std::string(CpuRenderer::simdTarget()).c_str());
+  std::printf("| renderer | shading | median s | p99 s | CPU s/frame | PSNR dB | samples/frame |\n"
+              "|---|---|---|---|---|---|---|\n");
+  Image references[2];
+  std::vector<OpbrRate> opbrRates;
+  for (int shaded = 0; shaded < 2; ++shaded) {
+    const char* shadingName = shaded ? "shaded" : "unshaded";
+    if (!listed(o.shadings, shadingName)) continue;
+    FrameRequest request;
+    request.scene.bricks = &cache;
+    request.scene.layers = {{0, benchTf()}};
+    request.camera = camera;
+    request.settings.base.width = request.settings.base.height = o.size;
+    request.settings.base.stepFraction = 0.5;
+    request.settings.base.threads = o.threads;
+    request.settings.base.shading.enabled = shaded != 0;
+    if (!o.noReference || !o.exportDir.empty()) references[shaded] = timeReference(cache, request, shadingName);
+    request.settings.base.terminationTransmittance = o.termination;
+    for (const Setting& s : kSettings)
+      if (o.only.empty() || std::string(s.label).find(o.only) != std::string::npos)
+        timeSetting(renderer, request, s, shadingName, references[shaded], o.repeats, opbrRates);
+  }
+  printOpbrRates(opbrRates);
+  if (!o.exportDir.empty()) {
+    RenderSettings base;
+    base.width = base.height = o.size;
+    base.stepFraction = 0.5;
+    exportPeer(o.exportDir, cache, camera, base, references[0], references[1]);
+    std::printf("\npeer files written to %s\n", o.exportDir.c_str());
+  }
+}
+
+} // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"CPU back end benchmark: frame time and PSNR against the reference"};
+  Options o;
+  app.add_option("--store", o.store, "A converted store of ch2 (apbr convert); default: converted into --work");
+  app.add_option("--data", o.dataDir, "The shared datasets folder");
+  app.add_option("--work", o.workDir, "Where the converted store is kept between runs");
+  app.add_option("--size", o.size, "Square image side")->check(CLI::Range(16, 4096));
+  app.add_option("--repeats", o.repeats, "Timed frames per setting (after one warm-up)")->check(CLI::Range(1, 1000));
+  app.add_option("--threads", o.threads, "Worker threads (0: all cores)")->check(CLI::Range(0, 1024));
+  app.add_option("--termination", o.termination, "The CPU renderer's transmittance threshold (the reference uses 1e-4)");
+  app.add_option("--only", o.only, "Run only the settings whose label contains this (e.g. expected, 'N 16')");
+  app.add_option("--shading", o.shadings, "unshaded, shaded or both (comma-separated)");
+  app.add_flag("--no-reference", o.noReference, "Skip the reference render (no PSNR)");
+  app.add_flag("--scalar", o.noSimd, "The scalar path only (no SIMD)");
+  app.add_option("--export-peer", o.exportDir, "Write the scene, voxels and reference images for bench/peer_vtk.sh");
   CLI11_PARSE(app, argc, argv);
-
   try {
-    ZarrStore source(ensureStore(store, dataDir, workDir));
-    BrickCache cache(source, std::int64_t{1} << 30);
-    const DatasetInfo& info = source.info();
-    glm::dvec3 lo, hi;
-    info.grid.worldBounds(lo, hi);
-    const Camera camera = frameBox(lo, hi, 1.0);
-    const std::vector<FieldLayer> layers{{0, benchTf()}};
-    GpuMemoryAccount account("bench", std::int64_t{4} << 30);
-    CpuRenderer renderer(account, threads, !noSimd);
-
-    std::printf("ch2 %lldx%lldx%lld, %dx%d, step 0.5, CPU termination %.3g, %d repeats, SIMD %s\n\n",
-                static_cast<long long>(info.grid.dims[0]), static_cast<long long>(info.grid.dims[1]),
-                static_cast<long long>(info.grid.dims[2]), size, size, termination, repeats,
-                noSimd ? "off" : std::string(CpuRenderer::simdTarget()).c_str());
-    std::printf("| renderer | shading | median s | p99 s | CPU s/frame | PSNR dB | samples/frame |\n"
-                "|---|---|---|---|---|---|---|\n");
-    Image references[2];
-    struct OpbrRate {
-      const char* shading;
-      std::int64_t particles;
-      double generationSeconds, coldCpuSeconds;
-      std::int64_t bytes;
-      double projectionSeconds = 0.0;
-    };
-    std::vector<OpbrRate> opbrRates;
-    for (int shaded = 0; shaded < 2; ++shaded) {
-      if (!listed(shadings, shaded ? "shaded" : "unshaded")) continue;
-      FrameRequest request;
-      request.scene.bricks = &cache;
-      request.scene.layers = layers;
-      request.camera = camera;
-      request.settings.base.width = size;
-      request.settings.base.height = size;
-      request.settings.base.stepFraction = 0.5;
-      request.settings.base.threads = threads;
-      request.settings.base.shading.enabled = shaded != 0;
-      const char* shadingName = shaded ? "shaded" : "unshaded";
-
-      if (!noReference || !exportDir.empty()) {
-        const auto refStart = std::chrono::steady_clock::now();
-        const double refCpu = processCpuSeconds();
-        ReferenceStats refStats;
-        references[shaded] = renderReference(cache, 0, layers, {}, camera, request.settings.base, &refStats);
-        std::printf("| reference (double) | %s | %.3f | - | %.3f | inf | %lld |\n", shadingName, seconds(refStart),
-                    processCpuSeconds() - refCpu, static_cast<long long>(refStats.samples));
-        std::fflush(stdout);
-      }
-
-      request.settings.base.terminationTransmittance = termination;
-      struct Setting {
-        const char* label;
-        Method method;
-        IpbrEstimator estimator;
-        int ensembles;
-      };
-      const Setting settings[] = {{"cpu ipbr expected", Method::Ipbr, IpbrEstimator::Expected, 1},
-                                  {"cpu ipbr stochastic N 1", Method::Ipbr, IpbrEstimator::Stochastic, 1},
-                                  {"cpu ipbr stochastic N 4", Method::Ipbr, IpbrEstimator::Stochastic, 4},
-                                  {"cpu ipbr stochastic N 16", Method::Ipbr, IpbrEstimator::Stochastic, 16},
-                                  {"cpu opbr Lr 16", Method::Opbr, IpbrEstimator::Stochastic, 16}};
-      for (const Setting& s : settings) {
-        if (!only.empty() && std::string(s.label).find(only) == std::string::npos) continue;
-        request.settings.method = s.method;
-        request.settings.estimator = s.estimator;
-        request.settings.ensembles = s.ensembles;
-        FrameStats stats;
-        // Warm-up: makes the blocks (I-PBR) or the Lr particle sets (O-PBR) resident; later
-        // frames of the same view reuse them, as a still camera or an orbit does.
-        const double coldCpu = processCpuSeconds();
-        Image image = renderer.render(request, &stats);
-        if (s.method == Method::Opbr)
-          opbrRates.push_back({shadingName, stats.particles, stats.generationSeconds, processCpuSeconds() - coldCpu,
-                               stats.particleBytes});
-        std::vector<double> times, cpuTimes;
-        for (int r = 0; r < repeats; ++r) {
-          const auto start = std::chrono::steady_clock::now();
-          const double cpuStart = processCpuSeconds();
-          image = renderer.render(request, &stats);
-          times.push_back(seconds(start));
-          cpuTimes.push_back(processCpuSeconds() - cpuStart);
-        }
-        const double psnr = references[shaded].width > 0 ? compareImages(image, references[shaded]).psnr : NAN;
-        std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", s.label, shadingName, percentile(times, 0.5),
-                    percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
-                    static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
-        if (s.method == Method::Opbr) opbrRates.back().projectionSeconds = percentile(times, 0.5);
-        std::fflush(stdout);
-      }
-    }
-    for (const OpbrRate& r : opbrRates) {
-      std::printf("\nO-PBR %s: %lld particles in 16 sets (%.1f MB), ", r.shading, static_cast<long long>(r.particles),
-                  double(r.bytes) / 1e6);
-      if (r.generationSeconds > 0.0)
-        std::printf("generated in %.3f s (%.1f M particles/s), ", r.generationSeconds,
-                    double(r.particles) / r.generationSeconds / 1e6);
-      else
-        std::printf("the sets of the frame before reused, ");
-      std::printf("projected in %.4f s a frame (%.1f M particles/s)\n", r.projectionSeconds,
-                  double(r.particles) / r.projectionSeconds / 1e6);
-    }
-    if (!exportDir.empty()) {
-      RenderSettings base;
-      base.width = size;
-      base.height = size;
-      base.stepFraction = 0.5;
-      exportPeer(exportDir, cache, camera, base, references[0], references[1]);
-      std::printf("\npeer files written to %s\n", exportDir.c_str());
-    }
+    run(o);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "apbr-bench-cpu: %s\n", e.what());
     return 1;

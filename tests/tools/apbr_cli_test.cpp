@@ -190,3 +190,32 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
                                          renderer::readImage((dir / "gpu.exr").string()));
   EXPECT_GT(d.psnr, 50.0) << "float GPU against double CPU differ by rounding only";
 }
+
+TEST(ApbrCli, CpuBackendRendersBothMethodsAgainstTheReference) {
+  test::TempDir dir;
+  const auto store = (dir / "scene.zarr").string();
+  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
+  const std::string common = " --dataset " + store + " --tf rbc --tf platelet --size 32x32 --no-meshes --out ";
+  auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  const auto reference = renderer::readImage((dir / "ref.exr").string());
+
+  r = runCommand(apbrCommand("render --backend cpu --renderer ipbr --estimator expected --ensembles 1" + common +
+                             (dir / "cpu.exr").string()));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  EXPECT_NE(r.output.find("CPU back end"), std::string::npos) << r.output;
+  // The CPU back end follows the reference's sampling rule in float and ends a ray once its
+  // transmittance is under 1/1024, which changes a pixel by at most that: RMSE <= 2^-10, 60.2 dB.
+  const auto expected = renderer::compareImages(reference, renderer::readImage((dir / "cpu.exr").string()));
+  EXPECT_GT(expected.psnr, 60.2);
+
+  // O-PBR on the CPU through the tool: the scene drawn (its accuracy is the back end's own tests),
+  // the same for the same seed.
+  for (const char* name : {"opbr1.exr", "opbr2.exr"}) {
+    r = runCommand(apbrCommand("render --backend cpu --renderer opbr --lr 4 --seed 5" + common + (dir / name).string()));
+    ASSERT_EQ(r.exitCode, 0) << r.output;
+  }
+  const auto opbr = renderer::readImage((dir / "opbr1.exr").string());
+  EXPECT_GT(renderer::compareImages(opbr, renderer::Image(32, 32)).differingPixels, 0) << "not the background";
+  EXPECT_EQ(renderer::compareImages(opbr, renderer::readImage((dir / "opbr2.exr").string())).maxError, 0.0);
+}

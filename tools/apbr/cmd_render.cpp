@@ -4,6 +4,7 @@
 #include "cli_support.hpp"
 
 #include "apbr/renderer/camera_path.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
@@ -46,6 +47,7 @@ struct RenderOptions {
   std::string meshColour = "0.9,0.85,0.8";
   double meshOpacity = 0.3;
   std::string gpu = "any";
+  std::string backend = "gpu";
   std::int64_t budgetMegabytes = 4096;
   std::string script;
 };
@@ -57,16 +59,35 @@ glm::vec3 parseColour(const std::string& text) {
   return {float(v[0]), float(v[1]), float(v[2])};
 }
 
-/// The back end --renderer names: the reference for "reference", the GL back end otherwise.
+/// A GL context on a hardware GPU, or nothing where there is none (auto then takes the CPU).
+std::unique_ptr<renderer::GpuContext> hardwareContext() {
+  try {
+    return std::make_unique<renderer::GpuContext>(renderer::GpuContextOptions{renderer::GpuPreference::Hardware});
+  } catch (const renderer::Error&) {
+    return nullptr;
+  }
+}
+
+/// The back end --renderer and --backend name: the reference for "reference"; otherwise the GL
+/// back end (gpu), the CPU one (cpu), or auto: GL on a hardware GPU, else the CPU (never llvmpipe).
 std::unique_ptr<renderer::Renderer> makeRenderer(const RenderOptions& o, std::unique_ptr<renderer::GpuContext>& context,
                                                  std::unique_ptr<renderer::GpuMemoryAccount>& account) {
   if (o.renderer == "reference") return std::make_unique<renderer::ReferenceRenderer>();
+  account = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
+  if (o.backend == "auto") context = hardwareContext();
+  if (o.backend == "cpu" || (o.backend == "auto" && !context)) {
+    std::fprintf(stderr, "CPU back end: %s SIMD\n", std::string(renderer::CpuRenderer::simdTarget()).c_str());
+    return std::make_unique<renderer::CpuRenderer>(*account, o.threads);
+  }
+  if (context) {
+    std::fprintf(stderr, "GL renderer: %s\n", context->info().renderer.c_str());
+    return std::make_unique<renderer::GpuRenderer>(*context, *account);
+  }
   renderer::GpuContextOptions contextOptions;
   contextOptions.preference = o.gpu == "hardware"   ? renderer::GpuPreference::Hardware
                               : o.gpu == "software" ? renderer::GpuPreference::Software
                                                     : renderer::GpuPreference::Any;
   context = std::make_unique<renderer::GpuContext>(contextOptions);
-  account = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
   std::fprintf(stderr, "GL renderer: %s\n", context->info().renderer.c_str());
   return std::make_unique<renderer::GpuRenderer>(*context, *account);
 }
@@ -160,6 +181,10 @@ Command renderCommand() {
     sub->add_option("--mesh-colour", o->meshColour, "Colour R,G,B of the --mesh meshes");
     sub->add_option("--mesh-opacity", o->meshOpacity, "Opacity of the --mesh meshes")->check(CLI::Range(0.0, 1.0));
     sub->add_option("--gpu", o->gpu, "GPU choice")->check(CLI::IsMember({"any", "hardware", "software"}));
+    sub->add_option("--backend", o->backend,
+                    "Back end of opbr/ipbr: gpu (GL, --gpu picks the device), cpu (SIMD + threads), "
+                    "auto (GL on a hardware GPU, else cpu)")
+        ->check(CLI::IsMember({"auto", "gpu", "cpu"}));
     sub->add_option("--budget-mb", o->budgetMegabytes, "GPU memory budget in MB")->check(CLI::Range(1, 1 << 24));
     sub->add_option("--script", o->script, "Camera path JSON (keyframes); renders numbered frames into --out DIR");
     return [=] {

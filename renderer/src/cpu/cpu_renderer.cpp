@@ -52,6 +52,10 @@ struct CpuRenderer::Impl {
 
   Impl(GpuMemoryAccount& a, int t, bool s) : account(a), threads(t), simd(s) {}
 
+  double prepareMethodData(const FrameRequest& request, const BrickOccupancy& occupancy,
+                           const std::vector<std::vector<std::uint8_t>>& needed, tbb::task_arena& workers,
+                           FrameStats& stats);
+
   tbb::task_arena& arenaFor(int requested) {
     const int want = requested > 0 ? requested : threads > 0 ? threads : tbb::task_arena::automatic;
     if (!arena || arenaThreads != want) {
@@ -76,93 +80,81 @@ void CpuRenderer::releaseResident() {
   impl_->particles.release();
 }
 
-Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
-  const auto started = std::chrono::steady_clock::now();
-  validateFrameRequest(request);
-  validateCpuSettings(request);
+namespace {
+
+/// Which bricks each layer can draw from (BrickOccupancy's exact rule, or every brick when
+/// skipping is off) into setup.brickMask, and so which blocks of which fields must be resident.
+std::vector<std::vector<std::uint8_t>> markBricks(const FrameRequest& request, const BrickOccupancy& occupancy,
+                                                  cpu::FrameSetup& setup) {
   const FrameScene& scene = request.scene;
-  const FrameSettings& settings = request.settings;
-  BrickCache& bricks = *scene.bricks;
-  const BrickSource& source = bricks.source();
-  const DatasetInfo& info = source.info();
+  const DatasetInfo& info = scene.bricks->source().info();
   const BrickGrid grid = info.brickGrid();
-  const std::size_t layerCount = scene.layers.size();
-
-  std::optional<reference::MeshScene> meshScene;
-  if (!scene.meshes.empty()) meshScene.emplace(scene.meshes); // throws RequestError for a bad mesh
-
-  // Which bricks each layer can draw from (BrickOccupancy's exact rule), and so which blocks of
-  // which fields must be resident.
-  const BrickOccupancy occupancy(source, scene.step, scene.layers);
   const auto brickCount = static_cast<std::size_t>(grid.count());
   std::vector<std::vector<std::uint8_t>> needed(info.fields.size(), std::vector<std::uint8_t>(brickCount, 0));
-  cpu::FrameSetup setup;
-  setup.request = &request;
-  const cpu::PixelRays rays(request.camera, settings.base.width, settings.base.height);
-  setup.rays = &rays;
   setup.brickMask.assign(brickCount, 0);
   for (std::size_t b = 0; b < brickCount; ++b) {
     const Index3 brick = grid.fromLinear(static_cast<std::int64_t>(b));
-    for (std::size_t i = 0; i < layerCount; ++i)
-      if (!settings.base.skipEmptyBricks || occupancy.occupied(i, brick)) {
+    for (std::size_t i = 0; i < scene.layers.size(); ++i)
+      if (!request.settings.base.skipEmptyBricks || occupancy.occupied(i, brick)) {
         setup.brickMask[b] |= 1u << i;
         needed[scene.layers[i].field][b] = 1;
       }
   }
+  return needed;
+}
 
-  tbb::task_arena& arena = impl_->arenaFor(settings.base.threads);
-  auto& resident = impl_->resident;
-  const bool opbr = settings.method == Method::Opbr;
-  FrameStats stats;
-  double radius = 0.0;
-  if (opbr) {
-    resident.reset(); // the method's data only: the voxels go while particles are drawn
-    radius = settings.particles.radius > 0.0 ? settings.particles.radius
-                                             : defaultParticleRadius(request.camera, settings.base.width, settings.base.height, info.grid);
-    impl_->particles.prepare(request, occupancy, radius, settings.ensembles, arena.max_concurrency(), stats);
-  } else {
-    impl_->particles.release();
-    if (!resident || !resident->matches(&source, scene.step)) {
-      resident.reset(); // free the old copies before charging new ones
-      resident.emplace(impl_->account, &source, scene.step);
-    }
-    arena.execute([&] { resident->update(bricks, needed); });
-  }
-
-  for (std::size_t i = 0; i < layerCount; ++i) {
-    setup.tfs.emplace_back(scene.layers[i].tf);
-    const std::optional<double>& missing = info.fields[scene.layers[i].field].missingValue;
+/// Each layer's TF table, missing value and resident blocks (I-PBR only: O-PBR samples no voxels).
+void bindLayers(const FrameRequest& request, const cpu::ResidentVolume* resident, cpu::FrameSetup& setup) {
+  const FrameScene& scene = request.scene;
+  const DatasetInfo& info = scene.bricks->source().info();
+  const std::size_t layerCount = scene.layers.size(), brickCount = setup.brickMask.size();
+  for (const FieldLayer& layer : scene.layers) {
+    setup.tfs.emplace_back(layer.tf);
+    const std::optional<double>& missing = info.fields[layer.field].missingValue;
     setup.missingValues.push_back(missing ? std::optional<float>(static_cast<float>(*missing)) : std::nullopt);
   }
   setup.layerBlocks.assign(brickCount * layerCount, nullptr);
+  if (!resident) return;
   for (std::size_t b = 0; b < brickCount; ++b)
     for (std::size_t i = 0; i < layerCount; ++i)
-      if (!opbr && ((setup.brickMask[b] >> i) & 1u))
+      if ((setup.brickMask[b] >> i) & 1u)
         setup.layerBlocks[b * layerCount + i] = resident->block(scene.layers[i].field, static_cast<std::int64_t>(b));
-  // Skip cells: empty where every layer's TF is zero on the cell's voxel range.
+}
+
+/// Skip cells inside occupied bricks: empty where every layer's TF is zero on the cell's voxel
+/// range. A brick with special voxels (no ranges) keeps every cell.
+void markOccupiedCells(const FrameRequest& request, bool sampled, cpu::FrameSetup& setup) {
+  const BrickGrid grid = request.scene.bricks->source().info().brickGrid();
+  const std::size_t layerCount = request.scene.layers.size(), brickCount = setup.brickMask.size();
   setup.cellSize = cpu::skipCellSize(grid.brickSize);
   setup.cellsPerBrick = grid.brickSize / setup.cellSize;
   setup.cellOccupied.assign(brickCount, {});
-  if (!opbr && setup.cellsPerBrick > 1 && settings.base.skipEmptyBricks) {
-    const auto cells = static_cast<std::size_t>(setup.cellsPerBrick * setup.cellsPerBrick * setup.cellsPerBrick);
-    for (std::size_t b = 0; b < brickCount; ++b) {
-      if (setup.brickMask[b] == 0) continue;
-      std::vector<std::uint8_t> occupied(cells, 0);
-      bool known = true;
-      for (std::size_t i = 0; i < layerCount && known; ++i) {
-        const cpu::VoxelBlock* block = setup.layerBlocks[b * layerCount + i];
-        if (!block) continue;
-        if (block->cellLow.size() != cells) {
-          known = false; // special voxels: no ranges, every cell may be occupied
-          break;
-        }
-        const TransferFunction& tf = scene.layers[i].tf;
-        for (std::size_t c = 0; c < cells; ++c)
-          if (!occupied[c] && tf.maxAlpha(block->cellLow[c], block->cellHigh[c]) > 0.0) occupied[c] = 1;
+  if (!sampled || setup.cellsPerBrick <= 1 || !request.settings.base.skipEmptyBricks) return;
+  const auto cells = static_cast<std::size_t>(setup.cellsPerBrick * setup.cellsPerBrick * setup.cellsPerBrick);
+  for (std::size_t b = 0; b < brickCount; ++b) {
+    if (setup.brickMask[b] == 0) continue;
+    std::vector<std::uint8_t> occupied(cells, 0);
+    bool known = true;
+    for (std::size_t i = 0; i < layerCount && known; ++i) {
+      const cpu::VoxelBlock* block = setup.layerBlocks[b * layerCount + i];
+      if (!block) continue;
+      if (block->cellLow.size() != cells) {
+        known = false; // special voxels: no ranges, every cell may be occupied
+        break;
       }
-      if (known) setup.cellOccupied[b] = std::move(occupied);
+      const TransferFunction& tf = request.scene.layers[i].tf;
+      for (std::size_t c = 0; c < cells; ++c)
+        if (!occupied[c] && tf.maxAlpha(block->cellLow[c], block->cellHigh[c]) > 0.0) occupied[c] = 1;
     }
+    if (known) setup.cellOccupied[b] = std::move(occupied);
   }
+}
+
+/// The grid's placement, the sample step, termination and shading, in the form the kernels take.
+void describeSampling(const FrameRequest& request, cpu::FrameSetup& setup) {
+  const DatasetInfo& info = request.scene.bricks->source().info();
+  const BrickGrid grid = info.brickGrid();
+  const RenderSettings& base = request.settings.base;
   setup.dims = info.grid.dims;
   setup.brickCounts = grid.counts();
   setup.brickSize = grid.brickSize;
@@ -171,57 +163,107 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
   setup.gradientToWorld = glm::mat3(glm::transpose(glm::dmat3(setup.indexFromWorld)));
   setup.boxLow = info.grid.indexBoxMin();
   setup.boxHigh = info.grid.indexBoxMax();
-  setup.dt = referenceStepLength(info.grid, settings.base.stepFraction);
-  setup.termination = static_cast<float>(std::min(settings.base.terminationTransmittance, cpu::kMaxTerminationTransmittance));
-  const Shading& sh = settings.base.shading;
+  setup.dt = referenceStepLength(info.grid, base.stepFraction);
+  setup.termination = static_cast<float>(std::min(base.terminationTransmittance, cpu::kMaxTerminationTransmittance));
+  const Shading& sh = base.shading;
   setup.shading = sh.enabled;
   setup.ambient = static_cast<float>(sh.ambient);
   setup.diffuse = static_cast<float>(sh.diffuse);
   setup.specular = static_cast<float>(sh.specular);
   setup.shininess = static_cast<float>(sh.shininess);
-  setup.meshes = meshScene && !meshScene->empty() ? &*meshScene : nullptr;
-  setup.simd = impl_->simd;
+}
 
-  if (opbr) {
-    std::int64_t fragments = 0;
-    Image image;
-    arena.execute([&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, &fragments); });
-    if (statsOut) {
-      stats.backend = Backend::Cpu;
-      stats.method = Method::Opbr;
-      stats.ensembles = settings.ensembles;
-      stats.skippedBricks = grid.count() - occupancy.occupiedCount();
-      stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
-      *statsOut = stats;
-    }
-    return image;
-  }
-
-  Image image(settings.base.width, settings.base.height);
-  const int tilesX = (image.width + kTileSide - 1) / kTileSide, tilesY = (image.height + kTileSide - 1) / kTileSide;
+/// I-PBR: the image in kTileSide tiles as oneTBB tasks, with the samples evaluated and skipped.
+Image castRays(const cpu::FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats) {
+  Image image(width, height);
+  const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
   std::atomic<std::int64_t> samples{0}, skipped{0};
   arena.execute([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, tilesX * tilesY, 1), [&](const tbb::blocked_range<int>& range) {
       cpu::TileCounters counters;
       for (int t = range.begin(); t < range.end(); ++t) {
         const int tx = t % tilesX, ty = t / tilesX;
-        cpu::renderTile(setup, tx * kTileSide, std::min(image.width, (tx + 1) * kTileSide), ty * kTileSide,
-                        std::min(image.height, (ty + 1) * kTileSide), image, counters);
+        cpu::renderTile(setup, tx * kTileSide, std::min(width, (tx + 1) * kTileSide), ty * kTileSide,
+                        std::min(height, (ty + 1) * kTileSide), image, counters);
       }
       samples += counters.samples;
       skipped += counters.skipped;
     });
   });
+  stats.samples = samples;
+  stats.skippedSamples = skipped;
+  return image;
+}
 
+} // namespace
+
+/// The method's data resident (the other method's freed first): the I-PBR voxel blocks, or the
+/// O-PBR particle sets; returns the particle radius (0 for I-PBR).
+double CpuRenderer::Impl::prepareMethodData(const FrameRequest& request, const BrickOccupancy& occupancy,
+                                            const std::vector<std::vector<std::uint8_t>>& needed,
+                                            tbb::task_arena& workers, FrameStats& stats) {
+  const FrameSettings& settings = request.settings;
+  const BrickSource& source = request.scene.bricks->source();
+  if (settings.method == Method::Opbr) {
+    resident.reset(); // the method's data only: the voxels go while particles are drawn
+    const double radius = settings.particles.radius > 0.0
+                              ? settings.particles.radius
+                              : defaultParticleRadius(request.camera, settings.base.width, settings.base.height,
+                                                      source.info().grid);
+    particles.prepare(request, occupancy, radius, settings.ensembles, workers.max_concurrency(), stats);
+    return radius;
+  }
+  particles.release();
+  if (!resident || !resident->matches(&source, request.scene.step)) {
+    resident.reset(); // free the old copies before charging new ones
+    resident.emplace(account, &source, request.scene.step);
+  }
+  workers.execute([&] { resident->update(*request.scene.bricks, needed); });
+  return 0.0;
+}
+
+Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
+  const auto started = std::chrono::steady_clock::now();
+  validateFrameRequest(request);
+  validateCpuSettings(request);
+  const FrameSettings& settings = request.settings;
+  const BrickSource& source = request.scene.bricks->source();
+  const bool opbr = settings.method == Method::Opbr;
+
+  std::optional<reference::MeshScene> meshScene;
+  if (!request.scene.meshes.empty()) meshScene.emplace(request.scene.meshes); // RequestError for a bad mesh
+  const BrickOccupancy occupancy(source, request.scene.step, request.scene.layers);
+  cpu::FrameSetup setup;
+  setup.request = &request;
+  const cpu::PixelRays rays(request.camera, settings.base.width, settings.base.height);
+  setup.rays = &rays;
+  const auto needed = markBricks(request, occupancy, setup);
+
+  tbb::task_arena& arena = impl_->arenaFor(settings.base.threads);
+  FrameStats stats;
+  const double radius = impl_->prepareMethodData(request, occupancy, needed, arena, stats);
+  bindLayers(request, opbr ? nullptr : &*impl_->resident, setup);
+  markOccupiedCells(request, !opbr, setup);
+  describeSampling(request, setup);
+  setup.meshes = meshScene && !meshScene->empty() ? &*meshScene : nullptr;
+  setup.simd = impl_->simd;
+
+  Image image;
+  const std::int64_t brickCount = source.info().brickGrid().count();
+  if (opbr) {
+    std::int64_t fragments = 0;
+    arena.execute([&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, &fragments); });
+    stats.skippedBricks = brickCount - occupancy.occupiedCount();
+  } else {
+    image = castRays(setup, settings.base.width, settings.base.height, arena, stats);
+    stats.residentBricks = impl_->resident->residentBlocks();
+    stats.brickBytes = impl_->resident->bytes();
+    stats.skippedBricks = settings.base.skipEmptyBricks ? brickCount - occupancy.occupiedCount() : 0;
+  }
   if (statsOut) {
     stats.backend = Backend::Cpu;
     stats.method = settings.method;
     stats.ensembles = settings.ensembles;
-    stats.residentBricks = resident->residentBlocks();
-    stats.brickBytes = resident->bytes();
-    stats.skippedBricks = settings.base.skipEmptyBricks ? grid.count() - occupancy.occupiedCount() : 0;
-    stats.samples = samples;
-    stats.skippedSamples = skipped;
     stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
     *statsOut = stats;
   }

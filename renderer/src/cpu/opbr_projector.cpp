@@ -206,154 +206,190 @@ void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& oc
   stats.particleBytes = bytes_;
 }
 
-Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radiusWorld,
-                       std::int64_t* projected) {
+namespace {
+
+/// Per pixel and set, the surface that survives the meshes' stochastic transparency (I-PBR's and
+/// mesh.frag's keys): its distance (+inf: none) and shaded colour, indexed e * pixels + p.
+struct MeshSurfaces {
+  std::vector<float> distance;
+  std::vector<glm::vec3> colour;
+};
+
+MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int ensembles) {
   const FrameRequest& request = *setup.request;
   const FrameSettings& settings = request.settings;
+  const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
+  MeshSurfaces surfaces;
+  surfaces.distance.assign(pixels * static_cast<std::size_t>(ensembles), std::numeric_limits<float>::infinity());
+  surfaces.colour.assign(surfaces.distance.size(), glm::vec3(0.0f));
+  tbb::parallel_for(0, height, [&](int y) {
+    std::vector<reference::MeshHit> hits;
+    for (int x = 0; x < width; ++x) {
+      const Ray ray = request.camera.pixelRay(x + 0.5, y + 0.5, width, height);
+      setup.meshes->intersectAll(ray, request.camera.farDistance(ray), hits);
+      const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
+      for (int e = 0; e < ensembles; ++e) {
+        const std::uint32_t ensembleKey = pcgHash(settings.seed) ^ static_cast<std::uint32_t>(e) ^ (settings.frame << 16);
+        for (const reference::MeshHit& hit : hits) {
+          const TriangleMesh& mesh = request.scene.meshes[hit.mesh];
+          const std::uint32_t key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
+                                            hit.primitive ^ (hit.mesh << 24), ensembleKey);
+          if (!(static_cast<float>(pcgHash(key ^ pcgHash(0u)) >> 8) * 0x1.0p-24f < mesh.opacity)) continue;
+          glm::vec3 c = mesh.colour;
+          if (setup.shading) {
+            const float nl = std::min(std::abs(static_cast<float>(glm::dot(hit.normal, ray.direction))), 1.0f);
+            c = c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
+          }
+          const std::size_t at = static_cast<std::size_t>(e) * pixels + p;
+          surfaces.distance[at] = static_cast<float>(hit.t);
+          surfaces.colour[at] = c;
+          break;
+        }
+      }
+    }
+  });
+  return surfaces;
+}
+
+/// One set's fragments binned by screen tile: chunk c's fragments of tile t are
+/// sorted[c][offsets[c][t] .. offsets[c][t + 1]) (a counting sort per chunk). The buffers are
+/// kept across sets: after the first set nothing is allocated.
+struct TileBins {
+  std::vector<std::vector<Fragment>> unsorted, sorted;
+  std::vector<std::vector<std::uint32_t>> offsets;
+  std::size_t chunks = 0;
+};
+
+/// Splats set `e` and bins its fragments; returns how many there are.
+std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, std::uint32_t seed, float radius,
+                    int width, int tilesX, std::size_t tileCount, TileBins& bins) {
+  const std::size_t count = set.particles.size();
+  bins.chunks = (count + kChunk - 1) / kChunk;
+  if (bins.unsorted.size() < bins.chunks) {
+    bins.unsorted.resize(bins.chunks);
+    bins.sorted.resize(bins.chunks);
+    bins.offsets.resize(bins.chunks);
+  }
+  tbb::parallel_for(std::size_t{0}, bins.chunks, [&](std::size_t c) {
+    std::vector<Fragment>& out = bins.unsorted[c];
+    out.clear();
+    const std::size_t end = std::min(count, (c + 1) * kChunk);
+    for (std::size_t i = c * kChunk; i < end; ++i)
+      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius,
+            [&](int x, int y, std::uint64_t key) {
+              out.push_back({key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
+            });
+    std::vector<std::uint32_t>& start = bins.offsets[c];
+    start.assign(tileCount + 1, 0);
+    auto tileOf = [&](const Fragment& f) {
+      const std::uint32_t x = f.pixel % static_cast<std::uint32_t>(width), y = f.pixel / static_cast<std::uint32_t>(width);
+      return static_cast<std::size_t>((y / kTileSide) * static_cast<std::uint32_t>(tilesX) + x / kTileSide);
+    };
+    for (const Fragment& f : out) ++start[tileOf(f) + 1];
+    for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
+    std::vector<Fragment>& sorted = bins.sorted[c];
+    sorted.resize(out.size());
+    std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
+    for (const Fragment& f : out) sorted[fill[tileOf(f)]++] = f;
+  });
+  std::int64_t fragments = 0;
+  for (std::size_t c = 0; c < bins.chunks; ++c) fragments += static_cast<std::int64_t>(bins.sorted[c].size());
+  return fragments;
+}
+
+/// The colour of particle `index` of `set`: its layer's TF at its scalar, shaded with its normal.
+glm::vec3 particleColour(const FrameSetup& setup, const ParticleSet& set, std::uint32_t index, const glm::vec3& direction) {
+  std::size_t layer = 0;
+  for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
+    if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
+  const std::uint32_t attributes = set.particles[index].attributes;
+  const float value = set.quantisation[layer].decode(particleScalarCode(attributes));
+  glm::vec3 c = setup.tfs[layer].colour(value);
+  if (!setup.shading) return c;
+  const glm::vec3 n = normalOf(attributes);
+  const float length = glm::length(n);
+  if (!(length > 0.0f)) return c * (setup.ambient + setup.diffuse);
+  const float nl = std::min(std::abs(glm::dot(n / length, direction)), 1.0f);
+  return c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
+}
+
+/// What the resolve of one set writes into: the running sum and the last set's depth per pixel.
+struct Resolve {
+  std::vector<glm::vec4> sum;
+  std::vector<float> depth;
+  std::vector<std::uint64_t> winners;
+};
+
+/// Depth test and resolve of set `e` in one tile (a tile's pixels are one task's alone).
+void resolveTile(const FrameSetup& setup, const ProjectionCamera& pc, const ParticleSet& set, int e,
+                 const MeshSurfaces& surfaces, const TileBins& bins, std::size_t tile, int width, int height,
+                 int tilesX, Resolve& out) {
+  const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
+  const glm::vec4 background(setup.request->settings.base.background);
+  const int tx = static_cast<int>(tile) % tilesX, ty = static_cast<int>(tile) / tilesX;
+  const int x0 = tx * kTileSide, y0 = ty * kTileSide;
+  const int x1 = std::min(width, x0 + kTileSide), y1 = std::min(height, y0 + kTileSide);
+  auto pixelOf = [&](int x, int y) { return static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x); };
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const std::size_t p = pixelOf(x, y);
+      // The surviving surface occludes the particles behind it (opbr_clear.comp).
+      const float t = setup.meshes ? surfaces.distance[static_cast<std::size_t>(e) * pixels + p]
+                                   : std::numeric_limits<float>::infinity();
+      out.winners[p] = depthKey(t, 0xffffffffu);
+    }
+  for (std::size_t c = 0; c < bins.chunks; ++c)
+    for (std::uint32_t i = bins.offsets[c][tile], end = bins.offsets[c][tile + 1]; i < end; ++i) {
+      const Fragment& f = bins.sorted[c][i];
+      out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key);
+    }
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const std::size_t p = pixelOf(x, y);
+      const auto index = static_cast<std::uint32_t>(out.winners[p] & 0xffffffffu);
+      const float t = std::bit_cast<float>(static_cast<std::uint32_t>(out.winners[p] >> 32));
+      glm::vec4 rgba;
+      if (index != 0xffffffffu)
+        rgba = glm::vec4(particleColour(setup, set, index, pc.directions[p]), 1.0f);
+      else if (t < std::numeric_limits<float>::infinity())
+        rgba = glm::vec4(surfaces.colour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
+      else
+        rgba = background;
+      out.sum[p] += rgba;
+      out.depth[p] = t; // as the GL pass: the last set's depth
+    }
+}
+
+} // namespace
+
+Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radiusWorld,
+                       std::int64_t* projected) {
+  const FrameSettings& settings = setup.request->settings;
   const int width = settings.base.width, height = settings.base.height;
-  const ProjectionCamera pc = makeProjection(request.camera, width, height);
+  const ProjectionCamera pc = makeProjection(setup.request->camera, width, height);
   const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
   const auto tileCount = static_cast<std::size_t>(tilesX * tilesY);
-  const auto radius = static_cast<float>(radiusWorld);
   const int ensembles = settings.ensembles;
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
 
-  // The meshes' stochastic transparency, as in I-PBR (mesh.frag's keys): per pixel and set, the
-  // surviving surface's distance and shaded colour.
-  std::vector<float> meshDistance;
-  std::vector<glm::vec3> meshColour;
-  if (setup.meshes) {
-    meshDistance.assign(pixels * static_cast<std::size_t>(ensembles), std::numeric_limits<float>::infinity());
-    meshColour.assign(meshDistance.size(), glm::vec3(0.0f));
-    tbb::parallel_for(0, height, [&](int y) {
-      std::vector<reference::MeshHit> hits;
-      for (int x = 0; x < width; ++x) {
-        const Ray ray = request.camera.pixelRay(x + 0.5, y + 0.5, width, height);
-        setup.meshes->intersectAll(ray, request.camera.farDistance(ray), hits);
-        const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
-        for (int e = 0; e < ensembles; ++e) {
-          const std::uint32_t ensembleKey = pcgHash(settings.seed) ^ static_cast<std::uint32_t>(e) ^ (settings.frame << 16);
-          for (const reference::MeshHit& hit : hits) {
-            const TriangleMesh& mesh = request.scene.meshes[hit.mesh];
-            const std::uint32_t key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
-                                              hit.primitive ^ (hit.mesh << 24), ensembleKey);
-            if (!(static_cast<float>(pcgHash(key ^ pcgHash(0u)) >> 8) * 0x1.0p-24f < mesh.opacity)) continue;
-            glm::vec3 c = mesh.colour;
-            if (setup.shading) {
-              const float nl = std::min(std::abs(static_cast<float>(glm::dot(hit.normal, ray.direction))), 1.0f);
-              c = c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
-            }
-            const std::size_t at = static_cast<std::size_t>(e) * pixels + p;
-            meshDistance[at] = static_cast<float>(hit.t);
-            meshColour[at] = c;
-            break;
-          }
-        }
-      }
-    });
-  }
-
-  std::vector<glm::vec4> sum(pixels, glm::vec4(0.0f));
-  std::vector<float> depth(pixels, std::numeric_limits<float>::infinity());
-  std::vector<std::uint64_t> winners(pixels);
+  const MeshSurfaces surfaces = setup.meshes ? surviveMeshes(setup, width, height, ensembles) : MeshSurfaces{};
+  Resolve out{std::vector<glm::vec4>(pixels, glm::vec4(0.0f)),
+              std::vector<float>(pixels, std::numeric_limits<float>::infinity()), std::vector<std::uint64_t>(pixels)};
+  TileBins bins;
   std::int64_t fragments = 0;
-  const glm::vec4 background(settings.base.background);
-  std::vector<std::vector<Fragment>> unsorted, sorted;
-  std::vector<std::vector<std::uint32_t>> offsets;
   for (int e = 0; e < ensembles; ++e) {
     const ParticleSet& set = sets[static_cast<std::size_t>(e)];
-    const std::size_t count = set.particles.size();
-    const std::size_t chunks = (count + kChunk - 1) / kChunk;
-    // Binning: chunk c's fragments for tile t in bins[c * tiles + t].
-    // Binning: each chunk's fragments, then sorted by tile (a counting sort), so tile t's
-    // fragments of chunk c are sorted[c][offsets[c][t] .. offsets[c][t + 1]). The buffers are kept
-    // across sets: after the first set nothing is allocated.
-    if (unsorted.size() < chunks) {
-      unsorted.resize(chunks);
-      sorted.resize(chunks);
-      offsets.resize(chunks);
-    }
-    tbb::parallel_for(std::size_t{0}, chunks, [&](std::size_t c) {
-      std::vector<Fragment>& out = unsorted[c];
-      out.clear();
-      const std::size_t end = std::min(count, (c + 1) * kChunk);
-      for (std::size_t i = c * kChunk; i < end; ++i)
-        splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), settings.seed, radius,
-              [&](int x, int y, std::uint64_t key) {
-                out.push_back({key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
-              });
-      std::vector<std::uint32_t>& start = offsets[c];
-      start.assign(tileCount + 1, 0);
-      auto tileOf = [&](const Fragment& f) {
-        const std::uint32_t x = f.pixel % static_cast<std::uint32_t>(width), y = f.pixel / static_cast<std::uint32_t>(width);
-        return static_cast<std::size_t>((y / kTileSide) * static_cast<std::uint32_t>(tilesX) + x / kTileSide);
-      };
-      for (const Fragment& f : out) ++start[tileOf(f) + 1];
-      for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
-      std::vector<Fragment>& bins = sorted[c];
-      bins.resize(out.size());
-      std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
-      for (const Fragment& f : out) bins[fill[tileOf(f)]++] = f;
-    });
-    for (std::size_t c = 0; c < chunks; ++c) fragments += static_cast<std::int64_t>(sorted[c].size());
-    // Depth test and resolve per tile: a tile's pixels are one task's alone.
+    fragments += binSet(pc, set, e, settings.seed, static_cast<float>(radiusWorld), width, tilesX, tileCount, bins);
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
-      const int tx = static_cast<int>(tile) % tilesX, ty = static_cast<int>(tile) / tilesX;
-      const int x0 = tx * kTileSide, y0 = ty * kTileSide;
-      const int x1 = std::min(width, x0 + kTileSide), y1 = std::min(height, y0 + kTileSide);
-      for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-          const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
-          // The surviving surface occludes the particles behind it (opbr_clear.comp).
-          const float t = setup.meshes ? meshDistance[static_cast<std::size_t>(e) * pixels + p]
-                                       : std::numeric_limits<float>::infinity();
-          winners[p] = depthKey(t, 0xffffffffu);
-        }
-      for (std::size_t c = 0; c < chunks; ++c)
-        for (std::uint32_t i = offsets[c][tile], end = offsets[c][tile + 1]; i < end; ++i) {
-          const Fragment& f = sorted[c][i];
-          winners[f.pixel] = std::min(winners[f.pixel], f.key);
-        }
-      for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-          const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
-          const auto index = static_cast<std::uint32_t>(winners[p] & 0xffffffffu);
-          const float t = std::bit_cast<float>(static_cast<std::uint32_t>(winners[p] >> 32));
-          glm::vec4 rgba;
-          if (index != 0xffffffffu) {
-            std::size_t layer = 0;
-            for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
-              if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
-            const std::uint32_t attributes = set.particles[index].attributes;
-            const float value = set.quantisation[layer].decode(particleScalarCode(attributes));
-            glm::vec3 c = setup.tfs[layer].colour(value);
-            if (setup.shading) {
-              const glm::vec3 n = normalOf(attributes);
-              const float length = glm::length(n);
-              if (!(length > 0.0f)) {
-                c *= setup.ambient + setup.diffuse;
-              } else {
-                const float nl = std::min(std::abs(glm::dot(n / length, pc.directions[p])), 1.0f);
-                c = c * (setup.ambient + setup.diffuse * nl) + glm::vec3(setup.specular * std::pow(nl, setup.shininess));
-              }
-            }
-            rgba = glm::vec4(c, 1.0f);
-          } else if (t < std::numeric_limits<float>::infinity()) {
-            rgba = glm::vec4(meshColour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
-          } else {
-            rgba = background;
-          }
-          sum[p] += rgba;
-          depth[p] = t; // as the GL pass: the last set's depth
-        }
+      resolveTile(setup, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
     });
   }
   if (projected) *projected = fragments;
   Image image(width, height);
   const float inverse = 1.0f / static_cast<float>(ensembles);
   for (std::size_t p = 0; p < pixels; ++p) {
-    for (int c = 0; c < 4; ++c) image.rgba[4 * p + static_cast<std::size_t>(c)] = sum[p][c] * inverse;
-    image.depth[p] = depth[p];
+    for (int c = 0; c < 4; ++c) image.rgba[4 * p + static_cast<std::size_t>(c)] = out.sum[p][c] * inverse;
+    image.depth[p] = out.depth[p];
   }
   return image;
 }

@@ -10,6 +10,7 @@
 #include "apbr/renderer/reference_renderer.hpp"
 #include "gl/ipbr_pass.hpp"
 #include "test_support.hpp"
+#include "volume_scenes.hpp"
 
 #include <gtest/gtest.h>
 
@@ -27,80 +28,7 @@
 namespace apbr::renderer {
 namespace {
 
-using VoxelFunction = std::function<double(std::int64_t, std::int64_t, std::int64_t)>;
-
-struct FieldSpec {
-  ScalarType type = ScalarType::Float32;
-  VoxelFunction value;
-  std::optional<double> missingValue;
-};
-
-/// A dataset in RAM, centred on the world origin, and the cache every renderer reads it through.
-struct Volume {
-  std::unique_ptr<MemoryDataset> data;
-  std::unique_ptr<BrickCache> cache;
-
-  Volume(Index3 dims, glm::dvec3 spacing, std::int64_t brickSize, const std::vector<FieldSpec>& fields) {
-    DatasetInfo info;
-    info.name = "ipbr-test";
-    info.grid.dims = dims;
-    info.grid.spacing = spacing;
-    for (int a = 0; a < 3; ++a) info.grid.origin[a] = -spacing[a] * 0.5 * static_cast<double>(dims[a] - 1);
-    info.brickSize = brickSize;
-    for (std::size_t f = 0; f < fields.size(); ++f) {
-      std::string name("f");
-      name.append(std::to_string(f));
-      info.fields.push_back({name, fields[f].type, 0.0, 1.0, fields[f].missingValue, ""});
-    }
-    data = std::make_unique<MemoryDataset>(info);
-    for (std::size_t f = 0; f < fields.size(); ++f)
-      for (std::int64_t z = 0; z < dims[2]; ++z)
-        for (std::int64_t y = 0; y < dims[1]; ++y)
-          for (std::int64_t x = 0; x < dims[0]; ++x) data->set(f, 0, {x, y, z}, fields[f].value(x, y, z));
-    data->updateValueRanges();
-    cache = std::make_unique<BrickCache>(*data, std::int64_t{1} << 30);
-  }
-  const GridGeometry& grid() const { return data->info().grid; }
-  Camera framingCamera(double aspect = 1.0) const {
-    glm::dvec3 lo, hi;
-    grid().worldBounds(lo, hi);
-    return frameBox(lo, hi, aspect);
-  }
-};
-
-/// A Gaussian blob in [0, 1] (float field) of radius about 6.7 voxels above the TF's threshold.
-double blob(std::int64_t x, std::int64_t y, std::int64_t z) {
-  const double dx = double(x) - 22.0, dy = double(y) - 24.0, dz = double(z) - 20.0;
-  return std::exp(-(dx * dx + dy * dy + dz * dz) / (2.0 * 4.0 * 4.0));
-}
-
-/// A torus in 0..255 (uint8 field) around (28, 22, 22), axis along z, tube about 2.4 voxels.
-double ring(std::int64_t x, std::int64_t y, std::int64_t z) {
-  const double dx = double(x) - 28.0, dy = double(y) - 22.0, dz = double(z) - 22.0;
-  const double radial = std::sqrt(dx * dx + dy * dy) - 6.0;
-  return std::round(255.0 * std::exp(-(radial * radial + dz * dz) / (2.0 * 2.0 * 2.0)));
-}
-
-TransferFunction blobTf() {
-  return TransferFunction({{0.0, {1.0, 0.2, 0.1}}, {1.0, {1.0, 0.9, 0.2}}}, {{0.0, 0.0}, {0.25, 0.0}, {1.0, 0.35}}, 1.0);
-}
-TransferFunction ringTf() {
-  return TransferFunction({{0.0, {0.1, 0.3, 1.0}}, {255.0, {0.2, 1.0, 0.9}}}, {{0.0, 0.0}, {80.0, 0.0}, {255.0, 0.5}}, 1.0);
-}
-
-/// Two fields, float and uint8, on a non-cubic grid with unequal spacing; brick size 8 gives
-/// 6 x 6 x 5 bricks, the corner ones empty under both TFs (with their neighbourhoods).
-struct TwoFieldScene {
-  Volume volume;
-  std::vector<FieldLayer> layers;
-  Camera camera;
-  explicit TwoFieldScene(std::int64_t brickSize = 8)
-      : volume({48, 44, 40}, {1.0, 0.9, 1.2}, brickSize,
-               {{ScalarType::Float32, blob, {}}, {ScalarType::UInt8, ring, {}}}),
-        layers{{0, blobTf()}, {1, ringTf()}}, camera(volume.framingCamera()) {
-    camera.fovYDegrees = 16.0; // the two features fill most of the view
-  }
-};
+using namespace test_scenes;
 
 GpuRenderSettings settingsFor(int size, GpuMethod method, IpbrEstimator estimator, int ensembles, std::uint32_t seed = 1) {
   GpuRenderSettings s;

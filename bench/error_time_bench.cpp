@@ -451,16 +451,12 @@ Measure measure(GpuRenderer& renderer, Generated& g, const Camera& camera, GpuRe
   return m;
 }
 
-void runScaling(const Options& o, GpuRenderer& renderer) {
-  std::ofstream csv(o.out / "scaling.csv");
-  csv << "experiment,renderer,x_name,x,first_s,median_s,particles,note\n";
-  const int repeats = o.quick ? 1 : 3;
-  const int size = o.size;
-  const Camera camera = generatedCamera();
-  std::vector<std::string> summary;
-  auto report = [&](const std::string& experiment, const std::string& rendererName, const std::string& xName,
-                    const std::vector<double>& xs, const std::vector<double>& ys, const std::vector<double>& firsts,
-                    const std::vector<std::int64_t>& particles, const std::string& note) {
+/// The scaling experiments' CSV and summary lines: one row per point, one fitted exponent per curve.
+struct ScalingReport {
+  std::ofstream csv;
+  void operator()(const std::string& experiment, const std::string& rendererName, const std::string& xName,
+                  const std::vector<double>& xs, const std::vector<double>& ys, const std::vector<double>& firsts,
+                  const std::vector<std::int64_t>& particles, const std::string& note) {
     for (std::size_t i = 0; i < xs.size(); ++i)
       csv << quoted(experiment) << ',' << rendererName << ',' << xName << ',' << xs[i] << ',' << firsts[i] << ',' << ys[i]
           << ',' << particles[i] << ',' << quoted(note) << '\n';
@@ -471,10 +467,13 @@ void runScaling(const Options& o, GpuRenderer& renderer) {
                   note.c_str());
     std::printf("%s\n", line);
     std::fflush(stdout);
-  };
+  }
+};
 
-  // A fixed radius for everything below: one pixel's footprint of the 64^3 volume at `size`.
-  const double radius = defaultParticleRadius(camera, size, size, generatedVolume(8, 1, 8, false).data->info().grid);
+/// Time against the voxel count (both methods, fixed particles).
+void scaleWithVoxels(const Options& o, GpuRenderer& renderer, const Camera& camera, double radius, int repeats,
+                     ScalingReport& report) {
+  const int size = o.size;
   const std::vector<std::int64_t> edges = o.quick ? std::vector<std::int64_t>{16, 32} : std::vector<std::int64_t>{24, 32, 48, 64, 96, 128};
   {
     std::vector<double> xs, opbr, opbrFirst, ipbr, ipbrFirst;
@@ -498,7 +497,12 @@ void runScaling(const Options& o, GpuRenderer& renderer) {
            "Lr 4; first frame includes generation, which visits every cell");
     report("time vs voxels", "ipbr", "voxels", xs, ipbr, ipbrFirst, ni, "N 4; step 0.5 voxel, so samples grow as edge");
   }
-  Generated g = generatedVolume(o.quick ? 32 : 64, 1, 32, false);
+}
+
+/// O-PBR's time against its particle count: more sets, then smaller particles.
+void scaleWithParticles(const Options& o, GpuRenderer& renderer, Generated& g, const Camera& camera,
+                        double radius, int repeats, ScalingReport& report) {
+  const int size = o.size;
   {
     std::vector<double> xs, ys, firsts;
     std::vector<std::int64_t> np;
@@ -528,6 +532,12 @@ void runScaling(const Options& o, GpuRenderer& renderer) {
     report("time vs particles (radius)", "opbr", "particles", xs, ys, firsts, np,
            "Lr 1, radius 2..0.5 x (smaller particles: more of them, fewer pixels each)");
   }
+}
+
+/// Time against the pixels, the samples per ray and the fused fields.
+void scaleWithPixelsSamplesAndFields(const Options& o, GpuRenderer& renderer, Generated& g,
+                                     const Camera& camera, double radius, int repeats, ScalingReport& report) {
+  const int size = o.size;
   {
     std::vector<double> xs, yo, fo, yi, fi;
     std::vector<std::int64_t> np, ni;
@@ -581,6 +591,19 @@ void runScaling(const Options& o, GpuRenderer& renderer) {
     report("time vs fields", "opbr", "fields", xs, yo, fo, np, "Lr 4; particles grow with the fields");
     report("time vs fields", "ipbr", "fields", xs, yi, fi, ni, "N 4");
   }
+}
+
+void runScaling(const Options& o, GpuRenderer& renderer) {
+  ScalingReport report{std::ofstream(o.out / "scaling.csv")};
+  report.csv << "experiment,renderer,x_name,x,first_s,median_s,particles,note\n";
+  const int repeats = o.quick ? 1 : 3;
+  const Camera camera = generatedCamera();
+  // A fixed radius for everything below: one pixel's footprint of the 64^3 volume at `size`.
+  const double radius = defaultParticleRadius(camera, o.size, o.size, generatedVolume(8, 1, 8, false).data->info().grid);
+  scaleWithVoxels(o, renderer, camera, radius, repeats, report);
+  Generated g = generatedVolume(o.quick ? 32 : 64, 1, 32, false);
+  scaleWithParticles(o, renderer, g, camera, radius, repeats, report);
+  scaleWithPixelsSamplesAndFields(o, renderer, g, camera, radius, repeats, report);
 }
 
 void runSkipping(const Options& o, GpuContext& context, GpuMemoryAccount& account, GpuRenderer& renderer) {

@@ -1,12 +1,17 @@
 #pragma once
 // Small in-RAM volume scenes the I-PBR tests of every back end share (the GL pass's and the CPU
 // back end's, against the reference): a Gaussian blob (float) and a torus (uint8) on a non-cubic,
-// unequally spaced grid, with their TFs. One definition, so both back ends face the same scenes.
+// unequally spaced grid, with their TFs, a half-plane mesh through them, and the per-pixel error
+// statistic the stochastic tests derive their bounds from. One definition, so both back ends face
+// the same scenes.
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/camera.hpp"
+#include "apbr/renderer/image.hpp"
+#include "apbr/renderer/mesh.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/transfer_function.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <memory>
@@ -90,5 +95,40 @@ struct TwoFieldScene {
     camera.fovYDegrees = 16.0; // the two features fill most of the view
   }
 };
+
+inline TriangleMesh halfPlane(float opacity) {
+  // The plane z = 1 (world) through the blob, for x < 2: it covers the left part of the view
+  // and leaves the ring's right side bare, where only the volume adds noise.
+  TriangleMesh m;
+  m.name = "plane";
+  m.positions = {{-200, -200, 1}, {2, -200, 1}, {2, 200, 1}, {-200, 200, 1}};
+  m.triangles = {{0, 1, 2}, {0, 2, 3}};
+  m.colour = {0.8f, 0.8f, 0.85f};
+  m.opacity = opacity;
+  return m;
+}
+
+/// Mean squared error over pixels (each pixel's mean over RGBA) and its relative standard
+/// error, from the dispersion of the per-pixel errors (pixels have independent RNG keys).
+struct ErrorStats {
+  double mse = 0.0;
+  double relativeStandardError = 0.0;
+};
+inline ErrorStats errorStats(const Image& a, const Image& b) {
+  const std::size_t n = a.pixelCount();
+  double sum = 0.0, sumSquares = 0.0;
+  for (std::size_t p = 0; p < n; ++p) {
+    double e = 0.0;
+    for (int c = 0; c < 4; ++c) {
+      const double d = double(a.rgba[4 * p + c]) - double(b.rgba[4 * p + c]);
+      e += 0.25 * d * d;
+    }
+    sum += e;
+    sumSquares += e * e;
+  }
+  const double mean = sum / double(n);
+  const double variance = sumSquares / double(n) - mean * mean;
+  return {mean, mean > 0.0 ? std::sqrt(std::max(variance, 0.0) / double(n)) / mean : 0.0};
+}
 
 } // namespace apbr::renderer::test_scenes

@@ -77,29 +77,6 @@ bool identical(const Image& a, const Image& b) {
          std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * sizeof(float)) == 0;
 }
 
-/// Mean squared error over pixels (each pixel's mean over RGBA) and its relative standard
-/// error, from the dispersion of the per-pixel errors (pixels have independent RNG keys).
-struct ErrorStats {
-  double mse = 0.0;
-  double relativeStandardError = 0.0;
-};
-ErrorStats errorStats(const Image& a, const Image& b) {
-  const std::size_t n = a.pixelCount();
-  double sum = 0.0, sumSquares = 0.0;
-  for (std::size_t p = 0; p < n; ++p) {
-    double e = 0.0;
-    for (int c = 0; c < 4; ++c) {
-      const double d = double(a.rgba[4 * p + c]) - double(b.rgba[4 * p + c]);
-      e += 0.25 * d * d;
-    }
-    sum += e;
-    sumSquares += e * e;
-  }
-  const double mean = sum / double(n);
-  const double variance = sumSquares / double(n) - mean * mean;
-  return {mean, mean > 0.0 ? std::sqrt(std::max(variance, 0.0) / double(n)) / mean : 0.0};
-}
-
 // --- the expected estimator against the reference -----------------------------------------------
 
 TEST(CpuExpected, TwoFusedLayersMatchTheReferenceTo100DbShadedAndUnshaded) {
@@ -431,18 +408,6 @@ TEST(CpuStochastic, TheSameSeedGivesTheSameImageAndAnotherSeedOrFrameAnother) {
 }
 
 // --- meshes -------------------------------------------------------------------------------------
-
-TriangleMesh halfPlane(float opacity) {
-  // The plane z = 1 (world) through the blob, for x < 2: it covers the left part of the view
-  // and leaves the ring's right side bare.
-  TriangleMesh m;
-  m.name = "plane";
-  m.positions = {{-200, -200, 1}, {2, -200, 1}, {2, 200, 1}, {-200, 200, 1}};
-  m.triangles = {{0, 1, 2}, {0, 2, 3}};
-  m.colour = {0.8f, 0.8f, 0.85f};
-  m.opacity = opacity;
-  return m;
-}
 
 TEST(CpuFusion, AnOpaqueMeshMatchesTheReferenceTo100Db) {
   // Opacity 1 survives in every ensemble: the expected estimator is then exact.

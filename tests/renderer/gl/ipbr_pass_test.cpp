@@ -78,29 +78,6 @@ void expectPsnrAtLeast(const std::string& name, const Image& actual, const Image
                 << writeFailureImages(name, actual, expected);
 }
 
-/// Mean squared error over pixels (each pixel's mean over RGBA) and its relative standard
-/// error, from the dispersion of the per-pixel errors (pixels have independent RNG keys).
-struct ErrorStats {
-  double mse = 0.0;
-  double relativeStandardError = 0.0;
-};
-ErrorStats errorStats(const Image& a, const Image& b) {
-  const std::size_t n = a.pixelCount();
-  double sum = 0.0, sumSquares = 0.0;
-  for (std::size_t p = 0; p < n; ++p) {
-    double e = 0.0;
-    for (int c = 0; c < 4; ++c) {
-      const double d = double(a.rgba[4 * p + c]) - double(b.rgba[4 * p + c]);
-      e += 0.25 * d * d;
-    }
-    sum += e;
-    sumSquares += e * e;
-  }
-  const double mean = sum / double(n);
-  const double variance = sumSquares / double(n) - mean * mean;
-  return {mean, mean > 0.0 ? std::sqrt(std::max(variance, 0.0) / double(n)) / mean : 0.0};
-}
-
 bool identical(const Image& a, const Image& b) {
   return a.rgba.size() == b.rgba.size() && std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * sizeof(float)) == 0;
 }
@@ -183,18 +160,6 @@ TEST(IpbrStochastic, ErrorFallsAsOneOverRootNAndReaches40DbAt256) {
   EXPECT_GE(slope, -0.65);
   EXPECT_LE(slope, -0.35);
   expectPsnrAtLeast("ipbr_stochastic_256", last, expected, 40.0);
-}
-
-TriangleMesh halfPlane(float opacity) {
-  // The plane z = 1 (world) through the blob, for x < 2: it covers the left part of the view
-  // and leaves the ring's right side bare, where only the volume adds noise.
-  TriangleMesh m;
-  m.name = "plane";
-  m.positions = {{-200, -200, 1}, {2, -200, 1}, {2, 200, 1}, {-200, 200, 1}};
-  m.triangles = {{0, 1, 2}, {0, 2, 3}};
-  m.colour = {0.8f, 0.8f, 0.85f};
-  m.opacity = opacity;
-  return m;
 }
 
 TEST(IpbrFusion, BothEstimatorsConvergeWithATranslucentMeshAndExpectedIsCloser) {

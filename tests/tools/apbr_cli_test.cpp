@@ -176,13 +176,25 @@ TEST(ApbrCli, ScriptRendersACameraPathToNumberedFrames) {
   EXPECT_GT(d.rmse, 0.01);
 }
 
-TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
-  test::TempDir dir;
+namespace {
+
+/// A small synthetic store without meshes and its reference image (dir/ref.exr); `common` gets
+/// the render options every comparison against it shares, up to the output path.
+void volumeOnlyReference(const test::TempDir& dir, std::string& common) {
   const auto store = (dir / "scene.zarr").string();
   ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
-  const std::string common = " --dataset " + store + " --tf rbc --tf platelet --size 32x32 --no-meshes --out ";
-  auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
+  common = " --dataset " + store + " --tf rbc --tf platelet --size 32x32 --no-meshes --out ";
+  const auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
   ASSERT_EQ(r.exitCode, 0) << r.output;
+}
+
+} // namespace
+
+TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
+  test::TempDir dir;
+  std::string common;
+  ASSERT_NO_FATAL_FAILURE(volumeOnlyReference(dir, common));
+  test::CommandResult r;
   r = runCommand(apbrCommand("render --renderer ipbr --estimator expected --ensembles 1" + common + (dir / "gpu.exr").string()));
   APBR_REQUIRE_RESOURCE(r.output.find("no headless OpenGL") == std::string::npos, "no EGL/GL 4.5 here: " << r.output);
   ASSERT_EQ(r.exitCode, 0) << r.output;
@@ -193,11 +205,9 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
 
 TEST(ApbrCli, CpuBackendRendersBothMethodsAgainstTheReference) {
   test::TempDir dir;
-  const auto store = (dir / "scene.zarr").string();
-  ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
-  const std::string common = " --dataset " + store + " --tf rbc --tf platelet --size 32x32 --no-meshes --out ";
-  auto r = runCommand(apbrCommand("render --renderer reference" + common + (dir / "ref.exr").string()));
-  ASSERT_EQ(r.exitCode, 0) << r.output;
+  std::string common;
+  ASSERT_NO_FATAL_FAILURE(volumeOnlyReference(dir, common));
+  test::CommandResult r;
   const auto reference = renderer::readImage((dir / "ref.exr").string());
 
   r = runCommand(apbrCommand("render --backend cpu --renderer ipbr --estimator expected --ensembles 1" + common +

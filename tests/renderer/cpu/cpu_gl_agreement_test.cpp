@@ -11,6 +11,7 @@
 #include <cmath>
 #include <iostream>
 #include <memory>
+#include <utility>
 
 namespace apbr::renderer {
 namespace {
@@ -52,19 +53,23 @@ struct BlobScene {
   }
 };
 
+/// The same request on the CPU back end and on the GL one, through the common interface.
+std::pair<Image, Image> renderOnBoth(const FrameRequest& request) {
+  GpuMemoryAccount account("cpu-gl", std::int64_t{256} << 20);
+  CpuRenderer cpu(account, 2);
+  Image onCpu = cpu.render(request);
+  GpuContext context;
+  GpuRenderer gl(context, account);
+  return {std::move(onCpu), gl.render(request)};
+}
+
 TEST(CpuAndGl, TheStochasticEstimatorDrawsTheSameBirthsWithTheSameKeys) {
   REQUIRE_GPU();
   BlobScene scene;
   scene.request.settings.estimator = IpbrEstimator::Stochastic;
   scene.request.settings.ensembles = 4;
   scene.request.settings.seed = 5;
-  GpuMemoryAccount account("cpu-gl", std::int64_t{256} << 20);
-  CpuRenderer cpu(account, 2);
-  const Image a = cpu.render(scene.request);
-  GpuContext context;
-  GpuRenderer gl(context, account);
-  const FrameRequest& r = scene.request;
-  const Image b = gl.render(*r.scene.bricks, 0, r.scene.layers, {}, r.camera, r.settings);
+  const auto [a, b] = renderOnBoth(scene.request);
   // The same keys give the same birth at every sample but where u falls within float rounding
   // of alpha (about 1e-6 of the draws): nearly every pixel is the same up to colour rounding.
   // With other keys, every pixel whose opacity is strictly between 0 and 1 would differ by a
@@ -88,13 +93,7 @@ TEST(CpuAndGl, TheExpectedEstimatorsAgreeTo50Db) {
   BlobScene scene;
   scene.request.settings.estimator = IpbrEstimator::Expected;
   scene.request.settings.ensembles = 1;
-  GpuMemoryAccount account("cpu-gl", std::int64_t{256} << 20);
-  CpuRenderer cpu(account, 2);
-  const Image a = cpu.render(scene.request);
-  GpuContext context;
-  GpuRenderer gl(context, account);
-  const FrameRequest& r = scene.request;
-  const Image b = gl.render(*r.scene.bricks, 0, r.scene.layers, {}, r.camera, r.settings);
+  const auto [a, b] = renderOnBoth(scene.request);
   // The GL test's own bound against the reference (ipbr_pass_test.cpp): float against double.
   const ImageDifference d = compareImages(a, b);
   std::cout << "  CPU against GL: PSNR " << d.psnr << " dB\n";

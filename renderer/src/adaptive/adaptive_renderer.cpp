@@ -295,6 +295,7 @@ struct AdaptiveRenderer::Impl {
   static void reportQuality(const AdaptiveFrameRequest& r, Method method, const RefinementStep& plan,
                             const std::optional<Image>& previous, const Image& current,
                             ProgressiveRefinement& refinement) {
+    if (!refinement.usesErrorEstimate()) return; // a full-image pass per frame, only for an RMSE target
     if (method == Method::Ipbr && r.render.estimator == IpbrEstimator::Expected && r.meshes.empty()) {
       refinement.reportVariance(0.0);
       return;

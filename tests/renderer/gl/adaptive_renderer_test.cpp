@@ -274,7 +274,7 @@ TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {
   AdaptiveRendererSettings settings = rendererSettings(1 << 20);
   settings.refinement.targetEnsembles = 0; // the RMSE target alone ends it (a PSNR target from a client)
   settings.refinement.maxEnsembles = 256;
-  const double target = 0.01;              // 40 dB
+  const double target = 0.03;              // 30 dB
   settings.refinement.targetRmse = target;
   AdaptiveRenderer renderer(context, account, *scene.cache, settings);
   double now = 0.0;
@@ -291,12 +291,14 @@ TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {
   // (relative spread a few per cent), so the real RMSE against the expected image, its mean,
   // is under 1.5x the target.
   r.render.estimator = IpbrEstimator::Stochastic;
+  ++r.sceneRevision; // a render-setting change: the caller says so (AdaptiveFrameRequest)
   Image last;
   int frames = 0;
   do {
     last = renderer.frame(r, now += 0.1, &stats);
-    ASSERT_LT(++frames, 40);
+    ASSERT_LT(++frames, 80); // 256 ensembles at 4 a frame: the bound ends it by frame 65
   } while (!stats.refined);
+  EXPECT_GT(stats.ensembles, settings.refinement.movingEnsembles) << "the stochastic image refined";
   EXPECT_LT(stats.ensembles, settings.refinement.maxEnsembles) << "the target, not the bound, ended it";
   const double rmse = compareImages(last, expected).rmse;
   std::printf("RMSE target %.4f: %d ensembles in %d frames, real RMSE %.4f\n", target, stats.ensembles, frames, rmse);

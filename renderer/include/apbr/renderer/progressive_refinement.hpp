@@ -67,6 +67,9 @@ public:
   /// Forces a restart at the next plan() (a failed frame, a fallback the view does not show).
   void restart() { view_.reset(); }
 
+  /// Whether an error estimate can end the refinement (an RMSE target is set): without one,
+  /// reporting differences or variances is work nobody reads.
+  bool usesErrorEstimate() const { return settings_.targetRmse > 0.0; }
   int accumulated() const { return accumulated_; }
   std::optional<double> estimatedRmse() const;
   bool done() const;

@@ -12,9 +12,6 @@
 
 namespace apbr::renderer {
 
-/// The image side renderReference accepts: the common bound (render_limits.hpp).
-inline constexpr int kMaxReferenceImageSide = kMaxImageSide;
-
 struct ReferenceStats {
   std::int64_t samples = 0;        // volume samples evaluated
   std::int64_t skippedSamples = 0; // samples in bricks empty under the TFs

@@ -1,7 +1,8 @@
 // Shared pieces of the end-to-end tests: a real apbr-server on a free port, Debian's chromium
 // driven by playwright-core, and image comparisons on the canvas's pixels.
 import { type ChildProcess, spawn } from "node:child_process";
-import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { existsSync, mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
+import { test } from "node:test";
 import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
@@ -196,4 +197,46 @@ export async function screenshot(page: Page, name: string): Promise<string> {
   const path = join(outputDir, `${name}.png`);
   await page.screenshot({ path });
   return path;
+}
+
+/**
+ * Registers the cases with node:test in the order APBR_E2E_ORDER asks: as written (unset),
+ * `reverse`, or `shuffle:SEED` (a seeded permutation, printed). Each case opens its own page and
+ * session, so every order must pass.
+ */
+export function testsInOrder(cases: [string, () => Promise<void>][], skip: string | false): void {
+  const order = process.env.APBR_E2E_ORDER ?? "";
+  const list = [...cases];
+  if (order === "reverse") list.reverse();
+  else if (order.startsWith("shuffle:")) {
+    let seed = Number(order.slice("shuffle:".length)) >>> 0;
+    const random = () => { // mulberry32
+      seed = (seed + 0x6d2b79f5) >>> 0;
+      let t = seed;
+      t = Math.imul(t ^ (t >>> 15), t | 1);
+      t ^= t + Math.imul(t ^ (t >>> 7), t | 61);
+      return ((t ^ (t >>> 14)) >>> 0) / 4294967296;
+    };
+    for (let i = list.length - 1; i > 0; i--) {
+      const j = Math.floor(random() * (i + 1));
+      [list[i], list[j]] = [list[j], list[i]];
+    }
+  } else if (order !== "") throw new Error(`APBR_E2E_ORDER: expected reverse or shuffle:SEED, got '${order}'`);
+  if (order) console.log(`test order (${order}): ${list.map(([name]) => name).join(" | ")}`);
+  for (const [name, body] of list) test(name, { skip }, body);
+}
+
+/**
+ * A synthetic store without its mesh: the vessel wall is drawn by stochastic transparency even
+ * under the expected estimator, which would make frames noisy; volume-only, a still frame of the
+ * expected estimator is exact up to rounding. The store's metadata lists its meshes
+ * (`.zattrs` `apbr.meshes`); an empty list is a store without meshes.
+ */
+export async function volumeOnlyStore(path: string, dims: string, steps: number, seed: number): Promise<void> {
+  await run(apbrTool, ["synth", "--out", path, "--dims", dims, "--steps", String(steps), "--seed", String(seed)]);
+  const attributes = join(path, ".zattrs");
+  const json = JSON.parse(readFileSync(attributes, "utf8")) as { apbr: { meshes: unknown[] } };
+  json.apbr.meshes = [];
+  writeFileSync(attributes, JSON.stringify(json));
+  rmSync(join(path, "meshes"), { recursive: true, force: true });
 }

@@ -1,5 +1,6 @@
 # The web client's tests (client-web/test): unit tests under node's own runner, and end-to-end
-# tests in Debian's chromium against the apbr-server built here. The e2e test takes about a
+# tests in Debian's chromium against the apbr-server built here, whose still frames are compared
+# with `apbr render --renderer reference` (client-web/README.md). The e2e test takes about a
 # minute on a 2-core VM with llvmpipe (labelled slow); without chromium its cases report skipped.
 if(NOT TARGET apbr-web)
   return()

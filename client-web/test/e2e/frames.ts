@@ -4,7 +4,9 @@
 //
 // APBR_E2E_BLANK_FRAMES=1 replaces the image of every frame the page receives with a
 // background-only PNG of the same size (the header says codec "png"): the check that each test's
-// pixel assertions have power. Every frame-comparing test must fail under it.
+// pixel assertions have power. Every frame-comparing test must fail under it. With
+// APBR_E2E_BLANK_FRAMES=later, a page's frames are blanked only after its first still frame, so
+// that the checks after each test's opening view are shown to fail on their own.
 import assert from "node:assert/strict";
 import { mkdtempSync, readFileSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
@@ -18,7 +20,8 @@ export const FRAME_BACKGROUND = [0.08, 0.08, 0.1] as const;
 /** The background as the server's 8-bit frames hold it (std::lround of 255 x each). */
 export const BACKGROUND_RGB8 = FRAME_BACKGROUND.map((c) => Math.round(c * 255));
 
-const blankFrames = process.env.APBR_E2E_BLANK_FRAMES === "1";
+const blankFrames = process.env.APBR_E2E_BLANK_FRAMES ?? "";
+if (!["", "0", "1", "later"].includes(blankFrames)) throw new Error(`APBR_E2E_BLANK_FRAMES: expected 1 or later, got '${blankFrames}'`);
 
 export interface FrameHeader {
   frame: number; request_id: unknown; step: number; renderer: "opbr" | "ipbr"; ensembles: number;
@@ -45,6 +48,8 @@ function serializeFrame(header: FrameHeader, image: Buffer): Buffer {
 /** The messages of one page, in the order they passed, across reconnects. */
 export class Wire {
   readonly events: WireEvent[] = [];
+  /** Each dataset's fields in store order (the order `apbr render --tf` takes), from `datasets`. */
+  private readonly datasetFields = new Map<string, string[]>();
 
   get frames(): WireFrame[] {
     return this.events.flatMap((e) => ("frame" in e ? [e.frame] : []));
@@ -69,7 +74,7 @@ export class Wire {
       return data;
     }
     let frame = parseFrame(data);
-    if (blankFrames) {
+    if (blankFrames === "1" || (blankFrames === "later" && this.frames.some((f) => f.header.still))) {
       const image = solidPng(frame.header.width, frame.header.height, BACKGROUND_RGB8);
       frame = { header: { ...frame.header, codec: "png", image_bytes: image.length }, image };
       data = serializeFrame(frame.header, image);
@@ -96,18 +101,16 @@ export class Wire {
    */
   view(): SessionView {
     let view: SessionView | null = null;
-    let fields: string[] = [];
     for (const e of this.events) {
       if (!("message" in e)) continue;
       const m = e.message;
       if (e.from === "server" && m.type === "datasets") {
         view = null;
-        fields = [];
         (m as unknown as { list: { name: string; fields: { name: string }[] }[] }).list
-          .forEach((d) => (datasetFields.set(d.name, d.fields.map((f) => f.name))));
+          .forEach((d) => this.datasetFields.set(d.name, d.fields.map((f) => f.name)));
       } else if (e.from === "server" && m.type === "opened") {
         const o = m as unknown as { dataset: string; camera: Message; transfer_functions: Message[]; time: { step: number } };
-        fields = datasetFields.get(o.dataset) ?? o.transfer_functions.map((t) => t.field as string);
+        const fields = this.datasetFields.get(o.dataset) ?? o.transfer_functions.map((t) => t.field as string);
         view = { dataset: o.dataset, camera: o.camera, step: o.time.step, fields,
                  transferFunctions: new Map(o.transfer_functions.map((t) => [t.field as string, t])) };
       } else if (view && e.from === "page") {
@@ -120,7 +123,6 @@ export class Wire {
     return view;
   }
 }
-const datasetFields = new Map<string, string[]>();
 
 export interface SessionView {
   dataset: string; camera: Message; step: number; fields: string[]; transferFunctions: Map<string, Message>;
@@ -237,12 +239,14 @@ async function renderOffline(storeOf: (dataset: string) => string, view: Session
  * The bound a still frame of the expected estimator must meet against the offline reference.
  * What the two paths differ in, as RMS grey levels (0 .. 255):
  * - the server's renderer (GL or CPU) against the reference: > 70 dB, RMSE < 3.2e-4, 0.08 levels;
- * - the server rounds its composited colour to 8 bits: uniform error, 1/sqrt(12) = 0.29 levels;
- * - the offline PNG holds colour / alpha and alpha, each rounded to 8 bits, composited here as
- *   u a + (1 - a) bg: error a du + (u - bg) da, RMS at most sqrt((a^2 + (u - bg)^2) / 12) <= 0.41.
- * Independent, they add to at most sqrt(0.08^2 + 0.29^2 + 0.41^2) = 0.51 levels: PSNR >= 54 dB.
- * The test asks 50 dB, so that a frame would fail with a 0.8-level RMS error; a background-only
- * frame of these scenes is 20-30 dB away.
+ * - the server rounds its composited colour to 8 bits: at most 0.5 levels (not uniform: the
+ *   background, most of these frames, rounds by a fixed 0.4, 0.4, 0.5), so RMS <= 0.5;
+ * - the offline PNG holds colour / alpha and alpha, each rounded to 8 bits, composited here in
+ *   floating point as u a + (1 - a) bg: error a du + (u - bg) da with du, da uniform in +-0.5,
+ *   RMS at most sqrt((a^2 + (u - bg)^2) / 12) <= 0.41.
+ * Independent, they add to at most sqrt(0.08^2 + 0.5^2 + 0.41^2) = 0.65 levels: PSNR >= 51.8 dB
+ * (measured here: 54.7 to 55.7 dB on GL, llvmpipe). The test asks 50 dB, which a frame fails
+ * with an RMS error of 0.8 levels; a background-only frame of these scenes is 18-22 dB away.
  */
 export const EXPECTED_PSNR_DB = 50;
 

@@ -1,5 +1,6 @@
 // Shared pieces of the end-to-end tests: a real apbr-server on a free port, Debian's chromium
-// driven by playwright-core, and image comparisons on the canvas's pixels.
+// driven by playwright-core, the page's debug state, test stores and the tests' order. What the
+// page and the server exchange, and the pixel checks, are in frames.ts.
 import { type ChildProcess, spawn } from "node:child_process";
 import { existsSync, mkdirSync, mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import { test } from "node:test";
@@ -134,62 +135,6 @@ export async function waitForState(page: Page, what: string, predicate: (s: Debu
     await new Promise((r) => setTimeout(r, 100));
   }
   throw new Error(`timed out waiting for ${what}; last state: ${JSON.stringify(state)}`);
-}
-
-/** Waits until a frame newer than `afterFrame` is drawn and the page has settled on it. */
-export async function waitForFrameAfter(page: Page, afterFrame: number, what: string): Promise<DebugState> {
-  return waitForState(page, what, (s) => (s.lastFrame?.frame ?? 0) > afterFrame);
-}
-
-/**
- * Waits until the picture has settled: a frame with `still: true` (the server reached the target
- * quality), or, from a server that does not refine, no new frame for a while. The quiet time
- * follows the server's own frame time, which on a loaded CPU renderer is seconds.
- */
-export async function waitForSettled(page: Page): Promise<DebugState> {
-  let state = await debugState(page);
-  let since = Date.now();
-  const deadline = Date.now() + WAIT_MS;
-  while (Date.now() < deadline) {
-    if (state.lastFrame?.still) return state;
-    await new Promise((r) => setTimeout(r, 150));
-    const next = await debugState(page);
-    if (next.framesDrawn !== state.framesDrawn) { state = next; since = Date.now(); continue; }
-    const frameMs = (state.lastFrame?.render_ms ?? 0) + (state.lastFrame?.encode_ms ?? 0);
-    if (Date.now() - since >= Math.max(2000, 3 * frameMs + 1000)) return next;
-  }
-  return state;
-}
-
-/**
- * The canvas as grey levels on a coarse grid (block means of 8x8 pixels at 128x128): the
- * stochastic renderers' per-pixel noise averages out in a block, a moved or recoloured object does not.
- */
-export async function canvasPixels(page: Page, grid = 16): Promise<number[]> {
-  return page.evaluate((n) => {
-    const canvas = document.querySelector("canvas.view-canvas") as HTMLCanvasElement;
-    const small = document.createElement("canvas");
-    small.width = n; small.height = n;
-    const g = small.getContext("2d")!;
-    g.imageSmoothingEnabled = true;
-    g.imageSmoothingQuality = "high";
-    g.drawImage(canvas, 0, 0, n, n);
-    const data = g.getImageData(0, 0, n, n).data;
-    const grey: number[] = [];
-    for (let i = 0; i < data.length; i += 4) grey.push((data[i] + data[i + 1] + data[i + 2]) / 3);
-    return grey;
-  }, grid);
-}
-
-export function meanAbsDifference(a: number[], b: number[]): number {
-  if (a.length !== b.length) throw new Error(`images differ in size: ${a.length} and ${b.length}`);
-  let sum = 0;
-  for (let i = 0; i < a.length; i++) sum += Math.abs(a[i] - b[i]);
-  return sum / a.length;
-}
-
-export function mean(a: number[]): number {
-  return a.reduce((s, v) => s + v, 0) / Math.max(1, a.length);
 }
 
 export async function screenshot(page: Page, name: string): Promise<string> {

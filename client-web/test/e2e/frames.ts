@@ -96,6 +96,29 @@ export class Wire {
   }
 
   /**
+   * Whether every view change the page sent after request `id` is a camera equal to the one in
+   * effect at `id` (the throttle's flush at the end of a drag or a wheel turn repeats the last
+   * camera sent): the server renders nothing for those, so the frame answering `id` is the
+   * answer to them too.
+   */
+  onlyRepeatsAfter(id: number): boolean {
+    const cameraJson = (m: Message) => { const { id: _i, ...rest } = m; return JSON.stringify(rest); };
+    let current: string | null = null;
+    let repeats = true, later = false;
+    for (const e of this.events) {
+      if (e.from !== "page" || !["open", "camera", "time", "transfer_function", "render", "resize"].includes(e.message.type)) continue;
+      const messageId = typeof e.message.id === "number" ? e.message.id : 0;
+      if (messageId <= id) {
+        if (e.message.type === "camera") current = cameraJson(e.message);
+        continue;
+      }
+      later = true;
+      if (e.message.type !== "camera" || current === null || cameraJson(e.message) !== current) repeats = false;
+    }
+    return later && repeats;
+  }
+
+  /**
    * The session's view as the wire says: the newest `opened` (camera, TFs, step), then each
    * camera, TF and time message the page sent after it. TFs named by preset keep the name.
    */
@@ -252,9 +275,10 @@ export const EXPECTED_PSNR_DB = 50;
 
 /**
  * The newest frame, once it is still, drawn by the page, and the answer to every view change
- * sent: its request id is the newest change's, or no frame has come for a while after that
- * change (a change that leaves the view as it was, such as a drag's last camera repeating the
- * one before, is answered by no frame). The quiet time follows the server's frame time.
+ * sent: its request id is the newest change's, or what came after it only repeats its camera
+ * (Wire.onlyRepeatsAfter), or no frame has come for a while after the newest change (another
+ * change that leaves the view as it was is answered by no frame). The quiet time follows the
+ * server's frame time.
  */
 export async function settledFrame(viewer: Viewer, what: string): Promise<WireFrame> {
   const deadline = Date.now() + WAIT_MS;
@@ -263,8 +287,11 @@ export async function settledFrame(viewer: Viewer, what: string): Promise<WireFr
     const last = frames[frames.length - 1];
     const change = viewer.wire.lastChange();
     const quietMs = Math.max(1500, 3 * ((last?.header.render_ms ?? 0) + (last?.header.encode_ms ?? 0)) + 1000);
-    const answered = typeof last?.header.request_id === "number" && last.header.request_id >= change.id;
-    if (last?.header.still && (answered || Date.now() - change.at > quietMs)) {
+    const answered = typeof last?.header.request_id === "number" &&
+                     (last.header.request_id >= change.id || viewer.wire.onlyRepeatsAfter(last.header.request_id));
+    const quiet = Date.now() - change.at > quietMs;
+    if (last?.header.still && (answered || quiet)) {
+      if (!answered) console.log(`${what}: no frame answers request ${change.id}; taking frame ${last.header.frame} after ${quietMs} ms without frames`);
       const drawn = await viewer.page.evaluate(() =>
         (window as unknown as { apbr: { debugState(): { lastFrame: { frame: number } | null } } }).apbr.debugState().lastFrame?.frame ?? 0);
       if (drawn === last.header.frame && viewer.wire.frames.length === frames.length) return last;

@@ -114,6 +114,12 @@ async function opbrDistances(v: Viewer, frame: WireFrame, steps: number): Promis
            background: psnr(backgroundOnly(width, height), references[step]) };
 }
 
+/** Starts the offline renders opbrDistances will ask for (cached), while the page works. */
+function prefetchStepReferences(v: Viewer, width: number, height: number): void {
+  const view = v.wire.view();
+  for (let s = 0; s < 3; s++) offlineRender(storeOf, view, s, width, height).catch(() => undefined);
+}
+
 function assertOpbrShowsItsStep(d: { own: number; others: number[]; background: number }, what: string): void {
   const text = `${what}: ${d.own.toFixed(2)} dB to its step's reference, ${d.others.map((o) => o.toFixed(2)).join(", ")} to the others', ` +
                `${d.background.toFixed(2)} for the background`;
@@ -234,6 +240,7 @@ const cases: [string, () => Promise<void>][] = [
   ["forcing O-PBR, then I-PBR, shows in the frame headers, the pixels and the stats", () => onPage(async (v) => {
     const { page } = v;
     const expected = await expectStillMatchesOffline(v, "auto (I-PBR fits)");
+    prefetchStepReferences(v, 128, 128);
     await setTargetEnsembles(v, 2); // O-PBR still frames of 2 particle sets, as measured
     await page.locator("#render-mode").selectOption("opbr");
     await waitForState(page, "O-PBR in the stats", (st) => st.stats?.mode === "opbr" && st.stats.renderer === "opbr");
@@ -258,6 +265,7 @@ const cases: [string, () => Promise<void>][] = [
   ["play advances the steps in O-PBR frames and pause renders the step it stopped at", () => onPage(async (v) => {
     const { page } = v;
     await expectStillMatchesOffline(v, "before playing");
+    prefetchStepReferences(v, 64, 64);
     await setTargetEnsembles(v, 2); // playing frames of 2 particle sets, as measured
     await page.locator("#time-rate").fill("4");
     await page.locator("#time-rate").dispatchEvent("change");

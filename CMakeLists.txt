@@ -11,6 +11,7 @@ endif()
 
 option(APBR_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(APBR_BUILD_TESTS "Build the tests" ON)
+option(APBR_BUILD_BENCH "Build the benchmark programs (bench/) and their smoke test" ON)
 option(APBR_FUZZ "Build the libFuzzer targets of tests/fuzz (clang only; tests/fuzz/run.sh)" OFF)
 
 find_package(Threads REQUIRED)
@@ -50,14 +51,25 @@ if(APBR_FUZZ)
   add_link_options(-fsanitize=address,undefined)
 endif()
 if(APBR_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # -O1, as AddressSanitizer's documentation advises: the suite runs several times faster than at
+  # -O0 (the double-precision reference and the importers dominate it there) and reports keep
+  # exact lines. -g1 (line tables only): a report's stack still names file and line, while the
+  # full debug information of Beast's templates (over 100 MB per object of the server's WebSocket
+  # code) is neither written nor linked.
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined -O1 -g1)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
-# Warnings as errors on our own targets only (third-party headers are included as SYSTEM).
+# Warnings as errors on our own targets only (third-party headers are included as SYSTEM). The
+# release build (the README's test command) is where warnings fail the build; the sanitizer
+# build shows them but goes on, since GCC 12's flow warnings are unreliable on instrumented code
+# (false -Wmaybe-uninitialized inside Beast, for one) and the same code is checked without it.
 function(apbr_warnings target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
-                                           -Wno-missing-field-initializers -Werror)
+                                           -Wno-missing-field-initializers)
+  if(NOT APBR_SANITIZE)
+    target_compile_options(${target} PRIVATE -Werror)
+  endif()
   # GCC 12 reports -Wrestrict falsely on "literal" + std::string at -O2/-O3 (GCC bug 105329).
   if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
     target_compile_options(${target} PRIVATE -Wno-restrict)

@@ -5,6 +5,16 @@ include(GoogleTest)
 # Debian's python3 carries python3-zarr; a python3 earlier on PATH (pyenv) may not.
 find_program(APBR_PYTHON NAMES python3 PATHS /usr/bin NO_DEFAULT_PATH REQUIRED)
 
+# What every suite shares (tests/support/test_support.cpp), compiled once.
+add_library(apbr_test_support STATIC ${CMAKE_CURRENT_SOURCE_DIR}/support/test_support.cpp)
+target_include_directories(apbr_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
+target_compile_definitions(apbr_test_support PRIVATE
+  APBR_SHARED_DATA="${APBR_SHARED_DATA}"
+  APBR_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
+  APBR_PYTHON="${APBR_PYTHON}"
+  APBR_TOOL_APBR="${CMAKE_BINARY_DIR}/tools/apbr/apbr")
+apbr_warnings(apbr_test_support)
+
 function(apbr_test_suite name)
   cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
   file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${name}/*.cpp)
@@ -12,10 +22,10 @@ function(apbr_test_suite name)
     return()
   endif()
   string(REPLACE "/" "_" target "test_${name}")
-  add_executable(${target} ${sources} ${CMAKE_CURRENT_SOURCE_DIR}/support/test_support.cpp)
+  add_executable(${target} ${sources})
   target_include_directories(${target} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support
                                                ${CMAKE_SOURCE_DIR}/renderer/src)
-  target_link_libraries(${target} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
+  target_link_libraries(${target} PRIVATE ${ARG_DEPS} apbr_test_support GTest::gtest GTest::gtest_main)
   target_compile_definitions(${target} PRIVATE
     APBR_SHARED_DATA="${APBR_SHARED_DATA}"
     APBR_SOURCE_DIR="${CMAKE_SOURCE_DIR}"

@@ -10,4 +10,7 @@ add_test(NAME client-python
 set_tests_properties(client-python PROPERTIES
   TIMEOUT 600
   LABELS "client-python"
+  # COST: ctest -j starts the costliest tests first on a clone with no timing history, so the
+  # longest test does not start last and leave a core idle at the end (CI's fresh clone).
+  COST 60
   ENVIRONMENT "APBR_SERVER=$<TARGET_FILE:apbr-server>;APBR_TOOL_APBR=$<TARGET_FILE:apbr>;APBR_TEST_OUTPUT=${CMAKE_BINARY_DIR}/test-output;PYTHONDONTWRITEBYTECODE=1")

@@ -10,9 +10,6 @@
 #include "apbr/server/config.hpp"
 #include "apbr/server/server.hpp"
 
-#include <boost/asio/ssl.hpp>
-#include <boost/beast/ssl.hpp>
-#include <boost/beast/websocket/ssl.hpp>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
@@ -28,6 +25,9 @@
 namespace {
 
 using namespace apbr::test;
+
+// RFC 6455 section 7.4.1: the close code the server sends with a fatal refusal.
+constexpr int kPolicyViolation = 1008;
 
 const std::string kToken = "0123456789abcdef-test-token";
 
@@ -88,8 +88,8 @@ void expectRefusedWith(Client& client, const std::string& code) {
   EXPECT_EQ(error.at("fatal"), true);
   EXPECT_TRUE(error.at("request_id").is_null());
   EXPECT_FALSE(client.read());
-  EXPECT_EQ(client.lastError(), websocket::error::closed);
-  EXPECT_EQ(client.closeReason().code, websocket::close_code::policy_error);
+  EXPECT_TRUE(client.closedByServer()) << client.lastError().message();
+  EXPECT_EQ(client.closeReason().code, kPolicyViolation);
   EXPECT_EQ(std::string(client.closeReason().reason.c_str()), code);
 }
 
@@ -258,7 +258,7 @@ TEST_F(Security, SessionBeyondTheAddressLimitIsRefusedAndTheOthersKeepRendering)
     EXPECT_EQ(error.at("code"), "server_full");
     EXPECT_NE(error.at("message").get<std::string>().find("max_sessions_per_address"), std::string::npos);
     EXPECT_FALSE(third.read());
-    EXPECT_EQ(third.closeReason().code, websocket::close_code::policy_error);
+    EXPECT_EQ(third.closeReason().code, kPolicyViolation);
   }
   EXPECT_EQ(refusals(port, "address_limit"), 1.0);
   EXPECT_EQ(refusals(port, "server_full"), 0.0); // the server itself is not full
@@ -412,8 +412,6 @@ TEST_F(Security, AStoreLinkedFromOutsideTheRootsIsNotServed) {
 
 // ----- TLS
 
-using TlsStream = beast::ssl_stream<beast::tcp_stream>;
-
 /// A throw-away self-signed certificate for 127.0.0.1 (P-256: made in milliseconds), written
 /// by the openssl command; nothing when the command is absent.
 std::optional<std::pair<std::filesystem::path, std::filesystem::path>> selfSignedCertificate(const TempDir& dir) {
@@ -428,29 +426,9 @@ std::optional<std::pair<std::filesystem::path, std::filesystem::path>> selfSigne
 }
 
 /// A client context that trusts exactly the test's certificate.
-std::unique_ptr<net::ssl::context> clientContext(const std::filesystem::path& cert) {
-  auto context = std::make_unique<net::ssl::context>(net::ssl::context::tls_client);
-  context->load_verify_file(cert.string());
-  context->set_verify_mode(net::ssl::verify_peer);
-  return context;
+std::unique_ptr<TlsClientContext> clientContext(const std::filesystem::path& cert) {
+  return std::make_unique<TlsClientContext>(cert);
 }
-
-HttpReply httpsGet(unsigned short port, net::ssl::context& context, const std::string& target, const Headers& headers = {}) {
-  net::io_context ioc;
-  TlsStream stream(ioc, context);
-  beast::get_lowest_layer(stream).connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-  beast::get_lowest_layer(stream).expires_after(kReplyTimeout);
-  stream.handshake(net::ssl::stream_base::client);
-  net::write(stream, net::buffer(httpRequest(port, target, headers)));
-  return readHttpReply(stream);
-}
-
-class WssClient : public BasicWsClient<TlsStream> {
-public:
-  WssClient(unsigned short port, net::ssl::context& context, const std::string& target = "/ws")
-      : BasicWsClient(port, target, {}, [](TlsStream& stream) { stream.handshake(net::ssl::stream_base::client); },
-                      context) {}
-};
 
 #define REQUIRE_CERTIFICATE(dir, certificate)                                      \
   const auto certificate = selfSignedCertificate(dir);                             \
@@ -470,7 +448,7 @@ TEST_F(Security, TlsServesHttpsAndTheSameChecks) {
   EXPECT_EQ(health.body, "ok\n");
   EXPECT_EQ(httpsGet(server->port(), *context, "/api/datasets").status, 401);
   EXPECT_EQ(httpsGet(server->port(), *context, "/api/datasets", {{"Authorization", bearer(kToken)}}).status, 200);
-  WssClient refused(server->port(), *context);
+  WsClient refused(server->port(), *context);
   expectRefusedWith(refused, "unauthorized");
 }
 
@@ -483,7 +461,7 @@ TEST_F(Security, WssSessionGetsFrames) {
     c.tlsKeyFile = certificate->second;
   });
   const auto context = clientContext(certificate->first);
-  WssClient client(server->port(), *context);
+  WsClient client(server->port(), *context);
   startSession(client);
   const auto frame = client.readFrame();
   ASSERT_TRUE(frame);

@@ -1,35 +1,23 @@
 #pragma once
-// What the server test suites share: a blocking HTTP GET over a raw socket, a Beast WebSocket
-// client whose reads are bounded, the first messages of a session, small test stores, and the
-// Prometheus sample reader. Everything is inline: several test files include it.
+// What the server test suites share: a blocking HTTP(S) GET over a raw socket, a WebSocket client
+// (plain or TLS) whose reads are bounded, the first messages of a session, small test stores, and
+// the Prometheus sample reader. The sockets live in server_harness.cpp, the one file of the suite
+// that includes Asio and Beast: they compile slowly, and every test file includes this header.
 #include "test_support.hpp"
 #include "require_gpu.hpp"
 
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/synthetic_scene.hpp"
 
-// GCC 12 with -fsanitize=address reports -Wmaybe-uninitialized falsely inside Beast's HTTP
-// parser (boost::optional in basic_parser::content_length); the pragma covers Beast's code only.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
-#include <boost/asio/ip/tcp.hpp>
-#include <boost/asio/read.hpp>
-#include <boost/asio/write.hpp>
-#include <boost/beast/core.hpp>
-#include <boost/beast/websocket.hpp>
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic pop
-#endif
+#include <boost/system/error_code.hpp>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include <array>
 #include <chrono>
 #include <filesystem>
-#include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -38,10 +26,6 @@
 
 namespace apbr::test {
 
-namespace beast = boost::beast;
-namespace websocket = beast::websocket;
-namespace net = boost::asio;
-using tcp = net::ip::tcp;
 using namespace std::chrono_literals;
 
 // Renders on llvmpipe with 2 shared cores take well under a second at these sizes; the bound is
@@ -57,28 +41,6 @@ struct HttpReply {
   std::string body;
 };
 
-/// The reply read to its end from a connection that sent `request`, parsed by hand: the tests
-/// need no HTTP parser, and a target goes out exactly as given ('..' included).
-template <typename Stream>
-HttpReply readHttpReply(Stream& stream) {
-  std::string raw;
-  beast::error_code ec;
-  net::read(stream, net::dynamic_buffer(raw), ec); // ends with eof once the server has replied
-  HttpReply reply;
-  const auto headerEnd = raw.find("\r\n\r\n");
-  if (raw.size() < 12 || headerEnd == std::string::npos) return reply;
-  reply.status = std::stoi(raw.substr(9, 3)); // "HTTP/1.1 200 OK"
-  std::istringstream headers(raw.substr(0, headerEnd));
-  for (std::string line; std::getline(headers, line);) {
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    const auto colon = line.find(": ");
-    if (colon != std::string::npos) reply.headers[line.substr(0, colon)] = line.substr(colon + 2);
-  }
-  reply.contentType = reply.headers.count("Content-Type") ? reply.headers["Content-Type"] : "";
-  reply.body = raw.substr(headerEnd + 4);
-  return reply;
-}
-
 /// A GET of `target` from the server on 127.0.0.1:port (the Host header a browser would send).
 inline std::string httpRequest(unsigned short port, const std::string& target, const Headers& headers = {}) {
   std::string request =
@@ -87,127 +49,81 @@ inline std::string httpRequest(unsigned short port, const std::string& target, c
   return request + "\r\n";
 }
 
+/// The reply to a request, parsed by hand from the raw bytes the server sent until it closed:
+/// the tests need no HTTP parser, and a target goes out exactly as given ('..' included).
+HttpReply parseHttpReply(const std::string& raw);
+
+/// A TLS client context that trusts exactly one certificate (the test's self-signed one).
+class TlsClientContext {
+public:
+  explicit TlsClientContext(const std::filesystem::path& trustedCertificate);
+  ~TlsClientContext();
+  TlsClientContext(const TlsClientContext&) = delete;
+  TlsClientContext& operator=(const TlsClientContext&) = delete;
+  struct Impl;
+  Impl& impl() { return *impl_; }
+
+private:
+  std::unique_ptr<Impl> impl_;
+};
+
 /// One GET over a plain socket (Connection: close), with extra header lines.
-inline HttpReply httpGet(unsigned short port, const std::string& target, const Headers& headers = {}) {
-  net::io_context ioc;
-  tcp::socket socket(ioc);
-  socket.connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-  net::write(socket, net::buffer(httpRequest(port, target, headers)));
-  return readHttpReply(socket);
-}
+HttpReply httpGet(unsigned short port, const std::string& target, const Headers& headers = {});
+/// The same over TLS.
+HttpReply httpsGet(unsigned short port, TlsClientContext& tls, const std::string& target, const Headers& headers = {});
 
 struct Message {
   bool binary = false;
   std::string data;
 };
 
-/// A WebSocket client whose reads are bounded by kReplyTimeout. `Stream` is the layers below the
-/// WebSocket (beast::tcp_stream, or an ssl_stream over one); `ready`, when given, finishes them
-/// once TCP is connected (the TLS handshake).
-template <typename Stream>
-class BasicWsClient {
-public:
-  template <typename... StreamArgs>
-  BasicWsClient(unsigned short port, const std::string& target, const Headers& headers,
-                const std::function<void(Stream&)>& ready, StreamArgs&&... args)
-      : ws_(ioc_, std::forward<StreamArgs>(args)...) {
-    beast::get_lowest_layer(ws_).connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
-    if (ready) ready(ws_.next_layer());
-    ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& request) {
-      for (const auto& [name, value] : headers) request.set(name, value);
-    }));
-    ws_.handshake("127.0.0.1:" + std::to_string(port), target);
-  }
-
-  void send(const std::string& text) {
-    ws_.text(true);
-    ws_.write(net::buffer(text));
-  }
-
-  /// A send that may meet a closed connection: a server that refuses a message from its frame
-  /// header closes while the rest is still being written (EPIPE or a reset), which is no failure.
-  beast::error_code trySend(const std::string& text) {
-    beast::error_code ec;
-    ws_.text(true);
-    ws_.write(net::buffer(text), ec);
-    return ec;
-  }
-
-  std::optional<Message> read() {
-    beast::flat_buffer buffer;
-    bool done = false;
-    beast::error_code ec;
-    ws_.async_read(buffer, [&](beast::error_code e, std::size_t) {
-      ec = e;
-      done = true;
-    });
-    ioc_.restart();
-    ioc_.run_for(kReplyTimeout);
-    if (!done) {
-      beast::get_lowest_layer(ws_).cancel();
-      ioc_.restart();
-      ioc_.run();
-      return std::nullopt;
-    }
-    lastError_ = ec;
-    if (ec) return std::nullopt;
-    return Message{ws_.got_binary(), beast::buffers_to_string(buffer.data())};
-  }
-
-  /// The next text message of the given type, skipping frames and stats.
-  std::optional<nlohmann::json> readText(const std::string& type) {
-    for (int i = 0; i < 64; ++i) { // bound: far more than any exchange here sends in between
-      auto message = read();
-      if (!message) return std::nullopt;
-      if (message->binary) continue;
-      auto j = nlohmann::json::parse(message->data);
-      if (j.at("type") == type) return j;
-    }
-    return std::nullopt;
-  }
-
-  /// The next binary frame, skipping text messages (stats).
-  std::optional<std::string> readFrame() {
-    for (int i = 0; i < 64; ++i) {
-      auto message = read();
-      if (!message) return std::nullopt;
-      if (message->binary) return message->data;
-    }
-    return std::nullopt;
-  }
-
-  /// The error of the last read (websocket::error::closed once the server closed cleanly).
-  beast::error_code lastError() const { return lastError_; }
-  /// The close frame the server sent, after a read ended with websocket::error::closed.
-  websocket::close_reason closeReason() const { return ws_.reason(); }
-
-  void drop() { beast::get_lowest_layer(ws_).close(); }
-
-  /// A WebSocket close handshake: the way a well-behaved client leaves.
-  void close() {
-    beast::error_code ec;
-    ws_.close(websocket::close_code::normal, ec);
-  }
-
-  /// The TCP connection reset (SO_LINGER 0): no close frame, no FIN, unread data discarded, as
-  /// when a browser tab is killed or the network drops.
-  void vanish() {
-    auto& socket = beast::get_lowest_layer(ws_).socket();
-    beast::error_code ec;
-    socket.set_option(net::socket_base::linger(true, 0), ec);
-    socket.close(ec);
-  }
-
-private:
-  net::io_context ioc_;
-  websocket::stream<Stream> ws_;
-  beast::error_code lastError_;
+/// The close frame the server sent: its code (RFC 6455 section 7.4) and reason text.
+struct CloseReason {
+  int code = 0;
+  std::string reason;
 };
 
-class WsClient : public BasicWsClient<beast::tcp_stream> {
+/// A WebSocket client whose reads are bounded by kReplyTimeout, over TCP or over TLS (when given
+/// a context: the TLS handshake follows the TCP connect).
+class WsClient {
 public:
-  explicit WsClient(unsigned short port, const std::string& target = "/ws", const Headers& headers = {})
-      : BasicWsClient(port, target, headers, {}) {}
+  explicit WsClient(unsigned short port, const std::string& target = "/ws", const Headers& headers = {});
+  WsClient(unsigned short port, TlsClientContext& tls, const std::string& target = "/ws");
+  ~WsClient();
+  WsClient(const WsClient&) = delete;
+  WsClient& operator=(const WsClient&) = delete;
+
+  void send(const std::string& text);
+  /// A send that may meet a closed connection: a server that refuses a message from its frame
+  /// header closes while the rest is still being written (EPIPE or a reset), which is no failure.
+  boost::system::error_code trySend(const std::string& text);
+
+  /// The next message; nothing when the connection ended or no message came within kReplyTimeout.
+  std::optional<Message> read();
+  /// The next text message of the given type, skipping frames and stats.
+  std::optional<nlohmann::json> readText(const std::string& type);
+  /// The next binary frame, skipping text messages (stats).
+  std::optional<std::string> readFrame();
+
+  /// The error of the last read (Beast's websocket::error::closed once the server closed cleanly:
+  /// closedByServer() says so without naming Beast).
+  boost::system::error_code lastError() const;
+  bool closedByServer() const;
+  /// The close frame the server sent, after a read ended with the close.
+  CloseReason closeReason() const;
+
+  /// The socket closed without a WebSocket close.
+  void drop();
+  /// A WebSocket close handshake: the way a well-behaved client leaves.
+  void close();
+  /// The TCP connection reset (SO_LINGER 0): no close frame, no FIN, unread data discarded, as
+  /// when a browser tab is killed or the network drops.
+  void vanish();
+
+  struct Impl;
+
+private:
+  std::unique_ptr<Impl> impl_;
 };
 
 inline const std::string kHello = R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":48,"height":32}})";

@@ -27,5 +27,6 @@ add_test(NAME client-web.e2e
 set_tests_properties(client-web.e2e PROPERTIES
   TIMEOUT 600
   LABELS "client-web;slow"
+  COST 90 # started first: see tests/client-python/CMakeLists.txt
   SKIP_REGULAR_EXPRESSION "# SKIP missing: "
   ENVIRONMENT "APBR_SERVER=$<TARGET_FILE:apbr-server>;APBR_TOOL_APBR=$<TARGET_FILE:apbr>;APBR_CHROMIUM=${APBR_CHROMIUM};APBR_STATIC_ROOT=${web}/dist;APBR_TEST_OUTPUT=${CMAKE_BINARY_DIR}/test-output")

@@ -7,7 +7,10 @@
 #include <nlohmann/json.hpp>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
+#include <optional>
+#include <utility>
 
 using namespace apbr;
 using test::runCommand;
@@ -21,6 +24,20 @@ std::size_t coveredPixels(const renderer::Image& image, float threshold = 0.05f)
   std::size_t n = 0;
   for (std::size_t p = 0; p < image.pixelCount(); ++p) n += image.rgba[p * 4 + 3] > threshold ? 1 : 0;
   return n;
+}
+
+/// The opacity-weighted centroid (column, row) of an image's pixels; nullopt for an empty image.
+std::optional<std::pair<double, double>> opacityCentroid(const renderer::Image& image) {
+  double weight = 0.0, column = 0.0, row = 0.0;
+  for (int y = 0; y < image.height; ++y)
+    for (int x = 0; x < image.width; ++x) {
+      const double a = image.rgba[(std::size_t(y) * image.width + x) * 4 + 3];
+      weight += a;
+      column += a * (x + 0.5);
+      row += a * (y + 0.5);
+    }
+  if (!(weight > 0.0)) return std::nullopt;
+  return std::pair{column / weight, row / weight};
 }
 
 } // namespace
@@ -72,11 +89,37 @@ TEST(ApbrCli, CameraFileIsUsed) {
   test::TempDir dir;
   const auto store = (dir / "scene.zarr").string();
   ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
+  auto render = [&](const std::string& name, const std::string& camera) {
+    std::ofstream(dir / (name + ".json")) << camera;
+    const auto r = runCommand(apbrCommand("render --dataset " + store + " --size 32x32 --camera " +
+                                          (dir / (name + ".json")).string() + " --no-meshes --out " +
+                                          (dir / (name + ".exr")).string()));
+    EXPECT_EQ(r.exitCode, 0) << r.output;
+    return renderer::readImage((dir / (name + ".exr")).string());
+  };
   // Looking away from the data: nothing but background.
-  std::ofstream(dir / "away.json") << R"({"eye": [24, 12, 100], "target": [24, 12, 200], "up": [0, 1, 0]})";
-  ASSERT_EQ(runCommand(apbrCommand("render --dataset " + store + " --size 32x32 --camera " + (dir / "away.json").string() +
-                            " --no-meshes --out " + (dir / "away.exr").string())).exitCode, 0);
-  EXPECT_EQ(coveredPixels(renderer::readImage((dir / "away.exr").string()), 0.0f), 0u);
+  EXPECT_EQ(coveredPixels(render("away", R"({"eye": [24, 12, 100], "target": [24, 12, 200], "up": [0, 1, 0]})"), 0.0f), 0u);
+
+  // The box is [0, 23.5] x [0, 11.5] x [0, 11.5] (48 x 24 x 24 voxels of 0.5). Orthographic views
+  // straight down z, 40 units high over 32 pixels (0.8 pixels per unit), camera right +x and up
+  // +y (row 0 at the top): the camera moved by (+5, -2.5) shows the same image moved by -4
+  // columns and -2 rows, the box inside both views. Whole pixels, so every ray of one view is a
+  // ray of the other (up to float rounding of the ray origins) and the opacity centroid moves by
+  // exactly that (measured: to within 0.001 pixels), hence 0.05.
+  const auto centred = render("centred", R"({"eye": [11.75, 5.75, 60], "target": [11.75, 5.75, 0], "up": [0, 1, 0],
+      "projection": "orthographic", "ortho_height": 40})");
+  const auto moved = render("moved", R"({"eye": [16.75, 3.25, 60], "target": [16.75, 3.25, 0], "up": [0, 1, 0],
+      "projection": "orthographic", "ortho_height": 40})");
+  EXPECT_GT(coveredPixels(centred), 20u) << "the cells are in view";
+  const auto a = opacityCentroid(centred), b = opacityCentroid(moved);
+  ASSERT_TRUE(a && b) << "an empty image has no centroid";
+  std::printf("centroid (%.3f, %.3f) -> (%.3f, %.3f)\n", a->first, a->second, b->first, b->second);
+  EXPECT_NEAR(b->first - a->first, -4.0, 0.05) << "columns";
+  EXPECT_NEAR(b->second - a->second, -2.0, 0.05) << "rows";
+  // Centred on the box's middle, the cells' centroid is within the box's image (18.8 x 9.2
+  // pixels about the image centre).
+  EXPECT_NEAR(a->first, 16.0, 9.4);
+  EXPECT_NEAR(a->second, 16.0, 4.6);
 }
 
 TEST(ApbrCli, ErrorsExitNonZeroWithOneLineNamingTheProblem) {

@@ -9,6 +9,7 @@
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "gl/ipbr_pass.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
@@ -87,7 +88,8 @@ TEST(AdaptiveResidency, AZoomedInViewUploadsFewerBricksAndMatchesTheReference) {
     const ImageDifference d = compareImages(actual, expected);
     std::cout << "  " << view.name << ": " << stats.residentBricks << " of " << occupancy.occupiedCount()
               << " occupied bricks resident; I-PBR against the reference: PSNR " << d.psnr << " dB\n";
-    if (d.psnr < 50.0) {
+    // The expected estimator: measured 131.2 to 134.3 dB over the three views.
+    if (d.psnr < test::kExpectedEstimatorDb) {
       const std::string base = (test::testOutputDir() / (std::string("adaptive_") + view.name)).string();
       writeImage(actual, base + "_actual.exr");
       writeImage(expected, base + "_expected.exr");

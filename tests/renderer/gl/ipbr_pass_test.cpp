@@ -9,6 +9,7 @@
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "gl/ipbr_pass.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 #include "volume_scenes.hpp"
 
@@ -94,8 +95,10 @@ TEST(IpbrExpected, OneEnsembleMatchesTheReferenceOnAVolumeOnlyScene) {
   const Image expected = reference(scene.volume, scene.layers, {}, scene.camera, s.base);
   EXPECT_GT(stats.skippedBricks, 0) << "the scene is meant to have empty bricks";
   EXPECT_GT(stats.residentBricks, 0);
-  // Float arithmetic against double: 50 dB is an RMSE of 0.0032.
-  expectPsnrAtLeast("ipbr_expected_volume", actual, expected, 50.0);
+  // Float arithmetic against double: measured 128.8 dB (RMSE 3.6e-7, max error 6.8e-6; llvmpipe,
+  // 2026-12-21). 100 dB (RMSE 1e-5) leaves a factor 28 for float rounding on other drivers, and
+  // fails one pixel off by 1e-3 in 64 x 64 (estimator_bounds.hpp).
+  expectPsnrAtLeast("ipbr_expected_volume", actual, expected, test::kExpectedEstimatorDb);
 }
 
 TEST(IpbrExpected, DepthIsWhereTheOpacityReachesOneHalf) {
@@ -292,7 +295,7 @@ TEST(IpbrEdgeCases, ACameraInsideTheVolumeMatchesTheReference) {
   Gpu gpu;
   const Image actual = gpu.render(scene.volume, scene.layers, {}, camera, s);
   const Image expected = reference(scene.volume, scene.layers, {}, camera, s.base);
-  expectPsnrAtLeast("ipbr_inside", actual, expected, 50.0);
+  expectPsnrAtLeast("ipbr_inside", actual, expected, test::kExpectedEstimatorDb); // measured 136.1 dB
 }
 
 TEST(IpbrEdgeCases, AlphaZeroEverywhereGivesExactlyTheBackground) {
@@ -339,9 +342,10 @@ TEST(IpbrEdgeCases, AlphaOneGivesFiniteOpaqueOutputMatchingTheReference) {
     }
   }
   EXPECT_GT(opaque, 100);
-  expectPsnrAtLeast("ipbr_alpha_one_expected", exact, expected, 50.0);
-  // Alpha 1 at the first sample: every ensemble's birth is there, so no noise is left.
-  expectPsnrAtLeast("ipbr_alpha_one_stochastic", stochastic, expected, 50.0);
+  expectPsnrAtLeast("ipbr_alpha_one_expected", exact, expected, test::kExpectedEstimatorDb); // measured 128.4 dB
+  // Alpha 1 at the first sample: every ensemble's birth is there, so no noise is left and the
+  // stochastic estimator is held to the expected one's bound (measured the same 128.4 dB).
+  expectPsnrAtLeast("ipbr_alpha_one_stochastic", stochastic, expected, test::kExpectedEstimatorDb);
 }
 
 TEST(IpbrEdgeCases, AOneVoxelGridMatchesTheReference) {
@@ -359,7 +363,7 @@ TEST(IpbrEdgeCases, AOneVoxelGridMatchesTheReference) {
     // Stochastic at N = 256: per-pixel standard deviation at most 0.5 / 16 on a pixel of alpha
     // about 0.5, over the few pixels the voxel covers; 30 dB (RMSE 0.032) holds that.
     expectPsnrAtLeast(estimator == IpbrEstimator::Expected ? "ipbr_one_voxel_expected" : "ipbr_one_voxel_stochastic",
-                      actual, expected, estimator == IpbrEstimator::Expected ? 50.0 : 30.0);
+                      actual, expected, estimator == IpbrEstimator::Expected ? test::kExpectedEstimatorDb : 30.0); // expected: measured 135.4 dB
   }
 }
 
@@ -409,7 +413,8 @@ TEST(IpbrFormats, EveryScalarTypeAndMissingValuesMatchTheReference) {
     const GpuRenderSettings s = settingsFor(48, GpuMethod::Ipbr, IpbrEstimator::Expected, 1);
     const Image actual = gpu.render(volume, layers, {}, camera, s);
     const Image expected = reference(volume, layers, {}, camera, s.base);
-    expectPsnrAtLeast(std::string("ipbr_format_") + c.name, actual, expected, 50.0);
+    // Measured 118.9 dB (float32 with infinities) to 137.5 dB.
+    expectPsnrAtLeast(std::string("ipbr_format_") + c.name, actual, expected, test::kExpectedEstimatorDb);
   }
 }
 
@@ -468,7 +473,8 @@ TEST(IpbrResidency, AnUnchangedSceneIsNotUploadedAgainAndAChangedOneIs) {
   wider[0].tf = TransferFunction({{0.0, {1.0, 0.2, 0.1}}, {1.0, {1.0, 0.9, 0.2}}}, {{0.0, 0.0}, {0.05, 0.0}, {1.0, 0.35}}, 1.0);
   const Image actual = gpu.render(scene.volume, wider, {}, scene.camera, s);
   EXPECT_GT(gets(), afterFirst);
-  expectPsnrAtLeast("ipbr_residency_wider", actual, reference(scene.volume, wider, {}, scene.camera, s.base), 50.0);
+  expectPsnrAtLeast("ipbr_residency_wider", actual, reference(scene.volume, wider, {}, scene.camera, s.base),
+                    test::kExpectedEstimatorDb); // measured 129.5 dB
 }
 
 TEST(IpbrResidency, ABudgetTooSmallForTheBricksThrowsAndHoldsNoBricks) {

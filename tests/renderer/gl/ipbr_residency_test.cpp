@@ -10,6 +10,7 @@
 #include "gl/ipbr_pass.hpp"
 #include "gl/mesh_pass.hpp"
 #include "gl/scene_buffers.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 #include "require_gpu.hpp"
 
@@ -183,12 +184,12 @@ TEST(IpbrResidency, SeveralAtlasesRenderTheSameImageAndTooManyAreRefused) {
   EXPECT_EQ(split.atlasCount(), 4);
   const ImageDifference d = compareImages(floatOnly, renderReference(cache, 0, {layers[0]}, {}, camera, settings));
   std::cout << "  float field in " << split.atlasCount() << " atlases: PSNR " << d.psnr << " dB\n";
-  EXPECT_GE(d.psnr, 50.0);
+  EXPECT_GE(d.psnr, test::kExpectedEstimatorDb); // measured 135.1 dB
   const Image both = renderWith(split, account, cache, layers, camera, settings);
   EXPECT_EQ(split.atlasCount(), 5);
   const ImageDifference e = compareImages(both, expected);
   std::cout << "  both fields in " << split.atlasCount() << " atlases: PSNR " << e.psnr << " dB\n";
-  EXPECT_GE(e.psnr, 50.0);
+  EXPECT_GE(e.psnr, test::kExpectedEstimatorDb); // measured 133.1 dB
 }
 
 } // namespace

@@ -563,6 +563,20 @@ TEST(ReferenceRenderer, RendersRealNucleonData) {
   for (std::size_t p = 0; p < im.pixelCount(); ++p) lit += im.rgba[4 * p] > 0.05f ? 1 : 0;
   EXPECT_GT(lit, 100) << "the nucleon should cover part of the image";
   EXPECT_GT(stats.skippedSamples, 0); // its corners are empty under this TF
+  // The image itself: real data has no closed form, but the reference is deterministic double
+  // precision (each pixel's ray alone, whatever the thread count), so its image is pinned by a
+  // hash. Channels are rounded to 2^-16 first, so a last-bit difference of another compiler or
+  // libm cannot flip it (a value lies within 1e-16 of a rounding boundary with odds about 1e-11)
+  // while any change of the rule beyond 1.5e-5 in one channel of one pixel does. After an
+  // intended change of the reference's rule: look at reference-nucleon.png in the test output,
+  // then paste the hash this test prints into kNucleonHash.
+  constexpr std::uint64_t kNucleonHash = 0x0ull;
+  std::uint64_t hash = 0xcbf29ce484222325ull; // FNV-1a, 64 bits
+  for (const float v : im.rgba) {
+    const auto q = static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(double(v) * 65536.0)));
+    for (int b = 0; b < 4; ++b) hash = (hash ^ ((q >> (8 * b)) & 0xFFu)) * 0x100000001b3ull;
+  }
+  EXPECT_EQ(hash, kNucleonHash) << "the nucleon's reference image changed: hash 0x" << std::hex << hash;
 }
 
 TEST(ReferenceRenderer, BadRequestsAreRejected) {

@@ -12,6 +12,15 @@ StressScene blobScene() {
   return StressScene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
 }
 
+/// The O-PBR bias bound of a case: its plateau (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 1024,
+/// llvmpipe, 2026-12-21, printed by APBR_OPBR_PLATEAU_LR=1024) rounded up to the next 0.001, plus
+/// 0.001 for the plateau's own estimate.
+StressOptions opbrBias(double bound) {
+  StressOptions o;
+  o.opbrBias = bound;
+  return o;
+}
+
 Camera looking(glm::dvec3 eye, glm::dvec3 target, double nearPlane = 1e-3) {
   Camera c;
   c.eye = eye;
@@ -31,26 +40,28 @@ TEST(CameraStress, InsideTheVolume) {
   renderEveryWay(blobScene(), looking({0.5, 0.3, 0.2}, {0.0, 0.0, -3.0}), o);
 }
 
-TEST(CameraStress, OnAFaceLookingIn) { renderEveryWay(blobScene(), looking({0.0, 0.0, 4.0}, {0.0, 0.0, 0.0})); }
+TEST(CameraStress, OnAFaceLookingIn) {
+  renderEveryWay(blobScene(), looking({0.0, 0.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.004)); // plateau 0.0023
+}
 
 TEST(CameraStress, OnAFaceLookingAlongIt) {
   Camera c = looking({0.0, -3.0, 4.0}, {0.0, 3.0, 4.0});
   c.up = {0.0, 0.0, 1.0};
-  renderEveryWay(blobScene(), c);
+  renderEveryWay(blobScene(), c, opbrBias(0.011)); // plateau 0.0096
 }
 
 TEST(CameraStress, AtACornerLookingAtTheCentre) {
-  renderEveryWay(blobScene(), looking({4.0, 4.0, 4.0}, {0.0, 0.0, 0.0}));
+  renderEveryWay(blobScene(), looking({4.0, 4.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.011)); // plateau 0.0091
 }
 
 TEST(CameraStress, NearPlaneOneMillionth) {
-  renderEveryWay(blobScene(), looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 1e-6));
+  renderEveryWay(blobScene(), looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 1e-6), opbrBias(0.004)); // plateau 0.0023
 }
 
 TEST(CameraStress, FarPlaneOneBillion) {
   Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 0.1);
   c.farPlane = 1e9;
-  renderEveryWay(blobScene(), c);
+  renderEveryWay(blobScene(), c, opbrBias(0.004)); // plateau 0.0023
 }
 
 TEST(CameraStress, NarrowFieldOfView) {
@@ -74,6 +85,12 @@ TEST(CameraStress, NarrowFieldOfViewThroughAZeroGradientPointUnshaded) {
   StressOptions o;
   o.opbr = OpbrCheck::Clamped;
   o.shading.enabled = false;
+  // The expected estimator: RMSE 0.00118 against the reference (llvmpipe, 2026-12-21), about the
+  // same offset on every pixel, where every other view of this blob agrees to 1e-7: the view
+  // magnifies a few thousandths of one voxel to the whole image, so a difference between the GL
+  // sampler's trilinear interpolation (float, with the driver's own sub-texel weights) and the
+  // reference's double one that no wider view can show fills it. Bounded at 0.002.
+  o.expectedRmse = 0.002;
   renderEveryWay(blobScene(), c, o);
 }
 
@@ -95,7 +112,7 @@ TEST(CameraStress, DISABLED_NarrowFieldOfViewThroughAZeroGradientPointShaded) {
 TEST(CameraStress, WideFieldOfView) {
   Camera c = looking({0.0, 0.0, 6.0}, {0.0, 0.0, 0.0});
   c.fovYDegrees = 179.0;
-  renderEveryWay(blobScene(), c);
+  renderEveryWay(blobScene(), c, opbrBias(0.002)); // plateau 0.0005
 }
 
 TEST(CameraStress, TinyOrthographicView) {

@@ -14,6 +14,31 @@ StressScene smallScene() {
   return StressScene(kSmall, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kSmall); });
 }
 
+/// Per channel value, the variance of one ensemble, estimated from `batches` renders of
+/// `perBatch` ensembles each (seeds 1000, 1001, ...): perBatch times the sample variance of the
+/// batch means.
+std::vector<double> oneEnsembleVariance(const StressScene& scene, const Camera& camera, GpuRenderSettings s, int batches,
+                                        int perBatch) {
+  s.ensembles = perBatch;
+  std::vector<double> sum, sumSquares;
+  for (int k = 0; k < batches; ++k) {
+    s.seed = static_cast<std::uint32_t>(1000 + k);
+    const Image image = Gpu::get()->renderer().render(*scene.cache, 0, scene.layers, {}, camera, s);
+    sum.resize(image.rgba.size());
+    sumSquares.resize(image.rgba.size());
+    for (std::size_t i = 0; i < image.rgba.size(); ++i) {
+      sum[i] += image.rgba[i];
+      sumSquares[i] += double(image.rgba[i]) * image.rgba[i];
+    }
+  }
+  std::vector<double> v(sum.size());
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    const double mean = sum[i] / batches;
+    v[i] = perBatch * std::max(0.0, (sumSquares[i] - batches * mean * mean) / (batches - 1));
+  }
+  return v;
+}
+
 TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheReference) {
   Gpu* gpu = Gpu::get();
   APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
@@ -22,20 +47,46 @@ TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheRefer
   RenderSettings base;
   base.width = base.height = 4;
   const Image reference = renderReference(*scene.cache, 0, scene.layers, {}, camera, base);
+  constexpr int kEnsembles = 4096;
+  // APBR_TEST_OPACITY_SCALE: the deliberately biased renderer (estimator_bounds.hpp).
+  const std::vector<FieldLayer> layers = scaledOpacity(scene.layers, ::apbr::test::opacityScale());
   for (const auto method : {GpuMethod::Ipbr, GpuMethod::Opbr}) {
+    const char* name = method == GpuMethod::Opbr ? "O-PBR" : "I-PBR";
     GpuRenderSettings s;
     s.base = base;
     s.method = method;
-    s.ensembles = 4096;
-    GpuRenderStats stats;
-    const Image image = gpu->renderer().render(*scene.cache, 0, scene.layers, {}, camera, s, &stats);
-    EXPECT_EQ(stats.ensembles, 4096);
-    EXPECT_TRUE(finiteAndInRange(image));
-    // Per-pixel values lie in [0, 1], so one ensemble's variance is at most 1/4 and the mean of
-    // 4096 has RMSE at most 1/128 on average; three times that bounds it (Chebyshev), plus the
-    // O-PBR bias.
-    const double bound = 3.0 / 128.0 + (method == GpuMethod::Opbr ? kOpbrBias : 0.0);
-    EXPECT_LE(compareImages(image, reference).rmse, bound) << (method == GpuMethod::Opbr ? "O-PBR" : "I-PBR");
+    // The spread: 16 batches of 16 ensembles give each channel's one-ensemble variance v to
+    // within about 35% (sqrt(2 / 15)), and their mean over the 64 channels far better.
+    const std::vector<double> v = oneEnsembleVariance(scene, camera, s, 16, 16);
+    double meanVariance = 0.0;
+    for (double x : v) meanVariance += x / double(v.size());
+    // The noise of the 4096-ensemble mean: E[mse] = mean(v) / N, so its RMSE is sigma / sqrt(N)
+    // with sigma^2 = mean(v). k = 3 on that RMSE is an mse 9 times its expectation, which a
+    // chi-square of the 16 pixels' (correlated channels') errors exceeds with odds below 1e-9,
+    // with room for the 35% of the spread's own estimate.
+    const double noise = std::sqrt(meanVariance / kEnsembles);
+    constexpr double k = 3.0;
+    // O-PBR's footprint bias on this scene (4 x 4 pixels of a 4^3 blob at the default radius):
+    // the plateau measured as sqrt(mse - mean(v) / N) at N = 4096 is
+    // 0.0097 on average (0.0092 to 0.0104 over 20 seeds, llvmpipe, 2026-12-21). The seeds'
+    // spread about it is the noise term's, so the bound adds the mean plateau to k * sigma.
+    constexpr double kOpbrPlateau = 0.0097;
+    const double bias = method == GpuMethod::Opbr ? kOpbrPlateau : 0.0;
+    ::apbr::test::WorstMargin margin(std::string("EnsembleStress ") + name);
+    for (int seed = 1; seed <= ::apbr::test::seedCount(); ++seed) {
+      s.ensembles = kEnsembles;
+      s.seed = static_cast<std::uint32_t>(seed);
+      GpuRenderStats stats;
+      const Image image = gpu->renderer().render(*scene.cache, 0, layers, {}, camera, s, &stats);
+      EXPECT_EQ(stats.ensembles, kEnsembles);
+      EXPECT_TRUE(finiteAndInRange(image));
+      const double rmse = compareImages(image, reference).rmse;
+      const double bound = k * noise + bias;
+      margin.add(rmse, bound);
+      std::printf("[ measured ] %s seed %d: RMSE %.3g at N = %d; sigma / sqrt(N) %.3g; bias estimate %.3g; bound %.3g\n",
+                  name, seed, rmse, kEnsembles, noise, std::sqrt(std::max(0.0, rmse * rmse - noise * noise)), bound);
+      EXPECT_LE(rmse, bound) << name << " seed " << seed;
+    }
   }
 }
 

@@ -22,12 +22,18 @@ TEST(GridStress, OneVoxelThickAlongX) {
   const Index3 dims{1, 16, 16};
   StressScene scene(dims, glm::dvec3(1.0), [dims](const Index3& v) { return blobOf(v, dims); });
   scene.layers[0].tf = StressScene::rampTf(0.9, 1.0);
-  renderEveryWay(scene, scene.framingCamera());
+  // O-PBR bias bounds: the plateau (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 1024, llvmpipe,
+  // 2026-12-21, printed by APBR_OPBR_PLATEAU_LR=1024) rounded up to the next 0.001, plus 0.001
+  // for the plateau's own estimate; so in every case of this file.
+  StressOptions o;
+  o.opbrBias = 0.008; // plateau 0.0068
+  renderEveryWay(scene, scene.framingCamera(), o);
   // Seen edge-on (the eye in the slab's plane) the slab is at most a line of pixels.
   Camera edgeOn;
   edgeOn.eye = {0.0, 0.0, 40.0};
   edgeOn.target = {0.0, 0.0, 0.0};
-  renderEveryWay(scene, edgeOn);
+  o.opbrBias = 0.015; // plateau 0.0139: particles of a pixel's radius thicken the line
+  renderEveryWay(scene, edgeOn, o);
 }
 
 TEST(GridStress, VeryThinSlab) {
@@ -37,6 +43,13 @@ TEST(GridStress, VeryThinSlab) {
   StressScene scene(dims, glm::dvec3(1.0, 1.0, 1e-4), [dims](const Index3& v) { return blobOf(v, dims); });
   StressOptions o;
   o.size = 16;
+  o.opbrBias = 0.004; // plateau 0.0022
+  // The expected estimator: RMSE 4.5e-4 against the reference (llvmpipe, 2026-12-21). The sample
+  // step is about 1e-4 units at a ray distance of about 40, where a float's ulp is 3.8e-6: the
+  // float ray parameter puts each sample a few percent of a step away from the reference's, so
+  // the slab's few samples per ray are weighted differently. Float rounding at a large ratio of
+  // distance to step, not an error of the rule; bounded at 0.001.
+  o.expectedRmse = 0.001;
   renderEveryWay(scene, scene.framingCamera(), o);
 }
 
@@ -52,7 +65,9 @@ TEST_P(SpacingStress, AScaledSceneGivesTheSameImage) {
   Camera scaledCamera = scaled.framingCamera();
   // frameBox scales exactly with the box: the same view.
   EXPECT_NEAR(glm::length(scaledCamera.eye / s - camera.eye), 0.0, 1e-9 * glm::length(camera.eye));
-  const Image reference = renderEveryWay(scaled, scaledCamera);
+  StressOptions o;
+  o.opbrBias = 0.001; // plateau 0 (within the noise of its estimate) at both scales
+  const Image reference = renderEveryWay(scaled, scaledCamera, o);
   RenderSettings base;
   base.width = base.height = 24;
   const Image unitImage = renderReference(*unit.cache, 0, unit.layers, {}, camera, base);

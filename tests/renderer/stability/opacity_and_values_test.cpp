@@ -17,6 +17,15 @@ TEST_P(OpacityStress, EveryRendererIsFiniteAndAgreesWithTheReference) {
   // Near alpha 1 the medium is a hard surface: O-PBR's particles reach maxPerCell there (the
   // documented clamp; ensembles_and_caps_test.cpp checks the clipping itself).
   if (alpha > 0.9) o.opbr = OpbrCheck::Clamped;
+  // O-PBR bias bounds: the plateau (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 1024, llvmpipe,
+  // 2026-12-21, printed by APBR_OPBR_PLATEAU_LR=1024) rounded up to the next 0.001, plus 0.001
+  // for the plateau's own estimate; so in every case of this file. Alpha 0 draws nothing (bias
+  // 0); alpha 1e-9 a plateau of 2.5e-9; alpha 0.5 one of 0.0136.
+  o.opbrBias = alpha == 0.0 ? 0.0 : alpha < 1e-6 ? 0.001 : 0.015;
+  // 1 - 1e-9 is 1 in float: the GL TF holds alpha 1, so a ray's short entry segment gets a
+  // corrected alpha of 1 where the reference's 1 - (1e-9)^(dt / dtRef) is less (RMSE 0.0242,
+  // llvmpipe, 2026-12-21). Deterministic float representation, bounded at 0.03.
+  if (alpha == 1.0 - 1e-9) o.expectedRmse = 0.03;
   const Image reference = renderEveryWay(scene, scene.framingCamera(), o);
   if (alpha == 0.0) {
     // Nothing is emitted: the reference is exactly the (zero) background.
@@ -71,12 +80,16 @@ TEST(VoxelStress, MissingVoxelsRenderAsEmptyEverywhere) {
   StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) {
     return (v[0] + v[1] + v[2]) % 3 == 0 ? kNaN : StressScene::blob(v, kDims);
   });
-  renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.004; // plateau 0.0022
+  renderEveryWay(scene, scene.framingCamera(), o);
 }
 
 TEST(VoxelStress, AllMissingVoxelsGiveTheBackground) {
   StressScene scene(kDims, glm::dvec3(1.0), [](const Index3&) { return kNaN; });
-  const Image reference = renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.0; // nothing to draw: O-PBR is exactly the background
+  const Image reference = renderEveryWay(scene, scene.framingCamera(), o);
   for (float v : reference.rgba) ASSERT_EQ(v, 0.0f);
 }
 
@@ -88,7 +101,9 @@ TEST(VoxelStress, InfiniteVoxelsTakeTheTransferFunctionsEndValues) {
     if ((v[0] + v[1] * 5 + v[2] * 3) % 7 == 0) return -kInf;
     return StressScene::blob(v, kDims);
   });
-  renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.012; // plateau 0.0109
+  renderEveryWay(scene, scene.framingCamera(), o);
 }
 
 TEST(VoxelStress, ConstantFieldsHaveZeroGradientsAndAgree) {
@@ -96,7 +111,9 @@ TEST(VoxelStress, ConstantFieldsHaveZeroGradientsAndAgree) {
     SCOPED_TRACE(value);
     StressScene scene(kDims, glm::dvec3(1.0), [value](const Index3&) { return value; });
     scene.layers[0].tf = StressScene::constantTf(0.3, 1.0);
-    renderEveryWay(scene, scene.framingCamera());
+    StressOptions o;
+    o.opbrBias = value == 1.0 ? 0.011 : 0.010; // plateaus 0.0088, 0.0087, 0.0096
+    renderEveryWay(scene, scene.framingCamera(), o);
   }
 }
 

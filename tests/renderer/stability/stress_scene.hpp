@@ -3,23 +3,33 @@
 // same small scene with the CPU reference, O-PBR, stochastic I-PBR and expected I-PBR (llvmpipe
 // where there is no GPU), and checks: no NaN or Inf pixel, every channel in [0, 1]
 // (premultiplied), and agreement with the reference where the method defines it:
-//  - expected I-PBR: the reference's integral in float, within one 8-bit level of RMSE;
+//  - expected I-PBR: the reference's integral in float, within the case's float-rounding bound
+//    (StressOptions::expectedRmse, measured per case);
 //  - stochastic I-PBR (unbiased) and O-PBR (biased by its opaque particles): with A and B two
 //    renders of N ensembles under different seeds, E|A - B|^2 = 2 v / N and
-//    E|A - ref|^2 = v / N + bias^2 (v the per-pixel variance of one ensemble). So
-//    mse(A, ref) <= 4 * mse(A, B) / 2 + bias^2 + one 8-bit level^2 fails only where the error is
-//    far beyond the estimator's own noise, with bias 0 for I-PBR and kOpbrBias for O-PBR.
+//    E|A - mean|^2 = v / N (v the per-pixel variance of one ensemble). So
+//    rmse(A, ref) <= sqrt(4 * mse(A, B) / 2 + one 8-bit level^2) + deviation holds with k = 2 on
+//    the noise's RMSE (mse 4 times its expectation, which over the hundreds of channel values of
+//    a case is far out in the tail), where the deviation of the estimator's mean from the
+//    reference is, for I-PBR, the expected estimator's own measured error (the same samples in
+//    float) and, for O-PBR, the case's measured footprint-bias plateau (StressOptions::opbrBias).
+//    APBR_TEST_SEEDS=20 reruns them on 20 seed pairs and prints the worst margin;
+//    APBR_OPBR_PLATEAU_LR=4096 prints each case's plateau (how opbrBias was measured);
+//    APBR_TEST_OPACITY_SCALE=0.99 renders with a 1% opacity error, which the bounds must catch.
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <functional>
 #include <limits>
 #include <memory>
@@ -31,12 +41,8 @@ namespace apbr::renderer::stress {
 
 inline constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 inline constexpr double kInf = std::numeric_limits<double>::infinity();
-/// One 8-bit display level: what "agrees with the reference" means for a deterministic method.
+/// One 8-bit display level: the slack of the paired bounds below the estimators' noise.
 inline constexpr double kLevel = 1.0 / 255.0;
-/// O-PBR's bias bound: opaque particles of radius r stand for a continuous medium, which leaves
-/// a plateau in the error that more sets do not remove; bench/RESULTS.md measures it at or
-/// below 0.009 RMSE on ch2 and below 0.003 on smooth blobs. Twice the largest.
-inline constexpr double kOpbrBias = 0.02;
 
 /// A dataset in RAM with one float32 field of grid `dims` (box centred on the origin, `spacing`
 /// per axis) and the layer that draws it.
@@ -108,24 +114,6 @@ inline ::testing::AssertionResult finiteAndInRange(const Image& image, const Sha
   return ::testing::AssertionSuccess();
 }
 
-/// A deterministic method against the reference: RMSE within one 8-bit level, or, where rays
-/// graze an opaque silhouette and float against double rounding flips hit and miss, at most 2%
-/// of the pixels (and at least 2) beyond four levels and RMSE within 0.05.
-inline ::testing::AssertionResult agreesWithReference(const Image& actual, const Image& reference) {
-  const ImageDifference d = compareImages(actual, reference);
-  if (d.rmse <= kLevel) return ::testing::AssertionSuccess();
-  std::int64_t flipped = 0;
-  for (std::size_t p = 0; p < actual.pixelCount(); ++p) {
-    double worst = 0.0;
-    for (int c = 0; c < 4; ++c) worst = std::max(worst, double(std::abs(actual.rgba[p * 4 + c] - reference.rgba[p * 4 + c])));
-    flipped += worst > 4.0 * kLevel;
-  }
-  const auto allowed = std::max<std::int64_t>(2, static_cast<std::int64_t>(0.02 * double(actual.pixelCount())));
-  if (flipped <= allowed && d.rmse <= 0.05) return ::testing::AssertionSuccess();
-  return ::testing::AssertionFailure() << "RMSE " << d.rmse << ", " << flipped << " pixels beyond four levels (at most "
-                                       << allowed << " allowed)";
-}
-
 inline double meanSquared(const Image& a, const Image& b) {
   const double rmse = compareImages(a, b).rmse;
   return rmse * rmse;
@@ -152,7 +140,7 @@ private:
 
 /// What O-PBR is held to in a case.
 enum class OpbrCheck : std::uint8_t {
-  Agrees,     // the statistical bound of the file comment, with kOpbrBias
+  Agrees,     // the statistical bound of the file comment, with the case's opbrBias
   FiniteOnly, // finite output only: the case is outside what opaque particles approximate (said where used)
   Clamped,    // the particle caps must clip (the documented clamp, reported in the stats) and the output stay finite
 };
@@ -161,13 +149,42 @@ struct StressOptions {
   int size = 24;
   int ensembles = 16;                 // N and Lr of the statistical checks
   OpbrCheck opbr = OpbrCheck::Agrees;
+  /// O-PBR's footprint bias on this case (RMSE against the reference as Lr grows): opaque
+  /// particles of radius r stand for a continuous medium, which leaves a plateau that more sets
+  /// do not remove. Each case states its measured plateau (APBR_OPBR_PLATEAU_LR=4096) and the
+  /// bound it uses; NaN (unset) with OpbrCheck::Agrees fails, naming the measurement.
+  double opbrBias = kNaN;
+  /// The expected estimator's RMSE bound against the reference: float against double rounding
+  /// only. 1e-5 (100 dB) unless the case says why its rounding is larger.
+  double expectedRmse = 1e-5;
   Shading shading;
   std::vector<TriangleMesh> meshes;
+  /// Scales every TF's opacity (1: the scene as it is): the deliberately biased renderer with
+  /// which the bounds' power is checked (opacity_and_values_test.cpp).
+  double biasedOpacity = ::apbr::test::opacityScale();
 };
 
+/// Whether each check of renderEveryWay passed (for the power test, which expects failures).
+struct StressVerdict {
+  bool expected = true, stochastic = true, opbr = true;
+};
+
+/// The layers with every TF's opacity scaled by `factor` (colours unchanged).
+inline std::vector<FieldLayer> scaledOpacity(const std::vector<FieldLayer>& layers, double factor) {
+  std::vector<FieldLayer> out = layers;
+  for (FieldLayer& l : out) {
+    std::vector<OpacityPoint> alpha = l.tf.opacityPoints();
+    for (auto& point : alpha) point.alpha *= factor;
+    l.tf = TransferFunction(l.tf.colourPoints(), alpha, l.tf.dtRef());
+  }
+  return out;
+}
+
 /// Renders `scene` from `camera` with every renderer and applies the checks of the file comment.
-/// Returns the reference image (for cases with a known answer of their own).
-inline Image renderEveryWay(const StressScene& scene, const Camera& camera, const StressOptions& o = {}) {
+/// Returns the reference image (for cases with a known answer of their own). With `verdict` the
+/// checks only report there (the power test); otherwise they are test failures.
+inline Image renderEveryWay(const StressScene& scene, const Camera& camera, const StressOptions& o = {},
+                            StressVerdict* verdict = nullptr) {
   RenderSettings base;
   base.width = base.height = o.size;
   base.shading = o.shading;
@@ -182,6 +199,10 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
                   ::apbr::test::missingResourceNote().c_str());
     return reference;
   }
+  static int call = 0; // names the case in the printed figures: test name and call number
+  const std::string label =
+      std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()) + " #" + std::to_string(++call);
+  const std::vector<FieldLayer> layers = o.biasedOpacity == 1.0 ? scene.layers : scaledOpacity(scene.layers, o.biasedOpacity);
   GpuRenderStats stats;
   auto render = [&](GpuMethod method, IpbrEstimator estimator, int ensembles, std::uint32_t seed) {
     GpuRenderSettings s;
@@ -190,33 +211,69 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
     s.estimator = estimator;
     s.ensembles = ensembles;
     s.seed = seed;
-    return gpu->renderer().render(*scene.cache, 0, scene.layers, o.meshes, camera, s, &stats);
+    return gpu->renderer().render(*scene.cache, 0, layers, o.meshes, camera, s, &stats);
   };
+  auto check = [&](bool& slot, bool passed) {
+    slot = slot && passed;
+    return verdict ? true : passed;
+  };
+  StressVerdict local;
+  StressVerdict& v = verdict ? *verdict : local;
+
   const Image expected = render(GpuMethod::Ipbr, IpbrEstimator::Expected, 1, 1);
   EXPECT_TRUE(finiteAndInRange(expected)) << "expected I-PBR";
-  EXPECT_TRUE(agreesWithReference(expected, reference)) << "expected I-PBR against the reference";
+  const double expectedRmse = compareImages(expected, reference).rmse;
+  EXPECT_TRUE(check(v.expected, expectedRmse <= o.expectedRmse))
+      << label << ": expected I-PBR against the reference: RMSE " << expectedRmse << " above " << o.expectedRmse;
+  std::printf("[ stress ] %s: expected I-PBR RMSE %.3g (bound %.3g)\n", label.c_str(), expectedRmse, o.expectedRmse);
 
-  const Image a = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, 1);
-  const Image b = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, 2);
-  EXPECT_TRUE(finiteAndInRange(a)) << "stochastic I-PBR";
-  // Where the estimator has no noise left (alpha 1: every birth at the first sample) it is held
-  // to the deterministic rule instead.
-  EXPECT_TRUE(meanSquared(a, reference) <= 2.0 * meanSquared(a, b) + kLevel * kLevel || agreesWithReference(a, reference))
-      << "stochastic I-PBR against the reference: RMSE " << compareImages(a, reference).rmse << ", seed-to-seed RMSE "
-      << compareImages(a, b).rmse;
+  ::apbr::test::WorstMargin ipbrMargin(label + " stochastic I-PBR"), opbrMargin(label + " O-PBR");
+  const bool opbrAgrees = o.opbr == OpbrCheck::Agrees;
+  if (opbrAgrees && std::isnan(o.opbrBias))
+    ADD_FAILURE() << label << ": no O-PBR bias stated; measure the plateau with APBR_OPBR_PLATEAU_LR=4096";
+  for (int k = 0; k < ::apbr::test::seedCount(); ++k) {
+    const auto seedA = static_cast<std::uint32_t>(1 + 2 * k), seedB = seedA + 1;
+    const Image a = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, seedA);
+    const Image b = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, seedB);
+    EXPECT_TRUE(finiteAndInRange(a)) << "stochastic I-PBR";
+    // The mean of the stochastic estimator is the expected one's image (the same samples), so
+    // its deviation from the reference is the one measured just above.
+    const double bound = std::sqrt(2.0 * meanSquared(a, b) + kLevel * kLevel) + expectedRmse;
+    const double measured = compareImages(a, reference).rmse;
+    ipbrMargin.add(measured, bound);
+    EXPECT_TRUE(check(v.stochastic, measured <= bound))
+        << label << " seed " << seedA << ": stochastic I-PBR against the reference: RMSE " << measured << " above "
+        << bound << " (seed-to-seed RMSE " << compareImages(a, b).rmse << ")";
+  }
 
   const Image oa = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, o.ensembles, 1);
   EXPECT_TRUE(finiteAndInRange(oa)) << "O-PBR";
   const bool clamped = stats.cappedCells > 0 || stats.particleCapReached;
   if (o.opbr == OpbrCheck::Clamped) {
     EXPECT_TRUE(clamped) << "O-PBR was expected to reach a particle cap";
-  } else if (o.opbr == OpbrCheck::Agrees) {
+  } else if (opbrAgrees) {
     EXPECT_FALSE(clamped) << "O-PBR reached a particle cap (" << stats.cappedCells << " cells)";
-    const Image ob = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, o.ensembles, 2);
-    EXPECT_TRUE(finiteAndInRange(ob)) << "O-PBR, second seed";
-    EXPECT_LE(meanSquared(oa, reference), 2.0 * meanSquared(oa, ob) + kOpbrBias * kOpbrBias + kLevel * kLevel)
-        << "O-PBR against the reference: RMSE " << compareImages(oa, reference).rmse << ", seed-to-seed RMSE "
-        << compareImages(oa, ob).rmse;
+    const double bias = std::isnan(o.opbrBias) ? 0.0 : o.opbrBias;
+    for (int k = 0; k < ::apbr::test::seedCount(); ++k) {
+      const auto seedA = static_cast<std::uint32_t>(1 + 2 * k), seedB = seedA + 1;
+      const Image first = k == 0 ? oa : render(GpuMethod::Opbr, IpbrEstimator::Stochastic, o.ensembles, seedA);
+      const Image second = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, o.ensembles, seedB);
+      EXPECT_TRUE(finiteAndInRange(second)) << "O-PBR, second seed";
+      const double bound = std::sqrt(2.0 * meanSquared(first, second) + kLevel * kLevel) + bias;
+      const double measured = compareImages(first, reference).rmse;
+      opbrMargin.add(measured, bound);
+      EXPECT_TRUE(check(v.opbr, measured <= bound))
+          << label << " seed " << seedA << ": O-PBR against the reference: RMSE " << measured << " above " << bound
+          << " (seed-to-seed RMSE " << compareImages(first, second).rmse << ", bias " << bias << ")";
+    }
+    if (const char* lr = std::getenv("APBR_OPBR_PLATEAU_LR")) {
+      // bias^2 = E|A - ref|^2 - E|A - B|^2 / 2 at a large Lr, where the noise is small.
+      const int n = std::atoi(lr);
+      const Image pa = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, n, 101), pb = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, n, 102);
+      const double b2 = meanSquared(pa, reference) - 0.5 * meanSquared(pa, pb);
+      std::printf("[ plateau ] %s: O-PBR at Lr %d: RMSE %.4g, seed-to-seed %.4g, bias %.4g\n", label.c_str(), n,
+                  compareImages(pa, reference).rmse, compareImages(pa, pb).rmse, std::sqrt(std::max(b2, 0.0)));
+    }
   }
   return reference;
 }

@@ -66,12 +66,22 @@ TEST(StoreAtomicity, CommitOntoAPathCreatedMeanwhileRefuses) {
 
 TEST(StoreAtomicity, CommitOntoAnExistingStoreLeavesItIntact) {
   TempDir dir;
-  const MemoryDataset first = smallData(1);
-  ZarrStoreWriter writer(dir / "s.zarr", first.info(), {});
-  writer.writeStep(0, 0, *first.slabReader(0, 0));
-  writeStore(first, dir / "s.zarr"); // another writer wins the race
+  const MemoryDataset winner = smallData(1);
+  // The losing writer's voxels differ from the winner's everywhere (the pattern plus one, mod
+  // 256), so a commit that replaced or mixed into the existing store shows in its data.
+  MemoryDataset loser(winner.info());
+  const Index3& d = winner.info().grid.dims;
+  for (std::int64_t z = 0; z < d[2]; ++z)
+    for (std::int64_t y = 0; y < d[1]; ++y)
+      for (std::int64_t x = 0; x < d[0]; ++x) loser.set(0, 0, {x, y, z}, std::fmod(winner.get(0, 0, {x, y, z}) + 1.0, 256.0));
+  ZarrStoreWriter writer(dir / "s.zarr", loser.info(), {});
+  writer.writeStep(0, 0, *loser.slabReader(0, 0));
+  writeStore(winner, dir / "s.zarr"); // another writer wins the race
   expectRequestError([&] { writer.commit(); }, "already exists");
-  EXPECT_NO_THROW(ZarrStore(dir / "s.zarr").readBrick(0, 0, {1, 1, 0}));
+  const ZarrStore store(dir / "s.zarr");
+  EXPECT_EQ(store.info().grid.dims, d);
+  EXPECT_EQ(store.info().stepCount(), 1);
+  expectSameVoxels(store, winner); // every voxel of every brick is the winner's
 }
 
 TEST(StoreAtomicity, CommitWithAMissingStepRefusesAndLeavesNothing) {

@@ -26,32 +26,6 @@ nlohmann::json readJson(const std::filesystem::path& file) {
   return nlohmann::json::parse(in);
 }
 
-/// Every voxel of every brick of `store` equals `data` inside the grid.
-void expectSameVoxels(const ZarrStore& store, const MemoryDataset& data) {
-  const DatasetInfo& info = data.info();
-  const renderer::BrickGrid grid = info.brickGrid();
-  for (std::size_t f = 0; f < info.fields.size(); ++f)
-    for (std::int64_t t = 0; t < info.stepCount(); ++t)
-      for (std::int64_t i = 0; i < grid.count(); ++i) {
-        const Index3 b = grid.fromLinear(i);
-        const BrickData brick = store.readBrick(f, t, b);
-        ASSERT_EQ(brick.type(), info.fields[f].type);
-        ASSERT_EQ(brick.edge(), info.brickSize);
-        const Index3 begin = grid.voxelBegin(b);
-        const Index3 end = grid.voxelEnd(b);
-        int mismatches = 0;
-        for (std::int64_t z = begin[2]; z < end[2]; ++z)
-          for (std::int64_t y = begin[1]; y < end[1]; ++y)
-            for (std::int64_t x = begin[0]; x < end[0]; ++x) {
-              const double stored = brick.value(x - begin[0], y - begin[1], z - begin[2]);
-              const double expected = data.get(f, t, {x, y, z});
-              if (!sameValue(stored, expected) && mismatches++ < 5)
-                ADD_FAILURE() << "field " << f << " step " << t << " voxel " << x << "," << y << "," << z << ": " << stored
-                              << " != " << expected;
-            }
-      }
-}
-
 struct RoundTripCase {
   ScalarType type;
   Compressor compressor;

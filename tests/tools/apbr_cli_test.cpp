@@ -1,6 +1,7 @@
 // End-to-end tests of the `apbr` tool: the command shapes later scripts rely on, and its errors.
 #include "apbr/renderer/image.hpp"
 #include "apbr/renderer/zarr_store.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
@@ -73,6 +74,40 @@ TEST(ApbrCli, SynthInfoRenderCompareEndToEnd) {
   // PNG stores unassociated 8-bit colour: quantisation alone gives about 59 dB; specular
   // highlights brighter than 1 are clamped too. 45 dB says it is the same render.
   EXPECT_GT(cmp["psnr_db"].get<double>(), 45.0) << cmp.dump();
+
+  // The stochastic renderers through the tool (the auto back end: GL on a hardware GPU, else the
+  // CPU), vessel-wall mesh included, against the reference. With A and B two renders of N = 16
+  // under different seeds, E|A - B|^2 = 2 v / N and E|A - mean|^2 = v / N, so
+  // rmse(A, ref) <= sqrt(2 mse(A, B) + one 8-bit level^2) + deviation (k = 2 on the noise's RMSE,
+  // as tests/renderer/stability/stress_scene.hpp), where the deviation of the estimator's mean is
+  // for I-PBR at most 2^-10 (the CPU back end ends a ray under a transmittance of 1/1024; GL
+  // differs by float rounding only) and for O-PBR its footprint-bias plateau on this scene,
+  // measured 0.0094 (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 512, CPU back end, 2026-12-21),
+  // rounded up to the next 0.001 plus 0.001: 0.011.
+  const auto reference = renderer::readImage(exr);
+  struct Method {
+    const char* name;
+    const char* options;
+    double deviation;
+  };
+  for (const Method& m : {Method{"ipbr", "--ensembles 16", 1.0 / 1024.0}, Method{"opbr", "--lr 16", 0.011}}) {
+    std::vector<renderer::Image> images;
+    for (const char* seed : {"1", "2"}) {
+      const auto out = (dir / (std::string(m.name) + seed + ".exr")).string();
+      r = runCommand(apbrCommand(std::string("render --renderer ") + m.name + " " + m.options + " --seed " + seed +
+                                 " --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + out));
+      ASSERT_EQ(r.exitCode, 0) << r.output;
+      EXPECT_NE(r.output.find(std::string(m.name) + " 64x48"), std::string::npos) << "rendered by " << m.name << ": " << r.output;
+      images.push_back(renderer::readImage(out));
+    }
+    const double seedToSeed = renderer::compareImages(images[0], images[1]).rmse;
+    EXPECT_GT(seedToSeed, 0.0) << m.name << ": another seed gives another image";
+    const double level = 1.0 / 255.0;
+    const double bound = std::sqrt(2.0 * seedToSeed * seedToSeed + level * level) + m.deviation;
+    const double rmse = renderer::compareImages(images[0], reference).rmse;
+    std::printf("%s: RMSE %.4f against the reference, seed-to-seed %.4f, bound %.4f\n", m.name, rmse, seedToSeed, bound);
+    EXPECT_LE(rmse, bound) << m.name;
+  }
 }
 
 TEST(ApbrCli, RenderIsDeterministic) {
@@ -243,7 +278,7 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto d = renderer::compareImages(renderer::readImage((dir / "ref.exr").string()),
                                          renderer::readImage((dir / "gpu.exr").string()));
-  EXPECT_GT(d.psnr, 50.0) << "float GPU against double CPU differ by rounding only";
+  EXPECT_GT(d.psnr, test::kExpectedEstimatorDb) << "float GPU against double CPU differ by rounding only";
 }
 
 TEST(ApbrCli, CpuBackendRendersBothMethodsAgainstTheReference) {

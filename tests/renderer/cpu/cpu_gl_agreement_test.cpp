@@ -4,6 +4,7 @@
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
+#include "estimator_bounds.hpp"
 #include "require_gpu.hpp"
 
 #include <gtest/gtest.h>
@@ -88,16 +89,17 @@ TEST(CpuAndGl, TheStochasticEstimatorDrawsTheSameBirthsWithTheSameKeys) {
   EXPECT_LE(differing, 10);
 }
 
-TEST(CpuAndGl, TheExpectedEstimatorsAgreeTo50Db) {
+TEST(CpuAndGl, TheExpectedEstimatorsAgreeTo100Db) {
   REQUIRE_GPU();
   BlobScene scene;
   scene.request.settings.estimator = IpbrEstimator::Expected;
   scene.request.settings.ensembles = 1;
   const auto [a, b] = renderOnBoth(scene.request);
-  // The GL test's own bound against the reference (ipbr_pass_test.cpp): float against double.
+  // Both are the reference's integral in float, each within the expected estimator's bound of it
+  // (estimator_bounds.hpp); measured 130.4 dB apart (llvmpipe, 2026-12-21).
   const ImageDifference d = compareImages(a, b);
   std::cout << "  CPU against GL: PSNR " << d.psnr << " dB\n";
-  EXPECT_GT(d.psnr, 50.0);
+  EXPECT_GT(d.psnr, test::kExpectedEstimatorDb);
 }
 
 } // namespace

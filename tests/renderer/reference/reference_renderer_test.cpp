@@ -570,10 +570,10 @@ TEST(ReferenceRenderer, RendersRealNucleonData) {
   // while any change of the rule beyond 1.5e-5 in one channel of one pixel does. After an
   // intended change of the reference's rule: look at reference-nucleon.png in the test output,
   // then paste the hash this test prints into kNucleonHash.
-  constexpr std::uint64_t kNucleonHash = 0x0ull;
+  constexpr std::uint64_t kNucleonHash = 0x7e7fd42fad8255dbull;
   std::uint64_t hash = 0xcbf29ce484222325ull; // FNV-1a, 64 bits
-  for (const float v : im.rgba) {
-    const auto q = static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(double(v) * 65536.0)));
+  for (const float channel : im.rgba) {
+    const auto q = static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(double(channel) * 65536.0)));
     for (int b = 0; b < 4; ++b) hash = (hash ^ ((q >> (8 * b)) & 0xFFu)) * 0x100000001b3ull;
   }
   EXPECT_EQ(hash, kNucleonHash) << "the nucleon's reference image changed: hash 0x" << std::hex << hash;

@@ -11,8 +11,10 @@
 //    rmse(A, ref) <= sqrt(4 * mse(A, B) / 2 + one 8-bit level^2) + deviation holds with k = 2 on
 //    the noise's RMSE (mse 4 times its expectation, which over the hundreds of channel values of
 //    a case is far out in the tail), where the deviation of the estimator's mean from the
-//    reference is, for I-PBR, the expected estimator's own measured error (the same samples in
-//    float) and, for O-PBR, the case's measured footprint-bias plateau (StressOptions::opbrBias).
+//    reference is, for I-PBR, the expected estimator's bound (the same samples in float) and,
+//    for O-PBR, the case's measured footprint-bias plateau (StressOptions::opbrBias).
+//    Both also hold their mean alpha over the image to the reference's within 5 standard errors
+//    beyond that deviation (signedAlphaScore): a bias of one sign adds up over the pixels.
 //    APBR_TEST_SEEDS=20 reruns them on 20 seed pairs and prints the worst margin;
 //    APBR_OPBR_PLATEAU_LR=4096 prints each case's plateau (how opbrBias was measured);
 //    APBR_TEST_OPACITY_SCALE=0.99 renders with a 1% opacity error, which the bounds must catch.
@@ -118,6 +120,27 @@ inline double meanSquared(const Image& a, const Image& b) {
   const double rmse = compareImages(a, b).rmse;
   return rmse * rmse;
 }
+
+/// The mean over pixels of alpha(A) - alpha(reference) in units of its standard error, the error
+/// estimated from a second render B under another seed (each pixel's ensembles are keyed on the
+/// pixel, so pixels are independent and (A - B)^2 / 2 estimates a pixel's variance), after
+/// taking `deviation` (the most the estimator's mean may be off per pixel) off the mean's size.
+/// A bias in one direction adds up over the pixels where it hides in the RMSE's noise.
+inline double signedAlphaScore(const Image& a, const Image& b, const Image& reference, double deviation) {
+  double sum = 0.0, variance = 0.0;
+  const auto n = static_cast<double>(a.pixelCount());
+  for (std::size_t p = 0; p < a.pixelCount(); ++p) {
+    sum += a.rgba[p * 4 + 3] - reference.rgba[p * 4 + 3];
+    const double d = a.rgba[p * 4 + 3] - b.rgba[p * 4 + 3];
+    variance += 0.5 * d * d;
+  }
+  const double excess = std::max(0.0, std::abs(sum / n) - deviation);
+  if (excess == 0.0) return 0.0;
+  return variance > 0.0 ? excess / (std::sqrt(variance) / n) : std::numeric_limits<double>::infinity();
+}
+/// The score signedAlphaScore may reach: 5 standard errors, a two-sided chance of 6e-7 per check
+/// (the pixels' hundreds of independent errors make the mean normal).
+inline constexpr double kSignedScoreBound = 5.0;
 
 /// The GL renderer, one context for the whole test program (creating an EGL context per test
 /// costs more than the tiny renders themselves); absent where no EGL/GL 4.5 is available.
@@ -227,7 +250,8 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
       << label << ": expected I-PBR against the reference: RMSE " << expectedRmse << " above " << o.expectedRmse;
   std::printf("[ stress ] %s: expected I-PBR RMSE %.3g (bound %.3g)\n", label.c_str(), expectedRmse, o.expectedRmse);
 
-  ::apbr::test::WorstMargin ipbrMargin(label + " stochastic I-PBR"), opbrMargin(label + " O-PBR");
+  ::apbr::test::WorstMargin ipbrMargin(label + " stochastic I-PBR"), opbrMargin(label + " O-PBR"),
+      ipbrScore(label + " stochastic I-PBR mean alpha"), opbrScore(label + " O-PBR mean alpha");
   const bool opbrAgrees = o.opbr == OpbrCheck::Agrees;
   if (opbrAgrees && std::isnan(o.opbrBias))
     ADD_FAILURE() << label << ": no O-PBR bias stated; measure the plateau with APBR_OPBR_PLATEAU_LR=4096";
@@ -237,13 +261,19 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
     const Image b = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, seedB);
     EXPECT_TRUE(finiteAndInRange(a)) << "stochastic I-PBR";
     // The mean of the stochastic estimator is the expected one's image (the same samples), so
-    // its deviation from the reference is the one measured just above.
-    const double bound = std::sqrt(2.0 * meanSquared(a, b) + kLevel * kLevel) + expectedRmse;
+    // its deviation from the reference is within the expected estimator's bound (the bound, not
+    // the measured deviation, which would let a biased renderer widen its own allowance).
+    const double bound = std::sqrt(2.0 * meanSquared(a, b) + kLevel * kLevel) + o.expectedRmse;
     const double measured = compareImages(a, reference).rmse;
     ipbrMargin.add(measured, bound);
     EXPECT_TRUE(check(v.stochastic, measured <= bound))
         << label << " seed " << seedA << ": stochastic I-PBR against the reference: RMSE " << measured << " above "
         << bound << " (seed-to-seed RMSE " << compareImages(a, b).rmse << ")";
+    const double score = signedAlphaScore(a, b, reference, o.expectedRmse);
+    ipbrScore.add(score, kSignedScoreBound);
+    EXPECT_TRUE(check(v.stochastic, score <= kSignedScoreBound))
+        << label << " seed " << seedA << ": stochastic I-PBR's mean alpha is off the reference's by " << score
+        << " standard errors";
   }
 
   const Image oa = render(GpuMethod::Opbr, IpbrEstimator::Stochastic, o.ensembles, 1);
@@ -265,6 +295,11 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
       EXPECT_TRUE(check(v.opbr, measured <= bound))
           << label << " seed " << seedA << ": O-PBR against the reference: RMSE " << measured << " above " << bound
           << " (seed-to-seed RMSE " << compareImages(first, second).rmse << ", bias " << bias << ")";
+      const double score = signedAlphaScore(first, second, reference, bias);
+      opbrScore.add(score, kSignedScoreBound);
+      EXPECT_TRUE(check(v.opbr, score <= kSignedScoreBound))
+          << label << " seed " << seedA << ": O-PBR's mean alpha is off the reference's by " << score
+          << " standard errors beyond its bias";
     }
     if (const char* lr = std::getenv("APBR_OPBR_PLATEAU_LR")) {
       // bias^2 = E|A - ref|^2 - E|A - B|^2 / 2 at a large Lr, where the noise is small.

@@ -47,6 +47,38 @@ std::string alphaName(const ::testing::TestParamInfo<double>& p) {
 
 INSTANTIATE_TEST_SUITE_P(Alphas, OpacityStress, ::testing::Values(0.0, 1e-9, 0.5, 1.0 - 1e-9, 1.0), alphaName);
 
+/// The alpha-0.5 blob of OpacityStress rendered with the TF's opacity scaled by `factor` for the
+/// renderers under test (the reference keeps the true TF): the checks' verdicts.
+StressVerdict verdictWithOpacityError(double factor) {
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
+  scene.layers[0].tf = StressScene::constantTf(0.5, 1.0);
+  StressOptions o;
+  o.opbrBias = 0.015; // as in OpacityStress
+  o.biasedOpacity = factor;
+  StressVerdict verdict;
+  renderEveryWay(scene, scene.framingCamera(), o, &verdict);
+  return verdict;
+}
+
+TEST(BoundPower, AOnePercentOpacityErrorFailsTheExpectedEstimatorsBound) {
+  APBR_REQUIRE_RESOURCE(Gpu::get() != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+  // Measured: RMSE about 1.3e-3 against the bound of 1e-5. The stochastic checks at N = 16 cannot
+  // see 1% (about 0.003 per pixel under a noise of 0.08 per pixel; APBR_TEST_OPACITY_SCALE=0.99
+  // fails the expected estimator's bound in 18 of the 19 cases with opacity, the stochastic
+  // checks in 2).
+  EXPECT_FALSE(verdictWithOpacityError(0.99).expected);
+}
+
+TEST(BoundPower, AFortyPercentOpacityErrorFailsTheStochasticBounds) {
+  APBR_REQUIRE_RESOURCE(Gpu::get() != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+  // At N = Lr = 16 the noise is about 0.08 per pixel: what the mean-alpha score sees is an error
+  // of one sign over the image, measured at 25% as 11 (I-PBR) and 6.4 (O-PBR, beyond its bias
+  // allowance) standard errors against the bound of 5; 40% leaves the O-PBR check room.
+  const StressVerdict v = verdictWithOpacityError(0.6);
+  EXPECT_FALSE(v.stochastic);
+  EXPECT_FALSE(v.opbr);
+}
+
 TEST(OpacityStress, AlphaZeroGivesExactlyTheBackgroundOnTheGpu) {
   Gpu* gpu = Gpu::get();
   APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());

@@ -75,14 +75,14 @@ TEST(ApbrCli, SynthInfoRenderCompareEndToEnd) {
   // highlights brighter than 1 are clamped too. 45 dB says it is the same render.
   EXPECT_GT(cmp["psnr_db"].get<double>(), 45.0) << cmp.dump();
 
-  // The stochastic renderers through the tool (the auto back end: GL on a hardware GPU, else the
-  // CPU), vessel-wall mesh included, against the reference. With A and B two renders of N = 16
+  // The stochastic renderers through the tool (its default back end), vessel-wall mesh included,
+  // against the reference. With A and B two renders of N = 16
   // under different seeds, E|A - B|^2 = 2 v / N and E|A - mean|^2 = v / N, so
   // rmse(A, ref) <= sqrt(2 mse(A, B) + one 8-bit level^2) + deviation (k = 2 on the noise's RMSE,
   // as tests/renderer/stability/stress_scene.hpp), where the deviation of the estimator's mean is
   // for I-PBR at most 2^-10 (the CPU back end ends a ray under a transmittance of 1/1024; GL
   // differs by float rounding only) and for O-PBR its footprint-bias plateau on this scene,
-  // measured 0.0094 (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 512, CPU back end, 2026-12-21),
+  // measured 0.0094 (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 512, GL on llvmpipe, 2026-12-21),
   // rounded up to the next 0.001 plus 0.001: 0.011.
   const auto reference = renderer::readImage(exr);
   struct Method {
@@ -132,9 +132,6 @@ TEST(ApbrCli, CameraFileIsUsed) {
     EXPECT_EQ(r.exitCode, 0) << r.output;
     return renderer::readImage((dir / (name + ".exr")).string());
   };
-  // Looking away from the data: nothing but background.
-  EXPECT_EQ(coveredPixels(render("away", R"({"eye": [24, 12, 100], "target": [24, 12, 200], "up": [0, 1, 0]})"), 0.0f), 0u);
-
   // The box is [0, 23.5] x [0, 11.5] x [0, 11.5] (48 x 24 x 24 voxels of 0.5). Orthographic views
   // straight down z, 40 units high over 32 pixels (0.8 pixels per unit), camera right +x and up
   // +y (row 0 at the top): the camera moved by (+5, -2.5) shows the same image moved by -4

@@ -16,7 +16,7 @@
 //    Both also hold their mean alpha over the image to the reference's within 5 standard errors
 //    beyond that deviation (signedAlphaScore): a bias of one sign adds up over the pixels.
 //    APBR_TEST_SEEDS=20 reruns them on 20 seed pairs and prints the worst margin;
-//    APBR_OPBR_PLATEAU_LR=4096 prints each case's plateau (how opbrBias was measured);
+//    APBR_OPBR_PLATEAU_LR=1024 prints each case's plateau (how opbrBias was measured);
 //    APBR_TEST_OPACITY_SCALE=0.99 renders with a 1% opacity error, which the bounds must catch.
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/errors.hpp"
@@ -174,7 +174,7 @@ struct StressOptions {
   OpbrCheck opbr = OpbrCheck::Agrees;
   /// O-PBR's footprint bias on this case (RMSE against the reference as Lr grows): opaque
   /// particles of radius r stand for a continuous medium, which leaves a plateau that more sets
-  /// do not remove. Each case states its measured plateau (APBR_OPBR_PLATEAU_LR=4096) and the
+  /// do not remove. Each case states its measured plateau (APBR_OPBR_PLATEAU_LR=1024) and the
   /// bound it uses; NaN (unset) with OpbrCheck::Agrees fails, naming the measurement.
   double opbrBias = kNaN;
   /// The expected estimator's RMSE bound against the reference: float against double rounding
@@ -254,7 +254,7 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
       ipbrScore(label + " stochastic I-PBR mean alpha"), opbrScore(label + " O-PBR mean alpha");
   const bool opbrAgrees = o.opbr == OpbrCheck::Agrees;
   if (opbrAgrees && std::isnan(o.opbrBias))
-    ADD_FAILURE() << label << ": no O-PBR bias stated; measure the plateau with APBR_OPBR_PLATEAU_LR=4096";
+    ADD_FAILURE() << label << ": no O-PBR bias stated; measure the plateau with APBR_OPBR_PLATEAU_LR=1024";
   for (int k = 0; k < ::apbr::test::seedCount(); ++k) {
     const auto seedA = static_cast<std::uint32_t>(1 + 2 * k), seedB = seedA + 1;
     const Image a = render(GpuMethod::Ipbr, IpbrEstimator::Stochastic, o.ensembles, seedA);

@@ -1,13 +1,17 @@
 // End-to-end tests of the `apbr` tool: the command shapes later scripts rely on, and its errors.
 #include "apbr/renderer/image.hpp"
 #include "apbr/renderer/zarr_store.hpp"
+#include "estimator_bounds.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
+#include <optional>
+#include <utility>
 
 using namespace apbr;
 using test::runCommand;
@@ -21,6 +25,20 @@ std::size_t coveredPixels(const renderer::Image& image, float threshold = 0.05f)
   std::size_t n = 0;
   for (std::size_t p = 0; p < image.pixelCount(); ++p) n += image.rgba[p * 4 + 3] > threshold ? 1 : 0;
   return n;
+}
+
+/// The opacity-weighted centroid (column, row) of an image's pixels; nullopt for an empty image.
+std::optional<std::pair<double, double>> opacityCentroid(const renderer::Image& image) {
+  double weight = 0.0, column = 0.0, row = 0.0;
+  for (int y = 0; y < image.height; ++y)
+    for (int x = 0; x < image.width; ++x) {
+      const double a = image.rgba[(std::size_t(y) * image.width + x) * 4 + 3];
+      weight += a;
+      column += a * (x + 0.5);
+      row += a * (y + 0.5);
+    }
+  if (!(weight > 0.0)) return std::nullopt;
+  return std::pair{column / weight, row / weight};
 }
 
 } // namespace
@@ -56,6 +74,40 @@ TEST(ApbrCli, SynthInfoRenderCompareEndToEnd) {
   // PNG stores unassociated 8-bit colour: quantisation alone gives about 59 dB; specular
   // highlights brighter than 1 are clamped too. 45 dB says it is the same render.
   EXPECT_GT(cmp["psnr_db"].get<double>(), 45.0) << cmp.dump();
+
+  // The stochastic renderers through the tool (its default back end), vessel-wall mesh included,
+  // against the reference. With A and B two renders of N = 16
+  // under different seeds, E|A - B|^2 = 2 v / N and E|A - mean|^2 = v / N, so
+  // rmse(A, ref) <= sqrt(2 mse(A, B) + one 8-bit level^2) + deviation (k = 2 on the noise's RMSE,
+  // as tests/renderer/stability/stress_scene.hpp), where the deviation of the estimator's mean is
+  // for I-PBR at most 2^-10 (the CPU back end ends a ray under a transmittance of 1/1024; GL
+  // differs by float rounding only) and for O-PBR its footprint-bias plateau on this scene,
+  // measured 0.0094 (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 512, GL on llvmpipe, 2026-12-21),
+  // rounded up to the next 0.001 plus 0.001: 0.011.
+  const auto reference = renderer::readImage(exr);
+  struct Method {
+    const char* name;
+    const char* options;
+    double deviation;
+  };
+  for (const Method& m : {Method{"ipbr", "--ensembles 16", 1.0 / 1024.0}, Method{"opbr", "--lr 16", 0.011}}) {
+    std::vector<renderer::Image> images;
+    for (const char* seed : {"1", "2"}) {
+      const auto out = (dir / (std::string(m.name) + seed + ".exr")).string();
+      r = runCommand(apbrCommand(std::string("render --renderer ") + m.name + " " + m.options + " --seed " + seed +
+                                 " --dataset " + store + " --step 1 --tf rbc --tf platelet --size 64x48 --out " + out));
+      ASSERT_EQ(r.exitCode, 0) << r.output;
+      EXPECT_NE(r.output.find(std::string(m.name) + " 64x48"), std::string::npos) << "rendered by " << m.name << ": " << r.output;
+      images.push_back(renderer::readImage(out));
+    }
+    const double seedToSeed = renderer::compareImages(images[0], images[1]).rmse;
+    EXPECT_GT(seedToSeed, 0.0) << m.name << ": another seed gives another image";
+    const double level = 1.0 / 255.0;
+    const double bound = std::sqrt(2.0 * seedToSeed * seedToSeed + level * level) + m.deviation;
+    const double rmse = renderer::compareImages(images[0], reference).rmse;
+    std::printf("%s: RMSE %.4f against the reference, seed-to-seed %.4f, bound %.4f\n", m.name, rmse, seedToSeed, bound);
+    EXPECT_LE(rmse, bound) << m.name;
+  }
 }
 
 TEST(ApbrCli, RenderIsDeterministic) {
@@ -72,11 +124,34 @@ TEST(ApbrCli, CameraFileIsUsed) {
   test::TempDir dir;
   const auto store = (dir / "scene.zarr").string();
   ASSERT_EQ(runCommand(apbrCommand("synth --out " + store + " --dims 48,24,24 --steps 1")).exitCode, 0);
-  // Looking away from the data: nothing but background.
-  std::ofstream(dir / "away.json") << R"({"eye": [24, 12, 100], "target": [24, 12, 200], "up": [0, 1, 0]})";
-  ASSERT_EQ(runCommand(apbrCommand("render --dataset " + store + " --size 32x32 --camera " + (dir / "away.json").string() +
-                            " --no-meshes --out " + (dir / "away.exr").string())).exitCode, 0);
-  EXPECT_EQ(coveredPixels(renderer::readImage((dir / "away.exr").string()), 0.0f), 0u);
+  auto render = [&](const std::string& name, const std::string& camera) {
+    std::ofstream(dir / (name + ".json")) << camera;
+    const auto r = runCommand(apbrCommand("render --dataset " + store + " --size 32x32 --camera " +
+                                          (dir / (name + ".json")).string() + " --no-meshes --out " +
+                                          (dir / (name + ".exr")).string()));
+    EXPECT_EQ(r.exitCode, 0) << r.output;
+    return renderer::readImage((dir / (name + ".exr")).string());
+  };
+  // The box is [0, 23.5] x [0, 11.5] x [0, 11.5] (48 x 24 x 24 voxels of 0.5). Orthographic views
+  // straight down z, 40 units high over 32 pixels (0.8 pixels per unit), camera right +x and up
+  // +y (row 0 at the top): the camera moved by (+5, -2.5) shows the same image moved by -4
+  // columns and -2 rows, the box inside both views. Whole pixels, so every ray of one view is a
+  // ray of the other (up to float rounding of the ray origins) and the opacity centroid moves by
+  // exactly that (measured: to within 0.001 pixels), hence 0.05.
+  const auto centred = render("centred", R"({"eye": [11.75, 5.75, 60], "target": [11.75, 5.75, 0], "up": [0, 1, 0],
+      "projection": "orthographic", "ortho_height": 40})");
+  const auto moved = render("moved", R"({"eye": [16.75, 3.25, 60], "target": [16.75, 3.25, 0], "up": [0, 1, 0],
+      "projection": "orthographic", "ortho_height": 40})");
+  EXPECT_GT(coveredPixels(centred), 20u) << "the cells are in view";
+  const auto a = opacityCentroid(centred), b = opacityCentroid(moved);
+  ASSERT_TRUE(a && b) << "an empty image has no centroid";
+  std::printf("centroid (%.3f, %.3f) -> (%.3f, %.3f)\n", a->first, a->second, b->first, b->second);
+  EXPECT_NEAR(b->first - a->first, -4.0, 0.05) << "columns";
+  EXPECT_NEAR(b->second - a->second, -2.0, 0.05) << "rows";
+  // Centred on the box's middle, the cells' centroid is within the box's image (18.8 x 9.2
+  // pixels about the image centre).
+  EXPECT_NEAR(a->first, 16.0, 9.4);
+  EXPECT_NEAR(a->second, 16.0, 4.6);
 }
 
 TEST(ApbrCli, ErrorsExitNonZeroWithOneLineNamingTheProblem) {
@@ -200,7 +275,7 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto d = renderer::compareImages(renderer::readImage((dir / "ref.exr").string()),
                                          renderer::readImage((dir / "gpu.exr").string()));
-  EXPECT_GT(d.psnr, 50.0) << "float GPU against double CPU differ by rounding only";
+  EXPECT_GT(d.psnr, test::kExpectedEstimatorDb) << "float GPU against double CPU differ by rounding only";
 }
 
 TEST(ApbrCli, CpuBackendRendersBothMethodsAgainstTheReference) {

@@ -17,6 +17,15 @@ TEST_P(OpacityStress, EveryRendererIsFiniteAndAgreesWithTheReference) {
   // Near alpha 1 the medium is a hard surface: O-PBR's particles reach maxPerCell there (the
   // documented clamp; ensembles_and_caps_test.cpp checks the clipping itself).
   if (alpha > 0.9) o.opbr = OpbrCheck::Clamped;
+  // O-PBR bias bounds: the plateau (sqrt(mse(A, ref) - mse(A, B) / 2) at Lr 1024, llvmpipe,
+  // 2026-12-21, printed by APBR_OPBR_PLATEAU_LR=1024) rounded up to the next 0.001, plus 0.001
+  // for the plateau's own estimate; so in every case of this file. Alpha 0 draws nothing (bias
+  // 0); alpha 1e-9 a plateau of 2.5e-9; alpha 0.5 one of 0.0136.
+  o.opbrBias = alpha == 0.0 ? 0.0 : alpha < 1e-6 ? 0.001 : 0.015;
+  // 1 - 1e-9 is 1 in float: the GL TF holds alpha 1, so a ray's short entry segment gets a
+  // corrected alpha of 1 where the reference's 1 - (1e-9)^(dt / dtRef) is less (RMSE 0.0242,
+  // llvmpipe, 2026-12-21). Deterministic float representation, bounded at 0.03.
+  if (alpha == 1.0 - 1e-9) o.expectedRmse = 0.03;
   const Image reference = renderEveryWay(scene, scene.framingCamera(), o);
   if (alpha == 0.0) {
     // Nothing is emitted: the reference is exactly the (zero) background.
@@ -37,6 +46,38 @@ std::string alphaName(const ::testing::TestParamInfo<double>& p) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Alphas, OpacityStress, ::testing::Values(0.0, 1e-9, 0.5, 1.0 - 1e-9, 1.0), alphaName);
+
+/// The alpha-0.5 blob of OpacityStress rendered with the TF's opacity scaled by `factor` for the
+/// renderers under test (the reference keeps the true TF): the checks' verdicts.
+StressVerdict verdictWithOpacityError(double factor) {
+  StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
+  scene.layers[0].tf = StressScene::constantTf(0.5, 1.0);
+  StressOptions o;
+  o.opbrBias = 0.015; // as in OpacityStress
+  o.biasedOpacity = factor;
+  StressVerdict verdict;
+  renderEveryWay(scene, scene.framingCamera(), o, &verdict);
+  return verdict;
+}
+
+TEST(BoundPower, AOnePercentOpacityErrorFailsTheExpectedEstimatorsBound) {
+  APBR_REQUIRE_RESOURCE(Gpu::get() != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+  // Measured: RMSE about 1.3e-3 against the bound of 1e-5. The stochastic checks at N = 16 cannot
+  // see 1% (about 0.003 per pixel under a noise of 0.08 per pixel; APBR_TEST_OPACITY_SCALE=0.99
+  // fails the expected estimator's bound in 18 of the 19 cases with opacity, the stochastic
+  // checks in 2).
+  EXPECT_FALSE(verdictWithOpacityError(0.99).expected);
+}
+
+TEST(BoundPower, AFortyPercentOpacityErrorFailsTheStochasticBounds) {
+  APBR_REQUIRE_RESOURCE(Gpu::get() != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+  // At N = Lr = 16 the noise is about 0.08 per pixel: what the mean-alpha score sees is an error
+  // of one sign over the image, measured at 25% as 11 (I-PBR) and 6.4 (O-PBR, beyond its bias
+  // allowance) standard errors against the bound of 5; 40% leaves the O-PBR check room.
+  const StressVerdict v = verdictWithOpacityError(0.6);
+  EXPECT_FALSE(v.stochastic);
+  EXPECT_FALSE(v.opbr);
+}
 
 TEST(OpacityStress, AlphaZeroGivesExactlyTheBackgroundOnTheGpu) {
   Gpu* gpu = Gpu::get();
@@ -71,12 +112,16 @@ TEST(VoxelStress, MissingVoxelsRenderAsEmptyEverywhere) {
   StressScene scene(kDims, glm::dvec3(1.0), [](const Index3& v) {
     return (v[0] + v[1] + v[2]) % 3 == 0 ? kNaN : StressScene::blob(v, kDims);
   });
-  renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.004; // plateau 0.0022
+  renderEveryWay(scene, scene.framingCamera(), o);
 }
 
 TEST(VoxelStress, AllMissingVoxelsGiveTheBackground) {
   StressScene scene(kDims, glm::dvec3(1.0), [](const Index3&) { return kNaN; });
-  const Image reference = renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.0; // nothing to draw: O-PBR is exactly the background
+  const Image reference = renderEveryWay(scene, scene.framingCamera(), o);
   for (float v : reference.rgba) ASSERT_EQ(v, 0.0f);
 }
 
@@ -88,7 +133,9 @@ TEST(VoxelStress, InfiniteVoxelsTakeTheTransferFunctionsEndValues) {
     if ((v[0] + v[1] * 5 + v[2] * 3) % 7 == 0) return -kInf;
     return StressScene::blob(v, kDims);
   });
-  renderEveryWay(scene, scene.framingCamera());
+  StressOptions o;
+  o.opbrBias = 0.012; // plateau 0.0109
+  renderEveryWay(scene, scene.framingCamera(), o);
 }
 
 TEST(VoxelStress, ConstantFieldsHaveZeroGradientsAndAgree) {
@@ -96,7 +143,9 @@ TEST(VoxelStress, ConstantFieldsHaveZeroGradientsAndAgree) {
     SCOPED_TRACE(value);
     StressScene scene(kDims, glm::dvec3(1.0), [value](const Index3&) { return value; });
     scene.layers[0].tf = StressScene::constantTf(0.3, 1.0);
-    renderEveryWay(scene, scene.framingCamera());
+    StressOptions o;
+    o.opbrBias = value == 1.0 ? 0.011 : 0.010; // plateaus 0.0088, 0.0087, 0.0096
+    renderEveryWay(scene, scene.framingCamera(), o);
   }
 }
 

@@ -162,6 +162,8 @@ struct OpbrRate {
   double generationSeconds, coldCpuSeconds;
   std::int64_t bytes;
   double projectionSeconds = 0.0;
+  double projectionCpuSeconds = 0.0;
+  double generationCpuSeconds = 0.0; // the cold frame's CPU time less a warm frame's
 };
 
 /// The reference image of the request's view, with its row of the table.
@@ -202,7 +204,11 @@ void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, 
   std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", s.label, shadingName, percentile(times, 0.5),
               percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
               static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
-  if (s.method == Method::Opbr) opbrRates.back().projectionSeconds = percentile(times, 0.5);
+  if (s.method == Method::Opbr) {
+    opbrRates.back().projectionSeconds = percentile(times, 0.5);
+    opbrRates.back().projectionCpuSeconds = percentile(cpuTimes, 0.5);
+    opbrRates.back().generationCpuSeconds = opbrRates.back().coldCpuSeconds - percentile(cpuTimes, 0.5);
+  }
   std::fflush(stdout);
 }
 
@@ -217,6 +223,14 @@ void printOpbrRates(const std::vector<OpbrRate>& opbrRates) {
       std::printf("the sets of the frame before reused, ");
     std::printf("projected in %.4f s a frame (%.1f M particles/s)\n", r.projectionSeconds,
                 double(r.particles) / r.projectionSeconds / 1e6);
+    // On a machine shared with other work the wall time depends on the load; CPU seconds (all
+    // threads) far less: the rates per CPU second, and what they make on 2 fully used cores.
+    if (r.generationSeconds > 0.0 && r.generationCpuSeconds > 0.0)
+      std::printf("  generation %.3f CPU s: %.1f M particles per CPU s (%.1f M/s on 2 cores)\n", r.generationCpuSeconds,
+                  double(r.particles) / r.generationCpuSeconds / 1e6, 2.0 * double(r.particles) / r.generationCpuSeconds / 1e6);
+    std::printf("  projection %.4f CPU s a frame: %.1f M particles per CPU s (%.1f M/s on 2 cores)\n",
+                r.projectionCpuSeconds, double(r.particles) / r.projectionCpuSeconds / 1e6,
+                2.0 * double(r.particles) / r.projectionCpuSeconds / 1e6);
   }
 }
 

@@ -50,15 +50,19 @@ apbr_renderer_component(synth DEPS apbr_renderer_store)
 apbr_renderer_component(reference DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame)
 target_link_libraries(apbr_renderer_reference PRIVATE embree)
 
-apbr_renderer_component(particles DEPS apbr_renderer_store)
+# The CPU particle generator (cell ranges vectorised through Highway).
+find_package(HWY REQUIRED)
+apbr_renderer_component(particles DEPS apbr_renderer_store hwy::hwy)
 # The adaptive controller (APBR's decisions and frame loop, its background threads), GL-free: it
 # drives a back end through ProgressiveBackend (src/adaptive/progressive_backend.hpp).
 apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles)
 # The CPU back end (threads through oneTBB, SIMD through Highway); reuses the reference's Embree
 # mesh scene and the particle generator.
 find_package(TBB REQUIRED)
-find_package(HWY REQUIRED)
 apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles TBB::tbb hwy::hwy)
+# The SIMD splat gives the scalar splat's fragments bit for bit: no multiply-adds fused by the
+# compiler in its AVX2 / AVX-512 targets (the scalar code, built for baseline x86-64, has none).
+set_source_files_properties(src/cpu/opbr_projector_simd.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles
                         apbr_renderer_adaptive)

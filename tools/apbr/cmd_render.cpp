@@ -7,6 +7,7 @@
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
+#include "apbr/renderer/particle_radius.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/renderer.hpp"
 #include "apbr/renderer/zarr_store.hpp"
@@ -133,9 +134,17 @@ public:
     request_.settings = frameSettings(o, base);
   }
 
+  /// Along a path the automatic O-PBR radius follows the camera distance, so every frame would
+  /// make new particle sets: rounded as the adaptive controller rounds it (particle_radius.hpp),
+  /// the frames of one step and radius bucket reuse the back end's sets.
+  void bucketAutomaticRadius() { bucketRadius_ = true; }
+
   renderer::Image render(std::int64_t step, const renderer::Camera& camera) {
     request_.scene.step = step;
     request_.camera = camera;
+    if (bucketRadius_ && o_.radius <= 0.0)
+      request_.settings.particles.radius = renderer::bucketParticleRadius(renderer::defaultParticleRadius(
+          camera, request_.settings.base.width, request_.settings.base.height, cache_.source().info().grid));
     request_.settings.frame = frame_++;
     renderer::FrameStats stats;
     renderer::Image image = renderer_->render(request_, &stats);
@@ -151,6 +160,7 @@ private:
   std::unique_ptr<renderer::Renderer> renderer_; // after the context and account: destroyed before them
   renderer::FrameRequest request_;
   std::uint32_t frame_ = 0;
+  bool bucketRadius_ = false;
 };
 
 } // namespace
@@ -236,6 +246,7 @@ Command renderCommand() {
       const auto path = renderer::cameraPathFromJson(j);
       for (const auto& key : path.keyframes) checkStep(key.step);
       std::filesystem::create_directories(o->out);
+      frames.bucketAutomaticRadius();
       for (std::int64_t i = 0; i < path.frames; ++i) {
         const auto frame = path.frame(i);
         char name[32];

@@ -1,6 +1,8 @@
 #include "cpu/opbr_projector.hpp"
 
 #include "core/random.hpp"
+#include "cpu/opbr_projector_simd.hpp"
+#include "particles/generation_plan.hpp"
 
 #include <tbb/parallel_for.h>
 
@@ -10,6 +12,7 @@
 #include <bit>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <limits>
 
 namespace apbr::renderer::cpu {
@@ -146,14 +149,33 @@ struct ParticleSets::Key {
   bool operator==(const Key&) const = default;
 };
 
+struct ParticleSets::Entry {
+  Key key;
+  std::vector<ParticleSet> sets;
+  std::int64_t bytes = 0;
+};
+
 ParticleSets::ParticleSets(GpuMemoryAccount& account) : account_(account) {}
 ParticleSets::~ParticleSets() { release(); }
 
+const std::vector<ParticleSet>& ParticleSets::sets() const {
+  static const std::vector<ParticleSet> none;
+  return entries_.empty() ? none : entries_.front().sets;
+}
+
+std::int64_t ParticleSets::bytes() const {
+  std::int64_t total = 0;
+  for (const Entry& e : entries_) total += e.bytes;
+  return total;
+}
+
+void ParticleSets::dropLeastRecent() {
+  if (entries_.back().bytes > 0) account_.release(GpuMemoryUse::Particles, entries_.back().bytes);
+  entries_.pop_back();
+}
+
 void ParticleSets::release() {
-  sets_.clear();
-  if (bytes_ > 0) account_.release(GpuMemoryUse::Particles, bytes_);
-  bytes_ = 0;
-  key_.reset();
+  while (!entries_.empty()) dropLeastRecent();
 }
 
 void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& occupancy, double radius, int count,
@@ -172,38 +194,53 @@ void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& oc
   key.seed = request.settings.seed;
   key.maxPerCell = request.settings.particles.maxPerCell;
   key.maxParticles = request.settings.particles.maxParticles;
-  if (!key_ || !(*key_ == key)) release();
-
-  ParticleGenerationSettings generation;
-  generation.radius = radius;
-  generation.maxPerCell = key.maxPerCell;
-  generation.maxParticles = key.maxParticles;
-  generation.seed = key.seed;
-  generation.threads = threads;
-  const auto started = std::chrono::steady_clock::now();
-  try {
-    while (static_cast<int>(sets_.size()) < count) {
-      ParticleSet set = generateParticles(*request.scene.bricks, request.scene.step, request.scene.layers, occupancy,
-                                          static_cast<int>(sets_.size()), generation);
-      const auto bytes = static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
-      account_.charge(GpuMemoryUse::Particles, bytes); // throws GpuBudgetExceeded
-      bytes_ += bytes;
-      sets_.push_back(std::move(set));
-    }
-  } catch (...) {
-    release(); // nothing stays charged
-    throw;
+  const auto found = std::find_if(entries_.begin(), entries_.end(), [&](const Entry& e) { return e.key == key; });
+  if (found != entries_.end()) {
+    entries_.splice(entries_.begin(), entries_, found); // most recently used
+  } else {
+    entries_.push_front(Entry{std::move(key), {}, 0});
+    while (entries_.size() > kMaxKeys) dropLeastRecent();
   }
-  key_ = std::make_unique<Key>(std::move(key));
-  stats.generationSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  Entry& entry = entries_.front();
+
+  const auto started = std::chrono::steady_clock::now();
+  const int have = static_cast<int>(entry.sets.size());
+  if (have < count) {
+    try {
+      const particles::GenerationPlan plan =
+          particles::makeGenerationPlan(*entry.key.source, request.scene.step, request.scene.layers, occupancy, radius,
+                                        entry.key.maxPerCell, entry.key.maxParticles);
+      std::vector<ParticleSet> made =
+          particles::generateSets(*request.scene.bricks, request.scene.step, plan, have, count - have, entry.key.seed, threads);
+      for (ParticleSet& set : made) {
+        const auto setBytes = static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
+        for (;;) {
+          try {
+            account_.charge(GpuMemoryUse::Particles, setBytes); // throws GpuBudgetExceeded
+            break;
+          } catch (const GpuBudgetExceeded&) {
+            if (entries_.size() == 1) throw;
+            dropLeastRecent(); // another key's sets make room
+          }
+        }
+        entry.bytes += setBytes;
+        entry.sets.push_back(std::move(set));
+      }
+    } catch (...) {
+      release(); // nothing stays charged
+      throw;
+    }
+  }
+  stats.generationSeconds =
+      have < count ? std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count() : 0.0;
   stats.particles = 0;
   for (int e = 0; e < count; ++e) {
-    const ParticleSet& s = sets_[static_cast<std::size_t>(e)];
+    const ParticleSet& s = entry.sets[static_cast<std::size_t>(e)];
     stats.particles += static_cast<std::int64_t>(s.particles.size());
     stats.cappedCells += s.cappedCells;
     stats.particleCapReached = stats.particleCapReached || s.capReached;
   }
-  stats.particleBytes = bytes_;
+  stats.particleBytes = bytes();
 }
 
 namespace {
@@ -251,18 +288,34 @@ MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int e
   return surfaces;
 }
 
+/// One chunk's fragments as columns (opbr_projector_simd.hpp), with room for a SIMD step more.
+struct ChunkFragments {
+  std::vector<std::uint32_t> depthBits, index, pixel, tile, large;
+  std::size_t count = 0;
+  void reserve(std::size_t n) {
+    if (depthBits.size() >= n) return;
+    for (auto* v : {&depthBits, &index, &pixel, &tile}) v->resize(n);
+  }
+  FragmentColumns columns(std::size_t at) {
+    return {depthBits.data() + at, index.data() + at, pixel.data() + at, tile.data() + at};
+  }
+};
+
 /// One set's fragments binned by screen tile: chunk c's fragments of tile t are
 /// sorted[c][offsets[c][t] .. offsets[c][t + 1]) (a counting sort per chunk). The buffers are
 /// kept across sets: after the first set nothing is allocated.
 struct TileBins {
-  std::vector<std::vector<Fragment>> unsorted, sorted;
+  std::vector<ChunkFragments> unsorted;
+  std::vector<std::vector<Fragment>> sorted;
   std::vector<std::vector<std::uint32_t>> offsets;
   std::size_t chunks = 0;
 };
 
-/// Splats set `e` and bins its fragments; returns how many there are.
+/// Splats set `e` and bins its fragments; returns how many there are. The particles with a
+/// footprint under a pixel go through the SIMD kernel, the others (and a chunk's tail shorter
+/// than a SIMD step) through the scalar splat; both give the same fragments.
 std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, std::uint32_t seed, float radius,
-                    int width, int tilesX, std::size_t tileCount, TileBins& bins) {
+                    int width, int tilesX, std::size_t tileCount, bool simd, TileBins& bins) {
   const std::size_t count = set.particles.size();
   bins.chunks = (count + kChunk - 1) / kChunk;
   if (bins.unsorted.size() < bins.chunks) {
@@ -270,27 +323,60 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
     bins.sorted.resize(bins.chunks);
     bins.offsets.resize(bins.chunks);
   }
+  SplatCamera camera;
+  std::memcpy(camera.clipFromWorld, &pc.clipFromWorld[0][0], sizeof camera.clipFromWorld);
+  for (int a = 0; a < 3; ++a) {
+    camera.eye[a] = pc.eye[a];
+    camera.forward[a] = pc.forward[a];
+  }
+  camera.nearPlane = pc.nearPlane;
+  camera.focal = pc.focal;
+  camera.radius = radius;
+  camera.perspective = pc.perspective;
+  camera.width = pc.width;
+  camera.height = pc.height;
+  camera.tilesX = tilesX;
+  camera.tileShift = std::countr_zero(static_cast<unsigned>(kTileSide));
+  camera.ensemble = static_cast<std::uint32_t>(e);
+  camera.seed = seed;
+  const std::size_t lanes = splatLanes();
   tbb::parallel_for(std::size_t{0}, bins.chunks, [&](std::size_t c) {
-    std::vector<Fragment>& out = bins.unsorted[c];
-    out.clear();
-    const std::size_t end = std::min(count, (c + 1) * kChunk);
-    for (std::size_t i = c * kChunk; i < end; ++i)
-      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius,
-            [&](int x, int y, std::uint64_t key) {
-              out.push_back({key, static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x)});
-            });
+    ChunkFragments& out = bins.unsorted[c];
+    const std::size_t begin = c * kChunk, end = std::min(count, (c + 1) * kChunk);
+    const std::size_t vectorEnd = simd ? begin + (end - begin) / lanes * lanes : begin;
+    out.reserve(end - begin + lanes);
+    out.large.resize(end - begin + lanes);
+    std::size_t large = 0;
+    out.count = vectorEnd == begin ? 0 : splatSubPixel(camera, set.particles.data(), static_cast<std::uint32_t>(begin),
+                              static_cast<std::uint32_t>(vectorEnd), out.columns(0), out.large.data(), large);
+    auto emit = [&](int x, int y, std::uint64_t key) {
+      if (out.count == out.depthBits.size()) {
+        const std::size_t grown = 2 * out.count;
+        for (auto* v : {&out.depthBits, &out.index, &out.pixel, &out.tile}) v->resize(grown);
+      }
+      out.depthBits[out.count] = static_cast<std::uint32_t>(key >> 32);
+      out.index[out.count] = static_cast<std::uint32_t>(key);
+      out.pixel[out.count] = static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x);
+      out.tile[out.count] = static_cast<std::uint32_t>(y / kTileSide) * static_cast<std::uint32_t>(tilesX) +
+                            static_cast<std::uint32_t>(x / kTileSide);
+      ++out.count;
+    };
+    for (std::size_t k = 0; k < large; ++k) {
+      const std::uint32_t i = out.large[k];
+      splat(pc, set.particles[i], i, static_cast<std::uint32_t>(e), seed, radius, emit);
+    }
+    for (std::size_t i = vectorEnd; i < end; ++i)
+      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius, emit);
+
     std::vector<std::uint32_t>& start = bins.offsets[c];
     start.assign(tileCount + 1, 0);
-    auto tileOf = [&](const Fragment& f) {
-      const std::uint32_t x = f.pixel % static_cast<std::uint32_t>(width), y = f.pixel / static_cast<std::uint32_t>(width);
-      return static_cast<std::size_t>((y / kTileSide) * static_cast<std::uint32_t>(tilesX) + x / kTileSide);
-    };
-    for (const Fragment& f : out) ++start[tileOf(f) + 1];
+    for (std::size_t f = 0; f < out.count; ++f) ++start[out.tile[f] + 1];
     for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
     std::vector<Fragment>& sorted = bins.sorted[c];
-    sorted.resize(out.size());
+    sorted.resize(out.count);
     std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
-    for (const Fragment& f : out) sorted[fill[tileOf(f)]++] = f;
+    for (std::size_t f = 0; f < out.count; ++f)
+      sorted[fill[out.tile[f]]++] = {(static_cast<std::uint64_t>(out.depthBits[f]) << 32) | out.index[f], out.pixel[f]};
   });
   std::int64_t fragments = 0;
   for (std::size_t c = 0; c < bins.chunks; ++c) fragments += static_cast<std::int64_t>(bins.sorted[c].size());
@@ -298,15 +384,47 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
 }
 
 /// The colour of particle `index` of `set`: its layer's TF at its scalar, shaded with its normal.
-glm::vec3 particleColour(const FrameSetup& setup, const ParticleSet& set, std::uint32_t index, const glm::vec3& direction) {
+/// The TF colour of every 16-bit scalar code of each layer, for one quantisation per layer
+/// (the sets of one key share it): a lookup per pixel and set instead of a TF evaluation.
+struct ColourTables {
+  std::vector<ScalarQuantisation> quantisation;
+  std::vector<std::vector<glm::vec3>> colour; // [layer][code]
+};
+
+ColourTables makeColourTables(const FrameSetup& setup, const ParticleSet& set) {
+  ColourTables t;
+  t.quantisation = set.quantisation;
+  t.colour.resize(set.quantisation.size());
+  tbb::parallel_for(std::size_t{0}, set.quantisation.size(), [&](std::size_t l) {
+    t.colour[l].resize(std::size_t{1} << 16);
+    for (std::uint32_t code = 0; code < (1u << 16); ++code)
+      t.colour[l][code] = setup.tfs[l].colour(set.quantisation[l].decode(code));
+  });
+  return t;
+}
+
+/// The unit normal of every 16-bit normal code (particleNormal), zero for "no normal".
+const std::vector<glm::vec3>& normalTable() {
+  static const std::vector<glm::vec3> table = [] {
+    std::vector<glm::vec3> t(std::size_t{1} << 16);
+    for (std::uint32_t code = 0; code < (1u << 16); ++code) t[code] = normalOf(code << 16);
+    return t;
+  }();
+  return table;
+}
+
+glm::vec3 particleColour(const FrameSetup& setup, const ColourTables& tables, const ParticleSet& set, std::uint32_t index,
+                         const glm::vec3& direction) {
   std::size_t layer = 0;
   for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
     if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
   const std::uint32_t attributes = set.particles[index].attributes;
-  const float value = set.quantisation[layer].decode(particleScalarCode(attributes));
-  glm::vec3 c = setup.tfs[layer].colour(value);
+  const ScalarQuantisation& q = set.quantisation[layer];
+  const ScalarQuantisation& tq = tables.quantisation[layer];
+  const std::uint32_t code = particleScalarCode(attributes);
+  glm::vec3 c = q == tq ? tables.colour[layer][code] : setup.tfs[layer].colour(q.decode(code));
   if (!setup.shading) return c;
-  const glm::vec3 n = normalOf(attributes);
+  const glm::vec3 n = normalTable()[attributes >> 16];
   const float length = glm::length(n);
   if (!(length > 0.0f)) return c * (setup.ambient + setup.diffuse);
   const float nl = std::min(std::abs(glm::dot(n / length, direction)), 1.0f);
@@ -321,8 +439,8 @@ struct Resolve {
 };
 
 /// Depth test and resolve of set `e` in one tile (a tile's pixels are one task's alone).
-void resolveTile(const FrameSetup& setup, const ProjectionCamera& pc, const ParticleSet& set, int e,
-                 const MeshSurfaces& surfaces, const TileBins& bins, std::size_t tile, int width, int height,
+void resolveTile(const FrameSetup& setup, const ColourTables& tables, const ProjectionCamera& pc, const ParticleSet& set,
+                 int e, const MeshSurfaces& surfaces, const TileBins& bins, std::size_t tile, int width, int height,
                  int tilesX, Resolve& out) {
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
   const glm::vec4 background(setup.request->settings.base.background);
@@ -350,7 +468,7 @@ void resolveTile(const FrameSetup& setup, const ProjectionCamera& pc, const Part
       const float t = std::bit_cast<float>(static_cast<std::uint32_t>(out.winners[p] >> 32));
       glm::vec4 rgba;
       if (index != 0xffffffffu)
-        rgba = glm::vec4(particleColour(setup, set, index, pc.directions[p]), 1.0f);
+        rgba = glm::vec4(particleColour(setup, tables, set, index, pc.directions[p]), 1.0f);
       else if (t < std::numeric_limits<float>::infinity())
         rgba = glm::vec4(surfaces.colour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
       else
@@ -376,12 +494,14 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
   Resolve out{std::vector<glm::vec4>(pixels, glm::vec4(0.0f)),
               std::vector<float>(pixels, std::numeric_limits<float>::infinity()), std::vector<std::uint64_t>(pixels)};
   TileBins bins;
+  const ColourTables tables = sets.empty() || ensembles < 1 ? ColourTables{} : makeColourTables(setup, sets.front());
   std::int64_t fragments = 0;
   for (int e = 0; e < ensembles; ++e) {
     const ParticleSet& set = sets[static_cast<std::size_t>(e)];
-    fragments += binSet(pc, set, e, settings.seed, static_cast<float>(radiusWorld), width, tilesX, tileCount, bins);
+    fragments += binSet(pc, set, e, settings.seed, static_cast<float>(radiusWorld), width, tilesX, tileCount, setup.simd,
+                        bins);
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
-      resolveTile(setup, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
+      resolveTile(setup, tables, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
     });
   }
   if (projected) *projected = fragments;

@@ -7,33 +7,45 @@
 #include "apbr/renderer/renderer.hpp"
 #include "cpu/ray_caster.hpp"
 
+#include <list>
 #include <memory>
 #include <optional>
 #include <vector>
 
 namespace apbr::renderer::cpu {
 
-/// The Lr sets of the last O-PBR frame, charged to the account as GpuMemoryUse::Particles.
+/// The particle sets of the last few O-PBR keys (what the sets depend on: source, step, each
+/// layer's field, opacity and dtRef, radius, seed and caps; the TF's colour is applied at
+/// projection), so that a camera path which comes back to a step or a radius finds its sets
+/// again. At most kMaxKeys keys are kept, the least recently used dropped first, and every
+/// particle is charged to the account as GpuMemoryUse::Particles: a charge that does not fit
+/// drops the other keys' sets first, and fails (holding nothing) only when it does not fit alone.
 class ParticleSets {
 public:
+  static constexpr std::size_t kMaxKeys = 4;
+
   explicit ParticleSets(GpuMemoryAccount& account);
   ~ParticleSets();
   ParticleSets(const ParticleSets&) = delete;
   ParticleSets& operator=(const ParticleSets&) = delete;
 
-  /// Makes `count` sets resident for the request (generating what is not there yet); the
-  /// stats get the particle count, bytes, caps and the generation time.
+  /// Makes `count` sets resident for the request (generating, in one pass over the bricks, the
+  /// ones not there yet); the stats get the particle count, bytes, caps and the generation time.
   void prepare(const FrameRequest& request, const BrickOccupancy& occupancy, double radius, int count, int threads,
                FrameStats& stats);
-  const std::vector<ParticleSet>& sets() const { return sets_; }
+  /// The sets of the last prepare.
+  const std::vector<ParticleSet>& sets() const;
+  /// Keys whose sets are held, and their bytes.
+  std::size_t keys() const { return entries_.size(); }
+  std::int64_t bytes() const;
   void release();
 
 private:
   struct Key;
+  struct Entry;
+  void dropLeastRecent(); // the last entry's sets, released from the account
   GpuMemoryAccount& account_;
-  std::unique_ptr<Key> key_;
-  std::vector<ParticleSet> sets_;
-  std::int64_t bytes_ = 0;
+  std::list<Entry> entries_; // most recently used first
 };
 
 /// Renders the request's O-PBR image from `sets` (the first `ensembles` of them): per set, the

@@ -152,40 +152,64 @@ inline std::uint32_t saturatingCount(float k) {
 /// rejection method for generating Poisson random variables", Insurance: Mathematics and
 /// Economics 12, 1993), exact and about 1.1 tries of two uniforms whatever the mean. A mean of
 /// zero draws nothing (the stream is not advanced), so empty cells cost no hashing.
-inline std::uint32_t poissonCount(float mean, RandomStream& rng) {
-  if (!(mean > 0.0f)) return 0;
-  // An infinite mean (the extinction overflowed float) has no finite draw: saturate, drawing nothing.
-  if (std::isinf(mean)) return 0xFFFFFFFFu;
-  if (mean < kPtrsMinMean) {
-    const float u = rng.uniform();
-    float p = std::exp(-mean);
-    float cumulative = p;
-    int k = 0;
-    while (u >= cumulative && k < kInversionLimit) {
-      ++k;
-      p *= mean / static_cast<float>(k);
-      cumulative += p;
+///
+/// The terms that depend on the mean alone (exp(-mean); PTRS's constants) are computed once
+/// when the sampler is made: a cell draws one count per particle set from the same mean.
+class PoissonSampler {
+public:
+  explicit PoissonSampler(float mean) : mean_(mean) {
+    if (!(mean > 0.0f) || std::isinf(mean)) return;
+    if (mean < kPtrsMinMean) {
+      expNegMean_ = std::exp(-mean);
+      return;
     }
-    return static_cast<std::uint32_t>(k);
+    slam_ = std::sqrt(mean);
+    loglam_ = std::log(mean);
+    b_ = 0.931f + 2.53f * slam_;
+    a_ = -0.059f + 0.02483f * b_;
+    invAlpha_ = 1.1239f + 1.1328f / (b_ - 3.4f);
+    vr_ = 0.9277f - 3.6224f / (b_ - 2.0f);
+    logInvAlpha_ = std::log(invAlpha_);
   }
-  const float slam = std::sqrt(mean), loglam = std::log(mean);
-  const float b = 0.931f + 2.53f * slam;
-  const float a = -0.059f + 0.02483f * b;
-  const float invAlpha = 1.1239f + 1.1328f / (b - 3.4f);
-  const float vr = 0.9277f - 3.6224f / (b - 2.0f);
-  for (int i = 0; i < kPtrsTries; ++i) {
-    const float u = rng.uniform() - 0.5f;
-    const float v = rng.uniform();
-    const float us = 0.5f - std::abs(u);
-    if (!(us > 0.0f)) continue; // u = -0.5 exactly: the transform is singular there
-    const float k = std::floor((2.0f * a / us + b) * u + mean + 0.43f);
-    if (us >= 0.07f && v <= vr) return saturatingCount(k);
-    if (k < 0.0f || (us < 0.013f && v > us)) continue;
-    if (std::log(v) + std::log(invAlpha) - std::log(a / (us * us) + b) <= -mean + k * loglam - logFactorial(k))
-      return saturatingCount(k);
+
+  std::uint32_t draw(RandomStream& rng) const {
+    const float mean = mean_;
+    if (!(mean > 0.0f)) return 0;
+    // An infinite mean (the extinction overflowed float) has no finite draw: saturate, drawing nothing.
+    if (std::isinf(mean)) return 0xFFFFFFFFu;
+    if (mean < kPtrsMinMean) {
+      const float u = rng.uniform();
+      float p = expNegMean_;
+      float cumulative = p;
+      int k = 0;
+      while (u >= cumulative && k < kInversionLimit) {
+        ++k;
+        p *= mean / static_cast<float>(k);
+        cumulative += p;
+      }
+      return static_cast<std::uint32_t>(k);
+    }
+    for (int i = 0; i < kPtrsTries; ++i) {
+      const float u = rng.uniform() - 0.5f;
+      const float v = rng.uniform();
+      const float us = 0.5f - std::abs(u);
+      if (!(us > 0.0f)) continue; // u = -0.5 exactly: the transform is singular there
+      const float k = std::floor((2.0f * a_ / us + b_) * u + mean + 0.43f);
+      if (us >= 0.07f && v <= vr_) return saturatingCount(k);
+      if (k < 0.0f || (us < 0.013f && v > us)) continue;
+      if (std::log(v) + logInvAlpha_ - std::log(a_ / (us * us) + b_) <= -mean + k * loglam_ - logFactorial(k))
+        return saturatingCount(k);
+    }
+    return saturatingCount(std::floor(mean + 0.5f));
   }
-  return saturatingCount(std::floor(mean + 0.5f));
-}
+
+private:
+  float mean_;
+  float expNegMean_ = 0.0f;
+  float slam_ = 0.0f, loglam_ = 0.0f, b_ = 0.0f, a_ = 0.0f, invAlpha_ = 0.0f, vr_ = 0.0f, logInvAlpha_ = 0.0f;
+};
+
+inline std::uint32_t poissonCount(float mean, RandomStream& rng) { return PoissonSampler(mean).draw(rng); }
 
 struct CellCounts {
   std::uint32_t kept = 0;
@@ -193,28 +217,48 @@ struct CellCounts {
   bool capped = false;
 };
 
-/// One cell's particles of one layer: `emit(indexPoint, value)` is called for each kept one, in
-/// draw order. Draw order per candidate: x, y, z of the position, then the thinning uniform.
-template <typename Emit>
-CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const GenerationPlan& plan, const LayerPlan& layer,
-                        std::uint32_t layerIndex, std::uint32_t ensemble, std::uint32_t seed, Emit&& emit) {
-  CellCounts counts;
-  float lo = 0.0f, hi = 0.0f;
-  if (!cellValueRange(b, cell, plan.dims, lo, hi)) return counts;
+/// What a cell's draws depend on besides the RNG key: its majorant and candidate mean. Made once
+/// per cell and used for every particle set (cellMajorant, or from ranges found another way).
+struct CellMajorant {
+  double sigmaMaxExact = 0.0;
+  float sigmaMax = 0.0f;
+  bool overflow = false; // the float majorant is inf: the thinning test runs in double
+  PoissonSampler count{0.0f};
+};
+
+/// The majorant of a cell whose voxels c-1 .. c+1 take valid values in [lo, hi]; false where
+/// the TF is zero there (the cell draws nothing).
+inline bool majorantOf(float lo, float hi, const GenerationPlan& plan, const LayerPlan& layer, CellMajorant& m) {
   const TransferFunction& tf = *layer.tf;
   const double majorantAlpha = tf.maxAlpha(lo, hi);
-  if (!(majorantAlpha > 0.0)) return counts;
-  const double sigmaMaxExact = TransferFunction::extinctionOf(majorantAlpha, tf.dtRef());
-  const float sigmaMax = static_cast<float>(sigmaMaxExact);
+  if (!(majorantAlpha > 0.0)) return false;
+  m.sigmaMaxExact = TransferFunction::extinctionOf(majorantAlpha, tf.dtRef());
+  m.sigmaMax = static_cast<float>(m.sigmaMaxExact);
   // Past float's range (dtRef below about 1e-37) the float thinning test inf < inf keeps nothing;
   // there the test runs in double, where the extinction is always finite (TransferFunction).
-  const bool overflow = std::isinf(sigmaMax);
-  const std::uint64_t linear =
-      (static_cast<std::uint64_t>(cell[2]) * static_cast<std::uint64_t>(plan.dims[1]) + static_cast<std::uint64_t>(cell[1])) *
-          static_cast<std::uint64_t>(plan.dims[0]) +
-      static_cast<std::uint64_t>(cell[0]);
+  m.overflow = std::isinf(m.sigmaMax);
+  m.count = PoissonSampler(m.sigmaMax * plan.meanScale);
+  return true;
+}
+
+/// The linear index of a cell, the first part of its RNG key.
+inline std::uint64_t cellLinear(const Index3& cell, const Index3& dims) {
+  return (static_cast<std::uint64_t>(cell[2]) * static_cast<std::uint64_t>(dims[1]) + static_cast<std::uint64_t>(cell[1])) *
+             static_cast<std::uint64_t>(dims[0]) +
+         static_cast<std::uint64_t>(cell[0]);
+}
+
+/// One cell's particles of one layer and one set, given its majorant: `emit(indexPoint, value)`
+/// is called for each kept one, in draw order. Draw order per candidate: x, y, z of the
+/// position, then the thinning uniform.
+template <typename Emit>
+CellCounts drawCell(const PaddedBrickView& b, const Index3& cell, std::uint64_t linear, const CellMajorant& m,
+                    const GenerationPlan& plan, const LayerPlan& layer, std::uint32_t layerIndex, std::uint32_t ensemble,
+                    std::uint32_t seed, Emit&& emit) {
+  CellCounts counts;
+  const TransferFunction& tf = *layer.tf;
   RandomStream rng(cellKey(linear, layerIndex, ensemble, seed));
-  const std::uint32_t n = poissonCount(sigmaMax * plan.meanScale, rng);
+  const std::uint32_t n = m.count.draw(rng);
   const std::uint32_t examined = std::min(n, plan.maxCandidates);
   counts.capped = n > plan.maxCandidates;
   const glm::vec3 corner = glm::vec3(static_cast<float>(cell[0]), static_cast<float>(cell[1]), static_cast<float>(cell[2])) - 0.5f;
@@ -228,11 +272,11 @@ CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const Gene
     const CellSample s = interpolateAt(b, p, plan.dims);
     if (!(s.weight > 0.0f)) continue;
     const double sigmaExact = TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef());
-    if (overflow) {
-      if (!(double(uKeep) * sigmaMaxExact < sigmaExact * double(s.weight))) continue;
+    if (m.overflow) {
+      if (!(double(uKeep) * m.sigmaMaxExact < sigmaExact * double(s.weight))) continue;
     } else {
       const float sigma = static_cast<float>(sigmaExact) * s.weight;
-      if (!(uKeep * sigmaMax < sigma)) continue;
+      if (!(uKeep * m.sigmaMax < sigma)) continue;
     }
     if (counts.kept == plan.maxPerCell) {
       counts.capped = true;
@@ -242,6 +286,18 @@ CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const Gene
     emit(p, s.value);
   }
   return counts;
+}
+
+/// One cell's particles of one layer: `emit(indexPoint, value)` is called for each kept one, in
+/// draw order (the majorant from the cell's own voxels, then drawCell).
+template <typename Emit>
+CellCounts generateCell(const PaddedBrickView& b, const Index3& cell, const GenerationPlan& plan, const LayerPlan& layer,
+                        std::uint32_t layerIndex, std::uint32_t ensemble, std::uint32_t seed, Emit&& emit) {
+  float lo = 0.0f, hi = 0.0f;
+  if (!cellValueRange(b, cell, plan.dims, lo, hi)) return {};
+  CellMajorant m;
+  if (!majorantOf(lo, hi, plan, layer, m)) return {};
+  return drawCell(b, cell, cellLinear(cell, plan.dims), m, plan, layer, layerIndex, ensemble, seed, emit);
 }
 
 } // namespace apbr::renderer::particles

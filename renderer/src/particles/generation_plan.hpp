@@ -74,6 +74,12 @@ void loadPaddedBrick(BrickCache& cache, std::int64_t step, const GenerationPlan&
 ParticleSet generateSet(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int ensemble, std::uint32_t seed,
                         int threads);
 
+/// Sets firstEnsemble .. firstEnsemble + count - 1 of a plan in one pass over the bricks (each
+/// brick's voxels and cell majorants found once for all of them); set i is the one
+/// generateSet(firstEnsemble + i) makes. Throws RequestError for a negative index or count < 1.
+std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int firstEnsemble,
+                                      int count, std::uint32_t seed, int threads);
+
 /// The RNG key of a cell: (cell index low 32 bits, high 32 bits ^ (layer << 24), ensemble, seed).
 inline std::uint32_t cellKey(std::uint64_t cell, std::uint32_t layer, std::uint32_t ensemble, std::uint32_t seed) {
   return hashKey(static_cast<std::uint32_t>(cell), static_cast<std::uint32_t>(cell >> 32) ^ (layer << 24), ensemble, seed);

@@ -6,6 +6,7 @@
 #include "core/parallel.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "particles/cell_ranges.hpp"
 #include "particles/cell_sampler.hpp"
 
 #include <algorithm>
@@ -72,85 +73,140 @@ namespace particles {
 
 ParticleSet generateSet(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int ensemble, std::uint32_t seed,
                         int threadCount) {
-  if (ensemble < 0) throw RequestError("particle set index must be >= 0");
+  std::vector<ParticleSet> sets = generateSets(bricks, step, plan, ensemble, 1, seed, threadCount);
+  return std::move(sets.front());
+}
+
+std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int firstEnsemble,
+                                      int count, std::uint32_t seed, int threadCount) {
+  if (firstEnsemble < 0) throw RequestError("particle set index must be >= 0");
+  if (count < 1) throw RequestError("at least one particle set must be generated");
   if (threadCount < 0) throw RequestError("threads must be >= 0");
-  struct Unit {
-    std::uint32_t layer;
-    Index3 brick;
+  const auto sets = static_cast<std::size_t>(count);
+  struct Part {
     std::vector<Particle> particles;
     std::int64_t candidates = 0;
     std::int64_t cappedCells = 0;
   };
+  struct Unit {
+    std::uint32_t layer;
+    Index3 brick;
+    std::vector<Part> parts; // one per set
+  };
   std::vector<Unit> units;
   for (std::size_t l = 0; l < plan.layers.size(); ++l)
-    for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}, 0, 0});
+    for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}});
 
-  auto run = [&](Unit& unit, std::vector<float>& padded) {
+  struct Scratch {
+    std::vector<float> padded, lo, hi;
+    CellRangeScratch ranges;
+    std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
+    std::vector<CellMajorant> majorants; // theirs
+  };
+  // One brick of one layer for every set: its voxels, cell ranges and majorants are found once
+  // and drawn from `count` times (each set's cells keyed by its own index, so every set is the
+  // one generateSet would make alone).
+  auto run = [&](Unit& unit, Scratch& scratch) {
     const LayerPlan& layer = plan.layers[unit.layer];
-    loadPaddedBrick(bricks, step, plan, layer, unit.brick, padded.data());
+    loadPaddedBrick(bricks, step, plan, layer, unit.brick, scratch.padded.data());
     const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
     const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
-    const PaddedBrickView view{padded.data(), origin, plan.paddedEdge()};
-    auto emit = [&](const glm::vec3& p, float value) {
-      glm::vec3 n;
-      const bool hasNormal = worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
-      Particle particle;
-      particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
-      particle.attributes =
-          packParticleAttributes(layer.quantisation.encode(value), hasNormal ? std::optional(n) : std::nullopt);
-      unit.particles.push_back(particle);
-    };
-    const auto e = static_cast<std::uint32_t>(ensemble);
-    for (std::int64_t z = begin[2]; z < end[2]; ++z)
-      for (std::int64_t y = begin[1]; y < end[1]; ++y)
-        for (std::int64_t x = begin[0]; x < end[0]; ++x) {
-          const CellCounts c = generateCell(view, {x, y, z}, plan, layer, unit.layer, e, seed, emit);
-          unit.candidates += c.candidates;
-          unit.cappedCells += c.capped ? 1 : 0;
-        }
+    const PaddedBrickView view{scratch.padded.data(), origin, plan.paddedEdge()};
+    const int size[3] = {static_cast<int>(end[0] - begin[0]), static_cast<int>(end[1] - begin[1]),
+                         static_cast<int>(end[2] - begin[2])};
+    const std::size_t cellCount = static_cast<std::size_t>(size[0]) * static_cast<std::size_t>(size[1]) *
+                                  static_cast<std::size_t>(size[2]);
+    scratch.lo.resize(cellCount);
+    scratch.hi.resize(cellCount);
+    cellRanges(scratch.padded.data(), plan.paddedEdge(), size, scratch.ranges, scratch.lo.data(), scratch.hi.data());
+    scratch.cells.clear();
+    scratch.majorants.clear();
+    for (std::size_t c = 0; c < cellCount; ++c) {
+      if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
+      CellMajorant m;
+      if (!majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, m)) continue;
+      scratch.cells.push_back(static_cast<std::uint32_t>(c));
+      scratch.majorants.push_back(m);
+    }
+    unit.parts.assign(sets, {});
+    for (std::size_t s = 0; s < sets; ++s) {
+      Part& part = unit.parts[s];
+      auto emit = [&](const glm::vec3& p, float value) {
+        glm::vec3 n;
+        const bool hasNormal = worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
+        Particle particle;
+        particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
+        particle.attributes =
+            packParticleAttributes(layer.quantisation.encode(value), hasNormal ? std::optional(n) : std::nullopt);
+        part.particles.push_back(particle);
+      };
+      const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
+      for (std::size_t i = 0; i < scratch.cells.size(); ++i) {
+        const std::uint32_t c = scratch.cells[i];
+        const Index3 cell{begin[0] + static_cast<std::int64_t>(c % static_cast<std::uint32_t>(size[0])),
+                          begin[1] + static_cast<std::int64_t>((c / static_cast<std::uint32_t>(size[0])) %
+                                                               static_cast<std::uint32_t>(size[1])),
+                          begin[2] + static_cast<std::int64_t>(c / static_cast<std::uint32_t>(size[0] * size[1]))};
+        const CellCounts counts = drawCell(view, cell, cellLinear(cell, plan.dims), scratch.majorants[i], plan, layer,
+                                           unit.layer, e, seed, emit);
+        part.candidates += counts.candidates;
+        part.cappedCells += counts.capped ? 1 : 0;
+      }
+    }
   };
 
   // Units are taken in order, so the taken ones are always a prefix. A thread stops taking once
-  // the finished units hold more than maxParticles: the set's first maxParticles particles then
-  // lie inside the taken prefix (its finished part alone holds more), whichever units finished.
+  // the finished units hold more than maxParticles in every set: each set's first maxParticles
+  // particles then lie inside the taken prefix (its finished part alone holds more), whichever
+  // units finished.
   std::atomic<std::size_t> next{0};
-  std::atomic<std::int64_t> finished{0};
+  std::vector<std::atomic<std::int64_t>> finished(sets);
+  for (auto& f : finished) f = 0;
+  auto allFull = [&] {
+    for (const auto& f : finished)
+      if (f.load() <= plan.maxParticles) return false;
+    return true;
+  };
   runWorkers(workerCount(threadCount, static_cast<long long>(units.size())), [&](int, const std::atomic<bool>& failed) {
-    std::vector<float> padded(plan.paddedVoxels());
-    while (!failed && finished.load() <= plan.maxParticles) {
+    Scratch scratch;
+    scratch.padded.resize(plan.paddedVoxels());
+    while (!failed && !allFull()) {
       const std::size_t u = next++;
       if (u >= units.size()) break;
-      run(units[u], padded);
-      finished += static_cast<std::int64_t>(units[u].particles.size());
+      run(units[u], scratch);
+      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].particles.size());
     }
   });
 
-  ParticleSet set;
+  std::vector<ParticleSet> out(sets);
   const std::size_t taken = std::min(next.load(), units.size());
-  std::int64_t total = 0;
-  for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].particles.size());
-  set.capReached = total > plan.maxParticles;
-  set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
-  set.layerBegin.assign(plan.layers.size() + 1, 0);
-  std::size_t u = 0;
-  for (std::size_t l = 0; l < plan.layers.size(); ++l) {
-    set.layerBegin[l] = static_cast<std::int64_t>(set.particles.size());
-    set.quantisation.push_back(plan.layers[l].quantisation);
-    for (; u < units.size() && units[u].layer == l; ++u) {
-      // Units past the one that filled the set add nothing, not even to the statistics: which
-      // of them were generated depends on the threads' timing.
-      if (u >= taken || set.particles.size() >= static_cast<std::size_t>(plan.maxParticles)) continue;
-      Unit& unit = units[u];
-      set.candidates += unit.candidates;
-      set.cappedCells += unit.cappedCells;
-      const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
-      set.particles.insert(set.particles.end(), unit.particles.begin(),
-                           unit.particles.begin() + static_cast<std::ptrdiff_t>(std::min(room, unit.particles.size())));
-      std::vector<Particle>().swap(unit.particles); // the set's peak is one copy, not two
+  for (std::size_t s = 0; s < sets; ++s) {
+    ParticleSet& set = out[s];
+    std::int64_t total = 0;
+    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].particles.size());
+    set.capReached = total > plan.maxParticles;
+    set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
+    set.layerBegin.assign(plan.layers.size() + 1, 0);
+    std::size_t u = 0;
+    for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+      set.layerBegin[l] = static_cast<std::int64_t>(set.particles.size());
+      set.quantisation.push_back(plan.layers[l].quantisation);
+      for (; u < units.size() && units[u].layer == l; ++u) {
+        // Units past the one that filled the set add nothing, not even to the statistics: which
+        // of them were generated depends on the threads' timing.
+        if (u >= taken || set.particles.size() >= static_cast<std::size_t>(plan.maxParticles)) continue;
+        Part& part = units[u].parts[s];
+        set.candidates += part.candidates;
+        set.cappedCells += part.cappedCells;
+        const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
+        set.particles.insert(set.particles.end(), part.particles.begin(),
+                             part.particles.begin() + static_cast<std::ptrdiff_t>(std::min(room, part.particles.size())));
+        std::vector<Particle>().swap(part.particles); // the set's peak is one copy, not two
+      }
     }
+    set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
   }
-  set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
-  return set;
+  return out;
 }
 
 } // namespace particles

@@ -12,11 +12,13 @@
 
 #include <gtest/gtest.h>
 
+#include <bit>
 #include <cmath>
 #include <functional>
 #include <iostream>
 #include <memory>
 #include <numbers>
+#include <vector>
 
 namespace apbr::renderer {
 namespace {
@@ -180,6 +182,102 @@ TEST(CpuOpbr, ABudgetBelowOneSetThrowsAndHoldsNothing) {
   CpuRenderer renderer(small, 1);
   EXPECT_THROW(renderer.render(f.request), GpuBudgetExceeded);
   EXPECT_EQ(small.used(), 0);
+}
+
+TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
+  // Radii under a pixel (the SIMD kernel's fragments) and over it (the scalar splat's), in
+  // perspective and orthographic views: the SIMD path must give the scalar path's image bit
+  // for bit (the same float operations in the same order).
+  for (const double pixelRadius : {0.3, 0.9, 2.5}) {
+    for (const bool orthographic : {false, true}) {
+      SCOPED_TRACE(testing::Message() << "radius " << pixelRadius << " px, orthographic " << orthographic);
+      Fixture f(Volume({24, 20, 18}, 8, gaussian({11.0, 9.5, 8.0}, 5.0)), rampTf(0.2, 0.7));
+      f.request.settings.ensembles = 4;
+      f.request.settings.base.width = 61; // not a multiple of the tiles
+      f.request.settings.base.height = 47;
+      f.request.settings.base.shading.enabled = true;
+      if (orthographic) {
+        f.request.camera.projection = Projection::Orthographic;
+        f.request.camera.orthoHeight = 30.0;
+      }
+      f.request.settings.particles.radius =
+          pixelRadius * (orthographic ? 30.0 / 47.0
+                                      : 2.0 * glm::length(f.request.camera.eye - f.request.camera.target) *
+                                            std::tan(glm::radians(f.request.camera.fovYDegrees) * 0.5) / 47.0);
+      FrameStats stats;
+      const Image simd = f.render(&stats);
+      ASSERT_GT(stats.particles, 150);
+      CpuRenderer scalar(f.account, 2, false);
+      const Image reference = scalar.render(f.request);
+      EXPECT_EQ(simd.rgba, reference.rgba);
+      std::size_t differentDepths = 0, covered = 0;
+      for (std::size_t p = 0; p < simd.pixelCount(); ++p) {
+        covered += std::isfinite(reference.depth[p]) ? 1 : 0;
+        if (std::bit_cast<std::uint32_t>(simd.depth[p]) != std::bit_cast<std::uint32_t>(reference.depth[p])) {
+          if (differentDepths++ == 0) ADD_FAILURE() << "pixel " << p << ": " << simd.depth[p] << " against " << reference.depth[p];
+        }
+      }
+      EXPECT_EQ(differentDepths, 0u);
+      EXPECT_GT(covered, 20u) << "the last set covers pixels";
+    }
+  }
+}
+
+TEST(CpuOpbr, SetsKeptForEarlierKeysGiveTheImageOfAFreshRender) {
+  // A path that leaves a key (another radius, another step of the same data) and comes back
+  // finds its sets: no generation, and the image a renderer with nothing cached makes.
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  f.request.settings.ensembles = 4;
+  f.request.settings.particles.radius = 0.4;
+  FrameStats first, other, back;
+  const Image a = f.render(&first);
+  EXPECT_GT(first.particles, 0);
+  f.request.settings.particles.radius = 0.55;
+  (void)f.render(&other);
+  EXPECT_GT(other.generationSeconds, 0.0);
+  f.request.settings.particles.radius = 0.4;
+  f.request.camera.eye += glm::dvec3(0.5, -0.3, 0.2); // the camera moved: sets are view-independent
+  const Image moved = f.render(&back);
+  EXPECT_EQ(back.generationSeconds, 0.0) << "the radius-0.4 sets were kept";
+  EXPECT_EQ(back.particles, first.particles);
+  EXPECT_EQ(back.particleBytes, f.account.used(GpuMemoryUse::Particles)) << "both keys' sets are charged";
+  CpuRenderer fresh(f.account, 2);
+  EXPECT_EQ(moved.rgba, fresh.render(f.request).rgba);
+  f.request.camera.eye -= glm::dvec3(0.5, -0.3, 0.2);
+  EXPECT_EQ(f.render().rgba, a.rgba);
+}
+
+TEST(CpuOpbr, TheSetCacheKeepsAtMostFourKeysAndFitsTheBudget) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  f.request.settings.ensembles = 2;
+  f.request.settings.particles.radius = 0.5;
+  // Each seed's bytes alone, from renderers with nothing cached.
+  std::vector<std::int64_t> bytes;
+  for (std::uint32_t seed = 0; seed < 6; ++seed) {
+    f.request.settings.seed = seed;
+    GpuMemoryAccount alone("alone", std::int64_t{1} << 30);
+    CpuRenderer renderer(alone, 2);
+    FrameStats stats;
+    (void)renderer.render(f.request, &stats);
+    ASSERT_GT(stats.particleBytes, 0);
+    bytes.push_back(stats.particleBytes);
+  }
+  for (std::uint32_t seed = 0; seed < 6; ++seed) {
+    f.request.settings.seed = seed;
+    (void)f.render();
+  }
+  EXPECT_EQ(f.account.used(GpuMemoryUse::Particles), bytes[2] + bytes[3] + bytes[4] + bytes[5])
+      << "the four most recent keys, the two oldest dropped";
+  // A budget for one key's sets but not two: the new key drops the old one's sets.
+  GpuMemoryAccount narrow("narrow", std::max(bytes[0], bytes[1]) + std::min(bytes[0], bytes[1]) / 2);
+  CpuRenderer renderer(narrow, 2);
+  f.request.settings.seed = 0;
+  (void)renderer.render(f.request);
+  f.request.settings.seed = 1;
+  FrameStats stats;
+  (void)renderer.render(f.request, &stats);
+  EXPECT_EQ(narrow.used(GpuMemoryUse::Particles), bytes[1]);
+  EXPECT_EQ(stats.particleBytes, bytes[1]);
 }
 
 } // namespace

@@ -1,7 +1,8 @@
 // The compute-shader particle generator against the CPU one: the same random numbers in the same
-// order make (nearly) the same particles; whatever float rounding changes must leave the sets
-// statistically the same (counts, mean position, mean colour), and both must match the integral
-// of rho. Batching the bricks must not change the GPU's set.
+// order make (nearly) the same particles, so the sets are compared as one stream: identical
+// particles but for the few that float rounding flips, counts and means within what those few
+// can change; each must match the integral of rho. Batching the bricks must not change the
+// GPU's set.
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/particles.hpp"
 #include "gl/opbr_generator.hpp"
@@ -149,29 +150,37 @@ TEST(OpbrGenerator, GpuAndCpuSetsAreTheSameUpToFloatRounding) {
   }
 }
 
-TEST(OpbrGenerator, GpuAndCpuSetsAgreeStatisticallyAndWithTheIntegralOfRho) {
+TEST(OpbrGenerator, GpuAndCpuSetsShareTheirStreamAndMatchTheIntegralOfRho) {
   REQUIRE_GPU();
+  // Both generators draw from the same stream, so their sets are not independent samples and a
+  // bound for independent means could not see a difference. Instead: each set alone against the
+  // integral of rho (its count is Poisson), and the two sets against each other as the same set
+  // up to float rounding: at most 0.5% of either side without an identical twin, so the counts
+  // differ by at most that, and each mean differs by at most the unmatched fractions times the
+  // largest spread a particle can add (the box for positions, [0, 1] for colours).
   constexpr std::int64_t n = 24;
   GeneratorFixture f(rampVolume(n, 8), rampLayers(), 0.35);
   const double crossSection = 10.0 * 0.8 * 9.0 * 1.25;
-  for (std::size_t l = 0; l < 2; ++l) {
-    const double expected = expectedRampCount(f.layers[l], n, l == 0, crossSection, 1.0, 0.35);
-    // Four sets each: counts are Poisson(expected) per set.
-    LayerStatistics cpu, gpu;
-    for (int e = 0; e < 4; ++e) {
-      const LayerStatistics c = statistics(f.cpu(e), l, f.layers[l].tf), g = statistics(f.gpu(e), l, f.layers[l].tf);
+  glm::dvec3 lo, hi;
+  f.volume.data->info().grid.worldBounds(lo, hi);
+  for (int e = 0; e < 4; ++e) {
+    const ParticleSet cpuSet = f.cpu(e), gpuSet = f.gpu(e);
+    const double matched = double(twins(cpuSet, gpuSet));
+    const double unmatchedCpu = double(cpuSet.particles.size()) - matched;
+    const double unmatchedGpu = double(gpuSet.particles.size()) - matched;
+    EXPECT_LE(unmatchedCpu, 0.005 * double(cpuSet.particles.size())) << "set " << e;
+    EXPECT_LE(unmatchedGpu, 0.005 * double(gpuSet.particles.size())) << "set " << e;
+    for (std::size_t l = 0; l < 2; ++l) {
+      const double expected = expectedRampCount(f.layers[l], n, l == 0, crossSection, 1.0, 0.35);
+      const LayerStatistics c = statistics(cpuSet, l, f.layers[l].tf), g = statistics(gpuSet, l, f.layers[l].tf);
       EXPECT_NEAR(c.count, expected, 5.0 * std::sqrt(expected)) << "CPU layer " << l;
       EXPECT_NEAR(g.count, expected, 5.0 * std::sqrt(expected)) << "GPU layer " << l;
-      EXPECT_NEAR(c.count, g.count, 5.0 * std::sqrt(c.count + g.count)) << "layer " << l;
-      // Means of independent-looking samples: standard error sqrt(var / n) each, of the
-      // difference sqrt(var_c / n_c + var_g / n_g).
+      EXPECT_LE(std::abs(c.count - g.count), std::max(unmatchedCpu, unmatchedGpu)) << "layer " << l;
+      const double fraction = unmatchedCpu / c.count + unmatchedGpu / g.count;
       for (int a = 0; a < 3; ++a) {
-        EXPECT_NEAR(c.meanPosition[a], g.meanPosition[a],
-                    5.0 * std::sqrt(c.positionVariance[a] / c.count + g.positionVariance[a] / g.count))
+        EXPECT_LE(std::abs(c.meanPosition[a] - g.meanPosition[a]), fraction * (hi[a] - lo[a]) + 1e-5)
             << "layer " << l << " axis " << a;
-        EXPECT_NEAR(c.meanColour[a], g.meanColour[a],
-                    5.0 * std::sqrt(c.colourVariance[a] / c.count + g.colourVariance[a] / g.count) + 1e-9)
-            << "layer " << l << " channel " << a;
+        EXPECT_LE(std::abs(c.meanColour[a] - g.meanColour[a]), fraction + 1e-6) << "layer " << l << " channel " << a;
       }
     }
   }

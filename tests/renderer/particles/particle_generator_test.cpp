@@ -334,3 +334,120 @@ TEST(ParticleGenerator, BadSettingsAreRequestErrors) {
   s.maxPerCell = 4;
   EXPECT_THROW(scene.generate(s, -1), RequestError);
 }
+
+namespace {
+
+/// Set `ensemble` made the plain way: every occupied brick's padded voxels, then each of its
+/// cells on its own (its range from its 27 voxels, generateCell), one thread.
+ParticleSet cellByCellSet(Scene& scene, const particles::GenerationPlan& plan, int ensemble, std::uint32_t seed) {
+  ParticleSet set;
+  std::vector<float> padded(plan.paddedVoxels());
+  for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+    const particles::LayerPlan& layer = plan.layers[l];
+    set.layerBegin.push_back(std::int64_t(set.particles.size()));
+    set.quantisation.push_back(layer.quantisation);
+    for (const Index3& brick : layer.bricks) {
+      particles::loadPaddedBrick(scene.cache, 0, plan, layer, brick, padded.data());
+      const Index3 begin = plan.brickGrid.voxelBegin(brick), end = plan.brickGrid.voxelEnd(brick);
+      const particles::PaddedBrickView view{
+          padded.data(), {begin[0] - particles::kPadding, begin[1] - particles::kPadding, begin[2] - particles::kPadding},
+          plan.paddedEdge()};
+      auto emit = [&](const glm::vec3& p, float value) {
+        glm::vec3 n;
+        const bool hasNormal = particles::worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
+        set.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+                                 packParticleAttributes(layer.quantisation.encode(value),
+                                                        hasNormal ? std::optional(n) : std::nullopt)});
+      };
+      for (std::int64_t z = begin[2]; z < end[2]; ++z)
+        for (std::int64_t y = begin[1]; y < end[1]; ++y)
+          for (std::int64_t x = begin[0]; x < end[0]; ++x) {
+            const particles::CellCounts c = particles::generateCell(view, {x, y, z}, plan, layer, std::uint32_t(l),
+                                                                    std::uint32_t(ensemble), seed, emit);
+            set.candidates += c.candidates;
+            set.cappedCells += c.capped ? 1 : 0;
+          }
+    }
+  }
+  set.layerBegin.push_back(std::int64_t(set.particles.size()));
+  return set;
+}
+
+} // namespace
+
+TEST(ParticleGenerator, TheBrickPassMakesTheSetsOfTheCellByCellSampler) {
+  // Bricks of 5 on a 23 x 17 x 12 grid (partial bricks at every far face), a field with missing
+  // voxels, sharp steps and a TF that is zero on part of the range, two layers on one field:
+  // the whole-brick cell ranges, the majorants found once for all sets and the sets drawn in one
+  // pass must give every set particle for particle what the cell-by-cell sampler gives.
+  Scene scene(gridInfo({23, 17, 12}, 5, {1.0, 0.7, 1.3}),
+              {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
+                                              {{0.0, 0.0}, {0.35, 0.0}, {0.6, 0.5}, {1.0, 0.9}}, 1.0)},
+               FieldLayer{0, TransferFunction({{0.0, glm::dvec3(1.0)}}, {{0.0, 0.2}, {0.5, 0.0}, {1.0, 0.0}}, 2.0)}});
+  fill(scene.dataset, [](std::int64_t x, std::int64_t y, std::int64_t z) {
+    if ((x * 5 + y * 3 + z * 7) % 29 == 0) return std::numeric_limits<double>::quiet_NaN();
+    return double((x * 13 + y * 7 + z * 3) % 17) / 16.0 * (x > 15 ? 0.3 : 1.0);
+  });
+  const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
+  const particles::GenerationPlan plan =
+      particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.45, 64, std::int64_t{1} << 30);
+  constexpr int first = 3, count = 5;
+  const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, plan, first, count, 11u, 2);
+  ASSERT_EQ(sets.size(), std::size_t(count));
+  for (int i = 0; i < count; ++i) {
+    SCOPED_TRACE(i);
+    const ParticleSet expected = cellByCellSet(scene, plan, first + i, 11u);
+    ASSERT_GT(expected.layerBegin[1], 500) << "the first layer draws particles";
+    ASSERT_GT(expected.layerBegin[2] - expected.layerBegin[1], 100) << "the second layer draws particles";
+    EXPECT_TRUE(identical(sets[std::size_t(i)], expected));
+    EXPECT_EQ(sets[std::size_t(i)].candidates, expected.candidates);
+    EXPECT_EQ(sets[std::size_t(i)].cappedCells, expected.cappedCells);
+    EXPECT_TRUE(identical(particles::generateSet(scene.cache, 0, plan, first + i, 11u, 3), expected));
+  }
+}
+
+TEST(ParticleGenerator, SetsOfOnePassKeepEachSetsCapAndPrefix) {
+  Scene scene(gridInfo({16, 16, 16}, 4), {constantLayer(0.3), constantLayer(0.6)});
+  fill(scene.dataset, [](auto x, auto y, auto z) { return double((x + 2 * y + 3 * z) % 9) / 8.0; });
+  const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
+  const particles::GenerationPlan full =
+      particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.5, 64, std::int64_t{1} << 30);
+  const ParticleSet first = particles::generateSet(scene.cache, 0, full, 0, 1u, 1);
+  const particles::GenerationPlan capped = particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.5,
+                                                                         64, first.layerBegin[1] / 2);
+  const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, capped, 0, 4, 1u, 3);
+  for (int e = 0; e < 4; ++e) {
+    SCOPED_TRACE(e);
+    const ParticleSet& set = sets[std::size_t(e)];
+    EXPECT_TRUE(set.capReached);
+    ASSERT_EQ(set.particles.size(), std::size_t(capped.maxParticles));
+    EXPECT_TRUE(identical(set, particles::generateSet(scene.cache, 0, capped, e, 1u, 1)));
+  }
+  EXPECT_THROW((void)particles::generateSets(scene.cache, 0, full, 0, 0, 1u, 1), RequestError);
+  EXPECT_THROW((void)particles::generateSets(scene.cache, 0, full, -1, 2, 1u, 1), RequestError);
+}
+
+TEST(ParticleGenerator, SixteenSetsOfOnePassHoldTheIntegralOfRhoEachAndTogether) {
+  // The density rho = sigma / (pi r^2) of a constant field: each set's count is Poisson with
+  // mean N = rho V, so the 16 counts have mean N (standard error sqrt(N / 16)) and, the sets
+  // being independent, a sample variance near N: (16 - 1) s^2 / N is chi-square with 15 degrees
+  // of freedom, inside [2.5, 40] with probability above 0.999.
+  Scene scene(gridInfo({20, 12, 10}, 8, {0.5, 1.0, 1.5}), {constantLayer(0.25)});
+  fill(scene.dataset, [](auto, auto, auto) { return 0.5; });
+  const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
+  constexpr double radius = 0.6;
+  const particles::GenerationPlan plan =
+      particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, radius, 64, std::int64_t{1} << 30);
+  const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, plan, 0, 16, 7u, 2);
+  const double mean = expectedParticleCount(sigmaOf(0.25), 20.0 * 12.0 * 10.0 * 0.75, radius);
+  double sum = 0.0, sumSquares = 0.0;
+  for (const ParticleSet& set : sets) {
+    sum += double(set.particles.size());
+    sumSquares += double(set.particles.size()) * double(set.particles.size());
+  }
+  const double sampleMean = sum / 16.0, sampleVariance = (sumSquares - 16.0 * sampleMean * sampleMean) / 15.0;
+  EXPECT_NEAR(sampleMean, mean, 5.0 * std::sqrt(mean / 16.0));
+  EXPECT_GT(15.0 * sampleVariance / mean, 2.5);
+  EXPECT_LT(15.0 * sampleVariance / mean, 40.0);
+  EXPECT_FALSE(identical(sets[0], sets[1])) << "each set draws from its own stream";
+}

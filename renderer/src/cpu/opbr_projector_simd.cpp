@@ -1,0 +1,134 @@
+// splatSubPixel (opbr_projector_simd.hpp), compiled once per instruction set by Highway's
+// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH). The float operations are the
+// scalar splat's, in its order (no fused multiply-adds), so both give the same fragments.
+#undef HWY_TARGET_INCLUDE
+#define HWY_TARGET_INCLUDE "cpu/opbr_projector_simd.cpp"
+#ifndef HWY_DISABLED_TARGETS
+#define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
+#endif
+#include <hwy/foreach_target.h> // must come before highway.h
+
+#include <hwy/highway.h>
+
+#include "cpu/opbr_projector_simd.hpp"
+#include "core/random.hpp"
+
+#include <cstring>
+
+HWY_BEFORE_NAMESPACE();
+namespace apbr::renderer::cpu::HWY_NAMESPACE {
+namespace hn = hwy::HWY_NAMESPACE;
+
+using DF = hn::ScalableTag<float>;
+using DU = hn::RebindToUnsigned<DF>;
+using DI = hn::RebindToSigned<DF>;
+using VF = hn::Vec<DF>;
+using VU = hn::Vec<DU>;
+
+/// pcgHash (core/random.hpp) per lane.
+HWY_INLINE VU pcg(VU v) {
+  const DU du;
+  const VU state = hn::Add(hn::Mul(v, hn::Set(du, 747796405u)), hn::Set(du, 2891336453u));
+  const VU shift = hn::Add(hn::ShiftRight<28>(state), hn::Set(du, 4u));
+  const VU word = hn::Mul(hn::Xor(hn::Shr(state, shift), state), hn::Set(du, 277803737u));
+  return hn::Xor(hn::ShiftRight<22>(word), word);
+}
+
+std::size_t SplatSubPixelImpl(const SplatCamera& c, const Particle* particles, std::uint32_t begin, std::uint32_t end,
+                              const FragmentColumns& out, std::uint32_t* large, std::size_t& largeCount) {
+  const DF df;
+  const DU du;
+  const DI di;
+  const std::size_t lanes = hn::Lanes(df);
+  const float* m = c.clipFromWorld;
+  auto row = [&](int r, VF x, VF y, VF z) {
+    // glm's mat4 * vec4 with w = 1: (m0 x + m1 y) + (m2 z + m3 * 1).
+    const VF a = hn::Add(hn::Mul(hn::Set(df, m[r]), x), hn::Mul(hn::Set(df, m[4 + r]), y));
+    const VF b = hn::Add(hn::Mul(hn::Set(df, m[8 + r]), z), hn::Set(df, m[12 + r]));
+    return hn::Add(a, b);
+  };
+  const VF zero = hn::Zero(df), one = hn::Set(df, 1.0f), half = hn::Set(df, 0.5f);
+  const VF pi = hn::Set(df, 3.14159265358979323846f);
+  const VF width = hn::Set(df, static_cast<float>(c.width)), height = hn::Set(df, static_cast<float>(c.height));
+  const VU widthU = hn::Set(du, static_cast<std::uint32_t>(c.width)), tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
+  const VU hashZero = hn::Set(du, pcgHash(0u));
+  const VU ensemble = hn::Set(du, c.ensemble), seed = hn::Set(du, c.seed), tag = hn::Set(du, 0x6f706272u);
+  const VU laneIndex = hn::Iota(du, 0);
+  std::size_t written = 0;
+  largeCount = 0;
+  for (std::uint32_t i = begin; i < end; i += static_cast<std::uint32_t>(lanes)) {
+    VF x, y, z, attributes;
+    hn::LoadInterleaved4(df, reinterpret_cast<const float*>(particles + i), x, y, z, attributes);
+    (void)attributes;
+    auto live = hn::And(hn::And(hn::Not(hn::IsNaN(x)), hn::Not(hn::IsNaN(y))), hn::Not(hn::IsNaN(z)));
+    const VF cx = row(0, x, y, z), cy = row(1, x, y, z), cz = row(2, x, y, z), cw = row(3, x, y, z);
+    live = hn::And(live, hn::Gt(cw, zero));
+    live = hn::AndNot(hn::Lt(cz, hn::Neg(cw)), live);
+    live = hn::AndNot(hn::Gt(cz, cw), live);
+    VF t, area;
+    if (c.perspective) {
+      const VF tx = hn::Sub(x, hn::Set(df, c.eye[0])), ty = hn::Sub(y, hn::Set(df, c.eye[1])),
+               tz = hn::Sub(z, hn::Set(df, c.eye[2]));
+      const VF s = hn::Sqrt(hn::Add(hn::Add(hn::Mul(tx, tx), hn::Mul(ty, ty)), hn::Mul(tz, tz)));
+      const VF cosTheta = hn::Add(hn::Add(hn::Mul(hn::Div(tx, s), hn::Set(df, c.forward[0])),
+                                          hn::Mul(hn::Div(ty, s), hn::Set(df, c.forward[1]))),
+                                  hn::Mul(hn::Div(tz, s), hn::Set(df, c.forward[2])));
+      t = hn::Sub(s, hn::Div(hn::Set(df, c.nearPlane), cosTheta));
+      const VF scale = hn::Div(hn::Set(df, c.radius * c.focal), hn::Mul(s, cosTheta));
+      area = hn::Div(hn::Mul(hn::Mul(pi, scale), scale), cosTheta);
+    } else {
+      const VF dx = hn::Sub(x, hn::Set(df, c.eye[0])), dy = hn::Sub(y, hn::Set(df, c.eye[1])),
+               dz = hn::Sub(z, hn::Set(df, c.eye[2]));
+      t = hn::Sub(hn::Add(hn::Add(hn::Mul(dx, hn::Set(df, c.forward[0])), hn::Mul(dy, hn::Set(df, c.forward[1]))),
+                          hn::Mul(dz, hn::Set(df, c.forward[2]))),
+                  hn::Set(df, c.nearPlane));
+      const float reach = c.radius * c.focal;
+      area = hn::Set(df, 3.14159265358979323846f * reach * reach);
+    }
+    live = hn::And(live, hn::Ge(t, zero));
+    const auto small = hn::Lt(area, one);
+    const VU index = hn::Add(hn::Set(du, i), laneIndex);
+    // Footprints of a pixel or more: the scalar splat draws them.
+    largeCount += hn::CompressStore(index, hn::RebindMask(du, hn::AndNot(small, live)), du, large + largeCount);
+    auto keep = hn::And(live, small);
+    if (hn::AllFalse(df, keep)) continue;
+    // Under a pixel: the pixel holding the centre, with probability equal to the area.
+    const VU key = pcg(hn::Xor(tag, pcg(hn::Xor(seed, pcg(hn::Xor(ensemble, pcg(index)))))));
+    const VF u = hn::Mul(hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<8>(pcg(hn::Xor(key, hashZero))))),
+                         hn::Set(df, 0x1.0p-24f));
+    keep = hn::And(keep, hn::Lt(u, area));
+    const VF sx = hn::Mul(hn::Add(hn::Mul(hn::Div(cx, cw), half), half), width);
+    const VF sy = hn::Mul(hn::Add(hn::Mul(hn::Div(cy, cw), half), half), height);
+    keep = hn::And(keep, hn::And(hn::And(hn::Ge(sx, zero), hn::Lt(sx, width)), hn::And(hn::Ge(sy, zero), hn::Lt(sy, height))));
+    if (hn::AllFalse(df, keep)) continue;
+    // In range: the conversion truncates, which is floor for x >= 0.
+    const VU px = hn::BitCast(du, hn::ConvertTo(di, hn::IfThenElseZero(keep, sx)));
+    const VU py = hn::BitCast(du, hn::ConvertTo(di, hn::IfThenElseZero(keep, sy)));
+    const auto keepU = hn::RebindMask(du, keep);
+    const VU tile = hn::Add(hn::Mul(hn::Shr(py, hn::Set(du, static_cast<std::uint32_t>(c.tileShift))), tilesX),
+                            hn::Shr(px, hn::Set(du, static_cast<std::uint32_t>(c.tileShift))));
+    hn::CompressStore(hn::BitCast(du, t), keepU, du, out.depthBits + written);
+    hn::CompressStore(index, keepU, du, out.index + written);
+    hn::CompressStore(hn::Add(hn::Mul(py, widthU), px), keepU, du, out.pixel + written);
+    written += hn::CompressStore(tile, keepU, du, out.tile + written);
+  }
+  return written;
+}
+
+std::size_t SplatLanesImpl() { return hn::Lanes(DF()); }
+
+} // namespace apbr::renderer::cpu::HWY_NAMESPACE
+HWY_AFTER_NAMESPACE();
+
+#if HWY_ONCE
+namespace apbr::renderer::cpu {
+HWY_EXPORT(SplatSubPixelImpl);
+HWY_EXPORT(SplatLanesImpl);
+
+std::size_t splatSubPixel(const SplatCamera& camera, const Particle* particles, std::uint32_t begin, std::uint32_t end,
+                          const FragmentColumns& out, std::uint32_t* large, std::size_t& largeCount) {
+  return HWY_DYNAMIC_DISPATCH(SplatSubPixelImpl)(camera, particles, begin, end, out, large, largeCount);
+}
+std::size_t splatLanes() { return HWY_DYNAMIC_DISPATCH(SplatLanesImpl)(); }
+} // namespace apbr::renderer::cpu
+#endif

@@ -1,0 +1,44 @@
+#pragma once
+// The transform and footprint test of O-PBR's projection (opbr_projector.cpp's splat) for many
+// particles at once, in SIMD lanes through Highway with dynamic dispatch: the particles whose
+// footprint is under a pixel (almost all at the automatic radius) come out as fragments; the
+// rest are listed for the scalar splat.
+#include "apbr/renderer/particles.hpp"
+
+#include <cstddef>
+#include <cstdint>
+
+namespace apbr::renderer::cpu {
+
+/// The camera terms of the footprint test, in float as the GL pass.
+struct SplatCamera {
+  float clipFromWorld[16]; // column-major, as glm
+  float eye[3], forward[3];
+  float nearPlane = 0.0f, focal = 0.0f, radius = 0.0f;
+  bool perspective = true;
+  int width = 0, height = 0;
+  int tilesX = 0, tileShift = 6; // screen tiles of 2^tileShift pixels a side
+  std::uint32_t ensemble = 0, seed = 0;
+};
+
+/// Fragments of one chunk, one array per field: the ray distance's float bits, the particle
+/// index, the pixel (y * width + x) and its screen tile.
+struct FragmentColumns {
+  std::uint32_t* depthBits;
+  std::uint32_t* index;
+  std::uint32_t* pixel;
+  std::uint32_t* tile;
+};
+
+/// Particles [begin, end) of `particles` (end - begin a multiple of splatLanes()): the ones
+/// with a footprint under a pixel that land on the image are written as fragments (at most one
+/// each, with probability equal to the footprint's area, as the scalar splat); the ones with a
+/// larger footprint go into `large` for the scalar splat. Returns the fragments written and sets
+/// `largeCount`. Lanes that the scalar splat would drop (NaN, behind the eye, clipped) write nothing.
+std::size_t splatSubPixel(const SplatCamera& camera, const Particle* particles, std::uint32_t begin, std::uint32_t end,
+                          const FragmentColumns& out, std::uint32_t* large, std::size_t& largeCount);
+
+/// Particles per SIMD step of splatSubPixel.
+std::size_t splatLanes();
+
+} // namespace apbr::renderer::cpu

@@ -53,6 +53,8 @@ target_link_libraries(apbr_renderer_reference PRIVATE embree)
 # The CPU particle generator (cell ranges vectorised through Highway).
 find_package(HWY REQUIRED)
 apbr_renderer_component(particles DEPS apbr_renderer_store hwy::hwy)
+# The SIMD normals equal the scalar ones bit for bit: no multiply-adds fused by the compiler.
+set_source_files_properties(src/particles/cell_normals.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 # The adaptive controller (APBR's decisions and frame loop, its background threads), GL-free: it
 # drives a back end through ProgressiveBackend (src/adaptive/progressive_backend.hpp).
 apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles)

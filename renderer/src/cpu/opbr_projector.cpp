@@ -64,13 +64,14 @@ ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
   pc.height = height;
   pc.origins.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
   pc.directions.resize(pc.origins.size());
-  for (int y = 0; y < height; ++y)
+  tbb::parallel_for(0, height, [&](int y) {
     for (int x = 0; x < width; ++x) {
       const Ray ray = camera.pixelRay(x + 0.5, y + 0.5, width, height);
       const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
       pc.origins[p] = glm::vec3(ray.origin);
       pc.directions[p] = glm::vec3(ray.direction);
     }
+  });
   return pc;
 }
 

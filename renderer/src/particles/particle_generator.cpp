@@ -6,11 +6,13 @@
 #include "core/parallel.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "particles/cell_normals.hpp"
 #include "particles/cell_ranges.hpp"
 #include "particles/cell_sampler.hpp"
 
 #include <algorithm>
 #include <atomic>
+#include <cstring>
 #include <exception>
 #include <mutex>
 #include <thread>
@@ -102,6 +104,8 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     CellRangeScratch ranges;
     std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
     std::vector<CellMajorant> majorants; // theirs
+    std::vector<float> points, values, normals; // one set's kept particles (index space) before packing
+    std::vector<std::uint8_t> hasNormal;
   };
   // One brick of one layer for every set: its voxels, cell ranges and majorants are found once
   // and drawn from `count` times (each set's cells keyed by its own index, so every set is the
@@ -128,17 +132,25 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
       scratch.cells.push_back(static_cast<std::uint32_t>(c));
       scratch.majorants.push_back(m);
     }
+    // Without missing voxels every interpolation takes its all-valid branch: the normals of a
+    // set's particles then go through the SIMD kernel, after its cells are drawn.
+    const bool anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
+    NormalBatch normals;
+    normals.voxels = scratch.padded.data();
+    normals.edge = plan.paddedEdge();
+    for (int a = 0; a < 3; ++a) {
+      normals.origin[a] = origin[a];
+      normals.dims[a] = plan.dims[a];
+    }
+    std::memcpy(normals.gradientToWorld, &plan.gradientToWorld[0][0], sizeof normals.gradientToWorld);
     unit.parts.assign(sets, {});
     for (std::size_t s = 0; s < sets; ++s) {
       Part& part = unit.parts[s];
+      scratch.points.clear();
+      scratch.values.clear();
       auto emit = [&](const glm::vec3& p, float value) {
-        glm::vec3 n;
-        const bool hasNormal = worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
-        Particle particle;
-        particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
-        particle.attributes =
-            packParticleAttributes(layer.quantisation.encode(value), hasNormal ? std::optional(n) : std::nullopt);
-        part.particles.push_back(particle);
+        scratch.points.insert(scratch.points.end(), {p.x, p.y, p.z});
+        scratch.values.push_back(value);
       };
       const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
       for (std::size_t i = 0; i < scratch.cells.size(); ++i) {
@@ -151,6 +163,28 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
                                            unit.layer, e, seed, emit);
         part.candidates += counts.candidates;
         part.cappedCells += counts.capped ? 1 : 0;
+      }
+      const std::size_t kept = scratch.values.size();
+      scratch.normals.resize(3 * kept);
+      scratch.hasNormal.resize(kept);
+      if (!anyMissing) {
+        cellNormals(normals, scratch.points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
+      } else {
+        for (std::size_t k = 0; k < kept; ++k) {
+          glm::vec3 n(0.0f);
+          const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
+          scratch.hasNormal[k] = worldNormalAt(view, p, scratch.values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
+          for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
+        }
+      }
+      part.particles.resize(kept);
+      for (std::size_t k = 0; k < kept; ++k) {
+        const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
+        const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
+        Particle& particle = part.particles[k];
+        particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
+        particle.attributes = packParticleAttributes(layer.quantisation.encode(scratch.values[k]),
+                                                     scratch.hasNormal[k] ? std::optional(n) : std::nullopt);
       }
     }
   };

@@ -380,13 +380,16 @@ TEST(ParticleGenerator, TheBrickPassMakesTheSetsOfTheCellByCellSampler) {
   // voxels, sharp steps and a TF that is zero on part of the range, two layers on one field:
   // the whole-brick cell ranges, the majorants found once for all sets and the sets drawn in one
   // pass must give every set particle for particle what the cell-by-cell sampler gives.
+  // With missing voxels (the scalar normals) and without (the SIMD normals).
+  for (const bool missing : {true, false}) {
+  SCOPED_TRACE(missing ? "missing voxels" : "no missing voxels");
   Scene scene(gridInfo({23, 17, 12}, 5, {1.0, 0.7, 1.3}),
               {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
                                               {{0.0, 0.0}, {0.35, 0.0}, {0.6, 0.5}, {1.0, 0.9}}, 1.0)},
                FieldLayer{0, TransferFunction({{0.0, glm::dvec3(1.0)}}, {{0.0, 0.2}, {0.5, 0.0}, {1.0, 0.0}}, 2.0)}});
-  fill(scene.dataset, [](std::int64_t x, std::int64_t y, std::int64_t z) {
-    if ((x * 5 + y * 3 + z * 7) % 29 == 0) return std::numeric_limits<double>::quiet_NaN();
-    return double((x * 13 + y * 7 + z * 3) % 17) / 16.0 * (x > 15 ? 0.3 : 1.0);
+  fill(scene.dataset, [missing](std::int64_t x, std::int64_t y, std::int64_t z) {
+    if (missing && (x * 5 + y * 3 + z * 7) % 29 == 0) return std::numeric_limits<double>::quiet_NaN();
+    return double((x * 13 + y * 7 + z * 3) % 17) / 16.0 * (x > 15 ? 0.3 : 1.0) + 0.01 * double(y);
   });
   const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
   const particles::GenerationPlan plan =
@@ -403,6 +406,7 @@ TEST(ParticleGenerator, TheBrickPassMakesTheSetsOfTheCellByCellSampler) {
     EXPECT_EQ(sets[std::size_t(i)].candidates, expected.candidates);
     EXPECT_EQ(sets[std::size_t(i)].cappedCells, expected.cappedCells);
     EXPECT_TRUE(identical(particles::generateSet(scene.cache, 0, plan, first + i, 11u, 3), expected));
+  }
   }
 }
 

@@ -1,0 +1,135 @@
+// cellNormals (cell_normals.hpp), compiled once per instruction set by Highway's foreach_target
+// and chosen at run time (HWY_DYNAMIC_DISPATCH). Built without fused multiply-adds (CMake), so
+// each lane computes what the scalar worldNormalAt computes.
+#undef HWY_TARGET_INCLUDE
+#define HWY_TARGET_INCLUDE "particles/cell_normals.cpp"
+#ifndef HWY_DISABLED_TARGETS
+#define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
+#endif
+#include <hwy/foreach_target.h> // must come before highway.h
+
+#include <hwy/highway.h>
+
+#include "particles/cell_normals.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+HWY_BEFORE_NAMESPACE();
+namespace apbr::renderer::particles::HWY_NAMESPACE {
+namespace hn = hwy::HWY_NAMESPACE;
+
+using DF = hn::ScalableTag<float>;
+using DI = hn::RebindToSigned<DF>;
+using VF = hn::Vec<DF>;
+using VI = hn::Vec<DI>;
+
+struct Axis {
+  VI lo, hi; // voxel indices relative to the padded brick's origin
+  VF fraction;
+};
+
+/// cellStencil along one axis: q clamped to [0, last] (NaN to 0), floor, the upper neighbour
+/// clamped, the fraction 0 where both are the same voxel.
+HWY_INLINE Axis stencil(VF p, float last, std::int64_t origin) {
+  const DF df;
+  const DI di;
+  const VF lastV = hn::Set(df, last);
+  const VF q = hn::IfThenElse(hn::Gt(p, hn::Zero(df)), hn::Min(p, lastV), hn::Zero(df));
+  const VF lo = hn::Min(hn::Floor(q), lastV);
+  const VF hi = hn::Min(hn::Add(lo, hn::Set(df, 1.0f)), lastV);
+  Axis a;
+  a.fraction = hn::IfThenZeroElse(hn::Eq(hi, lo), hn::Sub(q, lo));
+  const VI o = hn::Set(di, static_cast<std::int32_t>(origin));
+  a.lo = hn::Sub(hn::ConvertTo(di, lo), o);
+  a.hi = hn::Sub(hn::ConvertTo(di, hi), o);
+  return a;
+}
+
+HWY_INLINE VF lerp(VF a, VF b, VF f) { return hn::Add(a, hn::Mul(f, hn::Sub(b, a))); }
+
+/// interpolateAt's all-valid branch: trilinear in the order of the scalar code, clamped to the
+/// corners' range.
+HWY_INLINE VF interpolate(const NormalBatch& b, VF x, VF y, VF z) {
+  const DF df;
+  const DI di;
+  const Axis ax = stencil(x, static_cast<float>(b.dims[0] - 1), b.origin[0]);
+  const Axis ay = stencil(y, static_cast<float>(b.dims[1] - 1), b.origin[1]);
+  const Axis az = stencil(z, static_cast<float>(b.dims[2] - 1), b.origin[2]);
+  const VI edge = hn::Set(di, static_cast<std::int32_t>(b.edge));
+  auto row = [&](VI yi, VI zi) { return hn::Mul(hn::Add(hn::Mul(zi, edge), yi), edge); };
+  const VI r00 = row(ay.lo, az.lo), r10 = row(ay.hi, az.lo), r01 = row(ay.lo, az.hi), r11 = row(ay.hi, az.hi);
+  const float* v = b.voxels;
+  const VF v0 = hn::GatherIndex(df, v, hn::Add(r00, ax.lo)), v1 = hn::GatherIndex(df, v, hn::Add(r00, ax.hi));
+  const VF v2 = hn::GatherIndex(df, v, hn::Add(r10, ax.lo)), v3 = hn::GatherIndex(df, v, hn::Add(r10, ax.hi));
+  const VF v4 = hn::GatherIndex(df, v, hn::Add(r01, ax.lo)), v5 = hn::GatherIndex(df, v, hn::Add(r01, ax.hi));
+  const VF v6 = hn::GatherIndex(df, v, hn::Add(r11, ax.lo)), v7 = hn::GatherIndex(df, v, hn::Add(r11, ax.hi));
+  const VF lo = hn::Min(hn::Min(hn::Min(v0, v1), hn::Min(v2, v3)), hn::Min(hn::Min(v4, v5), hn::Min(v6, v7)));
+  const VF hi = hn::Max(hn::Max(hn::Max(v0, v1), hn::Max(v2, v3)), hn::Max(hn::Max(v4, v5), hn::Max(v6, v7)));
+  const VF c00 = lerp(v0, v1, ax.fraction), c10 = lerp(v2, v3, ax.fraction);
+  const VF c01 = lerp(v4, v5, ax.fraction), c11 = lerp(v6, v7, ax.fraction);
+  const VF value = lerp(lerp(c00, c10, ay.fraction), lerp(c01, c11, ay.fraction), az.fraction);
+  // std::clamp(value, lo, hi)
+  return hn::IfThenElse(hn::Lt(value, lo), lo, hn::IfThenElse(hn::Lt(hi, value), hi, value));
+}
+
+void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
+  const DF df;
+  const std::size_t lanes = hn::Lanes(df);
+  const VF one = hn::Set(df, 1.0f), half = hn::Set(df, 0.5f);
+  const float* m = b.gradientToWorld;
+  HWY_ALIGN float nx[hn::MaxLanes(df)], ny[hn::MaxLanes(df)], nz[hn::MaxLanes(df)], ok[hn::MaxLanes(df)];
+  for (std::size_t i = 0; i < count; i += lanes) {
+    const std::size_t n = std::min(lanes, count - i);
+    VF x, y, z;
+    if (n == lanes) {
+      hn::LoadInterleaved3(df, points + 3 * i, x, y, z);
+    } else {
+      // The lanes past the last point repeat it: their gathers stay inside the brick.
+      HWY_ALIGN float px[hn::MaxLanes(df)], py[hn::MaxLanes(df)], pz[hn::MaxLanes(df)];
+      for (std::size_t k = 0; k < lanes; ++k) {
+        const std::size_t at = 3 * (i + std::min(k, n - 1));
+        px[k] = points[at];
+        py[k] = points[at + 1];
+        pz[k] = points[at + 2];
+      }
+      x = hn::Load(df, px);
+      y = hn::Load(df, py);
+      z = hn::Load(df, pz);
+    }
+    const VF gx = hn::Mul(half, hn::Sub(interpolate(b, hn::Add(x, one), y, z), interpolate(b, hn::Sub(x, one), y, z)));
+    const VF gy = hn::Mul(half, hn::Sub(interpolate(b, x, hn::Add(y, one), z), interpolate(b, x, hn::Sub(y, one), z)));
+    const VF gz = hn::Mul(half, hn::Sub(interpolate(b, x, y, hn::Add(z, one)), interpolate(b, x, y, hn::Sub(z, one))));
+    // glm's mat3 * vec3: (m0 gx + m1 gy) + m2 gz per row.
+    auto row = [&](int r) {
+      return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), gx), hn::Mul(hn::Set(df, m[3 + r]), gy)), hn::Mul(hn::Set(df, m[6 + r]), gz));
+    };
+    const VF wx = row(0), wy = row(1), wz = row(2);
+    const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(wx, wx), hn::Mul(wy, wy)), hn::Mul(wz, wz)));
+    const auto good = hn::And(hn::Gt(length, hn::Zero(df)), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+    hn::Store(hn::Div(wx, length), df, nx);
+    hn::Store(hn::Div(wy, length), df, ny);
+    hn::Store(hn::Div(wz, length), df, nz);
+    hn::Store(hn::IfThenElseZero(good, one), df, ok);
+    for (std::size_t k = 0; k < n; ++k) {
+      normals[3 * (i + k)] = nx[k];
+      normals[3 * (i + k) + 1] = ny[k];
+      normals[3 * (i + k) + 2] = nz[k];
+      has[i + k] = ok[k] > 0.0f ? 1 : 0;
+    }
+  }
+}
+
+} // namespace apbr::renderer::particles::HWY_NAMESPACE
+HWY_AFTER_NAMESPACE();
+
+#if HWY_ONCE
+namespace apbr::renderer::particles {
+HWY_EXPORT(CellNormalsImpl);
+
+void cellNormals(const NormalBatch& batch, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
+  HWY_DYNAMIC_DISPATCH(CellNormalsImpl)(batch, points, count, normals, has);
+}
+} // namespace apbr::renderer::particles
+#endif

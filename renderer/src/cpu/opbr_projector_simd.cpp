@@ -6,14 +6,13 @@
 #ifndef HWY_DISABLED_TARGETS
 #define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
 #endif
-#include <hwy/foreach_target.h> // must come before highway.h
-
-#include <hwy/highway.h>
-
 #include "cpu/opbr_projector_simd.hpp"
+
 #include "core/random.hpp"
 
 #include <cstring>
+#include <hwy/foreach_target.h> // must come before highway.h
+#include <hwy/highway.h>
 
 HWY_BEFORE_NAMESPACE();
 namespace apbr::renderer::cpu::HWY_NAMESPACE {
@@ -50,7 +49,8 @@ std::size_t SplatSubPixelImpl(const SplatCamera& c, const Particle* particles, s
   const VF zero = hn::Zero(df), one = hn::Set(df, 1.0f), half = hn::Set(df, 0.5f);
   const VF pi = hn::Set(df, 3.14159265358979323846f);
   const VF width = hn::Set(df, static_cast<float>(c.width)), height = hn::Set(df, static_cast<float>(c.height));
-  const VU widthU = hn::Set(du, static_cast<std::uint32_t>(c.width)), tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
+  const VU widthU = hn::Set(du, static_cast<std::uint32_t>(c.width)),
+           tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
   const VU hashZero = hn::Set(du, pcgHash(0u));
   const VU ensemble = hn::Set(du, c.ensemble), seed = hn::Set(du, c.seed), tag = hn::Set(du, 0x6f706272u);
   const VU laneIndex = hn::Iota(du, 0);
@@ -99,7 +99,8 @@ std::size_t SplatSubPixelImpl(const SplatCamera& c, const Particle* particles, s
     keep = hn::And(keep, hn::Lt(u, area));
     const VF sx = hn::Mul(hn::Add(hn::Mul(hn::Div(cx, cw), half), half), width);
     const VF sy = hn::Mul(hn::Add(hn::Mul(hn::Div(cy, cw), half), half), height);
-    keep = hn::And(keep, hn::And(hn::And(hn::Ge(sx, zero), hn::Lt(sx, width)), hn::And(hn::Ge(sy, zero), hn::Lt(sy, height))));
+    keep = hn::And(
+        keep, hn::And(hn::And(hn::Ge(sx, zero), hn::Lt(sx, width)), hn::And(hn::Ge(sy, zero), hn::Lt(sy, height))));
     if (hn::AllFalse(df, keep)) continue;
     // In range: the conversion truncates, which is floor for x >= 0.
     const VU px = hn::BitCast(du, hn::ConvertTo(di, hn::IfThenElseZero(keep, sx)));

@@ -6,14 +6,12 @@
 #ifndef HWY_DISABLED_TARGETS
 #define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
 #endif
-#include <hwy/foreach_target.h> // must come before highway.h
-
-#include <hwy/highway.h>
-
 #include "particles/cell_normals.hpp"
 
 #include <algorithm>
 #include <cmath>
+#include <hwy/foreach_target.h> // must come before highway.h
+#include <hwy/highway.h>
 #include <limits>
 
 HWY_BEFORE_NAMESPACE();
@@ -103,11 +101,13 @@ void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t coun
     const VF gz = hn::Mul(half, hn::Sub(interpolate(b, x, y, hn::Add(z, one)), interpolate(b, x, y, hn::Sub(z, one))));
     // glm's mat3 * vec3: (m0 gx + m1 gy) + m2 gz per row.
     auto row = [&](int r) {
-      return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), gx), hn::Mul(hn::Set(df, m[3 + r]), gy)), hn::Mul(hn::Set(df, m[6 + r]), gz));
+      return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), gx), hn::Mul(hn::Set(df, m[3 + r]), gy)),
+                     hn::Mul(hn::Set(df, m[6 + r]), gz));
     };
     const VF wx = row(0), wy = row(1), wz = row(2);
     const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(wx, wx), hn::Mul(wy, wy)), hn::Mul(wz, wz)));
-    const auto good = hn::And(hn::Gt(length, hn::Zero(df)), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+    const auto good =
+        hn::And(hn::Gt(length, hn::Zero(df)), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
     hn::Store(hn::Div(wx, length), df, nx);
     hn::Store(hn::Div(wy, length), df, ny);
     hn::Store(hn::Div(wz, length), df, nz);

@@ -3,10 +3,9 @@
 // through Highway with dynamic dispatch: the six interpolations of the central differences as
 // gathers. For bricks without missing voxels only (there every corner is valid, so the scalar
 // function takes its all-valid branch, which this one mirrors operation for operation).
-#include <glm/glm.hpp>
-
 #include <cstddef>
 #include <cstdint>
+#include <glm/glm.hpp>
 
 namespace apbr::renderer::particles {
 

@@ -5,15 +5,14 @@
 #ifndef HWY_DISABLED_TARGETS
 #define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
 #endif
-#include <hwy/foreach_target.h> // must come before highway.h
-
-#include <hwy/highway.h>
-
 #include "particles/cell_ranges.hpp"
+
 #include "particles/generation_plan.hpp"
 
 #include <algorithm>
 #include <cmath>
+#include <hwy/foreach_target.h> // must come before highway.h
+#include <hwy/highway.h>
 #include <limits>
 
 HWY_BEFORE_NAMESPACE();
@@ -22,8 +21,8 @@ namespace hn = hwy::HWY_NAMESPACE;
 
 /// out[i] = op(a[i], b[i], c[i]) for i < n, vectors first, the tail one element at a time.
 template <bool kMin>
-HWY_INLINE void combine3(const float* a, const float* b, const float* c,
-                         float* out, std::size_t n) { // out may be a (pass y runs in place)
+HWY_INLINE void combine3(const float* a, const float* b, const float* c, float* out,
+                         std::size_t n) { // out may be a (pass y runs in place)
   const hn::ScalableTag<float> d;
   const std::size_t lanes = hn::Lanes(d);
   std::size_t i = 0;
@@ -71,8 +70,10 @@ void CellRangesImpl(const float* padded, int edge, const int size[3], CellRangeS
       const float* row = padded + ((z + first) * e + (y + first)) * e;
       splitNaN(row, s.rowLo.data(), s.rowHi.data(), e);
       const std::size_t at = (z * ey + y) * sx;
-      combine3<true>(s.rowLo.data() + first, s.rowLo.data() + first + 1, s.rowLo.data() + first + 2, s.lo.data() + at, sx);
-      combine3<false>(s.rowHi.data() + first, s.rowHi.data() + first + 1, s.rowHi.data() + first + 2, s.hi.data() + at, sx);
+      combine3<true>(s.rowLo.data() + first, s.rowLo.data() + first + 1, s.rowLo.data() + first + 2, s.lo.data() + at,
+                     sx);
+      combine3<false>(s.rowHi.data() + first, s.rowHi.data() + first + 1, s.rowHi.data() + first + 2, s.hi.data() + at,
+                      sx);
     }
   // Pass y in place (row y takes rows y .. y + 2 of its plane: it reads only rows at or after itself).
   for (std::size_t z = 0; z < ez; ++z)

@@ -177,14 +177,13 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
           for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
         }
       }
-      part.particles.resize(kept);
+      part.particles.reserve(kept); // written once, not zeroed first
       for (std::size_t k = 0; k < kept; ++k) {
         const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
         const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
-        Particle& particle = part.particles[k];
-        particle.position = glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f));
-        particle.attributes = packParticleAttributes(layer.quantisation.encode(scratch.values[k]),
-                                                     scratch.hasNormal[k] ? std::optional(n) : std::nullopt);
+        part.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+                                  packParticleAttributes(layer.quantisation.encode(scratch.values[k]),
+                                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)});
       }
     }
   };

@@ -350,14 +350,15 @@ ParticleSet cellByCellSet(Scene& scene, const particles::GenerationPlan& plan, i
       particles::loadPaddedBrick(scene.cache, 0, plan, layer, brick, padded.data());
       const Index3 begin = plan.brickGrid.voxelBegin(brick), end = plan.brickGrid.voxelEnd(brick);
       const particles::PaddedBrickView view{
-          padded.data(), {begin[0] - particles::kPadding, begin[1] - particles::kPadding, begin[2] - particles::kPadding},
+          padded.data(),
+          {begin[0] - particles::kPadding, begin[1] - particles::kPadding, begin[2] - particles::kPadding},
           plan.paddedEdge()};
       auto emit = [&](const glm::vec3& p, float value) {
         glm::vec3 n;
         const bool hasNormal = particles::worldNormalAt(view, p, value, plan.dims, plan.gradientToWorld, n);
-        set.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
-                                 packParticleAttributes(layer.quantisation.encode(value),
-                                                        hasNormal ? std::optional(n) : std::nullopt)});
+        set.particles.push_back(
+            {glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+             packParticleAttributes(layer.quantisation.encode(value), hasNormal ? std::optional(n) : std::nullopt)});
       };
       for (std::int64_t z = begin[2]; z < end[2]; ++z)
         for (std::int64_t y = begin[1]; y < end[1]; ++y)
@@ -382,31 +383,31 @@ TEST(ParticleGenerator, TheBrickPassMakesTheSetsOfTheCellByCellSampler) {
   // pass must give every set particle for particle what the cell-by-cell sampler gives.
   // With missing voxels (the scalar normals) and without (the SIMD normals).
   for (const bool missing : {true, false}) {
-  SCOPED_TRACE(missing ? "missing voxels" : "no missing voxels");
-  Scene scene(gridInfo({23, 17, 12}, 5, {1.0, 0.7, 1.3}),
-              {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
-                                              {{0.0, 0.0}, {0.35, 0.0}, {0.6, 0.5}, {1.0, 0.9}}, 1.0)},
-               FieldLayer{0, TransferFunction({{0.0, glm::dvec3(1.0)}}, {{0.0, 0.2}, {0.5, 0.0}, {1.0, 0.0}}, 2.0)}});
-  fill(scene.dataset, [missing](std::int64_t x, std::int64_t y, std::int64_t z) {
-    if (missing && (x * 5 + y * 3 + z * 7) % 29 == 0) return std::numeric_limits<double>::quiet_NaN();
-    return double((x * 13 + y * 7 + z * 3) % 17) / 16.0 * (x > 15 ? 0.3 : 1.0) + 0.01 * double(y);
-  });
-  const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
-  const particles::GenerationPlan plan =
-      particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.45, 64, std::int64_t{1} << 30);
-  constexpr int first = 3, count = 5;
-  const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, plan, first, count, 11u, 2);
-  ASSERT_EQ(sets.size(), std::size_t(count));
-  for (int i = 0; i < count; ++i) {
-    SCOPED_TRACE(i);
-    const ParticleSet expected = cellByCellSet(scene, plan, first + i, 11u);
-    ASSERT_GT(expected.layerBegin[1], 500) << "the first layer draws particles";
-    ASSERT_GT(expected.layerBegin[2] - expected.layerBegin[1], 100) << "the second layer draws particles";
-    EXPECT_TRUE(identical(sets[std::size_t(i)], expected));
-    EXPECT_EQ(sets[std::size_t(i)].candidates, expected.candidates);
-    EXPECT_EQ(sets[std::size_t(i)].cappedCells, expected.cappedCells);
-    EXPECT_TRUE(identical(particles::generateSet(scene.cache, 0, plan, first + i, 11u, 3), expected));
-  }
+    SCOPED_TRACE(missing ? "missing voxels" : "no missing voxels");
+    Scene scene(gridInfo({23, 17, 12}, 5, {1.0, 0.7, 1.3}),
+                {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
+                                                {{0.0, 0.0}, {0.35, 0.0}, {0.6, 0.5}, {1.0, 0.9}}, 1.0)},
+                 FieldLayer{0, TransferFunction({{0.0, glm::dvec3(1.0)}}, {{0.0, 0.2}, {0.5, 0.0}, {1.0, 0.0}}, 2.0)}});
+    fill(scene.dataset, [missing](std::int64_t x, std::int64_t y, std::int64_t z) {
+      if (missing && (x * 5 + y * 3 + z * 7) % 29 == 0) return std::numeric_limits<double>::quiet_NaN();
+      return double((x * 13 + y * 7 + z * 3) % 17) / 16.0 * (x > 15 ? 0.3 : 1.0) + 0.01 * double(y);
+    });
+    const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
+    const particles::GenerationPlan plan =
+        particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.45, 64, std::int64_t{1} << 30);
+    constexpr int first = 3, count = 5;
+    const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, plan, first, count, 11u, 2);
+    ASSERT_EQ(sets.size(), std::size_t(count));
+    for (int i = 0; i < count; ++i) {
+      SCOPED_TRACE(i);
+      const ParticleSet expected = cellByCellSet(scene, plan, first + i, 11u);
+      ASSERT_GT(expected.layerBegin[1], 500) << "the first layer draws particles";
+      ASSERT_GT(expected.layerBegin[2] - expected.layerBegin[1], 100) << "the second layer draws particles";
+      EXPECT_TRUE(identical(sets[std::size_t(i)], expected));
+      EXPECT_EQ(sets[std::size_t(i)].candidates, expected.candidates);
+      EXPECT_EQ(sets[std::size_t(i)].cappedCells, expected.cappedCells);
+      EXPECT_TRUE(identical(particles::generateSet(scene.cache, 0, plan, first + i, 11u, 3), expected));
+    }
   }
 }
 
@@ -417,8 +418,8 @@ TEST(ParticleGenerator, SetsOfOnePassKeepEachSetsCapAndPrefix) {
   const particles::GenerationPlan full =
       particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.5, 64, std::int64_t{1} << 30);
   const ParticleSet first = particles::generateSet(scene.cache, 0, full, 0, 1u, 1);
-  const particles::GenerationPlan capped = particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.5,
-                                                                         64, first.layerBegin[1] / 2);
+  const particles::GenerationPlan capped =
+      particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.5, 64, first.layerBegin[1] / 2);
   const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, capped, 0, 4, 1u, 3);
   for (int e = 0; e < 4; ++e) {
     SCOPED_TRACE(e);

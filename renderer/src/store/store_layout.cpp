@@ -1,5 +1,7 @@
 #include "store/store_layout.hpp"
 
+#include <nlohmann/json.hpp>
+
 #include <cmath>
 #include <set>
 
@@ -57,6 +59,48 @@ std::string datasetInfoProblem(const DatasetInfo& info) {
     if (!meshNames.insert(m.name).second) return "mesh name '" + m.name + "' appears twice";
   }
   return {};
+}
+
+nlohmann::json multiscalesAttributes(const DatasetInfo& info, const std::string& field, int levels) {
+  nlohmann::json axes = nlohmann::json::array({{{"name", "t"}, {"type", "time"}},
+                                               {{"name", "z"}, {"type", "space"}},
+                                               {{"name", "y"}, {"type", "space"}},
+                                               {{"name", "x"}, {"type", "space"}}});
+  nlohmann::json datasets = nlohmann::json::array();
+  for (int level = 0; level < levels; ++level) {
+    const GridGeometry g = levelGrid(info.grid, level);
+    datasets.push_back({{"path", levelName(level)},
+                        {"coordinateTransformations",
+                         {{{"type", "scale"}, {"scale", {1.0, g.spacing.z, g.spacing.y, g.spacing.x}}},
+                          {{"type", "translation"}, {"translation", {0.0, g.origin.z, g.origin.y, g.origin.x}}}}}});
+  }
+  nlohmann::json image = {{"version", ngffVersion}, {"name", field}, {"axes", axes}, {"datasets", datasets},
+                          {"type", downsamplingType},
+                          {"metadata",
+                           {{"description", "2x2x2 box mean of the valid level-0 voxels; level l+1 halves level l "
+                                            "per axis, rounding up"},
+                            {"brick_range", std::string(brickRangeGroup) + "/" + field}}}};
+  return {{"multiscales", nlohmann::json::array({image})}};
+}
+
+std::variant<int, std::string> multiscalesLevelCount(const nlohmann::json& attributes) {
+  if (!attributes.is_object() || !attributes.contains("multiscales")) return std::string("no \"multiscales\" entry");
+  const nlohmann::json& list = attributes.at("multiscales");
+  if (!list.is_array() || list.size() != 1 || !list[0].is_object())
+    return std::string("\"multiscales\" is not a list of one image");
+  const nlohmann::json& image = list[0];
+  if (image.value("version", "") != ngffVersion) return "multiscales version is not \"" + std::string(ngffVersion) + "\"";
+  if (!image.contains("datasets") || !image.at("datasets").is_array() || image.at("datasets").empty())
+    return std::string("multiscales has no datasets");
+  const nlohmann::json& datasets = image.at("datasets");
+  if (datasets.size() > static_cast<std::size_t>(maxLevels))
+    return "multiscales has more than " + std::to_string(maxLevels) + " datasets";
+  for (std::size_t level = 0; level < datasets.size(); ++level) {
+    const nlohmann::json& d = datasets[level];
+    if (!d.is_object() || !d.contains("path") || d.at("path") != levelName(static_cast<int>(level)))
+      return "multiscales dataset " + std::to_string(level) + " is not at path \"" + levelName(static_cast<int>(level)) + "\"";
+  }
+  return static_cast<int>(datasets.size());
 }
 
 } // namespace apbr::renderer::store

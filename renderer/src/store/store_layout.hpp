@@ -2,13 +2,25 @@
 // Names and limits of the store layout (zarr_store.hpp), shared by the writer and the reader.
 #include "apbr/renderer/dataset.hpp"
 
+#include <nlohmann/json_fwd.hpp>
+
 #include <cstdint>
 #include <string>
+#include <variant>
 
 namespace apbr::renderer::store {
 
 inline constexpr const char* brickRangeGroup = "brick_range";
 inline constexpr const char* meshGroup = "meshes";
+/// The OME-Zarr version of the per-field multiscales metadata (NGFF 0.4,
+/// https://ngff.openmicroscopy.org/0.4/#multiscale-md) and the name of the filter it states.
+inline constexpr const char* ngffVersion = "0.4";
+inline constexpr const char* downsamplingType = "mean";
+/// Most levels a store may hold: a full pyramid over 2^24 voxels with bricks of one voxel.
+inline constexpr int maxLevels = 25;
+
+/// The directory of level `level` inside a field's (or a field's brick-range) group: "0", "1", ...
+inline std::string levelName(int level) { return std::to_string(level); }
 
 /// Largest metadata file (.zgroup, .zattrs, .zarray) we parse: the metadata of the reference case
 /// is a few kB; 64 MiB leaves room for millions of time values and still bounds a hostile file.
@@ -31,5 +43,15 @@ bool isSafeName(const std::string& name);
 /// types and missing values. The writer turns a problem into a RequestError, the reader into a
 /// DataError.
 std::string datasetInfoProblem(const DatasetInfo& info);
+
+/// The .zattrs of a field's group: OME-Zarr (NGFF 0.4) "multiscales" with one image of `levels`
+/// datasets "0", "1", ..., axes t, z, y, x, and per level a scale (1 per step on t, the level's
+/// spacing) and a translation (0 on t, the level's origin), from levelGrid(). The affine
+/// GridGeometry::transform has no NGFF 0.4 form; it stays in the store's "apbr" metadata.
+nlohmann::json multiscalesAttributes(const DatasetInfo& info, const std::string& field, int levels);
+
+/// The level count a field's .zattrs states (1 to maxLevels), or an error message naming what is
+/// wrong: not NGFF 0.4 multiscales of datasets "0", "1", ... in order.
+std::variant<int, std::string> multiscalesLevelCount(const nlohmann::json& attributes);
 
 } // namespace apbr::renderer::store

@@ -10,6 +10,7 @@
 #include <bit>
 #include <cstring>
 #include <optional>
+#include <variant>
 
 namespace apbr::renderer {
 
@@ -59,23 +60,74 @@ store::ZarrArray openMeshArray(const fs::path& dir, std::string_view dtype) {
   return array;
 }
 
+/// One level of one field: its array and its brick ranges, [step][bz][by][bx][min, max] as the
+/// brick_range array stores them.
+struct FieldLevel {
+  store::ZarrArray array;
+  std::vector<float> ranges;
+};
+
+/// Reads one level's brick-range array (every step) after checking its layout.
+std::vector<float> readRangeTable(const fs::path& dir, std::int64_t steps, const Index3& counts) {
+  store::ZarrArray rangeArray(dir);
+  rangeArray.requireDtype("<f4");
+  rangeArray.requireLayout({steps, counts[2], counts[1], counts[0], 2}, {1, counts[2], counts[1], counts[0], 2});
+  // Bounded by datasetInfoProblem(): at most maxBrickRangeBytes a field at level 0, and each
+  // coarser level holds at most a quarter of the bricks of the one above (an eighth but at edges).
+  const std::size_t perStep = static_cast<std::size_t>(counts[0] * counts[1] * counts[2] * 2);
+  std::vector<float> table(perStep * static_cast<std::size_t>(steps));
+  for (std::int64_t t = 0; t < steps; ++t) {
+    const std::int64_t index[] = {t, 0, 0, 0, 0};
+    rangeArray.readChunk(index, std::as_writable_bytes(std::span(table).subspan(static_cast<std::size_t>(t) * perStep, perStep)));
+  }
+  return table;
+}
+
+/// A field's array of one level, checked against the dataset metadata.
+store::ZarrArray openFieldArray(const fs::path& dir, const FieldInfo& f, std::int64_t steps, const Index3& dims,
+                                std::int64_t b) {
+  store::ZarrArray array(dir);
+  std::optional<ScalarType> type;
+  try {
+    type = parseZarrDtype(array.dtype());
+  } catch (const DataError& e) {
+    throw DataError(store::quoted(array.metadataFile()) + ": " + e.what());
+  }
+  if (*type != f.type)
+    throw DataError(store::quoted(array.metadataFile()) + ": dtype '" + array.dtype() + "' does not match field '" + f.name +
+                    "', which the metadata says is " + std::string(scalarTypeName(f.type)));
+  array.requireLayout({steps, dims[2], dims[1], dims[0]}, {1, b, b, b});
+  return array;
+}
+
 } // namespace
 
 struct ZarrStore::Impl {
   fs::path path;
   DatasetInfo info;
-  std::vector<store::ZarrArray> fields;
-  /// Per field: [step][bz][by][bx][min, max], as the brick_range array stores it.
-  std::vector<std::vector<float>> ranges;
+  int levelCount = 1;
+  /// Per field, per level.
+  std::vector<std::vector<FieldLevel>> fields;
   std::vector<MeshArrays> meshes;
 
-  void checkRequest(std::size_t field, std::int64_t step, const Index3& brick) const {
+  /// The levels of one field: the multiscales group of this layout, or the one array of a store
+  /// written before levels existed.
+  std::vector<FieldLevel> openField(const FieldInfo& f) const;
+
+  void checkLevel(int level) const {
+    if (level < 0 || level >= levelCount)
+      throw RequestError("level " + std::to_string(level) + " out of range for store '" + path.string() + "' (" +
+                         std::to_string(levelCount) + " levels)");
+  }
+
+  void checkRequest(std::size_t field, std::int64_t step, const Index3& brick, int level = 0) const {
     if (field >= info.fields.size())
       throw RequestError("field index " + std::to_string(field) + " out of range for store '" + path.string() + "'");
     if (step < 0 || step >= info.stepCount())
       throw RequestError("step " + std::to_string(step) + " out of range for store '" + path.string() + "' (" +
                          std::to_string(info.stepCount()) + " steps)");
-    const Index3 counts = info.brickGrid().counts();
+    checkLevel(level);
+    const Index3 counts = info.levelBrickGrid(level).counts();
     for (int a = 0; a < 3; ++a)
       if (brick[a] < 0 || brick[a] >= counts[a])
         throw RequestError("brick (" + std::to_string(brick[0]) + ", " + std::to_string(brick[1]) + ", " +
@@ -110,41 +162,48 @@ ZarrStore::ZarrStore(std::filesystem::path path) : impl_(std::make_unique<Impl>(
   if (const std::string problem = store::datasetInfoProblem(s.info); !problem.empty())
     throw DataError(store::quoted(attrsFile) + ": " + problem);
 
-  const std::int64_t b = s.info.brickSize;
-  const Index3& d = s.info.grid.dims;
-  const Index3 counts = s.info.brickGrid().counts();
-  const std::int64_t steps = s.info.stepCount();
-  for (const FieldInfo& f : s.info.fields) {
-    store::ZarrArray array(s.path / f.name);
-    std::optional<ScalarType> type;
-    try {
-      type = parseZarrDtype(array.dtype());
-    } catch (const DataError& e) {
-      throw DataError(store::quoted(array.metadataFile()) + ": " + e.what());
-    }
-    if (*type != f.type)
-      throw DataError(store::quoted(array.metadataFile()) + ": dtype '" + array.dtype() + "' does not match field '" +
-                      f.name + "', which the metadata says is " + std::string(scalarTypeName(f.type)));
-    array.requireLayout({steps, d[2], d[1], d[0]}, {1, b, b, b});
-    s.fields.push_back(std::move(array));
-
-    store::ZarrArray rangeArray(s.path / store::brickRangeGroup / f.name);
-    rangeArray.requireDtype("<f4");
-    rangeArray.requireLayout({steps, counts[2], counts[1], counts[0], 2}, {1, counts[2], counts[1], counts[0], 2});
-    // Bounded by datasetInfoProblem(): at most maxBrickRangeBytes a field.
-    const std::size_t perStep = static_cast<std::size_t>(counts[0] * counts[1] * counts[2] * 2);
-    std::vector<float> table(perStep * static_cast<std::size_t>(steps));
-    for (std::int64_t t = 0; t < steps; ++t) {
-      const std::int64_t index[] = {t, 0, 0, 0, 0};
-      rangeArray.readChunk(index, std::as_writable_bytes(std::span(table).subspan(static_cast<std::size_t>(t) * perStep, perStep)));
-    }
-    s.ranges.push_back(std::move(table));
+  for (std::size_t i = 0; i < s.info.fields.size(); ++i) {
+    std::vector<FieldLevel> levels = s.openField(s.info.fields[i]);
+    const int count = static_cast<int>(levels.size());
+    if (i > 0 && count != s.levelCount)
+      throw DataError(store::quoted(s.path / s.info.fields[i].name / ".zattrs") + ": " + std::to_string(count) +
+                      " levels, where field '" + s.info.fields[0].name + "' has " + std::to_string(s.levelCount));
+    s.levelCount = count;
+    s.fields.push_back(std::move(levels));
   }
 
   for (const MeshInfo& m : s.info.meshes) {
     const fs::path dir = s.path / store::meshGroup / m.name;
     s.meshes.push_back({openMeshArray(dir / "vertices", "<f4"), openMeshArray(dir / "triangles", "<u4")});
   }
+}
+
+std::vector<FieldLevel> ZarrStore::Impl::openField(const FieldInfo& f) const {
+  const std::int64_t b = info.brickSize;
+  const std::int64_t steps = info.stepCount();
+  const fs::path dir = path / f.name;
+  const fs::path ranges = path / store::brickRangeGroup / f.name;
+  std::vector<FieldLevel> levels;
+  std::error_code ec;
+  if (fs::exists(dir / ".zarray", ec)) { // the layout before levels: one array, one range array
+    levels.push_back({openFieldArray(dir, f, steps, info.grid.dims, b), readRangeTable(ranges, steps, info.brickGrid().counts())});
+    return levels;
+  }
+  const fs::path attrsFile = dir / ".zattrs";
+  if (!fs::exists(attrsFile, ec))
+    throw DataError(store::quoted(dir / ".zarray") + " is missing (and so is " + store::quoted(attrsFile) +
+                    ", the levels of a multiscale field)");
+  const auto stated = store::multiscalesLevelCount(store::readJsonFile(attrsFile));
+  if (const auto* problem = std::get_if<std::string>(&stated)) throw DataError(store::quoted(attrsFile) + ": " + *problem);
+  const int count = std::get<int>(stated);
+  const int full = fullLevelCount(info.grid.dims, b);
+  if (count > full)
+    throw DataError(store::quoted(attrsFile) + ": " + std::to_string(count) + " levels, more than the " +
+                    std::to_string(full) + " of a full pyramid over the grid");
+  for (int level = 0; level < count; ++level)
+    levels.push_back({openFieldArray(dir / store::levelName(level), f, steps, levelDims(info.grid.dims, level), b),
+                      readRangeTable(ranges / store::levelName(level), steps, info.levelBrickGrid(level).counts())});
+  return levels;
 }
 
 ZarrStore::~ZarrStore() = default;
@@ -154,20 +213,49 @@ const DatasetInfo& ZarrStore::info() const { return impl_->info; }
 const std::filesystem::path& ZarrStore::path() const { return impl_->path; }
 
 BrickData ZarrStore::readBrick(std::size_t field, std::int64_t step, const Index3& brick) const {
-  const Impl& s = *impl_;
-  s.checkRequest(field, step, brick);
-  BrickData out(s.info.fields[field].type, s.info.brickSize);
-  const std::int64_t index[] = {step, brick[2], brick[1], brick[0]};
-  s.fields[field].readChunk(index, std::span(out.data(), out.byteSize()));
-  return out;
+  return readBrick(field, step, 0, brick);
 }
 
 BrickRange ZarrStore::brickRange(std::size_t field, std::int64_t step, const Index3& brick) const {
+  return brickRange(field, step, 0, brick);
+}
+
+BrickData ZarrStore::readBrick(std::size_t field, std::int64_t step, int level, const Index3& brick) const {
   const Impl& s = *impl_;
-  s.checkRequest(field, step, brick);
-  const BrickGrid grid = s.info.brickGrid();
+  s.checkRequest(field, step, brick, level);
+  BrickData out(s.info.fields[field].type, s.info.brickSize);
+  const std::int64_t index[] = {step, brick[2], brick[1], brick[0]};
+  s.fields[field][static_cast<std::size_t>(level)].array.readChunk(index, std::span(out.data(), out.byteSize()));
+  return out;
+}
+
+BrickRange ZarrStore::brickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const {
+  const Impl& s = *impl_;
+  s.checkRequest(field, step, brick, level);
+  const BrickGrid grid = s.info.levelBrickGrid(level);
   const std::size_t at = static_cast<std::size_t>((step * grid.count() + grid.linear(brick)) * 2);
-  return {s.ranges[field][at], s.ranges[field][at + 1]};
+  const std::vector<float>& table = s.fields[field][static_cast<std::size_t>(level)].ranges;
+  return {table[at], table[at + 1]};
+}
+
+int ZarrStore::levelCount() const { return impl_->levelCount; }
+
+GridGeometry ZarrStore::levelGrid(int level) const {
+  impl_->checkLevel(level);
+  return impl_->info.levelGridOf(level);
+}
+
+BrickGrid ZarrStore::levelBrickGrid(int level) const {
+  impl_->checkLevel(level);
+  return impl_->info.levelBrickGrid(level);
+}
+
+std::int64_t ZarrStore::brickBytes(std::size_t field) const {
+  const Impl& s = *impl_;
+  if (field >= s.info.fields.size())
+    throw RequestError("field index " + std::to_string(field) + " out of range for store '" + s.path.string() + "'");
+  const std::int64_t b = s.info.brickSize;
+  return b * b * b * static_cast<std::int64_t>(bytesPerVoxel(s.info.fields[field].type));
 }
 
 TriangleMesh ZarrStore::readMesh(std::size_t mesh) const {
@@ -195,9 +283,17 @@ TriangleMesh ZarrStore::readMesh(std::size_t mesh) const {
 }
 
 std::int64_t ZarrStore::storedBytes() const {
-  const Impl& s = *impl_;
   std::int64_t total = 0;
-  for (const store::ZarrArray& array : s.fields) {
+  for (int level = 0; level < impl_->levelCount; ++level) total += storedBytes(level);
+  return total;
+}
+
+std::int64_t ZarrStore::storedBytes(int level) const {
+  const Impl& s = *impl_;
+  s.checkLevel(level);
+  std::int64_t total = 0;
+  for (const std::vector<FieldLevel>& levels : s.fields) {
+    const store::ZarrArray& array = levels[static_cast<std::size_t>(level)].array;
     std::error_code ec;
     for (fs::recursive_directory_iterator it(array.dir(), ec), end; !ec && it != end; it.increment(ec)) {
       // Chunk files only: metadata files start with a dot.

@@ -4,6 +4,7 @@
 
 #include "apbr/renderer/errors.hpp"
 #include "store/blosc_codec.hpp"
+#include "store/box_mean.hpp"
 #include "store/file_io.hpp"
 #include "store/store_layout.hpp"
 #include "store/value_range.hpp"
@@ -106,6 +107,44 @@ struct WorkerBuffers {
   store::ValueRange range;
 };
 
+/// Where the bricks of one level go while a step is written.
+struct LevelTarget {
+  int level = 0;
+  Index3 dims{};
+  fs::path dir;                     // the level's array directory
+  std::vector<float>* ranges = nullptr; // level 0 measures its bricks; coarse levels merge children
+};
+
+/// A coarse level while a step is written: its running mean and its slab of B slices.
+struct CoarseLevel {
+  store::BoxMeanLevel mean;
+  std::vector<std::byte> slab;
+  LevelTarget target;
+};
+
+/// The brick ranges of a coarser level from those of the level above: a coarse brick covers the
+/// (up to) 2 x 2 x 2 finer bricks 2b, 2b + 1 per axis, so its range is their union, and by
+/// induction the range of every level-0 voxel under it.
+std::vector<float> coarserRanges(const std::vector<float>& fine, const BrickGrid& fineGrid, const BrickGrid& coarseGrid) {
+  const Index3 fineCounts = fineGrid.counts();
+  std::vector<float> out(static_cast<std::size_t>(coarseGrid.count()) * 2);
+  for (std::int64_t i = 0; i < coarseGrid.count(); ++i) {
+    const Index3 b = coarseGrid.fromLinear(i);
+    store::ValueRange range;
+    for (std::int64_t z = 2 * b[2]; z < std::min(2 * b[2] + 2, fineCounts[2]); ++z)
+      for (std::int64_t y = 2 * b[1]; y < std::min(2 * b[1] + 2, fineCounts[1]); ++y)
+        for (std::int64_t x = 2 * b[0]; x < std::min(2 * b[0] + 2, fineCounts[0]); ++x) {
+          const auto at = static_cast<std::size_t>(fineGrid.linear({x, y, z}) * 2);
+          if (fine[at] != fine[at]) continue; // all missing
+          range.merge({fine[at], fine[at + 1]});
+        }
+    const BrickRange r = range.toBrickRange();
+    out[static_cast<std::size_t>(i) * 2] = r.min;
+    out[static_cast<std::size_t>(i) * 2 + 1] = r.max;
+  }
+  return out;
+}
+
 fs::path normalisedTarget(fs::path path) {
   path = path.lexically_normal();
   if (!path.has_filename()) path = path.parent_path(); // "out.zarr/" names the directory out.zarr
@@ -155,35 +194,44 @@ struct ZarrStoreWriter::Impl {
     return static_cast<int>(std::min<std::int64_t>(n, bricksPerSlab));
   }
 
+  fs::path levelDir(const FieldInfo& f, int level) const { return partial.path() / f.name / store::levelName(level); }
+  fs::path rangeDir(const FieldInfo& f, int level) const {
+    return partial.path() / store::brickRangeGroup / f.name / store::levelName(level);
+  }
+
   void writeSkeleton() {
     const fs::path& root = partial.path();
     store::writeJsonFile(root / ".zgroup", {{"zarr_format", 2}});
     const std::int64_t b = info.brickSize;
-    const Index3& d = info.grid.dims;
-    const Index3 counts = info.brickGrid().counts();
     writeGroup(root / store::brickRangeGroup);
     writeGroup(root / store::meshGroup);
     for (const FieldInfo& f : info.fields) {
-      makeDirectory(root / f.name);
-      store::writeJsonFile(root / f.name / ".zarray",
-                           store::zarrArrayJson({info.stepCount(), d[2], d[1], d[0]}, {1, b, b, b}, zarrDtype(f.type),
-                                                fillValueJson(f.type), options.compressor, options.compressionLevel,
-                                                options.checksums));
-      const fs::path ranges = root / store::brickRangeGroup / f.name;
-      makeDirectory(ranges);
-      store::writeJsonFile(ranges / ".zarray",
-                           store::zarrArrayJson({info.stepCount(), counts[2], counts[1], counts[0], 2},
-                                                {1, counts[2], counts[1], counts[0], 2}, "<f4", "NaN", Compressor::None, 0));
+      writeGroup(root / f.name);
+      store::writeJsonFile(root / f.name / ".zattrs", store::multiscalesAttributes(info, f.name, levelCount));
+      writeGroup(root / store::brickRangeGroup / f.name);
+      for (int level = 0; level < levelCount; ++level) {
+        const Index3 d = levelDims(info.grid.dims, level);
+        const Index3 counts = info.levelBrickGrid(level).counts();
+        makeDirectory(levelDir(f, level));
+        store::writeJsonFile(levelDir(f, level) / ".zarray",
+                             store::zarrArrayJson({info.stepCount(), d[2], d[1], d[0]}, {1, b, b, b}, zarrDtype(f.type),
+                                                  fillValueJson(f.type), options.compressor, options.compressionLevel,
+                                                  options.checksums));
+        makeDirectory(rangeDir(f, level));
+        store::writeJsonFile(rangeDir(f, level) / ".zarray",
+                             store::zarrArrayJson({info.stepCount(), counts[2], counts[1], counts[0], 2},
+                                                  {1, counts[2], counts[1], counts[0], 2}, "<f4", "NaN", Compressor::None, 0));
+      }
     }
   }
 
-  /// Cuts, measures, encodes and writes one brick of a slab.
-  void encodeBrick(std::size_t field, std::int64_t step, std::int64_t bz, std::int64_t bx, std::int64_t by,
-                   std::span<const std::byte> slab, std::int64_t slices, WorkerBuffers& w, std::vector<float>& ranges) {
+  /// Cuts, encodes and writes one brick of a slab of `target`'s level; level 0 also measures it.
+  void encodeBrick(std::size_t field, std::int64_t step, const LevelTarget& target, std::int64_t bz, std::int64_t bx,
+                   std::int64_t by, std::span<const std::byte> slab, std::int64_t slices, WorkerBuffers& w) {
     const FieldInfo& f = info.fields[field];
     const std::size_t bpv = bytesPerVoxel(f.type);
     const std::int64_t b = info.brickSize;
-    const Index3& d = info.grid.dims;
+    const Index3& d = target.dims;
     const std::int64_t nx = std::min(b, d[0] - bx * b);
     const std::int64_t ny = std::min(b, d[1] - by * b);
     if (nx < b || ny < b || slices < b) {
@@ -200,14 +248,16 @@ struct ZarrStoreWriter::Impl {
       for (std::int64_t y = 0; y < ny; ++y) {
         const std::byte* src = slab.data() + static_cast<std::size_t>((z * d[1] + by * b + y) * d[0] + bx * b) * bpv;
         std::memcpy(w.brick.data() + static_cast<std::size_t>((z * b + y) * b) * bpv, src, static_cast<std::size_t>(nx) * bpv);
-        store::accumulateRange(f.type, src, static_cast<std::size_t>(nx), f.missingValue, range);
+        if (target.ranges) store::accumulateRange(f.type, src, static_cast<std::size_t>(nx), f.missingValue, range);
       }
-    w.range.merge(range);
-    const BrickRange r = range.toBrickRange();
-    const Index3 counts = info.brickGrid().counts();
-    const std::size_t at = static_cast<std::size_t>(((bz * counts[1] + by) * counts[0] + bx) * 2);
-    ranges[at] = r.min;
-    ranges[at + 1] = r.max;
+    if (target.ranges) {
+      w.range.merge(range);
+      const BrickRange r = range.toBrickRange();
+      const Index3 counts = BrickGrid{d, b}.counts();
+      const std::size_t at = static_cast<std::size_t>(((bz * counts[1] + by) * counts[0] + bx) * 2);
+      (*target.ranges)[at] = r.min;
+      (*target.ranges)[at + 1] = r.max;
+    }
 
     std::span<const std::byte> encoded = w.brick;
     if (options.checksums) {
@@ -217,13 +267,13 @@ struct ZarrStoreWriter::Impl {
     if (options.compressor != Compressor::None)
       encoded = std::span(w.packed).first(store::bloscCompress(options.compressor, options.compressionLevel, bpv, encoded, w.packed));
     const std::int64_t index[] = {step, bz, by, bx};
-    store::writeFile(partial.path() / f.name / store::chunkName(index, '.'), encoded, "chunk");
+    store::writeFile(target.dir / store::chunkName(index, '.'), encoded, "chunk");
   }
 
-  /// Encodes every brick of one slab on up to `workers.size()` threads.
-  void encodeSlab(std::size_t field, std::int64_t step, std::int64_t bz, std::span<const std::byte> slab,
-                  std::int64_t slices, std::vector<WorkerBuffers>& workers, std::vector<float>& ranges) {
-    const Index3 counts = info.brickGrid().counts();
+  /// Encodes every brick of one slab of `target`'s level on up to `workers.size()` threads.
+  void encodeSlab(std::size_t field, std::int64_t step, const LevelTarget& target, std::int64_t bz,
+                  std::span<const std::byte> slab, std::int64_t slices, std::vector<WorkerBuffers>& workers) {
+    const Index3 counts = BrickGrid{target.dims, info.brickSize}.counts();
     const std::int64_t bricks = counts[0] * counts[1];
     std::atomic<std::int64_t> next{0};
     runWorkers(static_cast<int>(workers.size()), [&](int worker, const std::atomic<bool>& failed) {
@@ -231,9 +281,28 @@ struct ZarrStoreWriter::Impl {
       while (!failed.load(std::memory_order_relaxed)) {
         const std::int64_t i = next.fetch_add(1);
         if (i >= bricks) return;
-        encodeBrick(field, step, bz, i % counts[0], i / counts[0], slab, slices, w, ranges);
+        encodeBrick(field, step, target, bz, i % counts[0], i / counts[0], slab, slices, w);
       }
     });
+  }
+
+  /// Takes the coarse slice `z` that level `levels[i]` just completed: into its slab (encoded when
+  /// the slab is full or the level ends), and on into the next coarser level.
+  void completeCoarseSlice(std::size_t field, std::int64_t step, std::vector<CoarseLevel>& levels, std::size_t i,
+                           std::int64_t z, std::vector<WorkerBuffers>& workers) {
+    CoarseLevel& c = levels[i];
+    const FieldInfo& f = info.fields[field];
+    const std::int64_t b = info.brickSize;
+    const std::size_t sliceBytes = c.mean.sliceVoxels() * bytesPerVoxel(f.type);
+    const std::int64_t inSlab = z % b;
+    c.mean.storeSlice(f.type, f.missingValue,
+                      std::span(c.slab).subspan(static_cast<std::size_t>(inSlab) * sliceBytes, sliceBytes));
+    if (inSlab == b - 1 || z == c.target.dims[2] - 1)
+      encodeSlab(field, step, c.target, z / b, std::span(c.slab).first(static_cast<std::size_t>(inSlab + 1) * sliceBytes),
+                 inSlab + 1, workers);
+    if (i + 1 < levels.size() && levels[i + 1].mean.addSums(z, c.mean.sums(), c.mean.counts()))
+      completeCoarseSlice(field, step, levels, i + 1, z / 2, workers);
+    c.mean.clear();
   }
 
   fs::path path;
@@ -242,6 +311,7 @@ struct ZarrStoreWriter::Impl {
   PartialDirectory partial;
   std::vector<bool> written;
   std::vector<store::ValueRange> fieldRanges;
+  int levelCount = 1;
   std::int64_t voxelsWritten = 0;
   bool committed = false;
 };
@@ -250,6 +320,9 @@ ZarrStoreWriter::ZarrStoreWriter(std::filesystem::path path, DatasetInfo info, S
     : impl_(std::make_unique<Impl>(std::move(path), std::move(info), std::move(options))) {
   impl_->written.assign(impl_->info.fields.size() * static_cast<std::size_t>(impl_->info.stepCount()), false);
   impl_->fieldRanges.resize(impl_->info.fields.size());
+  const int full = fullLevelCount(impl_->info.grid.dims, impl_->info.brickSize);
+  if (impl_->options.levels < 0) throw RequestError("the level count must not be negative");
+  impl_->levelCount = impl_->options.levels == 0 ? full : std::min(impl_->options.levels, full);
   impl_->writeSkeleton(); // on a throw, impl_'s PartialDirectory removes what was written
 }
 
@@ -275,7 +348,8 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
   const std::size_t bpv = bytesPerVoxel(f.type);
   const Index3 counts = s.info.brickGrid().counts();
   const std::size_t sliceBytes = static_cast<std::size_t>(d[0] * d[1]) * bpv;
-  // Memory bound of a step: this one slab of B slices, plus three bricks per worker thread.
+  // Memory bound of a step: this one slab of B slices, one slab and one slice of sums and counts
+  // per coarse level (below), plus three bricks per worker thread.
   std::vector<std::byte> slab(sliceBytes * static_cast<std::size_t>(std::min(b, d[2])));
   std::vector<WorkerBuffers> workers(static_cast<std::size_t>(s.threadCount(counts[0] * counts[1])));
   const std::size_t brickBytes = static_cast<std::size_t>(b * b * b) * bpv;
@@ -286,6 +360,15 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
     if (s.options.compressor != Compressor::None) w.packed.resize(encodedBytes + store::bloscOverhead);
   }
   std::vector<float> ranges(static_cast<std::size_t>(s.info.brickGrid().count()) * 2);
+  const LevelTarget full{0, d, s.levelDir(f, 0), &ranges};
+  std::vector<CoarseLevel> coarse;
+  coarse.reserve(static_cast<std::size_t>(s.levelCount - 1));
+  for (int level = 1; level < s.levelCount; ++level) {
+    store::BoxMeanLevel mean(levelDims(d, level - 1));
+    const Index3 dims = mean.dims();
+    std::vector<std::byte> levelSlab(mean.sliceVoxels() * bpv * static_cast<std::size_t>(std::min(b, dims[2])));
+    coarse.push_back({std::move(mean), std::move(levelSlab), LevelTarget{level, dims, s.levelDir(f, level), nullptr}});
+  }
 
   const std::int64_t total = s.info.grid.voxelCount() * static_cast<std::int64_t>(s.written.size());
   std::int64_t done = s.voxelsWritten;
@@ -294,14 +377,21 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
     const std::int64_t slices = std::min(b, d[2] - z0);
     const std::span<std::byte> part = std::span(slab).first(sliceBytes * static_cast<std::size_t>(slices));
     input.readSlab(z0, slices, part);
-    s.encodeSlab(field, step, bz, part, slices, workers, ranges);
+    s.encodeSlab(field, step, full, bz, part, slices, workers);
+    for (std::int64_t z = 0; z < slices && !coarse.empty(); ++z)
+      if (coarse[0].mean.addStored(z0 + z, part.subspan(static_cast<std::size_t>(z) * sliceBytes, sliceBytes), f.type,
+                                   f.missingValue))
+        s.completeCoarseSlice(field, step, coarse, 0, (z0 + z) / 2, workers);
     done += d[0] * d[1] * slices;
     if (s.options.progress) s.options.progress(done, total);
   }
 
   const std::int64_t index[] = {step, 0, 0, 0, 0};
-  store::writeFile(s.partial.path() / store::brickRangeGroup / f.name / store::chunkName(index, '.'),
-                   std::as_bytes(std::span(ranges)), "chunk");
+  store::writeFile(s.rangeDir(f, 0) / store::chunkName(index, '.'), std::as_bytes(std::span(ranges)), "chunk");
+  for (int level = 1; level < s.levelCount; ++level) {
+    ranges = coarserRanges(ranges, s.info.levelBrickGrid(level - 1), s.info.levelBrickGrid(level));
+    store::writeFile(s.rangeDir(f, level) / store::chunkName(index, '.'), std::as_bytes(std::span(ranges)), "chunk");
+  }
   for (const WorkerBuffers& w : workers) s.fieldRanges[field].merge(w.range);
   s.voxelsWritten = done;
   s.written[s.slot(field, step)] = true;

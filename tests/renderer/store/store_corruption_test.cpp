@@ -54,7 +54,7 @@ protected:
     writeStore(*data_, path(), options);
   }
   fs::path path() const { return dir_ / "s.zarr"; }
-  fs::path chunk() const { return path() / "f32/0.0.1.2"; }
+  fs::path chunk() const { return path() / "f32/0/0.0.1.2"; }
   void readDamagedBrick(const std::string& needle) {
     const ZarrStore store(path());
     expectDataError([&] { store.readBrick(0, 0, {2, 1, 0}); }, needle);
@@ -243,67 +243,67 @@ TEST_F(StoreCorruption, DirectoryWhereAChunkShouldBeIsADataError) {
 
 TEST_F(StoreCorruption, WrongDtypeInZarrayIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["dtype"] = "<u2"; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["dtype"] = "<u2"; });
   openDamagedStore("dtype '<u2' does not match field 'f32'");
 }
 
 TEST_F(StoreCorruption, BigEndianDtypeIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["dtype"] = ">f4"; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["dtype"] = ">f4"; });
   openDamagedStore("big-endian");
 }
 
 TEST_F(StoreCorruption, ShapeDisagreeingWithTheMetadataIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["shape"] = {1, 5, 20, 41}; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["shape"] = {1, 5, 20, 41}; });
   openDamagedStore("shape [1, 5, 20, 41] does not match the dataset metadata, which needs [1, 5, 20, 40]");
 }
 
 TEST_F(StoreCorruption, ChunksOtherThanOneBrickAreADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["chunks"] = {1, 8, 8, 8}; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["chunks"] = {1, 8, 8, 8}; });
   openDamagedStore("chunks [1, 8, 8, 8]");
 }
 
 TEST_F(StoreCorruption, UnsupportedCompressorIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["compressor"] = {{"id", "zlib"}, {"level", 1}}; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["compressor"] = {{"id", "zlib"}, {"level", 1}}; });
   openDamagedStore("is not supported");
 }
 
 TEST_F(StoreCorruption, FortranOrderIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["order"] = "F"; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["order"] = "F"; });
   openDamagedStore("order");
 }
 
 TEST_F(StoreCorruption, FiltersAreADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["filters"] = {{{"id", "delta"}, {"dtype", "<f4"}}}; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["filters"] = {{{"id", "delta"}, {"dtype", "<f4"}}}; });
   openDamagedStore("filters are not supported");
 }
 
 TEST_F(StoreCorruption, UnknownDimensionSeparatorIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["dimension_separator"] = "_"; });
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["dimension_separator"] = "_"; });
   openDamagedStore("dimension_separator");
 }
 
 TEST_F(StoreCorruption, WrongJsonTypesInZarrayAreADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) { j["order"] = 5; });
-  openDamagedStore("f32/.zarray': malformed array metadata");
-  editJson(path() / "f32/.zarray", [](nlohmann::json& j) {
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) { j["order"] = 5; });
+  openDamagedStore("f32/0/.zarray': malformed array metadata");
+  editJson(path() / "f32/0/.zarray", [](nlohmann::json& j) {
     j["order"] = "C";
     j["compressor"] = {{"id", 7}};
   });
-  openDamagedStore("f32/.zarray': malformed array metadata");
+  openDamagedStore("f32/0/.zarray': malformed array metadata");
 }
 
 TEST_F(StoreCorruption, InvalidJsonIsADataErrorNamingTheFile) {
   write(Compressor::BloscLz4);
-  std::ofstream(path() / "f32/.zarray", std::ios::trunc) << "{\"zarr_format\": 2,";
-  openDamagedStore("f32/.zarray' is not valid JSON");
+  std::ofstream(path() / "f32/0/.zarray", std::ios::trunc) << "{\"zarr_format\": 2,";
+  openDamagedStore("f32/0/.zarray' is not valid JSON");
 }
 
 TEST_F(StoreCorruption, MissingZattrsIsADataError) {
@@ -340,20 +340,20 @@ TEST_F(StoreCorruption, FieldNameClimbingOutOfTheStoreIsADataError) {
 
 TEST_F(StoreCorruption, MissingFieldArrayIsADataError) {
   write(Compressor::BloscLz4);
-  fs::remove(path() / "f32/.zarray");
-  openDamagedStore("f32/.zarray' is missing");
+  fs::remove(path() / "f32/0/.zarray");
+  openDamagedStore("f32/0/.zarray' is missing");
 }
 
 TEST_F(StoreCorruption, MissingBrickRangeArrayIsADataError) {
   write(Compressor::BloscLz4);
-  fs::remove(path() / "brick_range/f32/0.0.0.0.0");
-  openDamagedStore("brick_range/f32/0.0.0.0.0' is missing");
+  fs::remove(path() / "brick_range/f32/0/0.0.0.0.0");
+  openDamagedStore("brick_range/f32/0/0.0.0.0.0' is missing");
 }
 
 TEST_F(StoreCorruption, BrickRangeOfTheWrongShapeIsADataError) {
   write(Compressor::BloscLz4);
-  editJson(path() / "brick_range/f32/.zarray", [](nlohmann::json& j) { j["shape"] = {1, 1, 2, 3, 3}; });
-  openDamagedStore("brick_range/f32/.zarray': shape");
+  editJson(path() / "brick_range/f32/0/.zarray", [](nlohmann::json& j) { j["shape"] = {1, 1, 2, 3, 3}; });
+  openDamagedStore("brick_range/f32/0/.zarray': shape");
 }
 
 TEST_F(StoreCorruption, PathThatIsNoDirectoryIsADataError) {

@@ -73,23 +73,43 @@ TEST(StoreStreaming, WriterAsksForSlabsOfAtMostBrickSizeSlices) {
   EXPECT_EQ(brick.value(31, 0, 7), patternValue(info, 0, 0, 255, 96, 199));
 }
 
+/// Peak heap growth of writing one step of streamedInfo() with `levels` levels of detail.
+std::int64_t writerHeapGrowth(const std::filesystem::path& path, int levels) {
+  const DatasetInfo info = streamedInfo(); // a step is 12.5 MiB
+  renderer::StoreWriteOptions options;
+  options.threads = 2;
+  options.levels = levels;
+  const std::int64_t before = heapInUse();
+  ZarrStoreWriter writer(path, info, options);
+  GeneratedSlabReader input(info, 0);
+  writer.writeStep(0, 0, input);
+  return input.peakHeap - before;
+}
+
 TEST(StoreStreaming, WriterHeapStaysFarBelowOneStep) {
 #if defined(__SANITIZE_ADDRESS__)
   GTEST_SKIP() << "mallinfo2 does not see AddressSanitizer's allocator";
 #else
   TempDir dir;
-  const DatasetInfo info = streamedInfo(); // a step is 12.5 MiB
-  renderer::StoreWriteOptions options;
-  options.threads = 2;
-  const std::int64_t before = heapInUse();
-  ZarrStoreWriter writer(dir / "s.zarr", info, options);
-  GeneratedSlabReader input(info, 0);
-  writer.writeStep(0, 0, input);
-  // One slab (256 x 256 x 32 = 2 MiB) plus two workers' brick buffers (64 KiB each) plus
-  // small things; a writer holding the step would need 12.5 MiB.
-  const std::int64_t used = input.peakHeap - before;
+  // Level 0 only: one slab (256 x 256 x 32 = 2 MiB) plus two workers' brick buffers (64 KiB
+  // each) plus small things; a writer holding the step would need 12.5 MiB.
+  const std::int64_t used = writerHeapGrowth(dir / "s.zarr", 1);
   EXPECT_LT(used, 3 << 20) << "peak heap growth " << used << " bytes";
   EXPECT_GT(used, 2 << 20) << "the slab itself must show, or this measures nothing";
+#endif
+}
+
+TEST(StoreStreaming, WriterHeapWithThePyramidAddsOnlyTheCoarseSlabsAndSums) {
+#if defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "mallinfo2 does not see AddressSanitizer's allocator";
+#else
+  TempDir dir;
+  // Levels 1-3 are 128^2, 64^2, 32^2 voxels a slice: their slabs (32, 32, 25 slices) hold
+  // 512 + 128 + 25 KiB, and one slice of sums and counts (16 bytes a voxel) 344 KiB; with the
+  // 3 MiB of level 0 above that is under 4 MiB, where a copy of level 1 alone would be 1.6 MiB more.
+  const std::int64_t used = writerHeapGrowth(dir / "s.zarr", 0);
+  EXPECT_LT(used, 4 << 20) << "peak heap growth " << used << " bytes";
+  EXPECT_GT(used, (2 << 20) + (512 << 10)) << "level 1's slab must show, or this measures nothing";
 #endif
 }
 

@@ -3,7 +3,8 @@
 
   zarr_interop.py check STORE          open a store our writer made with zarr.open and compare
                                        every value, the brick ranges and the mesh with the pattern
-  zarr_interop.py write STORE X Y Z T B  write a store in our layout with zarr's own API
+  zarr_interop.py write STORE X Y Z T B  write a store in our layout before levels (one array a
+                                       field) with zarr's own API
 
 The pattern is the one in store_test_util.hpp (patternBits / patternValue / patternInfo); the two
 must change together. Exit status 0 and "OK" on success, 1 with the first differences otherwise.
@@ -114,7 +115,7 @@ def check(path):
         if name not in names:
             continue
         field = meta["fields"][names.index(name)]
-        a = root[name]
+        a = root[name]["0"]  # level 0 of the field's multiscales image
         c.expect(a.shape == (steps, nz, ny, nx), "%s shape %s" % (name, a.shape))
         c.expect(a.chunks == (1, brick, brick, brick), "%s chunks %s" % (name, a.chunks))
         c.expect(a.dtype == np.dtype(dtype), "%s dtype %s" % (name, a.dtype))
@@ -128,7 +129,7 @@ def check(path):
         valid = expected[valid_mask(expected, dtype, missing)]
         c.expect(field["value_range"] == [float(valid.min()), float(valid.max())],
                  "%s value_range %s, expected %s" % (name, field["value_range"], [float(valid.min()), float(valid.max())]))
-        ranges = root["brick_range"][name]
+        ranges = root["brick_range"][name]["0"]
         want = brick_ranges(expected, dtype, missing, brick)
         c.expect(ranges.shape == want.shape, "%s brick_range shape %s" % (name, ranges.shape))
         c.expect(ranges.dtype == np.float32, "%s brick_range dtype %s" % (name, ranges.dtype))

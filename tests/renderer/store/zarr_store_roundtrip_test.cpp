@@ -142,7 +142,7 @@ TEST(ZarrStoreWriter, WritesTheZarrMetadataTheLayoutSpecifies) {
   writeStore(data, dir / "s.zarr", options);
   EXPECT_EQ(readJson(dir / "s.zarr/.zgroup"), nlohmann::json({{"zarr_format", 2}}));
   EXPECT_EQ(readJson(dir / "s.zarr/.zattrs").at("apbr").at("format"), "apbr-dataset");
-  const nlohmann::json a = readJson(dir / "s.zarr/f32/.zarray");
+  const nlohmann::json a = readJson(dir / "s.zarr/f32/0/.zarray");
   EXPECT_EQ(a.at("zarr_format"), 2);
   EXPECT_EQ(a.at("shape"), nlohmann::json({2, 5, 10, 20}));
   EXPECT_EQ(a.at("chunks"), nlohmann::json({1, 8, 8, 8}));
@@ -153,12 +153,12 @@ TEST(ZarrStoreWriter, WritesTheZarrMetadataTheLayoutSpecifies) {
   EXPECT_EQ(a.at("dimension_separator"), ".");
   EXPECT_EQ(a.at("compressor"),
             nlohmann::json({{"id", "blosc"}, {"cname", "zstd"}, {"clevel", 3}, {"shuffle", 1}, {"blocksize", 0}}));
-  const nlohmann::json r = readJson(dir / "s.zarr/brick_range/f32/.zarray");
+  const nlohmann::json r = readJson(dir / "s.zarr/brick_range/f32/0/.zarray");
   EXPECT_EQ(r.at("shape"), nlohmann::json({2, 1, 2, 3, 2}));
   EXPECT_EQ(r.at("chunks"), nlohmann::json({1, 1, 2, 3, 2}));
   EXPECT_TRUE(r.at("compressor").is_null());
-  EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/f32/1.0.1.2"));
-  EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/brick_range/f32/1.0.0.0.0"));
+  EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/f32/0/1.0.1.2"));
+  EXPECT_TRUE(std::filesystem::exists(dir / "s.zarr/brick_range/f32/0/1.0.0.0.0"));
 }
 
 /// A store of one uncompressed, checksummed 8^3 uint16 brick: its chunk file is the CRC and the voxels.
@@ -177,7 +177,7 @@ TEST(ZarrChecksum, Crc32IsZlibsAndSitsLittleEndianBeforeTheBrick) {
 
   TempDir dir;
   writeOneUncompressedBrick(dir / "s.zarr");
-  std::ifstream in(dir / "s.zarr/u16/0.0.0.0", std::ios::binary);
+  std::ifstream in(dir / "s.zarr/u16/0/0.0.0.0", std::ios::binary);
   const std::vector<char> file{std::istreambuf_iterator<char>(in), {}};
   ASSERT_EQ(file.size(), 4u + 8 * 8 * 8 * 2);
   const auto voxels = std::as_bytes(std::span(file).subspan(4));
@@ -192,7 +192,7 @@ TEST(ZarrChecksum, AChecksumAtTheEndIsReadAndOtherFiltersAreRefused) {
   writeOneUncompressedBrick(dir / "s.zarr");
   const BrickData good = ZarrStore(dir / "s.zarr").readBrick(0, 0, {0, 0, 0});
   // numcodecs' CRC32(location="end"): the same 4 bytes after the voxels.
-  const auto chunk = dir / "s.zarr/u16/0.0.0.0";
+  const auto chunk = dir / "s.zarr/u16/0/0.0.0.0";
   std::vector<char> file;
   {
     std::ifstream in(chunk, std::ios::binary);
@@ -200,7 +200,7 @@ TEST(ZarrChecksum, AChecksumAtTheEndIsReadAndOtherFiltersAreRefused) {
   }
   std::rotate(file.begin(), file.begin() + 4, file.end());
   std::ofstream(chunk, std::ios::binary | std::ios::trunc).write(file.data(), static_cast<std::streamsize>(file.size()));
-  const auto meta = dir / "s.zarr/u16/.zarray";
+  const auto meta = dir / "s.zarr/u16/0/.zarray";
   auto setFilters = [&](const char* filters) {
     auto j = readJson(meta);
     j["filters"] = nlohmann::json::parse(filters);
@@ -224,8 +224,8 @@ TEST(ZarrStoreWriter, IntegerFieldsHaveFillValueZero) {
   TempDir dir;
   MemoryDataset data(singleFieldInfo(ScalarType::Int16, {4, 4, 4}, 4, 1));
   writeStore(data, dir / "s.zarr");
-  EXPECT_EQ(readJson(dir / "s.zarr/i16/.zarray").at("fill_value"), 0);
-  EXPECT_EQ(readJson(dir / "s.zarr/i16/.zarray").at("dtype"), "<i2");
+  EXPECT_EQ(readJson(dir / "s.zarr/i16/0/.zarray").at("fill_value"), 0);
+  EXPECT_EQ(readJson(dir / "s.zarr/i16/0/.zarray").at("dtype"), "<i2");
 }
 
 TEST(ZarrStoreWriter, EdgeChunksAreFullSizeAndPaddedWithTheFillValue) {
@@ -236,8 +236,8 @@ TEST(ZarrStoreWriter, EdgeChunksAreFullSizeAndPaddedWithTheFillValue) {
   options.compressor = Compressor::None;
   options.checksums = false; // the chunk file is then exactly the brick's voxels
   writeStore(data, dir / "s.zarr", options);
-  EXPECT_TRUE(readJson(dir / "s.zarr/f32/.zarray").at("filters").is_null());
-  const std::filesystem::path chunk = dir / "s.zarr/f32/0.0.0.1";
+  EXPECT_TRUE(readJson(dir / "s.zarr/f32/0/.zarray").at("filters").is_null());
+  const std::filesystem::path chunk = dir / "s.zarr/f32/0/0.0.0.1";
   ASSERT_EQ(std::filesystem::file_size(chunk), 4u * 4 * 4 * 4);
   std::ifstream in(chunk, std::ios::binary);
   std::vector<float> v(64);
@@ -258,7 +258,7 @@ TEST(ZarrStore, ReadsNestedChunkDirectories) {
   fillPattern(data);
   writeStore(data, dir / "s.zarr");
   // Turn the field into Zarr's nested layout: "t/z/y/x" paths and dimension_separator "/".
-  const std::filesystem::path field = dir / "s.zarr/u16";
+  const std::filesystem::path field = dir / "s.zarr/u16/0";
   nlohmann::json meta = readJson(field / ".zarray");
   meta["dimension_separator"] = "/";
   std::ofstream(field / ".zarray") << meta.dump();
@@ -317,7 +317,7 @@ TEST(ZarrStore, ReadingOneBrickOpensOnlyItsChunk) {
   fillPattern(data);
   writeStore(data, dir / "s.zarr");
   const ZarrStore store(dir / "s.zarr");
-  std::filesystem::remove(dir / "s.zarr/u8/0.0.1.2");
+  std::filesystem::remove(dir / "s.zarr/u8/0/0.0.1.2");
   const BrickData brick = store.readBrick(0, 0, {0, 1, 0});
   EXPECT_EQ(brick.value(3, 2, 1), data.get(0, 0, {3, 16 + 2, 1}));
   expectDataError([&] { store.readBrick(0, 0, {2, 1, 0}); }, "0.0.1.2' is missing");
@@ -363,8 +363,12 @@ TEST(ZarrStore, StoredBytesCountsTheChunkFiles) {
   StoreWriteOptions options;
   options.compressor = Compressor::None;
   writeStore(data, dir / "s.zarr", options);
-  // 27 bricks a step, 2 steps, 512 voxels of 2 bytes each behind a 4-byte CRC-32.
-  EXPECT_EQ(ZarrStore(dir / "s.zarr").storedBytes(), 27 * 2 * (512 * 2 + 4));
+  // 27 bricks a step at level 0 (8 at level 1, 1 at level 2), 2 steps, 512 voxels of 2 bytes
+  // each behind a 4-byte CRC-32.
+  const ZarrStore store(dir / "s.zarr");
+  EXPECT_EQ(store.storedBytes(0), 27 * 2 * (512 * 2 + 4));
+  EXPECT_EQ(store.storedBytes(1), 8 * 2 * (512 * 2 + 4));
+  EXPECT_EQ(store.storedBytes(), (27 + 8 + 1) * 2 * (512 * 2 + 4));
 }
 
 TEST(ZarrStoreWriter, ReportsProgressAfterEachSlab) {

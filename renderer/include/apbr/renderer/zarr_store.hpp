@@ -2,9 +2,22 @@
 // The on-disk dataset store: a Zarr v2 directory store (DESIGN.md 4).
 //
 //   NAME.zarr/.zgroup, .zattrs           group; .zattrs["apbr"] holds DatasetInfo as JSON
-//   NAME.zarr/<field>/.zarray            shape (t, z, y, x), chunks (1, B, B, B), one chunk a brick
-//   NAME.zarr/<field>/<t>.<z>.<y>.<x>    chunk files (absent chunk = error, never fill-value data)
-//   NAME.zarr/brick_range/<field>/       float32 array (t, bz, by, bx, 2): per-brick min, max
+//   NAME.zarr/<field>/.zgroup, .zattrs   one OME-Zarr (NGFF 0.4) image per field: .zattrs
+//                                        ["multiscales"] lists the levels 0, 1, ... (axes t, z, y,
+//                                        x; a scale and a translation per level, levelGrid())
+//   NAME.zarr/<field>/<l>/.zarray        level l: shape (t, z_l, y_l, x_l), chunks (1, B, B, B),
+//                                        one chunk a brick
+//   NAME.zarr/<field>/<l>/<t>.<z>.<y>.<x>  chunk files (absent chunk = error, never fill values)
+//   NAME.zarr/brick_range/<field>/<l>/   float32 array (t, bz, by, bx, 2): per-brick min, max of
+//                                        every level-0 voxel the brick of level l covers
+//
+// Level l + 1 is the 2 x 2 x 2 box mean of level l (dataset.hpp levelDims/levelGrid), computed
+// from the level-0 voxels (sums and counts carried down the pyramid, so a coarse voxel is the
+// mean of the valid level-0 voxels it covers, rounded once): a mean keeps the expected opacity
+// along a ray where picking one voxel in eight (decimation) aliases thin structures away or
+// doubles them. Missing voxels are left out of the mean; a coarse voxel with none valid is missing.
+// Stores written before levels existed (NAME.zarr/<field>/.zarray, brick_range/<field>/.zarray)
+// open as one level.
 //   NAME.zarr/meshes/<mesh>/vertices     float32 (n, 3), world coordinates
 //   NAME.zarr/meshes/<mesh>/triangles    uint32 (m, 3)
 #include "apbr/renderer/brick.hpp"
@@ -28,6 +41,9 @@ struct StoreWriteOptions {
   /// Each brick chunk behind its CRC-32 (the Zarr v2 "crc32" filter of numcodecs), checked on
   /// every read: damage that still decompresses is a DataError, not wrong voxels.
   bool checksums = true;
+  /// Levels of detail to write: 0 the full pyramid (down to the level one brick holds), 1 level 0
+  /// only, n at most n levels.
+  int levels = 0;
   /// Called after each slab with (voxels written so far, voxels in total) for progress bars.
   std::function<void(std::int64_t, std::int64_t)> progress;
 };
@@ -45,7 +61,11 @@ public:
   ZarrStoreWriter(const ZarrStoreWriter&) = delete;
   ZarrStoreWriter& operator=(const ZarrStoreWriter&) = delete;
 
-  /// Streams one field's step from `input` (dims and type must match the field), slab by slab.
+  /// Streams one field's step from `input` (dims and type must match the field), slab by slab,
+  /// writing every level in the same pass. Memory: one slab of B slices of each level (4/3 of
+  /// level 0's B * X * Y voxels in all), 16 bytes a voxel of one slice of each coarse level
+  /// (the sums and counts of the mean, 16/3 * X * Y / 4 bytes in all), and three bricks per
+  /// worker thread; never a whole step or a whole level.
   void writeStep(std::size_t field, std::int64_t step, SlabReader& input);
   void addMesh(const TriangleMesh& mesh);
   /// Checks every (field, step) was written, writes metadata and renames into place. Throws
@@ -66,6 +86,24 @@ public:
   const DatasetInfo& info() const override;
   BrickData readBrick(std::size_t field, std::int64_t step, const Index3& brick) const override;
   BrickRange brickRange(std::size_t field, std::int64_t step, const Index3& brick) const override;
+
+  /// Levels of detail of every field (1 for a store written before levels existed).
+  int levelCount() const;
+  /// The grid and brick layout of one level (DatasetInfo::levelGridOf, levelBrickGrid).
+  GridGeometry levelGrid(int level) const;
+  BrickGrid levelBrickGrid(int level) const;
+  /// One brick of one level; level 0 is readBrick(). Throws RequestError for a level, step or
+  /// brick outside the store, DataError for a missing or damaged chunk.
+  BrickData readBrick(std::size_t field, std::int64_t step, int level, const Index3& brick) const;
+  /// Min/max of every level-0 voxel the brick of `level` covers (so also of the brick's own
+  /// voxels, each a mean of them): a brick skipped by its range hides no finer voxel.
+  BrickRange brickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const;
+  /// Bytes of one decoded brick of `field`, the same at every level (brickSize^3 voxels): what a
+  /// brick costs in a cache or on the device, whichever level it comes from.
+  std::int64_t brickBytes(std::size_t field) const;
+  /// Bytes of the chunk files of one level on disk (all fields, steps).
+  std::int64_t storedBytes(int level) const;
+
   TriangleMesh readMesh(std::size_t mesh) const;
   const std::filesystem::path& path() const;
   /// Bytes of the chunk files on disk (all fields, steps): what `apbr info` reports.

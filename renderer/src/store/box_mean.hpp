@@ -7,7 +7,7 @@
 // the level-0 voxels it covers, rounded once to the stored type. At an odd edge the mean is over
 // the voxels that exist. Missing voxels (NaN, FieldInfo::missingValue) count for nothing; a coarse
 // voxel with none valid is missing.
-#include "apbr/renderer/dataset.hpp"
+#include "apbr/renderer/zarr_store.hpp"
 
 #include <cstddef>
 #include <cstdint>

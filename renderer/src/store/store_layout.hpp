@@ -1,6 +1,6 @@
 #pragma once
 // Names and limits of the store layout (zarr_store.hpp), shared by the writer and the reader.
-#include "apbr/renderer/dataset.hpp"
+#include "apbr/renderer/zarr_store.hpp"
 
 #include <nlohmann/json_fwd.hpp>
 

@@ -127,7 +127,7 @@ struct ZarrStore::Impl {
       throw RequestError("step " + std::to_string(step) + " out of range for store '" + path.string() + "' (" +
                          std::to_string(info.stepCount()) + " steps)");
     checkLevel(level);
-    const Index3 counts = info.levelBrickGrid(level).counts();
+    const Index3 counts = renderer::levelBrickGrid(info, level).counts();
     for (int a = 0; a < 3; ++a)
       if (brick[a] < 0 || brick[a] >= counts[a])
         throw RequestError("brick (" + std::to_string(brick[0]) + ", " + std::to_string(brick[1]) + ", " +
@@ -202,7 +202,7 @@ std::vector<FieldLevel> ZarrStore::Impl::openField(const FieldInfo& f) const {
                     std::to_string(full) + " of a full pyramid over the grid");
   for (int level = 0; level < count; ++level)
     levels.push_back({openFieldArray(dir / store::levelName(level), f, steps, levelDims(info.grid.dims, level), b),
-                      readRangeTable(ranges / store::levelName(level), steps, info.levelBrickGrid(level).counts())});
+                      readRangeTable(ranges / store::levelName(level), steps, renderer::levelBrickGrid(info, level).counts())});
   return levels;
 }
 
@@ -232,7 +232,7 @@ BrickData ZarrStore::readBrick(std::size_t field, std::int64_t step, int level, 
 BrickRange ZarrStore::brickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const {
   const Impl& s = *impl_;
   s.checkRequest(field, step, brick, level);
-  const BrickGrid grid = s.info.levelBrickGrid(level);
+  const BrickGrid grid = renderer::levelBrickGrid(s.info, level);
   const std::size_t at = static_cast<std::size_t>((step * grid.count() + grid.linear(brick)) * 2);
   const std::vector<float>& table = s.fields[field][static_cast<std::size_t>(level)].ranges;
   return {table[at], table[at + 1]};
@@ -242,12 +242,12 @@ int ZarrStore::levelCount() const { return impl_->levelCount; }
 
 GridGeometry ZarrStore::levelGrid(int level) const {
   impl_->checkLevel(level);
-  return impl_->info.levelGridOf(level);
+  return renderer::levelGrid(impl_->info.grid, level);
 }
 
 BrickGrid ZarrStore::levelBrickGrid(int level) const {
   impl_->checkLevel(level);
-  return impl_->info.levelBrickGrid(level);
+  return renderer::levelBrickGrid(impl_->info, level);
 }
 
 std::int64_t ZarrStore::brickBytes(std::size_t field) const {

@@ -211,7 +211,7 @@ struct ZarrStoreWriter::Impl {
       writeGroup(root / store::brickRangeGroup / f.name);
       for (int level = 0; level < levelCount; ++level) {
         const Index3 d = levelDims(info.grid.dims, level);
-        const Index3 counts = info.levelBrickGrid(level).counts();
+        const Index3 counts = levelBrickGrid(info, level).counts();
         makeDirectory(levelDir(f, level));
         store::writeJsonFile(levelDir(f, level) / ".zarray",
                              store::zarrArrayJson({info.stepCount(), d[2], d[1], d[0]}, {1, b, b, b}, zarrDtype(f.type),
@@ -389,7 +389,7 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
   const std::int64_t index[] = {step, 0, 0, 0, 0};
   store::writeFile(s.rangeDir(f, 0) / store::chunkName(index, '.'), std::as_bytes(std::span(ranges)), "chunk");
   for (int level = 1; level < s.levelCount; ++level) {
-    ranges = coarserRanges(ranges, s.info.levelBrickGrid(level - 1), s.info.levelBrickGrid(level));
+    ranges = coarserRanges(ranges, levelBrickGrid(s.info, level - 1), levelBrickGrid(s.info, level));
     store::writeFile(s.rangeDir(f, level) / store::chunkName(index, '.'), std::as_bytes(std::span(ranges)), "chunk");
   }
   for (const WorkerBuffers& w : workers) s.fieldRanges[field].merge(w.range);

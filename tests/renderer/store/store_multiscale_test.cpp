@@ -367,7 +367,7 @@ void editJson(const fs::path& file, const std::function<void(nlohmann::json&)>& 
 }
 
 TEST_F(MultiscaleStore, DamagedMultiscalesMetadataIsADataErrorNamingTheFile) {
-  write(singleFieldInfo(ScalarType::Float32, {40, 20, 5}, 8, 1)); // 3 levels
+  write(singleFieldInfo(ScalarType::Float32, {40, 20, 5}, 8, 1)); // 4 levels: 40, 20, 10, 5 along x
   const fs::path attrs = path() / "f32/.zattrs";
   const nlohmann::json good = readJson(attrs);
   editJson(attrs, [](nlohmann::json& j) { j["multiscales"][0]["datasets"][1]["path"] = "../u8"; });
@@ -379,9 +379,9 @@ TEST_F(MultiscaleStore, DamagedMultiscalesMetadataIsADataErrorNamingTheFile) {
   expectDataError([&] { ZarrStore store(path()); }, "f32/.zattrs': multiscales version");
   editJson(attrs, [&](nlohmann::json& j) {
     j = good;
-    for (int level = 3; level < 6; ++level) j["multiscales"][0]["datasets"].push_back(nlohmann::json::object({{"path", std::to_string(level)}}));
+    for (int level = 4; level < 7; ++level) j["multiscales"][0]["datasets"].push_back(nlohmann::json::object({{"path", std::to_string(level)}}));
   });
-  expectDataError([&] { ZarrStore store(path()); }, "more than the 3 of a full pyramid");
+  expectDataError([&] { ZarrStore store(path()); }, "more than the 4 of a full pyramid");
   fs::remove(attrs);
   expectDataError([&] { ZarrStore store(path()); }, "the levels of a multiscale field");
 }

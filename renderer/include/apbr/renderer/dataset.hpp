@@ -69,39 +69,6 @@ struct BrickGrid {
   Index3 voxelEnd(const Index3& brick) const;     // exclusive, clipped to the grid
 };
 
-/// Levels of detail (zarr_store.hpp stores them as OME-Zarr multiscales). Level 0 is the grid
-/// itself; level l + 1 halves level l per axis, rounding up, so its voxel (i, j, k) is the box
-/// mean of the up to 2 x 2 x 2 voxels (2i..2i+1, ...) of level l that exist. A full pyramid ends
-/// at the first level one brick holds.
-inline Index3 levelDims(const Index3& dims, int level) {
-  Index3 d = dims;
-  for (int l = 0; l < level; ++l)
-    for (int a = 0; a < 3; ++a) d[a] = (d[a] + 1) / 2;
-  return d;
-}
-
-/// Levels of the full pyramid over `dims` with bricks of `brickSize`: 1 + the halvings until
-/// every axis fits in one brick.
-inline int fullLevelCount(const Index3& dims, std::int64_t brickSize) {
-  int levels = 1;
-  for (Index3 d = dims; d[0] > brickSize || d[1] > brickSize || d[2] > brickSize; ++levels) d = levelDims(d, 1);
-  return levels;
-}
-
-/// The grid of level `level`: spacing 2^level times the grid's, and the centre of its voxel 0 at
-/// the centre of the 2^level fine voxels it averages, index (2^level - 1) / 2 of level 0. Where
-/// an axis has an odd length the last coarse voxel averages fewer voxels than it spans, so its
-/// box reaches up to 2^level - 1 fine voxels past the level-0 box: renderers clip to the
-/// level-0 box (GridGeometry::indexBoxMax of level 0).
-inline GridGeometry levelGrid(const GridGeometry& grid, int level) {
-  GridGeometry g = grid;
-  const double scale = static_cast<double>(std::int64_t{1} << level);
-  g.dims = levelDims(grid.dims, level);
-  g.origin = grid.origin + grid.spacing * (0.5 * (scale - 1.0));
-  g.spacing = grid.spacing * scale;
-  return g;
-}
-
 /// Everything about a dataset except the voxels.
 struct DatasetInfo {
   std::string name;
@@ -114,10 +81,6 @@ struct DatasetInfo {
 
   std::int64_t stepCount() const { return static_cast<std::int64_t>(timeValues.size()); }
   BrickGrid brickGrid() const { return BrickGrid{grid.dims, brickSize}; }
-  /// The grid and the brick layout of level `level` (levelGrid above); bricks are brickSize^3
-  /// voxels at every level.
-  GridGeometry levelGridOf(int level) const { return levelGrid(grid, level); }
-  BrickGrid levelBrickGrid(int level) const { return BrickGrid{levelDims(grid.dims, level), brickSize}; }
   /// Index of the named field; throws RequestError naming the known fields if absent.
   std::size_t fieldIndex(const std::string& name) const;
 };

@@ -11,7 +11,7 @@
 //   NAME.zarr/brick_range/<field>/<l>/   float32 array (t, bz, by, bx, 2): per-brick min, max of
 //                                        every level-0 voxel the brick of level l covers
 //
-// Level l + 1 is the 2 x 2 x 2 box mean of level l (dataset.hpp levelDims/levelGrid), computed
+// Level l + 1 is the 2 x 2 x 2 box mean of level l (levelDims, levelGrid below), computed
 // from the level-0 voxels (sums and counts carried down the pyramid, so a coarse voxel is the
 // mean of the valid level-0 voxels it covers, rounded once): a mean keeps the expected opacity
 // along a ray where picking one voxel in eight (decimation) aliases thin structures away or
@@ -30,6 +30,43 @@
 #include <string>
 
 namespace apbr::renderer {
+
+/// Levels of detail. Level 0 is the grid itself; level l + 1 halves level l per axis, rounding
+/// up, so its voxel (i, j, k) is the box mean of the up to 2 x 2 x 2 voxels (2i..2i+1, ...) of
+/// level l that exist. A full pyramid ends at the first level one brick holds.
+inline Index3 levelDims(const Index3& dims, int level) {
+  Index3 d = dims;
+  for (int l = 0; l < level; ++l)
+    for (int a = 0; a < 3; ++a) d[a] = (d[a] + 1) / 2;
+  return d;
+}
+
+/// Levels of the full pyramid over `dims` with bricks of `brickSize`: 1 + the halvings until
+/// every axis fits in one brick.
+inline int fullLevelCount(const Index3& dims, std::int64_t brickSize) {
+  int levels = 1;
+  for (Index3 d = dims; d[0] > brickSize || d[1] > brickSize || d[2] > brickSize; ++levels) d = levelDims(d, 1);
+  return levels;
+}
+
+/// The grid of level `level`: spacing 2^level times the grid's, and the centre of its voxel 0 at
+/// the centre of the 2^level fine voxels it averages, index (2^level - 1) / 2 of level 0. Where
+/// an axis has an odd length the last coarse voxel averages fewer voxels than it spans, so its
+/// box reaches up to 2^level - 1 fine voxels past the level-0 box: renderers clip to the
+/// level-0 box (GridGeometry::indexBoxMax of level 0).
+inline GridGeometry levelGrid(const GridGeometry& grid, int level) {
+  GridGeometry g = grid;
+  const double scale = static_cast<double>(std::int64_t{1} << level);
+  g.dims = levelDims(grid.dims, level);
+  g.origin = grid.origin + grid.spacing * (0.5 * (scale - 1.0));
+  g.spacing = grid.spacing * scale;
+  return g;
+}
+
+/// The brick layout of level `level`: bricks are brickSize^3 voxels at every level.
+inline BrickGrid levelBrickGrid(const DatasetInfo& info, int level) {
+  return BrickGrid{levelDims(info.grid.dims, level), info.brickSize};
+}
 
 enum class Compressor : std::uint8_t { None, BloscLz4, BloscZstd };
 Compressor parseCompressorName(const std::string& name); // "none", "lz4", "zstd"
@@ -89,7 +126,7 @@ public:
 
   /// Levels of detail of every field (1 for a store written before levels existed).
   int levelCount() const;
-  /// The grid and brick layout of one level (DatasetInfo::levelGridOf, levelBrickGrid).
+  /// The grid and brick layout of one level (levelGrid, levelBrickGrid above).
   GridGeometry levelGrid(int level) const;
   BrickGrid levelBrickGrid(int level) const;
   /// One brick of one level; level 0 is readBrick(). Throws RequestError for a level, step or

@@ -26,6 +26,7 @@ struct ConvertOptions {
   std::optional<double> missingValue;
   std::string name;
   int threads = 0;
+  int levels = 0;
   std::vector<std::string> axisPositions;
 };
 
@@ -69,6 +70,8 @@ Command convertCommand() {
     sub->add_option("--missing-value", o->missingValue, "Input value that marks missing voxels");
     sub->add_option("--name", o->name, "Dataset name (default: the store's folder name)");
     sub->add_option("--threads", o->threads, "Compression threads (0: all cores)")->check(CLI::Range(0, 1024));
+    sub->add_option("--levels", o->levels, "Levels of detail (0: the full pyramid, 1: full resolution only)")
+        ->check(CLI::Range(0, 64));
     sub->add_option("--axis-positions", o->axisPositions,
                     "Sample positions of a non-uniform axis the header cannot state, e.g. z:0,10,20,30,50");
     return [=] {
@@ -107,6 +110,7 @@ Command convertCommand() {
       request.write.compressor = renderer::parseCompressorName(o->compressor);
       request.write.checksums = o->checksums;
       request.write.threads = o->threads;
+      request.write.levels = o->levels;
       request.nonUniform = o->nonUniform == "reject" ? renderer::NonUniformAxis::Reject : renderer::NonUniformAxis::Resample;
       request.missingValue = o->missingValue;
       request.name = o->name;

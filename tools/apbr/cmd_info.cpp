@@ -1,5 +1,6 @@
-// apbr info STORE [--json] [--tf TF]...: grid, fields, steps, bricks, bytes, and the fraction of
-// bricks that are empty under each field's TF (the bricks every renderer skips).
+// apbr info STORE [--json] [--tf TF]...: grid, fields, steps, bricks, bytes, the levels of detail
+// (dims, bricks, bytes per level), and the fraction of bricks that are empty under each field's
+// TF (the bricks every renderer skips).
 #include "cli_support.hpp"
 
 #include "apbr/renderer/errors.hpp"
@@ -31,6 +32,25 @@ FieldBrickCounts countEmptyBricks(const renderer::ZarrStore& store, std::size_t 
   return counts;
 }
 
+/// One entry per level: its grid, brick counts, bytes on disk and bytes of its bricks per step.
+nlohmann::json levelsJson(const renderer::ZarrStore& store) {
+  nlohmann::json levels = nlohmann::json::array();
+  std::int64_t brickBytesPerStep = 0; // all fields: bytes of one brick of each
+  for (std::size_t f = 0; f < store.info().fields.size(); ++f) brickBytesPerStep += store.brickBytes(f);
+  for (int level = 0; level < store.levelCount(); ++level) {
+    const auto grid = store.levelGrid(level);
+    const auto bricks = store.levelBrickGrid(level);
+    levels.push_back({{"level", level},
+                      {"dims", {grid.dims[0], grid.dims[1], grid.dims[2]}},
+                      {"spacing", {grid.spacing.x, grid.spacing.y, grid.spacing.z}},
+                      {"brick_counts", {bricks.counts()[0], bricks.counts()[1], bricks.counts()[2]}},
+                      {"bricks", bricks.count()},
+                      {"brick_bytes_per_step", bricks.count() * brickBytesPerStep},
+                      {"stored_bytes", store.storedBytes(level)}});
+  }
+  return levels;
+}
+
 } // namespace
 
 Command infoCommand() {
@@ -55,7 +75,10 @@ Command infoCommand() {
       const auto bricks = info.brickGrid();
       nlohmann::json j = info;
       j["path"] = store.path().string();
-      j["stored_bytes"] = store.storedBytes();
+      j["levels"] = levelsJson(store); // one walk of the chunk files per level, summed below
+      std::int64_t storedBytes = 0;
+      for (const auto& level : j["levels"]) storedBytes += level["stored_bytes"].get<std::int64_t>();
+      j["stored_bytes"] = storedBytes;
       j["brick_counts"] = {bricks.counts()[0], bricks.counts()[1], bricks.counts()[2]};
       j["cell_volume"] = info.grid.cellVolume();
       for (std::size_t f = 0; f < info.fields.size(); ++f) {
@@ -71,7 +94,7 @@ Command infoCommand() {
       }
       const auto& g = info.grid;
       std::printf("dataset     %s%s%s\n", info.name.c_str(), info.description.empty() ? "" : " - ", info.description.c_str());
-      std::printf("store       %s (%.1f MB on disk)\n", store.path().c_str(), store.storedBytes() / 1e6);
+      std::printf("store       %s (%.1f MB on disk)\n", store.path().c_str(), static_cast<double>(storedBytes) / 1e6);
       std::printf("grid        %lld x %lld x %lld voxels, spacing %g %g %g, origin %g %g %g\n",
                   (long long)g.dims[0], (long long)g.dims[1], (long long)g.dims[2], g.spacing.x, g.spacing.y,
                   g.spacing.z, g.origin.x, g.origin.y, g.origin.z);
@@ -89,6 +112,13 @@ Command infoCommand() {
                     jf["empty_bricks"].get<long long>(), jf["bricks"].get<long long>(),
                     100.0 * jf["empty_fraction"].get<double>());
       }
+      for (const auto& level : j["levels"])
+        std::printf("level %-5lld %lld x %lld x %lld voxels, %lld bricks (%lld x %lld x %lld), %.1f MB of bricks per step, %.1f MB on disk\n",
+                    level["level"].get<long long>(), level["dims"][0].get<long long>(), level["dims"][1].get<long long>(),
+                    level["dims"][2].get<long long>(), level["bricks"].get<long long>(),
+                    level["brick_counts"][0].get<long long>(), level["brick_counts"][1].get<long long>(),
+                    level["brick_counts"][2].get<long long>(), level["brick_bytes_per_step"].get<double>() / 1e6,
+                    level["stored_bytes"].get<double>() / 1e6);
       for (const auto& mesh : info.meshes) std::printf("mesh        %s, opacity %g\n", mesh.name.c_str(), mesh.opacity);
     };
   };

@@ -18,6 +18,7 @@ struct SynthCliOptions {
   std::string compressor = "lz4";
   bool checksums = true;
   int threads = 0;
+  int levels = 0;
 };
 } // namespace
 
@@ -32,6 +33,8 @@ Command synthCommand() {
     sub->add_option("--compressor", o->compressor, "Brick compression")->check(CLI::IsMember({"none", "lz4", "zstd"}));
     sub->add_option("--checksums", o->checksums, "A CRC-32 behind every brick, checked on every read (true/false)");
     sub->add_option("--threads", o->threads, "Threads (0: all cores)")->check(CLI::Range(0, 1024));
+    sub->add_option("--levels", o->levels, "Levels of detail (0: the full pyramid, 1: full resolution only)")
+        ->check(CLI::Range(0, 64));
     return [=] {
       if (!sub->parsed()) return;
       renderer::SynthOptions options;
@@ -43,6 +46,7 @@ Command synthCommand() {
       write.compressor = renderer::parseCompressorName(o->compressor);
       write.checksums = o->checksums;
       write.threads = o->threads;
+      write.levels = o->levels;
       Progress progress("generating");
       write.progress = [&progress](std::int64_t done, std::int64_t total) { progress.update(done, total); };
       const auto report = renderer::writeSyntheticScene(o->out, options, write);

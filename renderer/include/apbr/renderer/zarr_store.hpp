@@ -101,7 +101,7 @@ public:
   /// Streams one field's step from `input` (dims and type must match the field), slab by slab,
   /// writing every level in the same pass. Memory: one slab of B slices of each level (4/3 of
   /// level 0's B * X * Y voxels in all), 16 bytes a voxel of one slice of each coarse level
-  /// (the sums and counts of the mean, 16/3 * X * Y / 4 bytes in all), and three bricks per
+  /// (the sums and counts of the mean: X * Y / 3 voxels, 16/3 * X * Y bytes in all), and three bricks per
   /// worker thread; never a whole step or a whole level.
   void writeStep(std::size_t field, std::int64_t step, SlabReader& input);
   void addMesh(const TriangleMesh& mesh);

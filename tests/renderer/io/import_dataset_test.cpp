@@ -122,7 +122,7 @@ TEST(ImportDataset, BrainStoreReadsInPythonZarrAsNibabelReadsTheInput) {
   const std::string output = runPython(
       dir, "import zarr, nibabel as nib, numpy as np\n"
            "z = zarr.open(r'" + request.out.string() + "', mode='r')\n"
-           "a = z['t1'][0]\n"
+           "a = z['t1/0'][0]\n" // level 0 of the field's multiscales image
            "b = np.asanyarray(nib.load(r'" + sharedData("brain/ch2.nii.gz").string() + "').dataobj).transpose(2, 1, 0)\n"
            "print('equal' if a.shape == b.shape and (a == b).all() else 'different %s %s' % (a.shape, b.shape))\n");
   EXPECT_NE(output.find("equal"), std::string::npos) << output;

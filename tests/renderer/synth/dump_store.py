@@ -15,7 +15,7 @@ def main(store, outdir):
     group = zarr.open_group(store, mode="r")
     report = {"fields": {}}
     for name in ("rbc", "platelet"):
-        array = group[name]
+        array = group[name]["0"]  # level 0 of the field's multiscales image
         data = np.asarray(array[...])
         if data.dtype != np.uint8:
             raise SystemExit(f"{name}: dtype {data.dtype}, expected uint8")

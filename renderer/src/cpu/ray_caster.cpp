@@ -12,6 +12,8 @@ namespace apbr::renderer::cpu {
 namespace {
 
 constexpr double kInfinity = std::numeric_limits<double>::infinity();
+/// How far (in segments h) a sample must lie before a run's exit to be taken as inside the run.
+constexpr double kRunMargin = 1e-4;
 
 /// Uniform in [0, 1) for counter `counter` of stream `key`: RandomStream's value, drawn at any
 /// counter directly (random.glsl: RandomStream(key, counter) then uniform01).
@@ -309,7 +311,12 @@ private:
     const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(c.brick)];
     if (c.mask != 0 && !cells.empty()) exitT = std::min(exitT, cellRun(ob, d, b, voxel, cells, c));
     if (exitT == kInfinity) return n;
-    const double next = std::floor(exitT / h - 0.5);
+    // The first sample not surely inside: sample j sits at (j + 0.5) h, and those before `next`
+    // lie at least kRunMargin h before the exit, a margin far above the rounding of positions
+    // and exits (about 1e-13 in index units) yet small enough that a sample just inside the
+    // run stays in it (a margin of a whole h left that sample to a run of its own, a DDA and a
+    // mostly empty SIMD batch for one sample, at every other run end).
+    const double next = std::ceil(exitT / h - 0.5 - kRunMargin);
     return next >= static_cast<double>(n) ? n : std::max(k + 1, static_cast<std::int64_t>(next));
   }
 

@@ -261,6 +261,13 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
                           lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
     const Segments os = findSegments(opacity, value);
     const VF alphaTf = segmentValue(opacity, os, value, 0);
+    // A third of the vectors in occupied cells of ch2 lie wholly where the TF is zero (air and
+    // tissue below the ramp inside a cell that also holds skin): their alphas are exactly 0, as
+    // the code below would give, without the logarithm, the exponential and the colours.
+    if (hn::AllTrue(df, hn::Le(alphaTf, zero))) {
+      hn::Store(zero, df, b.alpha + start);
+      continue;
+    }
     VF a = hn::Neg(hn::Expm1(df, hn::Mul(hn::Log1p(df, hn::Neg(alphaTf)), ratio)));
     a = hn::Min(hn::Max(a, zero), one);
     a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);

@@ -16,9 +16,13 @@ namespace apbr::renderer::cpu {
 namespace {
 
 /// Fills the block's per-cell voxel ranges: cell c covers lower corners brick-local
-/// [c C, (c + 1) C), which read block voxels from c C - 2 + margin - 1 ... (the low side one
-/// further than a stencil needs, for the grid's first cell whose corner may be at -1) to
-/// (c + 1) C + 1 + margin.
+/// [c C, (c + 1) C), whose trilinear stencils read brick-local c C ... (c + 1) C; the range starts
+/// one lower for the grid's first cell, whose corner may be at -1 (the box starts at -0.5), and
+/// for a sample on the cell's low face that the SIMD path's float position rounds into the cell
+/// below. A sample that rounds up across the high face has fraction 0 there, so the voxel past
+/// (c + 1) C has no weight. Only the alpha decides whether a sample adds anything, and it reads
+/// the trilinear value alone: the central differences of shading need no range (a wider stencil
+/// here kept 12^3 voxels per 8^3 cell instead of 9^3 and marked more cells occupied).
 template <typename T> void cellRanges(VoxelBlock& block, std::int64_t brickSize) {
   const std::int64_t c = skipCellSize(brickSize), cells = brickSize / c, e = block.edge;
   const T* v = reinterpret_cast<const T*>(block.bytes.data());
@@ -27,9 +31,9 @@ template <typename T> void cellRanges(VoxelBlock& block, std::int64_t brickSize)
   for (std::int64_t cz = 0; cz < cells; ++cz)
     for (std::int64_t cy = 0; cy < cells; ++cy)
       for (std::int64_t cx = 0; cx < cells; ++cx) {
-        const std::int64_t x0 = cx * c + kBlockMargin - 2, x1 = std::min((cx + 1) * c + kBlockMargin + 1, e - 1);
-        const std::int64_t y0 = cy * c + kBlockMargin - 2, y1 = std::min((cy + 1) * c + kBlockMargin + 1, e - 1);
-        const std::int64_t z0 = cz * c + kBlockMargin - 2, z1 = std::min((cz + 1) * c + kBlockMargin + 1, e - 1);
+        const std::int64_t x0 = cx * c + kBlockMargin - 1, x1 = std::min((cx + 1) * c + kBlockMargin, e - 1);
+        const std::int64_t y0 = cy * c + kBlockMargin - 1, y1 = std::min((cy + 1) * c + kBlockMargin, e - 1);
+        const std::int64_t z0 = cz * c + kBlockMargin - 1, z1 = std::min((cz + 1) * c + kBlockMargin, e - 1);
         float low = std::numeric_limits<float>::infinity(), high = -low;
         for (std::int64_t z = z0; z <= z1; ++z)
           for (std::int64_t y = y0; y <= y1; ++y)

@@ -31,9 +31,9 @@ struct VoxelBlock {
   std::array<std::int64_t, 3> origin{}; // grid voxel of block voxel (0, 0, 0)
   /// The block holds a voxel the fast path cannot take: NaN, +-Inf, or the field's missing value.
   bool special = false;
-  /// Per skip cell (x fastest, skipCellSize voxels a side): the range of every voxel a sample
-  /// whose lower corner lies in the cell reads (its trilinear and central-difference stencils),
-  /// so a TF that is zero on it makes every such sample's alpha zero. Empty for special blocks.
+  /// Per skip cell (x fastest, skipCellSize voxels a side): the range of every voxel the
+  /// trilinear value of a sample whose lower corner lies in the cell reads, so a TF that is zero
+  /// on it makes every such sample's alpha zero. Empty for special blocks.
   std::vector<float> cellLow, cellHigh;
   std::vector<std::byte> bytes;
   const void* data() const { return bytes.data(); }

@@ -1,15 +1,18 @@
 // apbr-bench-cpu: the CPU back end (CpuRenderer) on the brain MRI ch2 (181x217x181 uint8) at
 // 512x512, unshaded and shaded, step 0.5 voxel, a grey ramp TF with opacity 0 at 40 rising to 0.6
 // at 255 (dt_ref 1): frame time (median, p99) and PSNR against the double-precision reference
-// for the expected estimator, the stochastic one at N = 1, 4, 16 and O-PBR at Lr = 16 (with its
-// particle generation and projection rates). Prints a Markdown table.
+// for the expected estimator, the stochastic one at N = 1, 4, 16 and at the smallest power-of-two
+// N that reaches 35 dB, and O-PBR at Lr = 16 (with its particle generation and projection
+// rates). Prints a Markdown table. --scene ocean renders the ocean temperature series instead
+// (step 6, the ocean-temperature preset, missing values masked), as apbr-bench-errors does.
 // --export-peer DIR writes what bench/peer_vtk.sh needs to render the same view with VTK: the
 // voxels (raw, x fastest), the scene (JSON: grid, camera, TF, step) and the reference images.
 //
-//   apbr-bench-cpu [--store ch2.zarr | --data ../shared/data --work DIR] [--size 512]
-//                  [--repeats 5] [--threads 0] [--export-peer DIR]
+//   apbr-bench-cpu [--scene ch2|ocean] [--store X.zarr | --data ../shared/data --work DIR]
+//                  [--size 512] [--repeats 5] [--threads 0] [--export-peer DIR]
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/importers.hpp"
+#include "apbr/renderer/presets.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
@@ -39,17 +42,45 @@ TransferFunction benchTf() {
   return TransferFunction({{0.0, glm::dvec3(0.0)}, {255.0, glm::dvec3(1.0)}}, {{0.0, 0.0}, {40.0, 0.0}, {255.0, 0.6}}, 1.0);
 }
 
-fs::path ensureStore(const std::string& store, const fs::path& data, const fs::path& work) {
+fs::path ensureStore(const std::string& scene, const std::string& store, const fs::path& data, const fs::path& work) {
   if (!store.empty()) return store;
-  const fs::path path = work / "ch2.zarr";
-  if (!fs::exists(path)) {
-    fs::create_directories(work);
-    ImportRequest request;
-    request.out = path;
+  const fs::path path = work / (scene + ".zarr");
+  if (fs::exists(path)) return path;
+  fs::create_directories(work);
+  ImportRequest request;
+  request.out = path;
+  if (scene == "ch2") {
     request.fields = {{"ch2", {(data / "brain/ch2.nii.gz").string()}}};
-    importDataset(request);
+  } else if (scene == "ocean") {
+    // As apbr-bench-errors imports it: the 12 months as steps, the depth levels of the data's
+    // README as the z axis positions (not uniform, so the series is resampled).
+    FieldInput field;
+    field.name = "temperature";
+    for (int t = 0; t < 12; ++t) {
+      char file[64];
+      std::snprintf(file, sizeof file, "ocean/ocean_temp_t%02d.nhdr", t);
+      field.inputs.push_back((data / file).string());
+    }
+    request.fields = {field};
+    request.axisPositions[2] = {0, 0.1, 0.2, 0.3, 0.5, 0.75, 1, 1.25, 1.5, 2, 2.5, 3, 4, 5, 6, 7, 8, 9, 10};
+  } else {
+    throw std::runtime_error("unknown scene '" + scene + "' (ch2, ocean)");
   }
+  importDataset(request);
   return path;
+}
+
+/// The scene's step and TF: ch2's grey ramp, or the ocean at month 6 with its preset.
+struct SceneChoice {
+  std::int64_t step = 0;
+  TransferFunction tf;
+};
+
+SceneChoice sceneChoice(const std::string& scene, const DatasetInfo& info) {
+  if (scene != "ocean") return {0, benchTf()};
+  const FieldInfo& field = info.fields[0];
+  return {6, transferFunctionFromJson(nlohmann::json::parse(*transferFunctionPresetJson("ocean-temperature")),
+                                      field.valueMin, field.valueMax, info.grid.smallestWorldSpacing())};
 }
 
 /// Whether the comma-separated `list` names `name`.
@@ -78,8 +109,9 @@ void writeFloats(const fs::path& path, const std::vector<float>& values) {
   out.write(reinterpret_cast<const char*>(values.data()), static_cast<std::streamsize>(values.size() * sizeof(float)));
 }
 
-/// Voxels of field 0, step 0, x fastest, as stored (the benchmark's field is uint8).
-void writeVoxels(const fs::path& path, BrickCache& cache) {
+/// Voxels of field 0 at `step`, x fastest, as stored (uint8 for ch2; float32 with NaN where
+/// the ocean has no data).
+void writeVoxels(const fs::path& path, BrickCache& cache, std::int64_t step) {
   const DatasetInfo& info = cache.source().info();
   const BrickGrid grid = info.brickGrid();
   const Index3 d = info.grid.dims;
@@ -87,7 +119,7 @@ void writeVoxels(const fs::path& path, BrickCache& cache) {
   std::vector<std::byte> voxels(static_cast<std::size_t>(d[0] * d[1] * d[2]) * element);
   for (std::int64_t b = 0; b < grid.count(); ++b) {
     const Index3 brick = grid.fromLinear(b);
-    const auto data = cache.get(BrickKey{0, 0, brick});
+    const auto data = cache.get(BrickKey{0, step, brick});
     const Index3 begin = grid.voxelBegin(brick), end = grid.voxelEnd(brick);
     for (std::int64_t z = begin[2]; z < end[2]; ++z)
       for (std::int64_t y = begin[1]; y < end[1]; ++y)
@@ -101,11 +133,11 @@ void writeVoxels(const fs::path& path, BrickCache& cache) {
   out.write(reinterpret_cast<const char*>(voxels.data()), static_cast<std::streamsize>(voxels.size()));
 }
 
-void exportPeer(const fs::path& dir, BrickCache& cache, const Camera& camera, const RenderSettings& base,
-                const Image& unshaded, const Image& shaded) {
+void exportPeer(const fs::path& dir, BrickCache& cache, const SceneChoice& choice, const Camera& camera,
+                const RenderSettings& base, const Image& unshaded, const Image& shaded) {
   fs::create_directories(dir);
   const DatasetInfo& info = cache.source().info();
-  writeVoxels(dir / "voxels.raw", cache);
+  writeVoxels(dir / "voxels.raw", cache, choice.step);
   writeFloats(dir / "reference_unshaded.f32", unshaded.rgba);
   writeFloats(dir / "reference_shaded.f32", shaded.rgba);
   nlohmann::json j;
@@ -125,7 +157,11 @@ void exportPeer(const fs::path& dir, BrickCache& cache, const Camera& camera, co
                  {"fov_y_degrees", camera.fovYDegrees},
                  {"near", camera.nearPlane},
                  {"far", camera.farPlane}};
-  const TransferFunction tf = benchTf();
+  const TransferFunction& tf = choice.tf;
+  // VTK has no missing values: the peer writes this value where a voxel is NaN, one below
+  // the TF's lowest point (the TF is constant there). Its interpolation with the neighbours
+  // is VTK's own convention, not the reference's renormalised one.
+  j["fill_value"] = tf.opacityPoints().front().value - 1.0;
   for (const auto& p : tf.colourPoints()) j["colour"].push_back({p.value, p.colour.r, p.colour.g, p.colour.b});
   for (const auto& p : tf.opacityPoints()) j["opacity"].push_back({p.value, p.alpha});
   j["dt_ref"] = tf.dtRef();
@@ -135,11 +171,12 @@ void exportPeer(const fs::path& dir, BrickCache& cache, const Camera& camera, co
 }
 
 struct Options {
-  std::string store, dataDir = "../shared/data", exportDir;
+  std::string scene = "ch2", store, dataDir = "../shared/data", exportDir;
   std::string workDir = (fs::temp_directory_path() / "apbr-bench").string();
   int size = 512, repeats = 5, threads = 0;
   double termination = 1.0 / 1024.0;
   std::string only, shadings = "unshaded,shaded";
+  double stochasticTarget = 35.0;
   bool noReference = false, noSimd = false;
 };
 
@@ -147,13 +184,14 @@ struct Setting {
   const char* label;
   Method method;
   IpbrEstimator estimator;
-  int ensembles;
+  int ensembles; // 0: the smallest power of two whose image reaches Options::stochasticTarget
 };
 
 const Setting kSettings[] = {{"cpu ipbr expected", Method::Ipbr, IpbrEstimator::Expected, 1},
                              {"cpu ipbr stochastic N 1", Method::Ipbr, IpbrEstimator::Stochastic, 1},
                              {"cpu ipbr stochastic N 4", Method::Ipbr, IpbrEstimator::Stochastic, 4},
                              {"cpu ipbr stochastic N 16", Method::Ipbr, IpbrEstimator::Stochastic, 16},
+                             {"cpu ipbr stochastic N to target", Method::Ipbr, IpbrEstimator::Stochastic, 0},
                              {"cpu opbr Lr 16", Method::Opbr, IpbrEstimator::Stochastic, 16}};
 
 struct OpbrRate {
@@ -177,11 +215,28 @@ Image timeReference(BrickCache& cache, const FrameRequest& request, const char* 
 }
 
 /// One setting's row: a warm-up frame, then `repeats` timed ones of the same view.
+/// The smallest N in 1, 2, 4, ..., 1024 whose stochastic image reaches `target` dB (1024 if none).
+int ensemblesForTarget(CpuRenderer& renderer, FrameRequest request, const Image& reference, double target) {
+  int n = 1;
+  for (; n < 1024; n *= 2) {
+    request.settings.ensembles = n;
+    if (compareImages(renderer.render(request), reference).psnr >= target) break;
+  }
+  return n;
+}
+
 void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, const char* shadingName,
-                 const Image& reference, int repeats, std::vector<OpbrRate>& opbrRates) {
+                 const Image& reference, int repeats, double stochasticTarget, std::vector<OpbrRate>& opbrRates) {
   request.settings.method = s.method;
   request.settings.estimator = s.estimator;
   request.settings.ensembles = s.ensembles;
+  std::string label = s.label;
+  if (s.ensembles == 0) {
+    if (reference.width == 0) return; // the target needs the reference
+    request.settings.ensembles = ensemblesForTarget(renderer, request, reference, stochasticTarget);
+    label = "cpu ipbr stochastic N " + std::to_string(request.settings.ensembles) + " (first to " +
+            std::to_string(static_cast<int>(stochasticTarget)) + " dB)";
+  }
   FrameStats stats;
   // Warm-up: makes the blocks (I-PBR) or the Lr particle sets (O-PBR) resident; later frames of
   // the same view reuse them, as a still camera or an orbit does.
@@ -199,7 +254,7 @@ void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, 
     cpuTimes.push_back(processCpuSeconds() - cpuStart);
   }
   const double psnr = reference.width > 0 ? compareImages(image, reference).psnr : NAN;
-  std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", s.label, shadingName, percentile(times, 0.5),
+  std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", label.c_str(), shadingName, percentile(times, 0.5),
               percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
               static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
   if (s.method == Method::Opbr) opbrRates.back().projectionSeconds = percentile(times, 0.5);
@@ -221,7 +276,7 @@ void printOpbrRates(const std::vector<OpbrRate>& opbrRates) {
 }
 
 void run(const Options& o) {
-  ZarrStore source(ensureStore(o.store, o.dataDir, o.workDir));
+  ZarrStore source(ensureStore(o.scene, o.store, o.dataDir, o.workDir));
   BrickCache cache(source, std::int64_t{1} << 30);
   const DatasetInfo& info = source.info();
   glm::dvec3 lo, hi;
@@ -229,10 +284,11 @@ void run(const Options& o) {
   const Camera camera = frameBox(lo, hi, 1.0);
   GpuMemoryAccount account("bench", std::int64_t{4} << 30);
   CpuRenderer renderer(account, o.threads, !o.noSimd);
+  const SceneChoice choice = sceneChoice(o.scene, info);
 
-  std::printf("ch2 %lldx%lldx%lld, %dx%d, step 0.5, CPU termination %.3g, %d repeats, SIMD %s\n\n",
-              static_cast<long long>(info.grid.dims[0]), static_cast<long long>(info.grid.dims[1]),
-              static_cast<long long>(info.grid.dims[2]), o.size, o.size, o.termination, o.repeats,
+  std::printf("%s %lldx%lldx%lld (step %lld), %dx%d, step 0.5, CPU termination %.3g, %d repeats, SIMD %s\n\n",
+              o.scene.c_str(), static_cast<long long>(info.grid.dims[0]), static_cast<long long>(info.grid.dims[1]),
+              static_cast<long long>(info.grid.dims[2]), static_cast<long long>(choice.step), o.size, o.size, o.termination, o.repeats,
               o.noSimd ? "off" : std::string(CpuRenderer::simdTarget()).c_str());
   std::printf("| renderer | shading | median s | p99 s | CPU s/frame | PSNR dB | samples/frame |\n"
               "|---|---|---|---|---|---|---|\n");
@@ -243,7 +299,8 @@ void run(const Options& o) {
     if (!listed(o.shadings, shadingName)) continue;
     FrameRequest request;
     request.scene.bricks = &cache;
-    request.scene.layers = {{0, benchTf()}};
+    request.scene.step = choice.step;
+    request.scene.layers = {{0, choice.tf}};
     request.camera = camera;
     request.settings.base.width = request.settings.base.height = o.size;
     request.settings.base.stepFraction = 0.5;
@@ -253,14 +310,14 @@ void run(const Options& o) {
     request.settings.base.terminationTransmittance = o.termination;
     for (const Setting& s : kSettings)
       if (o.only.empty() || std::string(s.label).find(o.only) != std::string::npos)
-        timeSetting(renderer, request, s, shadingName, references[shaded], o.repeats, opbrRates);
+        timeSetting(renderer, request, s, shadingName, references[shaded], o.repeats, o.stochasticTarget, opbrRates);
   }
   printOpbrRates(opbrRates);
   if (!o.exportDir.empty()) {
     RenderSettings base;
     base.width = base.height = o.size;
     base.stepFraction = 0.5;
-    exportPeer(o.exportDir, cache, camera, base, references[0], references[1]);
+    exportPeer(o.exportDir, cache, choice, camera, base, references[0], references[1]);
     std::printf("\npeer files written to %s\n", o.exportDir.c_str());
   }
 }
@@ -270,6 +327,8 @@ void run(const Options& o) {
 int main(int argc, char** argv) {
   CLI::App app{"CPU back end benchmark: frame time and PSNR against the reference"};
   Options o;
+  app.add_option("--scene", o.scene, "ch2 (the brain MRI) or ocean (the temperature series, step 6)");
+  app.add_option("--target", o.stochasticTarget, "PSNR (dB) the stochastic estimator's N is chosen to reach");
   app.add_option("--store", o.store, "A converted store of ch2 (apbr convert); default: converted into --work");
   app.add_option("--data", o.dataDir, "The shared datasets folder");
   app.add_option("--work", o.workDir, "Where the converted store is kept between runs");

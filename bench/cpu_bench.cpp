@@ -207,7 +207,7 @@ Image timeReference(BrickCache& cache, const FrameRequest& request, const char* 
   const auto refStart = std::chrono::steady_clock::now();
   const double refCpu = processCpuSeconds();
   ReferenceStats refStats;
-  Image reference = renderReference(cache, 0, request.scene.layers, {}, request.camera, request.settings.base, &refStats);
+  Image reference = renderReference(cache, request.scene.step, request.scene.layers, {}, request.camera, request.settings.base, &refStats);
   std::printf("| reference (double) | %s | %.3f | - | %.3f | inf | %lld |\n", shadingName, seconds(refStart),
               processCpuSeconds() - refCpu, static_cast<long long>(refStats.samples));
   std::fflush(stdout);

@@ -93,7 +93,8 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<std::int64_t>("--gpu-budget-mb", &C::gpuBudgetMb, "GPU memory for all sessions, MiB");
   flags.add<std::int64_t>("--session-budget-mb", &C::sessionBudgetMb, "GPU memory per session, MiB");
   flags.add<int>("--max-sessions", &C::maxSessions, "Most sessions at once");
-  flags.add<double>("--idle-timeout-s", &C::idleTimeoutSeconds, "Close a session silent for this long");
+  flags.add<double>("--idle-timeout-s", &C::idleTimeoutSeconds, "Warn, then close a session silent for this long");
+  flags.add<double>("--hello-timeout-s", &C::helloTimeoutSeconds, "Close a connection that sends no hello for this long");
   flags.add<int>("--jpeg-quality-moving", &C::jpegQualityMoving, "JPEG quality while the view moves");
   flags.add<int>("--jpeg-quality-still", &C::jpegQualityStill, "JPEG quality when still");
   flags.add<double>("--resolution-scale-moving", &C::resolutionScaleMoving,
@@ -109,7 +110,7 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<int>("--max-messages-per-second", &C::maxMessagesPerSecond, "Messages a session may send in any second");
   flags.add<int>("--max-image-size", &C::maxImageSize, "Largest frame width or height, pixels");
   flags.add<int>("--max-sessions-per-address", &C::maxSessionsPerAddress,
-                 "WebSocket connections at once per client address");
+                 "WebSocket connections at once per client address (0: half the sessions the budgets admit)");
   flags.add<bool>("--trust-forwarded-for", &C::trustForwardedFor,
                   "true: the client address is X-Forwarded-For's first (only behind a proxy that sets it)");
   flags.addList("--allowed-origin", &C::allowedOrigins,

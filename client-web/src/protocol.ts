@@ -54,7 +54,7 @@ export interface DatasetDescription {
 
 export interface RendererSwitch { from: Method; to: Method; reason: string; seconds: number; at_frame: number; }
 
-export interface Welcome { type: "welcome"; request_id: RequestId | null; protocol: number; server: string; session: string; budget_bytes: number; limits: Limits; }
+export interface Welcome { type: "welcome"; request_id: RequestId | null; protocol: number; server: string; session: string; budget_bytes: number; limits: Limits; transfer_function_presets: string[]; idle_timeout_s: number; }
 export interface Datasets { type: "datasets"; request_id: RequestId | null; list: DatasetDescription[]; }
 export interface Opened {
   type: "opened"; request_id: RequestId | null; dataset: string; camera: CameraState;

@@ -58,6 +58,24 @@ bool isFatal(ErrorCode code) {
          code == ErrorCode::ShuttingDown || code == ErrorCode::Unauthorized || code == ErrorCode::OriginNotAllowed;
 }
 
+CloseCode closeCodeOf(ErrorCode code) {
+  switch (code) {
+  case ErrorCode::Unauthorized:
+  case ErrorCode::OriginNotAllowed:
+  case ErrorCode::ServerFull:
+  case ErrorCode::VersionMismatch:
+    return CloseCode::Policy;
+  case ErrorCode::TooLarge:
+    return CloseCode::TooBig;
+  case ErrorCode::BadJson:
+    return CloseCode::Unsupported; // fatal only for a binary frame
+  case ErrorCode::ShuttingDown:
+    return CloseCode::GoingAway;
+  default:
+    return CloseCode::Normal;
+  }
+}
+
 ProtocolError::ProtocolError(ErrorCode code, const std::string& message, RequestId requestId)
     : std::runtime_error(message), code_(code), requestId_(std::move(requestId)) {}
 

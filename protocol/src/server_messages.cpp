@@ -89,13 +89,19 @@ Json writeLimits(const Limits& limits) {
 }
 
 Welcome readWelcome(const Object& object) {
-  object.checkKeys({"protocol", "server", "session", "budget_bytes", "limits"}, kEnvelope);
+  object.checkKeys({"protocol", "server", "session", "budget_bytes", "limits", "transfer_function_presets",
+                    "idle_timeout_s"},
+                   kEnvelope);
   Welcome welcome;
   welcome.protocol = object.at("protocol").integer(1, 2147483647);
   welcome.server = object.at("server").string(0, kNameLength);
   welcome.session = object.at("session").string(1, kNameLength);
   welcome.budgetBytes = readCount(object.at("budget_bytes"));
   welcome.limits = readLimits(object.at("limits"));
+  const detail::Array presets = object.at("transfer_function_presets").array(0, kMaxPresets, "presets");
+  for (std::size_t i = 0; i < presets.size(); ++i)
+    welcome.transferFunctionPresets.push_back(presets.at(i).string(1, kNameLength));
+  welcome.idleTimeoutSeconds = object.at("idle_timeout_s").number({0.0, 86400.0, true, false});
   return welcome;
 }
 
@@ -105,6 +111,8 @@ void write(const Welcome& welcome, Json& out) {
   out["session"] = welcome.session;
   out["budget_bytes"] = welcome.budgetBytes;
   out["limits"] = writeLimits(welcome.limits);
+  out["transfer_function_presets"] = welcome.transferFunctionPresets;
+  out["idle_timeout_s"] = detail::finiteNumber(welcome.idleTimeoutSeconds, "welcome.idle_timeout_s");
 }
 
 // ----- datasets

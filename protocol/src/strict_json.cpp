@@ -1,5 +1,6 @@
 #include "strict_json.hpp"
 
+#include "apbr/protocol/client_text.hpp"
 #include "apbr/protocol/limits.hpp"
 
 #include <cmath>
@@ -10,7 +11,9 @@ namespace apbr::protocol::detail {
 
 namespace {
 
-constexpr std::int64_t kQuotedCodePoints = 64;
+// Client text in error paths and messages is escaped (client_text.hpp): a key or value may hold
+// newlines, escape characters or NUL.
+constexpr std::size_t kQuotedCodePoints = kMaxEchoedCodePoints;
 
 /// Builds the DOM from SAX events, keeping enough of the path to name where a failure happened.
 class StrictDomBuilder final : public nlohmann::json_sax<Json> {
@@ -47,7 +50,7 @@ public:
   bool parse_error(std::size_t /*position*/, const std::string& lastToken, const Json::exception& error) override {
     // nlohmann reports an overflowing number literal as out_of_range.406; everything else is
     // a syntax or encoding error.
-    if (error.id == 406) return fail(ErrorCode::OutOfRange, "number " + truncated(lastToken, 32) + " overflows a double");
+    if (error.id == 406) return fail(ErrorCode::OutOfRange, "number " + printable(lastToken, 32) + " overflows a double");
     std::string what = error.what();
     if (const auto bracket = what.find("] "); bracket != std::string::npos) what.erase(0, bracket + 2);
     // The "last read" excerpt repeats the client's bytes (perhaps invalid UTF-8, perhaps long).
@@ -124,7 +127,7 @@ private:
         const std::size_t size = level.node->size();
         path += "[" + std::to_string(deepest ? size : size - 1) + "]";
       } else if (!deepest || level.expectingValue) {
-        path += "." + truncated(level.key, kQuotedCodePoints);
+        path += "." + printable(level.key, kQuotedCodePoints);
       }
     }
     return path;
@@ -160,7 +163,8 @@ Json parseStrictJson(std::string_view text, std::int64_t maxBytes, std::int64_t 
     ok = Json::sax_parse(text.data(), text.data() + text.size(), &builder, Json::input_format_t::json,
                          /*strict=*/true, /*ignore_comments=*/false);
   } catch (const Json::exception& e) {
-    throw ProtocolError(ErrorCode::BadJson, std::string("message: not valid JSON: ") + e.what());
+    // nlohmann quotes the bytes it stopped at: escaped, as any client text.
+    throw ProtocolError(ErrorCode::BadJson, "message: not valid JSON: " + printable(e.what(), 256));
   }
   if (!ok || builder.failed()) {
     if (!builder.failed()) throw ProtocolError(ErrorCode::BadJson, "message: not valid JSON");
@@ -187,7 +191,7 @@ std::string truncated(std::string_view text, std::int64_t maxCodePoints) {
   return std::string(text);
 }
 
-std::string quoted(std::string_view text) { return "'" + truncated(text, kQuotedCodePoints) + "'"; }
+std::string quoted(std::string_view text) { return protocol::quoted(text, kQuotedCodePoints); }
 
 std::string formatNumber(double value) {
   // Integral values as integers ("200 is outside (0, 180)"), the rest as nlohmann writes them
@@ -295,7 +299,7 @@ void Object::checkKeys(std::span<const std::string_view> known, std::span<const 
     std::string names;
     for (const auto k : envelope) names += (names.empty() ? "" : ", ") + std::string(k);
     for (const auto k : known) names += (names.empty() ? "" : ", ") + std::string(k);
-    throw ProtocolError(ErrorCode::UnknownField, path_ + "." + truncated(key, kQuotedCodePoints) +
+    throw ProtocolError(ErrorCode::UnknownField, path_ + "." + printable(key, kQuotedCodePoints) +
                                                      ": unknown field (known: " + names + ")");
   }
 }

@@ -59,6 +59,7 @@ public:
   bool claim(const std::string& address);
   void release(const std::string& address);
   int count(const std::string& address) const;
+  int limit() const { return max_; }
 
 private:
   const int max_;

@@ -53,7 +53,9 @@ void ServerConfig::validate() const {
   requireRange(maxUnackedFrames >= 1 && maxUnackedFrames <= 64, "max_unacked_frames must be in 1..64");
   requireRange(maxMessagesPerSecond >= 1 && maxMessagesPerSecond <= 1000000, "max_messages_per_second must be in 1..1000000");
   requireRange(maxImageSize >= 1 && maxImageSize <= protocol::kMaxImageSide, "max_image_size must be in 1..16384");
-  requireRange(maxSessionsPerAddress >= 1 && maxSessionsPerAddress <= 1024, "max_sessions_per_address must be in 1..1024");
+  requireRange(maxSessionsPerAddress >= 0 && maxSessionsPerAddress <= 1024,
+               "max_sessions_per_address must be in 0..1024 (0: half the sessions the budgets admit)");
+  requireRange(helloTimeoutSeconds > 0.0 && helloTimeoutSeconds <= 3600.0, "hello_timeout_s must be in (0, 3600]");
   requireRange(tlsCertFile.empty() == tlsKeyFile.empty(), "tls_cert_file and tls_key_file go together: give both or neither");
   for (const auto& origin : allowedOrigins)
     requireRange(origin == "*" || (origin.find("://") != std::string::npos && origin.back() != '/'),
@@ -84,6 +86,7 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     else if (key == "session_budget_mb") config.sessionBudgetMb = number<std::int64_t>(j, key);
     else if (key == "max_sessions") config.maxSessions = number<int>(j, key);
     else if (key == "idle_timeout_s") config.idleTimeoutSeconds = number<double>(j, key);
+    else if (key == "hello_timeout_s") config.helloTimeoutSeconds = number<double>(j, key);
     else if (key == "jpeg_quality_moving") config.jpegQualityMoving = number<int>(j, key);
     else if (key == "jpeg_quality_still") config.jpegQualityStill = number<int>(j, key);
     else if (key == "resolution_scale_moving") config.resolutionScaleMoving = number<double>(j, key);

@@ -140,7 +140,7 @@ private:
       if (state_->addresses().claim(address)) {
         counted = address;
       } else {
-        const auto limit = std::to_string(state_->config().maxSessionsPerAddress);
+        const auto limit = std::to_string(state_->addresses().limit());
         spdlog::warn("websocket refused (address_limit): {} already has {} connections", address, limit);
         refused = AccessRefusal{Refusal::AddressLimit, protocol::ErrorCode::ServerFull, 503,
                                 "the server is full for this client address: it already has " + limit +

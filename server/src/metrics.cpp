@@ -1,5 +1,7 @@
 #include "metrics.hpp"
 
+#include "apbr/protocol/client_text.hpp"
+
 #include <sstream>
 
 namespace apbr::server {
@@ -48,6 +50,53 @@ void summary(std::ostringstream& out, std::string_view name, std::string_view he
       << name << "_count " << count << '\n';
 }
 
+/// A label value in the text format's escaping (backslash, quote, newline); the address is the
+/// client's own text when trust_forwarded_for is set, so it is made printable first.
+std::string labelValue(std::string_view text) {
+  std::string out;
+  for (const char c : protocol::printable(text, 64)) {
+    if (c == '\\' || c == '"') out += '\\';
+    out += c;
+  }
+  return out;
+}
+
+/// The admitted sessions, one labelled sample per session and figure.
+void sessionList(std::ostringstream& out, const std::vector<SessionRecord>& sessions) {
+  struct Figure {
+    std::string_view name, type, help;
+    double (*value)(const SessionRecord&);
+  };
+  static constexpr Figure kFigures[] = {
+      {"apbr_session_budget_bytes", "gauge", "An admitted session's GPU budget.",
+       [](const SessionRecord& s) { return double(s.budgetBytes); }},
+      {"apbr_session_age_seconds", "gauge", "Since the session was admitted.",
+       [](const SessionRecord& s) { return s.ageSeconds; }},
+      {"apbr_session_idle_seconds", "gauge", "Since the session's last message.",
+       [](const SessionRecord& s) { return s.idleSeconds; }},
+      {"apbr_session_frames_sent", "gauge", "Frames the session was sent.",
+       [](const SessionRecord& s) { return double(s.framesSent); }},
+      {"apbr_session_frame_latency_seconds_sum", "gauge",
+       "Per session: from a view-changing message to the first frame showing it, summed.",
+       [](const SessionRecord& s) { return s.latencySecondsSum; }},
+      {"apbr_session_frame_latency_seconds_count", "gauge", "Per session: the latencies summed.",
+       [](const SessionRecord& s) { return double(s.latencyCount); }},
+      {"apbr_session_frame_latency_seconds_max", "gauge", "Per session: the longest latency.",
+       [](const SessionRecord& s) { return s.latencySecondsMax; }},
+      {"apbr_session_longest_frame_wait_seconds", "gauge",
+       "Per session: the longest from submitting a frame's render to sending it (time behind other sessions "
+       "included).",
+       [](const SessionRecord& s) { return s.longestFrameWaitSeconds; }},
+  };
+  for (const auto& figure : kFigures) {
+    out << "# HELP " << figure.name << ' ' << figure.help << "\n# TYPE " << figure.name << ' ' << figure.type << '\n';
+    for (const auto& s : sessions) {
+      out << figure.name << "{session=\"" << s.id << "\",address=\"" << labelValue(s.address) << "\"} "
+          << figure.value(s) << '\n';
+    }
+  }
+}
+
 } // namespace
 
 std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
@@ -75,6 +124,15 @@ std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
     summary(out, "apbr_frame_latency_seconds", "From a view-changing message to the first frame showing it.",
             m.latencySecondsSum, m.latencyCount);
   }
+  sample(out, "apbr_sessions_admitted_max", "gauge", "Sessions admitted at most: max_sessions or the budgets.",
+         gauges.sessionsAdmitted);
+  sample(out, "apbr_sessions_per_address_max", "gauge", "WebSocket connections at most per client address.",
+         gauges.sessionsPerAddress);
+  sample(out, "apbr_session_budget_bytes_default", "gauge", "The GPU budget a session is admitted with.",
+         gauges.sessionBudgetBytes);
+  sample(out, "apbr_gpu_budget_reserved_bytes", "gauge", "The admitted sessions' GPU budgets together.",
+         gauges.reservedBytes);
+  sessionList(out, gauges.sessionList);
   sample(out, "apbr_gpu_budget_used_bytes", "gauge", "GPU memory charged over all sessions.", gauges.gpuUsedBytes);
   sample(out, "apbr_gpu_budget_bytes", "gauge", "The server's total GPU budget.", gauges.gpuBudgetBytes);
   sample(out, "apbr_open_datasets", "gauge", "Datasets open, each shared by the sessions viewing it.",

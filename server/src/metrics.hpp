@@ -4,11 +4,13 @@
 
 #include <array>
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <mutex>
 #include <optional>
 #include <string>
 #include <string_view>
+#include <vector>
 
 namespace apbr::server {
 
@@ -53,6 +55,22 @@ struct Metrics {
   std::int64_t latencyCount = 0;
 };
 
+/// One admitted session, as /metrics lists it.
+struct SessionRecord {
+  std::uint64_t id = 0;
+  std::string address; // the client address it is counted against; empty: not known
+  std::int64_t budgetBytes = 0;
+  std::chrono::steady_clock::time_point started;
+  std::chrono::steady_clock::time_point lastMessage;
+  double ageSeconds = 0.0;  // filled when /metrics is read
+  double idleSeconds = 0.0; // filled when /metrics is read
+  std::int64_t framesSent = 0;
+  double latencySecondsSum = 0.0; // from a view-changing message to the first frame showing it
+  std::int64_t latencyCount = 0;
+  double latencySecondsMax = 0.0;
+  double longestFrameWaitSeconds = 0.0; // the longest from submitting a frame's render to sending it
+};
+
 /// The gauges /metrics shows next to the counters, read when it is asked.
 struct MetricsGauges {
   int sessions = 0;
@@ -60,6 +78,11 @@ struct MetricsGauges {
   std::int64_t gpuBudgetBytes = 0;
   std::int64_t openDatasets = 0;
   std::int64_t brickCacheBytes = 0;
+  int sessionsAdmitted = 0;   // at most, by max_sessions and the budgets
+  int sessionsPerAddress = 0; // max_sessions_per_address in force
+  std::int64_t sessionBudgetBytes = 0;
+  std::int64_t reservedBytes = 0; // the admitted sessions' budgets together
+  std::vector<SessionRecord> sessionList;
 };
 
 /// The Prometheus text format (version 0.0.4) of every counter and gauge.

@@ -2,7 +2,9 @@
 
 #include "apbr/bridge/errors.hpp"
 #include "apbr/bridge/translate.hpp"
+#include "apbr/protocol/client_text.hpp"
 #include "apbr/protocol/json_codec.hpp"
+#include "apbr/renderer/presets.hpp"
 #include "apbr/renderer/errors.hpp"
 
 #include <algorithm>
@@ -20,8 +22,9 @@ protocol::ProtocolError error(protocol::ErrorCode code, const std::string& messa
 
 } // namespace
 
-SessionController::SessionController(SharedState& state, SessionTransport& transport, std::uint64_t id)
-    : state_(state), transport_(transport), id_(id) {
+SessionController::SessionController(SharedState& state, SessionTransport& transport, std::uint64_t id,
+                                     std::string address)
+    : state_(state), transport_(transport), id_(id), address_(std::move(address)) {
   // The configured defaults; a render message may change them for the session.
   render_.jpegQualityMoving = state_.config().jpegQualityMoving;
   render_.jpegQualityStill = state_.config().jpegQualityStill;
@@ -36,6 +39,7 @@ SessionController::~SessionController() {
 
 void SessionController::handle(const std::string& text) {
   protocol::RequestId id;
+  if (budget_) state_.sessionActive(id_);
   try {
     auto message = protocol::parseClientMessage(text, state_.limits());
     id = message.id;
@@ -53,13 +57,17 @@ void SessionController::replyError(protocol::ErrorCode code, const std::string& 
   sendError(code, message, id);
 }
 
-void SessionController::sendError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id) {
-  const auto reply = protocol::errorMessage(protocol::ProtocolError(code, message, id));
-  const bool fatal = std::get<protocol::ErrorReply>(reply.payload).fatal;
-  spdlog::warn("session {}: error {}: {}", id_, protocol::wireName(code), message);
+void SessionController::sendError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id,
+                                  std::optional<bool> fatal) {
+  auto reply = protocol::errorMessage(protocol::ProtocolError(code, message, id));
+  auto& error = std::get<protocol::ErrorReply>(reply.payload);
+  if (fatal) error.fatal = *fatal;
+  // Messages quote client text escaped already; this is the last guard of the log line.
+  spdlog::warn("session {}: error {}{}: {}", id_, protocol::wireName(code), error.fatal ? " (fatal)" : "",
+               protocol::printable(message, static_cast<std::size_t>(protocol::kMaxTextLength)));
   state_.metrics().errors.fetch_add(1);
   transport_.send(false, protocol::serialize(reply));
-  if (fatal) transport_.closeAfterWrites();
+  if (error.fatal) transport_.closeAfterWrites(code);
 }
 
 void SessionController::sendMessage(const protocol::RequestId& id, protocol::ServerPayload payload) {
@@ -77,16 +85,28 @@ void SessionController::requireOpen(const protocol::RequestId& id, std::string_v
 
 std::size_t SessionController::fieldIndex(const protocol::RequestId& id, std::string_view type,
                                           const std::string& field) const {
-  try {
-    return dataset_->store.info().fieldIndex(field);
-  } catch (const renderer::RequestError& e) {
-    throw error(protocol::ErrorCode::BadValue, std::string(type) + ".field: " + e.what(), id);
+  const auto& fields = dataset_->store.info().fields;
+  std::string known;
+  for (std::size_t i = 0; i < fields.size(); ++i) {
+    if (fields[i].name == field) return i;
+    known += (i ? ", " : "") + fields[i].name;
   }
+  // The dataset as the client named it in open, not the store's own name.
+  throw error(protocol::ErrorCode::BadValue,
+              std::string(type) + ".field: no field " + protocol::quoted(field) + " in dataset " +
+                  protocol::quoted(datasetName_) + " (fields: " + known + ")",
+              id);
 }
 
-bool SessionController::setViewport(const protocol::Viewport& viewport, double devicePixelRatio) {
+bool SessionController::setViewport(const protocol::Viewport& viewport, double devicePixelRatio,
+                                    const protocol::RequestId& id, std::string_view type) {
   double w = std::round(double(viewport.width) * devicePixelRatio);
   double h = std::round(double(viewport.height) * devicePixelRatio);
+  if (w < 1.0 || h < 1.0)
+    throw error(protocol::ErrorCode::OutOfRange,
+                std::string(type) + ".device_pixel_ratio: the viewport " + std::to_string(viewport.width) + "x" +
+                    std::to_string(viewport.height) + " at this ratio rounds to 0 pixels",
+                id);
   const double largest = double(state_.limits().maxImageSize);
   const double scale = std::min(1.0, largest / std::max(w, h)); // aspect kept (README 5.1)
   const int width = std::max(1, int(std::lround(w * scale)));
@@ -100,17 +120,20 @@ bool SessionController::setViewport(const protocol::Viewport& viewport, double d
 
 void SessionController::dispatch(const protocol::RequestId& id, const protocol::Hello& hello) {
   if (budget_) throw error(protocol::ErrorCode::DuplicateHello, "hello: the session has already started", id);
-  const auto budget = state_.admit(id_);
+  // README 4: the viewport is checked before admission, so a refused hello holds no budget.
+  setViewport(hello.viewport, hello.devicePixelRatio, id, "hello");
+  const auto budget = state_.admit(id_, address_);
   if (!budget) throw error(protocol::ErrorCode::ServerFull, "hello: the server is full, try again later", id);
   budget_ = *budget;
-  setViewport(hello.viewport, hello.devicePixelRatio);
-  spdlog::info("session {} started: client '{}', {}x{} pixels, budget {} MiB", id_, hello.client, width_, height_,
-               *budget_ >> 20);
+  spdlog::info("session {} started: client {}, {}x{} pixels, budget {} MiB", id_, protocol::quoted(hello.client),
+               width_, height_, *budget_ >> 20);
   protocol::Welcome welcome;
   welcome.server = "apbr-server " APBR_VERSION;
   welcome.session = std::to_string(id_);
   welcome.budgetBytes = *budget_;
   welcome.limits = state_.limits();
+  welcome.transferFunctionPresets = renderer::transferFunctionPresetNames();
+  welcome.idleTimeoutSeconds = state_.config().idleTimeoutSeconds;
   sendMessage(id, welcome);
   sendMessage(id, state_.catalog().datasets());
 }
@@ -119,7 +142,8 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   requireHello(id, "open");
   const auto path = state_.catalog().datasetPath(open.dataset);
   if (!path)
-    throw error(protocol::ErrorCode::UnknownDataset, "open.dataset: no dataset named '" + open.dataset + "'", id);
+    throw error(protocol::ErrorCode::UnknownDataset, "open.dataset: no dataset named " + protocol::quoted(open.dataset),
+                id);
   // Opening reads only the store's metadata and meshes: small, so it stays on this thread.
   auto dataset = state_.openDatasets().open(*path);
   const auto& info = dataset->store.info();
@@ -179,6 +203,18 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   requireOpen(id, "transfer_function");
   const auto& info = dataset_->store.info();
   const std::size_t field = fieldIndex(id, "transfer_function", tf.field);
+  if (const auto* preset = std::get_if<protocol::TransferFunctionPreset>(&tf.definition)) {
+    // Answered here, naming the presets, and with the name escaped (README 5.6).
+    const auto names = renderer::transferFunctionPresetNames();
+    if (std::find(names.begin(), names.end(), preset->name) == names.end()) {
+      std::string known;
+      for (const auto& name : names) known += (known.empty() ? "" : ", ") + name;
+      throw error(protocol::ErrorCode::BadValue,
+                  "transfer_function.preset: no preset named " + protocol::quoted(preset->name) + " (presets: " +
+                      known + ")",
+                  id);
+    }
+  }
   auto converted = bridge::toRenderer(tf, info.fields[field], info.grid.smallestWorldSpacing());
   for (auto& layer : layers_)
     if (layer.field == field) layer.tf = converted;
@@ -197,7 +233,7 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
 
 void SessionController::dispatch(const protocol::RequestId& id, const protocol::Resize& resize) {
   requireHello(id, "resize");
-  const bool changed = setViewport(resize.viewport, resize.devicePixelRatio);
+  const bool changed = setViewport(resize.viewport, resize.devicePixelRatio, id, "resize");
   if (!dataset_) return;
   !changed && !script_ ? unchangedRequest() : requestFrame(id);
 }

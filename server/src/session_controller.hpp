@@ -31,7 +31,8 @@ inline constexpr auto kStatsInterval = std::chrono::milliseconds(250); // stats 
 
 class SessionController {
 public:
-  SessionController(SharedState& state, SessionTransport& transport, std::uint64_t id);
+  /// `address`: the client address, for the session list of /metrics (empty: not known).
+  SessionController(SharedState& state, SessionTransport& transport, std::uint64_t id, std::string address = {});
   ~SessionController(); // gives the admitted budget back
   SessionController(const SessionController&) = delete;
   SessionController& operator=(const SessionController&) = delete;
@@ -42,8 +43,10 @@ public:
   /// An error reply, counted as a refusal when its code is one (refusalOf). A fatal code closes
   /// the session once the reply is written.
   void replyError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id);
-  /// An error reply, not counted as a refusal (the caller counted it, or it is none).
-  void sendError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id);
+  /// An error reply, not counted as a refusal (the caller counted it, or it is none). `fatal`
+  /// (default: protocol::isFatal(code)) closes the session once the reply is written.
+  void sendError(protocol::ErrorCode code, const std::string& message, const protocol::RequestId& id,
+                 std::optional<bool> fatal = std::nullopt);
 
   std::uint64_t id() const { return id_; }
   const ViewState& view() const { return view_; }
@@ -84,7 +87,9 @@ private:
   void requireHello(const protocol::RequestId& id, std::string_view type) const;
   void requireOpen(const protocol::RequestId& id, std::string_view type) const;
   std::size_t fieldIndex(const protocol::RequestId& id, std::string_view type, const std::string& field) const;
-  bool setViewport(const protocol::Viewport& viewport, double devicePixelRatio); // true: the size changed
+  /// true: the size changed. A size that rounds to 0 pixels is out_of_range (`type`: the message).
+  bool setViewport(const protocol::Viewport& viewport, double devicePixelRatio, const protocol::RequestId& id,
+                   std::string_view type);
   void dispatch(const protocol::RequestId& id, const protocol::Hello& hello);
   void dispatch(const protocol::RequestId& id, const protocol::Open& open);
   void dispatch(const protocol::RequestId& id, const protocol::Camera& camera);
@@ -132,6 +137,7 @@ private:
   SharedState& state_;
   SessionTransport& transport_;
   const std::uint64_t id_;
+  const std::string address_;
 
   std::optional<std::int64_t> budget_; // set once admitted (hello)
   int width_ = 1;
@@ -162,6 +168,7 @@ private:
   std::optional<double> latencyMs_;
   double fps_ = 0.0;
   std::optional<Clock::time_point> lastFrameTime_;
+  std::optional<Clock::time_point> submittedAt_; // of the render in flight, for the frame wait in /metrics
   std::optional<Clock::time_point> lastStatsTime_;
 };
 

@@ -97,6 +97,7 @@ void SessionController::submit(FrameKind kind, RenderJob job) {
   if (script_) flight.scriptCommand = script_->current;
   view_.inFlight = flight;
   view_.on(ViewEvent::Submit);
+  submittedAt_ = Clock::now();
   state_.render().submit(id_, std::move(job), [post = transport_.post(), this](RenderResult result) {
     // Back onto the session's strand: the renderer's thread touches nothing of the session.
     post([this, result = std::move(result)]() mutable { onRendered(std::move(result)); });
@@ -200,6 +201,10 @@ void SessionController::sendFrame(const InFlight& job, const RenderResult& resul
   }
   state_.metrics().addFrame(static_cast<std::int64_t>(bytes.size()), result.renderMs / 1000.0, result.encodeMs / 1000.0,
                             latencySeconds);
+  // The wait from submitting this frame's render to sending it: time behind other sessions'
+  // frames included, time waiting for the client's acks not (nothing is submitted then).
+  const double waitSeconds = submittedAt_ ? std::chrono::duration<double>(now - *submittedAt_).count() : 0.0;
+  state_.sessionFrame(id_, latencySeconds, waitSeconds);
   view_.shownSerial = std::max(view_.shownSerial, job.viewSerial);
   if (lastFrameTime_) {
     const double interval = std::chrono::duration<double>(now - *lastFrameTime_).count();

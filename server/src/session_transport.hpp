@@ -1,6 +1,8 @@
 #pragma once
 // What a session controller needs of its connection: writes, its strand, its timers. The
 // WebSocket session implements it over Beast; the controller's unit tests with a fake.
+#include "apbr/protocol/errors.hpp"
+
 #include <cstdint>
 #include <functional>
 #include <string>
@@ -21,8 +23,9 @@ public:
 
   /// Queues one message (text: JSON; binary: a frame) behind the write in flight.
   virtual void send(bool binary, std::string bytes) = 0;
-  /// After a fatal error: nothing more is read, the queue is written, then the connection closes.
-  virtual void closeAfterWrites() = 0;
+  /// After a fatal error `why`: nothing more is read, the queue is written, then the connection
+  /// closes with protocol::closeCodeOf(why) and the code's wire name as the reason.
+  virtual void closeAfterWrites(protocol::ErrorCode why) = 0;
   /// Closing or closed: nothing more is rendered or sent.
   virtual bool closing() const = 0;
   /// Call on the strand; the function it returns may be called from any thread.

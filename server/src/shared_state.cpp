@@ -31,15 +31,20 @@ std::filesystem::path staticRootOf(const ServerConfig& config) {
 SharedState::SharedState(const ServerConfig& config, RenderService& render)
     : config_(config), render_(render), limits_(limitsOf(config)), staticRoot_(staticRootOf(config)),
       catalog_(config.dataRoots, config.datasetRescanSeconds), open_(config.brickCacheMb << 20),
-      addresses_(config.maxSessionsPerAddress) {}
+      addresses_(config.sessionsPerAddress()) {}
 
-std::optional<std::int64_t> SharedState::admit(std::uint64_t session) {
+std::optional<std::int64_t> SharedState::admit(std::uint64_t session, const std::string& address) {
   std::lock_guard lock(mutex_);
   const std::int64_t total = config_.gpuBudgetMb << 20;
   const std::int64_t budget = std::min(config_.sessionBudgetMb << 20, total - reserved_);
   if (sessions_ >= config_.maxSessions || budget <= 0 || !render_.addSession(session, budget)) return std::nullopt;
   reserved_ += budget;
   ++sessions_;
+  SessionRecord record;
+  record.address = address;
+  record.budgetBytes = budget;
+  record.started = record.lastMessage = std::chrono::steady_clock::now();
+  sessionRecords_[session] = std::move(record);
   return budget;
 }
 
@@ -48,6 +53,27 @@ void SharedState::release(std::uint64_t session, std::int64_t budget) {
   std::lock_guard lock(mutex_);
   reserved_ -= budget;
   --sessions_;
+  sessionRecords_.erase(session);
+}
+
+void SharedState::sessionActive(std::uint64_t session) {
+  std::lock_guard lock(mutex_);
+  if (const auto it = sessionRecords_.find(session); it != sessionRecords_.end())
+    it->second.lastMessage = std::chrono::steady_clock::now();
+}
+
+void SharedState::sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds) {
+  std::lock_guard lock(mutex_);
+  const auto it = sessionRecords_.find(session);
+  if (it == sessionRecords_.end()) return;
+  auto& record = it->second;
+  ++record.framesSent;
+  record.longestFrameWaitSeconds = std::max(record.longestFrameWaitSeconds, waitSeconds);
+  if (latencySeconds) {
+    record.latencySecondsSum += *latencySeconds;
+    ++record.latencyCount;
+    record.latencySecondsMax = std::max(record.latencySecondsMax, *latencySeconds);
+  }
 }
 
 int SharedState::sessions() const {
@@ -63,6 +89,20 @@ std::string SharedState::metricsText() {
   const auto use = open_.use();
   gauges.openDatasets = use.datasets;
   gauges.brickCacheBytes = use.cacheBytes;
+  gauges.sessionsAdmitted = config_.sessionsAdmitted();
+  gauges.sessionsPerAddress = addresses_.limit();
+  gauges.sessionBudgetBytes = config_.sessionBudgetMb << 20;
+  {
+    std::lock_guard lock(mutex_);
+    gauges.reservedBytes = reserved_;
+    const auto now = std::chrono::steady_clock::now();
+    for (const auto& [id, record] : sessionRecords_) {
+      gauges.sessionList.push_back(record);
+      gauges.sessionList.back().id = id;
+      gauges.sessionList.back().ageSeconds = std::chrono::duration<double>(now - record.started).count();
+      gauges.sessionList.back().idleSeconds = std::chrono::duration<double>(now - record.lastMessage).count();
+    }
+  }
   return server::metricsText(metrics_, gauges);
 }
 

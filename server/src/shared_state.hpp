@@ -13,6 +13,7 @@
 #include <atomic>
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -46,9 +47,15 @@ public:
   AddressCounter& addresses() { return addresses_; }
 
   /// The session's GPU budget, or nothing when it cannot be admitted (README 4, server_full).
-  std::optional<std::int64_t> admit(std::uint64_t session);
+  /// `address`: the client's, listed in /metrics.
+  std::optional<std::int64_t> admit(std::uint64_t session, const std::string& address = {});
   void release(std::uint64_t session, std::int64_t budget);
   int sessions() const;
+  /// An admitted session received a message (its idle time in /metrics starts again).
+  void sessionActive(std::uint64_t session);
+  /// An admitted session sent a frame: the latency when it is the first showing a change, and
+  /// the wait from submitting its render to sending it.
+  void sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds);
 
   std::string metricsText();
 
@@ -65,6 +72,7 @@ private:
   mutable std::mutex mutex_; // guards sessions_ and reserved_
   int sessions_ = 0;
   std::int64_t reserved_ = 0;   // sum of the admitted sessions' budgets
+  std::map<std::uint64_t, SessionRecord> sessionRecords_; // one per admitted session
   BackgroundThread histograms_; // last: its thread stops first
 };
 

@@ -26,7 +26,7 @@ public:
   WebSocketSession(WebSocketStream&& ws, std::shared_ptr<SharedState> state, std::string address)
       : ws_(std::move(ws)), state_(std::move(state)), idle_(ws_.get_executor()), playTimer_(ws_.get_executor()),
         scriptTimer_(ws_.get_executor()), address_(std::move(address)) {
-    controller_.emplace(*state_, *this, state_->nextSessionId());
+    controller_.emplace(*state_, *this, state_->nextSessionId(), address_);
   }
 
   ~WebSocketSession() override {
@@ -42,9 +42,9 @@ public:
       ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
       ws.set_option(websocket::stream_base::decorator(
           [](websocket::response_type& res) { res.set(http::field::server, "apbr-server " APBR_VERSION); }));
-      // Twice the protocol limit, so that an oversized message still reaches the parser and gets
-      // its too_large reply; beyond this Beast closes the connection.
-      ws.read_message_max(static_cast<std::uint64_t>(state_->limits().maxMessageBytes) * 2);
+      // No limit in Beast, which would close with 1009 before the session could answer: the
+      // session reads at most max_message_bytes + 1 of a message and refuses it itself (onRead).
+      ws.read_message_max(0);
       ws.async_accept(request, beast::bind_front_handler(&WebSocketSession::onAccept, shared_from_this()));
     });
   }
@@ -64,10 +64,17 @@ public:
     if (queue_.size() == 1) doWrite();
   }
 
-  void closeAfterWrites() override {
+  void closeAfterWrites(protocol::ErrorCode why) override {
+    const auto reason = protocol::wireName(why);
+    closeReason_ = websocket::close_reason(static_cast<websocket::close_code>(protocol::closeCodeOf(why)),
+                                           beast::string_view(reason.data(), reason.size()));
     closing_ = true;
     closeAfterWrite_ = true;
     stopTimers();
+    if (queue_.empty()) { // nothing left to write first
+      closeAfterWrite_ = false;
+      closeWith(closeReason_);
+    }
   }
 
   bool closing() const override { return closing_; }
@@ -105,9 +112,6 @@ private:
     if (refused_) {
       // The error, then close code 1008 with the reason, so that a browser (which sees neither
       // an HTTP status nor headers of a refused upgrade) can tell the user why.
-      const auto reason = protocol::wireName(refused_->code);
-      closeReason_ = websocket::close_reason(websocket::close_code::policy_error,
-                                             beast::string_view(reason.data(), reason.size()));
       state_->metrics().refuse(refused_->reason);
       controller_->sendError(refused_->code, "connection: " + refused_->message, {});
       return;
@@ -117,8 +121,10 @@ private:
   }
 
   void doRead() {
+    // At most one byte past the limit is kept: enough to know that a message is too large.
+    const auto limit = static_cast<std::size_t>(state_->limits().maxMessageBytes) + 1 - buffer_.size();
     ws_.visit([&](auto& ws) {
-      ws.async_read(buffer_, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
+      ws.async_read_some(buffer_, limit, beast::bind_front_handler(&WebSocketSession::onRead, shared_from_this()));
     });
   }
 
@@ -128,26 +134,31 @@ private:
     scriptTimer_.cancel();
   }
 
+  /// A part of a message has been read (the first part follows its first frame header).
   void onRead(beast::error_code ec, std::size_t) {
     if (ec) {
-      // Beyond twice max_message_bytes Beast closes the connection itself (see run()).
-      if (ec == websocket::error::message_too_big) state_->metrics().refuse(Refusal::TooLarge);
       stopTimers();
       return fail(ec, "websocket read");
     }
-    if (!ws_.gotText()) {
-      // README 1: a client never sends binary frames.
-      buffer_.consume(buffer_.size());
-      closing_ = true;
-      stopTimers();
-      closeWith(websocket::close_code::unknown_data);
-      return;
+    if (closing_) return; // a fatal error is being written: nothing more is read
+    const auto maxBytes = static_cast<std::uint64_t>(state_->limits().maxMessageBytes);
+    if (!message_) {
+      // Every message read has had its first header scanned; a missing one is a defect.
+      message_ = ws_.takeMessageStart().value_or(MessageStart{true, 0});
+      if (!message_->text) {
+        // README 1: a client never sends binary frames.
+        return refuse(protocol::ErrorCode::BadJson, "message: a binary frame; clients send JSON in text frames");
+      }
+      if (message_->firstFrameBytes > maxBytes) return refuseTooLarge(message_->firstFrameBytes);
     }
+    if (buffer_.size() > maxBytes) return refuseTooLarge(std::nullopt); // frames that add up to too much
+    if (!ws_.isMessageDone()) return doRead();
+    message_.reset();
     std::string text = beast::buffers_to_string(buffer_.data());
     buffer_.consume(buffer_.size());
-    if (!closing_ && admitMessage()) {
-      armIdleTimer();
+    if (admitMessage()) {
       guarded(controller_->id(), [&] { controller_->handle(text); }); // handle() replies to every error itself
+      if (!closing_) armIdleTimer(); // after handle(): a hello changes which timeout applies
     }
     if (queue_.size() >= kReadPauseQueueLength) {
       readPaused_ = true; // onWrite resumes once the queue has drained below the mark
@@ -176,14 +187,64 @@ private:
     return false;
   }
 
+  /// A fatal refusal of the message being read: the error, then the close of closeCodeOf(code);
+  /// the rest of the message is never read.
+  void refuse(protocol::ErrorCode code, const std::string& message) {
+    buffer_.consume(buffer_.size());
+    if (const auto refusal = refusalOf(code)) state_->metrics().refuse(*refusal);
+    controller_->sendError(code, message, {}, true);
+  }
+
+  void refuseTooLarge(std::optional<std::uint64_t> announced) {
+    const auto limit = std::to_string(state_->limits().maxMessageBytes);
+    refuse(protocol::ErrorCode::TooLarge,
+           announced ? "message: " + std::to_string(*announced) + " bytes is over the limit of " + limit
+                     : "message: its frames add up to over the limit of " + limit + " bytes");
+  }
+
+  /// Before hello: hello_timeout_s, then closed. Once admitted: idle_timeout_s without a
+  /// message, with a warning (idle_timeout, not fatal) idleWarningLeadSeconds() before the close.
+  /// Each arm starts a new generation, so that a wait that had already fired when it was
+  /// replaced does nothing.
   void armIdleTimer() {
-    const double seconds = state_->config().idleTimeoutSeconds;
+    const auto& config = state_->config();
+    if (!controller_->admitted() && helloTimerArmed_) return; // counted from the upgrade: no extension
+    const auto generation = ++idleGeneration_;
+    if (!controller_->admitted()) {
+      helloTimerArmed_ = true;
+      const double seconds = config.helloTimeoutSeconds;
+      return waitIdle(seconds, generation, [seconds](WebSocketSession& self) {
+        self.controller_->replyError(protocol::ErrorCode::IdleTimeout,
+                                     "session: no hello within " + secondsText(seconds) + " of connecting", {});
+      });
+    }
+    const double timeout = config.idleTimeoutSeconds;
+    const double lead = config.idleWarningLeadSeconds();
+    waitIdle(timeout - lead, generation, [timeout, lead, generation](WebSocketSession& self) {
+      self.controller_->sendError(protocol::ErrorCode::IdleTimeout,
+                                  "session: no message for " + secondsText(timeout - lead) + "; it closes in " +
+                                      secondsText(lead) + " unless a message arrives",
+                                  {}, false);
+      self.waitIdle(lead, generation, [timeout](WebSocketSession& last) {
+        last.controller_->replyError(protocol::ErrorCode::IdleTimeout,
+                                     "session: no message for " + secondsText(timeout), {});
+      });
+    });
+  }
+
+  static std::string secondsText(double seconds) {
+    std::string text = std::to_string(seconds);
+    text.erase(text.find_last_not_of('0') + 1);
+    if (text.back() == '.') text.pop_back();
+    return text + " s";
+  }
+
+  template <typename Fire> void waitIdle(double seconds, std::uint64_t generation, Fire fire) {
     idle_.expires_after(durationOf(seconds));
-    idle_.async_wait([weak = weak_from_this(), seconds](beast::error_code ec) {
+    idle_.async_wait([weak = weak_from_this(), generation, fire = std::move(fire)](beast::error_code ec) {
       auto self = weak.lock();
-      if (ec || !self || self->closing_) return;
-      self->controller_->replyError(protocol::ErrorCode::IdleTimeout,
-                                    "no message for " + std::to_string(seconds) + " s", {});
+      if (ec || !self || self->closing_ || self->idleGeneration_ != generation) return;
+      guarded(self->controller_->id(), [&] { fire(*self); });
     });
   }
 
@@ -230,6 +291,9 @@ private:
   const std::string address_;            // counted in the AddressCounter while the session lives; empty: not
   std::optional<AccessRefusal> refused_; // set: the session only sends this and closes
   bool readPaused_ = false;
+  std::optional<MessageStart> message_; // the message being read, from its first frame header
+  std::uint64_t idleGeneration_ = 0;
+  bool helloTimerArmed_ = false;
   std::deque<std::chrono::steady_clock::time_point> recentMessages_; // at most max_messages_per_second
   std::optional<std::chrono::steady_clock::time_point> lastRateLimitError_;
   std::optional<SessionController> controller_; // last: it talks to everything above

@@ -145,6 +145,8 @@ inline std::vector<ServerMessage> sampleServerMessages() {
   welcome.budgetBytes = std::int64_t{1} << 30;
   welcome.limits.maxUnackedFrames = 3;
   welcome.limits.maxStringLength = 128;
+  welcome.transferFunctionPresets = {"ct-bone", "rbc"};
+  welcome.idleTimeoutSeconds = 120.5;
 
   DatasetDescription dataset;
   dataset.name = "bloodflow";

@@ -335,7 +335,9 @@ std::filesystem::path fullestBrick(const std::filesystem::path& store, std::int6
 }
 
 std::vector<std::string> serverArgs(const std::filesystem::path& root, std::vector<std::string> extra) {
-  std::vector<std::string> args{"--port", "0", "--data-root", root.string(), "--log-level", "warn", "--threads", "2"};
+  // Every session of these tests comes from 127.0.0.1: the per-address limit is not what they test.
+  std::vector<std::string> args{"--port", "0", "--data-root", root.string(), "--log-level", "warn", "--threads", "2",
+                                "--max-sessions-per-address", "64"};
   args.insert(args.end(), extra.begin(), extra.end());
   return args;
 }

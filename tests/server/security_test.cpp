@@ -54,6 +54,7 @@ protected:
     config.staticRoot = *dir_ / "static";
     config.gpuBudgetMb = 256;
     config.sessionBudgetMb = 64;
+    config.maxSessionsPerAddress = 64; // the tests of the limit set their own
     config.logLevel = "warn";
     return config;
   }
@@ -328,28 +329,19 @@ TEST_F(Security, MessagesOverTheRateAreRefusedAndCounted) {
 TEST_F(Security, OversizedMessagesAreCounted) {
   auto server = startServer([](auto& c) { c.maxMessageBytes = 1024; });
   const auto port = server->port();
-  {
-    WsClient client(port);
-    client.send(kHello);
-    ASSERT_TRUE(client.readText("welcome"));
-    client.send(R"({"type":"ping","pad":")" + std::string(1500, 'a') + "\"}"); // parsed: too_large
-    const auto error = client.readText("error");
-    ASSERT_TRUE(error);
-    EXPECT_EQ(error->at("code"), "too_large");
-    client.send(R"({"type":"ping","id":2})");
-    EXPECT_TRUE(client.readText("pong"));
-  }
-  EXPECT_EQ(refusals(port, "too_large"), 1.0);
-  {
-    // Over twice the limit the server does not read it at all: the connection is closed.
+  for (const std::size_t pad : {std::size_t{1500}, std::size_t{1} << 20}) {
+    // Any size over the limit: the error from the frame header, then close 1009.
     WsClient client(port);
     client.send(kHello);
     ASSERT_TRUE(client.readText("welcome"));
     // The write itself may fail: the server can close before the client has written it all.
-    const auto sent = client.trySend(R"({"type":"ping","pad":")" + std::string(4096, 'a') + "\"}");
-    if (!sent) {
-      EXPECT_FALSE(client.readText("pong"));
-    }
+    (void)client.trySend(R"({"type":"ping","pad":")" + std::string(pad, 'a') + "\"}");
+    const auto error = client.readText("error");
+    ASSERT_TRUE(error) << pad;
+    EXPECT_EQ(error->at("code"), "too_large");
+    EXPECT_EQ(error->at("fatal"), true);
+    EXPECT_FALSE(client.read());
+    EXPECT_EQ(client.closeReason().code, 1009);
   }
   EXPECT_EQ(waitFor([&] { return refusals(port, "too_large"); }, 2.0), 2.0);
   EXPECT_EQ(httpGet(port, "/healthz").status, 200);
@@ -555,7 +547,8 @@ TEST(SecurityConfig, ValuesOutOfRangeAreErrors) {
     change(config);
     EXPECT_THROW(config.validate(), apbr::server::ConfigError);
   };
-  invalid([](auto& c) { c.maxSessionsPerAddress = 0; });
+  invalid([](auto& c) { c.maxSessionsPerAddress = -1; });
+  invalid([](auto& c) { c.helloTimeoutSeconds = 0.0; });
   invalid([](auto& c) { c.maxMessagesPerSecond = 0; });
   invalid([](auto& c) { c.maxImageSize = 16385; });
   invalid([](auto& c) { c.tlsCertFile = "cert.pem"; });

@@ -49,6 +49,7 @@ protected:
     config.staticRoot = *dir_ / "static";
     config.gpuBudgetMb = 512;
     config.sessionBudgetMb = 128;
+    config.maxSessionsPerAddress = 64; // every client is 127.0.0.1; the limit is tested in conformance_test
     config.resolutionScaleMoving = 0.5;
     config.logLevel = "warn";
     server_ = new apbr::server::Server(config);
@@ -703,6 +704,7 @@ std::unique_ptr<apbr::server::Server> smallServer(const std::filesystem::path& d
   config.idleTimeoutSeconds = idleTimeoutSeconds;
   config.gpuBudgetMb = 64;
   config.sessionBudgetMb = 64;
+  config.maxSessionsPerAddress = 64;
   config.logLevel = "warn";
   auto server = std::make_unique<apbr::server::Server>(config);
   server->start(1);
@@ -732,18 +734,21 @@ TEST_F(ServerFixture, VersionMismatchIsFatal) {
   EXPECT_EQ(error->at("code"), "version_mismatch");
   EXPECT_EQ(error->at("fatal"), true);
   EXPECT_FALSE(client.read()); // the server closed the connection
+  EXPECT_EQ(client.closeReason().code, 1008);
+  EXPECT_EQ(std::string(client.closeReason().reason), "version_mismatch");
 }
 
-TEST_F(ServerFixture, OversizedMessageIsTooLargeAndTheSessionGoesOn) {
+TEST_F(ServerFixture, OversizedMessageIsTooLargeThenClosed) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
-  client.send(R"({"type":"ping","id":"x","pad":")" + std::string(std::size_t{1} << 20, 'a') + "\"}");
+  (void)client.trySend(R"({"type":"ping","id":"x","pad":")" + std::string(std::size_t{1} << 20, 'a') + "\"}");
   const auto error = client.readText("error");
   ASSERT_TRUE(error);
   EXPECT_EQ(error->at("code"), "too_large");
-  client.send(R"({"type":"ping","id":3})");
-  EXPECT_TRUE(client.readText("pong"));
+  EXPECT_EQ(error->at("fatal"), true);
+  EXPECT_FALSE(client.read());
+  EXPECT_EQ(client.closeReason().code, 1009);
 }
 
 TEST_F(ServerFixture, MessagesOverTheRateLimitAreDropped) {
@@ -786,11 +791,16 @@ TEST_F(ServerFixture, IdleSessionIsClosed) {
   WsClient client(server->port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
+  const auto warning = client.readText("error");
+  ASSERT_TRUE(warning);
+  EXPECT_EQ(warning->at("code"), "idle_timeout");
+  EXPECT_EQ(warning->at("fatal"), false);
   const auto error = client.readText("error");
   ASSERT_TRUE(error);
   EXPECT_EQ(error->at("code"), "idle_timeout");
   EXPECT_EQ(error->at("fatal"), true);
   EXPECT_FALSE(client.read());
+  EXPECT_EQ(client.closeReason().code, 1000);
 }
 
 TEST(ServerConfig, UnknownKeyIsAnError) {

@@ -31,7 +31,8 @@ public:
   };
 
   void send(bool binary, std::string bytes) override { sent.push_back({binary, std::move(bytes)}); }
-  void closeAfterWrites() override {
+  void closeAfterWrites(protocol::ErrorCode why) override {
+    closedWith = why;
     closing_ = true;
     timers.clear();
   }
@@ -49,6 +50,8 @@ public:
     timers[timer] = {seconds, std::move(fire)};
   }
   void cancelTimer(SessionTimer timer) override { timers.erase(timer); }
+
+  std::optional<protocol::ErrorCode> closedWith; // the fatal error closeAfterWrites was given
 
   /// Runs the tasks posted so far (on the test's thread: the session's strand in these tests).
   int runPosted() {

@@ -51,6 +51,32 @@ TEST(MetricsText, CountersGaugesAndSummariesAsCounted) {
   EXPECT_TRUE(text.ends_with("\n"));
 }
 
+TEST(MetricsText, TheSessionListHasOneLabelledSampleEachWithTheAddressEscaped) {
+  MetricsGauges gauges;
+  gauges.sessions = 2;
+  gauges.sessionsAdmitted = 4;
+  gauges.sessionsPerAddress = 2;
+  SessionRecord first;
+  first.id = 3;
+  first.address = "10.0.0.1";
+  first.budgetBytes = 512;
+  first.latencySecondsSum = 0.5;
+  first.latencyCount = 2;
+  first.longestFrameWaitSeconds = 1.25;
+  SessionRecord forged;
+  forged.id = 4;
+  forged.address = "a\"}\nx";
+  gauges.sessionList = {first, forged};
+  const auto text = metricsText(Metrics{}, gauges);
+  EXPECT_TRUE(hasLine(text, "apbr_sessions_admitted_max 4"));
+  EXPECT_TRUE(hasLine(text, "apbr_sessions_per_address_max 2"));
+  EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"3\",address=\"10.0.0.1\"} 512"));
+  EXPECT_TRUE(hasLine(text, "apbr_session_frame_latency_seconds_count{session=\"3\",address=\"10.0.0.1\"} 2"));
+  EXPECT_TRUE(hasLine(text, "apbr_session_longest_frame_wait_seconds{session=\"3\",address=\"10.0.0.1\"} 1.25"));
+  // A quote and a newline in an address (X-Forwarded-For) cannot end the label or the line.
+  EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"4\",address=\"a\\\"}\\\\nx\"} 0")) << text;
+}
+
 TEST(MetricsText, EveryRefusalHasItsLabel) {
   const auto text = metricsText(Metrics{}, {});
   for (const auto name : kRefusalNames)

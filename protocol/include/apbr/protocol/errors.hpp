@@ -47,6 +47,17 @@ std::span<const ErrorCode> allErrorCodes();
 /// session going.
 bool isFatal(ErrorCode code);
 
+/// WebSocket close codes (RFC 6455 7.4.1) the server sends after a fatal error (README 10).
+enum class CloseCode : std::uint16_t {
+  Normal = 1000,      // idle_timeout: the session ended, a new one may start
+  GoingAway = 1001,   // shutting_down
+  Unsupported = 1003, // a binary frame from a client (README 1)
+  Policy = 1008,      // unauthorized, origin_not_allowed, server_full, version_mismatch
+  TooBig = 1009,      // a message over max_message_bytes (too_large, fatal)
+};
+/// The close code after a fatal `code`; the close reason is the code's wire name.
+CloseCode closeCodeOf(ErrorCode code);
+
 /// A client-chosen request id: an integer (|id| <= 2^53 - 1) or a non-empty string; empty when
 /// the message carried none (or its id could not be read).
 using RequestId = std::optional<std::variant<std::int64_t, std::string>>;

@@ -27,6 +27,7 @@ inline constexpr std::int64_t kMaxObjectMembers = 64;    // any JSON object: the
 inline constexpr std::int64_t kMaxDatasets = 1000;
 inline constexpr std::int64_t kMaxFieldsPerDataset = 256;
 inline constexpr std::int64_t kMaxMeshesPerDataset = 256;
+inline constexpr std::int64_t kMaxPresets = 256; // welcome.transfer_function_presets
 /// Server messages are read with fixed bounds: the server is trusted more than clients, and a
 /// datasets list with a million time values is about 20 MB.
 inline constexpr std::size_t kMaxServerMessageBytes = std::size_t{64} << 20;

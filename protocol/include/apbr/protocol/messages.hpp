@@ -241,6 +241,10 @@ struct Welcome {
   std::string session;
   std::int64_t budgetBytes = 0;
   Limits limits;
+  /// The names transfer_function.preset accepts (README 5.6), at most kMaxPresets.
+  std::vector<std::string> transferFunctionPresets;
+  /// Seconds without a message before the session is closed (README 4), warned before.
+  double idleTimeoutSeconds = 300.0;
   bool operator==(const Welcome&) const = default;
 };
 

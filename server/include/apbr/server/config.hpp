@@ -3,6 +3,7 @@
 // apbr-server. Unknown keys and values out of range are errors at start, never ignored.
 #include <nlohmann/json_fwd.hpp>
 
+#include <algorithm>
 #include <cstdint>
 #include <filesystem>
 #include <stdexcept>
@@ -24,7 +25,12 @@ struct ServerConfig {
   std::int64_t gpuBudgetMb = 2048;              // all sessions together
   std::int64_t sessionBudgetMb = 512;           // each session, never more than the total has left
   int maxSessions = 16;
-  double idleTimeoutSeconds = 600.0;            // no message from the client for this long: closed
+  /// No message (an ack counts) from an admitted client for this long: warned, then closed
+  /// (protocol README 4: the warning idleWarningLeadSeconds() before the close).
+  double idleTimeoutSeconds = 300.0;
+  /// No hello this long after the WebSocket opened: closed, so that a silent connection does not
+  /// hold its address's slot (Beast bounds the upgrade itself, 30 s).
+  double helloTimeoutSeconds = 10.0;
   int jpegQualityMoving = 75;
   int jpegQualityStill = 95;
   double resolutionScaleMoving = 0.5;           // of the width and height while the view moves
@@ -47,7 +53,9 @@ struct ServerConfig {
   /// Exact origins ("https://viz.example.org") whose pages may open sessions and call the API;
   /// "*" allows any. A request without Origin (a tool) and a same-origin page are always allowed.
   std::vector<std::string> allowedOrigins;
-  int maxSessionsPerAddress = 16;               // WebSocket connections at once per client address
+  /// WebSocket connections at once per client address; 0: derived, half the sessions the
+  /// budgets admit (sessionsAdmitted() / 2, at least 1), so that one address cannot take them all.
+  int maxSessionsPerAddress = 0;
   /// false: the client address is the peer's; true: the first address of X-Forwarded-For (only
   /// behind a proxy that sets it, such as the ingress: anyone else could forge it).
   bool trustForwardedFor = false;
@@ -57,6 +65,19 @@ struct ServerConfig {
 
   /// Throws ConfigError naming the first value outside its range.
   void validate() const;
+
+  /// The sessions admitted at once: max_sessions, or fewer when the GPU budget runs out first
+  /// (each takes session_budget_mb, the last one what is left).
+  int sessionsAdmitted() const {
+    const std::int64_t byBudget = (gpuBudgetMb + sessionBudgetMb - 1) / sessionBudgetMb;
+    return static_cast<int>(std::min<std::int64_t>(maxSessions, byBudget));
+  }
+  /// max_sessions_per_address as configured, or derived from the budgets when it is 0.
+  int sessionsPerAddress() const {
+    return maxSessionsPerAddress > 0 ? maxSessionsPerAddress : std::max(1, sessionsAdmitted() / 2);
+  }
+  /// How long before the idle close the warning comes: 30 s, or half the timeout when shorter.
+  double idleWarningLeadSeconds() const { return std::min(30.0, idleTimeoutSeconds / 2.0); }
 };
 
 /// The shortest token accepted: shorter ones are guessable.

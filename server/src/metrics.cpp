@@ -2,6 +2,7 @@
 
 #include "apbr/protocol/client_text.hpp"
 
+#include <cmath>
 #include <sstream>
 
 namespace apbr::server {
@@ -91,8 +92,13 @@ void sessionList(std::ostringstream& out, const std::vector<SessionRecord>& sess
   for (const auto& figure : kFigures) {
     out << "# HELP " << figure.name << ' ' << figure.help << "\n# TYPE " << figure.name << ' ' << figure.type << '\n';
     for (const auto& s : sessions) {
-      out << figure.name << "{session=\"" << s.id << "\",address=\"" << labelValue(s.address) << "\"} "
-          << figure.value(s) << '\n';
+      // Counts and bytes as integers: the stream's default 6 digits would round a budget.
+      const double value = figure.value(s);
+      out << figure.name << "{session=\"" << s.id << "\",address=\"" << labelValue(s.address) << "\"} ";
+      if (value == std::trunc(value) && std::fabs(value) < 9007199254740992.0)
+        out << static_cast<std::int64_t>(value) << '\n';
+      else
+        out << value << '\n';
     }
   }
 }

@@ -735,7 +735,7 @@ TEST_F(ServerFixture, VersionMismatchIsFatal) {
   EXPECT_EQ(error->at("fatal"), true);
   EXPECT_FALSE(client.read()); // the server closed the connection
   EXPECT_EQ(client.closeReason().code, 1008);
-  EXPECT_EQ(std::string(client.closeReason().reason), "version_mismatch");
+  EXPECT_EQ(std::string(client.closeReason().reason.data(), client.closeReason().reason.size()), "version_mismatch");
 }
 
 TEST_F(ServerFixture, OversizedMessageIsTooLargeThenClosed) {

@@ -58,7 +58,8 @@ apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image ap
 # mesh scene and the particle generator.
 find_package(TBB REQUIRED)
 find_package(HWY REQUIRED)
-apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles TBB::tbb hwy::hwy)
+apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles apbr_renderer_adaptive
+                        TBB::tbb hwy::hwy)
 # The GL back end: the only component that includes GL or EGL headers (STYLE.md habit 2).
 apbr_renderer_component(gl DEPS apbr_renderer_store apbr_renderer_image apbr_renderer_frame apbr_renderer_particles
                         apbr_renderer_adaptive)

@@ -435,6 +435,7 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   Impl& m = *impl_;
   m.validate(request);
   AdaptiveFrameStats s;
+  s.backend = m.backend->backend();
   // While playing, the step shown (the newest ready one) and O-PBR forced; else the request.
   const std::optional<AdaptiveFrameRequest> played = m.playbackRequest(request);
   const AdaptiveFrameRequest& r = played ? *played : request;

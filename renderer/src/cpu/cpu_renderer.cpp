@@ -5,6 +5,7 @@
 
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/reference_renderer.hpp" // referenceStepLength: the one definition of dt
+#include "cpu/frame_steps.hpp"
 #include "cpu/opbr_projector.hpp"
 #include "cpu/ray_caster.hpp"
 #include "cpu/resident_volume.hpp"
@@ -80,7 +81,7 @@ void CpuRenderer::releaseResident() {
   impl_->particles.release();
 }
 
-namespace {
+namespace cpu { // the frame's steps, declared in cpu/frame_steps.hpp for the progressive back end
 
 /// Which bricks each layer can draw from (BrickOccupancy's exact rule, or every brick when
 /// skipping is off) into setup.brickMask, and so which blocks of which fields must be resident.
@@ -195,7 +196,7 @@ Image castRays(const cpu::FrameSetup& setup, int width, int height, tbb::task_ar
   return image;
 }
 
-} // namespace
+} // namespace cpu
 
 /// The method's data resident (the other method's freed first): the I-PBR voxel blocks, or the
 /// O-PBR particle sets; returns the particle radius (0 for I-PBR).

@@ -229,7 +229,8 @@ MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int e
       setup.meshes->intersectAll(ray, request.camera.farDistance(ray), hits);
       const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
       for (int e = 0; e < ensembles; ++e) {
-        const std::uint32_t ensembleKey = pcgHash(settings.seed) ^ static_cast<std::uint32_t>(e) ^ (settings.frame << 16);
+        const std::uint32_t ensembleKey =
+            pcgHash(settings.seed) ^ static_cast<std::uint32_t>(setup.firstEnsemble + e) ^ (settings.frame << 16);
         for (const reference::MeshHit& hit : hits) {
           const TriangleMesh& mesh = request.scene.meshes[hit.mesh];
           const std::uint32_t key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
@@ -378,8 +379,8 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
   TileBins bins;
   std::int64_t fragments = 0;
   for (int e = 0; e < ensembles; ++e) {
-    const ParticleSet& set = sets[static_cast<std::size_t>(e)];
-    fragments += binSet(pc, set, e, settings.seed, static_cast<float>(radiusWorld), width, tilesX, tileCount, bins);
+    const ParticleSet& set = sets[static_cast<std::size_t>(setup.firstEnsemble + e)];
+    fragments += binSet(pc, set, setup.firstEnsemble + e, settings.seed, static_cast<float>(radiusWorld), width, tilesX, tileCount, bins);
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
       resolveTile(setup, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
     });

@@ -483,7 +483,8 @@ void PixelRenderer::survivors(int x, int y) {
   for (int e = 0; e < ensembles_; ++e) {
     EnsembleState& st = state_[static_cast<std::size_t>(e)];
     st.survivor = -1;
-    const std::uint32_t ensembleKey = pcgHash(r_.seed) ^ static_cast<std::uint32_t>(e) ^ (r_.frame << 16);
+    const std::uint32_t ensembleKey =
+        pcgHash(r_.seed) ^ static_cast<std::uint32_t>(e + s_.firstEnsemble) ^ (r_.frame << 16);
     for (std::size_t j = 0; j < hits_.size(); ++j) {
       const reference::MeshHit& hit = hits_[j];
       const float opacity = s_.request->scene.meshes[hit.mesh].opacity;
@@ -608,7 +609,7 @@ void PixelRenderer::renderStochastic(int x, int y, const glm::dvec3& o, const gl
   for (int e = 0; e < ensembles_; ++e) {
     EnsembleState& st = state_[static_cast<std::size_t>(e)];
     st.key = hashKey(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y),
-                     static_cast<std::uint32_t>(e) ^ (r_.frame << 16), r_.seed);
+                     static_cast<std::uint32_t>(e + s_.firstEnsemble) ^ (r_.frame << 16), r_.seed);
     st.open = true;
     st.depth = std::numeric_limits<float>::infinity();
   }

@@ -61,6 +61,9 @@ struct FrameSetup {
   /// Runs of one layer in blocks without special voxels go through the SIMD batch
   /// (simd_samples.hpp); false keeps every sample on the scalar path, the SIMD path's reference.
   bool simd = true;
+  /// The ensembles drawn are [firstEnsemble, firstEnsemble + settings.ensembles): the index keys
+  /// the RNG, so a frame adding ensembles 4..7 continues the one that added 0..3.
+  int firstEnsemble = 0;
 };
 
 struct TileCounters {

@@ -91,6 +91,7 @@ struct AdaptiveFrameRequest {
 
 struct AdaptiveFrameStats {
   Method method = Method::Opbr;        // what rendered this frame's image
+  Backend backend = Backend::Gl;       // the back end the controller drives (Gl or Cpu)
   bool unchanged = false;              // refinement done and nothing changed: no work, same image
   int ensemblesThisFrame = 0;
   int ensembles = 0;                   // accumulated in the image
@@ -131,6 +132,11 @@ struct AdaptiveFrameStats {
 
 class ProgressiveBackend; // the back end's side (renderer/src/adaptive/progressive_backend.hpp)
 
+/// Selects the CPU back end (CpuRenderer's kernels, oneTBB threads) for an AdaptiveRenderer.
+struct CpuBackendOptions {
+  int threads = 0; // worker threads, 0: all cores
+};
+
 /// The APBR controller: decides per frame (the policy, the refinement, playback) and drives a
 /// back end's resident data and accumulation. Not thread-safe; its background threads (brick
 /// prefetch, playback generation) touch only the BrickCache and the particle cache (thread-safe).
@@ -138,6 +144,10 @@ class AdaptiveRenderer {
 public:
   /// On the GL back end: construct, call and destroy it on the thread where `context` is current.
   AdaptiveRenderer(GpuContext& context, GpuMemoryAccount& account, BrickCache& bricks,
+                   const AdaptiveRendererSettings& settings = {});
+  /// On the CPU back end: no GPU context; any thread, one call at a time. Its resident bricks,
+  /// particle sets, meshes and accumulation are charged to `account` as on the GL back end.
+  AdaptiveRenderer(const CpuBackendOptions& cpu, GpuMemoryAccount& account, BrickCache& bricks,
                    const AdaptiveRendererSettings& settings = {});
   /// On any back end that implements the progressive interface (renderer/README.md), used on
   /// the threads it requires.

@@ -22,7 +22,8 @@ public:
 };
 
 /// A byte budget with per-use counters. Accounts nest: a session's account has the server's as
-/// parent, and a charge must fit every account up the chain. Thread-safe.
+/// parent, and a charge must fit every account up the chain. Thread-safe. It accounts whatever memory
+/// the back end holds for rendering: device memory on the GL back end, host memory on the CPU one.
 class GpuMemoryAccount {
 public:
   GpuMemoryAccount(std::string name, std::int64_t limitBytes, GpuMemoryAccount* parent = nullptr);

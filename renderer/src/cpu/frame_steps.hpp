@@ -1,0 +1,29 @@
+#pragma once
+// The steps of one CPU frame (defined in cpu_renderer.cpp), shared by CpuRenderer (one finished
+// image per call) and the adaptive controller's CPU back end (ensembles accumulated across frames).
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/renderer.hpp"
+#include "cpu/ray_caster.hpp"
+#include "cpu/resident_volume.hpp"
+
+#include <tbb/task_arena.h>
+
+#include <cstdint>
+#include <vector>
+
+namespace apbr::renderer::cpu {
+
+/// Which bricks each layer can draw from (BrickOccupancy's exact rule, or every brick when
+/// skipping is off) into setup.brickMask; returns per field a flag per brick that must be resident.
+std::vector<std::vector<std::uint8_t>> markBricks(const FrameRequest& request, const BrickOccupancy& occupancy,
+                                                  FrameSetup& setup);
+/// Each layer's TF table, missing value and resident blocks (`resident` null: O-PBR, no voxels).
+void bindLayers(const FrameRequest& request, const ResidentVolume* resident, FrameSetup& setup);
+/// The skip cells of the occupied bricks (`sampled`: I-PBR, which reads voxels).
+void markOccupiedCells(const FrameRequest& request, bool sampled, FrameSetup& setup);
+/// The grid's placement, the sample step, termination and shading, in the form the kernels take.
+void describeSampling(const FrameRequest& request, FrameSetup& setup);
+/// I-PBR: the image in tiles as oneTBB tasks in `arena`; stats get the samples evaluated and skipped.
+Image castRays(const FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats);
+
+} // namespace apbr::renderer::cpu

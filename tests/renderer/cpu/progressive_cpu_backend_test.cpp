@@ -1,0 +1,281 @@
+// The CPU back end of the adaptive controller (cpu/progressive_cpu_backend.hpp) and AdaptiveRenderer
+// on it: ensembles accumulated over several frames are the ensembles of one call (the RNG keys of
+// CpuRenderer), every byte held is charged and released, uploads are bounded per frame, and the
+// controller's images match the reference (expected: 100 dB; stochastic: within the Bernoulli
+// variance of the estimator) and CpuRenderer's (O-PBR, I-PBR stochastic with meshes).
+#include "apbr/renderer/adaptive_renderer.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
+#include "apbr/renderer/image.hpp"
+#include "apbr/renderer/reference_renderer.hpp"
+#include "cpu/progressive_cpu_backend.hpp"
+#include "volume_scenes.hpp"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <iostream>
+#include <vector>
+
+namespace apbr::renderer {
+namespace {
+
+using namespace test_scenes;
+
+constexpr int kSize = 40;
+constexpr std::uint32_t kSeed = 4321;
+
+/// Float rounding of a sum of 8 terms in [0, 1] taken in another order (two partial sums of 4
+/// scaled back from their means): a few units of 2^-24 of the sum, well below 1e-6.
+constexpr double kRounding = 1e-6;
+
+FrameSettings settingsFor(Method method, IpbrEstimator estimator, int ensembles) {
+  FrameSettings s;
+  s.base.width = s.base.height = kSize;
+  s.base.threads = 2;
+  s.method = method;
+  s.estimator = estimator;
+  s.ensembles = ensembles;
+  s.seed = kSeed;
+  s.frame = 3;
+  s.particles.radius = 0.9;
+  return s;
+}
+
+std::vector<std::int64_t> occupiedBricks(const BrickOccupancy& occupancy) {
+  std::vector<std::int64_t> bricks;
+  for (std::int64_t b = 0; b < occupancy.grid().count(); ++b)
+    if (occupancy.occupied(occupancy.grid().fromLinear(b))) bricks.push_back(b);
+  return bricks;
+}
+
+double maxDifference(const Image& a, const Image& b) {
+  EXPECT_EQ(a.rgba.size(), b.rgba.size());
+  double most = 0.0;
+  for (std::size_t i = 0; i < std::min(a.rgba.size(), b.rgba.size()); ++i)
+    most = std::max(most, std::abs(double(a.rgba[i]) - double(b.rgba[i])));
+  return most;
+}
+
+/// Accumulates the batches [first, first + count) of `method` on a fresh back end and resolves.
+Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method,
+                        IpbrEstimator estimator, const std::vector<std::pair<int, int>>& batches, int sets) {
+  GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
+  cpu::ProgressiveCpuBackend backend(account, 2);
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  const FrameSettings settings = settingsFor(method, estimator, sets);
+  FrameStats stats;
+  if (method == Method::Ipbr)
+    EXPECT_EQ(backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats), 0);
+  else
+    backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
+                             settings.particles.radius, sets, kSeed, stats);
+  backend.setMeshes(meshes);
+  for (const auto& [first, count] : batches)
+    backend.accumulate(EnsembleBatch{.method = method, .camera = scene.camera, .grid = scene.volume.grid(),
+                                     .layers = scene.layers, .step = 0, .settings = settings, .first = first,
+                                     .count = count, .restart = first == 0});
+  EXPECT_EQ(backend.accumulatedEnsembles(), batches.back().first + batches.back().second);
+  return backend.resolve();
+}
+
+Image cpuRendererImage(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method,
+                       IpbrEstimator estimator, int ensembles) {
+  GpuMemoryAccount account("cpu renderer", std::int64_t{256} << 20);
+  CpuRenderer renderer(account, 2);
+  FrameRequest r;
+  r.scene.bricks = scene.volume.cache.get();
+  r.scene.layers = scene.layers;
+  r.scene.meshes = meshes;
+  r.camera = scene.camera;
+  r.settings = settingsFor(method, estimator, ensembles);
+  return renderer.render(r);
+}
+
+TEST(ProgressiveCpuBackend, IpbrEnsemblesSplitAcrossFramesEqualOneBatchAndCpuRenderer) {
+  TwoFieldScene scene;
+  const std::vector<TriangleMesh> meshes{halfPlane(0.5f)}; // its stochastic transparency is keyed too
+  const Image split = accumulateBatches(scene, meshes, Method::Ipbr, IpbrEstimator::Stochastic, {{0, 4}, {4, 4}}, 8);
+  const Image whole = accumulateBatches(scene, meshes, Method::Ipbr, IpbrEstimator::Stochastic, {{0, 8}}, 8);
+  const Image reference = cpuRendererImage(scene, meshes, Method::Ipbr, IpbrEstimator::Stochastic, 8);
+  EXPECT_LE(maxDifference(split, whole), kRounding);
+  EXPECT_LE(maxDifference(whole, reference), kRounding);
+  // Ensembles 4..7 alone are other draws than 0..3: the split really continued the keys.
+  const Image first = accumulateBatches(scene, meshes, Method::Ipbr, IpbrEstimator::Stochastic, {{0, 4}}, 8);
+  EXPECT_GT(maxDifference(first, whole), 0.05);
+}
+
+TEST(ProgressiveCpuBackend, OpbrSetsSplitAcrossFramesEqualOneBatchAndCpuRenderer) {
+  TwoFieldScene scene;
+  const std::vector<TriangleMesh> meshes{halfPlane(0.5f)};
+  const Image split = accumulateBatches(scene, meshes, Method::Opbr, IpbrEstimator::Stochastic, {{0, 4}, {4, 4}}, 8);
+  const Image whole = accumulateBatches(scene, meshes, Method::Opbr, IpbrEstimator::Stochastic, {{0, 8}}, 8);
+  const Image reference = cpuRendererImage(scene, meshes, Method::Opbr, IpbrEstimator::Stochastic, 8);
+  EXPECT_LE(maxDifference(split, whole), kRounding);
+  EXPECT_LE(maxDifference(whole, reference), kRounding);
+}
+
+TEST(ProgressiveCpuBackend, EveryByteHeldIsChargedAndReleased) {
+  TwoFieldScene scene;
+  GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
+  {
+    cpu::ProgressiveCpuBackend backend(account, 2);
+    EXPECT_EQ(backend.deviceFreeBytes(), -1);
+    EXPECT_EQ(backend.automaticGenerator(), ParticleGenerator::Cpu);
+    const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+    const auto visible = occupiedBricks(occupancy);
+    FrameStats stats;
+    ASSERT_EQ(backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, visible, -1, stats), 0);
+    EXPECT_GT(backend.brickBytes(), 0);
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), backend.brickBytes());
+    const FrameSettings settings = settingsFor(Method::Opbr, IpbrEstimator::Stochastic, 4);
+    backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
+                             settings.particles.radius, 4, kSeed, stats);
+    const std::int64_t firstSet = stats.particles; // set 0 only, until the others are drawn
+    EXPECT_EQ(account.used(GpuMemoryUse::Particles), firstSet * std::int64_t(sizeof(Particle)));
+    EXPECT_GT(firstSet, 0);
+    backend.setMeshes({halfPlane(0.5f)});
+    EXPECT_GT(account.used(GpuMemoryUse::Meshes), 0);
+    backend.accumulate(EnsembleBatch{.method = Method::Opbr, .camera = scene.camera, .grid = scene.volume.grid(),
+                                     .layers = scene.layers, .step = 0, .settings = settings, .first = 0, .count = 4,
+                                     .restart = true});
+    EXPECT_EQ(account.used(GpuMemoryUse::RenderTargets), std::int64_t{kSize} * kSize * 5 * 4);
+    EXPECT_GT(stats.particles, firstSet) << "sets 1..3 made when drawn";
+    EXPECT_EQ(account.used(GpuMemoryUse::Particles), stats.particles * std::int64_t(sizeof(Particle)))
+        << "and charged";
+    backend.releaseBricks();
+    backend.releaseParticles();
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), 0);
+    EXPECT_EQ(account.used(GpuMemoryUse::Particles), 0);
+    EXPECT_GT(account.used(), 0); // the meshes and the accumulation until the back end goes
+  }
+  EXPECT_EQ(account.used(), 0);
+}
+
+TEST(ProgressiveCpuBackend, UploadsAreBoundedPerFrameAndARefusedBudgetHoldsNothing) {
+  TwoFieldScene scene;
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  const auto visible = occupiedBricks(occupancy);
+  {
+    GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
+    cpu::ProgressiveCpuBackend backend(account, 2);
+    FrameStats stats;
+    std::int64_t missing = backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, visible, 5, stats);
+    const std::int64_t slots = missing + 5;
+    EXPECT_GT(missing, 0);
+    EXPECT_EQ(backend.residentBricks(), 5);
+    int frames = 1;
+    while (missing > 0) {
+      const std::int64_t before = missing;
+      missing = backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, visible, 5, stats);
+      EXPECT_EQ(missing, std::max<std::int64_t>(0, before - 5));
+      ASSERT_LT(++frames, 1000);
+    }
+    EXPECT_EQ(backend.residentBricks(), slots);
+    EXPECT_EQ(backend.uploadedBricks(), slots) << "a resident block is kept, not built again";
+  }
+  GpuMemoryAccount small("small", 4096);
+  cpu::ProgressiveCpuBackend backend(small, 2);
+  FrameStats stats;
+  EXPECT_THROW(backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, visible, -1, stats),
+               GpuBudgetExceeded);
+  EXPECT_EQ(small.used(), 0);
+  EXPECT_EQ(backend.brickBytes(), 0);
+}
+
+// --- AdaptiveRenderer on the CPU back end ---------------------------------------------------------
+
+AdaptiveRendererSettings controllerSettings(int target) {
+  AdaptiveRendererSettings s;
+  s.policy.minDwellSeconds = 0.0;
+  s.refinement.movingEnsembles = 1;
+  s.refinement.stillEnsemblesPerFrame = 4;
+  s.refinement.targetEnsembles = target;
+  s.refinement.maxEnsembles = 64;
+  return s;
+}
+
+AdaptiveFrameRequest controllerRequest(const TwoFieldScene& scene, ModeRequest mode, IpbrEstimator estimator,
+                                       bool shading) {
+  AdaptiveFrameRequest r;
+  r.camera = scene.camera;
+  r.layers = scene.layers;
+  r.mode = mode;
+  r.render = settingsFor(mode == ModeRequest::Opbr ? Method::Opbr : Method::Ipbr, estimator, 8);
+  r.render.base.shading.enabled = shading;
+  return r;
+}
+
+/// Frames of one still view until `method` reaches the refinement's target (a forced I-PBR view
+/// shows O-PBR frames while its bricks are built, uploadsPerFrame a frame).
+Image refine(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, Method method, AdaptiveFrameStats& stats) {
+  Image image;
+  for (int frame = 0; frame < 64; ++frame) {
+    image = renderer.frame(r, 0.1 * frame, &stats);
+    EXPECT_EQ(stats.backend, Backend::Cpu);
+    EXPECT_TRUE(stats.fallback.empty()) << stats.fallback;
+    if (stats.refined && stats.method == method) break;
+  }
+  EXPECT_TRUE(stats.refined);
+  EXPECT_EQ(stats.method, method);
+  return image;
+}
+
+TEST(AdaptiveRendererOnCpu, IpbrExpectedMatchesTheReferenceTo100Db) {
+  TwoFieldScene scene;
+  GpuMemoryAccount account("adaptive", std::int64_t{256} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  const AdaptiveFrameRequest r = controllerRequest(scene, ModeRequest::Ipbr, IpbrEstimator::Expected, true);
+  AdaptiveFrameStats stats;
+  const Image image = refine(renderer, r, Method::Ipbr, stats);
+  EXPECT_EQ(stats.deviceFreeBytes, -1);
+  EXPECT_GT(stats.brickBytes, 0);
+  EXPECT_LE(stats.used, stats.budget);
+  const Image reference = renderReference(*scene.volume.cache, 0, scene.layers, {}, r.camera, r.render.base);
+  const ImageDifference d = compareImages(image, reference);
+  std::cout << "  I-PBR expected through the controller: PSNR " << d.psnr << " dB\n";
+  EXPECT_GE(d.psnr, 100.0);
+}
+
+TEST(AdaptiveRendererOnCpu, IpbrStochasticIsWithinTheBernoulliVarianceOfTheReference) {
+  // As CpuStochastic's test: each ensemble's alpha is Bernoulli with the reference's alpha A, so
+  // Z = sum (mean - A)^2 / (A (1 - A) / N) has expectation M (pixels) and variance
+  // sum ((1 + 3 (N - 2) p q) / (N p q) - 1); here the N ensembles come over several frames.
+  TwoFieldScene scene;
+  GpuMemoryAccount account("adaptive", std::int64_t{256} << 20);
+  const int n = 16;
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(n));
+  const AdaptiveFrameRequest r = controllerRequest(scene, ModeRequest::Ipbr, IpbrEstimator::Stochastic, false);
+  AdaptiveFrameStats stats;
+  const Image mean = refine(renderer, r, Method::Ipbr, stats);
+  ASSERT_EQ(stats.ensembles, n);
+  const Image reference = renderReference(*scene.volume.cache, 0, scene.layers, {}, r.camera, r.render.base);
+  double z = 0.0, expectation = 0.0, variance = 0.0;
+  for (std::size_t p = 0; p < reference.pixelCount(); ++p) {
+    const double a = reference.rgba[4 * p + 3];
+    if (!(a > 0.02 && a < 0.98)) continue; // the variance formula's tails are heavy near 0 and 1
+    const double pq = a * (1.0 - a), d = mean.rgba[4 * p + 3] - a;
+    z += d * d / (pq / n);
+    expectation += 1.0;
+    variance += (1.0 + 3.0 * (n - 2) * pq) / (n * pq) - 1.0;
+  }
+  std::cout << "  alpha: Z " << z << " for " << expectation << " pixels (s.d. " << std::sqrt(variance) << ")\n";
+  ASSERT_GT(expectation, 100.0);
+  EXPECT_LT(std::abs(z - expectation), 5.0 * std::sqrt(variance));
+}
+
+TEST(AdaptiveRendererOnCpu, OpbrOverFramesIsCpuRenderersImageOfTheSameSets) {
+  TwoFieldScene scene;
+  GpuMemoryAccount account("adaptive", std::int64_t{256} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  const AdaptiveFrameRequest r = controllerRequest(scene, ModeRequest::Opbr, IpbrEstimator::Stochastic, true);
+  AdaptiveFrameStats stats;
+  const Image image = refine(renderer, r, Method::Opbr, stats);
+  ASSERT_EQ(stats.ensembles, 8);
+  EXPECT_GT(stats.particleBytes, 0);
+  EXPECT_LE(maxDifference(image, cpuRendererImage(scene, {}, Method::Opbr, IpbrEstimator::Stochastic, 8)), kRounding);
+}
+
+} // namespace
+} // namespace apbr::renderer

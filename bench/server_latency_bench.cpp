@@ -5,7 +5,8 @@
 //
 //   apbr-bench-server-latency [--sizes 512x512,1280x720] [--moves 20] [--mode auto|opbr|ipbr]
 //                             [--codec jpeg|png] [--data-root DIR --dataset NAME]
-//                             [--resolution-scale-moving 0.5] [--target-ensembles 8]
+//                             [--resolution-scale-moving 0.5] [--target-ensembles 8 | --target-psnr 40]
+//                             [--backend auto|gpu|cpu] [--gpu any|hardware|software]
 #include "apbr/protocol/frame.hpp"
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/server/config.hpp"
@@ -135,7 +136,8 @@ int main(int argc, char** argv) {
   std::string sizes = "512x512,1280x720", mode = "auto", codec = "jpeg", dataset = "sample";
   std::string dataRoot;
   int moves = 20, targetEnsembles = 8;
-  double scale = 0.5;
+  double scale = 0.5, targetPsnr = 0.0;
+  std::string backend = "auto", gpu = "any";
   app.add_option("--sizes", sizes, "Comma-separated WxH");
   app.add_option("--moves", moves, "Camera moves per size")->check(CLI::Range(1, 10000));
   app.add_option("--mode", mode, "auto, opbr, ipbr");
@@ -144,6 +146,10 @@ int main(int argc, char** argv) {
   app.add_option("--dataset", dataset, "Dataset name under the data root");
   app.add_option("--resolution-scale-moving", scale, "Moving-frame scale")->check(CLI::Range(0.1, 1.0));
   app.add_option("--target-ensembles", targetEnsembles, "Still target")->check(CLI::Range(1, 4096));
+  app.add_option("--target-psnr", targetPsnr, "Still target in dB (the renderer's error estimate) instead of ensembles")
+      ->check(CLI::Range(1.0, 100.0));
+  app.add_option("--backend", backend, "Server back end: auto, gpu, cpu");
+  app.add_option("--gpu", gpu, "GL device: any, hardware, software");
   CLI11_PARSE(app, argc, argv);
   try {
     if (dataRoot.empty()) {
@@ -166,6 +172,8 @@ int main(int argc, char** argv) {
     config.port = 0;
     config.dataRoots = {dataRoot};
     config.logLevel = "warn";
+    config.backend = backend;
+    config.gpu = gpu;
     apbr::server::Server server(config);
     server.start(2);
 
@@ -182,8 +190,10 @@ int main(int argc, char** argv) {
       client.send(R"({"type":"open","dataset":")" + dataset + R"("})");
       const auto opened = client.text("opened");
       client.send(R"({"type":"render","mode":")" + mode + R"(","codec":")" + codec + R"(","resolution_scale_moving":)" +
-                  std::to_string(scale) + R"(,"target_quality":{"ensembles":)" + std::to_string(targetEnsembles) +
-                  "}}");
+                  std::to_string(scale) + R"(,"target_quality":)" +
+                  (targetPsnr > 0.0 ? R"({"psnr_db":)" + std::to_string(targetPsnr) + "}"
+                                    : R"({"ensembles":)" + std::to_string(targetEnsembles) + "}") +
+                  "}");
       // Settle: the open's frames up to its still one.
       while (!client.frame().header.still) {
       }
@@ -221,8 +231,11 @@ int main(int argc, char** argv) {
       results.push_back(std::move(result));
     }
     std::printf(
-        "\nOne session, loopback, mode %s, codec %s, moving scale %.2f, still target %d ensembles, %d moves.\n\n",
-        mode.c_str(), codec.c_str(), scale, targetEnsembles, moves);
+        "\nOne session, loopback, back end %s (gpu %s), mode %s, codec %s, moving scale %.2f, still target %s, %d "
+        "moves.\n\n",
+        backend.c_str(), gpu.c_str(), mode.c_str(), codec.c_str(), scale,
+        (targetPsnr > 0.0 ? std::to_string(targetPsnr) + " dB" : std::to_string(targetEnsembles) + " ensembles").c_str(),
+        moves);
     std::printf("| viewport | camera -> first frame p50 ms | p99 ms | camera -> still frame p50 s |\n| --- | ---: | "
                 "---: | ---: |\n");
     for (const auto& r : results)

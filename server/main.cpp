@@ -121,6 +121,9 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<std::string>("--tls-key-file", &C::tlsKeyFile, "PEM private key of --tls-cert-file");
   flags.add<std::string>("--static-root", &C::staticRoot, "Folder of the web client's files");
   flags.add<std::string>("--log-level", &C::logLevel, "trace, debug, info, warn, err, critical, off");
+  flags.add<std::string>("--backend", &C::backend,
+                         "Render back end: auto (GL on a hardware GPU, else cpu), gpu (GL) or cpu");
+  flags.add<std::string>("--gpu", &C::gpu, "GL device: any, hardware or software (llvmpipe; asked for by name)");
 }
 
 } // namespace

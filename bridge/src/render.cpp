@@ -70,6 +70,7 @@ RendererSettings toRenderer(const protocol::RenderSettings& settings) {
 
 void fillStats(const renderer::AdaptiveFrameStats& s, std::int64_t switchFrame, protocol::Stats& stats) {
   stats.renderer = toProtocol(s.method);
+  stats.backend = s.backend == renderer::Backend::Gl ? protocol::RenderBackend::Gl : protocol::RenderBackend::Cpu;
   if (s.preparing) stats.pendingSwitch = toProtocol(*s.preparing);
   stats.usedBytes = s.used;
   stats.frustumDataBytes = s.dataBytes;

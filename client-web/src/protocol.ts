@@ -61,7 +61,7 @@ export interface Opened {
   time: PlaybackState; transfer_functions: TransferFunctionState[]; render: RenderState;
 }
 export interface Stats {
-  type: "stats"; request_id: RequestId | null; renderer: Method | null; mode: RenderMode;
+  type: "stats"; request_id: RequestId | null; renderer: Method | null; backend: "gl" | "cpu" | null; mode: RenderMode;
   pending_switch: Method | null; budget_bytes: number; used_bytes: number; s_d_bytes: number | null;
   s_gpu_bytes: number; particle_bytes: number; brick_bytes: number; device_free_bytes: number | null;
   fps: number; latency_ms: number | null; ensembles: number; step: number; still: boolean;

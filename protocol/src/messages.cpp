@@ -11,6 +11,7 @@ std::string_view wireName(Projection value) { return detail::nameOf(detail::kPro
 std::string_view wireName(TransferFunctionDomain value) { return detail::nameOf(detail::kDomains, value); }
 std::string_view wireName(RenderMode value) { return detail::nameOf(detail::kRenderModes, value); }
 std::string_view wireName(RenderMethod value) { return detail::nameOf(detail::kRenderMethods, value); }
+std::string_view wireName(RenderBackend value) { return detail::nameOf(detail::kRenderBackends, value); }
 std::string_view wireName(Estimator value) { return detail::nameOf(detail::kEstimators, value); }
 std::string_view wireName(Codec value) { return detail::nameOf(detail::kCodecs, value); }
 std::string_view wireName(FieldType value) { return detail::nameOf(detail::kFieldTypes, value); }

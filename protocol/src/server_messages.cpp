@@ -252,7 +252,7 @@ RendererSwitch readSwitch(const Value& value) {
 }
 
 Stats readStats(const Object& object) {
-  object.checkKeys({"renderer", "mode", "pending_switch", "budget_bytes", "used_bytes", "s_d_bytes", "s_gpu_bytes",
+  object.checkKeys({"renderer", "backend", "mode", "pending_switch", "budget_bytes", "used_bytes", "s_d_bytes", "s_gpu_bytes",
                     "particle_bytes", "brick_bytes", "device_free_bytes", "fps", "latency_ms", "ensembles", "step",
                     "still", "frames_sent", "frames_dropped", "last_switch", "switches", "cache_hits", "cache_misses",
                     "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback"},
@@ -260,6 +260,8 @@ Stats readStats(const Object& object) {
   const auto method = [](const Value& v) { return v.enumeration(detail::kRenderMethods); };
   Stats stats;
   stats.renderer = readNullable<RenderMethod>(object.at("renderer"), method);
+  stats.backend = readNullable<RenderBackend>(object.at("backend"),
+                                              [](const Value& v) { return v.enumeration(detail::kRenderBackends); });
   stats.mode = object.at("mode").enumeration(detail::kRenderModes);
   stats.pendingSwitch = readNullable<RenderMethod>(object.at("pending_switch"), method);
   stats.budgetBytes = readCount(object.at("budget_bytes"));
@@ -291,6 +293,7 @@ void write(const Stats& stats, Json& out) {
   const auto method = [](RenderMethod m) { return Json(wireName(m)); };
   const auto count = [](std::int64_t n) { return Json(n); };
   out["renderer"] = writeNullable(stats.renderer, method);
+  out["backend"] = writeNullable(stats.backend, [](RenderBackend b) { return Json(wireName(b)); });
   out["mode"] = wireName(stats.mode);
   out["pending_switch"] = writeNullable(stats.pendingSwitch, method);
   out["budget_bytes"] = stats.budgetBytes;

@@ -20,6 +20,8 @@ inline constexpr std::array<EnumEntry<RenderMode>, 3> kRenderModes{
     {{"auto", RenderMode::Auto}, {"opbr", RenderMode::Opbr}, {"ipbr", RenderMode::Ipbr}}};
 inline constexpr std::array<EnumEntry<RenderMethod>, 2> kRenderMethods{
     {{"opbr", RenderMethod::Opbr}, {"ipbr", RenderMethod::Ipbr}}};
+inline constexpr std::array<EnumEntry<RenderBackend>, 2> kRenderBackends{
+    {{"gl", RenderBackend::Gl}, {"cpu", RenderBackend::Cpu}}};
 inline constexpr std::array<EnumEntry<Estimator>, 2> kEstimators{
     {{"stochastic", Estimator::Stochastic}, {"expected", Estimator::Expected}}};
 inline constexpr std::array<EnumEntry<Codec>, 2> kCodecs{{{"jpeg", Codec::Jpeg}, {"png", Codec::Png}}};

@@ -1,6 +1,7 @@
 #include "apbr/server/config.hpp"
 
 #include "apbr/protocol/limits.hpp"
+#include "apbr/renderer/backend_choice.hpp"
 
 #include <nlohmann/json.hpp>
 
@@ -62,6 +63,10 @@ void ServerConfig::validate() const {
                "the auth token is shorter than " + std::to_string(kMinAuthTokenLength) + " characters");
   static const std::set<std::string> levels{"trace", "debug", "info", "warn", "err", "critical", "off"};
   requireRange(levels.count(logLevel) == 1, "log_level must be one of trace, debug, info, warn, err, critical, off");
+  requireRange(renderer::parseBackendChoice(backend).has_value(),
+               "backend must be one of auto, gpu, cpu (got '" + backend + "')");
+  requireRange(renderer::parseGpuPreference(gpu).has_value(),
+               "gpu must be one of any, hardware, software (got '" + gpu + "')");
 }
 
 void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseDir, ServerConfig& config) {
@@ -96,6 +101,8 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
       const auto root = text(j, key);
       config.staticRoot = root.empty() ? std::filesystem::path() : resolve(root);
     } else if (key == "log_level") config.logLevel = text(j, key);
+    else if (key == "backend") config.backend = text(j, key);
+    else if (key == "gpu") config.gpu = text(j, key);
     else if (key == "max_messages_per_second") config.maxMessagesPerSecond = number<int>(j, key);
     else if (key == "max_image_size") config.maxImageSize = number<int>(j, key);
     else if (key == "max_sessions_per_address") config.maxSessionsPerAddress = number<int>(j, key);

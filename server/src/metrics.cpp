@@ -77,6 +77,10 @@ std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
   }
   sample(out, "apbr_gpu_budget_used_bytes", "gauge", "GPU memory charged over all sessions.", gauges.gpuUsedBytes);
   sample(out, "apbr_gpu_budget_bytes", "gauge", "The server's total GPU budget.", gauges.gpuBudgetBytes);
+  out << "# HELP apbr_render_backend The back end rendering the frames (1 for the one in use).\n"
+      << "# TYPE apbr_render_backend gauge\n";
+  for (const char* name : {"gl", "cpu"})
+    out << "apbr_render_backend{backend=\"" << name << "\"} " << (gauges.backend == name ? 1 : 0) << '\n';
   sample(out, "apbr_open_datasets", "gauge", "Datasets open, each shared by the sessions viewing it.",
          gauges.openDatasets);
   sample(out, "apbr_brick_cache_bytes", "gauge", "Host RAM held by the open datasets' brick caches.",

@@ -60,6 +60,7 @@ struct MetricsGauges {
   std::int64_t gpuBudgetBytes = 0;
   std::int64_t openDatasets = 0;
   std::int64_t brickCacheBytes = 0;
+  std::string backend; // "gl", "cpu"; empty while the render worker has not resolved it
 };
 
 /// The Prometheus text format (version 0.0.4) of every counter and gauge.

@@ -89,6 +89,8 @@ public:
   virtual void submit(std::uint64_t session, RenderJob job, RenderCallback done) = 0;
   virtual std::int64_t usedBytes() const = 0;  // GPU bytes charged over all sessions
   virtual std::int64_t limitBytes() const = 0; // the server's GPU budget
+  /// The back end rendering ("gl", "cpu"); empty while unknown.
+  virtual std::string backendName() const { return {}; }
 };
 
 } // namespace apbr::server

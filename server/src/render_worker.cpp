@@ -21,9 +21,10 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
 
 } // namespace
 
-RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions)
-    : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)),
-      thread_([this] { run(); }) {}
+RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions, renderer::BackendChoice backend,
+                           renderer::GpuPreference gpu)
+    : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)), backendChoice_(backend),
+      gpuPreference_(gpu), thread_([this] { run(); }) {}
 
 RenderWorker::~RenderWorker() { stop(); }
 
@@ -39,6 +40,11 @@ void RenderWorker::stop() {
 std::string RenderWorker::glRenderer() const {
   std::lock_guard lock(mutex_);
   return glRenderer_;
+}
+
+std::string RenderWorker::backendName() const {
+  std::lock_guard lock(mutex_);
+  return backendName_;
 }
 
 bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes) {
@@ -109,25 +115,37 @@ RenderWorker::Taken RenderWorker::take() {
   return taken;
 }
 
-renderer::GpuContext& RenderWorker::context() {
-  if (!context_ && contextError_.empty()) {
+void RenderWorker::resolveBackend() {
+  if (!backendResolved_) {
+    backendResolved_ = true;
     try {
-      context_ = std::make_unique<renderer::GpuContext>();
-      spdlog::info("render worker: GL renderer {}", context_->info().renderer);
+      context_ = renderer::contextForBackend(backendChoice_, gpuPreference_);
       std::lock_guard lock(mutex_);
-      glRenderer_ = context_->info().renderer;
+      if (context_) {
+        glRenderer_ = context_->info().renderer;
+        backendName_ = "gl";
+      } else {
+        backendName_ = "cpu";
+      }
     } catch (const std::exception& e) {
       contextError_ = e.what();
-      spdlog::error("render worker: no GPU context: {}", contextError_);
     }
+    if (!contextError_.empty())
+      spdlog::error("render worker: back end '{}' (gpu '{}'): no GPU context: {}",
+                    renderer::backendChoiceName(backendChoice_), renderer::gpuPreferenceName(gpuPreference_),
+                    contextError_);
+    else if (context_)
+      spdlog::info("render worker: GL back end on {}{}", context_->info().renderer,
+                   context_->info().software ? " (software rasteriser)" : "");
+    else
+      spdlog::info("render worker: CPU back end ({})",
+                   backendChoice_ == renderer::BackendChoice::Cpu ? "asked for" : "no hardware GPU");
   }
-  if (!context_) throw std::runtime_error("no GPU context: " + contextError_);
-  return *context_;
+  if (!contextError_.empty()) throw std::runtime_error("no GPU context: " + contextError_);
 }
 
 void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job) {
   if (gpu.renderer && gpu.dataset == job.dataset && gpu.refinement == job.refinement) return;
-  auto& gpuContext = context();
   gpu.renderer.reset(); // free the old renderer's GPU memory before the new one charges
   if (!gpu.account)
     gpu.account = std::make_unique<renderer::GpuMemoryAccount>("session " + std::to_string(session), budget, &account_);
@@ -140,11 +158,20 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
   settings.particleCacheBytes = job.refinement.particleCacheBytes;
   gpu.dataset = job.dataset;
   gpu.refinement = job.refinement;
-  gpu.renderer = std::make_unique<renderer::AdaptiveRenderer>(gpuContext, *gpu.account, job.dataset->cache, settings);
+  if (context_)
+    gpu.renderer = std::make_unique<renderer::AdaptiveRenderer>(*context_, *gpu.account, job.dataset->cache, settings);
+  else
+    gpu.renderer = std::make_unique<renderer::AdaptiveRenderer>(renderer::CpuBackendOptions{}, *gpu.account,
+                                                                job.dataset->cache, settings);
 }
 
 void RenderWorker::run() {
   std::map<std::uint64_t, SessionGpu> sessions; // touched on this thread only
+  try {
+    resolveBackend(); // at start, so /metrics names the back end before the first frame
+  } catch (const std::exception&) {
+    // logged; every job fails with the reason
+  }
   for (;;) {
     auto taken = take();
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
@@ -155,7 +182,7 @@ void RenderWorker::run() {
 
     RenderResult result;
     try {
-      (void)context(); // no context: every job fails with the reason
+      resolveBackend(); // no context for the GL back end: every job fails with the reason
       auto& gpu = sessions[taken.session];
       prepare(gpu, taken.session, taken.budget, *taken.job);
       result = render(gpu, *taken.job);

@@ -60,6 +60,7 @@ std::string SharedState::metricsText() {
   gauges.sessions = sessions();
   gauges.gpuUsedBytes = render_.usedBytes();
   gauges.gpuBudgetBytes = render_.limitBytes();
+  gauges.backend = render_.backendName();
   const auto use = open_.use();
   gauges.openDatasets = use.datasets;
   gauges.brickCacheBytes = use.cacheBytes;

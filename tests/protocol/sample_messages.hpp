@@ -110,6 +110,7 @@ inline std::vector<ClientMessage> sampleClientMessages() {
 inline Stats sampleStats() {
   Stats stats;
   stats.renderer = RenderMethod::Ipbr;
+  stats.backend = RenderBackend::Cpu;
   stats.mode = RenderMode::Auto;
   stats.pendingSwitch = RenderMethod::Opbr;
   stats.budgetBytes = std::int64_t{1} << 30;

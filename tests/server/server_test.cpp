@@ -6,6 +6,7 @@
 #include "apbr/protocol/frame.hpp"
 #include "apbr/protocol/json_codec.hpp"
 #include "apbr/renderer/gpu_context.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/histogram.hpp"
 #include "apbr/renderer/transfer_function.hpp"
@@ -28,12 +29,24 @@
 #include <optional>
 #include <sstream>
 #include <thread>
+#include <tuple>
 
 namespace {
 
 using namespace apbr::test; // the harness: httpGet, WsClient, startSession, metric, kReplyTimeout
 
-class ServerFixture : public ::testing::Test {
+/// The back end a fixture's server renders on: the CPU back end (what `auto` takes without a
+/// hardware GPU), and the GL back end on llvmpipe asked for by name (--backend gpu --gpu
+/// software), so that CI, which has llvmpipe only, keeps the GL path tested.
+struct ServerBackend {
+  const char* name;
+  const char* backend;
+  const char* gpu;
+};
+const ServerBackend kCpuBackend{"Cpu", "cpu", "any"};
+const ServerBackend kGlSoftwareBackend{"GlSoftware", "gpu", "software"};
+
+class ServerFixture : public ::testing::TestWithParam<ServerBackend> {
 protected:
   static void SetUpTestSuite() {
     dir_ = new apbr::test::TempDir();
@@ -43,6 +56,21 @@ protected:
     writeTestStore(*dir_ / "data" / "steps.zarr", {32, 16, 16}, 4); // four steps, for playback
     std::ofstream(*dir_ / "static" / "index.html") << "<!doctype html><title>test</title>\n";
     std::ofstream(*dir_ / "secret.txt") << "secret\n";
+  }
+  static void TearDownTestSuite() {
+    for (auto& [name, server] : servers_) delete server;
+    servers_.clear();
+    delete dir_;
+    dir_ = nullptr;
+  }
+
+  /// One server per back end, started by the first test that runs on it.
+  void SetUp() override {
+    if (gl()) {
+      REQUIRE_GPU();
+    }
+    apbr::server::Server*& server = servers_[GetParam().name];
+    if (server) return;
     apbr::server::ServerConfig config;
     config.port = 0;
     config.dataRoots = {*dir_ / "data"};
@@ -51,23 +79,21 @@ protected:
     config.sessionBudgetMb = 128;
     config.resolutionScaleMoving = 0.5;
     config.logLevel = "warn";
-    server_ = new apbr::server::Server(config);
-    server_->start(2);
-  }
-  static void TearDownTestSuite() {
-    delete server_;
-    server_ = nullptr;
-    delete dir_;
-    dir_ = nullptr;
+    config.backend = GetParam().backend;
+    config.gpu = GetParam().gpu;
+    server = new apbr::server::Server(config);
+    server->start(2);
   }
 
-  static unsigned short port() { return server_->port(); }
+  bool gl() const { return std::string(GetParam().backend) == "gpu"; }
+  apbr::server::Server* server() const { return servers_.at(GetParam().name); }
+  unsigned short port() const { return server()->port(); }
 
   static apbr::test::TempDir* dir_;
-  static apbr::server::Server* server_;
+  static std::map<std::string, apbr::server::Server*> servers_;
 };
 apbr::test::TempDir* ServerFixture::dir_ = nullptr;
-apbr::server::Server* ServerFixture::server_ = nullptr;
+std::map<std::string, apbr::server::Server*> ServerFixture::servers_;
 
 bool isRequest(const apbr::protocol::RequestId& id, const std::string& expected) {
   return id && std::holds_alternative<std::string>(*id) && std::get<std::string>(*id) == expected;
@@ -142,13 +168,13 @@ bool blank(const DecodedImage& image) {
   return *hi - *lo < 16; // JPEG noise on a flat background stays far below this
 }
 
-TEST_F(ServerFixture, HealthzAnswersOk) {
+TEST_P(ServerFixture, HealthzAnswersOk) {
   const auto res = httpGet(port(), "/healthz");
   EXPECT_EQ(res.status, 200);
   EXPECT_EQ(res.body, "ok\n");
 }
 
-TEST_F(ServerFixture, DatasetsListsTheStoreByFolderName) {
+TEST_P(ServerFixture, DatasetsListsTheStoreByFolderName) {
   const auto res = httpGet(port(), "/api/datasets");
   ASSERT_EQ(res.status, 200);
   EXPECT_EQ(res.contentType, "application/json");
@@ -161,7 +187,7 @@ TEST_F(ServerFixture, DatasetsListsTheStoreByFolderName) {
   EXPECT_EQ(byName["steps"].at("steps"), 4);
 }
 
-TEST_F(ServerFixture, ServesIndexWithItsMimeType) {
+TEST_P(ServerFixture, ServesIndexWithItsMimeType) {
   const auto res = httpGet(port(), "/");
   ASSERT_EQ(res.status, 200);
   EXPECT_EQ(res.contentType, "text/html; charset=utf-8");
@@ -169,7 +195,7 @@ TEST_F(ServerFixture, ServesIndexWithItsMimeType) {
   EXPECT_EQ(httpGet(port(), "/missing.js").status, 404);
 }
 
-TEST_F(ServerFixture, StaticServerRefusesDotDot) {
+TEST_P(ServerFixture, StaticServerRefusesDotDot) {
   for (const char* target : {"/../secret.txt", "/a/../../secret.txt", "/%2e%2e/secret.txt", "/..%2fsecret.txt"}) {
     const auto res = httpGet(port(), target);
     EXPECT_EQ(res.status, 400) << target;
@@ -177,7 +203,7 @@ TEST_F(ServerFixture, StaticServerRefusesDotDot) {
   }
 }
 
-TEST_F(ServerFixture, StaticServerRefusesAbsolutePath) {
+TEST_P(ServerFixture, StaticServerRefusesAbsolutePath) {
   const std::string secret = (*dir_ / "secret.txt").string();
   for (const std::string& target : {"/" + secret, "/%2F" + secret.substr(1), std::string("//etc/passwd")}) {
     const auto res = httpGet(port(), target);
@@ -186,7 +212,7 @@ TEST_F(ServerFixture, StaticServerRefusesAbsolutePath) {
   }
 }
 
-TEST_F(ServerFixture, StaticServerRefusesSymlinkOutOfRoot) {
+TEST_P(ServerFixture, StaticServerRefusesSymlinkOutOfRoot) {
   std::error_code ec;
   std::filesystem::create_symlink(*dir_ / "secret.txt", *dir_ / "static" / "link.txt", ec);
   if (ec) GTEST_SKIP() << "cannot create a symlink: " << ec.message();
@@ -194,7 +220,7 @@ TEST_F(ServerFixture, StaticServerRefusesSymlinkOutOfRoot) {
   EXPECT_EQ(res.status, 403);
 }
 
-TEST_F(ServerFixture, MetricsAreInPrometheusTextFormat) {
+TEST_P(ServerFixture, MetricsAreInPrometheusTextFormat) {
   const auto res = httpGet(port(), "/metrics");
   ASSERT_EQ(res.status, 200);
   for (const char* name : {"apbr_sessions ", "apbr_frames_sent_total ", "apbr_bytes_sent_total ", "apbr_errors_total ",
@@ -202,8 +228,23 @@ TEST_F(ServerFixture, MetricsAreInPrometheusTextFormat) {
     EXPECT_NE(res.body.find(std::string("\n") + name), std::string::npos) << name;
 }
 
-TEST_F(ServerFixture, MovingFrameIsReducedThenRefinesToAStillFrameOfTheRequestedSize) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, StatsAndMetricsNameTheBackEnd) {
+  WsClient client(port());
+  startSession(client);
+  client.send(kCamera);
+  ASSERT_TRUE(client.readFrame()); // the back end is known once a frame is rendered
+  client.send(R"({"type":"stats_request","id":"s"})");
+  const auto stats = client.readText("stats");
+  ASSERT_TRUE(stats);
+  const std::string expected = gl() ? "gl" : "cpu";
+  EXPECT_EQ(stats->at("backend"), expected);
+  const auto res = httpGet(port(), "/metrics");
+  ASSERT_EQ(res.status, 200);
+  EXPECT_EQ(metric(res.body, "apbr_render_backend{backend=\"" + expected + "\"}"), 1.0) << res.body;
+  EXPECT_EQ(metric(res.body, std::string("apbr_render_backend{backend=\"") + (gl() ? "cpu" : "gl") + "\"}"), 0.0);
+}
+
+TEST_P(ServerFixture, MovingFrameIsReducedThenRefinesToAStillFrameOfTheRequestedSize) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"render","id":4,"mode":"ipbr","target_quality":{"ensembles":8}})");
@@ -244,8 +285,7 @@ TEST_F(ServerFixture, MovingFrameIsReducedThenRefinesToAStillFrameOfTheRequested
   EXPECT_EQ(stats->at("frames_sent").get<std::int64_t>(), still->header.frame);
 }
 
-TEST_F(ServerFixture, NewestCameraWinsAndTheReplacedStatesCount) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, NewestCameraWinsAndTheReplacedStatesCount) {
   WsClient client(port());
   startSession(client);
   // Eight cameras at once: while one renders, the next waits and each later one replaces it.
@@ -265,8 +305,7 @@ TEST_F(ServerFixture, NewestCameraWinsAndTheReplacedStatesCount) {
   EXPECT_GE(stats->at("frames_dropped").get<std::int64_t>(), 1);
 }
 
-TEST_F(ServerFixture, UnchangedViewSendsNothing) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, UnchangedViewSendsNothing) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"render","target_quality":{"ensembles":4}})");
@@ -304,8 +343,7 @@ double meanSquaredDifference(const std::vector<unsigned char>& a, const std::vec
   return sum / double(a.size());
 }
 
-TEST_F(ServerFixture, StillFrameMatchesTheOfflineRenderOfTheSameRequest) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, StillFrameMatchesTheOfflineRenderOfTheSameRequest) {
   constexpr int kEnsembles = 16;
   WsClient client(port());
   startSession(client);
@@ -336,20 +374,32 @@ TEST_F(ServerFixture, StillFrameMatchesTheOfflineRenderOfTheSameRequest) {
   camera.eye = {40, -30, 30};
   camera.target = {12, 6, 6};
   camera.up = {0, 0, 1};
-  GpuContext context;
+  // Offline on the server's back end (the GL one on llvmpipe, or the CPU one).
   GpuMemoryAccount account("offline", std::int64_t{256} << 20);
-  GpuRenderer renderer(context, account);
-  GpuRenderSettings settings;
+  std::unique_ptr<GpuContext> context;
+  std::unique_ptr<Renderer> renderer;
+  if (gl()) {
+    context = std::make_unique<GpuContext>(GpuContextOptions{GpuPreference::Software});
+    renderer = std::make_unique<GpuRenderer>(*context, account);
+  } else {
+    renderer = std::make_unique<CpuRenderer>(account, 2);
+  }
+  FrameRequest offlineRequest;
+  offlineRequest.scene.bricks = &cache;
+  offlineRequest.scene.layers = layers;
+  offlineRequest.scene.meshes = meshes;
+  offlineRequest.camera = camera;
+  FrameSettings& settings = offlineRequest.settings;
   settings.base.width = 48;
   settings.base.height = 32;
-  settings.method = GpuMethod::Ipbr;
+  settings.method = Method::Ipbr;
   settings.ensembles = kEnsembles;
   const glm::dvec3 background{apbr::server::kFrameBackground[0], apbr::server::kFrameBackground[1],
                               apbr::server::kFrameBackground[2]};
   std::vector<std::vector<unsigned char>> offline;
   for (std::uint32_t seed : {101u, 202u}) {
     settings.seed = seed;
-    offline.push_back(apbr::server::compositeRgb8(renderer.render(cache, 0, layers, meshes, camera, settings), background).pixels);
+    offline.push_back(apbr::server::compositeRgb8(renderer->render(offlineRequest), background).pixels);
   }
   // Each image is the mean of N independent ensembles with per-pixel variance s^2, so the
   // difference of two independent ones has expected mean square 2 mean(s^2) / N (plus the same
@@ -366,7 +416,7 @@ TEST_F(ServerFixture, StillFrameMatchesTheOfflineRenderOfTheSameRequest) {
   EXPECT_GE(server, 0.25 * noise) << "the server's frame is closer to the offline render than chance allows";
 }
 
-TEST_F(ServerFixture, PngFrameDecodesLosslessly) {
+TEST_P(ServerFixture, PngFrameDecodesLosslessly) {
   // The encoder alone: every 8-bit value survives the round trip exactly.
   apbr::renderer::Image image(17, 5);
   for (std::size_t i = 0; i < image.pixelCount(); ++i)
@@ -381,8 +431,7 @@ TEST_F(ServerFixture, PngFrameDecodesLosslessly) {
   EXPECT_EQ(height, 5);
 }
 
-TEST_F(ServerFixture, PngCodecGivesPngFrames) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, PngCodecGivesPngFrames) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"render","id":"png","codec":"png","target_quality":{"ensembles":2}})");
@@ -393,8 +442,7 @@ TEST_F(ServerFixture, PngCodecGivesPngFrames) {
   EXPECT_FALSE(blank(*frame));
 }
 
-TEST_F(ServerFixture, BadMessagesGetErrorsAndTheSessionGoesOn) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, BadMessagesGetErrorsAndTheSessionGoesOn) {
   WsClient client(port());
   startSession(client);
   auto first = client.readFrame();
@@ -429,7 +477,7 @@ TEST_F(ServerFixture, BadMessagesGetErrorsAndTheSessionGoesOn) {
   EXPECT_FALSE(blank(*image));
 }
 
-TEST_F(ServerFixture, ErrorRepliesCarryTheRequestId) {
+TEST_P(ServerFixture, ErrorRepliesCarryTheRequestId) {
   WsClient client(port());
   client.send(R"({"type":"open","id":"before-hello","dataset":"tiny"})");
   const auto error = client.readText("error");
@@ -438,7 +486,7 @@ TEST_F(ServerFixture, ErrorRepliesCarryTheRequestId) {
   EXPECT_EQ(error->at("request_id"), "before-hello");
 }
 
-TEST_F(ServerFixture, UnknownDatasetIsReported) {
+TEST_P(ServerFixture, UnknownDatasetIsReported) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
@@ -451,13 +499,12 @@ TEST_F(ServerFixture, UnknownDatasetIsReported) {
   EXPECT_TRUE(client.readText("pong"));
 }
 
-TEST_F(ServerFixture, TwoSessionsAtOnceBothGetFrames) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, TwoSessionsAtOnceBothGetFrames) {
   WsClient a(port());
   WsClient b(port());
   startSession(a);
   startSession(b);
-  EXPECT_EQ(server_->sessionCount(), 2);
+  EXPECT_EQ(server()->sessionCount(), 2);
   const auto frameA = a.readFrame();
   const auto frameB = b.readFrame();
   ASSERT_TRUE(frameA);
@@ -466,7 +513,7 @@ TEST_F(ServerFixture, TwoSessionsAtOnceBothGetFrames) {
   EXPECT_FALSE(blank(decode(*frameB)));
 }
 
-TEST_F(ServerFixture, OpenSendsOneHistogramPerFieldCountingEveryVoxel) {
+TEST_P(ServerFixture, OpenSendsOneHistogramPerFieldCountingEveryVoxel) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
@@ -492,7 +539,7 @@ TEST_F(ServerFixture, OpenSendsOneHistogramPerFieldCountingEveryVoxel) {
   }
 }
 
-TEST_F(ServerFixture, HistogramRequestBinsNestInTheFinerOnes) {
+TEST_P(ServerFixture, HistogramRequestBinsNestInTheFinerOnes) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"histogram_request","id":"h","field":"no-such-field","bins":16})");
@@ -526,8 +573,7 @@ TEST_F(ServerFixture, HistogramRequestBinsNestInTheFinerOnes) {
   EXPECT_EQ(late->at("code"), "out_of_range");
 }
 
-TEST_F(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
@@ -555,8 +601,7 @@ TEST_F(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
   EXPECT_GE(stats->at("steps_skipped").get<std::int64_t>(), 0);
 }
 
-TEST_F(ServerFixture, ScriptRunsItsCommandsInOrder) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, ScriptRunsItsCommandsInOrder) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"script","id":"s1","commands":[
@@ -593,7 +638,7 @@ TEST_F(ServerFixture, ScriptRunsItsCommandsInOrder) {
   EXPECT_EQ(commands.back(), 3);
 }
 
-TEST_F(ServerFixture, ScriptCommandThatFailsEndsTheScript) {
+TEST_P(ServerFixture, ScriptCommandThatFailsEndsTheScript) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"script","id":"bad","commands":[{"type":"render","lr":3},{"type":"time","step":5}]})");
@@ -608,7 +653,7 @@ TEST_F(ServerFixture, ScriptCommandThatFailsEndsTheScript) {
   EXPECT_EQ(done->at("commands_run"), 1);
 }
 
-TEST_F(ServerFixture, NewMessageCancelsARunningScript) {
+TEST_P(ServerFixture, NewMessageCancelsARunningScript) {
   WsClient client(port());
   startSession(client);
   client.send(R"({"type":"script","id":"long","commands":[{"type":"wait","seconds":600}]})");
@@ -619,8 +664,7 @@ TEST_F(ServerFixture, NewMessageCancelsARunningScript) {
   EXPECT_EQ(done->at("status"), "cancelled");
 }
 
-TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbr) {
-  REQUIRE_GPU();
+void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
   // Bricks of 8 voxels: many small (field, brick) slots, about 4 MB in all for both fields,
   // against a 1 MiB session budget (the smallest the configuration takes).
   apbr::test::TempDir dir;
@@ -639,6 +683,8 @@ TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbr) {
   config.gpuBudgetMb = 1;
   config.sessionBudgetMb = 1;
   config.logLevel = "err";
+  config.backend = backend.backend;
+  config.gpu = backend.gpu;
   apbr::server::Server server(config);
   server.start(1);
   WsClient client(server.port());
@@ -677,8 +723,16 @@ TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbr) {
   EXPECT_EQ(stats->at("renderer"), "opbr");
 }
 
-TEST_F(ServerFixture, DisconnectMidFrameLeavesNoGpuMemoryCharged) {
+TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbrOnCpu) {
+  ipbrBeyondTheBudgetFallsBackToOpbr(kCpuBackend);
+}
+
+TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbrOnGlSoftware) {
   REQUIRE_GPU();
+  ipbrBeyondTheBudgetFallsBackToOpbr(kGlSoftwareBackend);
+}
+
+TEST_P(ServerFixture, DisconnectMidFrameLeavesNoGpuMemoryCharged) {
   {
     WsClient client(port());
     startSession(client);
@@ -687,10 +741,10 @@ TEST_F(ServerFixture, DisconnectMidFrameLeavesNoGpuMemoryCharged) {
   }
   // The server notices the closed socket and frees the session's memory on the render thread.
   const auto deadline = std::chrono::steady_clock::now() + kReplyTimeout;
-  while ((server_->sessionCount() != 0 || server_->gpuBytesUsed() != 0) && std::chrono::steady_clock::now() < deadline)
+  while ((server()->sessionCount() != 0 || server()->gpuBytesUsed() != 0) && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(20ms);
-  EXPECT_EQ(server_->sessionCount(), 0);
-  EXPECT_EQ(server_->gpuBytesUsed(), 0);
+  EXPECT_EQ(server()->sessionCount(), 0);
+  EXPECT_EQ(server()->gpuBytesUsed(), 0);
 }
 
 /// A second server with its own small limits, over the same data, for admission and timeouts.
@@ -709,22 +763,21 @@ std::unique_ptr<apbr::server::Server> smallServer(const std::filesystem::path& d
   return server;
 }
 
-TEST_F(ServerFixture, ClosedSessionReleasesTheGpuMemoryItHeld) {
-  REQUIRE_GPU();
+TEST_P(ServerFixture, ClosedSessionReleasesTheGpuMemoryItHeld) {
   {
     WsClient client(port());
     startSession(client);
     ASSERT_TRUE(client.readFrame());
     // The session's renderer keeps its buffers between frames, charged to its account.
-    EXPECT_GT(server_->gpuBytesUsed(), 0);
+    EXPECT_GT(server()->gpuBytesUsed(), 0);
   }
   const auto deadline = std::chrono::steady_clock::now() + kReplyTimeout;
-  while ((server_->sessionCount() != 0 || server_->gpuBytesUsed() != 0) && std::chrono::steady_clock::now() < deadline)
+  while ((server()->sessionCount() != 0 || server()->gpuBytesUsed() != 0) && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(20ms);
-  EXPECT_EQ(server_->gpuBytesUsed(), 0);
+  EXPECT_EQ(server()->gpuBytesUsed(), 0);
 }
 
-TEST_F(ServerFixture, VersionMismatchIsFatal) {
+TEST_P(ServerFixture, VersionMismatchIsFatal) {
   WsClient client(port());
   client.send(R"({"type":"hello","id":1,"protocol":2,"viewport":{"width":8,"height":8}})");
   const auto error = client.readText("error");
@@ -734,7 +787,7 @@ TEST_F(ServerFixture, VersionMismatchIsFatal) {
   EXPECT_FALSE(client.read()); // the server closed the connection
 }
 
-TEST_F(ServerFixture, OversizedMessageIsTooLargeAndTheSessionGoesOn) {
+TEST_P(ServerFixture, OversizedMessageIsTooLargeAndTheSessionGoesOn) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
@@ -746,7 +799,7 @@ TEST_F(ServerFixture, OversizedMessageIsTooLargeAndTheSessionGoesOn) {
   EXPECT_TRUE(client.readText("pong"));
 }
 
-TEST_F(ServerFixture, MessagesOverTheRateLimitAreDropped) {
+TEST_P(ServerFixture, MessagesOverTheRateLimitAreDropped) {
   WsClient client(port());
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
@@ -767,7 +820,7 @@ TEST_F(ServerFixture, MessagesOverTheRateLimitAreDropped) {
   EXPECT_LE(pongs, limit - 1);
 }
 
-TEST_F(ServerFixture, SessionBeyondMaxSessionsIsRefused) {
+TEST_P(ServerFixture, SessionBeyondMaxSessionsIsRefused) {
   auto server = smallServer(*dir_ / "data", 1, 600.0);
   WsClient first(server->port());
   first.send(kHello);
@@ -781,7 +834,7 @@ TEST_F(ServerFixture, SessionBeyondMaxSessionsIsRefused) {
   EXPECT_EQ(server->sessionCount(), 1);
 }
 
-TEST_F(ServerFixture, IdleSessionIsClosed) {
+TEST_P(ServerFixture, IdleSessionIsClosed) {
   auto server = smallServer(*dir_ / "data", 4, 0.2);
   WsClient client(server->port());
   client.send(kHello);
@@ -803,10 +856,33 @@ TEST(ServerConfig, UnknownKeyIsAnError) {
   EXPECT_EQ(config.dataRoots[0], std::filesystem::path("/base/d"));
 }
 
+TEST(ServerConfig, BackendAndGpuAreCheckedWithAClearError) {
+  for (const auto& [key, value, message] :
+       {std::tuple{"backend", "vulkan", "backend must be one of auto, gpu, cpu (got 'vulkan')"},
+        std::tuple{"gpu", "llvmpipe", "gpu must be one of any, hardware, software (got 'llvmpipe')"}}) {
+    apbr::server::ServerConfig config;
+    apbr::server::applyConfigJson(nlohmann::json{{key, value}}, ".", config);
+    try {
+      config.validate();
+      ADD_FAILURE() << key << " '" << value << "' was accepted";
+    } catch (const apbr::server::ConfigError& e) {
+      EXPECT_NE(std::string(e.what()).find(message), std::string::npos) << e.what();
+    }
+  }
+  apbr::server::ServerConfig config;
+  apbr::server::applyConfigJson(nlohmann::json{{"backend", "cpu"}, {"gpu", "software"}}, ".", config);
+  EXPECT_NO_THROW(config.validate());
+  EXPECT_EQ(config.backend, "cpu");
+  EXPECT_EQ(apbr::server::ServerConfig{}.backend, "auto") << "auto is the default";
+}
+
 TEST(ServerConfig, ShippedConfigLoads) {
   apbr::server::ServerConfig config;
   apbr::server::applyConfigFile(apbr::test::sourceDir() / "config" / "server.json", config);
   EXPECT_NO_THROW(config.validate());
 }
+
+INSTANTIATE_TEST_SUITE_P(Backends, ServerFixture, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
+                         [](const ::testing::TestParamInfo<ServerBackend>& info) { return std::string(info.param.name); });
 
 } // namespace

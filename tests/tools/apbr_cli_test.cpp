@@ -195,7 +195,8 @@ TEST(ApbrCli, GpuExpectedEstimatorMatchesTheReferenceOnAVolumeOnlyScene) {
   std::string common;
   ASSERT_NO_FATAL_FAILURE(volumeOnlyReference(dir, common));
   test::CommandResult r;
-  r = runCommand(apbrCommand("render --renderer ipbr --estimator expected --ensembles 1" + common + (dir / "gpu.exr").string()));
+  r = runCommand(apbrCommand("render --backend gpu --gpu software --renderer ipbr --estimator expected --ensembles 1" +
+                             common + (dir / "gpu.exr").string()));
   APBR_REQUIRE_RESOURCE(r.output.find("no headless OpenGL") == std::string::npos, "no EGL/GL 4.5 here: " << r.output);
   ASSERT_EQ(r.exitCode, 0) << r.output;
   const auto d = renderer::compareImages(renderer::readImage((dir / "ref.exr").string()),

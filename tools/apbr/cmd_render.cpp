@@ -3,6 +3,7 @@
 //             [--script PATH.json --out DIR]   (a camera path: numbered frames in DIR)
 #include "cli_support.hpp"
 
+#include "apbr/renderer/backend_choice.hpp"
 #include "apbr/renderer/camera_path.hpp"
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/errors.hpp"
@@ -47,7 +48,7 @@ struct RenderOptions {
   std::string meshColour = "0.9,0.85,0.8";
   double meshOpacity = 0.3;
   std::string gpu = "any";
-  std::string backend = "gpu";
+  std::string backend = "auto";
   std::int64_t budgetMegabytes = 4096;
   std::string script;
 };
@@ -59,35 +60,18 @@ glm::vec3 parseColour(const std::string& text) {
   return {float(v[0]), float(v[1]), float(v[2])};
 }
 
-/// A GL context on a hardware GPU, or nothing where there is none (auto then takes the CPU).
-std::unique_ptr<renderer::GpuContext> hardwareContext() {
-  try {
-    return std::make_unique<renderer::GpuContext>(renderer::GpuContextOptions{renderer::GpuPreference::Hardware});
-  } catch (const renderer::Error&) {
-    return nullptr;
-  }
-}
-
-/// The back end --renderer and --backend name: the reference for "reference"; otherwise the GL
-/// back end (gpu), the CPU one (cpu), or auto: GL on a hardware GPU, else the CPU (never llvmpipe).
+/// The back end --renderer and --backend name: the reference for "reference"; otherwise the rule
+/// of renderer/backend_choice.hpp: the GL back end (gpu, on the device --gpu picks), the CPU one
+/// (cpu), or auto: GL on a hardware GPU, else the CPU (llvmpipe only with --gpu software).
 std::unique_ptr<renderer::Renderer> makeRenderer(const RenderOptions& o, std::unique_ptr<renderer::GpuContext>& context,
                                                  std::unique_ptr<renderer::GpuMemoryAccount>& account) {
   if (o.renderer == "reference") return std::make_unique<renderer::ReferenceRenderer>();
   account = std::make_unique<renderer::GpuMemoryAccount>("apbr render", o.budgetMegabytes << 20);
-  if (o.backend == "auto") context = hardwareContext();
-  if (o.backend == "cpu" || (o.backend == "auto" && !context)) {
+  context = renderer::contextForBackend(*renderer::parseBackendChoice(o.backend), *renderer::parseGpuPreference(o.gpu));
+  if (!context) {
     std::fprintf(stderr, "CPU back end: %s SIMD\n", std::string(renderer::CpuRenderer::simdTarget()).c_str());
     return std::make_unique<renderer::CpuRenderer>(*account, o.threads);
   }
-  if (context) {
-    std::fprintf(stderr, "GL renderer: %s\n", context->info().renderer.c_str());
-    return std::make_unique<renderer::GpuRenderer>(*context, *account);
-  }
-  renderer::GpuContextOptions contextOptions;
-  contextOptions.preference = o.gpu == "hardware"   ? renderer::GpuPreference::Hardware
-                              : o.gpu == "software" ? renderer::GpuPreference::Software
-                                                    : renderer::GpuPreference::Any;
-  context = std::make_unique<renderer::GpuContext>(contextOptions);
   std::fprintf(stderr, "GL renderer: %s\n", context->info().renderer.c_str());
   return std::make_unique<renderer::GpuRenderer>(*context, *account);
 }
@@ -180,10 +164,10 @@ Command renderCommand() {
     sub->add_option("--mesh", o->meshFiles, "Extra triangle mesh (OBJ, PLY, STL), drawn semi-transparent");
     sub->add_option("--mesh-colour", o->meshColour, "Colour R,G,B of the --mesh meshes");
     sub->add_option("--mesh-opacity", o->meshOpacity, "Opacity of the --mesh meshes")->check(CLI::Range(0.0, 1.0));
-    sub->add_option("--gpu", o->gpu, "GPU choice")->check(CLI::IsMember({"any", "hardware", "software"}));
+    sub->add_option("--gpu", o->gpu, "GL device: any, hardware, or software (llvmpipe, which auto takes only when named)")->check(CLI::IsMember({"any", "hardware", "software"}));
     sub->add_option("--backend", o->backend,
                     "Back end of opbr/ipbr: gpu (GL, --gpu picks the device), cpu (SIMD + threads), "
-                    "auto (GL on a hardware GPU, else cpu)")
+                    "auto (the default: GL on a hardware GPU, else cpu)")
         ->check(CLI::IsMember({"auto", "gpu", "cpu"}));
     sub->add_option("--budget-mb", o->budgetMegabytes, "GPU memory budget in MB")->check(CLI::Range(1, 1 << 24));
     sub->add_option("--script", o->script, "Camera path JSON (keyframes); renders numbered frames into --out DIR");

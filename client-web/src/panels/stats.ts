@@ -11,7 +11,7 @@ export class StatsPanel {
 
   constructor() {
     const rows: [string, string][] = [
-      ["renderer", "renderer in use"], ["mode", "mode requested"], ["pending", "switch pending"],
+      ["renderer", "renderer in use"], ["backend", "back end"], ["mode", "mode requested"], ["pending", "switch pending"],
       ["budget", "session budget"], ["used", "GPU memory used"], ["device_free", "device free memory"],
       ["s_d", "S_D (bricks in view)"], ["s_gpu", "S_GPU (room for bricks)"], ["particles", "particle data"],
       ["bricks", "resident bricks"], ["fps", "fps (server / drawn)"], ["latency", "latency (server / input to picture)"],
@@ -37,6 +37,7 @@ export class StatsPanel {
 
   showStats(s: Stats, drawnFps: number, inputLatencyMs: number | null, framesDrawn: number): void {
     this.set("renderer", s.renderer ? METHOD[s.renderer] : "none yet");
+    this.set("backend", s.backend === "gl" ? "GL" : s.backend === "cpu" ? "CPU" : "none yet");
     this.set("mode", s.mode === "auto" ? "auto" : METHOD[s.mode]);
     this.set("pending", s.pending_switch ? METHOD[s.pending_switch] : "none");
     this.set("budget", formatBytes(s.budget_bytes));

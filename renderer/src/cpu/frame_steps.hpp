@@ -6,9 +6,8 @@
 #include "cpu/ray_caster.hpp"
 #include "cpu/resident_volume.hpp"
 
-#include <tbb/task_arena.h>
-
 #include <cstdint>
+#include <tbb/task_arena.h>
 #include <vector>
 
 namespace apbr::renderer::cpu {

@@ -36,10 +36,10 @@ private:
   std::int64_t bytes_ = 0;
 };
 
-/// Renders the request's O-PBR image from `sets` (ensemble e draws sets[e], for the `ensembles` from
-/// setup.firstEnsemble on): per set, the
-/// nearest particle covering each pixel (ties to the lowest index), its TF colour shaded with its
-/// normal, else the set's surviving mesh surface, else the background; the mean over the sets.
+/// Renders the request's O-PBR image from `sets`, ensemble e drawing sets[e] for the `ensembles`
+/// from setup.firstEnsemble on: per set, the nearest particle covering each pixel (ties to the
+/// lowest index), its TF colour shaded with its normal, else the set's surviving mesh surface,
+/// else the background; the mean over the sets.
 Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radius,
                        std::int64_t* projected);
 

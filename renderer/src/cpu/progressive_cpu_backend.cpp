@@ -9,12 +9,11 @@
 #include "particles/generation_plan.hpp"
 #include "reference/mesh_scene.hpp"
 
-#include <tbb/task_arena.h>
-
 #include <algorithm>
 #include <chrono>
 #include <limits>
 #include <optional>
+#include <tbb/task_arena.h>
 #include <utility>
 
 namespace apbr::renderer {
@@ -65,14 +64,17 @@ ParticleKey particleKey(BrickCache& bricks, std::int64_t step, const std::vector
   return key;
 }
 
-std::int64_t bytesOf(const ParticleSet& set) { return static_cast<std::int64_t>(set.particles.size() * sizeof(Particle)); }
+std::int64_t bytesOf(const ParticleSet& set) {
+  return static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
+}
 
 /// The meshes' host copy, counted twice: Embree's scene holds its own copy of the triangles and a
 /// BVH of about the same size, which it does not report.
 std::int64_t meshBytes(const std::vector<TriangleMesh>& meshes) {
   std::int64_t bytes = 0;
   for (const TriangleMesh& m : meshes)
-    bytes += static_cast<std::int64_t>(m.positions.size() * sizeof(glm::vec3) + m.triangles.size() * sizeof(glm::uvec3));
+    bytes +=
+        static_cast<std::int64_t>(m.positions.size() * sizeof(glm::vec3) + m.triangles.size() * sizeof(glm::uvec3));
   return 2 * bytes;
 }
 
@@ -80,7 +82,8 @@ std::int64_t meshBytes(const std::vector<TriangleMesh>& meshes) {
 class Charge {
 public:
   Charge() = default;
-  Charge(GpuMemoryAccount& account, GpuMemoryUse use, std::int64_t bytes) : account_(&account), use_(use), bytes_(bytes) {
+  Charge(GpuMemoryAccount& account, GpuMemoryUse use, std::int64_t bytes)
+      : account_(&account), use_(use), bytes_(bytes) {
     account.charge(use, bytes); // throws GpuBudgetExceeded, holding nothing
   }
   Charge(Charge&& other) noexcept { *this = std::move(other); }
@@ -183,7 +186,8 @@ struct ProgressiveCpuBackend::Impl {
     }
     setCharges[index] = std::move(charge);
     if (particleStats) {
-      particleStats->generationSeconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+      particleStats->generationSeconds +=
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
       particleStats->particles += static_cast<std::int64_t>(set.particles.size());
       particleStats->cappedCells += set.cappedCells;
       particleStats->particleCapReached = particleStats->particleCapReached || set.capReached;
@@ -200,8 +204,8 @@ struct ProgressiveCpuBackend::Impl {
     accumulationCharge.reset(); // the old image goes before the new one is charged
     width = height = ensembles = 0;
     const auto pixels = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
-    accumulationCharge = Charge(account, GpuMemoryUse::RenderTargets,
-                                static_cast<std::int64_t>(pixels * 5 * sizeof(float)));
+    accumulationCharge =
+        Charge(account, GpuMemoryUse::RenderTargets, static_cast<std::int64_t>(pixels * 5 * sizeof(float)));
     sum.assign(4 * pixels, 0.0f);
     depth.assign(pixels, std::numeric_limits<float>::infinity());
     width = w;

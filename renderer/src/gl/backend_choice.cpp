@@ -6,9 +6,12 @@ namespace apbr::renderer {
 
 std::string_view backendChoiceName(BackendChoice choice) {
   switch (choice) {
-  case BackendChoice::Auto: return "auto";
-  case BackendChoice::Gpu: return "gpu";
-  case BackendChoice::Cpu: return "cpu";
+  case BackendChoice::Auto:
+    return "auto";
+  case BackendChoice::Gpu:
+    return "gpu";
+  case BackendChoice::Cpu:
+    return "cpu";
   }
   return "auto";
 }
@@ -21,9 +24,12 @@ std::optional<BackendChoice> parseBackendChoice(std::string_view text) {
 
 std::string_view gpuPreferenceName(GpuPreference preference) {
   switch (preference) {
-  case GpuPreference::Any: return "any";
-  case GpuPreference::Hardware: return "hardware";
-  case GpuPreference::Software: return "software";
+  case GpuPreference::Any:
+    return "any";
+  case GpuPreference::Hardware:
+    return "hardware";
+  case GpuPreference::Software:
+    return "software";
   }
   return "any";
 }

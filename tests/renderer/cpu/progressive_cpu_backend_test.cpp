@@ -11,10 +11,9 @@
 #include "cpu/progressive_cpu_backend.hpp"
 #include "volume_scenes.hpp"
 
-#include <gtest/gtest.h>
-
 #include <algorithm>
 #include <cmath>
+#include <gtest/gtest.h>
 #include <iostream>
 #include <vector>
 
@@ -67,15 +66,23 @@ Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& m
   const FrameSettings settings = settingsFor(method, estimator, sets);
   FrameStats stats;
   if (method == Method::Ipbr)
-    EXPECT_EQ(backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats), 0);
+    EXPECT_EQ(
+        backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats),
+        0);
   else
     backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
                              settings.particles.radius, sets, kSeed, stats);
   backend.setMeshes(meshes);
   for (const auto& [first, count] : batches)
-    backend.accumulate(EnsembleBatch{.method = method, .camera = scene.camera, .grid = scene.volume.grid(),
-                                     .layers = scene.layers, .step = 0, .settings = settings, .first = first,
-                                     .count = count, .restart = first == 0});
+    backend.accumulate(EnsembleBatch{.method = method,
+                                     .camera = scene.camera,
+                                     .grid = scene.volume.grid(),
+                                     .layers = scene.layers,
+                                     .step = 0,
+                                     .settings = settings,
+                                     .first = first,
+                                     .count = count,
+                                     .restart = first == 0});
   EXPECT_EQ(backend.accumulatedEnsembles(), batches.back().first + batches.back().second);
   return backend.resolve();
 }
@@ -137,13 +144,18 @@ TEST(ProgressiveCpuBackend, EveryByteHeldIsChargedAndReleased) {
     EXPECT_GT(firstSet, 0);
     backend.setMeshes({halfPlane(0.5f)});
     EXPECT_GT(account.used(GpuMemoryUse::Meshes), 0);
-    backend.accumulate(EnsembleBatch{.method = Method::Opbr, .camera = scene.camera, .grid = scene.volume.grid(),
-                                     .layers = scene.layers, .step = 0, .settings = settings, .first = 0, .count = 4,
+    backend.accumulate(EnsembleBatch{.method = Method::Opbr,
+                                     .camera = scene.camera,
+                                     .grid = scene.volume.grid(),
+                                     .layers = scene.layers,
+                                     .step = 0,
+                                     .settings = settings,
+                                     .first = 0,
+                                     .count = 4,
                                      .restart = true});
     EXPECT_EQ(account.used(GpuMemoryUse::RenderTargets), std::int64_t{kSize} * kSize * 5 * 4);
     EXPECT_GT(stats.particles, firstSet) << "sets 1..3 made when drawn";
-    EXPECT_EQ(account.used(GpuMemoryUse::Particles), stats.particles * std::int64_t(sizeof(Particle)))
-        << "and charged";
+    EXPECT_EQ(account.used(GpuMemoryUse::Particles), stats.particles * std::int64_t(sizeof(Particle))) << "and charged";
     backend.releaseBricks();
     backend.releaseParticles();
     EXPECT_EQ(account.used(GpuMemoryUse::Bricks), 0);

@@ -51,6 +51,18 @@ TEST(MetricsText, CountersGaugesAndSummariesAsCounted) {
   EXPECT_TRUE(text.ends_with("\n"));
 }
 
+TEST(MetricsText, TheRenderBackEndInUseIsOne) {
+  MetricsGauges gauges;
+  gauges.backend = "cpu";
+  const auto text = metricsText(Metrics{}, gauges);
+  EXPECT_TRUE(hasLine(text, "# TYPE apbr_render_backend gauge"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_backend{backend=\"cpu\"} 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_backend{backend=\"gl\"} 0"));
+  const auto unknown = metricsText(Metrics{}, {});
+  EXPECT_TRUE(hasLine(unknown, "apbr_render_backend{backend=\"cpu\"} 0")) << "none before the worker has resolved it";
+  EXPECT_TRUE(hasLine(unknown, "apbr_render_backend{backend=\"gl\"} 0"));
+}
+
 TEST(MetricsText, EveryRefusalHasItsLabel) {
   const auto text = metricsText(Metrics{}, {});
   for (const auto name : kRefusalNames)

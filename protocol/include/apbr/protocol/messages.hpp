@@ -20,6 +20,7 @@ enum class Projection : std::uint8_t { Perspective, Orthographic };
 enum class TransferFunctionDomain : std::uint8_t { Data, Normalized };
 enum class RenderMode : std::uint8_t { Auto, Opbr, Ipbr };
 enum class RenderMethod : std::uint8_t { Opbr, Ipbr };   // what a frame was rendered with
+enum class RenderBackend : std::uint8_t { Gl, Cpu };     // which back end renders the session's frames
 enum class Estimator : std::uint8_t { Stochastic, Expected };
 enum class Codec : std::uint8_t { Jpeg, Png };
 enum class FieldType : std::uint8_t { UInt8, UInt16, Int16, Float32 };
@@ -31,6 +32,7 @@ std::string_view wireName(Projection value);
 std::string_view wireName(TransferFunctionDomain value);
 std::string_view wireName(RenderMode value);
 std::string_view wireName(RenderMethod value);
+std::string_view wireName(RenderBackend value);
 std::string_view wireName(Estimator value);
 std::string_view wireName(Codec value);
 std::string_view wireName(FieldType value);
@@ -299,6 +301,7 @@ struct RendererSwitch {
 
 struct Stats {
   std::optional<RenderMethod> renderer; // none before the first frame
+  std::optional<RenderBackend> backend; // none before the first frame
   RenderMode mode = RenderMode::Auto;
   std::optional<RenderMethod> pendingSwitch;
   std::int64_t budgetBytes = 0;

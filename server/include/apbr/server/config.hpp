@@ -37,6 +37,12 @@ struct ServerConfig {
   int maxImageSize = 4096;                      // largest frame width or height, pixels
   std::filesystem::path staticRoot;             // empty: the built-in default (the web client)
   std::string logLevel = "info";                // spdlog level names
+  /// The render back end (server/README.md "Back ends"): "auto" (GL on a hardware GPU, else the
+  /// CPU back end), "gpu" (GL on the device `gpu` names) or "cpu".
+  std::string backend = "auto";
+  /// The GL device: "any", "hardware" or "software" (Mesa's llvmpipe). With backend "auto" only
+  /// "software" puts the GL back end on llvmpipe; without a hardware GPU "auto" takes the CPU.
+  std::string gpu = "any";
 
   // Security (server/README.md "Security").
   /// A file holding the token that /ws, /api/* and /metrics require (whitespace around it

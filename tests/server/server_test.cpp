@@ -883,6 +883,6 @@ TEST(ServerConfig, ShippedConfigLoads) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Backends, ServerFixture, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
-                         [](const ::testing::TestParamInfo<ServerBackend>& info) { return std::string(info.param.name); });
+                         [](const ::testing::TestParamInfo<ServerBackend>& param) { return std::string(param.param.name); });
 
 } // namespace

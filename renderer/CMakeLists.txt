@@ -61,7 +61,8 @@ apbr_renderer_component(adaptive DEPS apbr_renderer_store apbr_renderer_image ap
 # The CPU back end (threads through oneTBB, SIMD through Highway); reuses the reference's Embree
 # mesh scene and the particle generator.
 find_package(TBB REQUIRED)
-apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles TBB::tbb hwy::hwy)
+apbr_renderer_component(cpu DEPS apbr_renderer_frame apbr_renderer_reference apbr_renderer_particles apbr_renderer_adaptive
+                        TBB::tbb hwy::hwy)
 # The SIMD splat gives the scalar splat's fragments bit for bit: no multiply-adds fused by the
 # compiler in its AVX2 / AVX-512 targets (the scalar code, built for baseline x86-64, has none).
 set_source_files_properties(src/cpu/opbr_projector_simd.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)

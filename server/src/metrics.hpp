@@ -83,6 +83,7 @@ struct MetricsGauges {
   std::int64_t sessionBudgetBytes = 0;
   std::int64_t reservedBytes = 0; // the admitted sessions' budgets together
   std::vector<SessionRecord> sessionList;
+  std::string backend; // "gl", "cpu"; empty while the render worker has not resolved it
 };
 
 /// The Prometheus text format (version 0.0.4) of every counter and gauge.

@@ -75,6 +75,17 @@ TEST(MetricsText, TheSessionListHasOneLabelledSampleEachWithTheAddressEscaped) {
   EXPECT_TRUE(hasLine(text, "apbr_session_longest_frame_wait_seconds{session=\"3\",address=\"10.0.0.1\"} 1.25"));
   // A quote and a newline in an address (X-Forwarded-For) cannot end the label or the line.
   EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"4\",address=\"a\\\"}\\\\nx\"} 0")) << text;
+=======
+TEST(MetricsText, TheRenderBackEndInUseIsOne) {
+  MetricsGauges gauges;
+  gauges.backend = "cpu";
+  const auto text = metricsText(Metrics{}, gauges);
+  EXPECT_TRUE(hasLine(text, "# TYPE apbr_render_backend gauge"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_backend{backend=\"cpu\"} 1"));
+  EXPECT_TRUE(hasLine(text, "apbr_render_backend{backend=\"gl\"} 0"));
+  const auto unknown = metricsText(Metrics{}, {});
+  EXPECT_TRUE(hasLine(unknown, "apbr_render_backend{backend=\"cpu\"} 0")) << "none before the worker has resolved it";
+  EXPECT_TRUE(hasLine(unknown, "apbr_render_backend{backend=\"gl\"} 0"));
 }
 
 TEST(MetricsText, EveryRefusalHasItsLabel) {

@@ -6,7 +6,10 @@
 
 #include "apbr/server/server.hpp"
 
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/read.hpp>
 #include <boost/asio/read_until.hpp>
+#include <boost/asio/write.hpp>
 
 #include <fstream>
 #include <functional>
@@ -16,6 +19,9 @@
 namespace {
 
 using namespace apbr::test;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+using boost::system::error_code;
 
 /// One WebSocket frame as the server sent it.
 struct Frame {
@@ -57,7 +63,7 @@ public:
       for (int shift = 56; shift >= 0; shift -= 8) frame += static_cast<char>((length >> shift) & 0xFF);
     }
     frame += std::string(4, '\0'); // the mask key
-    beast::error_code ec;          // the server may close while a large frame is still going out
+    error_code ec;          // the server may close while a large frame is still going out
     net::write(socket_, net::buffer(frame + payload), ec);
   }
   void sendText(const std::string& text) { sendFrame(0x1, text); }
@@ -117,9 +123,9 @@ private:
     while (buffer_.size() < bytes) {
       char chunk[65536];
       bool done = false;
-      beast::error_code ec;
+      error_code ec;
       std::size_t n = 0;
-      socket_.async_read_some(net::buffer(chunk), [&](beast::error_code e, std::size_t got) {
+      socket_.async_read_some(net::buffer(chunk), [&](error_code e, std::size_t got) {
         ec = e;
         n = got;
         done = true;

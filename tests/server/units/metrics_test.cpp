@@ -75,7 +75,8 @@ TEST(MetricsText, TheSessionListHasOneLabelledSampleEachWithTheAddressEscaped) {
   EXPECT_TRUE(hasLine(text, "apbr_session_longest_frame_wait_seconds{session=\"3\",address=\"10.0.0.1\"} 1.25"));
   // A quote and a newline in an address (X-Forwarded-For) cannot end the label or the line.
   EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"4\",address=\"a\\\"}\\\\nx\"} 0")) << text;
-=======
+}
+
 TEST(MetricsText, TheRenderBackEndInUseIsOne) {
   MetricsGauges gauges;
   gauges.backend = "cpu";

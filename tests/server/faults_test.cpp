@@ -326,7 +326,8 @@ std::filesystem::path fullestBrick(const std::filesystem::path& store, std::int6
       best = brick;
     }
   }
-  return store / field /
+  // Level 0 (full resolution) of the field's multiscale image: the level these views read.
+  return store / field / "0" /
          (std::to_string(step) + "." + std::to_string(best[2]) + "." + std::to_string(best[1]) + "." + std::to_string(best[0]));
 }
 
@@ -675,8 +676,11 @@ TEST(Faults, BudgetsTooSmallAreRefusedOrFallBackAndTheTotalHolds) {
   writeStore(root, "flow", {48, 32, 32}, 1, 16);
   // Bricks of 8 voxels, about 4 MB of them for both fields: more than the last session's 1 MiB.
   writeStore(root, "big", {160, 64, 64}, 1, 8);
-  // 2 + 2 + 1 MiB: the third session gets what is left of the total, the fourth nothing.
-  ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "5", "--session-budget-mb", "2", "--max-sessions", "8"}));
+  // 2 + 2 + 1 MiB: the third session gets what is left of the total, the fourth nothing. The
+  // sizes are the GL back end's (3-D textures with aprons); the CPU back end holds the same view
+  // in less (tests/server/server_test.cpp's budget tests cover it), so GL is asked for.
+  ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "5", "--session-budget-mb", "2", "--max-sessions", "8",
+                                         "--backend", "gpu", "--gpu", "software"}));
   std::vector<Metrics> samples;
   auto sample = [&] { samples.push_back(sampleMetrics(server.port())); };
 

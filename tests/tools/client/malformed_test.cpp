@@ -35,6 +35,9 @@ TEST(Malformed, EveryKindHasItsOwnName) {
   std::set<std::string_view> names;
   for (const auto kind : allMalformedKinds()) EXPECT_TRUE(names.insert(malformedKindName(kind)).second);
   EXPECT_EQ(names.size(), allMalformedKinds().size());
+  // The survivable kinds are every kind but the one the server closes the session for.
+  EXPECT_EQ(survivableMalformedKinds().size() + 1, allMalformedKinds().size());
+  for (const auto kind : survivableMalformedKinds()) EXPECT_NE(kind, MalformedKind::OverMaxBytes);
   EXPECT_EQ(names.count("unknown"), 0u);
 }
 

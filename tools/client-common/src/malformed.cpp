@@ -19,6 +19,15 @@ constexpr std::array kKinds = {
     MalformedKind::DeepNesting,
 };
 
+constexpr std::array kSurvivableKinds = {
+    MalformedKind::InvalidJson,       MalformedKind::TruncatedJson,     MalformedKind::NotAnObject,
+    MalformedKind::UnknownType,       MalformedKind::UnknownField,      MalformedKind::MissingField,
+    MalformedKind::WrongType,         MalformedKind::NanLiteral,        MalformedKind::OverflowingNumber,
+    MalformedKind::OutOfRangeNumber,  MalformedKind::CameraEyeAtTarget, MalformedKind::CameraZeroUp,
+    MalformedKind::TfAlphaOutOfRange, MalformedKind::TfUnsortedPoints,  MalformedKind::TfUnknownField,
+    MalformedKind::StepBeyondDataset, MalformedKind::AckNeverSent,      MalformedKind::DeepNesting,
+};
+
 // protocol/README.md 5.8: an ack beyond the last frame sent is out_of_range. The margin keeps it
 // beyond whatever frames the server sends while the message is on its way, and far below 2^53.
 constexpr std::int64_t kAckMargin = std::int64_t{1} << 40;
@@ -30,6 +39,7 @@ std::string idText(std::int64_t id) { return std::to_string(id); }
 } // namespace
 
 std::span<const MalformedKind> allMalformedKinds() { return kKinds; }
+std::span<const MalformedKind> survivableMalformedKinds() { return kSurvivableKinds; }
 
 std::string_view malformedKindName(MalformedKind kind) {
   switch (kind) {

@@ -431,7 +431,7 @@ private:
                  std::to_string(int(kMalformedAnswerTimeoutSeconds)) + " s");
       malformed_.reset();
     }
-    const auto kinds = allMalformedKinds();
+    const auto kinds = survivableMalformedKinds();
     std::uniform_int_distribution<std::size_t> pick(0, kinds.size() - 1);
     MalformedContext context;
     context.id = nextId_++;

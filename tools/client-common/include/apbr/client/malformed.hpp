@@ -35,6 +35,9 @@ enum class MalformedKind : std::uint8_t {
 
 /// Every kind, in declaration order.
 std::span<const MalformedKind> allMalformedKinds();
+/// The kinds a session outlives: all but OverMaxBytes, which the server answers with a fatal
+/// too_large and a close (protocol/README.md section 10). apbr-load's mix draws from these.
+std::span<const MalformedKind> survivableMalformedKinds();
 /// snake_case, for reports: "invalid_json", "camera_eye_at_target", ...
 std::string_view malformedKindName(MalformedKind kind);
 

@@ -25,14 +25,16 @@ RUN npm run build
 
 # --- build: the release build, exactly as deploy/build.sh does it ------------------------------
 FROM debian:12 AS build
-# As root install-deps.sh runs apt-get itself; APBR_TEST_TOOLS=0 skips the npm tools that only the
-# tests use. Copied alone first so that the package layer survives source edits.
+# As root install-deps.sh runs apt-get itself; --build-only installs what compiles the two programs
+# and nothing the tests, benchmarks or the browser use (the web stage above builds the client).
+# Copied alone first so that the package layer survives source edits.
 WORKDIR /src
 COPY deploy/install-deps.sh deploy/install-deps.sh
-RUN APBR_TEST_TOOLS=0 ./deploy/install-deps.sh \
+RUN ./deploy/install-deps.sh --build-only \
  && rm -rf /var/lib/apt/lists/*
 COPY . .
-RUN cmake -S . -B /build -G Ninja -DCMAKE_BUILD_TYPE=Release -DAPBR_BUILD_TESTS=OFF \
+RUN cmake -S . -B /build -G Ninja -DCMAKE_BUILD_TYPE=Release -DAPBR_BUILD_TESTS=OFF -DAPBR_BUILD_BENCH=OFF \
+          -DAPBR_WEB_CLIENT=OFF \
  && cmake --build /build --target apbr-server apbr \
  && install -D -m 0755 /build/server/apbr-server /out/bin/apbr-server \
  && install -D -m 0755 /build/tools/apbr/apbr /out/bin/apbr

@@ -1,15 +1,34 @@
 #!/usr/bin/env bash
 # Installs every Debian package the project builds, tests and runs with.
 # Idempotent: when everything is present it only checks (a few seconds) and exits.
-# Usage: deploy/install-deps.sh [--runtime-only] [--peers]
+# Usage: deploy/install-deps.sh [--build-only] [--peers]
+#   --build-only: only what compiles apbr-server and apbr without tests, benchmarks or the web
+#   client (cmake -DAPBR_BUILD_TESTS=OFF -DAPBR_BUILD_BENCH=OFF -DAPBR_WEB_CLIENT=OFF): the
+#   container image's build stage (deploy/Dockerfile). No browser, fuzzing, Python or test tools.
 #   --peers: also the comparison peers the benchmarks run against (VTK 9.1 for Python and a
 #   virtual X server for it: bench/peer_vtk.sh); not needed to build, test or run the project.
 set -euo pipefail
 
 peers=0
+build_only=0
 for arg in "$@"; do
-  if [ "$arg" = "--peers" ]; then peers=1; fi
+  case "$arg" in
+    --peers) peers=1 ;;
+    --build-only) build_only=1 ;;
+    *) echo "install-deps: unknown option '$arg' (known: --build-only, --peers)" >&2; exit 2 ;;
+  esac
 done
+
+# What compiles the server and the tools (the libraries they link, and their headers).
+compile_packages=(
+  build-essential cmake ninja-build pkg-config
+  libboost-dev libboost-system-dev libssl-dev
+  libglm-dev nlohmann-json3-dev libcli11-dev libspdlog-dev libfmt-dev
+  libopenimageio-dev libturbojpeg0-dev
+  libblosc-dev libdeflate-dev zlib1g-dev libhdf5-dev libnifti2-dev
+  libassimp-dev libembree-dev libtbb-dev libhwy-dev
+  libepoxy-dev libegl-dev libgl-dev
+)
 
 build_packages=(
   build-essential cmake ninja-build pkg-config git
@@ -34,6 +53,7 @@ build_packages+=(python3-kubernetes python3-yaml clang libclang-rt-14-dev)
 build_packages+=(python3-websockets python3-pil python3-pytest python3-openimageio libjpeg-turbo-progs python3-venv python3-pip)
 
 if [ "$peers" = 1 ]; then build_packages+=(python3-vtk9 xvfb xauth); fi
+if [ "$build_only" = 1 ]; then build_packages=("${compile_packages[@]}"); fi
 
 missing=()
 for p in "${build_packages[@]}"; do
@@ -45,6 +65,7 @@ done
 # tests/deploy lints deploy/Dockerfile with an npm tool (installed below).
 # APBR_TEST_TOOLS=0 (the container's build stage) skips it.
 test_tools="${APBR_TEST_TOOLS:-1}"
+if [ "$build_only" = 1 ]; then test_tools=0; fi
 
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi

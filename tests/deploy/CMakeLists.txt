@@ -7,6 +7,8 @@ set(deploy_dir ${CMAKE_SOURCE_DIR}/deploy)
 add_test(NAME deploy.dockerfile_lint
          COMMAND ${APBR_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/lint_dockerfile.py
                  ${APBR_TEST_TOOLS_DIR}/node_modules/.bin/dockerfile-utils ${deploy_dir}/Dockerfile)
+add_test(NAME deploy.dockerignore
+         COMMAND ${APBR_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/check_dockerignore.py ${CMAKE_SOURCE_DIR})
 add_test(NAME deploy.k8s_manifests
          COMMAND ${APBR_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/validate_k8s.py ${deploy_dir}/k8s
                  ${CMAKE_SOURCE_DIR}/config/server.json)

@@ -73,8 +73,9 @@ TEST(StoreStreaming, WriterAsksForSlabsOfAtMostBrickSizeSlices) {
   EXPECT_EQ(brick.value(31, 0, 7), patternValue(info, 0, 0, 255, 96, 199));
 }
 
-/// Peak heap growth of writing one step of streamedInfo() with `levels` levels of detail.
-std::int64_t writerHeapGrowth(const std::filesystem::path& path, int levels) {
+/// Peak heap growth of writing one step of streamedInfo() with `levels` levels of detail (unused
+/// under ASan, whose allocator the heap figure does not see).
+[[maybe_unused]] std::int64_t writerHeapGrowth(const std::filesystem::path& path, int levels) {
   const DatasetInfo info = streamedInfo(); // a step is 12.5 MiB
   renderer::StoreWriteOptions options;
   options.threads = 2;

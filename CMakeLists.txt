@@ -51,12 +51,11 @@ if(APBR_FUZZ)
   add_link_options(-fsanitize=address,undefined)
 endif()
 if(APBR_SANITIZE)
-  # -O1, as AddressSanitizer's documentation advises: the suite runs several times faster than at
-  # -O0 (the double-precision reference and the importers dominate it there) and reports keep
-  # exact lines. -g1 (line tables only): a report's stack still names file and line, while the
-  # full debug information of Beast's templates (over 100 MB per object of the server's WebSocket
-  # code) is neither written nor linked.
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined -O1 -g1)
+  # -g1 (line tables only): a report's stack still names file and line, while the full debug
+  # information of Beast's templates (over 100 MB per object of the server's WebSocket code) is
+  # neither written nor linked. -O0 stays: measured on 2 cores (2026-12-21), -O1 made the
+  # sanitizer build 6 minutes longer and its tests only 3 minutes shorter.
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined -g1)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

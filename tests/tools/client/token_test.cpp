@@ -22,7 +22,7 @@ protected:
     dir_ = std::make_unique<TempDir>();
     const auto roots = dir_->path() / "roots";
     std::filesystem::create_directories(roots);
-    const auto r = runCommand(apbrTool() + " synth --out " + quoted(roots / "flow.zarr") + " --dims 32,16,16 --steps 1");
+    const auto r = runCommand(apbrTool() + " synth --out " + quoted(roots / "flow.zarr") + " --dims 48,24,24 --steps 1");
     ASSERT_EQ(r.exitCode, 0) << r.output;
     std::ofstream(dir_->path() / "token") << kToken << "\n";
     server_ = std::make_unique<ServerProcess>(

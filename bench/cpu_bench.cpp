@@ -16,6 +16,7 @@
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
+#include "bench_datasets.hpp"
 #include "bench_statistics.hpp"
 
 #include <CLI/CLI.hpp>
@@ -52,17 +53,7 @@ fs::path ensureStore(const std::string& scene, const std::string& store, const f
   if (scene == "ch2") {
     request.fields = {{"ch2", {(data / "brain/ch2.nii.gz").string()}}};
   } else if (scene == "ocean") {
-    // As apbr-bench-errors imports it: the 12 months as steps, the depth levels of the data's
-    // README as the z axis positions (not uniform, so the series is resampled).
-    FieldInput field;
-    field.name = "temperature";
-    for (int t = 0; t < 12; ++t) {
-      char file[64];
-      std::snprintf(file, sizeof file, "ocean/ocean_temp_t%02d.nhdr", t);
-      field.inputs.push_back((data / file).string());
-    }
-    request.fields = {field};
-    request.axisPositions[2] = {0, 0.1, 0.2, 0.3, 0.5, 0.75, 1, 1.25, 1.5, 2, 2.5, 3, 4, 5, 6, 7, 8, 9, 10};
+    request = apbr::bench::oceanImportRequest(data, path); // as apbr-bench-errors imports it
   } else {
     throw std::runtime_error("unknown scene '" + scene + "' (ch2, ocean)");
   }

@@ -22,6 +22,7 @@
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 
+#include "bench_datasets.hpp"
 #include "bench_statistics.hpp"
 
 #include <CLI/CLI.hpp>
@@ -116,19 +117,7 @@ Scene openScene(const std::string& name, const fs::path& work, const fs::path& d
     scene.description = "ch2 + aal 181x217x181, simplify_brain.obj (opacity 0.4)";
   } else if (name == "ocean") {
     if (!fs::exists(path)) {
-      ImportRequest request;
-      request.out = path;
-      FieldInput field;
-      field.name = "temperature";
-      for (int t = 0; t < 12; ++t) {
-        char file[64];
-        std::snprintf(file, sizeof file, "ocean/ocean_temp_t%02d.nhdr", t);
-        field.inputs.push_back((data / file).string());
-      }
-      request.fields = {field};
-      // The README's depth levels: the series' z axis is not uniform and is resampled.
-      request.axisPositions[2] = {0, 0.1, 0.2, 0.3, 0.5, 0.75, 1, 1.25, 1.5, 2, 2.5, 3, 4, 5, 6, 7, 8, 9, 10};
-      importDataset(request);
+      importDataset(apbr::bench::oceanImportRequest(data, path));
     }
     presets = {"ocean-temperature"};
     scene.step = 6;

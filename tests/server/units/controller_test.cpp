@@ -20,25 +20,8 @@ std::string cameraMessage(int id, double eyeX) {
          R"(,20,30],"target":[8,8,8],"up":[0,1,0]})";
 }
 
-class ControllerTest : public ::testing::Test {
+class ControllerTest : public ControllerFixture {
 protected:
-  void SetUp() override {
-    writeTinyStore(dir.path() / "tiny.zarr");
-    config.dataRoots = {dir.path()};
-    config.datasetRescanSeconds = 0.0;
-    config.staticRoot = dir.path();
-    start();
-  }
-  void start() {
-    controller.reset();
-    state.emplace(config, render);
-    controller.emplace(*state, transport, 1);
-  }
-  void TearDown() override {
-    controller.reset();
-    state.reset();
-  }
-
   void send(const std::string& text) { controller->handle(text); }
   /// hello and open, with the histograms of every field answered.
   void openTiny() {
@@ -61,13 +44,6 @@ protected:
     if (id) *id = ids.back();
     return errors.back();
   }
-
-  ::apbr::test::TempDir dir;
-  FakeTransport transport;
-  FakeRenderService render;
-  ServerConfig config;
-  std::optional<SharedState> state;
-  std::optional<SessionController> controller;
 };
 
 TEST_F(ControllerTest, MessageBeforeHelloIsRefusedWithItsRequestId) {

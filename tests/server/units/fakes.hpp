@@ -7,7 +7,10 @@
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/server/frame_encoding.hpp"
 #include "render_service.hpp"
+#include "session_controller.hpp"
 #include "session_transport.hpp"
+#include "shared_state.hpp"
+#include "test_support.hpp"
 
 #include <chrono>
 #include <condition_variable>
@@ -188,5 +191,35 @@ inline void writeTinyStore(const std::filesystem::path& store, int steps = 2) {
   storeOptions.threads = 1;
   renderer::writeSyntheticScene(store, options, storeOptions);
 }
+
+/// One session controller over a fake transport and a fake renderer, on a tiny two-field store
+/// in a folder of its own (the data root): what the controller's test suites start from.
+class ControllerFixture : public ::testing::Test {
+protected:
+  void SetUp() override {
+    writeTinyStore(dir.path() / "tiny.zarr");
+    config.dataRoots = {dir.path()};
+    config.datasetRescanSeconds = 0.0;
+    config.staticRoot = dir.path();
+    start();
+  }
+  /// A new shared state and controller with the config as it is now.
+  void start() {
+    controller.reset();
+    state.emplace(config, render);
+    controller.emplace(*state, transport, 1);
+  }
+  void TearDown() override {
+    controller.reset();
+    state.reset();
+  }
+
+  ::apbr::test::TempDir dir;
+  FakeTransport transport;
+  FakeRenderService render;
+  ServerConfig config;
+  std::optional<SharedState> state;
+  std::optional<SessionController> controller;
+};
 
 } // namespace apbr::server::test

@@ -83,15 +83,10 @@ std::string with(const std::string& templ, const std::string& text) {
   return out;
 }
 
-class HostileText : public ::testing::Test {
+class HostileText : public ControllerFixture {
 protected:
   void SetUp() override {
-    writeTinyStore(dir.path() / "tiny.zarr");
-    config.dataRoots = {dir.path()};
-    config.datasetRescanSeconds = 0.0;
-    config.staticRoot = dir.path();
-    state.emplace(config, render);
-    controller.emplace(*state, transport, 1);
+    ControllerFixture::SetUp();
     sink = std::make_shared<CapturingSink>();
     previous = spdlog::default_logger();
     auto logger = std::make_shared<spdlog::logger>("capture", sink);
@@ -99,8 +94,7 @@ protected:
     spdlog::set_default_logger(logger);
   }
   void TearDown() override {
-    controller.reset();
-    state.reset();
+    ControllerFixture::TearDown();
     spdlog::set_default_logger(previous);
   }
   /// hello and open, with the histograms answered.
@@ -121,12 +115,6 @@ protected:
     return out;
   }
 
-  ::apbr::test::TempDir dir;
-  FakeTransport transport;
-  FakeRenderService render;
-  ServerConfig config;
-  std::optional<SharedState> state;
-  std::optional<SessionController> controller;
   std::shared_ptr<CapturingSink> sink;
   std::shared_ptr<spdlog::logger> previous;
 };

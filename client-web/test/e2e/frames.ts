@@ -55,6 +55,21 @@ export class Wire {
     return this.events.flatMap((e) => ("frame" in e ? [e.frame] : []));
   }
 
+  /**
+   * The frames since the newest `opened`, none while a newer `welcome` (a reconnection) has no
+   * `opened` yet: a frame of an earlier connection or dataset answers nothing the page asks now,
+   * even where its request id is the newest (ids go on across connections).
+   */
+  framesOfThisSession(): WireFrame[] {
+    let opened = -1, welcome = -1;
+    this.events.forEach((e, i) => {
+      if (e.from === "server" && "message" in e && e.message.type === "opened") opened = i;
+      if (e.from === "server" && "message" in e && e.message.type === "welcome") welcome = i;
+    });
+    if (opened < 0 || welcome > opened) return [];
+    return this.events.slice(opened + 1).flatMap((e) => ("frame" in e ? [e.frame] : []));
+  }
+
   sentByPage(type: string): Message[] {
     return this.events.flatMap((e) => (e.from === "page" && e.message.type === type ? [e.message] : []));
   }
@@ -283,7 +298,7 @@ export const EXPECTED_PSNR_DB = 50;
 export async function settledFrame(viewer: Viewer, what: string): Promise<WireFrame> {
   const deadline = Date.now() + WAIT_MS;
   while (Date.now() < deadline) {
-    const frames = viewer.wire.frames;
+    const frames = viewer.wire.framesOfThisSession();
     const last = frames[frames.length - 1];
     const change = viewer.wire.lastChange();
     const quietMs = Math.max(1500, 3 * ((last?.header.render_ms ?? 0) + (last?.header.encode_ms ?? 0)) + 1000);
@@ -294,7 +309,7 @@ export async function settledFrame(viewer: Viewer, what: string): Promise<WireFr
       if (!answered) console.log(`${what}: no frame answers request ${change.id}; taking frame ${last.header.frame} after ${quietMs} ms without frames`);
       const drawn = await viewer.page.evaluate(() =>
         (window as unknown as { apbr: { debugState(): { lastFrame: { frame: number } | null } } }).apbr.debugState().lastFrame?.frame ?? 0);
-      if (drawn === last.header.frame && viewer.wire.frames.length === frames.length) return last;
+      if (drawn === last.header.frame && viewer.wire.framesOfThisSession().length === frames.length) return last;
     }
     await new Promise((r) => setTimeout(r, 50));
   }

@@ -315,6 +315,7 @@ const cases: [string, () => Promise<void>][] = [
     const beforeRestart = await expectStillMatchesOffline(v, "before the restart");
     assert.equal(beforeRestart.frame.header.step, 2);
     const before = await debugState(page);
+    const welcomes = v.wire.fromServer("welcome").length;
     const port = server.port;
     await server.stop();
     try {
@@ -323,8 +324,11 @@ const cases: [string, () => Promise<void>][] = [
     } finally {
       await server.start(port);
     }
+    // A new server numbers its sessions from 1 again, so the id may be the one before: the new
+    // session is the wire's next welcome.
     await waitForState(page, "a new session", (st) =>
-      st.connection === "connected" && st.reconnects >= 1 && st.session !== null && st.session !== before.session);
+      st.connection === "connected" && st.reconnects > before.reconnects && st.session !== null &&
+      v.wire.fromServer("welcome").length > welcomes);
     const restored = await expectStillMatchesOffline(v, "restored");
     const settled = await debugState(page);
     assert.deepEqual(settled.camera, before.camera, "the camera is the one before the restart");

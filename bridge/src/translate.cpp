@@ -2,6 +2,7 @@
 
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/presets.hpp"
+#include "apbr/renderer/zarr_store.hpp" // levelGrid (inline: no store code is linked)
 
 #include <array>
 #include <nlohmann/json.hpp>
@@ -86,7 +87,7 @@ protocol::FieldType toProtocol(renderer::ScalarType type) {
   return protocol::FieldType::Float32;
 }
 
-protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info) {
+protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info, int levels) {
   protocol::DatasetDescription d;
   d.name = name;
   d.description = info.description;
@@ -103,6 +104,10 @@ protocol::DatasetDescription describe(const std::string& name, const renderer::D
   d.timeValues = info.timeValues;
   for (const auto& mesh : info.meshes)
     d.meshes.push_back({mesh.name, {mesh.colour.r, mesh.colour.g, mesh.colour.b}, mesh.opacity});
+  for (int level = 0; level < levels; ++level) {
+    const auto grid = renderer::levelGrid(info.grid, level);
+    d.levels.push_back({{grid.dims[0], grid.dims[1], grid.dims[2]}, {grid.spacing.x, grid.spacing.y, grid.spacing.z}});
+  }
   return d;
 }
 

@@ -50,6 +50,8 @@ export interface DatasetDescription {
   name: string; description: string; dims: [number, number, number]; spacing: Vec3;
   bounds: { min: Vec3; max: Vec3 }; fields: FieldDescription[]; steps: number;
   time_values: number[]; meshes: { name: string; colour: [number, number, number]; opacity: number }[];
+  /** The levels of detail, level 0 first (protocol/README.md 6.2); optional on the wire. */
+  levels?: { dims: [number, number, number]; spacing: Vec3 }[];
 }
 
 export interface RendererSwitch { from: Method; to: Method; reason: string; seconds: number; at_frame: number; }

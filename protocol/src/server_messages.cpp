@@ -138,9 +138,20 @@ MeshDescription readMesh(const Value& value) {
   return mesh;
 }
 
+LevelDescription readLevel(const Value& value) {
+  const Object object = value.object();
+  object.checkKeys({"dims", "spacing"});
+  LevelDescription level;
+  const detail::Array dims = object.at("dims").tuple(3, "integers");
+  for (std::size_t i = 0; i < 3; ++i) level.dims[i] = dims.at(i).integer(1, 2147483647);
+  level.spacing = object.at("spacing").vec3(detail::kPositiveLength);
+  return level;
+}
+
 DatasetDescription readDataset(const Value& value) {
   const Object object = value.object();
-  object.checkKeys({"name", "description", "dims", "spacing", "bounds", "fields", "steps", "time_values", "meshes"});
+  object.checkKeys(
+      {"name", "description", "dims", "spacing", "bounds", "fields", "steps", "time_values", "meshes", "levels"});
   DatasetDescription dataset;
   dataset.name = object.at("name").string(1, kNameLength);
   dataset.description = object.at("description").string(0, kMaxTextLength);
@@ -159,6 +170,10 @@ DatasetDescription readDataset(const Value& value) {
   for (std::size_t i = 0; i < times.size(); ++i) dataset.timeValues.push_back(times.at(i).number(kFinite));
   const detail::Array meshes = object.at("meshes").array(0, kMaxMeshesPerDataset, "meshes");
   for (std::size_t i = 0; i < meshes.size(); ++i) dataset.meshes.push_back(readMesh(meshes.at(i)));
+  if (const auto levels = object.find("levels")) {
+    const detail::Array list = levels->array(1, kMaxLevelsPerDataset, "levels");
+    for (std::size_t i = 0; i < list.size(); ++i) dataset.levels.push_back(readLevel(list.at(i)));
+  }
   return dataset;
 }
 
@@ -205,6 +220,16 @@ void write(const DatasetList& datasets, Json& out) {
       meshes.push_back(std::move(mesh));
     }
     entry["meshes"] = std::move(meshes);
+    if (!d.levels.empty()) {
+      Json levels = Json::array();
+      for (const auto& l : d.levels) {
+        Json level = Json::object();
+        level["dims"] = Json::array({l.dims[0], l.dims[1], l.dims[2]});
+        level["spacing"] = writeVec3(l.spacing, "datasets.levels.spacing");
+        levels.push_back(std::move(level));
+      }
+      entry["levels"] = std::move(levels);
+    }
     list.push_back(std::move(entry));
   }
   out["list"] = std::move(list);

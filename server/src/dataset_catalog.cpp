@@ -96,7 +96,7 @@ bool DatasetCatalog::scanRoot(const std::filesystem::path& root,
     try {
       // The resolved path: a link changed after the scan cannot lead a session elsewhere.
       const renderer::ZarrStore store(real);
-      result.list.list.push_back(bridge::describe(name, store.info()));
+      result.list.list.push_back(bridge::describe(name, store.info(), store.levelCount()));
       result.paths[name] = real;
       if (first || !previous.paths.count(name)) spdlog::info("dataset '{}': {}", name, path.string());
     } catch (const std::exception& e) {

@@ -109,6 +109,20 @@ TEST(BridgeDataset, DescriptionCarriesGridBoundsFieldsStepsAndMeshes) {
   EXPECT_DOUBLE_EQ(d.meshes[0].opacity, 0.5);
 }
 
+TEST(BridgeDataset, LevelsListEachLevelsGridHalvedAndTwiceAsCoarse) {
+  renderer::DatasetInfo info;
+  info.grid.dims = {5, 8, 1};
+  info.grid.spacing = {0.5, 1.0, 2.0};
+  EXPECT_TRUE(describe("one", info).levels.size() == 1u) << "a single-level store lists level 0";
+  const auto d = describe("three", info, 3);
+  ASSERT_EQ(d.levels.size(), 3u);
+  EXPECT_EQ(d.levels[0].dims, (std::array<std::int64_t, 3>{5, 8, 1}));
+  EXPECT_EQ(d.levels[1].dims, (std::array<std::int64_t, 3>{3, 4, 1})); // odd lengths round up, 1 stays 1
+  EXPECT_EQ(d.levels[2].dims, (std::array<std::int64_t, 3>{2, 2, 1}));
+  EXPECT_EQ(d.levels[0].spacing, (protocol::Vec3{0.5, 1.0, 2.0}));
+  EXPECT_EQ(d.levels[2].spacing, (protocol::Vec3{2.0, 4.0, 8.0}));
+}
+
 TEST(BridgeDataset, EveryScalarTypeHasItsOwnFieldType) {
   EXPECT_EQ(toProtocol(renderer::ScalarType::UInt8), protocol::FieldType::UInt8);
   EXPECT_EQ(toProtocol(renderer::ScalarType::UInt16), protocol::FieldType::UInt16);

@@ -190,6 +190,20 @@ TEST(Datasets, StoresAddedOrRemovedWhileRunningAreSeenAfterTheRescanInterval) {
   EXPECT_EQ(listedNames(port), std::vector<std::string>{"first"});
 }
 
+TEST(Datasets, TheListingNamesEachStoresLevelsOfDetail) {
+  TempDir dir;
+  writeTestStore(dir / "pyramid.zarr", {40, 20, 16}, 1); // bricks of 16: 40 -> 20 -> 10 fits one
+  auto server = startServer(dir.path(), 0.0);
+  const auto list = json::parse(httpGet(server->port(), "/api/datasets").body).at("list");
+  ASSERT_EQ(list.size(), 1u);
+  const auto& levels = list[0].at("levels");
+  ASSERT_EQ(levels.size(), 3u) << list[0].dump();
+  EXPECT_EQ(levels[0].at("dims"), list[0].at("dims"));
+  EXPECT_EQ(levels[1].at("dims"), json::array({20, 10, 8}));
+  EXPECT_EQ(levels[2].at("dims"), json::array({10, 5, 4}));
+  EXPECT_EQ(levels[2].at("spacing")[0].get<double>(), 4.0 * list[0].at("spacing")[0].get<double>());
+}
+
 TEST(Datasets, WithRescansOffTheListIsTheOneFromTheStart) {
   TempDir dir;
   writeTestStore(dir / "first.zarr", {16, 16, 16}, 1);

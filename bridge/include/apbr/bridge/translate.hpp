@@ -26,8 +26,9 @@ renderer::TransferFunction toRenderer(const protocol::TransferFunction& message,
 protocol::TransferFunction toProtocol(const std::string& field, const renderer::TransferFunction& tf);
 
 protocol::FieldType toProtocol(renderer::ScalarType type);
-/// A dataset as the datasets message describes it: grid, world bounds, fields, steps, meshes.
-protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info);
+/// A dataset as the datasets message describes it: grid, world bounds, fields, steps, meshes, and
+/// the grids of its `levels` levels of detail (renderer::levelGrid; ZarrStore::levelCount).
+protocol::DatasetDescription describe(const std::string& name, const renderer::DatasetInfo& info, int levels = 1);
 /// A field's histogram at `step` as the histogram message.
 protocol::Histogram toProtocol(const std::string& field, std::int64_t step, const renderer::FieldHistogram& histogram);
 

@@ -27,6 +27,8 @@ inline constexpr std::int64_t kMaxObjectMembers = 64;    // any JSON object: the
 inline constexpr std::int64_t kMaxDatasets = 1000;
 inline constexpr std::int64_t kMaxFieldsPerDataset = 256;
 inline constexpr std::int64_t kMaxMeshesPerDataset = 256;
+/// Levels of detail listed per dataset: 2^31 voxels halved 31 times is one voxel.
+inline constexpr std::int64_t kMaxLevelsPerDataset = 32;
 inline constexpr std::int64_t kMaxPresets = 256; // welcome.transfer_function_presets
 /// Server messages are read with fixed bounds: the server is trusted more than clients, and a
 /// datasets list with a million time values is about 20 MB.

@@ -265,6 +265,14 @@ struct MeshDescription {
   bool operator==(const MeshDescription&) const = default;
 };
 
+/// One level of detail of a multiscale store: level 0 is the full resolution, each next level
+/// the 2 x 2 x 2 box mean of the one before (renderer/include/apbr/renderer/zarr_store.hpp).
+struct LevelDescription {
+  std::array<std::int64_t, 3> dims{1, 1, 1};
+  Vec3 spacing{1.0, 1.0, 1.0};
+  bool operator==(const LevelDescription&) const = default;
+};
+
 struct DatasetDescription {
   std::string name;
   std::string description;
@@ -276,6 +284,9 @@ struct DatasetDescription {
   std::int64_t steps = 1;
   std::vector<double> timeValues; // one per step
   std::vector<MeshDescription> meshes;
+  /// The store's levels of detail, level 0 first (one entry for a single-level store). Optional
+  /// on the wire (a message without it reads as no levels listed).
+  std::vector<LevelDescription> levels;
   bool operator==(const DatasetDescription&) const = default;
 };
 

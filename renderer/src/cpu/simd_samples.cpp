@@ -19,6 +19,7 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 
 // Vectors start as hn::Undefined (no instructions) where zeroing them cost 10% of a frame in
 // profiles; every one read is written first, which GCC cannot always prove across the
@@ -321,13 +322,111 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   }
 }
 
+/// A block with special voxels (ray_caster.cpp's interpolateChecked, lane by lane): a corner is
+/// missing where it is NaN or equals the field's missing value; infinities count as the TF's end
+/// values. Where all eight corners are valid the value is the nested lerps, as in a plain block;
+/// elsewhere the valid corners' weighted mean with the valid weight W (at most 1), and the
+/// segment length for the opacity correction is W h. Both are clamped to the valid corners'
+/// range. A lane without a valid corner adds nothing (alpha 0). Colours unshaded only.
+template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
+  const DF df;
+  const DI di;
+  const int lanes = static_cast<int>(hn::Lanes(df));
+  const VoxelBlock& block = *b.block;
+  const void* base = block.data();
+  const auto edge = static_cast<std::int32_t>(block.edge);
+  const VI vE = hn::Set(di, edge), vE2 = hn::Set(di, edge * edge);
+  const VF lowestF = hn::Set(df, 1.0f);
+  const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
+  const DenseTransferFunction& tf = *b.tf;
+  Lookup opacity, colour;
+  makeLookup(tf.opacity(), 1, opacity);
+  makeLookup(tf.colours(), 3, colour);
+  const VF length = hn::Set(df, b.length), inverseDtRef = hn::Set(df, tf.inverseDtRef());
+  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df);
+  const VF infinity = hn::Set(df, std::numeric_limits<float>::infinity());
+  const VF infHigh = hn::Set(df, tf.infHigh()), infLow = hn::Set(df, tf.infLow());
+  const VF missing = hn::Set(df, b.missing);
+  const glm::vec3 first(b.first), stride(b.stride);
+  const VF iota = hn::Iota(df, 0.0f);
+
+  for (int start = 0; start < b.count; start += lanes) {
+    const VF k = hn::Add(iota, hn::Set(df, float(start)));
+    // Positions and corners as sampleTyped.
+    const VF px = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.x), hn::Set(df, first.x)), lowestF), highestF);
+    const VF py = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.y), hn::Set(df, first.y)), lowestF), highestF);
+    const VF pz = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.z), hn::Set(df, first.z)), lowestF), highestF);
+    const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
+    const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
+    const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
+    const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, vE), ly), vE), lx);
+    VF v[8];
+    const VI rows[4] = {at, hn::Add(at, vE), hn::Add(at, vE2), hn::Add(hn::Add(at, vE), vE2)};
+    for (int r = 0; r < 4; ++r) Rows<T>::pair(base, rows[r], v[2 * r], v[2 * r + 1]);
+    // Validity, infinities, the valid range; missing corners set to 0 so that no NaN reaches
+    // the sums (their weight is left out below).
+    MF valid[8];
+    MF allValid = hn::Eq(zero, zero);
+    VF low = infinity, high = hn::Neg(infinity);
+    for (int c = 0; c < 8; ++c) {
+      MF ok = hn::Not(hn::IsNaN(v[c]));
+      if (b.hasMissing) ok = hn::And(ok, hn::Ne(v[c], missing));
+      if constexpr (std::is_floating_point_v<T>) {
+        v[c] = hn::IfThenElse(hn::Eq(v[c], infinity), infHigh, v[c]);
+        v[c] = hn::IfThenElse(hn::Eq(v[c], hn::Neg(infinity)), infLow, v[c]);
+      }
+      v[c] = hn::IfThenElseZero(ok, v[c]);
+      low = hn::IfThenElse(ok, hn::Min(low, v[c]), low);
+      high = hn::IfThenElse(ok, hn::Max(high, v[c]), high);
+      allValid = hn::And(allValid, ok);
+      valid[c] = ok;
+    }
+    const VF nested = lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy),
+                           lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
+    // The scalar path's weights, in its order: (x y) z per corner, summed from corner 0 to 7.
+    const VF gx[2] = {hn::Sub(one, fx), fx}, gy[2] = {hn::Sub(one, fy), fy}, gz[2] = {hn::Sub(one, fz), fz};
+    VF sum = zero, weight = zero;
+    for (int c = 0; c < 8; ++c) {
+      const VF w = hn::IfThenElseZero(valid[c], hn::Mul(hn::Mul(gx[c & 1], gy[(c >> 1) & 1]), gz[c >> 2]));
+      sum = hn::Add(sum, hn::Mul(w, v[c]));
+      weight = hn::Add(weight, w);
+    }
+    const MF hasWeight = hn::Or(allValid, hn::Gt(weight, zero));
+    VF value = hn::IfThenElse(allValid, nested, hn::Div(sum, hn::IfThenElse(hasWeight, weight, one)));
+    weight = hn::IfThenElse(allValid, one, hn::Min(weight, one));
+    value = hn::IfThenElse(hasWeight, hn::Min(hn::Max(value, low), high), zero);
+    const Segments os = findSegments(opacity, value);
+    const VF alphaTf = hn::IfThenElseZero(hasWeight, segmentValue(opacity, os, value, 0));
+    if (hn::AllTrue(df, hn::Le(alphaTf, zero))) {
+      hn::Store(zero, df, b.alpha + start);
+      continue;
+    }
+    const VF ratio = hn::Mul(hn::Mul(weight, length), inverseDtRef);
+    VF a = hn::Neg(hn::Expm1(df, hn::Mul(hn::Log1p(df, hn::Neg(alphaTf)), ratio)));
+    a = hn::Min(hn::Max(a, zero), one);
+    a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
+    a = hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
+    hn::Store(a, df, b.alpha + start);
+    if (b.colour) {
+      const Segments cs = findSegments(colour, value);
+      hn::Store(segmentValue(colour, cs, value, 0), df, b.red + start);
+      hn::Store(segmentValue(colour, cs, value, 1), df, b.green + start);
+      hn::Store(segmentValue(colour, cs, value, 2), df, b.blue + start);
+    }
+  }
+}
+
+template <typename T> HWY_INLINE void sampleAny(SampleBatch& b) {
+  if (b.block->special) sampleSpecialTyped<T>(b);
+  else sampleTyped<T>(b);
+}
 
 void SampleBatchImpl(SampleBatch& batch) {
   switch (batch.block->type) {
-  case ScalarType::UInt8: sampleTyped<std::uint8_t>(batch); break;
-  case ScalarType::UInt16: sampleTyped<std::uint16_t>(batch); break;
-  case ScalarType::Int16: sampleTyped<std::int16_t>(batch); break;
-  case ScalarType::Float32: sampleTyped<float>(batch); break;
+  case ScalarType::UInt8: sampleAny<std::uint8_t>(batch); break;
+  case ScalarType::UInt16: sampleAny<std::uint16_t>(batch); break;
+  case ScalarType::Int16: sampleAny<std::int16_t>(batch); break;
+  case ScalarType::Float32: sampleAny<float>(batch); break;
   }
 }
 

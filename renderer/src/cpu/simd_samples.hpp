@@ -19,8 +19,14 @@ namespace apbr::renderer::cpu {
 inline constexpr int kSampleBatch = 32;
 
 struct SampleBatch {
-  // In: one layer in a block without special voxels.
+  // In: one layer in one block. A block with special voxels (block->special: NaN, +-Inf, the
+  // missing value) takes the checked interpolation of the scalar path, lane by lane: missing
+  // corners dropped and the rest renormalised, infinities as the TF's end values, the value
+  // clamped to the valid corners, the opacity corrected for the valid weight. Its shaded colours
+  // (one-sided differences) stay on the scalar path: such a batch must not ask for both.
   const VoxelBlock* block = nullptr;
+  bool hasMissing = false; // the field's missing value, compared as the scalar path does (in float)
+  float missing = 0.0f;
   const DenseTransferFunction* tf = nullptr;
   glm::dvec3 first{0.0}; // block-local index position of the first sample (grid index - origin)
   glm::dvec3 stride{0.0}; // between consecutive samples: h d

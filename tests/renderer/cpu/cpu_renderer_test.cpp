@@ -267,6 +267,63 @@ TEST(CpuSimd, TheSimdPathMatchesTheScalarPathForEveryScalarTypeShadedAndNot) {
   }
 }
 
+TEST(CpuSimd, BlocksWithMissingValuesAndInfinitiesTakeTheSimdPathAndMatchTheScalarPath) {
+  // Every block of these fields holds a special voxel (a hole every 11 voxels), so every sample
+  // of the SIMD renderer goes through the masked batch (unshaded; shaded colours stay scalar),
+  // and the stochastic estimator's alphas too.
+  const auto nan = std::numeric_limits<double>::quiet_NaN();
+  const auto inf = std::numeric_limits<double>::infinity();
+  auto holed = [](double scale, double offset, double missing, bool round) {
+    return [=](std::int64_t x, std::int64_t y, std::int64_t z) {
+      if ((x + 2 * y + 3 * z) % 11 == 0) return missing;
+      const double b = scale * blob(x, y, z) + offset;
+      return round ? std::round(b) : b;
+    };
+  };
+  struct Case {
+    std::string name;
+    FieldSpec field;
+    double low, high;
+  };
+  const std::vector<Case> cases{
+      {"float_nan", {ScalarType::Float32, holed(1.0, 0.0, nan, false), {}}, 0.0, 1.0},
+      {"float_nan_and_inf", {ScalarType::Float32, [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+                               if ((x + y + z) % 13 == 0) return x % 2 ? inf : -inf;
+                               return holed(1.0, 0.0, nan, false)(x, y, z);
+                             }, {}}, 0.0, 1.0},
+      {"float_missing", {ScalarType::Float32, holed(1.0, 0.0, -999.0, false), -999.0}, 0.0, 1.0},
+      {"uint8_missing", {ScalarType::UInt8, holed(250.0, 0.0, 255.0, true), 255.0}, 0.0, 250.0},
+      {"uint16_missing", {ScalarType::UInt16, holed(60000.0, 0.0, 65535.0, true), 65535.0}, 0.0, 60000.0},
+      {"int16_missing", {ScalarType::Int16, holed(30000.0, -10000.0, -32768.0, true), -32768.0}, -10000.0, 20000.0},
+  };
+  for (const Case& c : cases) {
+    Volume v({40, 40, 36}, {1.0, 0.9, 1.1}, 8, {c.field});
+    const double lo = c.low, hi = c.high;
+    const TransferFunction tf({{lo, {1.0, 0.2, 0.1}}, {lo + 0.5 * (hi - lo), {0.2, 0.9, 0.4}}, {hi, {1.0, 0.9, 0.2}}},
+                              {{lo, 0.0}, {lo + 0.2 * (hi - lo), 0.0}, {lo + 0.6 * (hi - lo), 0.3}, {hi, 0.5}}, 1.0);
+    Camera camera = v.framingCamera();
+    camera.fovYDegrees = 20.0;
+    GpuMemoryAccount account("simd-special", std::int64_t{256} << 20);
+    CpuRenderer simd(account, 2, true), scalar(account, 2, false);
+    for (bool shading : {false, true}) {
+      const FrameRequest r = requestFor(v, {{0, tf}}, camera, 48, IpbrEstimator::Expected, 1, shading);
+      const Image fast = simd.render(r), slow = scalar.render(r);
+      const std::string name = "cpu_simd_special_" + c.name + (shading ? "_shaded" : "");
+      // Float rounding only, as for plain blocks: far below 1e-5 RMSE.
+      expectPsnrAtLeast(name + "_vs_scalar", fast, slow, 100.0);
+      expectPsnrAtLeast(name + "_vs_reference", fast, reference(r), 100.0);
+    }
+    // The stochastic estimator takes its alphas from the batch: a birth flips only where a draw
+    // falls within a rounding of the alpha, so the images agree to a few pixels at most.
+    const FrameRequest r = requestFor(v, {{0, tf}}, camera, 48, IpbrEstimator::Stochastic, 4, false);
+    const Image fast = simd.render(r), slow = scalar.render(r);
+    std::size_t differing = 0;
+    for (std::size_t i = 0; i < fast.rgba.size(); i += 4)
+      differing += std::memcmp(&fast.rgba[i], &slow.rgba[i], 4 * sizeof(float)) != 0 ? 1 : 0;
+    EXPECT_LE(differing, fast.rgba.size() / 4 / 1000 + 1) << c.name << ": stochastic pixels differing";
+  }
+}
+
 // --- requests and memory ------------------------------------------------------------------------
 
 TEST(CpuRequests, BadRequestsAreRejectedWithRequestError) {

@@ -400,9 +400,7 @@ private:
       batch_.hasMissing = s_.missingValues[0].has_value();
       batch_.missing = s_.missingValues[0].value_or(0.0f);
     }
-    // Blocks with special voxels go to the batch too, except for shaded colours (their one-sided
-    // differences stay scalar).
-    const bool simdSpecial = !(withColour && s_.shading);
+
     for (std::int64_t k = 0; k < n;) {
       const glm::dvec3 p = ob + ((static_cast<double>(k) + 0.5) * h) * d;
       if (k >= check) {
@@ -416,7 +414,7 @@ private:
         }
       }
       const VoxelBlock* block = simd ? s_.layerBlocks[static_cast<std::size_t>(cursor.brick)] : nullptr;
-      if (block && (!block->special || simdSpecial)) {
+      if (block) {
         // The run [k, check) lies in this brick: SIMD batches of it, composited in order.
         while (k < check) {
           const int count = static_cast<int>(std::min<std::int64_t>(kSampleBatch, check - k));

@@ -58,9 +58,8 @@ struct FrameSetup {
   bool shading = false;
   float ambient = 0, diffuse = 0, specular = 0, shininess = 0;
   const reference::MeshScene* meshes = nullptr; // null without meshes
-  /// Runs of one layer go through the SIMD batch (simd_samples.hpp; in blocks with special
-  /// voxels unless shaded colours are asked for); false keeps every sample on the scalar path,
-  /// the SIMD path's reference.
+  /// Runs of one layer go through the SIMD batch (simd_samples.hpp); false keeps every sample on
+  /// the scalar path, the SIMD path's reference.
   bool simd = true;
   /// The ensembles drawn are [firstEnsemble, firstEnsemble + settings.ensembles): the index keys
   /// the RNG, so a frame adding ensembles 4..7 continues the one that added 0..3.

@@ -217,6 +217,26 @@ HWY_INLINE VF segmentValue(const Lookup& l, const Segments& seg, VF v, int c) {
   return hn::IfThenElse(seg.below, hn::Set(df, s.front(c)), y);
 }
 
+/// Rule 5's lighting of the colours c from the index-space gradient (ray_caster.cpp's shade).
+HWY_INLINE void shadeLanes(const SampleBatch& b, VF gx, VF gy, VF gz, VF c[3]) {
+  const DF df;
+  const VF zero = hn::Zero(df), one = hn::Set(df, 1.0f);
+  const glm::mat3& m = b.gradientToWorld;
+  VF w[3];
+  for (int r = 0; r < 3; ++r)
+    w[r] = hn::MulAdd(hn::Set(df, m[2][r]), gz, hn::MulAdd(hn::Set(df, m[1][r]), gy, hn::Mul(hn::Set(df, m[0][r]), gx)));
+  const VF length = hn::Sqrt(hn::MulAdd(w[0], w[0], hn::MulAdd(w[1], w[1], hn::Mul(w[2], w[2]))));
+  const MF hasNormal = hn::And(hn::Gt(length, zero), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+  const VF dot = hn::MulAdd(w[0], hn::Set(df, b.direction.x),
+                            hn::MulAdd(w[1], hn::Set(df, b.direction.y), hn::Mul(w[2], hn::Set(df, b.direction.z))));
+  const VF nl = hn::IfThenElseZero(hasNormal, hn::Min(hn::Div(hn::Abs(dot), length), one));
+  const VF specular = hn::IfThenElseZero(
+      hn::Gt(nl, zero), hn::Mul(hn::Set(df, b.specular), hn::Exp(df, hn::Mul(hn::Set(df, b.shininess), hn::Log(df, nl)))));
+  const VF lit = hn::MulAdd(hn::Set(df, b.diffuse), nl, hn::Set(df, b.ambient));
+  const VF unlit = hn::Set(df, b.ambient + b.diffuse);
+  for (int i = 0; i < 3; ++i) c[i] = hn::IfThenElse(hasNormal, hn::MulAdd(c[i], lit, specular), hn::Mul(c[i], unlit));
+}
+
 template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const DF df;
   const DI di;
@@ -300,20 +320,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
         const VF zm = lerp2(ez[0], ez[1], ez[2], ez[3], fx, fy), z0 = lerp2(v[0], v[1], v[2], v[3], fx, fy);
         const VF z1 = lerp2(v[4], v[5], v[6], v[7], fx, fy), z2 = lerp2(ez[4], ez[5], ez[6], ez[7], fx, fy);
         const VF gz = hn::Mul(half, hn::Sub(lerp(z1, z2, fz), lerp(zm, z0, fz)));
-        const glm::mat3& m = b.gradientToWorld;
-        VF w[3];
-        for (int r = 0; r < 3; ++r)
-          w[r] = hn::MulAdd(hn::Set(df, m[2][r]), gz, hn::MulAdd(hn::Set(df, m[1][r]), gy, hn::Mul(hn::Set(df, m[0][r]), gx)));
-        const VF length = hn::Sqrt(hn::MulAdd(w[0], w[0], hn::MulAdd(w[1], w[1], hn::Mul(w[2], w[2]))));
-        const MF hasNormal = hn::And(hn::Gt(length, zero), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
-        const VF dot = hn::MulAdd(w[0], hn::Set(df, b.direction.x),
-                                  hn::MulAdd(w[1], hn::Set(df, b.direction.y), hn::Mul(w[2], hn::Set(df, b.direction.z))));
-        const VF nl = hn::IfThenElseZero(hasNormal, hn::Min(hn::Div(hn::Abs(dot), length), one));
-        const VF specular = hn::IfThenElseZero(
-            hn::Gt(nl, zero), hn::Mul(hn::Set(df, b.specular), hn::Exp(df, hn::Mul(hn::Set(df, b.shininess), hn::Log(df, nl)))));
-        const VF lit = hn::MulAdd(hn::Set(df, b.diffuse), nl, hn::Set(df, b.ambient));
-        const VF unlit = hn::Set(df, b.ambient + b.diffuse);
-        for (VF& ch : c) ch = hn::IfThenElse(hasNormal, hn::MulAdd(ch, lit, specular), hn::Mul(ch, unlit));
+        shadeLanes(b, gx, gy, gz, c);
       }
       hn::Store(c[0], df, b.red + start);
       hn::Store(c[1], df, b.green + start);
@@ -322,81 +329,100 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   }
 }
 
-/// A block with special voxels (ray_caster.cpp's interpolateChecked, lane by lane): a corner is
-/// missing where it is NaN or equals the field's missing value; infinities count as the TF's end
-/// values. Where all eight corners are valid the value is the nested lerps, as in a plain block;
-/// elsewhere the valid corners' weighted mean with the valid weight W (at most 1), and the
-/// segment length for the opacity correction is W h. Both are clamped to the valid corners'
-/// range. A lane without a valid corner adds nothing (alpha 0). Colours unshaded only.
-template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
+/// What a block with special voxels holds around one sample, for checkedValue.
+struct SpecialVoxels {
+  const void* base;
+  VI vE, vE2;
+  VF infHigh, infLow, missing;
+  bool hasMissing;
+};
+
+/// A block with special voxels at p (ray_caster.cpp's interpolateChecked, lane by lane): a
+/// corner is missing where it is NaN or equals the field's missing value; infinities count as
+/// the TF's end values. Where all eight corners are valid the value is the nested lerps, as in a
+/// plain block; elsewhere the valid corners' weighted mean and the valid weight (at most 1).
+/// Either is clamped to the valid corners' range. `has`: the lanes with a valid corner of
+/// weight > 0 (elsewhere value and weight are 0). p's lower corner must lie in the block.
+template <typename T> HWY_INLINE void checkedValue(const SpecialVoxels& k, VF px, VF py, VF pz, VF& value, VF& weight, MF& has) {
   const DF df;
   const DI di;
+  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df);
+  const VF infinity = hn::Set(df, std::numeric_limits<float>::infinity());
+  const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
+  const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
+  const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
+  const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, k.vE), ly), k.vE), lx);
+  VF v[8];
+  const VI rows[4] = {at, hn::Add(at, k.vE), hn::Add(at, k.vE2), hn::Add(hn::Add(at, k.vE), k.vE2)};
+  for (int r = 0; r < 4; ++r) Rows<T>::pair(k.base, rows[r], v[2 * r], v[2 * r + 1]);
+  // Validity, infinities, the valid range; missing corners set to 0 so that no NaN reaches the
+  // sums (their weight is left out below).
+  MF valid[8];
+  MF allValid = hn::Eq(zero, zero);
+  VF low = infinity, high = hn::Neg(infinity);
+  for (int c = 0; c < 8; ++c) {
+    MF ok = hn::Not(hn::IsNaN(v[c]));
+    if (k.hasMissing) ok = hn::And(ok, hn::Ne(v[c], k.missing));
+    if constexpr (std::is_floating_point_v<T>) {
+      v[c] = hn::IfThenElse(hn::Eq(v[c], infinity), k.infHigh, v[c]);
+      v[c] = hn::IfThenElse(hn::Eq(v[c], hn::Neg(infinity)), k.infLow, v[c]);
+    }
+    v[c] = hn::IfThenElseZero(ok, v[c]);
+    low = hn::IfThenElse(ok, hn::Min(low, v[c]), low);
+    high = hn::IfThenElse(ok, hn::Max(high, v[c]), high);
+    allValid = hn::And(allValid, ok);
+    valid[c] = ok;
+  }
+  const VF nested = lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy),
+                         lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
+  // The scalar path's weights, in its order: (x y) z per corner, summed from corner 0 to 7.
+  const VF gx[2] = {hn::Sub(one, fx), fx}, gy[2] = {hn::Sub(one, fy), fy}, gz[2] = {hn::Sub(one, fz), fz};
+  VF sum = zero, total = zero;
+  for (int c = 0; c < 8; ++c) {
+    const VF w = hn::IfThenElseZero(valid[c], hn::Mul(hn::Mul(gx[c & 1], gy[(c >> 1) & 1]), gz[c >> 2]));
+    sum = hn::Add(sum, hn::Mul(w, v[c]));
+    total = hn::Add(total, w);
+  }
+  has = hn::Or(allValid, hn::Gt(total, zero));
+  value = hn::IfThenElse(allValid, nested, hn::Div(sum, hn::IfThenElse(has, total, one)));
+  weight = hn::IfThenElseZero(has, hn::IfThenElse(allValid, one, hn::Min(total, one)));
+  value = hn::IfThenElseZero(has, hn::Min(hn::Max(value, low), high));
+}
+
+/// A block with special voxels: checkedValue at each sample, the segment length for the opacity
+/// correction W h with W the valid weight; a lane without a valid corner adds nothing (alpha 0).
+/// Shaded colours take central differences of checkedValue at p +- 1 per axis, one-sided where
+/// one side has no valid corner (the reference's worldNormal, ray_caster.cpp's checkedGradient).
+template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
+  const DF df;
   const int lanes = static_cast<int>(hn::Lanes(df));
   const VoxelBlock& block = *b.block;
-  const void* base = block.data();
   const auto edge = static_cast<std::int32_t>(block.edge);
-  const VI vE = hn::Set(di, edge), vE2 = hn::Set(di, edge * edge);
+  const DenseTransferFunction& tf = *b.tf;
+  const DI di;
+  const SpecialVoxels voxels{block.data(), hn::Set(di, edge), hn::Set(di, edge * edge), hn::Set(df, tf.infHigh()),
+                             hn::Set(df, tf.infLow()), hn::Set(df, b.missing), b.hasMissing};
   const VF lowestF = hn::Set(df, 1.0f);
   const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
-  const DenseTransferFunction& tf = *b.tf;
   Lookup opacity, colour;
   makeLookup(tf.opacity(), 1, opacity);
   makeLookup(tf.colours(), 3, colour);
   const VF length = hn::Set(df, b.length), inverseDtRef = hn::Set(df, tf.inverseDtRef());
-  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df);
-  const VF infinity = hn::Set(df, std::numeric_limits<float>::infinity());
-  const VF infHigh = hn::Set(df, tf.infHigh()), infLow = hn::Set(df, tf.infLow());
-  const VF missing = hn::Set(df, b.missing);
+  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df), half = hn::Set(df, 0.5f);
   const glm::vec3 first(b.first), stride(b.stride);
   const VF iota = hn::Iota(df, 0.0f);
 
   for (int start = 0; start < b.count; start += lanes) {
     const VF k = hn::Add(iota, hn::Set(df, float(start)));
-    // Positions and corners as sampleTyped.
+    // Positions clamped as sampleTyped's.
     const VF px = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.x), hn::Set(df, first.x)), lowestF), highestF);
     const VF py = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.y), hn::Set(df, first.y)), lowestF), highestF);
     const VF pz = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.z), hn::Set(df, first.z)), lowestF), highestF);
-    const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
-    const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
-    const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
-    const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, vE), ly), vE), lx);
-    VF v[8];
-    const VI rows[4] = {at, hn::Add(at, vE), hn::Add(at, vE2), hn::Add(hn::Add(at, vE), vE2)};
-    for (int r = 0; r < 4; ++r) Rows<T>::pair(base, rows[r], v[2 * r], v[2 * r + 1]);
-    // Validity, infinities, the valid range; missing corners set to 0 so that no NaN reaches
-    // the sums (their weight is left out below).
-    MF valid[8];
-    MF allValid = hn::Eq(zero, zero);
-    VF low = infinity, high = hn::Neg(infinity);
-    for (int c = 0; c < 8; ++c) {
-      MF ok = hn::Not(hn::IsNaN(v[c]));
-      if (b.hasMissing) ok = hn::And(ok, hn::Ne(v[c], missing));
-      if constexpr (std::is_floating_point_v<T>) {
-        v[c] = hn::IfThenElse(hn::Eq(v[c], infinity), infHigh, v[c]);
-        v[c] = hn::IfThenElse(hn::Eq(v[c], hn::Neg(infinity)), infLow, v[c]);
-      }
-      v[c] = hn::IfThenElseZero(ok, v[c]);
-      low = hn::IfThenElse(ok, hn::Min(low, v[c]), low);
-      high = hn::IfThenElse(ok, hn::Max(high, v[c]), high);
-      allValid = hn::And(allValid, ok);
-      valid[c] = ok;
-    }
-    const VF nested = lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy),
-                           lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
-    // The scalar path's weights, in its order: (x y) z per corner, summed from corner 0 to 7.
-    const VF gx[2] = {hn::Sub(one, fx), fx}, gy[2] = {hn::Sub(one, fy), fy}, gz[2] = {hn::Sub(one, fz), fz};
-    VF sum = zero, weight = zero;
-    for (int c = 0; c < 8; ++c) {
-      const VF w = hn::IfThenElseZero(valid[c], hn::Mul(hn::Mul(gx[c & 1], gy[(c >> 1) & 1]), gz[c >> 2]));
-      sum = hn::Add(sum, hn::Mul(w, v[c]));
-      weight = hn::Add(weight, w);
-    }
-    const MF hasWeight = hn::Or(allValid, hn::Gt(weight, zero));
-    VF value = hn::IfThenElse(allValid, nested, hn::Div(sum, hn::IfThenElse(hasWeight, weight, one)));
-    weight = hn::IfThenElse(allValid, one, hn::Min(weight, one));
-    value = hn::IfThenElse(hasWeight, hn::Min(hn::Max(value, low), high), zero);
+    VF value, weight;
+    MF has;
+    checkedValue<T>(voxels, px, py, pz, value, weight, has);
     const Segments os = findSegments(opacity, value);
-    const VF alphaTf = hn::IfThenElseZero(hasWeight, segmentValue(opacity, os, value, 0));
+    const VF alphaTf = hn::IfThenElseZero(has, segmentValue(opacity, os, value, 0));
     if (hn::AllTrue(df, hn::Le(alphaTf, zero))) {
       hn::Store(zero, df, b.alpha + start);
       continue;
@@ -407,12 +433,30 @@ template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
     a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
     a = hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
     hn::Store(a, df, b.alpha + start);
-    if (b.colour) {
-      const Segments cs = findSegments(colour, value);
-      hn::Store(segmentValue(colour, cs, value, 0), df, b.red + start);
-      hn::Store(segmentValue(colour, cs, value, 1), df, b.green + start);
-      hn::Store(segmentValue(colour, cs, value, 2), df, b.blue + start);
+    if (!b.colour) continue;
+    const Segments cs = findSegments(colour, value);
+    VF c[3] = {segmentValue(colour, cs, value, 0), segmentValue(colour, cs, value, 1), segmentValue(colour, cs, value, 2)};
+    if (b.shading) {
+      // p +- 1 keep their lower corners in the block: p is in [1, edge - 2) and the margin is 2.
+      VF g[3];
+      for (int axis = 0; axis < 3; ++axis) {
+        VF plus[3] = {px, py, pz}, minus[3] = {px, py, pz};
+        plus[axis] = hn::Add(plus[axis], one);
+        minus[axis] = hn::Sub(minus[axis], one);
+        VF vp, wp, vm, wm;
+        MF hp, hm;
+        checkedValue<T>(voxels, plus[0], plus[1], plus[2], vp, wp, hp);
+        checkedValue<T>(voxels, minus[0], minus[1], minus[2], vm, wm, hm);
+        const VF both = hn::Mul(half, hn::Sub(vp, vm));
+        VF gradient = hn::IfThenElseZero(hm, hn::Sub(value, vm));
+        gradient = hn::IfThenElse(hp, hn::Sub(vp, value), gradient);
+        g[axis] = hn::IfThenElse(hn::And(hp, hm), both, gradient);
+      }
+      shadeLanes(b, g[0], g[1], g[2], c);
     }
+    hn::Store(c[0], df, b.red + start);
+    hn::Store(c[1], df, b.green + start);
+    hn::Store(c[2], df, b.blue + start);
   }
 }
 

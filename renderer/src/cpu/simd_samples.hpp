@@ -22,8 +22,8 @@ struct SampleBatch {
   // In: one layer in one block. A block with special voxels (block->special: NaN, +-Inf, the
   // missing value) takes the checked interpolation of the scalar path, lane by lane: missing
   // corners dropped and the rest renormalised, infinities as the TF's end values, the value
-  // clamped to the valid corners, the opacity corrected for the valid weight. Its shaded colours
-  // (one-sided differences) stay on the scalar path: such a batch must not ask for both.
+  // clamped to the valid corners, the opacity corrected for the valid weight, the gradient
+  // one-sided where a side has no valid voxel.
   const VoxelBlock* block = nullptr;
   bool hasMissing = false; // the field's missing value, compared as the scalar path does (in float)
   float missing = 0.0f;

@@ -269,8 +269,8 @@ TEST(CpuSimd, TheSimdPathMatchesTheScalarPathForEveryScalarTypeShadedAndNot) {
 
 TEST(CpuSimd, BlocksWithMissingValuesAndInfinitiesTakeTheSimdPathAndMatchTheScalarPath) {
   // Every block of these fields holds a special voxel (a hole every 11 voxels), so every sample
-  // of the SIMD renderer goes through the masked batch (unshaded; shaded colours stay scalar),
-  // and the stochastic estimator's alphas too.
+  // of the SIMD renderer goes through the masked batch, shaded or not, and the stochastic
+  // estimator's alphas too.
   const auto nan = std::numeric_limits<double>::quiet_NaN();
   const auto inf = std::numeric_limits<double>::infinity();
   auto holed = [](double scale, double offset, double missing, bool round) {

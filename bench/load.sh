@@ -5,12 +5,18 @@
 # over the run, in cores) and RSS (from /proc of the server process), budget use and refusals.
 #
 #   bench/load.sh [BUILD_DIR]        (default build/release; DURATION=8 LEVELS="1 2 4" override)
+#
+# MIX=resize (issue 16): one run instead of the levels: one session resizing to 2048x2048 every
+# few seconds (bench/load-resize.json, session budget 128 MiB, which admits that size) among 8
+# orbiting ones (config/scripts/load-orbit.json). Prints the orbiting sessions' p99 latency and
+# longest gap next to the resizing one's. SERVER=path runs another apbr-server binary (the
+# "before" of a comparison).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 build="${1:-$here/build/release}"
 duration="${DURATION:-8}"
 levels="${LEVELS:-1 2 4 8 16 32}"
-server="$build/server/apbr-server"
+server="${SERVER:-$build/server/apbr-server}"
 load="$build/tools/apbr-load/apbr-load"
 apbr="$build/tools/apbr/apbr"
 for program in "$server" "$load" "$apbr"; do
@@ -33,6 +39,55 @@ mkdir -p "$work/roots"
 "$apbr" synth --out "$work/roots/flow.zarr" --dims 96,48,48 --steps 2 >/dev/null
 
 ticks="$(getconf CLK_TCK)"
+
+# Starts "$server" with the given extra options; sets server_pid and port.
+start_server() {
+  local log="$1"
+  shift
+  "$server" --port 0 --data-root "$work/roots" --max-sessions 64 --max-sessions-per-address 64 --log-level info "$@" \
+    >"$log.out" 2>"$log" &
+  server_pid=$!
+  for _ in $(seq 100); do
+    grep -q "listening on" "$log.out" 2>/dev/null && break
+    sleep 0.1
+  done
+  port="$(sed -n 's#^listening on http://.*:\([0-9]*\)/$#\1#p' "$log.out")"
+  [[ -n "$port" ]] || { echo "load.sh: the server did not start (log: $(tail -3 "$log"))" >&2; exit 1; }
+}
+
+if [[ "${MIX:-}" == "resize" ]]; then
+  echo "date: $(date -u '+%Y-%m-%d %H:%M UTC'); host: $(nproc) cores; load average: $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "server: $server; 1 session resizing 128 -> 2048 -> 128 (3 s, 1 s) among 8 orbiting at 128x128, ${duration} s"
+  start_server "$work/server-resize.log" --gpu-budget-mb 2048 --session-budget-mb 128
+  cpu0="$(cpu_ticks "$server_pid")"
+  scripts=(--script "$here/bench/load-resize.json")
+  for _ in $(seq 8); do scripts+=(--script "$here/config/scripts/load-orbit.json"); done
+  "$load" --url "ws://127.0.0.1:$port/ws" --dataset flow --sessions 9 --duration "$duration" "${scripts[@]}" \
+    --json "$work/load-resize.json" >"$work/load-resize.txt" 2>&1 || {
+    echo "load.sh: apbr-load failed: $(tail -3 "$work/load-resize.txt")" >&2
+    exit 1
+  }
+  cpu1="$(cpu_ticks "$server_pid")"
+  stop_server
+  python3 - "$work/load-resize.json" "$cpu0" "$cpu1" "$ticks" <<'PY'
+import json, sys
+report = json.load(open(sys.argv[1]))
+cpu = (float(sys.argv[3]) - float(sys.argv[2])) / float(sys.argv[4])
+sessions = report["per_session"]
+fmt = lambda v: "-" if v is None else f"{v:.0f}"
+print()
+print("| sessions | role | frames (each) | p99 ms (max) | longest gap s (max) | errors |")
+print("|---:|---|---|---:|---:|---:|")
+for role, group in (("resizing", sessions[:1]), ("orbiting", sessions[1:])):
+    frames = ", ".join(str(s["frames"]) for s in group)
+    p99 = [s["latency"]["p99_ms"] for s in group if s["latency"]["p99_ms"] is not None]
+    print(f"| {len(group)} | {role} | {frames} | {fmt(max(p99) if p99 else None)} | "
+          f"{max(s['longest_gap_s'] for s in group):.2f} | {sum(s['errors'] for s in group)} |")
+print(f"\nserver CPU over the run: {cpu:.1f} s")
+PY
+  echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
+  exit 0
+fi
 cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; } # utime + stime
 rss_kib() { awk '/^VmRSS:/ {print $2}' "/proc/$1/status"; }
 

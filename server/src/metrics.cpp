@@ -88,6 +88,10 @@ void sessionList(std::ostringstream& out, const std::vector<SessionRecord>& sess
        "Per session: the longest from submitting a frame's render to sending it (time behind other sessions "
        "included).",
        [](const SessionRecord& s) { return s.longestFrameWaitSeconds; }},
+      {"apbr_session_longest_frame_gap_seconds", "gauge",
+       "Per session: the longest from the first render asked after a frame to the next frame sent (cancelled "
+       "renders and time behind other sessions included, waits for acks not).",
+       [](const SessionRecord& s) { return s.longestFrameGapSeconds; }},
   };
   for (const auto& figure : kFigures) {
     out << "# HELP " << figure.name << ' ' << figure.help << "\n# TYPE " << figure.name << ' ' << figure.type << '\n';

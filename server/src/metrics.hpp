@@ -69,6 +69,10 @@ struct SessionRecord {
   std::int64_t latencyCount = 0;
   double latencySecondsMax = 0.0;
   double longestFrameWaitSeconds = 0.0; // the longest from submitting a frame's render to sending it
+  /// The longest from the first render asked after a frame (or after nothing was owed) to the
+  /// next frame sent: what a session that keeps asking waits, behind its own cancelled renders
+  /// and other sessions' frames.
+  double longestFrameGapSeconds = 0.0;
 };
 
 /// The gauges /metrics shows next to the counters, read when it is asked.

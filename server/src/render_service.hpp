@@ -1,6 +1,6 @@
 #pragma once
 // What a session asks of the renderer and what comes back, and the interface of the one that
-// renders (RenderWorker: one GL thread for the server; the controller's unit tests: a fake).
+// renders (RenderWorker: the server's render threads; the controller's unit tests: a fake).
 #include "apbr/protocol/errors.hpp"
 #include "apbr/protocol/messages.hpp"
 #include "apbr/renderer/adaptive.hpp"
@@ -58,10 +58,12 @@ struct RenderJob {
 /// pending (the other method's frames are yet to come); the session also asks for full size.
 inline bool reachesTarget(const renderer::AdaptiveFrameStats& stats) { return stats.refined && !stats.preparing; }
 
-/// What comes back: an encoded frame, "unchanged" (refined and nothing changed: no image), or
-/// the error that replaced it.
+/// What comes back: an encoded frame, "unchanged" (refined and nothing changed: no image),
+/// "cancelled" (a newer request of the session stopped it: no image, no error), or the error
+/// that replaced it.
 struct RenderResult {
   bool ok = false;
+  bool cancelled = false;
   protocol::ErrorCode errorCode = protocol::ErrorCode::Internal;
   std::string errorMessage;
   bool unchanged = false;
@@ -87,6 +89,9 @@ public:
   /// Replaces the session's pending job; `done` is called once for the job that runs, and never
   /// for one that was replaced or whose session was removed.
   virtual void submit(std::uint64_t session, RenderJob job, RenderCallback done) = 0;
+  /// Asks the session's job in progress to stop at its next slice (tile, particle set or
+  /// ensembles): its `done` then gets a result with `cancelled`. Nothing when none renders.
+  virtual void cancel(std::uint64_t session) = 0;
   virtual std::int64_t usedBytes() const = 0;  // GPU bytes charged over all sessions
   virtual std::int64_t limitBytes() const = 0; // the server's GPU budget
   /// The back end rendering ("gl", "cpu"); empty while unknown.

@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <stdexcept>
 #include <spdlog/spdlog.h>
 
 namespace apbr::server {
@@ -22,9 +23,9 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
 } // namespace
 
 RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions, renderer::BackendChoice backend,
-                           renderer::GpuPreference gpu)
-    : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)), backendChoice_(backend),
-      gpuPreference_(gpu), thread_([this] { run(); }) {}
+                           renderer::GpuPreference gpu, int workers)
+    : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)),
+      requestedWorkers_(workers), backendChoice_(backend), gpuPreference_(gpu), thread_([this] { run(); }) {}
 
 RenderWorker::~RenderWorker() { stop(); }
 
@@ -32,6 +33,8 @@ void RenderWorker::stop() {
   {
     std::lock_guard lock(mutex_);
     stopping_ = true;
+    for (auto& [id, slot] : slots_)
+      if (slot.cancel) slot.cancel->store(true); // frames in progress stop at their next slice
   }
   wake_.notify_all();
   if (thread_.joinable()) thread_.join();
@@ -47,12 +50,25 @@ std::string RenderWorker::backendName() const {
   return backendName_;
 }
 
+int RenderWorker::workerCount() const {
+  std::lock_guard lock(mutex_);
+  return workers_;
+}
+
 bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes) {
+  return addSession(session, budgetBytes, 1.0);
+}
+
+bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes, double share) {
+  if (!(share > 0.0) || !std::isfinite(share)) throw std::invalid_argument("render worker: a share must be > 0");
   std::lock_guard lock(mutex_);
   std::size_t live = 0;
   for (const auto& [id, slot] : slots_) live += slot.removed ? 0 : 1;
   if (stopping_ || live >= maxSlots_ || slots_.count(session)) return false;
-  slots_[session].budgetBytes = budgetBytes;
+  Slot& slot = slots_[session];
+  slot.budgetBytes = budgetBytes;
+  slot.share = share;
+  slot.pass = virtualTime_;
   return true;
 }
 
@@ -64,6 +80,7 @@ void RenderWorker::removeSession(std::uint64_t session) {
     it->second.removed = true;
     it->second.job.reset();
     it->second.done = nullptr;
+    if (it->second.cancel) it->second.cancel->store(true); // its frame is answered to no one
   }
   wake_.notify_all();
 }
@@ -73,25 +90,35 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
     std::lock_guard lock(mutex_);
     auto it = slots_.find(session);
     if (stopping_ || it == slots_.end() || it->second.removed) return;
-    it->second.job = std::move(job); // replaces a job not started yet: the newest request wins
-    it->second.done = std::move(done);
+    Slot& slot = it->second;
+    // A session idle until now rejoins at the current pass: time it did not use is not saved up.
+    if (!slot.job && !slot.busy) slot.pass = std::max(slot.pass, virtualTime_);
+    slot.job = std::move(job); // replaces a job not started yet: the newest request wins
+    slot.done = std::move(done);
+    if (slot.cancel) slot.cancel->store(true); // and cuts the one rendering short
   }
   wake_.notify_all();
+}
+
+void RenderWorker::cancel(std::uint64_t session) {
+  std::lock_guard lock(mutex_);
+  auto it = slots_.find(session);
+  if (it != slots_.end() && it->second.cancel) it->second.cancel->store(true);
 }
 
 RenderWorker::Taken RenderWorker::take() {
   Taken taken;
   std::unique_lock lock(mutex_);
-  // No timeout: every state change (job, removal, stop) notifies.
+  // No timeout: every state change (job, removal, stop, a job finished) notifies.
   wake_.wait(lock, [&] {
     if (stopping_) return true;
     for (const auto& [id, slot] : slots_)
-      if (slot.removed || slot.job) return true;
+      if (!slot.busy && (slot.removed || slot.job)) return true;
     return false;
   });
   for (auto it = slots_.begin(); it != slots_.end();) {
-    if (it->second.removed) {
-      taken.removed.push_back(it->first);
+    if (it->second.removed && !it->second.busy) {
+      if (it->second.gpu) taken.removed.push_back(std::move(it->second.gpu));
       it = slots_.erase(it);
     } else {
       ++it;
@@ -99,20 +126,49 @@ RenderWorker::Taken RenderWorker::take() {
   }
   taken.stop = stopping_;
   if (taken.stop) return taken;
-  // Round-robin: the first session after the last one served that has a job, wrapping.
-  auto pick = slots_.upper_bound(lastServed_);
-  for (std::size_t n = 0; n < slots_.size() && !taken.job; ++n, ++pick) {
-    if (pick == slots_.end()) pick = slots_.begin();
-    if (pick->second.job) {
-      taken.session = pick->first;
-      taken.job = std::move(pick->second.job);
-      pick->second.job.reset();
-      taken.done = std::move(pick->second.done);
-      taken.budget = pick->second.budgetBytes;
-      lastServed_ = taken.session;
+  // The waiting session with the least pass; ties to the lower id, so equal ones alternate.
+  Slot* pick = nullptr;
+  for (auto& [id, slot] : slots_) {
+    if (slot.busy || !slot.job || (pick && slot.pass >= pick->pass)) continue;
+    pick = &slot;
+    taken.session = id;
+  }
+  if (!pick) return taken;
+  taken.job = std::move(pick->job);
+  pick->job.reset();
+  taken.done = std::move(pick->done);
+  pick->done = nullptr;
+  taken.budget = pick->budgetBytes;
+  if (!pick->gpu) pick->gpu = std::make_unique<SessionGpu>();
+  taken.gpu = pick->gpu.get();
+  pick->busy = true;
+  pick->cancel = std::make_shared<std::atomic<bool>>(false);
+  taken.cancel = pick->cancel;
+  virtualTime_ = std::max(virtualTime_, pick->pass);
+  return taken;
+}
+
+bool RenderWorker::finish(const Taken& taken, double renderSeconds, std::unique_ptr<SessionGpu>& removed) {
+  bool answered = false;
+  {
+    std::lock_guard lock(mutex_);
+    auto it = slots_.find(taken.session);
+    if (it != slots_.end()) {
+      Slot& slot = it->second;
+      slot.busy = false;
+      slot.cancel.reset();
+      slot.pass += renderSeconds / slot.share;
+      if (slot.removed) {
+        // A session removed while its job ran gets no result; its GPU memory goes now.
+        removed = std::move(slot.gpu);
+        slots_.erase(it);
+      } else {
+        answered = true;
+      }
     }
   }
-  return taken;
+  wake_.notify_all(); // the slot is free: its next job, or its removal, may go on
+  return answered;
 }
 
 void RenderWorker::resolveBackend() {
@@ -166,48 +222,70 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
 }
 
 void RenderWorker::run() {
-  std::map<std::uint64_t, SessionGpu> sessions; // touched on this thread only
   try {
     resolveBackend(); // at start, so /metrics names the back end before the first frame
   } catch (const std::exception&) {
     // logged; every job fails with the reason
   }
+  // One GL context is current on this thread only; the CPU back end's renderers may run on any.
+  int workers = 1;
+  if (!context_ && contextError_.empty()) {
+    workers = requestedWorkers_ > 0 ? requestedWorkers_
+                                    : std::min(static_cast<int>(maxSlots_), kMaxAutomaticWorkers);
+    workers = std::max(workers, 1);
+  }
+  {
+    std::lock_guard lock(mutex_);
+    workers_ = workers;
+  }
+  for (int i = 1; i < workers; ++i) helpers_.emplace_back([this] { serve(); });
+  serve();
+  for (auto& helper : helpers_) helper.join();
+  {
+    // GPU objects go while the context still exists, on this (the context's) thread.
+    std::map<std::uint64_t, Slot> slots;
+    {
+      std::lock_guard lock(mutex_);
+      slots.swap(slots_);
+    }
+  }
+  context_.reset();
+}
+
+void RenderWorker::serve() {
   for (;;) {
     auto taken = take();
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
     // stays charged: the session's GPU memory is back in the server's account after this.
-    for (auto id : taken.removed) sessions.erase(id);
+    taken.removed.clear();
     if (taken.stop) break;
     if (!taken.job) continue;
 
     RenderResult result;
+    const auto start = std::chrono::steady_clock::now();
     try {
       resolveBackend(); // no context for the GL back end: every job fails with the reason
-      auto& gpu = sessions[taken.session];
-      prepare(gpu, taken.session, taken.budget, *taken.job);
-      result = render(gpu, *taken.job);
+      prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
+      result = render(*taken.gpu, *taken.job, taken.cancel);
     } catch (...) {
       const auto error = bridge::toProtocolError(std::current_exception());
+      result = RenderResult{};
       result.errorCode = error.code();
       result.errorMessage = error.what();
     }
-    {
-      // A session removed while its job ran gets no result; its GPU memory goes next round.
-      std::lock_guard lock(mutex_);
-      auto it = slots_.find(taken.session);
-      if (it == slots_.end() || it->second.removed) continue;
-    }
+    std::unique_ptr<SessionGpu> removed;
+    const bool answer = finish(taken, millisecondsSince(start) / 1000.0, removed);
+    removed.reset();
+    if (!answer) continue;
     try {
       taken.done(std::move(result));
     } catch (const std::exception& e) {
       spdlog::error("render worker: session {}: result callback failed: {}", taken.session, e.what());
     }
   }
-  sessions.clear(); // GPU objects go while the context still exists
-  context_.reset();
 }
 
-RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
+RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job, const CancelToken& cancel) {
   RenderResult result;
   renderer::AdaptiveFrameRequest request;
   request.camera = job.camera;
@@ -227,11 +305,16 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job) {
   request.sceneRevision = job.sceneRevision;
   request.playing = job.playing;
   request.upcomingSteps = job.upcomingSteps;
+  request.cancelled = [cancel] { return cancel->load(std::memory_order_relaxed); };
 
   const auto renderStart = std::chrono::steady_clock::now();
   const double now = std::chrono::duration<double>(renderStart - epoch_).count();
   const auto image = gpu.renderer->frame(request, now, &result.stats);
   result.renderMs = millisecondsSince(renderStart);
+  if (result.stats.cancelled) {
+    result.cancelled = true; // a newer request of the session answers instead
+    return result;
+  }
   result.ok = true;
   result.method = bridge::toProtocol(result.stats.method);
   result.width = image.width;

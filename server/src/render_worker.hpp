@@ -1,17 +1,35 @@
 #pragma once
-// The render worker (DESIGN.md 3): one thread that owns the back end (the GL one's GpuContext, or
-// none for the CPU back end, chosen once at start by renderer::contextForBackend) and one AdaptiveRenderer
+// The render workers (DESIGN.md 3): they own the back end (the GL one's GpuContext, or none for
+// the CPU back end, chosen once at start by renderer::contextForBackend) and one AdaptiveRenderer
 // per session, fed by at most one pending job per session (the newest request replaces an older
-// one that has not started: the newest camera wins), served round-robin across sessions. The
-// network threads only submit jobs and receive results through callbacks; they never wait on a
-// render. The worker decides nothing about what to render: the session says which view, size,
-// step and settings, the AdaptiveRenderer picks the method and the ensembles.
+// one that has not started: the newest camera wins). The network threads only submit jobs and
+// receive results through callbacks; they never wait on a render. The workers decide nothing
+// about what to render: the session says which view, size, step and settings, the
+// AdaptiveRenderer picks the method and the ensembles.
+//
+// Fairness (issue 16). A frame is cut into slices by the back end (image tiles and particle
+// sets on the CPU, ensembles on GL); between slices the frame asks whether it is cancelled, so
+// a newer request of the same session (cancel(), or a submit while it renders) stops the rest
+// of the old frame at the next slice. Across sessions:
+// - CPU back end: several workers, each rendering one session at a time on the shared oneTBB
+//   pool, so a session never waits behind another's frame while workers are free: the cores are
+//   shared by the frames in progress tile by tile (a tile is the slice), which no scheduler on
+//   top of one worker could cut finer. Why not one worker that switches sessions at a slice
+//   deadline: a frame's state lives on its call stack (the controller, the back end), so pausing
+//   it needs a thread per frame anyway, and its particle generation has no slice boundary.
+// - GL back end: one context, so one worker: a frame runs to its end (or its cancellation) and
+//   the sessions take turns frame by frame.
+// Which waiting session goes next, when sessions outnumber free workers: the one with the least
+// render time served per unit of share (stride scheduling: its pass grows by its frame's time /
+// share; a session that was idle joins at the current pass), so with equal shares a session
+// that asks for heavy frames gets as much time as the others, not more frames' worth of it.
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/backend_choice.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_memory.hpp"
 #include "render_service.hpp"
 
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <cstdint>
@@ -30,20 +48,31 @@ public:
   /// `totalBudgetBytes` is the server account's limit; `maxSessions` bounds the job slots.
   /// `backend` and `gpu` pick the back end (renderer/backend_choice.hpp), resolved on the worker
   /// thread when it starts: the CPU back end needs no GL context at all.
+  /// `workers`: threads rendering at once on the CPU back end (0: one per session up to
+  /// kMaxAutomaticWorkers); the GL back end has one whatever it says.
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions,
                renderer::BackendChoice backend = renderer::BackendChoice::Auto,
-               renderer::GpuPreference gpu = renderer::GpuPreference::Any);
-  ~RenderWorker(); // stops the thread; every session's GPU memory is freed first
+               renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0);
+  ~RenderWorker(); // stops the threads; every session's GPU memory is freed first
+
+  /// Bound of the automatic worker count: each worker is a thread (mostly asleep) and a frame in
+  /// progress; beyond this, sessions wait their turn (stride scheduling above).
+  static constexpr int kMaxAutomaticWorkers = 8;
   RenderWorker(const RenderWorker&) = delete;
   RenderWorker& operator=(const RenderWorker&) = delete;
 
-  /// Registers a session with its budget (a child account of the server's). False when the
-  /// slots are full.
+  /// Registers a session with its budget (a child account of the server's) and its share of
+  /// render time (> 0; 1 for every session today). False when the slots are full.
   bool addSession(std::uint64_t session, std::int64_t budgetBytes) override;
+  bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share);
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
   void removeSession(std::uint64_t session) override;
+  /// Replaces the pending job; a job of the session rendering now is cancelled (its callback
+  /// gets a result with `cancelled`).
   void submit(std::uint64_t session, RenderJob job, RenderCallback done) override;
-  /// Stops the thread after the job in progress; later calls do nothing.
+  /// Cancels the session's job rendering now, if any: it stops at its next slice.
+  void cancel(std::uint64_t session) override;
+  /// Cancels the jobs in progress and stops the threads; later calls do nothing.
   void stop();
 
   std::int64_t usedBytes() const override { return account_.used(); }
@@ -52,14 +81,10 @@ public:
   std::string glRenderer() const;
   /// "gl" or "cpu" once the worker has resolved its back end, empty before (or when GL failed).
   std::string backendName() const override;
+  /// Threads rendering (1 on GL; 0 until the back end is resolved).
+  int workerCount() const;
 
 private:
-  struct Slot {
-    std::int64_t budgetBytes = 0;
-    std::optional<RenderJob> job;
-    RenderCallback done;
-    bool removed = false;
-  };
   /// Declaration order is destruction order reversed: the renderer (its GPU objects) goes
   /// first, then the account that checks everything was released, then the dataset whose
   /// brick cache the renderer read.
@@ -69,35 +94,59 @@ private:
     std::unique_ptr<renderer::GpuMemoryAccount> account;
     std::unique_ptr<renderer::AdaptiveRenderer> renderer;
   };
+  using CancelToken = std::shared_ptr<std::atomic<bool>>;
+  struct Slot {
+    std::int64_t budgetBytes = 0;
+    double share = 1.0;
+    double pass = 0.0; // render seconds served / share (stride scheduling)
+    std::optional<RenderJob> job;
+    RenderCallback done;
+    bool removed = false;
+    /// A worker renders this session now: only that worker touches `gpu`, and the token is the
+    /// running job's.
+    bool busy = false;
+    CancelToken cancel;
+    std::unique_ptr<SessionGpu> gpu; // made by the first job; freed on a worker thread
+  };
 
-  /// What the worker takes from the slots in one round.
+  /// What a worker takes from the slots in one round.
   struct Taken {
     std::uint64_t session = 0;
     std::optional<RenderJob> job;
     RenderCallback done;
     std::int64_t budget = 0;
-    std::vector<std::uint64_t> removed; // sessions whose GPU memory is to be freed
+    SessionGpu* gpu = nullptr; // the slot's, while it is busy
+    CancelToken cancel;
+    std::vector<std::unique_ptr<SessionGpu>> removed; // sessions whose GPU memory is to be freed
     bool stop = false;
   };
 
   void run();
-  /// Waits for a job, a removal or stop; the job is the next session's after the last served.
+  /// One worker's loop: take, render, answer, until stop.
+  void serve();
+  /// Waits for a job of a session no other worker holds, a removal or stop; the job is the
+  /// waiting session's with the least pass.
   Taken take();
+  /// The job is done: the slot is free again, its pass advanced; the GPU memory of a session
+  /// removed meanwhile comes back to be freed. False when the session is gone (no callback).
+  bool finish(const Taken& taken, double renderSeconds, std::unique_ptr<SessionGpu>& removed);
   /// Resolves the back end once (a GL context, or none for the CPU back end); throws, with the
   /// reason, when the GL back end was asked for and no context can be made.
   void resolveBackend();
   /// Makes the session's renderer when it has none or its dataset or refinement changed.
   void prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job);
-  RenderResult render(SessionGpu& gpu, const RenderJob& job);
+  RenderResult render(SessionGpu& gpu, const RenderJob& job, const CancelToken& cancel);
 
   renderer::GpuMemoryAccount account_; // the server's total; outlives every session account
   const std::size_t maxSlots_;
   const std::chrono::steady_clock::time_point epoch_ = std::chrono::steady_clock::now();
+  const int requestedWorkers_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
-  std::uint64_t lastServed_ = 0;        // round-robin: the next job comes from the next session id
+  double virtualTime_ = 0.0;            // the pass of the job taken last: where idle sessions rejoin
   bool stopping_ = false;
+  int workers_ = 0;
   std::string glRenderer_;
   std::string backendName_;
   const renderer::BackendChoice backendChoice_;
@@ -107,7 +156,8 @@ private:
   bool backendResolved_ = false;
   std::unique_ptr<renderer::GpuContext> context_;
   std::string contextError_;
-  std::thread thread_; // last: starts after everything above exists
+  std::vector<std::thread> helpers_; // the CPU back end's workers after the first, started by run()
+  std::thread thread_;               // last: starts after everything above exists
 };
 
 } // namespace apbr::server

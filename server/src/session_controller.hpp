@@ -169,6 +169,9 @@ private:
   double fps_ = 0.0;
   std::optional<Clock::time_point> lastFrameTime_;
   std::optional<Clock::time_point> submittedAt_; // of the render in flight, for the frame wait in /metrics
+  /// The first submit since the last frame sent (or since nothing was owed): where the gap to
+  /// the next frame starts, for the longest gap in /metrics.
+  std::optional<Clock::time_point> owedSince_;
   std::optional<Clock::time_point> lastStatsTime_;
 };
 

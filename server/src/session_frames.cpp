@@ -18,6 +18,17 @@ void SessionController::requestFrame(const protocol::RequestId& id) {
     ++framesDropped_;
     state_.metrics().framesDropped.fetch_add(1);
   }
+  // The rest of a frame that can no longer answer is cut short (issue 16), so a heavy frame of
+  // an old size does not hold the renderer: a refinement of the view just replaced (it would be
+  // dropped when it came back), or any frame of another size than the session has now (but a
+  // script's, which is never dropped: protocol/README.md 8). A moving frame of the same size
+  // goes on: cancelling every one of them would show nothing while the camera moves faster than
+  // frames come.
+  if (view_.inFlight) {
+    const InFlight& flight = *view_.inFlight;
+    const bool resized = flight.fullWidth != width_ || flight.fullHeight != height_;
+    if (flight.kind == FrameKind::Still || (resized && !flight.scriptCommand)) state_.render().cancel(id_);
+  }
   submitIfReady();
 }
 
@@ -94,10 +105,13 @@ void SessionController::submit(FrameKind kind, RenderJob job) {
   flight.reduced = reduced;
   flight.mode = job.mode;
   flight.changedAt = view_.changedAt;
+  flight.fullWidth = width_;
+  flight.fullHeight = height_;
   if (script_) flight.scriptCommand = script_->current;
   view_.inFlight = flight;
   view_.on(ViewEvent::Submit);
   submittedAt_ = Clock::now();
+  if (!owedSince_) owedSince_ = submittedAt_;
   state_.render().submit(id_, std::move(job), [post = transport_.post(), this](RenderResult result) {
     // Back onto the session's strand: the renderer's thread touches nothing of the session.
     post([this, result = std::move(result)]() mutable { onRendered(std::move(result)); });
@@ -108,6 +122,12 @@ void SessionController::onRendered(RenderResult result) {
   const auto flight = std::exchange(view_.inFlight, std::nullopt);
   if (transport_.closing() || !flight) return;
   const InFlight& job = *flight;
+  if (result.cancelled) {
+    // Cut short by a newer request (requestFrame): the frame for that one answers instead.
+    ++framesDropped_;
+    state_.metrics().framesDropped.fetch_add(1);
+    return submitIfReady();
+  }
   if (!result.ok) return onFailed(job, result);
   frameRefusalSent_ = false;
   const auto& stats = result.stats;
@@ -141,6 +161,7 @@ void SessionController::onRendered(RenderResult result) {
 
 void SessionController::onFailed(const InFlight& job, const RenderResult& result) {
   view_.on(ViewEvent::Fail);
+  owedSince_.reset(); // no frame owed until the next change
   // A frame nothing fits is refused again on every step while playing: said once, until a
   // frame renders again.
   const bool budget = result.errorCode == protocol::ErrorCode::BudgetExceeded;
@@ -163,6 +184,7 @@ void SessionController::onUnchanged(const InFlight& job, const renderer::Adaptiv
   const bool owesMore = stats.preparing.has_value() || owesFullSize;
   if (job.viewSerial == view_.serial) view_.on(owesMore ? ViewEvent::BelowTarget : ViewEvent::TargetReached);
   if (!owesMore) {
+    owedSince_.reset(); // the view is at its target: nothing owed until the next change
     state_.metrics().framesUnchanged.fetch_add(1);
     continueScriptIfStill();
   }
@@ -204,7 +226,11 @@ void SessionController::sendFrame(const InFlight& job, const RenderResult& resul
   // The wait from submitting this frame's render to sending it: time behind other sessions'
   // frames included, time waiting for the client's acks not (nothing is submitted then).
   const double waitSeconds = submittedAt_ ? std::chrono::duration<double>(now - *submittedAt_).count() : 0.0;
-  state_.sessionFrame(id_, latencySeconds, waitSeconds);
+  // The gap: from the first render asked after the previous frame to this one, over cancelled
+  // and dropped renders in between; waits for the client's acks are not in it.
+  const double gapSeconds = owedSince_ ? std::chrono::duration<double>(now - *owedSince_).count() : waitSeconds;
+  owedSince_.reset();
+  state_.sessionFrame(id_, latencySeconds, waitSeconds, gapSeconds);
   view_.shownSerial = std::max(view_.shownSerial, job.viewSerial);
   if (lastFrameTime_) {
     const double interval = std::chrono::duration<double>(now - *lastFrameTime_).count();

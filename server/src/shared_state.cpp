@@ -62,13 +62,15 @@ void SharedState::sessionActive(std::uint64_t session) {
     it->second.lastMessage = std::chrono::steady_clock::now();
 }
 
-void SharedState::sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds) {
+void SharedState::sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds,
+                               double gapSeconds) {
   std::lock_guard lock(mutex_);
   const auto it = sessionRecords_.find(session);
   if (it == sessionRecords_.end()) return;
   auto& record = it->second;
   ++record.framesSent;
   record.longestFrameWaitSeconds = std::max(record.longestFrameWaitSeconds, waitSeconds);
+  record.longestFrameGapSeconds = std::max(record.longestFrameGapSeconds, gapSeconds);
   if (latencySeconds) {
     record.latencySecondsSum += *latencySeconds;
     ++record.latencyCount;

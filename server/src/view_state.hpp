@@ -44,6 +44,8 @@ struct InFlight {
   renderer::ModeRequest mode = renderer::ModeRequest::Auto;
   std::chrono::steady_clock::time_point changedAt;
   std::optional<std::int64_t> scriptCommand;
+  int fullWidth = 0; // the session's size when it was submitted: a resize makes it stale
+  int fullHeight = 0;
 };
 
 struct ViewState {

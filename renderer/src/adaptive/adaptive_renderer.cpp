@@ -238,12 +238,21 @@ struct AdaptiveRenderer::Impl {
       }
       accumulate(r, method, refinement, plan, passStats, s);
     } catch (const GpuBudgetExceeded& e) {
-      ipbrRefinement.restart();
-      if (opbrRefinement) opbrRefinement->restart();
-      lastMethod.reset();
+      forgetAccumulation();
       s.fallback = std::string("frame refused by the budget, previous image returned: ") + e.what();
       s.refused = true;
+    } catch (const FrameCancelled&) {
+      // The refinement counted ensembles the back end did not finish: the next frame restarts.
+      forgetAccumulation();
+      s.cancelled = true;
     }
+  }
+
+  /// The next frame restarts its method's accumulation (after a refused or cancelled one).
+  void forgetAccumulation() {
+    ipbrRefinement.restart();
+    if (opbrRefinement) opbrRefinement->restart();
+    lastMethod.reset();
   }
 
   /// A TF or field edit of the layers counts as a scene change, as a new sceneRevision does.
@@ -274,7 +283,8 @@ struct AdaptiveRenderer::Impl {
                                       .settings = r.render,
                                       .first = plan.accumulated - plan.ensembles,
                                       .count = plan.ensembles,
-                                      .restart = plan.restart});
+                                      .restart = plan.restart,
+                                      .cancelled = &r.cancelled});
     Image refined = backend->resolve(); // waits for the device
     std::optional<Image> previous;
     if (!plan.restart && lastMethod == method) previous = std::move(lastImage);
@@ -448,7 +458,7 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   const Method method = m.methodThisFrame(r, view, passStats, s);
   m.render(r, view, method, passStats, s);
 
-  Image image = m.currentImage(r);
+  Image image = s.cancelled ? Image{} : m.currentImage(r);
   m.report(uploadedBefore, r.step, s);
   s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   if (statsOut) *statsOut = s;

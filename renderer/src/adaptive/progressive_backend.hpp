@@ -17,6 +17,7 @@
 #include "particles/generation_plan.hpp"
 
 #include <cstdint>
+#include <exception>
 #include <functional>
 #include <vector>
 
@@ -41,6 +42,17 @@ struct EnsembleBatch {
   int first = 0;
   int count = 0;
   bool restart = false; // clear the accumulation first (a new view)
+  /// AdaptiveFrameRequest::cancelled (null or empty: never): asked between slices of the work;
+  /// when it says true the back end throws FrameCancelled, and the controller restarts the
+  /// accumulation at the next frame (what this batch added so far is not counted).
+  const std::function<bool()>* cancelled = nullptr;
+  bool cancelRequested() const { return cancelled && *cancelled && (*cancelled)(); }
+};
+
+/// Thrown by ProgressiveBackend::accumulate when the batch's cancellation said so.
+class FrameCancelled : public std::exception {
+public:
+  const char* what() const noexcept override { return "frame cancelled by a newer request"; }
 };
 
 /// Not thread-safe: the controller calls it from its frame thread only (its background threads

@@ -175,14 +175,22 @@ void describeSampling(const FrameRequest& request, cpu::FrameSetup& setup) {
 }
 
 /// I-PBR: the image in kTileSide tiles as oneTBB tasks, with the samples evaluated and skipped.
-Image castRays(const cpu::FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats) {
+Image castRays(const cpu::FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats,
+               const std::function<bool()>* cancelled) {
   Image image(width, height);
   const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
   std::atomic<std::int64_t> samples{0}, skipped{0};
+  // A tile of 256 rays is the slice a cancellation waits for; once seen, the rest are skipped.
+  std::atomic<bool> stopped{false};
+  const bool cancellable = cancelled && *cancelled;
   arena.execute([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, tilesX * tilesY, 1), [&](const tbb::blocked_range<int>& range) {
       cpu::TileCounters counters;
       for (int t = range.begin(); t < range.end(); ++t) {
+        if (cancellable && (stopped.load(std::memory_order_relaxed) || (*cancelled)())) {
+          stopped.store(true, std::memory_order_relaxed);
+          break;
+        }
         const int tx = t % tilesX, ty = t / tilesX;
         cpu::renderTile(setup, tx * kTileSide, std::min(width, (tx + 1) * kTileSide), ty * kTileSide,
                         std::min(height, (ty + 1) * kTileSide), image, counters);

@@ -7,6 +7,7 @@
 #include "cpu/resident_volume.hpp"
 
 #include <cstdint>
+#include <functional>
 #include <tbb/task_arena.h>
 #include <vector>
 
@@ -23,6 +24,9 @@ void markOccupiedCells(const FrameRequest& request, bool sampled, FrameSetup& se
 /// The grid's placement, the sample step, termination and shading, in the form the kernels take.
 void describeSampling(const FrameRequest& request, FrameSetup& setup);
 /// I-PBR: the image in tiles as oneTBB tasks in `arena`; stats get the samples evaluated and skipped.
-Image castRays(const FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats);
+/// `cancelled` (null or empty: never) is asked before each tile; once it says true the remaining
+/// tiles are skipped, and the image is incomplete: the caller asks it again and drops the image.
+Image castRays(const FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats,
+               const std::function<bool()>* cancelled = nullptr);
 
 } // namespace apbr::renderer::cpu

@@ -238,7 +238,9 @@ struct ProgressiveCpuBackend::Impl {
     FrameSetup setup;
     describe(setup, rays, batch.first, true);
     FrameStats stats;
-    add(castRays(setup, width, height, arena, stats), batch.count);
+    Image image = castRays(setup, width, height, arena, stats, batch.cancelled);
+    if (batch.cancelRequested()) throw FrameCancelled(); // the image misses tiles: not added
+    add(image, batch.count);
   }
 
   void accumulateOpbr(const EnsembleBatch& batch) {
@@ -248,8 +250,13 @@ struct ProgressiveCpuBackend::Impl {
     const PixelRays rays(batch.camera, width, height);
     FrameSetup setup;
     describe(setup, rays, batch.first, false);
-    for (int e = batch.first; e < batch.first + batch.count && !oneSetAtATime; ++e) makeSet(e);
+    // Between particle sets (each generated, then projected) is where a cancellation stops.
+    for (int e = batch.first; e < batch.first + batch.count && !oneSetAtATime; ++e) {
+      if (batch.cancelRequested()) throw FrameCancelled();
+      makeSet(e);
+    }
     if (!oneSetAtATime) {
+      if (batch.cancelRequested()) throw FrameCancelled();
       Image image;
       arena.execute([&] { image = projectParticles(setup, sets, radius, nullptr); });
       add(image, batch.count);
@@ -257,6 +264,7 @@ struct ProgressiveCpuBackend::Impl {
     }
     request.settings.ensembles = 1;
     for (int e = batch.first; e < batch.first + batch.count; ++e) {
+      if (batch.cancelRequested()) throw FrameCancelled();
       makeSet(e);
       setup.firstEnsemble = e;
       Image image;

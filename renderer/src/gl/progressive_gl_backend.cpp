@@ -58,6 +58,9 @@ void ProgressiveGlBackend::accumulate(const EnsembleBatch& batch) {
   tfBuffers.bind();
   drawEnsembles(*accumulator_, uniforms, *meshes_, batch.camera, batch.grid, base,
                 static_cast<int>(batch.layers.size()), keys, batch.first, batch.count, [&](int e) {
+                  // Between ensembles: the GL back end's slice. The accumulator then holds part
+                  // of the batch, which the controller discards by restarting the next frame.
+                  if (batch.cancelRequested()) throw FrameCancelled();
                   if (batch.method == Method::Ipbr)
                     ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator);
                   else

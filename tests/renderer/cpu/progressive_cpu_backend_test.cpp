@@ -12,9 +12,13 @@
 #include "volume_scenes.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <functional>
+#include <memory>
 #include <gtest/gtest.h>
 #include <iostream>
+#include <string>
 #include <vector>
 
 namespace apbr::renderer {
@@ -288,6 +292,69 @@ TEST(AdaptiveRendererOnCpu, OpbrOverFramesIsCpuRenderersImageOfTheSameSets) {
   EXPECT_GT(stats.particleBytes, 0);
   EXPECT_LE(maxDifference(image, cpuRendererImage(scene, {}, Method::Opbr, IpbrEstimator::Stochastic, 8)), kRounding);
 }
+
+/// A predicate that says "cancelled" from its `after`-th call on (0: at once), counting calls
+/// from any of the back end's threads.
+struct CancelAfter {
+  explicit CancelAfter(int after) : calls(std::make_shared<std::atomic<int>>(0)), after(after) {}
+  std::function<bool()> predicate() const {
+    return [calls = calls, after = after] { return calls->fetch_add(1) >= after; };
+  }
+  std::shared_ptr<std::atomic<int>> calls;
+  int after;
+};
+
+class AdaptiveRendererCancelOnCpu : public ::testing::TestWithParam<ModeRequest> {};
+
+TEST_P(AdaptiveRendererCancelOnCpu, ACancelledFrameReturnsNoImageAndTheNextFrameRestartsTheAccumulation) {
+  TwoFieldScene scene;
+  GpuMemoryAccount account("adaptive", std::int64_t{256} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  AdaptiveFrameRequest r = controllerRequest(scene, GetParam(), IpbrEstimator::Stochastic, false);
+  const Method method = GetParam() == ModeRequest::Opbr ? Method::Opbr : Method::Ipbr;
+  AdaptiveFrameStats stats;
+  refine(renderer, r, method, stats); // the bricks or sets resident, 8 ensembles accumulated
+  // A new view (its accumulation restarts), cut short at its second slice.
+  r.camera.eye += glm::dvec3(0.5, 0.0, 0.0);
+  const CancelAfter cancel(1);
+  r.cancelled = cancel.predicate();
+  const Image cut = renderer.frame(r, 10.0, &stats);
+  EXPECT_TRUE(stats.cancelled);
+  EXPECT_EQ(cut.width, 0) << "a cancelled frame returns no image";
+  EXPECT_TRUE(cut.rgba.empty());
+  EXPECT_GE(cancel.calls->load(), 2) << "asked between slices, not only before the frame";
+  EXPECT_LE(stats.used, stats.budget);
+  // Without the cancellation the view refines to what a renderer that was never cut renders.
+  r.cancelled = nullptr;
+  const Image resumed = refine(renderer, r, method, stats);
+  EXPECT_FALSE(stats.cancelled);
+  ASSERT_EQ(stats.ensembles, 8) << "the cut frame's ensembles are not counted";
+  AdaptiveRenderer fresh(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  AdaptiveFrameStats freshStats;
+  const Image expected = refine(fresh, r, method, freshStats);
+  EXPECT_LE(maxDifference(resumed, expected), kRounding);
+}
+
+TEST_P(AdaptiveRendererCancelOnCpu, APredicateThatStaysFalseChangesNothing) {
+  TwoFieldScene scene;
+  GpuMemoryAccount account("adaptive", std::int64_t{256} << 20);
+  AdaptiveRenderer asked(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  AdaptiveRenderer plain(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
+  AdaptiveFrameRequest r = controllerRequest(scene, GetParam(), IpbrEstimator::Stochastic, false);
+  const Method method = GetParam() == ModeRequest::Opbr ? Method::Opbr : Method::Ipbr;
+  AdaptiveFrameStats stats;
+  const Image expected = refine(plain, r, method, stats);
+  const CancelAfter never(1 << 30);
+  r.cancelled = never.predicate();
+  const Image image = refine(asked, r, method, stats);
+  EXPECT_GT(never.calls->load(), 0);
+  EXPECT_EQ(maxDifference(image, expected), 0.0);
+}
+
+INSTANTIATE_TEST_SUITE_P(Methods, AdaptiveRendererCancelOnCpu, ::testing::Values(ModeRequest::Ipbr, ModeRequest::Opbr),
+                         [](const ::testing::TestParamInfo<ModeRequest>& info) {
+                           return info.param == ModeRequest::Opbr ? std::string("Opbr") : std::string("Ipbr");
+                         });
 
 } // namespace
 } // namespace apbr::renderer

@@ -16,6 +16,7 @@
 #include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <memory>
 #include <random>
 #include <thread>
 
@@ -263,6 +264,40 @@ TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
     renderer.frame(moved, now += 0.1, &stats);
     EXPECT_FALSE(stats.unchanged);
     EXPECT_EQ(stats.ensembles, 1) << "a moved camera restarts";
+  }
+}
+
+TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestarts) {
+  REQUIRE_GPU();
+  GpuContext context;
+  AdaptiveScene scene;
+  GpuMemoryAccount account("cancel", std::int64_t{64} << 20);
+  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  double now = 0.0;
+  for (ModeRequest mode : {ModeRequest::Ipbr, ModeRequest::Opbr}) {
+    AdaptiveFrameRequest r = request(scene, kZoomedIn, mode);
+    r.camera.eye.x += mode == ModeRequest::Ipbr ? 2.0 : 3.0; // a new view: the accumulation restarts
+    AdaptiveFrameStats stats;
+    Image first;
+    for (int frames = 0; stats.method != (mode == ModeRequest::Ipbr ? Method::Ipbr : Method::Opbr) || frames == 0;
+         ++frames) {
+      first = renderer.frame(r, now += 0.1, &stats); // a forced I-PBR view shows O-PBR until its bricks are in
+      ASSERT_LT(frames, 20);
+    }
+    ASSERT_EQ(stats.ensembles, 1);
+    // The next frame adds 2 ensembles; the predicate lets the first through and stops the second.
+    auto calls = std::make_shared<std::atomic<int>>(0);
+    r.cancelled = [calls] { return calls->fetch_add(1) >= 1; };
+    const Image cut = renderer.frame(r, now += 0.1, &stats);
+    EXPECT_TRUE(stats.cancelled);
+    EXPECT_EQ(cut.width, 0);
+    EXPECT_EQ(calls->load(), 2) << "asked before each ensemble";
+    EXPECT_LE(stats.used, stats.budget);
+    r.cancelled = nullptr;
+    const Image restarted = renderer.frame(r, now += 0.1, &stats);
+    EXPECT_FALSE(stats.cancelled);
+    EXPECT_EQ(stats.ensembles, 1) << "the cut frame's ensemble is not counted: the view restarts";
+    EXPECT_EQ(restarted.rgba, first.rgba) << "the same first ensemble, nothing of the cut frame in it";
   }
 }
 

@@ -339,5 +339,40 @@ TEST_F(ControllerTest, StatsCountFramesAndSayWhenTheViewIsStill) {
   EXPECT_EQ(state->metrics().framesSent.load(), 2);
 }
 
+TEST_F(ControllerTest, AResizeWhileAFrameRendersCancelsItAndTheNewSizeRendersNext) {
+  openTiny();
+  ASSERT_TRUE(render.pending());
+  send(R"({"type":"resize","id":90,"viewport":{"width":64,"height":48}})");
+  EXPECT_EQ(render.cancels, 1) << "a frame of the old size cannot answer the resize";
+  ASSERT_EQ(render.jobs.size(), 1u) << "one job in flight per session";
+  RenderResult cancelled;
+  cancelled.cancelled = true;
+  render.complete(std::move(cancelled));
+  ASSERT_EQ(transport.runPosted(), 1);
+  EXPECT_TRUE(transport.frames().empty()) << "a cancelled render sends nothing";
+  EXPECT_TRUE(transport.payloads<protocol::ErrorReply>().empty()) << "and is no error";
+  ASSERT_EQ(render.jobs.size(), 2u);
+  EXPECT_EQ(render.jobs.back().fullWidth, 64);
+  EXPECT_EQ(state->metrics().framesDropped.load(), 1);
+  complete(false);
+  ASSERT_EQ(transport.frames().size(), 1u);
+  EXPECT_EQ(transport.frames()[0].requestId, protocol::RequestId(std::int64_t{90}));
+}
+
+TEST_F(ControllerTest, AViewChangeCancelsARefinementOfTheOldViewButNotAMovingFrame) {
+  openTiny();
+  send(cameraMessage(91, 31.0)); // the moving frame in flight has the session's size: it goes on
+  EXPECT_EQ(render.cancels, 0);
+  complete(false);
+  send(R"({"type":"ack","frame":1})");
+  ASSERT_TRUE(render.pending()); // the change, as a moving frame
+  complete(false);
+  send(R"({"type":"ack","frame":2})");
+  ASSERT_TRUE(render.pending());
+  ASSERT_EQ(controller->view().inFlight->kind, FrameKind::Still);
+  send(cameraMessage(92, 32.0)); // a refinement of a replaced view would be dropped: cut short
+  EXPECT_EQ(render.cancels, 1);
+}
+
 } // namespace
 } // namespace apbr::server::test

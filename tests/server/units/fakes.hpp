@@ -140,6 +140,7 @@ public:
     jobs.push_back(std::move(job));
     done_ = std::move(done);
   }
+  void cancel(std::uint64_t) override { ++cancels; }
   std::int64_t usedBytes() const override { return 5; }
   std::int64_t limitBytes() const override { return 1000; }
 
@@ -153,6 +154,7 @@ public:
 
   std::vector<RenderJob> jobs;
   std::map<std::uint64_t, std::int64_t> budgets;
+  int cancels = 0; // cancel() calls
 
 private:
   RenderCallback done_;

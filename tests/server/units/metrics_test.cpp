@@ -63,6 +63,7 @@ TEST(MetricsText, TheSessionListHasOneLabelledSampleEachWithTheAddressEscaped) {
   first.latencySecondsSum = 0.5;
   first.latencyCount = 2;
   first.longestFrameWaitSeconds = 1.25;
+  first.longestFrameGapSeconds = 2.5;
   SessionRecord forged;
   forged.id = 4;
   forged.address = "a\"}\nx";
@@ -73,6 +74,7 @@ TEST(MetricsText, TheSessionListHasOneLabelledSampleEachWithTheAddressEscaped) {
   EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"3\",address=\"10.0.0.1\"} 512"));
   EXPECT_TRUE(hasLine(text, "apbr_session_frame_latency_seconds_count{session=\"3\",address=\"10.0.0.1\"} 2"));
   EXPECT_TRUE(hasLine(text, "apbr_session_longest_frame_wait_seconds{session=\"3\",address=\"10.0.0.1\"} 1.25"));
+  EXPECT_TRUE(hasLine(text, "apbr_session_longest_frame_gap_seconds{session=\"3\",address=\"10.0.0.1\"} 2.5"));
   // A quote and a newline in an address (X-Forwarded-For) cannot end the label or the line.
   EXPECT_TRUE(hasLine(text, "apbr_session_budget_bytes{session=\"4\",address=\"a\\\"}\\\\nx\"} 0")) << text;
 }

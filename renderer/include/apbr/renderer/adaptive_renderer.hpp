@@ -18,6 +18,7 @@
 #include "apbr/renderer/particle_cache.hpp"
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -87,12 +88,19 @@ struct AdaptiveFrameRequest {
   /// ahead; further entries are ignored), so a later frame for one of them finds its sets ready.
   /// Steps outside the dataset are ignored. An empty list: no prefetch.
   std::vector<std::int64_t> upcomingSteps;
+  /// Preemption: asked between slices of the frame's work (the CPU back end between image
+  /// tiles and particle sets, the GL back end between ensembles); once it returns true the frame
+  /// stops there and returns no image (stats.cancelled). It must be cheap, callable from any of
+  /// the back end's threads, and stay true once true. The accumulation restarts at the next
+  /// frame, so a cancelled frame leaves nothing half-added. Empty: never cancelled.
+  std::function<bool()> cancelled;
 };
 
 struct AdaptiveFrameStats {
   Method method = Method::Opbr;        // what rendered this frame's image
   Backend backend = Backend::Gl;       // the back end the controller drives (Gl or Cpu)
   bool unchanged = false;              // refinement done and nothing changed: no work, same image
+  bool cancelled = false;              // request.cancelled stopped the frame: no image came back
   int ensemblesThisFrame = 0;
   int ensembles = 0;                   // accumulated in the image
   bool refined = false;                // the refinement target is reached
@@ -160,7 +168,8 @@ public:
   /// Renders (or, when refined and unchanged, returns again) the frame at time `now` (seconds,
   /// any monotonic clock, never decreasing). Always returns an image: a refused allocation falls
   /// back (O-PBR, the other method's data freed) and says so in stats.fallback; where nothing
-  /// fits at all, the previous image (or the background) comes back with the reason. Throws
+  /// fits at all, the previous image (or the background) comes back with the reason. A frame
+  /// that request.cancelled stopped returns an empty image (0 x 0) and stats.cancelled. Throws
   /// RequestError for an invalid request, DataError for unreadable bricks.
   Image frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* stats = nullptr);
 

@@ -1,0 +1,121 @@
+// Fair rendering between sessions (issue 16, server/src/render_worker.hpp): one session's large
+// frame does not stall another's frames, and a resize cuts the rest of a frame of the old size
+// short. The bounds are the large frame's own render time measured in the same test, never a
+// wall-clock figure.
+//
+// CPU back end only: there the sessions render at once on the thread pool. The GL back end has
+// one context and so one worker, on which frames take turns whole; on llvmpipe a frame of the
+// largest size would also take minutes. Its cancellation between ensembles is tested in
+// tests/renderer/gl.
+#include "server_fixture.hpp"
+
+#include <atomic>
+#include <iostream>
+#include <string>
+#include <thread>
+
+namespace apbr::test {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+/// A size inside the fixture's 128 MiB session budget (20 bytes a pixel of accumulation on the
+/// CPU back end, 80 MiB here): the 2048x2048 resize the issue measured.
+constexpr int kLargeSide = 2048;
+
+/// A session's sample of a per-session figure in /metrics ("name{session="id",...} value");
+/// -1 when there is none.
+double sessionMetric(const std::string& body, const std::string& name, const std::string& session) {
+  const auto at = body.find("\n" + name + "{session=\"" + session + "\",");
+  if (at == std::string::npos) return -1.0;
+  const auto value = body.find("} ", at);
+  if (value == std::string::npos) return -1.0;
+  return std::stod(body.substr(value + 2));
+}
+
+/// hello and open; the session's id from the welcome.
+std::string openSession(WsClient& client) {
+  client.send(kHello);
+  const auto welcome = client.readText("welcome");
+  if (!welcome || !client.readText("datasets")) return {};
+  client.send(kOpen);
+  if (!client.readText("opened")) return {};
+  return welcome->at("session").get<std::string>();
+}
+
+std::string resizeMessage(int side) {
+  return R"({"type":"resize","id":"size)" + std::to_string(side) + R"(","viewport":{"width":)" +
+         std::to_string(side) + R"(,"height":)" + std::to_string(side) + "}}";
+}
+
+bool anyFrame(const DecodedImage&) { return true; }
+
+class FairnessTest : public ServerFixture {};
+
+TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
+  WsClient large(port()), small(port());
+  const std::string largeId = openSession(large), smallId = openSession(small);
+  ASSERT_FALSE(largeId.empty());
+  ASSERT_FALSE(smallId.empty());
+  ASSERT_TRUE(readFramesUntil(large, anyFrame));
+  ASSERT_TRUE(readFramesUntil(small, anyFrame));
+
+  // The small session orbits (a camera message, then the next frame) until the large one has
+  // its full-size frame.
+  std::atomic<bool> stop{false};
+  std::atomic<int> smallFrames{0};
+  std::thread orbit([&] {
+    for (int i = 0; !stop.load(); ++i) {
+      small.send(R"({"type":"camera","eye":[)" + std::to_string(40 + i % 8) + R"(,-30,30],"target":[12,6,6],"up":[0,0,1]})");
+      if (!readFramesUntil(small, anyFrame, 1)) return;
+      ++smallFrames;
+    }
+  });
+  large.send(resizeMessage(kLargeSide));
+  const auto full = readFramesUntil(large, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+  stop = true;
+  orbit.join();
+  ASSERT_TRUE(full) << "the large session still gets its frame";
+  EXPECT_EQ(full->height, kLargeSide);
+  const double largeSeconds = full->header.renderMs / 1000.0;
+
+  const auto body = httpGet(port(), "/metrics").body;
+  const double smallGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", smallId);
+  const double largeGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", largeId);
+  std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds << " s render; small session: "
+            << smallFrames.load() << " frames meanwhile, longest gap " << smallGap << " s; large session's gap "
+            << largeGap << " s\n";
+  ASSERT_GE(smallGap, 0.0) << body;
+  EXPECT_GE(largeGap, largeSeconds) << "the large session's gap includes its large frame";
+  EXPECT_GE(smallFrames.load(), 2) << "the small session kept getting frames during the large one";
+  // Behind one worker the small session waited for each of the large session's frames whole;
+  // sharing the cores tile by tile, its gap is a small part of one.
+  EXPECT_LT(smallGap, 0.5 * largeSeconds);
+}
+
+TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
+  WsClient client(port());
+  ASSERT_FALSE(openSession(client).empty());
+  ASSERT_TRUE(readFramesUntil(client, anyFrame));
+  client.send(resizeMessage(kLargeSide));
+  const auto full = readFramesUntil(client, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+  ASSERT_TRUE(full);
+  const double largeSeconds = full->header.renderMs / 1000.0;
+  // The refinement of the large size is rendering now; the resize back cancels it.
+  const double droppedBefore = metric(httpGet(port(), "/metrics").body, "apbr_frames_dropped_total");
+  const auto resized = Clock::now();
+  client.send(resizeMessage(48));
+  const auto back = readFramesUntil(client, [](const DecodedImage& f) { return f.header.width <= 48; }, 16);
+  const double waited = std::chrono::duration<double>(Clock::now() - resized).count();
+  ASSERT_TRUE(back);
+  const double droppedAfter = metric(httpGet(port(), "/metrics").body, "apbr_frames_dropped_total");
+  std::cout << "  large frame " << largeSeconds << " s; the resize back answered after " << waited << " s\n";
+  EXPECT_GT(droppedAfter, droppedBefore) << "the large refinement was cancelled, not sent";
+  EXPECT_LT(waited, 0.5 * largeSeconds);
+}
+
+INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend),
+                         [](const ::testing::TestParamInfo<ServerBackend>& info) { return info.param.name; });
+
+} // namespace
+} // namespace apbr::test

@@ -9,6 +9,7 @@
 // tests/renderer/gl.
 #include "server_fixture.hpp"
 
+#include <algorithm>
 #include <atomic>
 #include <iostream>
 #include <string>
@@ -60,14 +61,24 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
   ASSERT_TRUE(readFramesUntil(large, anyFrame));
   ASSERT_TRUE(readFramesUntil(small, anyFrame));
 
-  // The small session orbits (a camera message, then the next frame) until the large one has
-  // its full-size frame.
-  std::atomic<bool> stop{false};
+  // The small session orbits (a camera message, then the next frame, 50 a second at most: a
+  // camera and an ack each stay well inside the 240 messages a second of the rate limit) until
+  // the large one has its full-size frame. The client's own longest gap is measured too.
+  std::atomic<bool> stop{false}, orbitFailed{false};
   std::atomic<int> smallFrames{0};
+  double clientGap = 0.0;
   std::thread orbit([&] {
+    auto last = Clock::now();
     for (int i = 0; !stop.load(); ++i) {
+      std::this_thread::sleep_for(20ms);
       small.send(R"({"type":"camera","eye":[)" + std::to_string(40 + i % 8) + R"(,-30,30],"target":[12,6,6],"up":[0,0,1]})");
-      if (!readFramesUntil(small, anyFrame, 1)) return;
+      if (!readFramesUntil(small, anyFrame, 1)) {
+        orbitFailed = true;
+        return;
+      }
+      const auto now = Clock::now();
+      clientGap = std::max(clientGap, std::chrono::duration<double>(now - last).count());
+      last = now;
       ++smallFrames;
     }
   });
@@ -83,14 +94,16 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
   const double smallGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", smallId);
   const double largeGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", largeId);
   std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds << " s render; small session: "
-            << smallFrames.load() << " frames meanwhile, longest gap " << smallGap << " s; large session's gap "
-            << largeGap << " s\n";
+            << smallFrames.load() << " frames meanwhile, longest gap " << smallGap << " s (" << clientGap
+            << " s at the client); large session's gap " << largeGap << " s\n";
+  ASSERT_FALSE(orbitFailed) << "the small session kept asking and getting frames until the large frame came";
   ASSERT_GE(smallGap, 0.0) << body;
   EXPECT_GE(largeGap, largeSeconds) << "the large session's gap includes its large frame";
   EXPECT_GE(smallFrames.load(), 2) << "the small session kept getting frames during the large one";
   // Behind one worker the small session waited for each of the large session's frames whole;
   // sharing the cores tile by tile, its gap is a small part of one.
   EXPECT_LT(smallGap, 0.5 * largeSeconds);
+  EXPECT_LT(clientGap, 0.5 * largeSeconds);
 }
 
 TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
@@ -115,7 +128,7 @@ TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend),
-                         [](const ::testing::TestParamInfo<ServerBackend>& info) { return info.param.name; });
+                         [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
 
 } // namespace
 } // namespace apbr::test

@@ -225,10 +225,11 @@ AdaptiveFrameRequest controllerRequest(const TwoFieldScene& scene, ModeRequest m
 
 /// Frames of one still view until `method` reaches the refinement's target (a forced I-PBR view
 /// shows O-PBR frames while its bricks are built, uploadsPerFrame a frame).
-Image refine(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, Method method, AdaptiveFrameStats& stats) {
+Image refine(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, Method method, AdaptiveFrameStats& stats,
+             double start = 0.0) {
   Image image;
   for (int frame = 0; frame < 64; ++frame) {
-    image = renderer.frame(r, 0.1 * frame, &stats);
+    image = renderer.frame(r, start + 0.1 * frame, &stats);
     EXPECT_EQ(stats.backend, Backend::Cpu);
     EXPECT_TRUE(stats.fallback.empty()) << stats.fallback;
     if (stats.refined && stats.method == method) break;
@@ -296,9 +297,9 @@ TEST(AdaptiveRendererOnCpu, OpbrOverFramesIsCpuRenderersImageOfTheSameSets) {
 /// A predicate that says "cancelled" from its `after`-th call on (0: at once), counting calls
 /// from any of the back end's threads.
 struct CancelAfter {
-  explicit CancelAfter(int after) : calls(std::make_shared<std::atomic<int>>(0)), after(after) {}
+  explicit CancelAfter(int from) : calls(std::make_shared<std::atomic<int>>(0)), after(from) {}
   std::function<bool()> predicate() const {
-    return [calls = calls, after = after] { return calls->fetch_add(1) >= after; };
+    return [counter = calls, from = after] { return counter->fetch_add(1) >= from; };
   }
   std::shared_ptr<std::atomic<int>> calls;
   int after;
@@ -326,7 +327,7 @@ TEST_P(AdaptiveRendererCancelOnCpu, ACancelledFrameReturnsNoImageAndTheNextFrame
   EXPECT_LE(stats.used, stats.budget);
   // Without the cancellation the view refines to what a renderer that was never cut renders.
   r.cancelled = nullptr;
-  const Image resumed = refine(renderer, r, method, stats);
+  const Image resumed = refine(renderer, r, method, stats, 20.0);
   EXPECT_FALSE(stats.cancelled);
   ASSERT_EQ(stats.ensembles, 8) << "the cut frame's ensembles are not counted";
   AdaptiveRenderer fresh(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(8));
@@ -352,8 +353,8 @@ TEST_P(AdaptiveRendererCancelOnCpu, APredicateThatStaysFalseChangesNothing) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Methods, AdaptiveRendererCancelOnCpu, ::testing::Values(ModeRequest::Ipbr, ModeRequest::Opbr),
-                         [](const ::testing::TestParamInfo<ModeRequest>& info) {
-                           return info.param == ModeRequest::Opbr ? std::string("Opbr") : std::string("Ipbr");
+                         [](const ::testing::TestParamInfo<ModeRequest>& param) {
+                           return param.param == ModeRequest::Opbr ? std::string("Opbr") : std::string("Ipbr");
                          });
 
 } // namespace

@@ -38,6 +38,8 @@ trap 'stop_server; rm -rf "$work"' EXIT
 mkdir -p "$work/roots"
 "$apbr" synth --out "$work/roots/flow.zarr" --dims 96,48,48 --steps 2 >/dev/null
 
+cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; } # utime + stime
+rss_kib() { awk '/^VmRSS:/ {print $2}' "/proc/$1/status"; }
 ticks="$(getconf CLK_TCK)"
 
 # Starts "$server" with the given extra options; sets server_pid and port.
@@ -88,8 +90,6 @@ PY
   echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
   exit 0
 fi
-cpu_ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; } # utime + stime
-rss_kib() { awk '/^VmRSS:/ {print $2}' "/proc/$1/status"; }
 
 echo "date: $(date -u '+%Y-%m-%d %H:%M UTC'); host: $(nproc) cores; load average: $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "frames: 128x128 (the load-*.json mix), ${duration} s per level; server: --gpu-budget-mb 2048 --session-budget-mb 32 --max-sessions 64"

@@ -9,8 +9,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <stdexcept>
 #include <spdlog/spdlog.h>
+#include <stdexcept>
 
 namespace apbr::server {
 
@@ -230,8 +230,7 @@ void RenderWorker::run() {
   // One GL context is current on this thread only; the CPU back end's renderers may run on any.
   int workers = 1;
   if (!context_ && contextError_.empty()) {
-    workers = requestedWorkers_ > 0 ? requestedWorkers_
-                                    : std::min(static_cast<int>(maxSlots_), kMaxAutomaticWorkers);
+    workers = requestedWorkers_ > 0 ? requestedWorkers_ : std::min(static_cast<int>(maxSlots_), kMaxAutomaticWorkers);
     workers = std::max(workers, 1);
   }
   {

@@ -55,8 +55,7 @@ public:
   void sessionActive(std::uint64_t session);
   /// An admitted session sent a frame: the latency when it is the first showing a change, and
   /// the wait from submitting its render to sending it.
-  void sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds,
-                    double gapSeconds);
+  void sessionFrame(std::uint64_t session, std::optional<double> latencySeconds, double waitSeconds, double gapSeconds);
 
   std::string metricsText();
 

@@ -45,8 +45,8 @@ std::string openSession(WsClient& client) {
 }
 
 std::string resizeMessage(int side) {
-  return R"({"type":"resize","id":"size)" + std::to_string(side) + R"(","viewport":{"width":)" +
-         std::to_string(side) + R"(,"height":)" + std::to_string(side) + "}}";
+  return R"({"type":"resize","id":"size)" + std::to_string(side) + R"(","viewport":{"width":)" + std::to_string(side) +
+         R"(,"height":)" + std::to_string(side) + "}}";
 }
 
 bool anyFrame(const DecodedImage&) { return true; }
@@ -71,7 +71,8 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
     auto last = Clock::now();
     for (int i = 0; !stop.load(); ++i) {
       std::this_thread::sleep_for(20ms);
-      small.send(R"({"type":"camera","eye":[)" + std::to_string(40 + i % 8) + R"(,-30,30],"target":[12,6,6],"up":[0,0,1]})");
+      small.send(R"({"type":"camera","eye":[)" + std::to_string(40 + i % 8) +
+                 R"(,-30,30],"target":[12,6,6],"up":[0,0,1]})");
       if (!readFramesUntil(small, anyFrame, 1)) {
         orbitFailed = true;
         return;
@@ -83,7 +84,8 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
     }
   });
   large.send(resizeMessage(kLargeSide));
-  const auto full = readFramesUntil(large, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+  const auto full = readFramesUntil(
+      large, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
   stop = true;
   orbit.join();
   ASSERT_TRUE(full) << "the large session still gets its frame";
@@ -93,9 +95,9 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
   const auto body = httpGet(port(), "/metrics").body;
   const double smallGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", smallId);
   const double largeGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", largeId);
-  std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds << " s render; small session: "
-            << smallFrames.load() << " frames meanwhile, longest gap " << smallGap << " s (" << clientGap
-            << " s at the client); large session's gap " << largeGap << " s\n";
+  std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds
+            << " s render; small session: " << smallFrames.load() << " frames meanwhile, longest gap " << smallGap
+            << " s (" << clientGap << " s at the client); large session's gap " << largeGap << " s\n";
   ASSERT_FALSE(orbitFailed) << "the small session kept asking and getting frames until the large frame came";
   ASSERT_GE(smallGap, 0.0) << body;
   EXPECT_GE(largeGap, largeSeconds) << "the large session's gap includes its large frame";
@@ -111,14 +113,16 @@ TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
   ASSERT_FALSE(openSession(client).empty());
   ASSERT_TRUE(readFramesUntil(client, anyFrame));
   client.send(resizeMessage(kLargeSide));
-  const auto full = readFramesUntil(client, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+  const auto full = readFramesUntil(
+      client, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
   ASSERT_TRUE(full);
   const double largeSeconds = full->header.renderMs / 1000.0;
   // The refinement of the large size is rendering now; the resize back cancels it.
   const double droppedBefore = metric(httpGet(port(), "/metrics").body, "apbr_frames_dropped_total");
   const auto resized = Clock::now();
   client.send(resizeMessage(48));
-  const auto back = readFramesUntil(client, [](const DecodedImage& f) { return f.header.width <= 48; }, 16);
+  const auto back = readFramesUntil(
+      client, [](const DecodedImage& f) { return f.header.width <= 48; }, 16);
   const double waited = std::chrono::duration<double>(Clock::now() - resized).count();
   ASSERT_TRUE(back);
   const double droppedAfter = metric(httpGet(port(), "/metrics").body, "apbr_frames_dropped_total");

@@ -15,9 +15,9 @@
 #include <atomic>
 #include <cmath>
 #include <functional>
-#include <memory>
 #include <gtest/gtest.h>
 #include <iostream>
+#include <memory>
 #include <string>
 #include <vector>
 

@@ -46,6 +46,8 @@ protocol::SwitchReason toProtocol(renderer::SwitchReason reason) {
     return protocol::SwitchReason::Fits;
   case renderer::SwitchReason::DoesNotFit:
     return protocol::SwitchReason::DoesNotFit;
+  case renderer::SwitchReason::Faster:
+    return protocol::SwitchReason::Faster;
   case renderer::SwitchReason::Forced:
     break;
   }
@@ -85,6 +87,8 @@ void fillStats(const renderer::AdaptiveFrameStats& s, std::int64_t switchFrame, 
   stats.particleCacheHits = s.particleCacheHits;
   stats.particleCacheMisses = s.particleCacheMisses;
   if (!s.fallback.empty()) stats.fallback = s.fallback;
+  stats.choice = protocol::MethodChoice{toProtocol(s.choice.method), toProtocol(s.choice.reason),
+                                        s.choice.predicted.opbr, s.choice.predicted.ipbr};
   // The newest completed switch; a pending one shows in pending_switch.
   if (s.lastSwitch && s.lastSwitch->outcome == renderer::SwitchOutcome::Completed) {
     const auto& record = *s.lastSwitch;

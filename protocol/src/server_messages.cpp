@@ -259,11 +259,25 @@ RendererSwitch readSwitch(const Value& value) {
   return change;
 }
 
+MethodChoice readChoice(const Value& value) {
+  const Object object = value.object();
+  object.checkKeys({"method", "reason", "predicted_seconds"});
+  MethodChoice choice;
+  choice.method = object.at("method").enumeration(detail::kRenderMethods);
+  choice.reason = object.at("reason").enumeration(detail::kSwitchReasons);
+  const Object predicted = object.at("predicted_seconds").object();
+  predicted.checkKeys({"opbr", "ipbr"});
+  const auto seconds = [](const Value& v) { return v.number(detail::kNonNegative); };
+  choice.opbrSeconds = readNullable<double>(predicted.at("opbr"), seconds);
+  choice.ipbrSeconds = readNullable<double>(predicted.at("ipbr"), seconds);
+  return choice;
+}
+
 Stats readStats(const Object& object) {
   object.checkKeys({"renderer", "backend", "mode", "pending_switch", "budget_bytes", "used_bytes", "s_d_bytes", "s_gpu_bytes",
                     "particle_bytes", "brick_bytes", "device_free_bytes", "fps", "latency_ms", "ensembles", "step",
                     "still", "frames_sent", "frames_dropped", "last_switch", "switches", "cache_hits", "cache_misses",
-                    "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback"},
+                    "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback", "choice"},
                    kEnvelope);
   const auto method = [](const Value& v) { return v.enumeration(detail::kRenderMethods); };
   Stats stats;
@@ -294,6 +308,8 @@ Stats readStats(const Object& object) {
   stats.particleCacheMisses = readCount(object.at("particle_cache_misses"));
   stats.stepsSkipped = readCount(object.at("steps_skipped"));
   stats.fallback = readNullable<std::string>(object.at("fallback"), [](const Value& v) { return v.string(0, kMaxTextLength); });
+  // A later addition (README 6.4): optional, so that stats from a server before it still parse.
+  if (const auto choice = object.find("choice")) stats.choice = readNullable<MethodChoice>(*choice, readChoice);
   return stats;
 }
 
@@ -334,6 +350,17 @@ void write(const Stats& stats, Json& out) {
   out["particle_cache_misses"] = stats.particleCacheMisses;
   out["steps_skipped"] = stats.stepsSkipped;
   out["fallback"] = writeNullable(stats.fallback, [](const std::string& text) { return Json(text); });
+  out["choice"] = writeNullable(stats.choice, [](const MethodChoice& c) {
+    Json choice = Json::object();
+    choice["method"] = wireName(c.method);
+    choice["reason"] = wireName(c.reason);
+    const auto seconds = [](double s) { return detail::finiteNumber(s, "stats.choice.predicted_seconds"); };
+    Json predicted = Json::object();
+    predicted["opbr"] = writeNullable(c.opbrSeconds, seconds);
+    predicted["ipbr"] = writeNullable(c.ipbrSeconds, seconds);
+    choice["predicted_seconds"] = std::move(predicted);
+    return choice;
+  });
 }
 
 // ----- histogram, error, pong, script_done

@@ -29,8 +29,10 @@ inline constexpr std::array<EnumEntry<FieldType>, 4> kFieldTypes{{{"uint8", Fiel
                                                                    {"uint16", FieldType::UInt16},
                                                                    {"int16", FieldType::Int16},
                                                                    {"float32", FieldType::Float32}}};
-inline constexpr std::array<EnumEntry<SwitchReason>, 3> kSwitchReasons{
-    {{"fits", SwitchReason::Fits}, {"does_not_fit", SwitchReason::DoesNotFit}, {"forced", SwitchReason::Forced}}};
+inline constexpr std::array<EnumEntry<SwitchReason>, 4> kSwitchReasons{{{"fits", SwitchReason::Fits},
+                                                                        {"does_not_fit", SwitchReason::DoesNotFit},
+                                                                        {"forced", SwitchReason::Forced},
+                                                                        {"faster", SwitchReason::Faster}}};
 inline constexpr std::array<EnumEntry<ScriptStatus>, 3> kScriptStatuses{{{"completed", ScriptStatus::Completed},
                                                                           {"cancelled", ScriptStatus::Cancelled},
                                                                           {"failed", ScriptStatus::Failed}}};

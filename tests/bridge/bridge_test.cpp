@@ -136,6 +136,7 @@ TEST(BridgeRender, ModesEstimatorsMethodsAndReasonsMapOneToOne) {
   EXPECT_EQ(toProtocol(renderer::SwitchReason::Fits), protocol::SwitchReason::Fits);
   EXPECT_EQ(toProtocol(renderer::SwitchReason::DoesNotFit), protocol::SwitchReason::DoesNotFit);
   EXPECT_EQ(toProtocol(renderer::SwitchReason::Forced), protocol::SwitchReason::Forced);
+  EXPECT_EQ(toProtocol(renderer::SwitchReason::Faster), protocol::SwitchReason::Faster);
 }
 
 TEST(BridgeRender, EnsembleTargetLeavesTheRmseTargetOff) {
@@ -187,6 +188,9 @@ TEST(BridgeStats, CarryTheRendererFiguresAndTheNewestCompletedSwitch) {
   record.requestedAt = 2.0;
   record.endedAt = 2.5;
   frame.lastSwitch = record;
+  frame.choice.method = renderer::Method::Opbr;
+  frame.choice.reason = renderer::SwitchReason::Faster;
+  frame.choice.predicted.opbr = 0.125;
   protocol::Stats stats;
   stats.fps = 12.0; // the session's own figures stay
   fillStats(frame, 42, stats);
@@ -208,6 +212,8 @@ TEST(BridgeStats, CarryTheRendererFiguresAndTheNewestCompletedSwitch) {
   ASSERT_TRUE(stats.lastSwitch.has_value());
   EXPECT_EQ(*stats.lastSwitch, (protocol::RendererSwitch{protocol::RenderMethod::Opbr, protocol::RenderMethod::Ipbr,
                                                          protocol::SwitchReason::DoesNotFit, 0.5, 42}));
+  EXPECT_EQ(stats.choice, (protocol::MethodChoice{protocol::RenderMethod::Opbr, protocol::SwitchReason::Faster,
+                                                   0.125, std::nullopt}));
   EXPECT_EQ(stats.fps, 12.0);
 }
 

@@ -6,6 +6,7 @@
 #include "apbr/protocol/json_codec.hpp"
 
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include <set>
 
@@ -89,6 +90,20 @@ TEST(RoundTrip, MessagesFromOtherWritersParse) {
   EXPECT_EQ(std::get<Camera>(message.payload).eye, (Vec3{100.0, 0.0, 0.3}));
 }
 
+TEST(RoundTrip, StatsWithoutTheLaterChoiceFieldStillParse) {
+  // A server from before the cost-aware choice leaves `choice` out (README 6.4).
+  ServerMessage message{{}, test::sampleStats()};
+  std::get<Stats>(message.payload).choice = MethodChoice{RenderMethod::Ipbr, SwitchReason::Fits, 1.5, 0.25};
+  nlohmann::json json = nlohmann::json::parse(serialize(message));
+  ASSERT_TRUE(json.contains("choice"));
+  EXPECT_EQ(json["choice"]["predicted_seconds"]["ipbr"], 0.25);
+  json.erase("choice");
+  const ServerMessage parsed = parseServerMessage(json.dump());
+  EXPECT_FALSE(std::get<Stats>(parsed.payload).choice.has_value());
+  std::get<Stats>(message.payload).choice.reset();
+  EXPECT_EQ(parsed, message);
+}
+
 TEST(SessionState, UpdatesApplyOnlyWhatTheySet) {
   Playback playback;
   Time time;
@@ -116,6 +131,7 @@ TEST(WireNames, EveryEnumValueHasItsSpelling) {
   EXPECT_EQ(wireName(Codec::Png), "png");
   EXPECT_EQ(wireName(FieldType::Float32), "float32");
   EXPECT_EQ(wireName(SwitchReason::DoesNotFit), "does_not_fit");
+  EXPECT_EQ(wireName(SwitchReason::Faster), "faster");
   EXPECT_EQ(wireName(ScriptStatus::Cancelled), "cancelled");
   EXPECT_EQ(wireName(ClientPayload{HistogramRequest{}}), "histogram_request");
   EXPECT_EQ(wireName(ScriptCommand{WaitUntilStill{}}), "wait_until_still");

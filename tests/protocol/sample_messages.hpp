@@ -135,6 +135,7 @@ inline Stats sampleStats() {
   stats.particleCacheMisses = 2;
   stats.stepsSkipped = 5;
   stats.fallback = "I-PBR bricks refused, this frame in O-PBR";
+  stats.choice = MethodChoice{RenderMethod::Opbr, SwitchReason::Faster, 0.25, std::nullopt};
   return stats;
 }
 

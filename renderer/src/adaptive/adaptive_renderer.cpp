@@ -21,6 +21,7 @@ namespace apbr::renderer {
 void AdaptiveRendererSettings::validate() const {
   policy.validate();
   refinement.validate();
+  cost.validate();
   if (uploadsPerFrame < 1) throw RequestError("adaptive renderer: uploads per frame must be >= 1");
   if (prefetchQueueLimit < 1) throw RequestError("adaptive renderer: prefetch queue limit must be >= 1");
   if (particleCacheBytes < 0) throw RequestError("adaptive renderer: particle cache bytes must be >= 0");
@@ -56,7 +57,7 @@ void appendFallback(std::string& fallback, const std::string& why) {
 struct AdaptiveRenderer::Impl {
   Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& bc, const AdaptiveRendererSettings& s)
       : backend(std::move(b)), account(backend->account()), bricks(bc), settings(s), policy(s.policy),
-        ipbrRefinement(s.refinement),
+        costModel(s.cost), ipbrRefinement(s.refinement),
         particleSets(bc,
                      ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
         maxSetParticles(backend->maxParticlesPerSet()), prefetcher(bc, s.prefetchQueueLimit),
@@ -74,6 +75,7 @@ struct AdaptiveRenderer::Impl {
   BrickCache& bricks;
   AdaptiveRendererSettings settings;
   SwitchPolicy policy;
+  MethodCostModel costModel; // what this renderer's frames cost, for the policy's cost-aware choice
   ProgressiveRefinement ipbrRefinement;
   std::optional<ProgressiveRefinement> opbrRefinement; // targets capped at Lr, remade when Lr changes
   int opbrSets = 0;
@@ -170,12 +172,41 @@ struct AdaptiveRenderer::Impl {
     s.visibleBricks = estimate.visibleBricks;
   }
 
+  /// Each method's predicted time to the refinement's target at this frame's image size: I-PBR
+  /// up to the refinement's bound, O-PBR up to its Lr sets.
+  PredictedTimes predictTimes(const AdaptiveFrameRequest& r) const {
+    const RefinementSettings& refinement = settings.refinement;
+    const QualityTarget target{refinement.targetEnsembles, refinement.targetRmse, refinement.maxEnsembles};
+    const int width = r.render.base.width, height = r.render.base.height;
+    PredictedTimes predicted;
+    predicted.ipbr = costModel.predictSeconds(Method::Ipbr, width, height, target, refinement.maxEnsembles);
+    predicted.opbr =
+        costModel.predictSeconds(Method::Opbr, width, height, target, std::min(r.render.ensembles, refinement.maxEnsembles));
+    return predicted;
+  }
+
+  /// The seconds the cost model measures with (AdaptiveRendererSettings::workClock).
+  double workSeconds() const {
+    if (settings.workClock) return settings.workClock();
+    return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+  }
+
+  /// One frame's ensembles and their time into the cost model, with the refinement's error
+  /// estimate where it has one (an RMSE target).
+  void recordCost(const AdaptiveFrameRequest& r, Method method, int ensembles, double seconds,
+                  const ProgressiveRefinement& refinement) {
+    const int width = r.render.base.width, height = r.render.base.height;
+    costModel.recordFrame(method, width, height, ensembles, std::max(0.0, seconds));
+    if (const std::optional<double> rmse = refinement.estimatedRmse())
+      costModel.recordRmse(method, width, height, *rmse, refinement.accumulated());
+  }
+
   /// The policy's decision for this frame, and one step of a pending switch: a chunk of the
   /// bricks for I-PBR (read ahead on the prefetcher), or the particle sets for O-PBR (at once).
   void advanceSwitch(const AdaptiveFrameRequest& r, const FrameView& view, double now, FrameStats& passStats,
                      AdaptiveFrameStats& s) {
     policy.setMode(r.mode);
-    const SwitchDecision decision = policy.update(s.dataBytes, s.gpuBytes, now);
+    const SwitchDecision decision = policy.update(s.dataBytes, s.gpuBytes, now, predictTimes(r));
     if (decision.cancelled) prefetcher.cancel();
     if (decision.prepare == Method::Ipbr) {
       if (decision.requested) prefetcher.request(prefetchKeys(view.visible, r.layers, r.step, view.occupancy.grid()));
@@ -266,6 +297,7 @@ struct AdaptiveRenderer::Impl {
   /// The plan's ensembles into the accumulation, and the refined image read back.
   void accumulate(const AdaptiveFrameRequest& r, Method method, ProgressiveRefinement& refinement,
                   const RefinementStep& plan, const FrameStats& passStats, AdaptiveFrameStats& s) {
+    const double started = workSeconds();
     backend->accumulate(EnsembleBatch{.method = method,
                                       .camera = r.camera,
                                       .grid = info().grid,
@@ -276,11 +308,13 @@ struct AdaptiveRenderer::Impl {
                                       .count = plan.ensembles,
                                       .restart = plan.restart});
     Image refined = backend->resolve(); // waits for the device
+    const double worked = workSeconds() - started;
     std::optional<Image> previous;
     if (!plan.restart && lastMethod == method) previous = std::move(lastImage);
     lastImage = std::move(refined);
     lastMethod = method;
     reportQuality(r, method, plan, previous, *lastImage, refinement);
+    recordCost(r, method, plan.ensembles, worked, refinement);
     s.ensemblesThisFrame = plan.ensembles;
     if (method == Method::Opbr) s.particles = passStats.particles;
     s.ensembles = backend->accumulatedEnsembles();
@@ -330,6 +364,7 @@ struct AdaptiveRenderer::Impl {
     s.preparing = policy.pending();
     s.switchCount = policy.switchCount();
     if (!policy.history().empty()) s.lastSwitch = policy.history().back();
+    s.choice = policy.choice();
     s.cache = bricks.stats();
     s.step = step;
     s.stepsSkipped = stepsSkipped;

@@ -12,6 +12,7 @@ const char* switchReasonName(SwitchReason reason) {
   case SwitchReason::Fits: return "fits";
   case SwitchReason::DoesNotFit: return "does_not_fit";
   case SwitchReason::Forced: return "forced";
+  case SwitchReason::Faster: return "faster";
   }
   return "unknown";
 }
@@ -29,6 +30,8 @@ const char* switchOutcomeName(SwitchOutcome outcome) {
 void SwitchPolicySettings::validate() const {
   if (!(margin >= 0.0 && margin < 1.0))
     throw RequestError("switch policy: margin must be in [0, 1), got " + std::to_string(margin));
+  if (!(costMargin >= 0.0 && costMargin < 1.0))
+    throw RequestError("switch policy: cost margin must be in [0, 1), got " + std::to_string(costMargin));
   if (!(minDwellSeconds >= 0.0 && std::isfinite(minDwellSeconds)))
     throw RequestError("switch policy: min dwell seconds must be finite and >= 0");
   if (minDwellFrames < 0) throw RequestError("switch policy: min dwell frames must be >= 0");
@@ -37,6 +40,7 @@ void SwitchPolicySettings::validate() const {
 
 SwitchPolicy::SwitchPolicy(const SwitchPolicySettings& settings, Method initial) : settings_(settings), current_(initial) {
   settings_.validate();
+  choice_.method = initial;
 }
 
 std::optional<Method> SwitchPolicy::pending() const {
@@ -74,7 +78,46 @@ void SwitchPolicy::endPending(SwitchOutcome outcome, double now) {
   pending_ = false;
 }
 
-SwitchDecision SwitchPolicy::update(std::int64_t dataBytes, std::int64_t gpuBytes, double now) {
+SwitchChoice SwitchPolicy::choose(Method heading, std::int64_t dataBytes, std::int64_t gpuBytes,
+                                  const PredictedTimes& predicted) const {
+  SwitchChoice choice{heading, SwitchReason::Forced, predicted};
+  if (mode_ == ModeRequest::Opbr) {
+    choice.method = Method::Opbr;
+    return choice;
+  }
+  if (mode_ == ModeRequest::Ipbr) {
+    choice.method = Method::Ipbr;
+    return choice;
+  }
+  // Integer comparison first, so that margin 0 is the paper's S_D < S_GPU exactly. From O-PBR,
+  // I-PBR must fit with the margin to spare; once heading for it, it stays until S_D >= S_GPU.
+  const bool fits = dataBytes < gpuBytes &&
+                    (heading == Method::Ipbr ||
+                     static_cast<double>(dataBytes) < (1.0 - settings_.margin) * static_cast<double>(gpuBytes));
+  if (!fits) {
+    choice.method = Method::Opbr;
+    choice.reason = SwitchReason::DoesNotFit;
+    return choice;
+  }
+  // Both fit (O-PBR always does: its sets coarsen to fit). The paper's choice is I-PBR; the
+  // measured times overrule it only where both are predicted and O-PBR wins: clearly (by the
+  // cost margin) to leave I-PBR, at all to stay on O-PBR.
+  if (predicted.opbr && predicted.ipbr) {
+    const double opbr = *predicted.opbr, ipbr = *predicted.ipbr;
+    const bool opbrFaster = heading == Method::Ipbr ? opbr < (1.0 - settings_.costMargin) * ipbr : opbr < ipbr;
+    if (opbrFaster) {
+      choice.method = Method::Opbr;
+      choice.reason = SwitchReason::Faster;
+      return choice;
+    }
+  }
+  choice.method = Method::Ipbr;
+  choice.reason = SwitchReason::Fits;
+  return choice;
+}
+
+SwitchDecision SwitchPolicy::update(std::int64_t dataBytes, std::int64_t gpuBytes, double now,
+                                    const PredictedTimes& predicted) {
   APBR_CHECK(dataBytes >= 0 && gpuBytes >= 0, "switch policy: S_D and S_GPU must be >= 0");
   advanceClock(now);
   if (lastSwitch_) ++lastSwitch_->frames;
@@ -83,22 +126,9 @@ SwitchDecision SwitchPolicy::update(std::int64_t dataBytes, std::int64_t gpuByte
   // The method the session is heading for: the pending one, else the one in use. Hysteresis is
   // relative to it, so a pending I-PBR request survives S_D inside the band.
   const Method heading = pending_ ? history_.back().to : current_;
-  Method want = heading;
-  SwitchReason reason = SwitchReason::Forced;
-  if (mode_ == ModeRequest::Opbr) want = Method::Opbr;
-  else if (mode_ == ModeRequest::Ipbr) want = Method::Ipbr;
-  else if (heading == Method::Opbr) {
-    // Integer comparison first, so that margin 0 is the paper's S_D < S_GPU exactly.
-    const bool enter = dataBytes < gpuBytes &&
-                       static_cast<double>(dataBytes) < (1.0 - settings_.margin) * static_cast<double>(gpuBytes);
-    if (enter) {
-      want = Method::Ipbr;
-      reason = SwitchReason::Fits;
-    }
-  } else if (dataBytes >= gpuBytes) {
-    want = Method::Opbr;
-    reason = SwitchReason::DoesNotFit;
-  }
+  choice_ = choose(heading, dataBytes, gpuBytes, predicted);
+  const Method want = choice_.method;
+  const SwitchReason reason = choice_.reason;
 
   SwitchDecision decision;
   if (pending_ && want != history_.back().to) {

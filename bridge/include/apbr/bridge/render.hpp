@@ -30,8 +30,8 @@ struct RendererSettings {
 RendererSettings toRenderer(const protocol::RenderSettings& settings);
 
 /// Fills the stats fields that come from the renderer's figures of the newest frame (method,
-/// pending switch, memory, S_D, ensembles, caches, fallback, the newest completed switch with
-/// `switchFrame`, the frame at which the session saw it). The session's own figures (mode,
+/// pending switch, memory, S_D, ensembles, caches, fallback, the policy's choice and its predicted
+/// times, the newest completed switch with `switchFrame`, the frame at which the session saw it). The session's own figures (mode,
 /// budget, fps, latency, frame counts, step, still) are left as they are.
 void fillStats(const renderer::AdaptiveFrameStats& frame, std::int64_t switchFrame, protocol::Stats& stats);
 

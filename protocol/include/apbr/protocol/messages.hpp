@@ -24,7 +24,7 @@ enum class RenderBackend : std::uint8_t { Gl, Cpu };     // which back end rende
 enum class Estimator : std::uint8_t { Stochastic, Expected };
 enum class Codec : std::uint8_t { Jpeg, Png };
 enum class FieldType : std::uint8_t { UInt8, UInt16, Int16, Float32 };
-enum class SwitchReason : std::uint8_t { Fits, DoesNotFit, Forced };
+enum class SwitchReason : std::uint8_t { Fits, DoesNotFit, Forced, Faster };
 enum class ScriptStatus : std::uint8_t { Completed, Cancelled, Failed };
 
 /// The wire spelling of each enum value ("perspective", "does_not_fit", ...).
@@ -303,6 +303,16 @@ struct RendererSwitch {
   bool operator==(const RendererSwitch&) const = default;
 };
 
+/// What the APBR rule wants for the newest frame and why, with each method's predicted seconds
+/// to the target quality (none: too few frames measured, or the method stops short of it).
+struct MethodChoice {
+  RenderMethod method = RenderMethod::Ipbr;
+  SwitchReason reason = SwitchReason::Fits;
+  std::optional<double> opbrSeconds;
+  std::optional<double> ipbrSeconds;
+  bool operator==(const MethodChoice&) const = default;
+};
+
 struct Stats {
   std::optional<RenderMethod> renderer; // none before the first frame
   std::optional<RenderBackend> backend; // none before the first frame
@@ -330,6 +340,7 @@ struct Stats {
   std::int64_t particleCacheMisses = 0; // particle sets generated
   std::int64_t stepsSkipped = 0;        // playback steps passed and never shown
   std::optional<std::string> fallback;  // why the last frame did not do what was asked; none if it did
+  std::optional<MethodChoice> choice;   // none before the first frame (or from a server without it)
   bool operator==(const Stats&) const = default;
 };
 

@@ -18,6 +18,7 @@
 #include "apbr/renderer/particle_cache.hpp"
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -48,6 +49,13 @@ struct AdaptiveRendererSettings {
   /// room for K + 1 steps' sets, or prefetched steps are evicted before they are shown. Cache
   /// keys name the dataset by its description and brick value ranges (particleDatasetIdentity).
   std::int64_t prefetchSteps = 4;
+  /// The cost-aware choice (method_cost.hpp): what the session's frames measured, per method
+  /// and image size, predicts each method's time to the refinement's target, which the policy
+  /// weighs where both methods fit (SwitchPolicySettings::costMargin).
+  CostModelSettings cost;
+  /// Seconds on a monotonic clock, read around each frame's ensembles (accumulate and resolve)
+  /// for the cost model; empty: std::chrono::steady_clock. Tests give the methods known costs.
+  std::function<double()> workClock;
   void validate() const; // throws RequestError naming the bad setting
 };
 
@@ -111,6 +119,9 @@ struct AdaptiveFrameStats {
   std::optional<Method> preparing;     // a switch in progress
   std::int64_t switchCount = 0;
   std::optional<SwitchRecord> lastSwitch; // the newest record (pending, completed, cancelled or failed)
+  /// What the policy wants this frame and why, with each method's predicted seconds to the
+  /// target quality at this image size (SwitchPolicy::choice()).
+  SwitchChoice choice;
   /// Why the frame did not do what the policy wanted (a refused upload, a fallback), empty if none.
   std::string fallback;
   /// Nothing fitted the budget, not even O-PBR with the bricks freed: the image returned is the

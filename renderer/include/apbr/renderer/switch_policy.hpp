@@ -1,6 +1,9 @@
 #pragma once
 // The APBR switch between O-PBR and I-PBR (DESIGN.md 2, APBR) as an asynchronous state machine
-// with hysteresis, dwell and back-off. Clock-free: every time is passed in by the caller.
+// with hysteresis, dwell and back-off, and cost-aware: where both methods fit, the one predicted
+// to reach the target quality sooner (method_cost.hpp). Clock-free: every time is passed in by
+// the caller.
+#include "apbr/renderer/method_cost.hpp"
 #include "apbr/renderer/renderer.hpp"
 #include "apbr/renderer/residency_estimate.hpp"
 
@@ -18,6 +21,9 @@ enum class SwitchReason : std::uint8_t {
   Fits,       // auto: S_D below the entry threshold, I-PBR wanted
   DoesNotFit, // auto: S_D at or above S_GPU, O-PBR wanted
   Forced,     // the mode request names the other method
+  /// auto: I-PBR fits, but the measured times predict O-PBR reaches the target quality sooner
+  /// (by SwitchPolicySettings::costMargin to leave I-PBR; at all to stay on O-PBR).
+  Faster,
 };
 enum class SwitchOutcome : std::uint8_t { Pending, Completed, Cancelled, Failed };
 const char* switchReasonName(SwitchReason reason);
@@ -27,6 +33,12 @@ struct SwitchPolicySettings {
   /// Hysteresis: I-PBR is wanted only when S_D < (1 - margin) * S_GPU, O-PBR again only when
   /// S_D >= S_GPU; in between nothing changes. Margin 0 is the paper's rule exactly. In [0, 1).
   double margin = 0.1;
+  /// Hysteresis of the cost-aware choice. Where I-PBR fits and both methods' times to the target
+  /// are predicted, O-PBR is wanted only when its time is below (1 - costMargin) times I-PBR's,
+  /// and I-PBR again as soon as its time is at most O-PBR's; in between nothing changes. So a
+  /// cost ratio that favours I-PBR always gives the paper's choice, and O-PBR must win clearly.
+  /// In [0, 1).
+  double costMargin = 0.2;
   /// Minimum dwell: after a completed switch, no automatic request until both have passed
   /// (frames = update() calls since). Forced requests do not wait for it: the user asked. After
   /// a failed preparation no request of any kind until both have passed again (the back-off).
@@ -47,6 +59,15 @@ struct SwitchRecord {
   double requestedAt = 0.0;
   double endedAt = 0.0; // completed, cancelled or failed; meaningless while pending
   double latency() const { return endedAt - requestedAt; }
+};
+
+/// What the policy wants after an update() and why: the method it heads for (pending or in
+/// use, or the one a dwell still holds back), the rule that chose it, and the predicted times it
+/// was given (empty: the paper's rule alone).
+struct SwitchChoice {
+  Method method = Method::Opbr;
+  SwitchReason reason = SwitchReason::DoesNotFit;
+  PredictedTimes predicted;
 };
 
 /// What to do this frame.
@@ -71,9 +92,11 @@ public:
   ModeRequest mode() const { return mode_; }
 
   /// Once per frame, with that frame's S_D and S_GPU (both >= 0) and time; `now` never decreases.
-  SwitchDecision update(std::int64_t dataBytes, std::int64_t gpuBytes, double now);
-  SwitchDecision update(const ResidencyEstimate& estimate, double now) {
-    return update(estimate.dataBytes, estimate.gpuBytes, now);
+  /// `predicted`: each method's time to the target quality (MethodCostModel); where either is
+  /// missing, the paper's rule alone decides between methods that fit.
+  SwitchDecision update(std::int64_t dataBytes, std::int64_t gpuBytes, double now, const PredictedTimes& predicted = {});
+  SwitchDecision update(const ResidencyEstimate& estimate, double now, const PredictedTimes& predicted = {}) {
+    return update(estimate.dataBytes, estimate.gpuBytes, now, predicted);
   }
   /// The data of `method` is ready. Completes the pending switch to it and returns true; a
   /// report for anything else (a request cancelled meanwhile) is stale and ignored: false.
@@ -84,6 +107,8 @@ public:
   bool reportFailed(Method method, double now);
 
   Method current() const { return current_; }
+  /// The newest update()'s choice (before the first: the initial method, DoesNotFit).
+  const SwitchChoice& choice() const { return choice_; }
   std::optional<Method> pending() const;
   /// The most recent records, oldest first, at most settings.historyLimit; the pending one last.
   const std::deque<SwitchRecord>& history() const { return history_; }
@@ -97,6 +122,8 @@ private:
   };
   bool waited(const std::optional<Since>& since, double now) const; // the dwell has passed
   void advanceClock(double now);
+  SwitchChoice choose(Method heading, std::int64_t dataBytes, std::int64_t gpuBytes,
+                      const PredictedTimes& predicted) const;
   void request(Method to, SwitchReason reason, double now);
   void endPending(SwitchOutcome outcome, double now);
 
@@ -109,6 +136,7 @@ private:
   double lastNow_ = -INFINITY;
   std::deque<SwitchRecord> history_;
   std::int64_t switchCount_ = 0;
+  SwitchChoice choice_;
 };
 
 } // namespace apbr::renderer

@@ -8,6 +8,8 @@ namespace {
 
 const Index3 kDims{8, 8, 8};
 
+class CameraStress : public BackendStress {};
+
 StressScene blobScene() {
   return StressScene(kDims, glm::dvec3(1.0), [](const Index3& v) { return StressScene::blob(v, kDims); });
 }
@@ -32,50 +34,50 @@ Camera looking(glm::dvec3 eye, glm::dvec3 target, double nearPlane = 1e-3) {
 }
 
 // The box spans [-4, 4]^3 in world units (8 voxels of spacing 1, centred).
-TEST(CameraStress, InsideTheVolume) {
+TEST_P(CameraStress, InsideTheVolume) {
   // The default particle radius is one pixel's footprint at the distance to the volume's centre,
   // 0.6 here, so tiny; the cells ahead need more than maxPerCell particles (the documented clamp).
   StressOptions o;
   o.opbr = OpbrCheck::Clamped;
-  renderEveryWay(blobScene(), looking({0.5, 0.3, 0.2}, {0.0, 0.0, -3.0}), o);
+  renderEveryWay(GetParam(), blobScene(), looking({0.5, 0.3, 0.2}, {0.0, 0.0, -3.0}), o);
 }
 
-TEST(CameraStress, OnAFaceLookingIn) {
-  renderEveryWay(blobScene(), looking({0.0, 0.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.004)); // plateau 0.0023
+TEST_P(CameraStress, OnAFaceLookingIn) {
+  renderEveryWay(GetParam(), blobScene(), looking({0.0, 0.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.004)); // plateau 0.0023
 }
 
-TEST(CameraStress, OnAFaceLookingAlongIt) {
+TEST_P(CameraStress, OnAFaceLookingAlongIt) {
   Camera c = looking({0.0, -3.0, 4.0}, {0.0, 3.0, 4.0});
   c.up = {0.0, 0.0, 1.0};
-  renderEveryWay(blobScene(), c, opbrBias(0.011)); // plateau 0.0096
+  renderEveryWay(GetParam(), blobScene(), c, opbrBias(0.011)); // plateau 0.0096
 }
 
-TEST(CameraStress, AtACornerLookingAtTheCentre) {
-  renderEveryWay(blobScene(), looking({4.0, 4.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.011)); // plateau 0.0091
+TEST_P(CameraStress, AtACornerLookingAtTheCentre) {
+  renderEveryWay(GetParam(), blobScene(), looking({4.0, 4.0, 4.0}, {0.0, 0.0, 0.0}), opbrBias(0.011)); // plateau 0.0091
 }
 
-TEST(CameraStress, NearPlaneOneMillionth) {
-  renderEveryWay(blobScene(), looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 1e-6), opbrBias(0.004)); // plateau 0.0023
+TEST_P(CameraStress, NearPlaneOneMillionth) {
+  renderEveryWay(GetParam(), blobScene(), looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 1e-6), opbrBias(0.004)); // plateau 0.0023
 }
 
-TEST(CameraStress, FarPlaneOneBillion) {
+TEST_P(CameraStress, FarPlaneOneBillion) {
   Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0}, 0.1);
   c.farPlane = 1e9;
-  renderEveryWay(blobScene(), c, opbrBias(0.004)); // plateau 0.0023
+  renderEveryWay(GetParam(), blobScene(), c, opbrBias(0.004)); // plateau 0.0023
 }
 
-TEST(CameraStress, NarrowFieldOfView) {
+TEST_P(CameraStress, NarrowFieldOfView) {
   for (const double fov : {1.0, 0.1, 0.01}) {
     Camera c = looking({0.0, 0.0, 20.0}, {0.3, 0.2, 0.0});
     c.fovYDegrees = fov;
     StressOptions o;
     o.opbr = OpbrCheck::FiniteOnly;
     SCOPED_TRACE(fov);
-    renderEveryWay(blobScene(), c, o);
+    renderEveryWay(GetParam(), blobScene(), c, o);
   }
 }
 
-TEST(CameraStress, NarrowFieldOfViewThroughAZeroGradientPointUnshaded) {
+TEST_P(CameraStress, NarrowFieldOfViewThroughAZeroGradientPointUnshaded) {
   // 0.01 degrees from 20 units, centred on the blob's maximum: the view is 0.0035 units wide, a
   // part of one voxel, around a point where the gradient vanishes. Unshaded, every renderer agrees.
   Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0});
@@ -89,12 +91,28 @@ TEST(CameraStress, NarrowFieldOfViewThroughAZeroGradientPointUnshaded) {
   // same offset on every pixel, where every other view of this blob agrees to 1e-7: the view
   // magnifies a few thousandths of one voxel to the whole image, so a difference between the GL
   // sampler's trilinear interpolation (float, with the driver's own sub-texel weights) and the
-  // reference's double one that no wider view can show fills it. Bounded at 0.002.
-  o.expectedRmse = 0.002;
-  renderEveryWay(blobScene(), c, o);
+  // reference's double one that no wider view can show fills it. Bounded at 0.002 on GL. The CPU
+  // back end interpolates by the reference's rule (in float): RMSE 4.3e-8 (2026-12-21), so it is
+  // held to the default bound.
+  if (GetParam() == Backend::Gl) o.expectedRmse = 0.002;
+  renderEveryWay(GetParam(), blobScene(), c, o);
 }
 
-TEST(CameraStress, DISABLED_NarrowFieldOfViewThroughAZeroGradientPointShaded) {
+/// Cases that hold on the CPU back end only, each saying why not on GL.
+class CpuCameraStress : public BackendStress {};
+
+TEST_P(CpuCameraStress, NarrowFieldOfViewThroughAZeroGradientPointShaded) {
+  // The shaded view that GL gets wrong by its sampler's precision (CameraStress.DISABLED_...
+  // below says why): the CPU back end's interpolation follows the reference's, and agrees
+  // (expected I-PBR RMSE 1.9e-7, 2026-12-21).
+  Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0});
+  c.fovYDegrees = 0.01;
+  StressOptions o;
+  o.opbr = OpbrCheck::Clamped;
+  renderEveryWay(GetParam(), blobScene(), c, o);
+}
+
+TEST_P(CameraStress, DISABLED_NarrowFieldOfViewThroughAZeroGradientPointShaded) {
   // Known disagreement, kept to be run by hand (--gtest_also_run_disabled_tests): shaded, the same
   // view differs from the reference by about 0.047 RMSE on every pixel, while unshaded (above)
   // and off-centre views of the same width (NarrowFieldOfView) agree. The shading depends on the
@@ -106,25 +124,25 @@ TEST(CameraStress, DISABLED_NarrowFieldOfViewThroughAZeroGradientPointShaded) {
   c.fovYDegrees = 0.01;
   StressOptions o;
   o.opbr = OpbrCheck::Clamped;
-  renderEveryWay(blobScene(), c, o);
+  renderEveryWay(GetParam(), blobScene(), c, o);
 }
 
-TEST(CameraStress, WideFieldOfView) {
+TEST_P(CameraStress, WideFieldOfView) {
   Camera c = looking({0.0, 0.0, 6.0}, {0.0, 0.0, 0.0});
   c.fovYDegrees = 179.0;
-  renderEveryWay(blobScene(), c, opbrBias(0.002)); // plateau 0.0005
+  renderEveryWay(GetParam(), blobScene(), c, opbrBias(0.002)); // plateau 0.0005
 }
 
-TEST(CameraStress, TinyOrthographicView) {
+TEST_P(CameraStress, TinyOrthographicView) {
   Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0});
   c.projection = Projection::Orthographic;
   c.orthoHeight = 1e-6;
   StressOptions o;
   o.opbr = OpbrCheck::Clamped; // as for the narrow field of view
-  renderEveryWay(blobScene(), c, o);
+  renderEveryWay(GetParam(), blobScene(), c, o);
 }
 
-TEST(CameraStress, MeaninglessCamerasAreRefusedByEveryRenderer) {
+TEST_P(CameraStress, MeaninglessCamerasAreRefusedByEveryRenderer) {
   const StressScene scene = blobScene();
   std::vector<std::pair<std::string, Camera>> bad;
   Camera c = looking({0.0, 0.0, 20.0}, {0.0, 0.0, 0.0});
@@ -153,17 +171,21 @@ TEST(CameraStress, MeaninglessCamerasAreRefusedByEveryRenderer) {
   base.width = base.height = 8;
   for (const auto& [name, camera] : bad) {
     EXPECT_THROW(renderReference(*scene.cache, 0, scene.layers, {}, camera, base), RequestError) << name;
-    if (Gpu* gpu = Gpu::get()) {
-      GpuRenderSettings s;
+    if (Renderer* renderer = stressRenderer(GetParam())) {
+      FrameSettings s;
       s.base = base;
-      for (const auto method : {GpuMethod::Opbr, GpuMethod::Ipbr}) {
+      for (const auto method : {Method::Opbr, Method::Ipbr}) {
         s.method = method;
         s.ensembles = 1;
-        EXPECT_THROW(gpu->renderer().render(*scene.cache, 0, scene.layers, {}, camera, s), RequestError) << name;
+        EXPECT_THROW(renderOn(*renderer, *scene.cache, scene.layers, {}, camera, s), RequestError) << name;
       }
     }
   }
 }
+
+APBR_STRESS_BACKENDS(CameraStress);
+INSTANTIATE_TEST_SUITE_P(Backends, CpuCameraStress, ::testing::Values(Backend::Cpu),
+                         [](const auto& p) { return backendLabel(p.param); });
 
 } // namespace
 } // namespace apbr::renderer::stress

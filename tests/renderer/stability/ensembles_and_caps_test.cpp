@@ -17,13 +17,13 @@ StressScene smallScene() {
 /// Per channel value, the variance of one ensemble, estimated from `batches` renders of
 /// `perBatch` ensembles each (seeds 1000, 1001, ...): perBatch times the sample variance of the
 /// batch means.
-std::vector<double> oneEnsembleVariance(const StressScene& scene, const Camera& camera, GpuRenderSettings s, int batches,
-                                        int perBatch) {
+std::vector<double> oneEnsembleVariance(Renderer& renderer, const StressScene& scene, const Camera& camera,
+                                        GpuRenderSettings s, int batches, int perBatch) {
   s.ensembles = perBatch;
   std::vector<double> sum, sumSquares;
   for (int k = 0; k < batches; ++k) {
     s.seed = static_cast<std::uint32_t>(1000 + k);
-    const Image image = Gpu::get()->renderer().render(*scene.cache, 0, scene.layers, {}, camera, s);
+    const Image image = renderOn(renderer, *scene.cache, scene.layers, {}, camera, s);
     sum.resize(image.rgba.size());
     sumSquares.resize(image.rgba.size());
     for (std::size_t i = 0; i < image.rgba.size(); ++i) {
@@ -39,9 +39,11 @@ std::vector<double> oneEnsembleVariance(const StressScene& scene, const Camera& 
   return v;
 }
 
-TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheReference) {
-  Gpu* gpu = Gpu::get();
-  APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+class EnsembleStress : public BackendStress {};
+
+TEST_P(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheReference) {
+  Renderer* renderer = stressRenderer(GetParam());
+  APBR_REQUIRE_RESOURCE(renderer != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
   StressScene scene = smallScene();
   const Camera camera = scene.framingCamera();
   RenderSettings base;
@@ -57,7 +59,7 @@ TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheRefer
     s.method = method;
     // The spread: 16 batches of 16 ensembles give each channel's one-ensemble variance v to
     // within about 35% (sqrt(2 / 15)), and their mean over the 64 channels far better.
-    const std::vector<double> v = oneEnsembleVariance(scene, camera, s, 16, 16);
+    const std::vector<double> v = oneEnsembleVariance(*renderer, scene, camera, s, 16, 16);
     double meanVariance = 0.0;
     for (double x : v) meanVariance += x / double(v.size());
     // The noise of the 4096-ensemble mean: E[mse] = mean(v) / N, so its RMSE is sigma / sqrt(N)
@@ -72,12 +74,12 @@ TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheRefer
     // spread about it is the noise term's, so the bound adds the mean plateau to k * sigma.
     constexpr double kOpbrPlateau = 0.0097;
     const double bias = method == GpuMethod::Opbr ? kOpbrPlateau : 0.0;
-    ::apbr::test::WorstMargin margin(std::string("EnsembleStress ") + name);
+    ::apbr::test::WorstMargin margin(std::string("EnsembleStress ") + name + " (" + backendLabel(GetParam()) + ")");
     for (int seed = 1; seed <= ::apbr::test::seedCount(); ++seed) {
       s.ensembles = kEnsembles;
       s.seed = static_cast<std::uint32_t>(seed);
       GpuRenderStats stats;
-      const Image image = gpu->renderer().render(*scene.cache, 0, layers, {}, camera, s, &stats);
+      const Image image = renderOn(*renderer, *scene.cache, layers, {}, camera, s, &stats);
       EXPECT_EQ(stats.ensembles, kEnsembles);
       EXPECT_TRUE(finiteAndInRange(image));
       const double rmse = compareImages(image, reference).rmse;
@@ -90,19 +92,23 @@ TEST(EnsembleStress, FourThousandNinetySixEnsemblesOfEachMethodAgreeWithTheRefer
   }
 }
 
-TEST(EnsembleStress, MoreThanFourThousandNinetySixIsRefused) {
-  Gpu* gpu = Gpu::get();
-  APBR_REQUIRE_RESOURCE(gpu != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
+TEST_P(EnsembleStress, MoreThanFourThousandNinetySixIsRefused) {
+  Renderer* renderer = stressRenderer(GetParam());
+  APBR_REQUIRE_RESOURCE(renderer != nullptr, "no EGL/GL 4.5 here: " << gpuUnavailableReason());
   StressScene scene = smallScene();
   for (const int n : {0, 4097, -1}) {
     GpuRenderSettings s;
     s.base.width = s.base.height = 4;
     s.ensembles = n;
-    EXPECT_THROW(gpu->renderer().render(*scene.cache, 0, scene.layers, {}, scene.framingCamera(), s), RequestError) << n;
+    EXPECT_THROW(renderOn(*renderer, *scene.cache, scene.layers, {}, scene.framingCamera(), s), RequestError) << n;
   }
 }
 
-TEST(ParticleCapStress, TheSetCapClipsAndSaysSo) {
+APBR_STRESS_BACKENDS(EnsembleStress);
+
+class ParticleCapRenderStress : public BackendStress {};
+
+TEST_P(ParticleCapRenderStress, TheSetCapClipsAndSaysSo) {
   StressScene scene(Index3{8, 8, 8}, glm::dvec3(1.0), [](const Index3&) { return 0.7; });
   scene.layers[0].tf = StressScene::constantTf(0.5, 1.0);
   const BrickOccupancy occupancy(*scene.data, 0, scene.layers);
@@ -115,7 +121,7 @@ TEST(ParticleCapStress, TheSetCapClipsAndSaysSo) {
   for (const Particle& p : set.particles)
     for (int a = 0; a < 3; ++a) ASSERT_TRUE(std::isfinite(p.position[a]));
 
-  if (Gpu* gpu = Gpu::get()) {
+  if (Renderer* renderer = stressRenderer(GetParam())) {
     GpuRenderSettings s;
     s.base.width = s.base.height = 16;
     s.method = GpuMethod::Opbr;
@@ -123,7 +129,7 @@ TEST(ParticleCapStress, TheSetCapClipsAndSaysSo) {
     s.particles.radius = 0.05;
     s.particles.maxParticles = 1000;
     GpuRenderStats stats;
-    const Image image = gpu->renderer().render(*scene.cache, 0, scene.layers, {}, scene.framingCamera(), s, &stats);
+    const Image image = renderOn(*renderer, *scene.cache, scene.layers, {}, scene.framingCamera(), s, &stats);
     EXPECT_TRUE(stats.particleCapReached);
     EXPECT_LE(stats.particles, 2 * s.particles.maxParticles);
     EXPECT_TRUE(finiteAndInRange(image));
@@ -179,7 +185,7 @@ TEST(ParticleCapStress, PoissonCountsOfHugeMeansSaturateInsteadOfWrapping) {
   EXPECT_EQ(particles::saturatingCount(-3.0f), 0u);
 }
 
-TEST(ParticleCapStress, AnExtremeReferenceStepKeepsTheCountsBounded) {
+TEST_P(ParticleCapRenderStress, AnExtremeReferenceStepKeepsTheCountsBounded) {
   // dtRef 1e-30 and 1e-300 (valid: positive and finite) give extinctions of about 7e29 and 7e299
   // per unit: candidate means past 2^32 and past float's range. The densest medium came out with
   // no particles at all (the count wrapped to 0, and inf < inf failed every thinning test); now
@@ -198,7 +204,7 @@ TEST(ParticleCapStress, AnExtremeReferenceStepKeepsTheCountsBounded) {
       for (int a = 0; a < 3; ++a) ASSERT_TRUE(std::isfinite(p.position[a]));
     StressOptions o;
     o.opbr = OpbrCheck::Clamped;
-    renderEveryWay(scene, scene.framingCamera(), o);
+    renderEveryWay(GetParam(), scene, scene.framingCamera(), o);
   }
   // The same overflow from the other factor of the mean: a radius of 1e-25 makes V / (pi r^2)
   // about 3e49, past float.
@@ -211,6 +217,8 @@ TEST(ParticleCapStress, AnExtremeReferenceStepKeepsTheCountsBounded) {
   EXPECT_EQ(set.cappedCells, 64);
   EXPECT_EQ(std::int64_t(set.particles.size()), 64 * settings.maxPerCell);
 }
+
+APBR_STRESS_BACKENDS(ParticleCapRenderStress);
 
 } // namespace
 } // namespace apbr::renderer::stress

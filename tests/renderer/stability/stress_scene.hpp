@@ -1,7 +1,8 @@
 #pragma once
 // The numerical-stability stress suite's one scene type and its checks. Every case renders the
-// same small scene with the CPU reference, O-PBR, stochastic I-PBR and expected I-PBR (llvmpipe
-// where there is no GPU), and checks: no NaN or Inf pixel, every channel in [0, 1]
+// same small scene with the CPU reference, and O-PBR, stochastic I-PBR and expected I-PBR on each
+// back end (the CPU one, and GL: llvmpipe where there is no GPU; the cases are parameterised over
+// both, StressBackends), and checks: no NaN or Inf pixel, every channel in [0, 1]
 // (premultiplied), and agreement with the reference where the method defines it:
 //  - expected I-PBR: the reference's integral in float, within the case's float-rounding bound
 //    (StressOptions::expectedRmse, measured per case);
@@ -19,6 +20,7 @@
 //    APBR_OPBR_PLATEAU_LR=1024 prints each case's plateau (how opbrBias was measured);
 //    APBR_TEST_OPACITY_SCALE=0.99 renders with a 1% opacity error, which the bounds must catch.
 #include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_context.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
@@ -161,6 +163,54 @@ private:
   GpuRenderer renderer_;
 };
 
+/// The back ends a case runs on, as a test parameter: every case that renders through a back end
+/// is a TEST_P of a suite derived from BackendStress and instantiated with APBR_STRESS_BACKENDS.
+class BackendStress : public ::testing::TestWithParam<Backend> {};
+inline std::string backendLabel(Backend backend) { return backend == Backend::Cpu ? "Cpu" : "Gl"; }
+inline const auto kStressBackends = ::testing::Values(Backend::Cpu, Backend::Gl);
+#define APBR_STRESS_BACKENDS(suite)                                  \
+  INSTANTIATE_TEST_SUITE_P(Backends, suite, ::apbr::renderer::stress::kStressBackends, \
+                           [](const auto& p) { return ::apbr::renderer::stress::backendLabel(p.param); })
+
+/// The CPU back end, one for the whole test program, with its own account.
+class Cpu {
+public:
+  static Cpu& get() {
+    static Cpu instance;
+    return instance;
+  }
+  CpuRenderer& renderer() { return renderer_; }
+
+private:
+  Cpu() : account_("stress-cpu", std::int64_t{1} << 30), renderer_(account_) {}
+  GpuMemoryAccount account_;
+  CpuRenderer renderer_;
+};
+
+/// The back end's renderer; none for GL where no EGL/GL 4.5 is available.
+inline Renderer* stressRenderer(Backend backend) {
+  if (backend == Backend::Cpu) return &Cpu::get().renderer();
+  Gpu* gpu = Gpu::get();
+  return gpu ? &gpu->renderer() : nullptr;
+}
+
+/// One render through the common interface. The CPU back end keys its resident copies on the
+/// brick source and step alone, and each case makes a new source (possibly at a freed one's
+/// address), so they are dropped first.
+inline Image renderOn(Renderer& renderer, BrickCache& bricks, const std::vector<FieldLayer>& layers,
+                      const std::vector<TriangleMesh>& meshes, const Camera& camera, const FrameSettings& settings,
+                      FrameStats* stats = nullptr) {
+  if (auto* cpu = dynamic_cast<CpuRenderer*>(&renderer)) cpu->releaseResident();
+  FrameRequest request;
+  request.scene.bricks = &bricks;
+  request.scene.step = 0;
+  request.scene.layers = layers;
+  request.scene.meshes = meshes;
+  request.camera = camera;
+  request.settings = settings;
+  return renderer.render(request, stats);
+}
+
 /// What O-PBR is held to in a case.
 enum class OpbrCheck : std::uint8_t {
   Agrees,     // the statistical bound of the file comment, with the case's opbrBias
@@ -206,15 +256,15 @@ inline std::vector<FieldLayer> scaledOpacity(const std::vector<FieldLayer>& laye
 /// Renders `scene` from `camera` with every renderer and applies the checks of the file comment.
 /// Returns the reference image (for cases with a known answer of their own). With `verdict` the
 /// checks only report there (the power test); otherwise they are test failures.
-inline Image renderEveryWay(const StressScene& scene, const Camera& camera, const StressOptions& o = {},
+inline Image renderEveryWay(Backend backend, const StressScene& scene, const Camera& camera, const StressOptions& o = {},
                             StressVerdict* verdict = nullptr) {
   RenderSettings base;
   base.width = base.height = o.size;
   base.shading = o.shading;
   const Image reference = renderReference(*scene.cache, 0, scene.layers, o.meshes, camera, base);
   EXPECT_TRUE(finiteAndInRange(reference)) << "reference";
-  Gpu* gpu = Gpu::get();
-  if (!gpu) { // the GL half needs EGL/GL 4.5; the reference half ran, and the log says the rest did not
+  Renderer* renderer = stressRenderer(backend);
+  if (!renderer) { // the GL half needs EGL/GL 4.5; the reference half ran, and the log says the rest did not
     if (::apbr::test::missingResourcesFail())
       ADD_FAILURE() << "no EGL/GL 4.5 here: " << gpuUnavailableReason() << ::apbr::test::missingResourceNote();
     else
@@ -223,8 +273,8 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
     return reference;
   }
   static int call = 0; // names the case in the printed figures: test name and call number
-  const std::string label =
-      std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()) + " #" + std::to_string(++call);
+  const std::string label = std::string(::testing::UnitTest::GetInstance()->current_test_info()->name()) + " #" +
+                            std::to_string(++call) + " (" + std::string(backendName(backend)) + ")";
   const std::vector<FieldLayer> layers = o.biasedOpacity == 1.0 ? scene.layers : scaledOpacity(scene.layers, o.biasedOpacity);
   GpuRenderStats stats;
   auto render = [&](GpuMethod method, IpbrEstimator estimator, int ensembles, std::uint32_t seed) {
@@ -234,7 +284,7 @@ inline Image renderEveryWay(const StressScene& scene, const Camera& camera, cons
     s.estimator = estimator;
     s.ensembles = ensembles;
     s.seed = seed;
-    return gpu->renderer().render(*scene.cache, 0, layers, o.meshes, camera, s, &stats);
+    return renderOn(*renderer, *scene.cache, layers, o.meshes, camera, s, &stats);
   };
   auto check = [&](bool& slot, bool passed) {
     slot = slot && passed;

@@ -53,6 +53,8 @@ export interface DatasetDescription {
 }
 
 export interface RendererSwitch { from: Method; to: Method; reason: string; seconds: number; at_frame: number; }
+/** What the APBR rule wants and why (README 6.4 `choice`); a predicted time is null where there is none. */
+export interface MethodChoice { method: Method; reason: string; predicted_seconds: { opbr: number | null; ipbr: number | null }; }
 
 export interface Welcome { type: "welcome"; request_id: RequestId | null; protocol: number; server: string; session: string; budget_bytes: number; limits: Limits; transfer_function_presets: string[]; idle_timeout_s: number; }
 export interface Datasets { type: "datasets"; request_id: RequestId | null; list: DatasetDescription[]; }
@@ -69,6 +71,7 @@ export interface Stats {
   // Later additions to the message: a server from before them leaves them out.
   switches?: number; cache_hits?: number; cache_misses?: number; particle_cache_hits?: number;
   particle_cache_misses?: number; steps_skipped?: number; fallback?: string | null;
+  choice?: MethodChoice | null;
 }
 export interface Histogram { type: "histogram"; request_id: RequestId | null; field: string; step: number; bins: number[]; range: [number, number]; }
 export interface ErrorReply { type: "error"; request_id: RequestId | null; code: string; message: string; fatal: boolean; }

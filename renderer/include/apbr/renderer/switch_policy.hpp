@@ -18,8 +18,8 @@ namespace apbr::renderer {
 /// What the user asked for: the paper's automatic rule, or one method forced.
 enum class ModeRequest : std::uint8_t { Auto, Opbr, Ipbr };
 enum class SwitchReason : std::uint8_t {
-  Fits,       // auto: S_D below the entry threshold, I-PBR wanted
-  DoesNotFit, // auto: S_D at or above S_GPU, O-PBR wanted
+  Fits,       // auto: S_D fits (from O-PBR: below the entry threshold), I-PBR wanted: the paper's rule
+  DoesNotFit, // auto: S_D at or above S_GPU (from O-PBR: not below the entry threshold), O-PBR wanted
   Forced,     // the mode request names the other method
   /// auto: I-PBR fits, but the measured times predict O-PBR reaches the target quality sooner
   /// (by SwitchPolicySettings::costMargin to leave I-PBR; at all to stay on O-PBR).

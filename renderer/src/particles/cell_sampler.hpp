@@ -14,8 +14,10 @@
 #include "particles/generation_plan.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
+#include <vector>
 
 namespace apbr::renderer::particles {
 
@@ -172,7 +174,16 @@ public:
     logInvAlpha_ = std::log(invAlpha_);
   }
 
-  std::uint32_t draw(RandomStream& rng) const {
+  /// The uniform below which the first draw gives a count of zero (exp(-mean) for inversion;
+  /// 2 for a zero mean, which draws nothing; -1 where the first uniform never decides alone).
+  float zeroBelow() const {
+    if (!(mean_ > 0.0f)) return 2.0f;
+    return mean_ < kPtrsMinMean ? expNegMean_ : -1.0f;
+  }
+
+  /// Stream: RandomStream or anything that yields the same uniforms (CounterTabledStream).
+  template <typename Stream>
+  std::uint32_t draw(Stream& rng) const {
     const float mean = mean_;
     if (!(mean > 0.0f)) return 0;
     // An infinite mean (the extinction overflowed float) has no finite draw: saturate, drawing nothing.
@@ -211,6 +222,35 @@ private:
 
 inline std::uint32_t poissonCount(float mean, RandomStream& rng) { return PoissonSampler(mean).draw(rng); }
 
+/// RandomStream's uniforms for one key with the counter's half of the hash, pcgHash(counter),
+/// from a table: a cell's draws use counters 0 .. about 4 maxCandidates, the same for every
+/// cell, so half of each uniform's hashing is done once.
+class CounterTabledStream {
+public:
+  /// Counters with a tabled hash: a PTRS count (at most 2 kPtrsTries uniforms) and the 4 uniforms
+  /// of each of the 1024 candidates of a default plan (GenerationPlan::maxCandidates).
+  static constexpr std::uint32_t kTabled = 2 * kPtrsTries + 4 * 1024;
+
+  explicit CounterTabledStream(std::uint32_t key) : key_(key) {}
+  std::uint32_t nextBits() {
+    const std::uint32_t c = counter_++;
+    return pcgHash(key_ ^ (c < kTabled ? table()[c] : pcgHash(c)));
+  }
+  float uniform() { return static_cast<float>(nextBits() >> 8) * 0x1.0p-24f; }
+
+private:
+  static const std::uint32_t* table() {
+    static const auto hashes = [] {
+      std::array<std::uint32_t, kTabled> t{};
+      for (std::uint32_t c = 0; c < kTabled; ++c) t[c] = pcgHash(c);
+      return t;
+    }();
+    return hashes.data();
+  }
+  std::uint32_t key_;
+  std::uint32_t counter_ = 0;
+};
+
 struct CellCounts {
   std::uint32_t kept = 0;
   std::uint32_t candidates = 0; // examined
@@ -248,20 +288,75 @@ inline std::uint64_t cellLinear(const Index3& cell, const Index3& dims) {
          static_cast<std::uint64_t>(cell[0]);
 }
 
-/// One cell's particles of one layer and one set, given its majorant: `emit(indexPoint, value)`
-/// is called for each kept one, in draw order. Draw order per candidate: x, y, z of the
-/// position, then the thinning uniform.
-template <typename Emit>
-CellCounts drawCell(const PaddedBrickView& b, const Index3& cell, std::uint64_t linear, const CellMajorant& m,
-                    const GenerationPlan& plan, const LayerPlan& layer, std::uint32_t layerIndex, std::uint32_t ensemble,
-                    std::uint32_t seed, Emit&& emit) {
+/// The thinning test of a candidate with sample s and uniform uKeep: kept with probability
+/// sigma(s) w / sigmaMax, the TF's extinction in double as the reference.
+inline bool keepCandidate(float uKeep, const CellSample& s, const CellMajorant& m, const TransferFunction& tf) {
+  const double sigmaExact = TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef());
+  if (m.overflow) return double(uKeep) * m.sigmaMaxExact < sigmaExact * double(s.weight);
+  const float sigma = static_cast<float>(sigmaExact) * s.weight;
+  return uKeep * m.sigmaMax < sigma;
+}
+
+/// keepCandidate's answer, found without the TF and its logarithm for all but a few candidates:
+/// per bin of values, bounds on float(sigma) that hold for every value in the bin. Where the
+/// threshold uKeep sigmaMax lies below the lower bound the candidate is kept, at or over the
+/// upper bound it is not, and only in between is sigma computed; so the decision, and the
+/// particle set, are keepCandidate's to the bit.
+class ExtinctionBounds {
+public:
+  /// Bins over [lo, hi], the values a brick's candidates can take (its cells' value ranges).
+  ExtinctionBounds(const TransferFunction& tf, double lo, double hi, int bins) : tf_(&tf), lo_(lo), hi_(hi) {
+    bins = hi > lo ? std::max(bins, 1) : 1;
+    const double width = (hi - lo) / bins;
+    invWidth_ = width > 0.0 ? 1.0 / width : 0.0;
+    low_.resize(static_cast<std::size_t>(bins));
+    high_.resize(low_.size());
+    const std::vector<OpacityPoint>& points = tf.opacityPoints();
+    for (int i = 0; i < bins; ++i) {
+      // Bin i is widened by a bin on each side, which covers the rounding of the bin index.
+      const double a = std::max(lo, lo + (i - 1) * width), b = std::min(hi, lo + (i + 2) * width);
+      double alphaLo = std::min(tf.alpha(a), tf.alpha(b)), alphaHi = std::max(tf.alpha(a), tf.alpha(b));
+      for (const OpacityPoint& p : points)
+        if (p.value > a && p.value < b) { // alpha is linear between its points: the extremes are at them or the ends
+          alphaLo = std::min(alphaLo, tf.alpha(p.value));
+          alphaHi = std::max(alphaHi, tf.alpha(p.value));
+        }
+      // The margin covers the last bits of alpha's and log1p's rounding (below 1e-10 relative,
+      // kMaxAlpha's 1 - 1e-6 included).
+      low_[static_cast<std::size_t>(i)] = static_cast<float>(TransferFunction::extinctionOf(alphaLo, tf.dtRef()) * (1.0 - 1e-7));
+      high_[static_cast<std::size_t>(i)] = static_cast<float>(TransferFunction::extinctionOf(alphaHi, tf.dtRef()) * (1.0 + 1e-7));
+    }
+  }
+
+  bool keep(float uKeep, const CellSample& s, const CellMajorant& m) const {
+    // With weight 1 keepCandidate's sigma is float(sigma) itself; a value outside [lo, hi] has
+    // no bin (it cannot happen for a brick's candidates, but the exact test is always right).
+    if (!m.overflow && s.weight == 1.0f && s.value >= lo_ && s.value <= hi_) {
+      const float threshold = uKeep * m.sigmaMax;
+      const double at = (double(s.value) - lo_) * invWidth_;
+      const auto bin = static_cast<std::size_t>(std::clamp(at, 0.0, static_cast<double>(low_.size() - 1)));
+      if (threshold < low_[bin]) return true;
+      if (threshold >= high_[bin]) return false;
+    }
+    return keepCandidate(uKeep, s, m, *tf_);
+  }
+
+private:
+  const TransferFunction* tf_;
+  double lo_, hi_, invWidth_ = 0.0;
+  std::vector<float> low_, high_;
+};
+
+/// The candidates of one cell of one set, from its stream (positioned at its count draw):
+/// `keep(uKeep, sample)` thins them and `emit(indexPoint, value)` is called for each kept one,
+/// in draw order. Draw order per candidate: x, y, z of the position, then the thinning uniform.
+template <typename Stream, typename Keep, typename Emit>
+CellCounts drawCandidates(const PaddedBrickView& b, const glm::vec3& corner, Stream& rng, const CellMajorant& m,
+                          const GenerationPlan& plan, Keep&& keep, Emit&& emit) {
   CellCounts counts;
-  const TransferFunction& tf = *layer.tf;
-  RandomStream rng(cellKey(linear, layerIndex, ensemble, seed));
   const std::uint32_t n = m.count.draw(rng);
   const std::uint32_t examined = std::min(n, plan.maxCandidates);
   counts.capped = n > plan.maxCandidates;
-  const glm::vec3 corner = glm::vec3(static_cast<float>(cell[0]), static_cast<float>(cell[1]), static_cast<float>(cell[2])) - 0.5f;
   for (std::uint32_t j = 0; j < examined; ++j) {
     const float ux = rng.uniform();
     const float uy = rng.uniform();
@@ -271,13 +366,7 @@ CellCounts drawCell(const PaddedBrickView& b, const Index3& cell, std::uint64_t 
     const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
     const CellSample s = interpolateAt(b, p, plan.dims);
     if (!(s.weight > 0.0f)) continue;
-    const double sigmaExact = TransferFunction::extinctionOf(tf.alpha(s.value), tf.dtRef());
-    if (m.overflow) {
-      if (!(double(uKeep) * m.sigmaMaxExact < sigmaExact * double(s.weight))) continue;
-    } else {
-      const float sigma = static_cast<float>(sigmaExact) * s.weight;
-      if (!(uKeep * m.sigmaMax < sigma)) continue;
-    }
+    if (!keep(uKeep, s)) continue;
     if (counts.kept == plan.maxPerCell) {
       counts.capped = true;
       break;
@@ -286,6 +375,24 @@ CellCounts drawCell(const PaddedBrickView& b, const Index3& cell, std::uint64_t 
     emit(p, s.value);
   }
   return counts;
+}
+
+/// The index-space corner of a cell's candidates (the cell's voxel centre - 0.5).
+inline glm::vec3 cellCorner(const Index3& cell) {
+  return glm::vec3(static_cast<float>(cell[0]), static_cast<float>(cell[1]), static_cast<float>(cell[2])) - 0.5f;
+}
+
+/// One cell's particles of one layer and one set, given its majorant: `emit(indexPoint, value)`
+/// is called for each kept one, in draw order (the plain form of the generator's cell loop).
+template <typename Emit>
+CellCounts drawCell(const PaddedBrickView& b, const Index3& cell, std::uint64_t linear, const CellMajorant& m,
+                    const GenerationPlan& plan, const LayerPlan& layer, std::uint32_t layerIndex, std::uint32_t ensemble,
+                    std::uint32_t seed, Emit&& emit) {
+  const TransferFunction& tf = *layer.tf;
+  RandomStream rng(cellKey(linear, layerIndex, ensemble, seed));
+  return drawCandidates(
+      b, cellCorner(cell), rng, m, plan, [&](float uKeep, const CellSample& s) { return keepCandidate(uKeep, s, m, tf); },
+      emit);
 }
 
 /// One cell's particles of one layer: `emit(indexPoint, value)` is called for each kept one, in

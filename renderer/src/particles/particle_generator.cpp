@@ -6,6 +6,7 @@
 #include "core/parallel.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "particles/cell_keys.hpp"
 #include "particles/cell_normals.hpp"
 #include "particles/cell_ranges.hpp"
 #include "particles/cell_sampler.hpp"
@@ -14,8 +15,13 @@
 #include <atomic>
 #include <cstring>
 #include <exception>
+#include <limits>
 #include <mutex>
 #include <thread>
+
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
 
 namespace apbr::renderer {
 
@@ -39,6 +45,21 @@ std::uint32_t encodeOctahedral(const glm::vec3& n) {
 }
 
 constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
+
+/// Asks for transparent huge pages under a fresh set's buffer (where the kernel leaves them to
+/// madvise): a set of Lr 16 on ch2 is 20 MB, and its first touch otherwise faults in 4 KiB pages
+/// one by one, which took about a tenth of the generation. Only a hint: nothing depends on it.
+void adviseHugePages(void* data, std::size_t bytes) {
+#ifdef __linux__
+  constexpr std::uintptr_t kHuge = std::uintptr_t{2} << 20;
+  const auto begin = (reinterpret_cast<std::uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
+  const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes) & ~(kHuge - 1);
+  if (end > begin) (void)madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
 
 } // namespace
 
@@ -104,6 +125,10 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     CellRangeScratch ranges;
     std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
     std::vector<CellMajorant> majorants; // theirs
+    std::vector<glm::vec3> corners;      // theirs (cellCorner)
+    std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
+    std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
+    std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
     std::vector<float> points, values, normals; // one set's kept particles (index space) before packing
     std::vector<std::uint8_t> hasNormal;
   };
@@ -125,13 +150,39 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     cellRanges(scratch.padded.data(), plan.paddedEdge(), size, scratch.ranges, scratch.lo.data(), scratch.hi.data());
     scratch.cells.clear();
     scratch.majorants.clear();
+    scratch.corners.clear();
+    scratch.keyPrefix.clear();
+    scratch.zeroBelow.clear();
+    float valueLo = std::numeric_limits<float>::infinity(), valueHi = -valueLo;
+    const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
     for (std::size_t c = 0; c < cellCount; ++c) {
       if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
       CellMajorant m;
       if (!majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, m)) continue;
-      scratch.cells.push_back(static_cast<std::uint32_t>(c));
+      const auto local = static_cast<std::uint32_t>(c);
+      const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
+                        begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
+      const std::uint64_t linear = cellLinear(cell, plan.dims);
+      // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
+      scratch.keyPrefix.push_back(
+          pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^ pcgHash(static_cast<std::uint32_t>(linear))));
+      scratch.zeroBelow.push_back(m.count.zeroBelow());
+      scratch.cells.push_back(local);
+      scratch.corners.push_back(cellCorner(cell));
       scratch.majorants.push_back(m);
+      valueLo = std::min(valueLo, scratch.lo[c]);
+      valueHi = std::max(valueHi, scratch.hi[c]);
     }
+    if (scratch.cells.empty()) {
+      unit.parts.assign(sets, {});
+      return;
+    }
+    // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
+    const ExtinctionBounds bounds(*layer.tf, valueLo, valueHi,
+                                  static_cast<int>(std::clamp<std::size_t>(scratch.cells.size() / 64, 16, 1024)));
+    const std::size_t room = scratch.cells.size() + cellKeyLanes();
+    scratch.busy.resize(room);
+    scratch.keys.resize(room);
     // Without missing voxels every interpolation takes its all-valid branch: the normals of a
     // set's particles then go through the SIMD kernel, after its cells are drawn.
     const bool anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
@@ -153,14 +204,17 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
         scratch.values.push_back(value);
       };
       const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
-      for (std::size_t i = 0; i < scratch.cells.size(); ++i) {
-        const std::uint32_t c = scratch.cells[i];
-        const Index3 cell{begin[0] + static_cast<std::int64_t>(c % static_cast<std::uint32_t>(size[0])),
-                          begin[1] + static_cast<std::int64_t>((c / static_cast<std::uint32_t>(size[0])) %
-                                                               static_cast<std::uint32_t>(size[1])),
-                          begin[2] + static_cast<std::int64_t>(c / static_cast<std::uint32_t>(size[0] * size[1]))};
-        const CellCounts counts = drawCell(view, cell, cellLinear(cell, plan.dims), scratch.majorants[i], plan, layer,
-                                           unit.layer, e, seed, emit);
+      // drawCell for every cell, split in two: the keys and first uniforms in SIMD lanes find the
+      // cells that draw candidates; only those run the scalar draws, from the same stream.
+      const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data(), scratch.zeroBelow.data(), scratch.cells.size(),
+                                                   e, seed, scratch.busy.data(), scratch.keys.data());
+      for (std::size_t k = 0; k < busy; ++k) {
+        const std::size_t i = scratch.busy[k];
+        const CellMajorant& m = scratch.majorants[i];
+        CounterTabledStream rng(scratch.keys[k]);
+        const CellCounts counts = drawCandidates(
+            view, scratch.corners[i], rng, m, plan, [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); },
+            emit);
         part.candidates += counts.candidates;
         part.cappedCells += counts.capped ? 1 : 0;
       }
@@ -213,12 +267,13 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
 
   std::vector<ParticleSet> out(sets);
   const std::size_t taken = std::min(next.load(), units.size());
-  for (std::size_t s = 0; s < sets; ++s) {
-    ParticleSet& set = out[s];
+  // Each set is joined on its own (a worker's alone), in unit order.
+  auto joinSet = [&](std::size_t s, ParticleSet& set) {
     std::int64_t total = 0;
     for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].particles.size());
     set.capReached = total > plan.maxParticles;
     set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
+    adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
     set.layerBegin.assign(plan.layers.size() + 1, 0);
     std::size_t u = 0;
     for (std::size_t l = 0; l < plan.layers.size(); ++l) {
@@ -238,7 +293,11 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
       }
     }
     set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
-  }
+  };
+  std::atomic<std::size_t> nextSet{0};
+  runWorkers(workerCount(threadCount, static_cast<long long>(sets)), [&](int, const std::atomic<bool>& failed) {
+    for (std::size_t s = nextSet++; s < sets && !failed; s = nextSet++) joinSet(s, out[s]);
+  });
   return out;
 }
 

@@ -1,0 +1,79 @@
+// cellsWithCandidates (cell_keys.hpp), compiled once per instruction set by Highway's
+// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH). Integer hashing and one exact
+// conversion: every lane computes what RandomStream computes.
+#undef HWY_TARGET_INCLUDE
+#define HWY_TARGET_INCLUDE "particles/cell_keys.cpp"
+#ifndef HWY_DISABLED_TARGETS
+#define HWY_DISABLED_TARGETS (HWY_SSSE3 | HWY_AVX3_DL)
+#endif
+#include "particles/cell_keys.hpp"
+
+#include "core/random.hpp"
+
+#include <hwy/foreach_target.h> // must come before highway.h
+#include <hwy/highway.h>
+
+HWY_BEFORE_NAMESPACE();
+namespace apbr::renderer::particles::HWY_NAMESPACE {
+namespace hn = hwy::HWY_NAMESPACE;
+
+using DF = hn::ScalableTag<float>;
+using DU = hn::RebindToUnsigned<DF>;
+using DI = hn::RebindToSigned<DF>;
+using VU = hn::Vec<DU>;
+
+/// pcgHash (core/random.hpp) per lane.
+HWY_INLINE VU pcg(VU v) {
+  const DU du;
+  const VU state = hn::Add(hn::Mul(v, hn::Set(du, 747796405u)), hn::Set(du, 2891336453u));
+  const VU shift = hn::Add(hn::ShiftRight<28>(state), hn::Set(du, 4u));
+  const VU word = hn::Mul(hn::Xor(hn::Shr(state, shift), state), hn::Set(du, 277803737u));
+  return hn::Xor(hn::ShiftRight<22>(word), word);
+}
+
+std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
+                                    std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys) {
+  const DF df;
+  const DU du;
+  const DI di;
+  const std::size_t lanes = hn::Lanes(du);
+  const VU ensembleV = hn::Set(du, ensemble), seedV = hn::Set(du, seed), hashZero = hn::Set(du, pcgHash(0u));
+  const VU laneIndex = hn::Iota(du, 0);
+  std::size_t written = 0, i = 0;
+  for (; i + lanes <= count; i += lanes) {
+    const VU key = pcg(hn::Xor(seedV, pcg(hn::Xor(ensembleV, hn::LoadU(du, prefix + i)))));
+    // RandomStream::uniform of value 0: 24 bits, converted exactly.
+    const auto u = hn::Mul(hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<8>(pcg(hn::Xor(key, hashZero))))),
+                           hn::Set(df, 0x1.0p-24f));
+    const auto needed = hn::RebindMask(du, hn::Not(hn::Lt(u, hn::LoadU(df, zeroBelow + i))));
+    if (hn::AllFalse(du, needed)) continue;
+    hn::CompressStore(key, needed, du, keys + written);
+    written += hn::CompressStore(hn::Add(hn::Set(du, static_cast<std::uint32_t>(i)), laneIndex), needed, du, busy + written);
+  }
+  for (; i < count; ++i) {
+    const std::uint32_t key = pcgHash(seed ^ pcgHash(ensemble ^ prefix[i]));
+    RandomStream rng(key);
+    if (rng.uniform() < zeroBelow[i]) continue;
+    keys[written] = key;
+    busy[written++] = static_cast<std::uint32_t>(i);
+  }
+  return written;
+}
+
+std::size_t CellKeyLanesImpl() { return hn::Lanes(DU()); }
+
+} // namespace apbr::renderer::particles::HWY_NAMESPACE
+HWY_AFTER_NAMESPACE();
+
+#if HWY_ONCE
+namespace apbr::renderer::particles {
+HWY_EXPORT(CellsWithCandidatesImpl);
+HWY_EXPORT(CellKeyLanesImpl);
+
+std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
+                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys) {
+  return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys);
+}
+std::size_t cellKeyLanes() { return HWY_DYNAMIC_DISPATCH(CellKeyLanesImpl)(); }
+} // namespace apbr::renderer::particles
+#endif

@@ -1,0 +1,22 @@
+#pragma once
+// The first step of every cell's draws of one particle set, for many cells at once in SIMD lanes
+// (Highway, dynamic dispatch): most occupied cells of a set draw no candidate at all, and finding
+// that costs their key and one uniform, which is the same work for every cell.
+#include <cstddef>
+#include <cstdint>
+
+namespace apbr::renderer::particles {
+
+/// For cells i in [0, count): key = pcgHash(seed ^ pcgHash(ensemble ^ prefix[i])), which is
+/// cellKey (generation_plan.hpp) with its set-independent half prefix[i] = pcgHash(b ^ pcgHash(a))
+/// found once per brick, and the stream's first uniform u (RandomStream's value 0). A cell needs
+/// its scalar draws unless u < zeroBelow[i] (the inversion sampler's exp(-mean): a count of zero;
+/// a cell with zeroBelow <= 0 always needs them). Writes those cells' positions to `busy` and
+/// their keys to `keys` (each with room for count + cellKeyLanes() entries); returns how many.
+std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
+                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys);
+
+/// Cells per SIMD step of cellsWithCandidates.
+std::size_t cellKeyLanes();
+
+} // namespace apbr::renderer::particles

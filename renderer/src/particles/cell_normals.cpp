@@ -121,12 +121,41 @@ void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t coun
   }
 }
 
+void CellSamplesImpl(const NormalBatch& b, const float* points, std::size_t count, float* values) {
+  const DF df;
+  const std::size_t lanes = hn::Lanes(df);
+  HWY_ALIGN float out[hn::MaxLanes(df)];
+  std::size_t i = 0;
+  for (; i + lanes <= count; i += lanes) {
+    VF x, y, z;
+    hn::LoadInterleaved3(df, points + 3 * i, x, y, z);
+    hn::StoreU(interpolate(b, x, y, z), df, values + i);
+  }
+  if (i == count) return;
+  // The lanes past the last point repeat it: their gathers stay inside the brick.
+  const std::size_t n = count - i;
+  HWY_ALIGN float px[hn::MaxLanes(df)], py[hn::MaxLanes(df)], pz[hn::MaxLanes(df)];
+  for (std::size_t k = 0; k < lanes; ++k) {
+    const std::size_t at = 3 * (i + std::min(k, n - 1));
+    px[k] = points[at];
+    py[k] = points[at + 1];
+    pz[k] = points[at + 2];
+  }
+  hn::Store(interpolate(b, hn::Load(df, px), hn::Load(df, py), hn::Load(df, pz)), df, out);
+  for (std::size_t k = 0; k < n; ++k) values[i + k] = out[k];
+}
+
 } // namespace apbr::renderer::particles::HWY_NAMESPACE
 HWY_AFTER_NAMESPACE();
 
 #if HWY_ONCE
 namespace apbr::renderer::particles {
 HWY_EXPORT(CellNormalsImpl);
+HWY_EXPORT(CellSamplesImpl);
+
+void cellSamples(const NormalBatch& batch, const float* points, std::size_t count, float* values) {
+  HWY_DYNAMIC_DISPATCH(CellSamplesImpl)(batch, points, count, values);
+}
 
 void cellNormals(const NormalBatch& batch, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
   HWY_DYNAMIC_DISPATCH(CellNormalsImpl)(batch, points, count, normals, has);

@@ -1,5 +1,5 @@
 #pragma once
-// worldNormalAt (cell_sampler.hpp) for many points of one padded brick at once, in SIMD lanes
+// worldNormalAt and interpolateAt (cell_sampler.hpp) for many points of one padded brick at once, in SIMD lanes
 // through Highway with dynamic dispatch: the six interpolations of the central differences as
 // gathers. For bricks without missing voxels only (there every corner is valid, so the scalar
 // function takes its all-valid branch, which this one mirrors operation for operation).
@@ -20,5 +20,9 @@ struct NormalBatch {
 /// For points[i] (index space, x y z interleaved): normals[3 i ..] the unit world gradient and
 /// has[i] 1, or has[i] 0 where it is zero or not finite: worldNormalAt's results.
 void cellNormals(const NormalBatch& batch, const float* points, std::size_t count, float* normals, std::uint8_t* has);
+
+/// For points[i] (index space, x y z interleaved): values[i] = interpolateAt's value there (its
+/// weight is 1: the brick has no missing voxel).
+void cellSamples(const NormalBatch& batch, const float* points, std::size_t count, float* values);
 
 } // namespace apbr::renderer::particles

@@ -44,6 +44,10 @@ std::uint32_t encodeOctahedral(const glm::vec3& n) {
   return snorm8(px) | (snorm8(py) << 8);
 }
 
+/// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
+/// the passes over a batch in L2.
+constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
+
 constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
 
 /// Asks for transparent huge pages under a fresh set's buffer (where the kernel leaves them to
@@ -129,9 +133,72 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
     std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
     std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
+    // One batch of drawBusyCells: its candidates' points, thinning uniforms and samples, and per
+    // cell the candidates it examines and whether its count passed maxCandidates.
+    std::vector<float> candidatePoints, candidateKeep, candidateValues;
+    std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
     std::vector<float> points, values, normals; // one set's kept particles (index space) before packing
     std::vector<std::uint8_t> hasNormal;
   };
+  // drawCandidates for the busy cells of one set of a brick without missing voxels, in three
+  // passes over batches of cells: each cell's count and candidates from its stream (scalar), the
+  // candidates' samples (SIMD gathers, interpolateAt's all-valid branch operation for operation),
+  // then the thinning and the per-cell cap in draw order. Same particles, same counts.
+  auto drawBusyCells = [&](const NormalBatch& samples, const ExtinctionBounds& bounds, std::size_t busy, Scratch& scratch,
+                           Part& part, auto&& emit) {
+    std::size_t k = 0;
+    while (k < busy) {
+      // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
+      scratch.candidatePoints.clear();
+      scratch.candidateKeep.clear();
+      scratch.cellCandidates.clear();
+      const std::size_t first = k;
+      for (; k < busy && (k == first || scratch.candidateKeep.size() < kCandidateBatch); ++k) {
+        const std::size_t i = scratch.busy[k];
+        const CellMajorant& m = scratch.majorants[i];
+        CounterTabledStream rng(scratch.keys[k]);
+        const std::uint32_t n = m.count.draw(rng);
+        const std::uint32_t examined = std::min(n, plan.maxCandidates);
+        scratch.cellCandidates.push_back({examined, n > plan.maxCandidates});
+        const glm::vec3 corner = scratch.corners[i];
+        for (std::uint32_t j = 0; j < examined; ++j) {
+          const float ux = rng.uniform();
+          const float uy = rng.uniform();
+          const float uz = rng.uniform();
+          const float uKeep = rng.uniform();
+          const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
+          scratch.candidatePoints.insert(scratch.candidatePoints.end(), {p.x, p.y, p.z});
+          scratch.candidateKeep.push_back(uKeep);
+        }
+      }
+      const std::size_t candidates = scratch.candidateKeep.size();
+      scratch.candidateValues.resize(candidates);
+      cellSamples(samples, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+      std::size_t c = 0;
+      for (std::size_t b = first; b < k; ++b) {
+        const CellMajorant& m = scratch.majorants[scratch.busy[b]];
+        const auto [examined, overCandidates] = scratch.cellCandidates[b - first];
+        CellCounts counts;
+        counts.capped = overCandidates;
+        for (std::uint32_t j = 0; j < examined; ++j) {
+          counts.candidates = j + 1;
+          const float value = scratch.candidateValues[c + j];
+          if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
+          if (counts.kept == plan.maxPerCell) {
+            counts.capped = true;
+            break;
+          }
+          ++counts.kept;
+          const float* p = &scratch.candidatePoints[3 * (c + j)];
+          emit(glm::vec3(p[0], p[1], p[2]), value);
+        }
+        c += examined;
+        part.candidates += counts.candidates;
+        part.cappedCells += counts.capped ? 1 : 0;
+      }
+    }
+  };
+
   // One brick of one layer for every set: its voxels, cell ranges and majorants are found once
   // and drawn from `count` times (each set's cells keyed by its own index, so every set is the
   // one generateSet would make alone).
@@ -208,15 +275,19 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
       // cells that draw candidates; only those run the scalar draws, from the same stream.
       const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data(), scratch.zeroBelow.data(), scratch.cells.size(),
                                                    e, seed, scratch.busy.data(), scratch.keys.data());
-      for (std::size_t k = 0; k < busy; ++k) {
-        const std::size_t i = scratch.busy[k];
-        const CellMajorant& m = scratch.majorants[i];
-        CounterTabledStream rng(scratch.keys[k]);
-        const CellCounts counts = drawCandidates(
-            view, scratch.corners[i], rng, m, plan, [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); },
-            emit);
-        part.candidates += counts.candidates;
-        part.cappedCells += counts.capped ? 1 : 0;
+      if (anyMissing) {
+        for (std::size_t k = 0; k < busy; ++k) {
+          const std::size_t i = scratch.busy[k];
+          const CellMajorant& m = scratch.majorants[i];
+          CounterTabledStream rng(scratch.keys[k]);
+          const CellCounts counts = drawCandidates(
+              view, scratch.corners[i], rng, m, plan,
+              [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
+          part.candidates += counts.candidates;
+          part.cappedCells += counts.capped ? 1 : 0;
+        }
+      } else {
+        drawBusyCells(normals, bounds, busy, scratch, part, emit);
       }
       const std::size_t kept = scratch.values.size();
       scratch.normals.resize(3 * kept);

@@ -12,6 +12,7 @@
 #include "particles/cell_sampler.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <atomic>
 #include <cstring>
 #include <exception>
@@ -47,6 +48,14 @@ std::uint32_t encodeOctahedral(const glm::vec3& n) {
 /// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
 /// the passes over a batch in L2.
 constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
+
+/// Cells per block of the generator's loop over sets: 2048 cells' majorants, corners and keys
+/// (about 180 KiB) stay in L2 while all the sets draw from them.
+constexpr std::size_t kCellBlock = 2048;
+
+/// Entries of the generator's memo of cell majorants by value range (a power of two): uint8
+/// data has at most 32 K ranges, and most bricks far fewer.
+constexpr std::size_t kMajorantMemo = 4096;
 
 constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
 
@@ -124,7 +133,13 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   for (std::size_t l = 0; l < plan.layers.size(); ++l)
     for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}});
 
+  struct MajorantMemo {
+    std::uint32_t lo = 0, hi = 0; // the range's float bits
+    bool filled = false, nonZero = false;
+    CellMajorant majorant;
+  };
   struct Scratch {
+    std::vector<MajorantMemo> memo; // kMajorantMemo entries
     std::vector<float> padded, lo, hi;
     CellRangeScratch ranges;
     std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
@@ -137,7 +152,8 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     // cell the candidates it examines and whether its count passed maxCandidates.
     std::vector<float> candidatePoints, candidateKeep, candidateValues;
     std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
-    std::vector<float> points, values, normals; // one set's kept particles (index space) before packing
+    std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+    std::vector<float> normals;
     std::vector<std::uint8_t> hasNormal;
   };
   // drawCandidates for the busy cells of one set of a brick without missing voxels, in three
@@ -207,6 +223,7 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     loadPaddedBrick(bricks, step, plan, layer, unit.brick, scratch.padded.data());
     const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
     const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
+    scratch.memo.assign(kMajorantMemo, MajorantMemo{}); // per unit: its layer's TF
     const PaddedBrickView view{scratch.padded.data(), origin, plan.paddedEdge()};
     const int size[3] = {static_cast<int>(end[0] - begin[0]), static_cast<int>(end[1] - begin[1]),
                          static_cast<int>(end[2] - begin[2])};
@@ -224,8 +241,18 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
     for (std::size_t c = 0; c < cellCount; ++c) {
       if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
-      CellMajorant m;
-      if (!majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, m)) continue;
+      // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
+      // (integer voxels above all): remembered per pair, direct-mapped.
+      const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]), hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
+      MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
+      if (!memo.filled || memo.lo != loBits || memo.hi != hiBits) {
+        memo.filled = true;
+        memo.lo = loBits;
+        memo.hi = hiBits;
+        memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, memo.majorant);
+      }
+      if (!memo.nonZero) continue;
+      const CellMajorant& m = memo.majorant;
       const auto local = static_cast<std::uint32_t>(c);
       const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
                         begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
@@ -247,7 +274,7 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
     const ExtinctionBounds bounds(*layer.tf, valueLo, valueHi,
                                   static_cast<int>(std::clamp<std::size_t>(scratch.cells.size() / 64, 16, 1024)));
-    const std::size_t room = scratch.cells.size() + cellKeyLanes();
+    const std::size_t room = std::min(scratch.cells.size(), kCellBlock) + cellKeyLanes();
     scratch.busy.resize(room);
     scratch.keys.resize(room);
     // Without missing voxels every interpolation takes its all-valid branch: the normals of a
@@ -262,52 +289,70 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     }
     std::memcpy(normals.gradientToWorld, &plan.gradientToWorld[0][0], sizeof normals.gradientToWorld);
     unit.parts.assign(sets, {});
+    scratch.setPoints.resize(sets);
+    scratch.setValues.resize(sets);
+    for (std::size_t s = 0; s < sets; ++s) {
+      scratch.setPoints[s].clear();
+      scratch.setValues[s].clear();
+    }
+    // Block by block of cells, every set: a block's majorants, corners and keys stay in cache
+    // while the sets draw from them (set by set over the whole brick, they were read from
+    // memory once per set). Each set's particles still come in its cells' order.
+    for (std::size_t block = 0; block < scratch.cells.size(); block += kCellBlock) {
+      const std::size_t blockCells = std::min(kCellBlock, scratch.cells.size() - block);
+      for (std::size_t s = 0; s < sets; ++s) {
+        Part& part = unit.parts[s];
+        std::vector<float>& points = scratch.setPoints[s];
+        std::vector<float>& values = scratch.setValues[s];
+        auto emit = [&](const glm::vec3& p, float value) {
+          points.insert(points.end(), {p.x, p.y, p.z});
+          values.push_back(value);
+        };
+        const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
+        // drawCell for every cell, split in two: the keys and first uniforms in SIMD lanes find
+        // the cells that draw candidates; only those run the scalar draws, from the same stream.
+        const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
+                                                     blockCells, e, seed, scratch.busy.data(), scratch.keys.data());
+        for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
+        if (anyMissing) {
+          for (std::size_t k = 0; k < busy; ++k) {
+            const std::size_t i = scratch.busy[k];
+            const CellMajorant& m = scratch.majorants[i];
+            CounterTabledStream rng(scratch.keys[k]);
+            const CellCounts counts = drawCandidates(
+                view, scratch.corners[i], rng, m, plan,
+                [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
+            part.candidates += counts.candidates;
+            part.cappedCells += counts.capped ? 1 : 0;
+          }
+        } else {
+          drawBusyCells(normals, bounds, busy, scratch, part, emit);
+        }
+      }
+    }
     for (std::size_t s = 0; s < sets; ++s) {
       Part& part = unit.parts[s];
-      scratch.points.clear();
-      scratch.values.clear();
-      auto emit = [&](const glm::vec3& p, float value) {
-        scratch.points.insert(scratch.points.end(), {p.x, p.y, p.z});
-        scratch.values.push_back(value);
-      };
-      const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
-      // drawCell for every cell, split in two: the keys and first uniforms in SIMD lanes find the
-      // cells that draw candidates; only those run the scalar draws, from the same stream.
-      const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data(), scratch.zeroBelow.data(), scratch.cells.size(),
-                                                   e, seed, scratch.busy.data(), scratch.keys.data());
-      if (anyMissing) {
-        for (std::size_t k = 0; k < busy; ++k) {
-          const std::size_t i = scratch.busy[k];
-          const CellMajorant& m = scratch.majorants[i];
-          CounterTabledStream rng(scratch.keys[k]);
-          const CellCounts counts = drawCandidates(
-              view, scratch.corners[i], rng, m, plan,
-              [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
-          part.candidates += counts.candidates;
-          part.cappedCells += counts.capped ? 1 : 0;
-        }
-      } else {
-        drawBusyCells(normals, bounds, busy, scratch, part, emit);
-      }
-      const std::size_t kept = scratch.values.size();
+      const std::vector<float>& points = scratch.setPoints[s];
+      const std::vector<float>& values = scratch.setValues[s];
+      const std::size_t kept = values.size();
       scratch.normals.resize(3 * kept);
       scratch.hasNormal.resize(kept);
       if (!anyMissing) {
-        cellNormals(normals, scratch.points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
+        cellNormals(normals, points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
       } else {
         for (std::size_t k = 0; k < kept; ++k) {
           glm::vec3 n(0.0f);
-          const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
-          scratch.hasNormal[k] = worldNormalAt(view, p, scratch.values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
+          const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
+          scratch.hasNormal[k] = worldNormalAt(view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
           for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
         }
       }
       part.particles.reserve(kept); // written once, not zeroed first
       for (std::size_t k = 0; k < kept; ++k) {
-        const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
+        const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
         const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
         part.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
-                                  packParticleAttributes(layer.quantisation.encode(scratch.values[k]),
+                                  packParticleAttributes(layer.quantisation.encode(values[k]),
                                                          scratch.hasNormal[k] ? std::optional(n) : std::nullopt)});
       }
     }

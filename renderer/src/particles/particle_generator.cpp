@@ -18,6 +18,9 @@
 #include <exception>
 #include <limits>
 #include <mutex>
+#include <new>
+#include <memory>
+#include <cstdlib>
 #include <thread>
 
 #ifdef __linux__
@@ -45,20 +48,6 @@ std::uint32_t encodeOctahedral(const glm::vec3& n) {
   return snorm8(px) | (snorm8(py) << 8);
 }
 
-/// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
-/// the passes over a batch in L2.
-constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
-
-/// Cells per block of the generator's loop over sets: 2048 cells' majorants, corners and keys
-/// (about 180 KiB) stay in L2 while all the sets draw from them.
-constexpr std::size_t kCellBlock = 2048;
-
-/// Entries of the generator's memo of cell majorants by value range (a power of two): uint8
-/// data has at most 32 K ranges, and most bricks far fewer.
-constexpr std::size_t kMajorantMemo = 4096;
-
-constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
-
 /// Asks for transparent huge pages under a fresh set's buffer (where the kernel leaves them to
 /// madvise): a set of Lr 16 on ch2 is 20 MB, and its first touch otherwise faults in 4 KiB pages
 /// one by one, which took about a tenth of the generation. Only a hint: nothing depends on it.
@@ -73,6 +62,59 @@ void adviseHugePages(void* data, std::size_t bytes) {
   (void)bytes;
 #endif
 }
+
+/// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
+/// the passes over a batch in L2.
+constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
+
+/// Cells per block of the generator's loop over sets: 2048 cells' majorants, corners and keys
+/// (about 180 KiB) stay in L2 while all the sets draw from them.
+constexpr std::size_t kCellBlock = 2048;
+
+/// Entries of the generator's memo of cell majorants by value range (a power of two): uint8
+/// data has at most 32 K ranges, and most bricks far fewer.
+constexpr std::size_t kMajorantMemo = 4096;
+
+/// Where one worker keeps one set's particles until the set is joined: blocks that double from
+/// 256 KiB to 32 MiB (a part larger than a block gets its own), those of 4 MiB and more advised
+/// to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
+/// was a vector of its own; and with a set's parts in blocks of their own, joining the set frees
+/// them, so the peak stays one copy of the sets and a part.
+class ParticleArena {
+public:
+  Particle* take(std::size_t count) {
+    if (count == 0) return nullptr;
+    if (blocks_.empty() || used_ + count > capacity_) {
+      capacity_ = std::max(count, std::min(2 * capacity_, kLargest));
+      capacity_ = std::max(capacity_, kSmallest);
+      const std::size_t bytes = capacity_ * sizeof(Particle);
+      constexpr std::size_t kAlign = std::size_t{2} << 20;
+      void* block = std::aligned_alloc(kAlign, (bytes + kAlign - 1) / kAlign * kAlign);
+      if (!block) throw std::bad_alloc();
+      blocks_.emplace_back(static_cast<Particle*>(block));
+      if (bytes >= (std::size_t{4} << 20)) adviseHugePages(block, bytes);
+      used_ = 0;
+    }
+    Particle* at = blocks_.back().get() + used_;
+    used_ += count;
+    return at;
+  }
+  void release() {
+    blocks_.clear();
+    used_ = capacity_ = 0;
+  }
+
+private:
+  static constexpr std::size_t kSmallest = (std::size_t{256} << 10) / sizeof(Particle);
+  static constexpr std::size_t kLargest = (std::size_t{32} << 20) / sizeof(Particle);
+  struct Free {
+    void operator()(Particle* p) const { std::free(p); }
+  };
+  std::vector<std::unique_ptr<Particle, Free>> blocks_;
+  std::size_t used_ = 0, capacity_ = 0;
+};
+
+constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
 
 } // namespace
 
@@ -120,7 +162,8 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   if (threadCount < 0) throw RequestError("threads must be >= 0");
   const auto sets = static_cast<std::size_t>(count);
   struct Part {
-    std::vector<Particle> particles;
+    const Particle* particles = nullptr; // in the worker's arena of the set
+    std::size_t count = 0;
     std::int64_t candidates = 0;
     std::int64_t cappedCells = 0;
   };
@@ -140,6 +183,7 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   };
   struct Scratch {
     std::vector<MajorantMemo> memo; // kMajorantMemo entries
+    std::vector<ParticleArena>* arenas = nullptr; // the worker's, one per set
     std::vector<float> padded, lo, hi;
     CellRangeScratch ranges;
     std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
@@ -347,13 +391,15 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
           for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
         }
       }
-      part.particles.reserve(kept); // written once, not zeroed first
+      Particle* out = (*scratch.arenas)[s].take(kept);
+      part.particles = out;
+      part.count = kept;
       for (std::size_t k = 0; k < kept; ++k) {
         const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
         const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
-        part.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
-                                  packParticleAttributes(layer.quantisation.encode(values[k]),
-                                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)});
+        out[k] = {glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+                  packParticleAttributes(layer.quantisation.encode(values[k]),
+                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)};
       }
     }
   };
@@ -370,14 +416,18 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
       if (f.load() <= plan.maxParticles) return false;
     return true;
   };
-  runWorkers(workerCount(threadCount, static_cast<long long>(units.size())), [&](int, const std::atomic<bool>& failed) {
+  const int workers = workerCount(threadCount, static_cast<long long>(units.size()));
+  std::vector<std::vector<ParticleArena>> arenas(static_cast<std::size_t>(workers));
+  for (std::vector<ParticleArena>& worker : arenas) worker.resize(sets);
+  runWorkers(workers, [&](int worker, const std::atomic<bool>& failed) {
     Scratch scratch;
+    scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
     scratch.padded.resize(plan.paddedVoxels());
     while (!failed && !allFull()) {
       const std::size_t u = next++;
       if (u >= units.size()) break;
       run(units[u], scratch);
-      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].particles.size());
+      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].count);
     }
   });
 
@@ -386,7 +436,7 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   // Each set is joined on its own (a worker's alone), in unit order.
   auto joinSet = [&](std::size_t s, ParticleSet& set) {
     std::int64_t total = 0;
-    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].particles.size());
+    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].count);
     set.capReached = total > plan.maxParticles;
     set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
     adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
@@ -403,12 +453,11 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
         set.candidates += part.candidates;
         set.cappedCells += part.cappedCells;
         const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
-        set.particles.insert(set.particles.end(), part.particles.begin(),
-                             part.particles.begin() + static_cast<std::ptrdiff_t>(std::min(room, part.particles.size())));
-        std::vector<Particle>().swap(part.particles); // the set's peak is one copy, not two
+        set.particles.insert(set.particles.end(), part.particles, part.particles + std::min(room, part.count));
       }
     }
     set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
+    for (std::vector<ParticleArena>& worker : arenas) worker[s].release(); // the set's peak is one copy, not two
   };
   std::atomic<std::size_t> nextSet{0};
   runWorkers(workerCount(threadCount, static_cast<long long>(sets)), [&](int, const std::atomic<bool>& failed) {

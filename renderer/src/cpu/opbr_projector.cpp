@@ -47,6 +47,11 @@ struct ProjectionCamera {
   bool perspective = true;
   int width = 0, height = 0;
   std::vector<glm::vec3> origins, directions; // per pixel
+  // The same as columns, padded (PixelRayColumns), for splatLarge.
+  std::vector<float> originX, originY, originZ, directionX, directionY, directionZ;
+  PixelRayColumns columns() const {
+    return {originX.data(), originY.data(), originZ.data(), directionX.data(), directionY.data(), directionZ.data()};
+  }
 };
 
 ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
@@ -64,21 +69,43 @@ ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
   pc.height = height;
   pc.origins.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
   pc.directions.resize(pc.origins.size());
+  for (auto* column : {&pc.originX, &pc.originY, &pc.originZ, &pc.directionX, &pc.directionY, &pc.directionZ})
+    column->assign(pc.origins.size() + splatLanes(), 0.0f);
   tbb::parallel_for(0, height, [&](int y) {
     for (int x = 0; x < width; ++x) {
       const Ray ray = camera.pixelRay(x + 0.5, y + 0.5, width, height);
       const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
       pc.origins[p] = glm::vec3(ray.origin);
       pc.directions[p] = glm::vec3(ray.direction);
+      pc.originX[p] = pc.origins[p].x;
+      pc.originY[p] = pc.origins[p].y;
+      pc.originZ[p] = pc.origins[p].z;
+      pc.directionX[p] = pc.directions[p].x;
+      pc.directionY[p] = pc.directions[p].y;
+      pc.directionZ[p] = pc.directions[p].z;
     }
   });
   return pc;
 }
 
-/// opbr_splat.comp for one particle: every pixel its footprint covers, into the tile bins.
+/// The pixel loop of a footprint of a pixel or more: every pixel whose ray passes within its radius.
 template <typename Emit>
+void splatLargeScalar(const ProjectionCamera& pc, const LargeFootprint& f, Emit&& emit) {
+  const glm::vec3 p(f.position[0], f.position[1], f.position[2]);
+  const std::uint64_t key = (static_cast<std::uint64_t>(f.depthBits) << 32) | f.index;
+  for (int y = f.y0; y <= f.y1; ++y)
+    for (int x = f.x0; x <= f.x1; ++x) {
+      const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
+      // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
+      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= f.radius) emit(x, y, key);
+    }
+}
+
+/// opbr_splat.comp for one particle: a footprint under a pixel to `emit` (at most one pixel),
+/// a larger one to `large` (its pixel rectangle, for splatLargeScalar or splatLarge).
+template <typename Emit, typename Large>
 void splat(const ProjectionCamera& pc, const Particle& particle, std::uint32_t index, std::uint32_t ensemble,
-           std::uint32_t seed, float radius, Emit&& emit) {
+           std::uint32_t seed, float radius, Emit&& emit, Large&& large) {
   const glm::vec3 p = particle.position;
   if (std::isnan(p.x) || std::isnan(p.y) || std::isnan(p.z)) return;
   const glm::vec4 clip = pc.clipFromWorld * glm::vec4(p, 1.0f);
@@ -116,12 +143,8 @@ void splat(const ProjectionCamera& pc, const Particle& particle, std::uint32_t i
   const int y0 = std::max(static_cast<int>(std::floor(cy - reach)), 0);
   const int x1 = std::min(static_cast<int>(std::ceil(cx + reach)), pc.width - 1);
   const int y1 = std::min(static_cast<int>(std::ceil(cy + reach)), pc.height - 1);
-  for (int y = y0; y <= y1; ++y)
-    for (int x = x0; x <= x1; ++x) {
-      const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
-      // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
-      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= r) emit(x, y, key);
-    }
+  if (x0 > x1 || y0 > y1) return;
+  large(LargeFootprint{{p.x, p.y, p.z}, r, x0, x1, y0, y1, static_cast<std::uint32_t>(key >> 32), index});
 }
 
 /// The particle's unit normal (particleNormal), or zero where it has none.
@@ -363,12 +386,26 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
                             static_cast<std::uint32_t>(x / kTileSide);
       ++out.count;
     };
+    const PixelRayColumns rays = pc.columns();
+    auto splatLargeFootprint = [&](const LargeFootprint& f) {
+      if (!simd) {
+        splatLargeScalar(pc, f, emit);
+        return;
+      }
+      const std::size_t most = static_cast<std::size_t>(f.x1 - f.x0 + 1) * static_cast<std::size_t>(f.y1 - f.y0 + 1) + lanes;
+      if (out.count + most > out.depthBits.size()) {
+        const std::size_t grown = std::max(2 * out.depthBits.size(), out.count + most);
+        for (auto* v : {&out.depthBits, &out.index, &out.pixel, &out.tile}) v->resize(grown);
+      }
+      out.count += splatLarge(camera, rays, f, out.columns(out.count));
+    };
     for (std::size_t k = 0; k < large; ++k) {
       const std::uint32_t i = out.large[k];
-      splat(pc, set.particles[i], i, static_cast<std::uint32_t>(e), seed, radius, emit);
+      splat(pc, set.particles[i], i, static_cast<std::uint32_t>(e), seed, radius, emit, splatLargeFootprint);
     }
     for (std::size_t i = vectorEnd; i < end; ++i)
-      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius, emit);
+      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius, emit,
+            splatLargeFootprint);
 
     std::vector<std::uint32_t>& start = bins.offsets[c];
     start.assign(tileCount + 1, 0);

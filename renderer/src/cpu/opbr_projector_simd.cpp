@@ -1,6 +1,7 @@
 // splatSubPixel (opbr_projector_simd.hpp), compiled once per instruction set by Highway's
-// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH). The float operations are the
-// scalar splat's, in its order (no fused multiply-adds), so both give the same fragments.
+// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH), and splatLarge likewise. The
+// float operations are the scalar splat's, in its order (no fused multiply-adds), so both give
+// the same fragments.
 #undef HWY_TARGET_INCLUDE
 #define HWY_TARGET_INCLUDE "cpu/opbr_projector_simd.cpp"
 #ifndef HWY_DISABLED_TARGETS
@@ -116,6 +117,45 @@ std::size_t SplatSubPixelImpl(const SplatCamera& c, const Particle* particles, s
   return written;
 }
 
+std::size_t SplatLargeImpl(const SplatCamera& c, const PixelRayColumns& rays, const LargeFootprint& f,
+                           const FragmentColumns& out) {
+  const DF df;
+  const DU du;
+  const std::size_t lanes = hn::Lanes(df);
+  const VF px = hn::Set(df, f.position[0]), py = hn::Set(df, f.position[1]), pz = hn::Set(df, f.position[2]);
+  const VF r = hn::Set(df, f.radius);
+  const VU depthBits = hn::Set(du, f.depthBits), index = hn::Set(du, f.index);
+  const VU laneIndex = hn::Iota(du, 0);
+  const auto shift = static_cast<std::uint32_t>(c.tileShift);
+  const VU tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
+  std::size_t written = 0;
+  for (int y = f.y0; y <= f.y1; ++y) {
+    const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width);
+    const VU tileRow = hn::Mul(hn::Set(du, static_cast<std::uint32_t>(y) >> shift), tilesX);
+    for (int x = f.x0; x <= f.x1; x += static_cast<int>(lanes)) {
+      const std::size_t at = row + static_cast<std::size_t>(x);
+      // v = p - origin; glm::cross(v, d); glm::length: sqrt((x x + y y) + z z).
+      const VF vx = hn::Sub(px, hn::LoadU(df, rays.originX + at)), vy = hn::Sub(py, hn::LoadU(df, rays.originY + at)),
+               vz = hn::Sub(pz, hn::LoadU(df, rays.originZ + at));
+      const VF dx = hn::LoadU(df, rays.directionX + at), dy = hn::LoadU(df, rays.directionY + at),
+               dz = hn::LoadU(df, rays.directionZ + at);
+      const VF cx = hn::Sub(hn::Mul(vy, dz), hn::Mul(dy, vz));
+      const VF cy = hn::Sub(hn::Mul(vz, dx), hn::Mul(dz, vx));
+      const VF cz = hn::Sub(hn::Mul(vx, dy), hn::Mul(dx, vy));
+      const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(cx, cx), hn::Mul(cy, cy)), hn::Mul(cz, cz)));
+      const auto inRow = hn::FirstN(df, static_cast<std::size_t>(f.x1 - x + 1));
+      const auto hit = hn::RebindMask(du, hn::And(inRow, hn::Le(length, r)));
+      if (hn::AllFalse(du, hit)) continue;
+      const VU xs = hn::Add(hn::Set(du, static_cast<std::uint32_t>(x)), laneIndex);
+      hn::CompressStore(depthBits, hit, du, out.depthBits + written);
+      hn::CompressStore(index, hit, du, out.index + written);
+      hn::CompressStore(hn::Add(hn::Set(du, static_cast<std::uint32_t>(row)), xs), hit, du, out.pixel + written);
+      written += hn::CompressStore(hn::Add(tileRow, hn::Shr(xs, hn::Set(du, shift))), hit, du, out.tile + written);
+    }
+  }
+  return written;
+}
+
 std::size_t SplatLanesImpl() { return hn::Lanes(DF()); }
 
 } // namespace apbr::renderer::cpu::HWY_NAMESPACE
@@ -125,6 +165,12 @@ HWY_AFTER_NAMESPACE();
 namespace apbr::renderer::cpu {
 HWY_EXPORT(SplatSubPixelImpl);
 HWY_EXPORT(SplatLanesImpl);
+HWY_EXPORT(SplatLargeImpl);
+
+std::size_t splatLarge(const SplatCamera& camera, const PixelRayColumns& rays, const LargeFootprint& footprint,
+                       const FragmentColumns& out) {
+  return HWY_DYNAMIC_DISPATCH(SplatLargeImpl)(camera, rays, footprint, out);
+}
 
 std::size_t splatSubPixel(const SplatCamera& camera, const Particle* particles, std::uint32_t begin, std::uint32_t end,
                           const FragmentColumns& out, std::uint32_t* large, std::size_t& largeCount) {

@@ -2,7 +2,7 @@
 // The transform and footprint test of O-PBR's projection (opbr_projector.cpp's splat) for many
 // particles at once, in SIMD lanes through Highway with dynamic dispatch: the particles whose
 // footprint is under a pixel (almost all at the automatic radius) come out as fragments; the
-// rest are listed for the scalar splat.
+// rest are listed, and their pixel rectangles tested a row at a time (splatLarge).
 #include "apbr/renderer/particles.hpp"
 
 #include <cstddef>
@@ -40,5 +40,29 @@ std::size_t splatSubPixel(const SplatCamera& camera, const Particle* particles, 
 
 /// Particles per SIMD step of splatSubPixel.
 std::size_t splatLanes();
+
+/// The per-pixel rays of the image as columns (pixel y * width + x), each padded with
+/// splatLanes() elements past the last pixel so that a SIMD step may read past a row's end.
+struct PixelRayColumns {
+  const float *originX, *originY, *originZ;
+  const float *directionX, *directionY, *directionZ;
+};
+
+/// One particle of a footprint of a pixel or more, as the scalar splat has prepared it: its
+/// position, the radius r of its test, the pixel rectangle [x0, x1] x [y0, y1] (inside the
+/// image) and its depth key's two halves.
+struct LargeFootprint {
+  float position[3];
+  float radius;
+  int x0, x1, y0, y1;
+  std::uint32_t depthBits, index;
+};
+
+/// The scalar splat's pixel loop for one large footprint, a row's pixels in SIMD lanes: every
+/// pixel whose ray passes within the radius (|(p - origin) x direction| <= r, in the scalar
+/// order of operations) is written as a fragment, in the scalar order. `out` must have room
+/// for (x1 - x0 + 1) (y1 - y0 + 1) + splatLanes() fragments. Returns how many it wrote.
+std::size_t splatLarge(const SplatCamera& camera, const PixelRayColumns& rays, const LargeFootprint& footprint,
+                       const FragmentColumns& out);
 
 } // namespace apbr::renderer::cpu

@@ -185,10 +185,11 @@ TEST(CpuOpbr, ABudgetBelowOneSetThrowsAndHoldsNothing) {
 }
 
 TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
-  // Radii under a pixel (the SIMD kernel's fragments) and over it (the scalar splat's), in
+  // Radii under a pixel (splatSubPixel's fragments) and over it (splatLarge's rows, 9 px reaching past
+  // the image's edges), in
   // perspective and orthographic views: the SIMD path must give the scalar path's image bit
   // for bit (the same float operations in the same order).
-  for (const double pixelRadius : {0.3, 0.9, 2.5}) {
+  for (const double pixelRadius : {0.3, 0.9, 2.5, 9.0}) {
     for (const bool orthographic : {false, true}) {
       SCOPED_TRACE(testing::Message() << "radius " << pixelRadius << " px, orthographic " << orthographic);
       Fixture f(Volume({24, 20, 18}, 8, gaussian({11.0, 9.5, 8.0}, 5.0)), rampTf(0.2, 0.7));

@@ -1,5 +1,6 @@
 #include "cpu/opbr_projector.hpp"
 
+#include "apbr/renderer/errors.hpp"
 #include "core/random.hpp"
 #include "cpu/opbr_projector_simd.hpp"
 #include "particles/generation_plan.hpp"
@@ -179,7 +180,9 @@ struct ParticleSets::Entry {
   std::int64_t bytes = 0;
 };
 
-ParticleSets::ParticleSets(GpuMemoryAccount& account) : account_(account) {}
+ParticleSets::ParticleSets(GpuMemoryAccount& account, std::int64_t maxBytes) : account_(account), maxBytes_(maxBytes) {
+  APBR_CHECK(maxBytes >= 0, "the particle set cache's byte limit must be >= 0");
+}
 ParticleSets::~ParticleSets() { release(); }
 
 const std::vector<ParticleSet>& ParticleSets::sets() const {
@@ -238,6 +241,7 @@ void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& oc
           particles::generateSets(*request.scene.bricks, request.scene.step, plan, have, count - have, entry.key.seed, threads);
       for (ParticleSet& set : made) {
         const auto setBytes = static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
+        while (entries_.size() > 1 && bytes() + setBytes > maxBytes_) dropLeastRecent();
         for (;;) {
           try {
             account_.charge(GpuMemoryUse::Particles, setBytes); // throws GpuBudgetExceeded

@@ -17,14 +17,20 @@ namespace apbr::renderer::cpu {
 /// The particle sets of the last few O-PBR keys (what the sets depend on: source, step, each
 /// layer's field, opacity and dtRef, radius, seed and caps; the TF's colour is applied at
 /// projection), so that a camera path which comes back to a step or a radius finds its sets
-/// again. At most kMaxKeys keys are kept, the least recently used dropped first, and every
-/// particle is charged to the account as GpuMemoryUse::Particles: a charge that does not fit
-/// drops the other keys' sets first, and fails (holding nothing) only when it does not fit alone.
+/// again. At most kMaxKeys keys and maxBytes bytes are kept, the least recently used key dropped
+/// first, and every particle is charged to the account as GpuMemoryUse::Particles: a set that
+/// does not fit (the account or maxBytes) drops the other keys' sets first; the current key's
+/// sets are bounded by the account alone, whose charge fails (holding nothing) only when they
+/// do not fit in it alone.
 class ParticleSets {
 public:
   static constexpr std::size_t kMaxKeys = 4;
+  /// The default byte limit: three keys of the brain MRI (181 x 217 x 181) at Lr 16 and the
+  /// automatic radius (323 MB each), which a camera path crossing radius buckets comes back to;
+  /// more than that is memory the session's account would otherwise lend to bricks.
+  static constexpr std::int64_t kDefaultMaxBytes = std::int64_t{1} << 30;
 
-  explicit ParticleSets(GpuMemoryAccount& account);
+  explicit ParticleSets(GpuMemoryAccount& account, std::int64_t maxBytes = kDefaultMaxBytes);
   ~ParticleSets();
   ParticleSets(const ParticleSets&) = delete;
   ParticleSets& operator=(const ParticleSets&) = delete;
@@ -45,6 +51,7 @@ private:
   struct Entry;
   void dropLeastRecent(); // the last entry's sets, released from the account
   GpuMemoryAccount& account_;
+  std::int64_t maxBytes_;
   std::list<Entry> entries_; // most recently used first
 };
 

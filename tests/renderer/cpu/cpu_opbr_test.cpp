@@ -8,6 +8,7 @@
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/particles.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
+#include "cpu/opbr_projector.hpp"
 #include "test_support.hpp"
 
 #include <gtest/gtest.h>
@@ -185,10 +186,10 @@ TEST(CpuOpbr, ABudgetBelowOneSetThrowsAndHoldsNothing) {
 }
 
 TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
-  // Radii under a pixel (splatSubPixel's fragments) and over it (splatLarge's rows, 9 px reaching past
-  // the image's edges), in
-  // perspective and orthographic views: the SIMD path must give the scalar path's image bit
-  // for bit (the same float operations in the same order).
+  // Radii under a pixel (splatSubPixel's fragments) and over it (splatLarge's rows; at 9 px
+  // footprints reach past the image's edges), in perspective and orthographic views: the SIMD
+  // path must give the scalar path's image bit for bit (the same float operations in the same
+  // order).
   for (const double pixelRadius : {0.3, 0.9, 2.5, 9.0}) {
     for (const bool orthographic : {false, true}) {
       SCOPED_TRACE(testing::Message() << "radius " << pixelRadius << " px, orthographic " << orthographic);
@@ -207,7 +208,8 @@ TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
                                             std::tan(glm::radians(f.request.camera.fovYDegrees) * 0.5) / 47.0);
       FrameStats stats;
       const Image simd = f.render(&stats);
-      ASSERT_GT(stats.particles, 150);
+      // The count falls as 1 / r^2: at 9 px a few tens of particles, each over hundreds of pixels.
+      ASSERT_GT(stats.particles, pixelRadius > 5.0 ? 10 : 150);
       CpuRenderer scalar(f.account, 2, false);
       const Image reference = scalar.render(f.request);
       EXPECT_EQ(simd.rgba, reference.rgba);
@@ -279,6 +281,43 @@ TEST(CpuOpbr, TheSetCacheKeepsAtMostFourKeysAndFitsTheBudget) {
   (void)renderer.render(f.request, &stats);
   EXPECT_EQ(narrow.used(GpuMemoryUse::Particles), bytes[1]);
   EXPECT_EQ(stats.particleBytes, bytes[1]);
+}
+
+TEST(CpuOpbr, TheSetCacheDropsOlderKeysPastItsByteLimit) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  f.request.settings.particles.radius = 0.5;
+  const BrickOccupancy occupancy(*f.volume.data, 0, f.request.scene.layers);
+  auto prepare = [&](cpu::ParticleSets& sets, std::uint32_t seed) {
+    f.request.settings.seed = seed;
+    FrameStats stats;
+    sets.prepare(f.request, occupancy, 0.5, 2, 2, stats);
+  };
+  std::vector<std::int64_t> bytes; // each seed's sets alone
+  for (std::uint32_t seed = 0; seed < 3; ++seed) {
+    GpuMemoryAccount alone("alone", std::int64_t{1} << 30);
+    cpu::ParticleSets sets(alone);
+    prepare(sets, seed);
+    ASSERT_GT(sets.bytes(), 0);
+    bytes.push_back(sets.bytes());
+  }
+  // Room for two keys' sets, not three: the third key drops the oldest.
+  cpu::ParticleSets sets(f.account, bytes[0] + bytes[1] + bytes[2] / 2);
+  prepare(sets, 0);
+  prepare(sets, 1);
+  EXPECT_EQ(sets.keys(), 2u);
+  prepare(sets, 2);
+  EXPECT_EQ(sets.keys(), 2u);
+  EXPECT_EQ(sets.bytes(), bytes[1] + bytes[2]);
+  EXPECT_EQ(f.account.used(GpuMemoryUse::Particles), bytes[1] + bytes[2]) << "dropped sets are released";
+  sets.release();
+  // The current key's sets are bounded by the account alone, whatever the limit.
+  cpu::ParticleSets none(f.account, 0);
+  prepare(none, 0);
+  EXPECT_EQ(none.keys(), 1u);
+  EXPECT_EQ(none.bytes(), bytes[0]);
+  prepare(none, 1);
+  EXPECT_EQ(none.keys(), 1u);
+  EXPECT_EQ(none.bytes(), bytes[1]);
 }
 
 } // namespace

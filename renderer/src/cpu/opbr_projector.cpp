@@ -29,12 +29,15 @@ constexpr int kTileSide = 64;
 /// Particles per binning task: fixed, so the bins (and so nothing at all) depend on threads.
 constexpr std::size_t kChunk = std::size_t{1} << 16;
 
-/// One covered pixel: the depth key (the ray distance's float bits, then the particle index, so
-/// the 64-bit minimum is the GL pass's two-step "nearest, then lowest index") and the pixel.
+/// One covered pixel: the depth key's halves (the ray distance's float bits, then the particle
+/// index, so the 64-bit minimum of (depthBits, index) is the GL pass's two-step "nearest, then
+/// lowest index") and the pixel. 12 bytes, not a 64-bit key's padded 16: binning and the depth
+/// test stream these, and move a quarter less memory.
 struct Fragment {
-  std::uint64_t key;
-  std::uint32_t pixel;
+  std::uint32_t depthBits, index, pixel;
+  std::uint64_t key() const { return (static_cast<std::uint64_t>(depthBits) << 32) | index; }
 };
+static_assert(sizeof(Fragment) == 12);
 
 std::uint64_t depthKey(float t, std::uint32_t index) {
   return (static_cast<std::uint64_t>(std::bit_cast<std::uint32_t>(t)) << 32) | index;
@@ -320,6 +323,7 @@ MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int e
 /// One chunk's fragments as columns (opbr_projector_simd.hpp), with room for a SIMD step more.
 struct ChunkFragments {
   std::vector<std::uint32_t> depthBits, index, pixel, tile, large;
+  std::vector<std::uint32_t> fill; // the counting sort's next slot per tile
   std::size_t count = 0;
   void reserve(std::size_t n) {
     if (depthBits.size() >= n) return;
@@ -417,9 +421,9 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
     for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
     std::vector<Fragment>& sorted = bins.sorted[c];
     sorted.resize(out.count);
-    std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
-    for (std::size_t f = 0; f < out.count; ++f)
-      sorted[fill[out.tile[f]]++] = {(static_cast<std::uint64_t>(out.depthBits[f]) << 32) | out.index[f], out.pixel[f]};
+    std::vector<std::uint32_t>& fill = out.fill;
+    fill.assign(start.begin(), start.end() - 1);
+    for (std::size_t f = 0; f < out.count; ++f) sorted[fill[out.tile[f]]++] = {out.depthBits[f], out.index[f], out.pixel[f]};
   });
   std::int64_t fragments = 0;
   for (std::size_t c = 0; c < bins.chunks; ++c) fragments += static_cast<std::int64_t>(bins.sorted[c].size());
@@ -502,7 +506,7 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const Proj
   for (std::size_t c = 0; c < bins.chunks; ++c)
     for (std::uint32_t i = bins.offsets[c][tile], end = bins.offsets[c][tile + 1]; i < end; ++i) {
       const Fragment& f = bins.sorted[c][i];
-      out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key);
+      out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key());
     }
   for (int y = y0; y < y1; ++y)
     for (int x = x0; x < x1; ++x) {

@@ -129,26 +129,63 @@ std::size_t SplatLargeImpl(const SplatCamera& c, const PixelRayColumns& rays, co
   const auto shift = static_cast<std::uint32_t>(c.tileShift);
   const VU tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
   std::size_t written = 0;
+  const int w = f.x1 - f.x0 + 1;
+  // v = p - origin; glm::cross(v, d); glm::length: sqrt((x x + y y) + z z); at most r.
+  auto within = [&](VF ox, VF oy, VF oz, VF dx, VF dy, VF dz) {
+    const VF vx = hn::Sub(px, ox), vy = hn::Sub(py, oy), vz = hn::Sub(pz, oz);
+    const VF cx = hn::Sub(hn::Mul(vy, dz), hn::Mul(dy, vz));
+    const VF cy = hn::Sub(hn::Mul(vz, dx), hn::Mul(dz, vx));
+    const VF cz = hn::Sub(hn::Mul(vx, dy), hn::Mul(dx, vy));
+    return hn::Le(hn::Sqrt(hn::Add(hn::Add(hn::Mul(cx, cx), hn::Mul(cy, cy)), hn::Mul(cz, cz))), r);
+  };
+  if (2 * static_cast<std::size_t>(w) <= lanes) {
+    // Narrow rectangles (footprints of a few pixels, the common case just over a pixel): several
+    // rows a step, lane l at row l / w and column l % w, the rays gathered; still row-major.
+    const DI di;
+    const std::size_t rowsPerStep = lanes / static_cast<std::size_t>(w);
+    HWY_ALIGN std::int32_t rowOf[hn::MaxLanes(du)], columnOf[hn::MaxLanes(du)];
+    for (std::size_t l = 0; l < lanes; ++l) {
+      rowOf[l] = static_cast<std::int32_t>(l / static_cast<std::size_t>(w));
+      columnOf[l] = static_cast<std::int32_t>(l % static_cast<std::size_t>(w));
+    }
+    const auto used = hn::FirstN(di, rowsPerStep * static_cast<std::size_t>(w));
+    const hn::Vec<DI> rowLane = hn::Load(di, rowOf), x = hn::Add(hn::Set(di, f.x0), hn::Load(di, columnOf));
+    const hn::Vec<DI> widthI = hn::Set(di, c.width);
+    for (int y = f.y0; y <= f.y1; y += static_cast<int>(rowsPerStep)) {
+      const hn::Vec<DI> ys = hn::Add(hn::Set(di, y), rowLane);
+      const auto live = hn::And(used, hn::Lt(ys, hn::Set(di, f.y1 + 1)));
+      // Lanes past the rectangle read pixel 0: in the image, and masked off below.
+      const hn::Vec<DI> at = hn::IfThenElseZero(live, hn::Add(hn::Mul(ys, widthI), x));
+      const auto hitF = hn::And(within(hn::GatherIndex(df, rays.originX, at), hn::GatherIndex(df, rays.originY, at),
+                                       hn::GatherIndex(df, rays.originZ, at), hn::GatherIndex(df, rays.directionX, at),
+                                       hn::GatherIndex(df, rays.directionY, at), hn::GatherIndex(df, rays.directionZ, at)),
+                                hn::RebindMask(df, live));
+      const auto hit = hn::RebindMask(du, hitF);
+      if (hn::AllFalse(du, hit)) continue;
+      const VU yu = hn::BitCast(du, ys), xu = hn::BitCast(du, x);
+      hn::StoreU(depthBits, du, out.depthBits + written);
+      hn::StoreU(index, du, out.index + written);
+      hn::CompressStore(hn::BitCast(du, at), hit, du, out.pixel + written);
+      written += hn::CompressStore(hn::Add(hn::Mul(hn::Shr(yu, hn::Set(du, shift)), tilesX), hn::Shr(xu, hn::Set(du, shift))),
+                                   hit, du, out.tile + written);
+    }
+    return written;
+  }
   for (int y = f.y0; y <= f.y1; ++y) {
     const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width);
     const VU tileRow = hn::Mul(hn::Set(du, static_cast<std::uint32_t>(y) >> shift), tilesX);
     for (int x = f.x0; x <= f.x1; x += static_cast<int>(lanes)) {
       const std::size_t at = row + static_cast<std::size_t>(x);
-      // v = p - origin; glm::cross(v, d); glm::length: sqrt((x x + y y) + z z).
-      const VF vx = hn::Sub(px, hn::LoadU(df, rays.originX + at)), vy = hn::Sub(py, hn::LoadU(df, rays.originY + at)),
-               vz = hn::Sub(pz, hn::LoadU(df, rays.originZ + at));
-      const VF dx = hn::LoadU(df, rays.directionX + at), dy = hn::LoadU(df, rays.directionY + at),
-               dz = hn::LoadU(df, rays.directionZ + at);
-      const VF cx = hn::Sub(hn::Mul(vy, dz), hn::Mul(dy, vz));
-      const VF cy = hn::Sub(hn::Mul(vz, dx), hn::Mul(dz, vx));
-      const VF cz = hn::Sub(hn::Mul(vx, dy), hn::Mul(dx, vy));
-      const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(cx, cx), hn::Mul(cy, cy)), hn::Mul(cz, cz)));
       const auto inRow = hn::FirstN(df, static_cast<std::size_t>(f.x1 - x + 1));
-      const auto hit = hn::RebindMask(du, hn::And(inRow, hn::Le(length, r)));
+      const auto hit = hn::RebindMask(
+          du, hn::And(inRow, within(hn::LoadU(df, rays.originX + at), hn::LoadU(df, rays.originY + at),
+                                    hn::LoadU(df, rays.originZ + at), hn::LoadU(df, rays.directionX + at),
+                                    hn::LoadU(df, rays.directionY + at), hn::LoadU(df, rays.directionZ + at))));
       if (hn::AllFalse(du, hit)) continue;
       const VU xs = hn::Add(hn::Set(du, static_cast<std::uint32_t>(x)), laneIndex);
-      hn::CompressStore(depthBits, hit, du, out.depthBits + written);
-      hn::CompressStore(index, hit, du, out.index + written);
+      // The key is the particle's in every lane: plain stores (the room past `written` is there).
+      hn::StoreU(depthBits, du, out.depthBits + written);
+      hn::StoreU(index, du, out.index + written);
       hn::CompressStore(hn::Add(hn::Set(du, static_cast<std::uint32_t>(row)), xs), hit, du, out.pixel + written);
       written += hn::CompressStore(hn::Add(tileRow, hn::Shr(xs, hn::Set(du, shift))), hit, du, out.tile + written);
     }

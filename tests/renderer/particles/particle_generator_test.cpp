@@ -411,6 +411,36 @@ TEST(ParticleGenerator, TheBrickPassMakesTheSetsOfTheCellByCellSampler) {
   }
 }
 
+TEST(ParticleGenerator, TheBrickPassMatchesTheCellByCellSamplerAtLargeMeansCapsAndManyBlocks) {
+  // Bricks of 16 (4096 cells: several of the generator's cell blocks, and SIMD steps with
+  // partial tails), a radius small enough that cells draw their counts by PTRS (means above 10),
+  // and a per-cell cap of 3 that many cells reach: the SIMD cell keys, the sampled candidates
+  // and the binned thinning test must still give the cell-by-cell sampler's sets bit for bit.
+  for (const bool missing : {false, true}) {
+    SCOPED_TRACE(missing ? "missing voxels" : "no missing voxels");
+    Scene scene(gridInfo({37, 21, 18}, 16, {0.9, 1.1, 1.0}),
+                {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
+                                                {{0.0, 0.0}, {0.2, 0.0}, {0.7, 0.8}, {1.0, 0.3}}, 1.0)}});
+    fill(scene.dataset, [missing](std::int64_t x, std::int64_t y, std::int64_t z) {
+      if (missing && (x * 3 + y * 5 + z * 11) % 31 == 0) return std::numeric_limits<double>::quiet_NaN();
+      return 0.5 + 0.5 * std::sin(0.31 * double(x) + 0.17 * double(y * z % 13)) * std::cos(0.23 * double(z));
+    });
+    const BrickOccupancy occupancy(scene.dataset, 0, scene.layers);
+    const particles::GenerationPlan plan =
+        particles::makeGenerationPlan(scene.dataset, 0, scene.layers, occupancy, 0.16, 3, std::int64_t{1} << 30);
+    ASSERT_GT(plan.meanScale * -std::log1p(-0.8), 1.5 * particles::kPtrsMinMean) << "cells near the TF's peak use PTRS";
+    const std::vector<ParticleSet> sets = particles::generateSets(scene.cache, 0, plan, 0, 3, 5u, 2);
+    for (int i = 0; i < 3; ++i) {
+      SCOPED_TRACE(i);
+      const ParticleSet expected = cellByCellSet(scene, plan, i, 5u);
+      ASSERT_GT(expected.cappedCells, 100) << "cells reach the cap";
+      EXPECT_TRUE(identical(sets[std::size_t(i)], expected));
+      EXPECT_EQ(sets[std::size_t(i)].candidates, expected.candidates);
+      EXPECT_EQ(sets[std::size_t(i)].cappedCells, expected.cappedCells);
+    }
+  }
+}
+
 TEST(ParticleGenerator, SetsOfOnePassKeepEachSetsCapAndPrefix) {
   Scene scene(gridInfo({16, 16, 16}, 4), {constantLayer(0.3), constantLayer(0.6)});
   fill(scene.dataset, [](auto x, auto y, auto z) { return double((x + 2 * y + 3 * z) % 9) / 8.0; });

@@ -129,7 +129,7 @@ std::size_t SplatLargeImpl(const SplatCamera& c, const PixelRayColumns& rays, co
   const auto shift = static_cast<std::uint32_t>(c.tileShift);
   const VU tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
   std::size_t written = 0;
-  const int w = f.x1 - f.x0 + 1;
+  [[maybe_unused]] const int w = f.x1 - f.x0 + 1;
   // v = p - origin; glm::cross(v, d); glm::length: sqrt((x x + y y) + z z); at most r.
   auto within = [&](VF ox, VF oy, VF oz, VF dx, VF dy, VF dz) {
     const VF vx = hn::Sub(px, ox), vy = hn::Sub(py, oy), vz = hn::Sub(pz, oz);
@@ -138,39 +138,45 @@ std::size_t SplatLargeImpl(const SplatCamera& c, const PixelRayColumns& rays, co
     const VF cz = hn::Sub(hn::Mul(vx, dy), hn::Mul(dx, vy));
     return hn::Le(hn::Sqrt(hn::Add(hn::Add(hn::Mul(cx, cx), hn::Mul(cy, cy)), hn::Mul(cz, cz))), r);
   };
-  if (2 * static_cast<std::size_t>(w) <= lanes) {
-    // Narrow rectangles (footprints of a few pixels, the common case just over a pixel): several
-    // rows a step, lane l at row l / w and column l % w, the rays gathered; still row-major.
+#if HWY_TARGET != HWY_SCALAR && HWY_TARGET != HWY_EMU128 // no Combine there
+  if (2 * static_cast<std::size_t>(w) <= lanes && lanes >= 8) {
+    // Narrow rectangles (footprints of a few pixels, the common case just over a pixel): two
+    // rows a step, each in a half of the lanes (row y in the lower half, y + 1 in the upper),
+    // loaded as two contiguous halves; fragments still come row-major.
+    const hn::Half<DF> dh;
+    const std::size_t half = lanes / 2;
+    const VU column = hn::Add(hn::Set(du, static_cast<std::uint32_t>(f.x0)),
+                              hn::And(laneIndex, hn::Set(du, static_cast<std::uint32_t>(half - 1))));
     const DI di;
-    const std::size_t rowsPerStep = lanes / static_cast<std::size_t>(w);
-    HWY_ALIGN std::int32_t rowOf[hn::MaxLanes(du)], columnOf[hn::MaxLanes(du)];
-    for (std::size_t l = 0; l < lanes; ++l) {
-      rowOf[l] = static_cast<std::int32_t>(l / static_cast<std::size_t>(w));
-      columnOf[l] = static_cast<std::int32_t>(l % static_cast<std::size_t>(w));
-    }
-    const auto used = hn::FirstN(di, rowsPerStep * static_cast<std::size_t>(w));
-    const hn::Vec<DI> rowLane = hn::Load(di, rowOf), x = hn::Add(hn::Set(di, f.x0), hn::Load(di, columnOf));
-    const hn::Vec<DI> widthI = hn::Set(di, c.width);
-    for (int y = f.y0; y <= f.y1; y += static_cast<int>(rowsPerStep)) {
-      const hn::Vec<DI> ys = hn::Add(hn::Set(di, y), rowLane);
-      const auto live = hn::And(used, hn::Lt(ys, hn::Set(di, f.y1 + 1)));
-      // Lanes past the rectangle read pixel 0: in the image, and masked off below.
-      const hn::Vec<DI> at = hn::IfThenElseZero(live, hn::Add(hn::Mul(ys, widthI), x));
-      const auto hitF = hn::And(within(hn::GatherIndex(df, rays.originX, at), hn::GatherIndex(df, rays.originY, at),
-                                       hn::GatherIndex(df, rays.originZ, at), hn::GatherIndex(df, rays.directionX, at),
-                                       hn::GatherIndex(df, rays.directionY, at), hn::GatherIndex(df, rays.directionZ, at)),
-                                hn::RebindMask(df, live));
-      const auto hit = hn::RebindMask(du, hitF);
+    const hn::Vec<DI> laneSigned = hn::BitCast(di, laneIndex);
+    const auto inColumns = hn::RebindMask(
+        du, hn::Lt(hn::And(laneSigned, hn::Set(di, static_cast<std::int32_t>(half - 1))), hn::Set(di, w)));
+    const auto upper = hn::RebindMask(du, hn::Gt(laneSigned, hn::Set(di, static_cast<std::int32_t>(half - 1))));
+    const VU tileColumn = hn::Shr(column, hn::Set(du, shift));
+    for (int y = f.y0; y <= f.y1; y += 2) {
+      const bool second = y + 1 <= f.y1;
+      const std::size_t at0 = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width) + static_cast<std::size_t>(f.x0);
+      // Without a second row the upper half reads the first again (masked off below).
+      const std::size_t at1 = second ? at0 + static_cast<std::size_t>(c.width) : at0;
+      auto load = [&](const float* column0) {
+        return hn::Combine(df, hn::LoadU(dh, column0 + at1), hn::LoadU(dh, column0 + at0));
+      };
+      auto live = second ? inColumns : hn::AndNot(upper, inColumns);
+      const auto hit = hn::And(live, hn::RebindMask(du, within(load(rays.originX), load(rays.originY), load(rays.originZ),
+                                                              load(rays.directionX), load(rays.directionY),
+                                                              load(rays.directionZ))));
       if (hn::AllFalse(du, hit)) continue;
-      const VU yu = hn::BitCast(du, ys), xu = hn::BitCast(du, x);
+      const VU rowIndex = hn::IfThenElse(upper, hn::Set(du, static_cast<std::uint32_t>(y + 1)), hn::Set(du, static_cast<std::uint32_t>(y)));
       hn::StoreU(depthBits, du, out.depthBits + written);
       hn::StoreU(index, du, out.index + written);
-      hn::CompressStore(hn::BitCast(du, at), hit, du, out.pixel + written);
-      written += hn::CompressStore(hn::Add(hn::Mul(hn::Shr(yu, hn::Set(du, shift)), tilesX), hn::Shr(xu, hn::Set(du, shift))),
-                                   hit, du, out.tile + written);
+      hn::CompressStore(hn::Add(hn::Mul(rowIndex, hn::Set(du, static_cast<std::uint32_t>(c.width))), column), hit, du,
+                        out.pixel + written);
+      written += hn::CompressStore(hn::Add(hn::Mul(hn::Shr(rowIndex, hn::Set(du, shift)), tilesX), tileColumn), hit, du,
+                                   out.tile + written);
     }
     return written;
   }
+#endif
   for (int y = f.y0; y <= f.y1; ++y) {
     const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width);
     const VU tileRow = hn::Mul(hn::Set(du, static_cast<std::uint32_t>(y) >> shift), tilesX);

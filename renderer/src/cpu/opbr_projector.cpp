@@ -460,16 +460,16 @@ const std::vector<glm::vec3>& normalTable() {
   return table;
 }
 
-glm::vec3 particleColour(const FrameSetup& setup, const ColourTables& tables, const ParticleSet& set, std::uint32_t index,
+glm::vec3 particleColour(const FrameSetup& setup, const ColourTables& tables, const std::vector<std::uint8_t>& tablesApply,
+                         const ParticleSet& set, std::uint32_t index,
                          const glm::vec3& direction) {
   std::size_t layer = 0;
   for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
     if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
   const std::uint32_t attributes = set.particles[index].attributes;
-  const ScalarQuantisation& q = set.quantisation[layer];
-  const ScalarQuantisation& tq = tables.quantisation[layer];
   const std::uint32_t code = particleScalarCode(attributes);
-  glm::vec3 c = q == tq ? tables.colour[layer][code] : setup.tfs[layer].colour(q.decode(code));
+  // The table holds this set's colours where its quantisation is the tables' (tablesApply, once a set).
+  glm::vec3 c = tablesApply[layer] ? tables.colour[layer][code] : setup.tfs[layer].colour(set.quantisation[layer].decode(code));
   if (!setup.shading) return c;
   const glm::vec3 n = normalTable()[attributes >> 16];
   const float length = glm::length(n);
@@ -486,7 +486,8 @@ struct Resolve {
 };
 
 /// Depth test and resolve of set `e` in one tile (a tile's pixels are one task's alone).
-void resolveTile(const FrameSetup& setup, const ColourTables& tables, const ProjectionCamera& pc, const ParticleSet& set,
+void resolveTile(const FrameSetup& setup, const ColourTables& tables, const std::vector<std::uint8_t>& tablesApply,
+                 const ProjectionCamera& pc, const ParticleSet& set,
                  int e, const MeshSurfaces& surfaces, const TileBins& bins, std::size_t tile, int width, int height,
                  int tilesX, Resolve& out) {
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
@@ -515,7 +516,7 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const Proj
       const float t = std::bit_cast<float>(static_cast<std::uint32_t>(out.winners[p] >> 32));
       glm::vec4 rgba;
       if (index != 0xffffffffu)
-        rgba = glm::vec4(particleColour(setup, tables, set, index, pc.directions[p]), 1.0f);
+        rgba = glm::vec4(particleColour(setup, tables, tablesApply, set, index, pc.directions[p]), 1.0f);
       else if (t < std::numeric_limits<float>::infinity())
         rgba = glm::vec4(surfaces.colour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
       else
@@ -547,8 +548,11 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
     const ParticleSet& set = sets[static_cast<std::size_t>(setup.firstEnsemble + e)];
     fragments += binSet(pc, set, setup.firstEnsemble + e, settings.seed, static_cast<float>(radiusWorld), width, tilesX,
                         tileCount, setup.simd, bins);
+    std::vector<std::uint8_t> tablesApply(set.quantisation.size());
+    for (std::size_t l = 0; l < tablesApply.size(); ++l)
+      tablesApply[l] = l < tables.quantisation.size() && set.quantisation[l] == tables.quantisation[l] ? 1 : 0;
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
-      resolveTile(setup, tables, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
+      resolveTile(setup, tables, tablesApply, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
     });
   }
   if (projected) *projected = fragments;

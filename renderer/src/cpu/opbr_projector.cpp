@@ -1,5 +1,6 @@
 #include "cpu/opbr_projector.hpp"
 
+#include "apbr/renderer/errors.hpp"
 #include "core/random.hpp"
 #include "cpu/opbr_projector_simd.hpp"
 #include "particles/generation_plan.hpp"
@@ -28,12 +29,15 @@ constexpr int kTileSide = 64;
 /// Particles per binning task: fixed, so the bins (and so nothing at all) depend on threads.
 constexpr std::size_t kChunk = std::size_t{1} << 16;
 
-/// One covered pixel: the depth key (the ray distance's float bits, then the particle index, so
-/// the 64-bit minimum is the GL pass's two-step "nearest, then lowest index") and the pixel.
+/// One covered pixel: the depth key's halves (the ray distance's float bits, then the particle
+/// index, so the 64-bit minimum of (depthBits, index) is the GL pass's two-step "nearest, then
+/// lowest index") and the pixel. 12 bytes, not a 64-bit key's padded 16: binning and the depth
+/// test stream these, and move a quarter less memory.
 struct Fragment {
-  std::uint64_t key;
-  std::uint32_t pixel;
+  std::uint32_t depthBits, index, pixel;
+  std::uint64_t key() const { return (static_cast<std::uint64_t>(depthBits) << 32) | index; }
 };
+static_assert(sizeof(Fragment) == 12);
 
 std::uint64_t depthKey(float t, std::uint32_t index) {
   return (static_cast<std::uint64_t>(std::bit_cast<std::uint32_t>(t)) << 32) | index;
@@ -47,6 +51,11 @@ struct ProjectionCamera {
   bool perspective = true;
   int width = 0, height = 0;
   std::vector<glm::vec3> origins, directions; // per pixel
+  // The same as columns, padded (PixelRayColumns), for splatLarge.
+  std::vector<float> originX, originY, originZ, directionX, directionY, directionZ;
+  PixelRayColumns columns() const {
+    return {originX.data(), originY.data(), originZ.data(), directionX.data(), directionY.data(), directionZ.data()};
+  }
 };
 
 ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
@@ -64,21 +73,43 @@ ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
   pc.height = height;
   pc.origins.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
   pc.directions.resize(pc.origins.size());
+  for (auto* column : {&pc.originX, &pc.originY, &pc.originZ, &pc.directionX, &pc.directionY, &pc.directionZ})
+    column->assign(pc.origins.size() + splatLanes(), 0.0f);
   tbb::parallel_for(0, height, [&](int y) {
     for (int x = 0; x < width; ++x) {
       const Ray ray = camera.pixelRay(x + 0.5, y + 0.5, width, height);
       const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
       pc.origins[p] = glm::vec3(ray.origin);
       pc.directions[p] = glm::vec3(ray.direction);
+      pc.originX[p] = pc.origins[p].x;
+      pc.originY[p] = pc.origins[p].y;
+      pc.originZ[p] = pc.origins[p].z;
+      pc.directionX[p] = pc.directions[p].x;
+      pc.directionY[p] = pc.directions[p].y;
+      pc.directionZ[p] = pc.directions[p].z;
     }
   });
   return pc;
 }
 
-/// opbr_splat.comp for one particle: every pixel its footprint covers, into the tile bins.
+/// The pixel loop of a footprint of a pixel or more: every pixel whose ray passes within its radius.
 template <typename Emit>
+void splatLargeScalar(const ProjectionCamera& pc, const LargeFootprint& f, Emit&& emit) {
+  const glm::vec3 p(f.position[0], f.position[1], f.position[2]);
+  const std::uint64_t key = (static_cast<std::uint64_t>(f.depthBits) << 32) | f.index;
+  for (int y = f.y0; y <= f.y1; ++y)
+    for (int x = f.x0; x <= f.x1; ++x) {
+      const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
+      // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
+      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= f.radius) emit(x, y, key);
+    }
+}
+
+/// opbr_splat.comp for one particle: a footprint under a pixel to `emit` (at most one pixel),
+/// a larger one to `large` (its pixel rectangle, for splatLargeScalar or splatLarge).
+template <typename Emit, typename Large>
 void splat(const ProjectionCamera& pc, const Particle& particle, std::uint32_t index, std::uint32_t ensemble,
-           std::uint32_t seed, float radius, Emit&& emit) {
+           std::uint32_t seed, float radius, Emit&& emit, Large&& large) {
   const glm::vec3 p = particle.position;
   if (std::isnan(p.x) || std::isnan(p.y) || std::isnan(p.z)) return;
   const glm::vec4 clip = pc.clipFromWorld * glm::vec4(p, 1.0f);
@@ -116,12 +147,8 @@ void splat(const ProjectionCamera& pc, const Particle& particle, std::uint32_t i
   const int y0 = std::max(static_cast<int>(std::floor(cy - reach)), 0);
   const int x1 = std::min(static_cast<int>(std::ceil(cx + reach)), pc.width - 1);
   const int y1 = std::min(static_cast<int>(std::ceil(cy + reach)), pc.height - 1);
-  for (int y = y0; y <= y1; ++y)
-    for (int x = x0; x <= x1; ++x) {
-      const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
-      // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
-      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= r) emit(x, y, key);
-    }
+  if (x0 > x1 || y0 > y1) return;
+  large(LargeFootprint{{p.x, p.y, p.z}, r, x0, x1, y0, y1, static_cast<std::uint32_t>(key >> 32), index});
 }
 
 /// The particle's unit normal (particleNormal), or zero where it has none.
@@ -156,7 +183,9 @@ struct ParticleSets::Entry {
   std::int64_t bytes = 0;
 };
 
-ParticleSets::ParticleSets(GpuMemoryAccount& account) : account_(account) {}
+ParticleSets::ParticleSets(GpuMemoryAccount& account, std::int64_t maxBytes) : account_(account), maxBytes_(maxBytes) {
+  APBR_CHECK(maxBytes >= 0, "the particle set cache's byte limit must be >= 0");
+}
 ParticleSets::~ParticleSets() { release(); }
 
 const std::vector<ParticleSet>& ParticleSets::sets() const {
@@ -215,6 +244,7 @@ void ParticleSets::prepare(const FrameRequest& request, const BrickOccupancy& oc
           particles::generateSets(*request.scene.bricks, request.scene.step, plan, have, count - have, entry.key.seed, threads);
       for (ParticleSet& set : made) {
         const auto setBytes = static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
+        while (entries_.size() > 1 && bytes() + setBytes > maxBytes_) dropLeastRecent();
         for (;;) {
           try {
             account_.charge(GpuMemoryUse::Particles, setBytes); // throws GpuBudgetExceeded
@@ -293,6 +323,7 @@ MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int e
 /// One chunk's fragments as columns (opbr_projector_simd.hpp), with room for a SIMD step more.
 struct ChunkFragments {
   std::vector<std::uint32_t> depthBits, index, pixel, tile, large;
+  std::vector<std::uint32_t> fill; // the counting sort's next slot per tile
   std::size_t count = 0;
   void reserve(std::size_t n) {
     if (depthBits.size() >= n) return;
@@ -363,12 +394,26 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
                             static_cast<std::uint32_t>(x / kTileSide);
       ++out.count;
     };
+    const PixelRayColumns rays = pc.columns();
+    auto splatLargeFootprint = [&](const LargeFootprint& f) {
+      if (!simd) {
+        splatLargeScalar(pc, f, emit);
+        return;
+      }
+      const std::size_t most = static_cast<std::size_t>(f.x1 - f.x0 + 1) * static_cast<std::size_t>(f.y1 - f.y0 + 1) + lanes;
+      if (out.count + most > out.depthBits.size()) {
+        const std::size_t grown = std::max(2 * out.depthBits.size(), out.count + most);
+        for (auto* v : {&out.depthBits, &out.index, &out.pixel, &out.tile}) v->resize(grown);
+      }
+      out.count += splatLarge(camera, rays, f, out.columns(out.count));
+    };
     for (std::size_t k = 0; k < large; ++k) {
       const std::uint32_t i = out.large[k];
-      splat(pc, set.particles[i], i, static_cast<std::uint32_t>(e), seed, radius, emit);
+      splat(pc, set.particles[i], i, static_cast<std::uint32_t>(e), seed, radius, emit, splatLargeFootprint);
     }
     for (std::size_t i = vectorEnd; i < end; ++i)
-      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius, emit);
+      splat(pc, set.particles[i], static_cast<std::uint32_t>(i), static_cast<std::uint32_t>(e), seed, radius, emit,
+            splatLargeFootprint);
 
     std::vector<std::uint32_t>& start = bins.offsets[c];
     start.assign(tileCount + 1, 0);
@@ -376,9 +421,9 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
     for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
     std::vector<Fragment>& sorted = bins.sorted[c];
     sorted.resize(out.count);
-    std::vector<std::uint32_t> fill(start.begin(), start.end() - 1);
-    for (std::size_t f = 0; f < out.count; ++f)
-      sorted[fill[out.tile[f]]++] = {(static_cast<std::uint64_t>(out.depthBits[f]) << 32) | out.index[f], out.pixel[f]};
+    std::vector<std::uint32_t>& fill = out.fill;
+    fill.assign(start.begin(), start.end() - 1);
+    for (std::size_t f = 0; f < out.count; ++f) sorted[fill[out.tile[f]]++] = {out.depthBits[f], out.index[f], out.pixel[f]};
   });
   std::int64_t fragments = 0;
   for (std::size_t c = 0; c < bins.chunks; ++c) fragments += static_cast<std::int64_t>(bins.sorted[c].size());
@@ -415,16 +460,16 @@ const std::vector<glm::vec3>& normalTable() {
   return table;
 }
 
-glm::vec3 particleColour(const FrameSetup& setup, const ColourTables& tables, const ParticleSet& set, std::uint32_t index,
+glm::vec3 particleColour(const FrameSetup& setup, const ColourTables& tables, const std::vector<std::uint8_t>& tablesApply,
+                         const ParticleSet& set, std::uint32_t index,
                          const glm::vec3& direction) {
   std::size_t layer = 0;
   for (std::size_t l = 1; l + 1 < set.layerBegin.size(); ++l)
     if (static_cast<std::int64_t>(index) >= set.layerBegin[l]) layer = l;
   const std::uint32_t attributes = set.particles[index].attributes;
-  const ScalarQuantisation& q = set.quantisation[layer];
-  const ScalarQuantisation& tq = tables.quantisation[layer];
   const std::uint32_t code = particleScalarCode(attributes);
-  glm::vec3 c = q == tq ? tables.colour[layer][code] : setup.tfs[layer].colour(q.decode(code));
+  // The table holds this set's colours where its quantisation is the tables' (tablesApply, once a set).
+  glm::vec3 c = tablesApply[layer] ? tables.colour[layer][code] : setup.tfs[layer].colour(set.quantisation[layer].decode(code));
   if (!setup.shading) return c;
   const glm::vec3 n = normalTable()[attributes >> 16];
   const float length = glm::length(n);
@@ -441,7 +486,8 @@ struct Resolve {
 };
 
 /// Depth test and resolve of set `e` in one tile (a tile's pixels are one task's alone).
-void resolveTile(const FrameSetup& setup, const ColourTables& tables, const ProjectionCamera& pc, const ParticleSet& set,
+void resolveTile(const FrameSetup& setup, const ColourTables& tables, const std::vector<std::uint8_t>& tablesApply,
+                 const ProjectionCamera& pc, const ParticleSet& set,
                  int e, const MeshSurfaces& surfaces, const TileBins& bins, std::size_t tile, int width, int height,
                  int tilesX, Resolve& out) {
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
@@ -461,7 +507,7 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const Proj
   for (std::size_t c = 0; c < bins.chunks; ++c)
     for (std::uint32_t i = bins.offsets[c][tile], end = bins.offsets[c][tile + 1]; i < end; ++i) {
       const Fragment& f = bins.sorted[c][i];
-      out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key);
+      out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key());
     }
   for (int y = y0; y < y1; ++y)
     for (int x = x0; x < x1; ++x) {
@@ -470,7 +516,7 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const Proj
       const float t = std::bit_cast<float>(static_cast<std::uint32_t>(out.winners[p] >> 32));
       glm::vec4 rgba;
       if (index != 0xffffffffu)
-        rgba = glm::vec4(particleColour(setup, tables, set, index, pc.directions[p]), 1.0f);
+        rgba = glm::vec4(particleColour(setup, tables, tablesApply, set, index, pc.directions[p]), 1.0f);
       else if (t < std::numeric_limits<float>::infinity())
         rgba = glm::vec4(surfaces.colour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
       else
@@ -502,8 +548,11 @@ Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& 
     const ParticleSet& set = sets[static_cast<std::size_t>(setup.firstEnsemble + e)];
     fragments += binSet(pc, set, setup.firstEnsemble + e, settings.seed, static_cast<float>(radiusWorld), width, tilesX,
                         tileCount, setup.simd, bins);
+    std::vector<std::uint8_t> tablesApply(set.quantisation.size());
+    for (std::size_t l = 0; l < tablesApply.size(); ++l)
+      tablesApply[l] = l < tables.quantisation.size() && set.quantisation[l] == tables.quantisation[l] ? 1 : 0;
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {
-      resolveTile(setup, tables, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
+      resolveTile(setup, tables, tablesApply, pc, set, e, surfaces, bins, tile, width, height, tilesX, out);
     });
   }
   if (projected) *projected = fragments;

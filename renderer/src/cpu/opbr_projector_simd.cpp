@@ -1,6 +1,7 @@
 // splatSubPixel (opbr_projector_simd.hpp), compiled once per instruction set by Highway's
-// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH). The float operations are the
-// scalar splat's, in its order (no fused multiply-adds), so both give the same fragments.
+// foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH), and splatLarge likewise. The
+// float operations are the scalar splat's, in its order (no fused multiply-adds), so both give
+// the same fragments.
 #undef HWY_TARGET_INCLUDE
 #define HWY_TARGET_INCLUDE "cpu/opbr_projector_simd.cpp"
 #ifndef HWY_DISABLED_TARGETS
@@ -116,6 +117,88 @@ std::size_t SplatSubPixelImpl(const SplatCamera& c, const Particle* particles, s
   return written;
 }
 
+std::size_t SplatLargeImpl(const SplatCamera& c, const PixelRayColumns& rays, const LargeFootprint& f,
+                           const FragmentColumns& out) {
+  const DF df;
+  const DU du;
+  const std::size_t lanes = hn::Lanes(df);
+  const VF px = hn::Set(df, f.position[0]), py = hn::Set(df, f.position[1]), pz = hn::Set(df, f.position[2]);
+  const VF r = hn::Set(df, f.radius);
+  const VU depthBits = hn::Set(du, f.depthBits), index = hn::Set(du, f.index);
+  const VU laneIndex = hn::Iota(du, 0);
+  const auto shift = static_cast<std::uint32_t>(c.tileShift);
+  const VU tilesX = hn::Set(du, static_cast<std::uint32_t>(c.tilesX));
+  std::size_t written = 0;
+  [[maybe_unused]] const int w = f.x1 - f.x0 + 1;
+  // v = p - origin; glm::cross(v, d); glm::length: sqrt((x x + y y) + z z); at most r.
+  auto within = [&](VF ox, VF oy, VF oz, VF dx, VF dy, VF dz) {
+    const VF vx = hn::Sub(px, ox), vy = hn::Sub(py, oy), vz = hn::Sub(pz, oz);
+    const VF cx = hn::Sub(hn::Mul(vy, dz), hn::Mul(dy, vz));
+    const VF cy = hn::Sub(hn::Mul(vz, dx), hn::Mul(dz, vx));
+    const VF cz = hn::Sub(hn::Mul(vx, dy), hn::Mul(dx, vy));
+    return hn::Le(hn::Sqrt(hn::Add(hn::Add(hn::Mul(cx, cx), hn::Mul(cy, cy)), hn::Mul(cz, cz))), r);
+  };
+#if HWY_TARGET != HWY_SCALAR && HWY_TARGET != HWY_EMU128 // no Combine there
+  if (2 * static_cast<std::size_t>(w) <= lanes && lanes >= 8) {
+    // Narrow rectangles (footprints of a few pixels, the common case just over a pixel): two
+    // rows a step, each in a half of the lanes (row y in the lower half, y + 1 in the upper),
+    // loaded as two contiguous halves; fragments still come row-major.
+    const hn::Half<DF> dh;
+    const std::size_t half = lanes / 2;
+    const VU column = hn::Add(hn::Set(du, static_cast<std::uint32_t>(f.x0)),
+                              hn::And(laneIndex, hn::Set(du, static_cast<std::uint32_t>(half - 1))));
+    const DI di;
+    const hn::Vec<DI> laneSigned = hn::BitCast(di, laneIndex);
+    const auto inColumns = hn::RebindMask(
+        du, hn::Lt(hn::And(laneSigned, hn::Set(di, static_cast<std::int32_t>(half - 1))), hn::Set(di, w)));
+    const auto upper = hn::RebindMask(du, hn::Gt(laneSigned, hn::Set(di, static_cast<std::int32_t>(half - 1))));
+    const VU tileColumn = hn::Shr(column, hn::Set(du, shift));
+    for (int y = f.y0; y <= f.y1; y += 2) {
+      const bool second = y + 1 <= f.y1;
+      const std::size_t at0 = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width) + static_cast<std::size_t>(f.x0);
+      // Without a second row the upper half reads the first again (masked off below).
+      const std::size_t at1 = second ? at0 + static_cast<std::size_t>(c.width) : at0;
+      auto load = [&](const float* column0) {
+        return hn::Combine(df, hn::LoadU(dh, column0 + at1), hn::LoadU(dh, column0 + at0));
+      };
+      auto live = second ? inColumns : hn::AndNot(upper, inColumns);
+      const auto hit = hn::And(live, hn::RebindMask(du, within(load(rays.originX), load(rays.originY), load(rays.originZ),
+                                                              load(rays.directionX), load(rays.directionY),
+                                                              load(rays.directionZ))));
+      if (hn::AllFalse(du, hit)) continue;
+      const VU rowIndex = hn::IfThenElse(upper, hn::Set(du, static_cast<std::uint32_t>(y + 1)), hn::Set(du, static_cast<std::uint32_t>(y)));
+      hn::StoreU(depthBits, du, out.depthBits + written);
+      hn::StoreU(index, du, out.index + written);
+      hn::CompressStore(hn::Add(hn::Mul(rowIndex, hn::Set(du, static_cast<std::uint32_t>(c.width))), column), hit, du,
+                        out.pixel + written);
+      written += hn::CompressStore(hn::Add(hn::Mul(hn::Shr(rowIndex, hn::Set(du, shift)), tilesX), tileColumn), hit, du,
+                                   out.tile + written);
+    }
+    return written;
+  }
+#endif
+  for (int y = f.y0; y <= f.y1; ++y) {
+    const std::size_t row = static_cast<std::size_t>(y) * static_cast<std::size_t>(c.width);
+    const VU tileRow = hn::Mul(hn::Set(du, static_cast<std::uint32_t>(y) >> shift), tilesX);
+    for (int x = f.x0; x <= f.x1; x += static_cast<int>(lanes)) {
+      const std::size_t at = row + static_cast<std::size_t>(x);
+      const auto inRow = hn::FirstN(df, static_cast<std::size_t>(f.x1 - x + 1));
+      const auto hit = hn::RebindMask(
+          du, hn::And(inRow, within(hn::LoadU(df, rays.originX + at), hn::LoadU(df, rays.originY + at),
+                                    hn::LoadU(df, rays.originZ + at), hn::LoadU(df, rays.directionX + at),
+                                    hn::LoadU(df, rays.directionY + at), hn::LoadU(df, rays.directionZ + at))));
+      if (hn::AllFalse(du, hit)) continue;
+      const VU xs = hn::Add(hn::Set(du, static_cast<std::uint32_t>(x)), laneIndex);
+      // The key is the particle's in every lane: plain stores (the room past `written` is there).
+      hn::StoreU(depthBits, du, out.depthBits + written);
+      hn::StoreU(index, du, out.index + written);
+      hn::CompressStore(hn::Add(hn::Set(du, static_cast<std::uint32_t>(row)), xs), hit, du, out.pixel + written);
+      written += hn::CompressStore(hn::Add(tileRow, hn::Shr(xs, hn::Set(du, shift))), hit, du, out.tile + written);
+    }
+  }
+  return written;
+}
+
 std::size_t SplatLanesImpl() { return hn::Lanes(DF()); }
 
 } // namespace apbr::renderer::cpu::HWY_NAMESPACE
@@ -125,6 +208,12 @@ HWY_AFTER_NAMESPACE();
 namespace apbr::renderer::cpu {
 HWY_EXPORT(SplatSubPixelImpl);
 HWY_EXPORT(SplatLanesImpl);
+HWY_EXPORT(SplatLargeImpl);
+
+std::size_t splatLarge(const SplatCamera& camera, const PixelRayColumns& rays, const LargeFootprint& footprint,
+                       const FragmentColumns& out) {
+  return HWY_DYNAMIC_DISPATCH(SplatLargeImpl)(camera, rays, footprint, out);
+}
 
 std::size_t splatSubPixel(const SplatCamera& camera, const Particle* particles, std::uint32_t begin, std::uint32_t end,
                           const FragmentColumns& out, std::uint32_t* large, std::size_t& largeCount) {

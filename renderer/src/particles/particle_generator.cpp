@@ -6,16 +6,26 @@
 #include "core/parallel.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "particles/cell_keys.hpp"
 #include "particles/cell_normals.hpp"
 #include "particles/cell_ranges.hpp"
 #include "particles/cell_sampler.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <atomic>
 #include <cstring>
 #include <exception>
+#include <limits>
 #include <mutex>
+#include <new>
+#include <memory>
+#include <cstdlib>
 #include <thread>
+
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
 
 namespace apbr::renderer {
 
@@ -37,6 +47,72 @@ std::uint32_t encodeOctahedral(const glm::vec3& n) {
   };
   return snorm8(px) | (snorm8(py) << 8);
 }
+
+/// Asks for transparent huge pages under a fresh set's buffer (where the kernel leaves them to
+/// madvise): a set of Lr 16 on ch2 is 20 MB, and its first touch otherwise faults in 4 KiB pages
+/// one by one, which took about a tenth of the generation. Only a hint: nothing depends on it.
+void adviseHugePages(void* data, std::size_t bytes) {
+#ifdef __linux__
+  constexpr std::uintptr_t kHuge = std::uintptr_t{2} << 20;
+  const auto begin = (reinterpret_cast<std::uintptr_t>(data) + kHuge - 1) & ~(kHuge - 1);
+  const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes) & ~(kHuge - 1);
+  if (end > begin) (void)madvise(reinterpret_cast<void*>(begin), end - begin, MADV_HUGEPAGE);
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
+
+/// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
+/// the passes over a batch in L2.
+constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
+
+/// Cells per block of the generator's loop over sets: 2048 cells' majorants, corners and keys
+/// (about 180 KiB) stay in L2 while all the sets draw from them.
+constexpr std::size_t kCellBlock = 2048;
+
+/// Entries of the generator's memo of cell majorants by value range (a power of two): uint8
+/// data has at most 32 K ranges, and most bricks far fewer.
+constexpr std::size_t kMajorantMemo = 4096;
+
+/// Where one worker keeps one set's particles until the set is joined: blocks that double from
+/// 256 KiB to 32 MiB (a part larger than a block gets its own), those of 4 MiB and more advised
+/// to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
+/// was a vector of its own; and with a set's parts in blocks of their own, joining the set frees
+/// them, so the peak stays one copy of the sets and a part.
+class ParticleArena {
+public:
+  Particle* take(std::size_t count) {
+    if (count == 0) return nullptr;
+    if (blocks_.empty() || used_ + count > capacity_) {
+      capacity_ = std::max(count, std::min(2 * capacity_, kLargest));
+      capacity_ = std::max(capacity_, kSmallest);
+      const std::size_t bytes = capacity_ * sizeof(Particle);
+      constexpr std::size_t kAlign = std::size_t{2} << 20;
+      void* block = std::aligned_alloc(kAlign, (bytes + kAlign - 1) / kAlign * kAlign);
+      if (!block) throw std::bad_alloc();
+      blocks_.emplace_back(static_cast<Particle*>(block));
+      if (bytes >= (std::size_t{4} << 20)) adviseHugePages(block, bytes);
+      used_ = 0;
+    }
+    Particle* at = blocks_.back().get() + used_;
+    used_ += count;
+    return at;
+  }
+  void release() {
+    blocks_.clear();
+    used_ = capacity_ = 0;
+  }
+
+private:
+  static constexpr std::size_t kSmallest = (std::size_t{256} << 10) / sizeof(Particle);
+  static constexpr std::size_t kLargest = (std::size_t{32} << 20) / sizeof(Particle);
+  struct Free {
+    void operator()(Particle* p) const { std::free(p); }
+  };
+  std::vector<std::unique_ptr<Particle, Free>> blocks_;
+  std::size_t used_ = 0, capacity_ = 0;
+};
 
 constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
 
@@ -86,7 +162,8 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   if (threadCount < 0) throw RequestError("threads must be >= 0");
   const auto sets = static_cast<std::size_t>(count);
   struct Part {
-    std::vector<Particle> particles;
+    const Particle* particles = nullptr; // in the worker's arena of the set
+    std::size_t count = 0;
     std::int64_t candidates = 0;
     std::int64_t cappedCells = 0;
   };
@@ -99,14 +176,89 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   for (std::size_t l = 0; l < plan.layers.size(); ++l)
     for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}});
 
+  struct MajorantMemo {
+    std::uint32_t lo = 0, hi = 0; // the range's float bits
+    bool filled = false, nonZero = false;
+    CellMajorant majorant;
+  };
   struct Scratch {
+    std::vector<MajorantMemo> memo; // kMajorantMemo entries
+    std::vector<ParticleArena>* arenas = nullptr; // the worker's, one per set
     std::vector<float> padded, lo, hi;
     CellRangeScratch ranges;
     std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
     std::vector<CellMajorant> majorants; // theirs
-    std::vector<float> points, values, normals; // one set's kept particles (index space) before packing
+    std::vector<glm::vec3> corners;      // theirs (cellCorner)
+    std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
+    std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
+    std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
+    // One batch of drawBusyCells: its candidates' points, thinning uniforms and samples, and per
+    // cell the candidates it examines and whether its count passed maxCandidates.
+    std::vector<float> candidatePoints, candidateKeep, candidateValues;
+    std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
+    std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+    std::vector<float> normals;
     std::vector<std::uint8_t> hasNormal;
   };
+  // drawCandidates for the busy cells of one set of a brick without missing voxels, in three
+  // passes over batches of cells: each cell's count and candidates from its stream (scalar), the
+  // candidates' samples (SIMD gathers, interpolateAt's all-valid branch operation for operation),
+  // then the thinning and the per-cell cap in draw order. Same particles, same counts.
+  auto drawBusyCells = [&](const NormalBatch& samples, const ExtinctionBounds& bounds, std::size_t busy, Scratch& scratch,
+                           Part& part, auto&& emit) {
+    std::size_t k = 0;
+    while (k < busy) {
+      // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
+      scratch.candidatePoints.clear();
+      scratch.candidateKeep.clear();
+      scratch.cellCandidates.clear();
+      const std::size_t first = k;
+      for (; k < busy && (k == first || scratch.candidateKeep.size() < kCandidateBatch); ++k) {
+        const std::size_t i = scratch.busy[k];
+        const CellMajorant& m = scratch.majorants[i];
+        CounterTabledStream rng(scratch.keys[k]);
+        const std::uint32_t n = m.count.draw(rng);
+        const std::uint32_t examined = std::min(n, plan.maxCandidates);
+        scratch.cellCandidates.push_back({examined, n > plan.maxCandidates});
+        const glm::vec3 corner = scratch.corners[i];
+        for (std::uint32_t j = 0; j < examined; ++j) {
+          const float ux = rng.uniform();
+          const float uy = rng.uniform();
+          const float uz = rng.uniform();
+          const float uKeep = rng.uniform();
+          const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
+          scratch.candidatePoints.insert(scratch.candidatePoints.end(), {p.x, p.y, p.z});
+          scratch.candidateKeep.push_back(uKeep);
+        }
+      }
+      const std::size_t candidates = scratch.candidateKeep.size();
+      scratch.candidateValues.resize(candidates);
+      cellSamples(samples, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+      std::size_t c = 0;
+      for (std::size_t b = first; b < k; ++b) {
+        const CellMajorant& m = scratch.majorants[scratch.busy[b]];
+        const auto [examined, overCandidates] = scratch.cellCandidates[b - first];
+        CellCounts counts;
+        counts.capped = overCandidates;
+        for (std::uint32_t j = 0; j < examined; ++j) {
+          counts.candidates = j + 1;
+          const float value = scratch.candidateValues[c + j];
+          if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
+          if (counts.kept == plan.maxPerCell) {
+            counts.capped = true;
+            break;
+          }
+          ++counts.kept;
+          const float* p = &scratch.candidatePoints[3 * (c + j)];
+          emit(glm::vec3(p[0], p[1], p[2]), value);
+        }
+        c += examined;
+        part.candidates += counts.candidates;
+        part.cappedCells += counts.capped ? 1 : 0;
+      }
+    }
+  };
+
   // One brick of one layer for every set: its voxels, cell ranges and majorants are found once
   // and drawn from `count` times (each set's cells keyed by its own index, so every set is the
   // one generateSet would make alone).
@@ -115,6 +267,7 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     loadPaddedBrick(bricks, step, plan, layer, unit.brick, scratch.padded.data());
     const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
     const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
+    scratch.memo.assign(kMajorantMemo, MajorantMemo{}); // per unit: its layer's TF
     const PaddedBrickView view{scratch.padded.data(), origin, plan.paddedEdge()};
     const int size[3] = {static_cast<int>(end[0] - begin[0]), static_cast<int>(end[1] - begin[1]),
                          static_cast<int>(end[2] - begin[2])};
@@ -125,13 +278,49 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     cellRanges(scratch.padded.data(), plan.paddedEdge(), size, scratch.ranges, scratch.lo.data(), scratch.hi.data());
     scratch.cells.clear();
     scratch.majorants.clear();
+    scratch.corners.clear();
+    scratch.keyPrefix.clear();
+    scratch.zeroBelow.clear();
+    float valueLo = std::numeric_limits<float>::infinity(), valueHi = -valueLo;
+    const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
     for (std::size_t c = 0; c < cellCount; ++c) {
       if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
-      CellMajorant m;
-      if (!majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, m)) continue;
-      scratch.cells.push_back(static_cast<std::uint32_t>(c));
+      // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
+      // (integer voxels above all): remembered per pair, direct-mapped.
+      const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]), hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
+      MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
+      if (!memo.filled || memo.lo != loBits || memo.hi != hiBits) {
+        memo.filled = true;
+        memo.lo = loBits;
+        memo.hi = hiBits;
+        memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, memo.majorant);
+      }
+      if (!memo.nonZero) continue;
+      const CellMajorant& m = memo.majorant;
+      const auto local = static_cast<std::uint32_t>(c);
+      const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
+                        begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
+      const std::uint64_t linear = cellLinear(cell, plan.dims);
+      // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
+      scratch.keyPrefix.push_back(
+          pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^ pcgHash(static_cast<std::uint32_t>(linear))));
+      scratch.zeroBelow.push_back(m.count.zeroBelow());
+      scratch.cells.push_back(local);
+      scratch.corners.push_back(cellCorner(cell));
       scratch.majorants.push_back(m);
+      valueLo = std::min(valueLo, scratch.lo[c]);
+      valueHi = std::max(valueHi, scratch.hi[c]);
     }
+    if (scratch.cells.empty()) {
+      unit.parts.assign(sets, {});
+      return;
+    }
+    // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
+    const ExtinctionBounds bounds(*layer.tf, valueLo, valueHi,
+                                  static_cast<int>(std::clamp<std::size_t>(scratch.cells.size() / 64, 16, 1024)));
+    const std::size_t room = std::min(scratch.cells.size(), kCellBlock) + cellKeyLanes();
+    scratch.busy.resize(room);
+    scratch.keys.resize(room);
     // Without missing voxels every interpolation takes its all-valid branch: the normals of a
     // set's particles then go through the SIMD kernel, after its cells are drawn.
     const bool anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
@@ -144,46 +333,73 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
     }
     std::memcpy(normals.gradientToWorld, &plan.gradientToWorld[0][0], sizeof normals.gradientToWorld);
     unit.parts.assign(sets, {});
+    scratch.setPoints.resize(sets);
+    scratch.setValues.resize(sets);
+    for (std::size_t s = 0; s < sets; ++s) {
+      scratch.setPoints[s].clear();
+      scratch.setValues[s].clear();
+    }
+    // Block by block of cells, every set: a block's majorants, corners and keys stay in cache
+    // while the sets draw from them (set by set over the whole brick, they were read from
+    // memory once per set). Each set's particles still come in its cells' order.
+    for (std::size_t block = 0; block < scratch.cells.size(); block += kCellBlock) {
+      const std::size_t blockCells = std::min(kCellBlock, scratch.cells.size() - block);
+      for (std::size_t s = 0; s < sets; ++s) {
+        Part& part = unit.parts[s];
+        std::vector<float>& points = scratch.setPoints[s];
+        std::vector<float>& values = scratch.setValues[s];
+        auto emit = [&](const glm::vec3& p, float value) {
+          points.insert(points.end(), {p.x, p.y, p.z});
+          values.push_back(value);
+        };
+        const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
+        // drawCell for every cell, split in two: the keys and first uniforms in SIMD lanes find
+        // the cells that draw candidates; only those run the scalar draws, from the same stream.
+        const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
+                                                     blockCells, e, seed, scratch.busy.data(), scratch.keys.data());
+        for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
+        if (anyMissing) {
+          for (std::size_t k = 0; k < busy; ++k) {
+            const std::size_t i = scratch.busy[k];
+            const CellMajorant& m = scratch.majorants[i];
+            CounterTabledStream rng(scratch.keys[k]);
+            const CellCounts counts = drawCandidates(
+                view, scratch.corners[i], rng, m, plan,
+                [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
+            part.candidates += counts.candidates;
+            part.cappedCells += counts.capped ? 1 : 0;
+          }
+        } else {
+          drawBusyCells(normals, bounds, busy, scratch, part, emit);
+        }
+      }
+    }
     for (std::size_t s = 0; s < sets; ++s) {
       Part& part = unit.parts[s];
-      scratch.points.clear();
-      scratch.values.clear();
-      auto emit = [&](const glm::vec3& p, float value) {
-        scratch.points.insert(scratch.points.end(), {p.x, p.y, p.z});
-        scratch.values.push_back(value);
-      };
-      const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
-      for (std::size_t i = 0; i < scratch.cells.size(); ++i) {
-        const std::uint32_t c = scratch.cells[i];
-        const Index3 cell{begin[0] + static_cast<std::int64_t>(c % static_cast<std::uint32_t>(size[0])),
-                          begin[1] + static_cast<std::int64_t>((c / static_cast<std::uint32_t>(size[0])) %
-                                                               static_cast<std::uint32_t>(size[1])),
-                          begin[2] + static_cast<std::int64_t>(c / static_cast<std::uint32_t>(size[0] * size[1]))};
-        const CellCounts counts = drawCell(view, cell, cellLinear(cell, plan.dims), scratch.majorants[i], plan, layer,
-                                           unit.layer, e, seed, emit);
-        part.candidates += counts.candidates;
-        part.cappedCells += counts.capped ? 1 : 0;
-      }
-      const std::size_t kept = scratch.values.size();
+      const std::vector<float>& points = scratch.setPoints[s];
+      const std::vector<float>& values = scratch.setValues[s];
+      const std::size_t kept = values.size();
       scratch.normals.resize(3 * kept);
       scratch.hasNormal.resize(kept);
       if (!anyMissing) {
-        cellNormals(normals, scratch.points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
+        cellNormals(normals, points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
       } else {
         for (std::size_t k = 0; k < kept; ++k) {
           glm::vec3 n(0.0f);
-          const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
-          scratch.hasNormal[k] = worldNormalAt(view, p, scratch.values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
+          const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
+          scratch.hasNormal[k] = worldNormalAt(view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
           for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
         }
       }
-      part.particles.reserve(kept); // written once, not zeroed first
+      Particle* out = (*scratch.arenas)[s].take(kept);
+      part.particles = out;
+      part.count = kept;
       for (std::size_t k = 0; k < kept; ++k) {
-        const glm::vec3 p(scratch.points[3 * k], scratch.points[3 * k + 1], scratch.points[3 * k + 2]);
+        const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
         const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
-        part.particles.push_back({glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
-                                  packParticleAttributes(layer.quantisation.encode(scratch.values[k]),
-                                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)});
+        out[k] = {glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+                  packParticleAttributes(layer.quantisation.encode(values[k]),
+                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)};
       }
     }
   };
@@ -200,25 +416,30 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
       if (f.load() <= plan.maxParticles) return false;
     return true;
   };
-  runWorkers(workerCount(threadCount, static_cast<long long>(units.size())), [&](int, const std::atomic<bool>& failed) {
+  const int workers = workerCount(threadCount, static_cast<long long>(units.size()));
+  std::vector<std::vector<ParticleArena>> arenas(static_cast<std::size_t>(workers));
+  for (std::vector<ParticleArena>& worker : arenas) worker.resize(sets);
+  runWorkers(workers, [&](int worker, const std::atomic<bool>& failed) {
     Scratch scratch;
+    scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
     scratch.padded.resize(plan.paddedVoxels());
     while (!failed && !allFull()) {
       const std::size_t u = next++;
       if (u >= units.size()) break;
       run(units[u], scratch);
-      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].particles.size());
+      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].count);
     }
   });
 
   std::vector<ParticleSet> out(sets);
   const std::size_t taken = std::min(next.load(), units.size());
-  for (std::size_t s = 0; s < sets; ++s) {
-    ParticleSet& set = out[s];
+  // Each set is joined on its own (a worker's alone), in unit order.
+  auto joinSet = [&](std::size_t s, ParticleSet& set) {
     std::int64_t total = 0;
-    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].particles.size());
+    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].count);
     set.capReached = total > plan.maxParticles;
     set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
+    adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
     set.layerBegin.assign(plan.layers.size() + 1, 0);
     std::size_t u = 0;
     for (std::size_t l = 0; l < plan.layers.size(); ++l) {
@@ -232,13 +453,16 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
         set.candidates += part.candidates;
         set.cappedCells += part.cappedCells;
         const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
-        set.particles.insert(set.particles.end(), part.particles.begin(),
-                             part.particles.begin() + static_cast<std::ptrdiff_t>(std::min(room, part.particles.size())));
-        std::vector<Particle>().swap(part.particles); // the set's peak is one copy, not two
+        set.particles.insert(set.particles.end(), part.particles, part.particles + std::min(room, part.count));
       }
     }
     set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
-  }
+    for (std::vector<ParticleArena>& worker : arenas) worker[s].release(); // the set's peak is one copy, not two
+  };
+  std::atomic<std::size_t> nextSet{0};
+  runWorkers(workerCount(threadCount, static_cast<long long>(sets)), [&](int, const std::atomic<bool>& failed) {
+    for (std::size_t s = nextSet++; s < sets && !failed; s = nextSet++) joinSet(s, out[s]);
+  });
   return out;
 }
 

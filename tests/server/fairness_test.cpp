@@ -21,8 +21,15 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 /// A size inside the fixture's 128 MiB session budget (20 bytes a pixel of accumulation on the
-/// CPU back end, 80 MiB here): the 2048x2048 resize the issue measured.
+/// CPU back end, 80 MiB here): the 2048x2048 resize the issue measured. Under AddressSanitizer
+/// (the Debug build of deploy/test.sh --asan, some 15x slower) such a frame outlasts the
+/// harness's wait for a frame, so there 512x512: still 170 times the small session's pixels,
+/// and the ordering the test asserts holds at any size whose frame is many small frames long.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr int kLargeSide = 512;
+#else
 constexpr int kLargeSide = 2048;
+#endif
 
 /// A session's sample of a per-session figure in /metrics ("name{session="id",...} value");
 /// -1 when there is none.

@@ -72,6 +72,26 @@ HWY_INLINE VF interpolate(const NormalBatch& b, VF x, VF y, VF z) {
   return hn::IfThenElse(hn::Lt(value, lo), lo, hn::IfThenElse(hn::Lt(hi, value), hi, value));
 }
 
+/// Points i .. i + lanes of the interleaved (x, y, z) array of `count` into three vectors; past
+/// the last point the lanes repeat it, so their gathers stay inside the brick.
+void loadPoints(const DF df, const float* points, std::size_t i, std::size_t count, VF& x, VF& y, VF& z) {
+  const std::size_t lanes = hn::Lanes(df);
+  if (i + lanes <= count) {
+    hn::LoadInterleaved3(df, points + 3 * i, x, y, z);
+    return;
+  }
+  HWY_ALIGN float px[hn::MaxLanes(df)], py[hn::MaxLanes(df)], pz[hn::MaxLanes(df)];
+  for (std::size_t k = 0; k < lanes; ++k) {
+    const std::size_t at = 3 * (i + std::min(k, count - i - 1));
+    px[k] = points[at];
+    py[k] = points[at + 1];
+    pz[k] = points[at + 2];
+  }
+  x = hn::Load(df, px);
+  y = hn::Load(df, py);
+  z = hn::Load(df, pz);
+}
+
 void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
   const DF df;
   const std::size_t lanes = hn::Lanes(df);
@@ -81,21 +101,7 @@ void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t coun
   for (std::size_t i = 0; i < count; i += lanes) {
     const std::size_t n = std::min(lanes, count - i);
     VF x, y, z;
-    if (n == lanes) {
-      hn::LoadInterleaved3(df, points + 3 * i, x, y, z);
-    } else {
-      // The lanes past the last point repeat it: their gathers stay inside the brick.
-      HWY_ALIGN float px[hn::MaxLanes(df)], py[hn::MaxLanes(df)], pz[hn::MaxLanes(df)];
-      for (std::size_t k = 0; k < lanes; ++k) {
-        const std::size_t at = 3 * (i + std::min(k, n - 1));
-        px[k] = points[at];
-        py[k] = points[at + 1];
-        pz[k] = points[at + 2];
-      }
-      x = hn::Load(df, px);
-      y = hn::Load(df, py);
-      z = hn::Load(df, pz);
-    }
+    loadPoints(df, points, i, count, x, y, z);
     const VF gx = hn::Mul(half, hn::Sub(interpolate(b, hn::Add(x, one), y, z), interpolate(b, hn::Sub(x, one), y, z)));
     const VF gy = hn::Mul(half, hn::Sub(interpolate(b, x, hn::Add(y, one), z), interpolate(b, x, hn::Sub(y, one), z)));
     const VF gz = hn::Mul(half, hn::Sub(interpolate(b, x, y, hn::Add(z, one)), interpolate(b, x, y, hn::Sub(z, one))));
@@ -132,17 +138,10 @@ void CellSamplesImpl(const NormalBatch& b, const float* points, std::size_t coun
     hn::StoreU(interpolate(b, x, y, z), df, values + i);
   }
   if (i == count) return;
-  // The lanes past the last point repeat it: their gathers stay inside the brick.
-  const std::size_t n = count - i;
-  HWY_ALIGN float px[hn::MaxLanes(df)], py[hn::MaxLanes(df)], pz[hn::MaxLanes(df)];
-  for (std::size_t k = 0; k < lanes; ++k) {
-    const std::size_t at = 3 * (i + std::min(k, n - 1));
-    px[k] = points[at];
-    py[k] = points[at + 1];
-    pz[k] = points[at + 2];
-  }
-  hn::Store(interpolate(b, hn::Load(df, px), hn::Load(df, py), hn::Load(df, pz)), df, out);
-  for (std::size_t k = 0; k < n; ++k) values[i + k] = out[k];
+  VF x, y, z;
+  loadPoints(df, points, i, count, x, y, z);
+  hn::Store(interpolate(b, x, y, z), df, out);
+  for (std::size_t k = 0; k < count - i; ++k) values[i + k] = out[k];
 }
 
 } // namespace apbr::renderer::particles::HWY_NAMESPACE

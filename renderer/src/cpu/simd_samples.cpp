@@ -237,6 +237,16 @@ HWY_INLINE void shadeLanes(const SampleBatch& b, VF gx, VF gy, VF gz, VF c[3]) {
   for (int i = 0; i < 3; ++i) c[i] = hn::IfThenElse(hasNormal, hn::MulAdd(c[i], lit, specular), hn::Mul(c[i], unlit));
 }
 
+/// Sample k's block-local coordinate on one axis, first + k stride, clamped to [lowest,
+/// highest]. The walk puts every sample's lower corner in the brick, block-local 1 .. edge - 3
+/// (the scalar path decides that in double). A sample on a brick face may round across it in
+/// float: the clamp to [1, edge - 2) keeps its corner in the block, where it interpolates with a
+/// fraction a rounding away from the scalar path's instead of reading outside.
+HWY_INLINE VF clampedPosition(VF k, float stride, float first, VF lowest, VF highest) {
+  const DF df;
+  return hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride), hn::Set(df, first)), lowest), highest);
+}
+
 template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const DF df;
   const DI di;
@@ -258,13 +268,9 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
 
   for (int start = 0; start < b.count; start += lanes) {
     const VF k = hn::Add(iota, hn::Set(df, float(start)));
-    // The walk puts every sample's lower corner in the brick, block-local 1 .. edge - 3 (the
-    // scalar path decides that in double). A sample on a brick face may round across it in
-    // float: the clamp to [1, edge - 2) keeps its corner in the block, where it interpolates
-    // with a fraction a rounding away from the scalar path's instead of reading outside.
-    const VF px = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.x), hn::Set(df, first.x)), lowestF), highestF);
-    const VF py = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.y), hn::Set(df, first.y)), lowestF), highestF);
-    const VF pz = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.z), hn::Set(df, first.z)), lowestF), highestF);
+    const VF px = clampedPosition(k, stride.x, first.x, lowestF, highestF);
+    const VF py = clampedPosition(k, stride.y, first.y, lowestF, highestF);
+    const VF pz = clampedPosition(k, stride.z, first.z, lowestF, highestF);
     const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
     const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
     const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
@@ -414,10 +420,9 @@ template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
 
   for (int start = 0; start < b.count; start += lanes) {
     const VF k = hn::Add(iota, hn::Set(df, float(start)));
-    // Positions clamped as sampleTyped's.
-    const VF px = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.x), hn::Set(df, first.x)), lowestF), highestF);
-    const VF py = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.y), hn::Set(df, first.y)), lowestF), highestF);
-    const VF pz = hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride.z), hn::Set(df, first.z)), lowestF), highestF);
+    const VF px = clampedPosition(k, stride.x, first.x, lowestF, highestF);
+    const VF py = clampedPosition(k, stride.y, first.y, lowestF, highestF);
+    const VF pz = clampedPosition(k, stride.z, first.z, lowestF, highestF);
     VF value, weight;
     MF has;
     checkedValue<T>(voxels, px, py, pz, value, weight, has);

@@ -160,7 +160,7 @@ struct AdaptiveRenderer::Impl {
   void measure(const AdaptiveFrameRequest& r, const FrameView& view, AdaptiveFrameStats& s) const {
     s.deviceFreeBytes = backend->deviceFreeBytes();
     const ResidencyEstimate estimate =
-        estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes);
+        estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes, backend->brickLayout());
     // The particles count as free room too: they are released when the bricks need it, so the
     // policy compares S_D with everything I-PBR could have, as the paper's rule frees the other
     // method's data on a switch.

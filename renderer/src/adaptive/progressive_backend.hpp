@@ -14,6 +14,7 @@
 #include "apbr/renderer/mesh.hpp"
 #include "apbr/renderer/particles.hpp"
 #include "apbr/renderer/renderer.hpp"
+#include "apbr/renderer/residency_estimate.hpp"
 #include "particles/generation_plan.hpp"
 
 #include <cstdint>
@@ -84,6 +85,9 @@ public:
                                      std::int64_t maxUploads, FrameStats& stats) = 0;
   virtual void releaseBricks() = 0;
   virtual std::int64_t brickBytes() const = 0;     // charged for the bricks and their table
+  /// How the bricks are held: what S_D counts per slot and for the table, the same bytes
+  /// prepareBricks charges for them.
+  virtual BrickLayout brickLayout() const = 0;
   virtual std::int64_t residentBricks() const = 0; // (field, brick) slots now
   virtual std::int64_t uploadedBricks() const = 0; // (field, brick) slots over the back end's life
 

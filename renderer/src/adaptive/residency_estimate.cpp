@@ -46,6 +46,13 @@ std::int64_t brickTableBytes(std::int64_t brickCount, std::size_t residentFieldC
   return kHeaderBytes + 16 * brickCount * (1 + static_cast<std::int64_t>(residentFieldCount));
 }
 
+BrickLayout BrickLayout::gl() {
+  return {residentBrickBytes,
+          [](const DatasetInfo& info, std::size_t residentFields) {
+            return brickTableBytes(info.brickGrid().count(), residentFields);
+          }};
+}
+
 std::int64_t gpuBytesForBricks(const GpuMemoryAccount& account, std::int64_t deviceFreeBytes) {
   const std::int64_t bricks = account.used(GpuMemoryUse::Bricks);
   // available() clamps at zero when this account is over its limit; what is left after the
@@ -57,7 +64,8 @@ std::int64_t gpuBytesForBricks(const GpuMemoryAccount& account, std::int64_t dev
 
 ResidencyEstimate estimateResidency(const DatasetInfo& info, const std::vector<FieldLayer>& layers,
                                     const BrickOccupancy& occupancy, const FrustumQuery& frustum,
-                                    const GpuMemoryAccount& account, std::int64_t deviceFreeBytes) {
+                                    const GpuMemoryAccount& account, std::int64_t deviceFreeBytes,
+                                    const BrickLayout& layout) {
   const BrickGrid& grid = occupancy.grid();
   APBR_CHECK(grid.dims == info.grid.dims && grid.brickSize == info.brickSize, "occupancy of another dataset");
   APBR_CHECK(layers.size() <= 32, "at most 32 field layers");
@@ -74,7 +82,7 @@ ResidencyEstimate estimateResidency(const DatasetInfo& info, const std::vector<F
   for (std::size_t f = 0; f < fields.size(); ++f) {
     for (std::size_t i = 0; i < layers.size(); ++i)
       if (layers[i].field == fields[f]) layerMask[f] |= 1u << i;
-    slotBytes[f] = residentBrickBytes(info.fields[fields[f]], grid);
+    slotBytes[f] = layout.slotBytes(info.fields[fields[f]], grid);
   }
 
   ResidencyEstimate e;
@@ -97,7 +105,7 @@ ResidencyEstimate estimateResidency(const DatasetInfo& info, const std::vector<F
       e.brickBytes += slotBytes[f];
     }
   }
-  e.tableBytes = brickTableBytes(e.bricks, fields.size());
+  e.tableBytes = layout.tableBytes(info, fields.size());
   e.dataBytes = e.brickBytes + e.tableBytes;
   e.accountAvailable = account.available();
   e.chargedBrickBytes = account.used(GpuMemoryUse::Bricks);

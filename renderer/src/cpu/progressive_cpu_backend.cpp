@@ -337,6 +337,11 @@ void ProgressiveCpuBackend::releaseBricks() {
 }
 
 std::int64_t ProgressiveCpuBackend::brickBytes() const { return impl_->resident ? impl_->resident->bytes() : 0; }
+
+BrickLayout ProgressiveCpuBackend::brickLayout() const {
+  return {[](const FieldInfo& field, const BrickGrid& grid) { return blockBytes(field.type, grid.brickSize); },
+          [](const DatasetInfo& info, std::size_t) { return blockTableBytes(info); }};
+}
 std::int64_t ProgressiveCpuBackend::residentBricks() const {
   return impl_->resident ? impl_->resident->residentBlocks() : 0;
 }

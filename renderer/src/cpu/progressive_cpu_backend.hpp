@@ -32,6 +32,7 @@ public:
                              std::int64_t maxUploads, FrameStats& stats) override;
   void releaseBricks() override;
   std::int64_t brickBytes() const override;
+  BrickLayout brickLayout() const override;
   std::int64_t residentBricks() const override;
   std::int64_t uploadedBricks() const override;
 

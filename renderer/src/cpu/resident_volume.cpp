@@ -67,14 +67,31 @@ std::int64_t skipCellSize(std::int64_t brickSize) {
   return brickSize;
 }
 
+std::int64_t blockBytes(ScalarType type, std::int64_t brickSize) {
+  const std::int64_t edge = brickSize + 2 * kBlockMargin;
+  const std::int64_t cells = brickSize / skipCellSize(brickSize);
+  return edge * edge * edge * static_cast<std::int64_t>(bytesPerVoxel(type)) +
+         2 * cells * cells * cells * static_cast<std::int64_t>(sizeof(float));
+}
+
+std::int64_t blockTableBytes(const DatasetInfo& info) {
+  return static_cast<std::int64_t>(info.fields.size()) * info.brickGrid().count() *
+         static_cast<std::int64_t>(sizeof(std::unique_ptr<VoxelBlock>));
+}
+
 ResidentVolume::ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step)
     : account_(account), source_(source), step_(step) {
   const DatasetInfo& info = source->info();
+  account_.charge(GpuMemoryUse::Bricks, blockTableBytes(info));
+  tableBytes_ = blockTableBytes(info);
   blocks_.resize(info.fields.size());
   for (auto& perField : blocks_) perField.resize(static_cast<std::size_t>(info.brickGrid().count()));
 }
 
-ResidentVolume::~ResidentVolume() { clear(); }
+ResidentVolume::~ResidentVolume() {
+  clear();
+  account_.release(GpuMemoryUse::Bricks, tableBytes_);
+}
 
 void ResidentVolume::clear() {
   for (auto& perField : blocks_)
@@ -169,7 +186,7 @@ void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std
     for (std::size_t b = 0; b < blocks_[f].size(); ++b) {
       const bool want = f < needed.size() && needed[f][b] != 0;
       if (!want && blocks_[f][b]) {
-        freed += static_cast<std::int64_t>(blocks_[f][b]->bytes.size());
+        freed += blockBytes(blocks_[f][b]->type, grid.brickSize);
         blocks_[f][b].reset();
         --count_;
       } else if (want && !blocks_[f][b]) {
@@ -182,10 +199,7 @@ void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std
   }
   if (missing.empty()) return;
   std::int64_t add = 0;
-  for (const auto& m : missing) {
-    const std::int64_t edge = grid.brickSize + 2 * kBlockMargin;
-    add += edge * edge * edge * static_cast<std::int64_t>(bytesPerVoxel(source_->info().fields[m.first].type));
-  }
+  for (const auto& m : missing) add += blockBytes(source_->info().fields[m.first].type, grid.brickSize);
   try {
     account_.charge(GpuMemoryUse::Bricks, add);
   } catch (...) {

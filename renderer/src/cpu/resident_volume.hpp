@@ -39,9 +39,18 @@ struct VoxelBlock {
   const void* data() const { return bytes.data(); }
 };
 
+/// Bytes one block of a field of `type` is charged: its voxels in the stored type, brick edge +
+/// 2 margins a side, and its skip cells' ranges (two floats a cell; a special block has none,
+/// but is charged the same, so the charge is known before the block is built).
+std::int64_t blockBytes(ScalarType type, std::int64_t brickSize);
+/// Bytes of the block table: a pointer per brick and dataset field, charged while the volume
+/// exists.
+std::int64_t blockTableBytes(const DatasetInfo& info);
+
 /// The blocks of one source and step: per field, per brick (BrickGrid::linear), or null.
 class ResidentVolume {
 public:
+  /// Charges the block table; throws GpuBudgetExceeded (charging nothing) when it does not fit.
   ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step);
   ~ResidentVolume(); // releases every charge
   ResidentVolume(const ResidentVolume&) = delete;
@@ -57,8 +66,9 @@ public:
     return blocks_[field][static_cast<std::size_t>(brick)].get();
   }
   std::int64_t residentBlocks() const { return count_; }
-  std::int64_t bytes() const { return bytes_; }
-  void clear();
+  /// Charged now: the blocks (blockBytes each) and the table.
+  std::int64_t bytes() const { return bytes_ + tableBytes_; }
+  void clear(); // frees every block (the table stays)
 
 private:
   std::unique_ptr<VoxelBlock> build(BrickCache& cache, std::size_t field, const Index3& brick) const;
@@ -68,7 +78,8 @@ private:
   std::int64_t step_;
   std::vector<std::vector<std::unique_ptr<VoxelBlock>>> blocks_;
   std::int64_t count_ = 0;
-  std::int64_t bytes_ = 0;
+  std::int64_t bytes_ = 0;      // the blocks
+  std::int64_t tableBytes_ = 0; // blocks_ itself
 };
 
 } // namespace apbr::renderer::cpu

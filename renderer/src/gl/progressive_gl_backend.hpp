@@ -31,6 +31,7 @@ public:
                              std::int64_t maxUploads, FrameStats& stats) override;
   void releaseBricks() override { ipbr_.release(); }
   std::int64_t brickBytes() const override { return ipbr_.bytes(); }
+  BrickLayout brickLayout() const override { return BrickLayout::gl(); }
   std::int64_t residentBricks() const override { return ipbr_.residentBricks(); }
   std::int64_t uploadedBricks() const override { return ipbr_.uploadedBricks(); }
 

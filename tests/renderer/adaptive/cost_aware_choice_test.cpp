@@ -206,6 +206,7 @@ public:
   }
   void releaseBricks() override {}
   std::int64_t brickBytes() const override { return 0; }
+  BrickLayout brickLayout() const override { return BrickLayout::gl(); }
   std::int64_t residentBricks() const override { return 0; }
   std::int64_t uploadedBricks() const override { return 0; }
   void prepareParticles(BrickCache&, std::int64_t, const std::vector<FieldLayer>&, const BrickOccupancy&,

@@ -8,6 +8,8 @@
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/image.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
+#include "apbr/renderer/frustum.hpp"
+#include "apbr/renderer/residency_estimate.hpp"
 #include "cpu/progressive_cpu_backend.hpp"
 #include "volume_scenes.hpp"
 
@@ -125,6 +127,44 @@ TEST(ProgressiveCpuBackend, OpbrSetsSplitAcrossFramesEqualOneBatchAndCpuRenderer
   const Image reference = cpuRendererImage(scene, meshes, Method::Opbr, IpbrEstimator::Stochastic, 8);
   EXPECT_LE(maxDifference(split, whole), kRounding);
   EXPECT_LE(maxDifference(whole, reference), kRounding);
+}
+
+/// S_D with the CPU back end's layout is what its bricks are charged, for every stored type and
+/// for fields with a missing value (the GL layout counts int16 and masked fields at 4 bytes a
+/// voxel, which the CPU back end does not spend).
+TEST(ProgressiveCpuBackend, SdIsWhatTheBricksAreChargedForEveryStoredType) {
+  struct Case {
+    ScalarType type;
+    std::optional<double> missing;
+    const char* name;
+  };
+  for (const Case c : {Case{ScalarType::UInt8, {}, "uint8"}, Case{ScalarType::UInt16, {}, "uint16"},
+                       Case{ScalarType::Int16, {}, "int16"}, Case{ScalarType::Float32, {}, "float32"},
+                       Case{ScalarType::UInt8, 0.0, "uint8 with missing 0"},
+                       Case{ScalarType::Int16, 0.0, "int16 with missing 0"}}) {
+    const Volume volume({48, 44, 40}, {1.0, 1.0, 1.0}, 8, {{c.type, ring, c.missing}});
+    const std::vector<FieldLayer> layers{{0, ringTf()}};
+    GpuMemoryAccount account("sd", std::int64_t{64} << 20);
+    cpu::ProgressiveCpuBackend backend(account, 2);
+    const BrickOccupancy occupancy(*volume.data, 0, layers);
+    const FrustumQuery frustum(volume.framingCamera(), kSize, kSize, volume.grid());
+    const ResidencyEstimate estimate =
+        estimateResidency(volume.data->info(), layers, occupancy, frustum, account, -1, backend.brickLayout());
+    const std::vector<std::uint8_t> inside = frustum.intersectingBricks(occupancy.grid());
+    std::vector<std::int64_t> visible;
+    for (std::int64_t b = 0; b < occupancy.grid().count(); ++b)
+      if (inside[static_cast<std::size_t>(b)] && occupancy.occupied(occupancy.grid().fromLinear(b))) visible.push_back(b);
+    ASSERT_GT(visible.size(), 0u) << c.name;
+    ASSERT_EQ(static_cast<std::int64_t>(visible.size()), estimate.visibleBricks) << c.name;
+    FrameStats stats;
+    ASSERT_EQ(backend.prepareBricks(*volume.cache, 0, layers, occupancy, visible, -1, stats), 0) << c.name;
+    EXPECT_EQ(backend.brickBytes(), estimate.dataBytes) << c.name;
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), estimate.dataBytes) << c.name;
+    const ResidencyEstimate gl = estimateResidency(volume.data->info(), layers, occupancy, frustum, account);
+    if (c.type == ScalarType::Int16 || c.missing) EXPECT_GT(gl.dataBytes, estimate.dataBytes) << c.name;
+    backend.releaseBricks();
+    EXPECT_EQ(account.used(GpuMemoryUse::Bricks), 0) << c.name;
+  }
 }
 
 TEST(ProgressiveCpuBackend, EveryByteHeldIsChargedAndReleased) {

@@ -9,6 +9,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 namespace apbr::renderer {
@@ -47,6 +48,17 @@ std::int64_t residentBrickBytes(const FieldInfo& field, const BrickGrid& grid);
 /// masks and per resident field.
 std::int64_t brickTableBytes(std::int64_t brickCount, std::size_t residentFieldCount);
 
+/// How a back end holds its resident bricks, for S_D: the bytes of one (field, brick) slot and
+/// of its brick table for `residentFields` of the dataset's fields. gl() is the GL back end's
+/// layout (residentBrickBytes, brickTableBytes); the CPU back end keeps each field in its stored
+/// type (renderer/src/cpu/resident_volume.hpp) and states its own, so that S_D is what each back
+/// end charges.
+struct BrickLayout {
+  std::function<std::int64_t(const FieldInfo& field, const BrickGrid& grid)> slotBytes;
+  std::function<std::int64_t(const DatasetInfo& info, std::size_t residentFields)> tableBytes;
+  static BrickLayout gl();
+};
+
 /// What I-PBR would hold on the GPU for one frame, and what the GPU has.
 struct ResidencyEstimate {
   std::int64_t bricks = 0;             // in the grid
@@ -74,8 +86,10 @@ std::int64_t gpuBytesForBricks(const GpuMemoryAccount& account, std::int64_t dev
 /// S_D for the visible occupied bricks of `layers` (one step, `occupancy` built from the same
 /// layers) and S_GPU. A field's brick is counted once however many layers draw the field, and
 /// only where a layer drawing it is occupied, as BrickResidency uploads.
+/// `layout` is the back end's (ProgressiveBackend::brickLayout); the default is GL's.
 ResidencyEstimate estimateResidency(const DatasetInfo& info, const std::vector<FieldLayer>& layers,
                                     const BrickOccupancy& occupancy, const FrustumQuery& frustum,
-                                    const GpuMemoryAccount& account, std::int64_t deviceFreeBytes = -1);
+                                    const GpuMemoryAccount& account, std::int64_t deviceFreeBytes = -1,
+                                    const BrickLayout& layout = BrickLayout::gl());
 
 } // namespace apbr::renderer

@@ -90,7 +90,8 @@ public:
   /// for one that was replaced or whose session was removed.
   virtual void submit(std::uint64_t session, RenderJob job, RenderCallback done) = 0;
   /// Asks the session's job in progress to stop at its next slice (tile, particle set or
-  /// ensembles): its `done` then gets a result with `cancelled`. Nothing when none renders.
+  /// ensembles), and its job still waiting not to start: its `done` then gets a result with
+  /// `cancelled`. Nothing when the session has no job. A later submit is not cancelled.
   virtual void cancel(std::uint64_t session) = 0;
   virtual std::int64_t usedBytes() const = 0;  // GPU bytes charged over all sessions
   virtual std::int64_t limitBytes() const = 0; // the server's GPU budget

@@ -95,7 +95,8 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
     if (!slot.job && !slot.busy) slot.pass = std::max(slot.pass, virtualTime_);
     slot.job = std::move(job); // replaces a job not started yet: the newest request wins
     slot.done = std::move(done);
-    if (slot.cancel) slot.cancel->store(true); // and cuts the one rendering short
+    // The job rendering now goes on: the session says when it can no longer answer (cancel).
+    slot.queuedCancel = std::make_shared<std::atomic<bool>>(false);
   }
   wake_.notify_all();
 }
@@ -103,7 +104,9 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
 void RenderWorker::cancel(std::uint64_t session) {
   std::lock_guard lock(mutex_);
   auto it = slots_.find(session);
-  if (it != slots_.end() && it->second.cancel) it->second.cancel->store(true);
+  if (it == slots_.end()) return;
+  if (it->second.cancel) it->second.cancel->store(true);
+  if (it->second.queuedCancel) it->second.queuedCancel->store(true); // answered cancelled when taken
 }
 
 RenderWorker::Taken RenderWorker::take() {
@@ -142,7 +145,8 @@ RenderWorker::Taken RenderWorker::take() {
   if (!pick->gpu) pick->gpu = std::make_unique<SessionGpu>();
   taken.gpu = pick->gpu.get();
   pick->busy = true;
-  pick->cancel = std::make_shared<std::atomic<bool>>(false);
+  pick->cancel = pick->queuedCancel ? std::move(pick->queuedCancel) : std::make_shared<std::atomic<bool>>(false);
+  pick->queuedCancel.reset();
   taken.cancel = pick->cancel;
   virtualTime_ = std::max(virtualTime_, pick->pass);
   return taken;
@@ -263,9 +267,13 @@ void RenderWorker::serve() {
     RenderResult result;
     const auto start = std::chrono::steady_clock::now();
     try {
-      resolveBackend(); // no context for the GL back end: every job fails with the reason
-      prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
-      result = render(*taken.gpu, *taken.job, taken.cancel);
+      if (taken.cancel->load()) {
+        result.cancelled = true; // cancelled while it waited: a newer request answers instead
+      } else {
+        resolveBackend(); // no context for the GL back end: every job fails with the reason
+        prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
+        result = render(*taken.gpu, *taken.job, taken.cancel);
+      }
     } catch (...) {
       const auto error = bridge::toProtocolError(std::current_exception());
       result = RenderResult{};

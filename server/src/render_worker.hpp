@@ -67,10 +67,10 @@ public:
   bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share);
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
   void removeSession(std::uint64_t session) override;
-  /// Replaces the pending job; a job of the session rendering now is cancelled (its callback
-  /// gets a result with `cancelled`).
+  /// Replaces the pending job (a job of the session rendering now goes on).
   void submit(std::uint64_t session, RenderJob job, RenderCallback done) override;
-  /// Cancels the session's job rendering now, if any: it stops at its next slice.
+  /// Cancels the session's job rendering now (it stops at its next slice) and the one waiting
+  /// (answered `cancelled` when a worker takes it, without rendering).
   void cancel(std::uint64_t session) override;
   /// Cancels the jobs in progress and stops the threads; later calls do nothing.
   void stop();
@@ -106,6 +106,7 @@ private:
     /// running job's.
     bool busy = false;
     CancelToken cancel;
+    CancelToken queuedCancel; // the waiting job's, which becomes `cancel` when it is taken
     std::unique_ptr<SessionGpu> gpu; // made by the first job; freed on a worker thread
   };
 

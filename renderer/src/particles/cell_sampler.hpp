@@ -316,10 +316,13 @@ public:
       // Bin i is widened by a bin on each side, which covers the rounding of the bin index.
       const double a = std::max(lo, lo + (i - 1) * width), b = std::min(hi, lo + (i + 2) * width);
       double alphaLo = std::min(tf.alpha(a), tf.alpha(b)), alphaHi = std::max(tf.alpha(a), tf.alpha(b));
+      // Alpha is linear between its points, so its extremes are at the ends or at the points,
+      // each with its own alpha: at a step (two points of one value) tf.alpha gives only the
+      // right-hand side, while values just below it take the left-hand one.
       for (const OpacityPoint& p : points)
-        if (p.value > a && p.value < b) { // alpha is linear between its points: the extremes are at them or the ends
-          alphaLo = std::min(alphaLo, tf.alpha(p.value));
-          alphaHi = std::max(alphaHi, tf.alpha(p.value));
+        if (p.value >= a && p.value <= b) {
+          alphaLo = std::min(alphaLo, p.alpha);
+          alphaHi = std::max(alphaHi, p.alpha);
         }
       // The margin covers the last bits of alpha's and log1p's rounding (below 1e-10 relative,
       // kMaxAlpha's 1 - 1e-6 included).

@@ -12,6 +12,7 @@
 #include <functional>
 #include <limits>
 #include <numbers>
+#include <vector>
 
 using namespace apbr::renderer;
 
@@ -416,11 +417,17 @@ TEST(ParticleGenerator, TheBrickPassMatchesTheCellByCellSamplerAtLargeMeansCapsA
   // partial tails), a radius small enough that cells draw their counts by PTRS (means above 10),
   // and a per-cell cap of 3 that many cells reach: the SIMD cell keys, the sampled candidates
   // and the binned thinning test must still give the cell-by-cell sampler's sets bit for bit.
-  for (const bool missing : {false, true}) {
+  // Also with a TF that steps down at 0.5 after a ramp up to it, where the values just below the
+  // step take the left-hand alpha that tf.alpha(0.5) does not give.
+  const std::vector<std::vector<OpacityPoint>> opacities{{{0.0, 0.0}, {0.2, 0.0}, {0.7, 0.8}, {1.0, 0.3}},
+                                                         {{0.0, 0.0}, {0.2, 0.0}, {0.5, 0.8}, {0.5, 0.1}, {1.0, 0.3}}};
+  for (int run = 0; run < 4; ++run) {
+    const bool missing = run % 2 == 1;
+    const std::vector<OpacityPoint>& opacity = opacities[std::size_t(run / 2)];
     SCOPED_TRACE(missing ? "missing voxels" : "no missing voxels");
+    SCOPED_TRACE(opacity.size() == 5 ? "step TF" : "ramp TF");
     Scene scene(gridInfo({37, 21, 18}, 16, {0.9, 1.1, 1.0}),
-                {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}},
-                                                {{0.0, 0.0}, {0.2, 0.0}, {0.7, 0.8}, {1.0, 0.3}}, 1.0)}});
+                {FieldLayer{0, TransferFunction({{0.0, {0.0, 0.0, 1.0}}, {1.0, {1.0, 0.0, 0.0}}}, opacity, 1.0)}});
     fill(scene.dataset, [missing](std::int64_t x, std::int64_t y, std::int64_t z) {
       if (missing && (x * 3 + y * 5 + z * 11) % 31 == 0) return std::numeric_limits<double>::quiet_NaN();
       return 0.5 + 0.5 * std::sin(0.31 * double(x) + 0.17 * double(y * z % 13)) * std::cos(0.23 * double(z));

@@ -82,22 +82,18 @@ std::int64_t blockTableBytes(const DatasetInfo& info) {
 ResidentVolume::ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step)
     : account_(account), source_(source), step_(step) {
   const DatasetInfo& info = source->info();
-  account_.charge(GpuMemoryUse::Bricks, blockTableBytes(info));
-  tableBytes_ = blockTableBytes(info);
   blocks_.resize(info.fields.size());
   for (auto& perField : blocks_) perField.resize(static_cast<std::size_t>(info.brickGrid().count()));
 }
 
-ResidentVolume::~ResidentVolume() {
-  clear();
-  account_.release(GpuMemoryUse::Bricks, tableBytes_);
-}
+ResidentVolume::~ResidentVolume() { clear(); }
 
 void ResidentVolume::clear() {
   for (auto& perField : blocks_)
     for (auto& slot : perField) slot.reset();
-  if (bytes_ > 0) account_.release(GpuMemoryUse::Bricks, bytes_);
+  if (bytes_ + tableBytes_ > 0) account_.release(GpuMemoryUse::Bricks, bytes_ + tableBytes_);
   bytes_ = 0;
+  tableBytes_ = 0;
   count_ = 0;
 }
 
@@ -200,13 +196,16 @@ void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std
   if (missing.empty()) return;
   std::int64_t add = 0;
   for (const auto& m : missing) add += blockBytes(source_->info().fields[m.first].type, grid.brickSize);
+  const std::int64_t table = tableBytes_ > 0 ? 0 : blockTableBytes(source_->info()); // with the first blocks
+  add += table;
   try {
     account_.charge(GpuMemoryUse::Bricks, add);
   } catch (...) {
     clear();
     throw;
   }
-  bytes_ += add;
+  tableBytes_ += table;
+  bytes_ += add - table;
   try {
     tbb::parallel_for(std::size_t{0}, missing.size(), [&](std::size_t i) {
       const auto [field, brick] = missing[i];

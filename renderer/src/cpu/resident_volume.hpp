@@ -43,14 +43,13 @@ struct VoxelBlock {
 /// 2 margins a side, and its skip cells' ranges (two floats a cell; a special block has none,
 /// but is charged the same, so the charge is known before the block is built).
 std::int64_t blockBytes(ScalarType type, std::int64_t brickSize);
-/// Bytes of the block table: a pointer per brick and dataset field, charged while the volume
-/// exists.
+/// Bytes of the block table: a pointer per brick and dataset field, charged with the first
+/// blocks and released with the last (clear()).
 std::int64_t blockTableBytes(const DatasetInfo& info);
 
 /// The blocks of one source and step: per field, per brick (BrickGrid::linear), or null.
 class ResidentVolume {
 public:
-  /// Charges the block table; throws GpuBudgetExceeded (charging nothing) when it does not fit.
   ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step);
   ~ResidentVolume(); // releases every charge
   ResidentVolume(const ResidentVolume&) = delete;
@@ -68,7 +67,7 @@ public:
   std::int64_t residentBlocks() const { return count_; }
   /// Charged now: the blocks (blockBytes each) and the table.
   std::int64_t bytes() const { return bytes_ + tableBytes_; }
-  void clear(); // frees every block (the table stays)
+  void clear(); // frees every block and releases the table
 
 private:
   std::unique_ptr<VoxelBlock> build(BrickCache& cache, std::size_t field, const Index3& brick) const;

@@ -161,7 +161,9 @@ TEST(ProgressiveCpuBackend, SdIsWhatTheBricksAreChargedForEveryStoredType) {
     EXPECT_EQ(backend.brickBytes(), estimate.dataBytes) << c.name;
     EXPECT_EQ(account.used(GpuMemoryUse::Bricks), estimate.dataBytes) << c.name;
     const ResidencyEstimate gl = estimateResidency(volume.data->info(), layers, occupancy, frustum, account);
-    if (c.type == ScalarType::Int16 || c.missing) EXPECT_GT(gl.dataBytes, estimate.dataBytes) << c.name;
+    if (c.type == ScalarType::Int16 || c.missing) {
+      EXPECT_GT(gl.dataBytes, estimate.dataBytes) << c.name;
+    }
     backend.releaseBricks();
     EXPECT_EQ(account.used(GpuMemoryUse::Bricks), 0) << c.name;
   }

@@ -67,6 +67,18 @@ std::int64_t skipCellSize(std::int64_t brickSize) {
   return brickSize;
 }
 
+std::int64_t blockBytes(ScalarType type, std::int64_t brickSize) {
+  const std::int64_t edge = brickSize + 2 * kBlockMargin;
+  const std::int64_t cells = brickSize / skipCellSize(brickSize);
+  return edge * edge * edge * static_cast<std::int64_t>(bytesPerVoxel(type)) +
+         2 * cells * cells * cells * static_cast<std::int64_t>(sizeof(float));
+}
+
+std::int64_t blockTableBytes(const DatasetInfo& info) {
+  return static_cast<std::int64_t>(info.fields.size()) * info.brickGrid().count() *
+         static_cast<std::int64_t>(sizeof(std::unique_ptr<VoxelBlock>));
+}
+
 ResidentVolume::ResidentVolume(GpuMemoryAccount& account, const BrickSource* source, std::int64_t step)
     : account_(account), source_(source), step_(step) {
   const DatasetInfo& info = source->info();
@@ -79,8 +91,9 @@ ResidentVolume::~ResidentVolume() { clear(); }
 void ResidentVolume::clear() {
   for (auto& perField : blocks_)
     for (auto& slot : perField) slot.reset();
-  if (bytes_ > 0) account_.release(GpuMemoryUse::Bricks, bytes_);
+  if (bytes_ + tableBytes_ > 0) account_.release(GpuMemoryUse::Bricks, bytes_ + tableBytes_);
   bytes_ = 0;
+  tableBytes_ = 0;
   count_ = 0;
 }
 
@@ -169,7 +182,7 @@ void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std
     for (std::size_t b = 0; b < blocks_[f].size(); ++b) {
       const bool want = f < needed.size() && needed[f][b] != 0;
       if (!want && blocks_[f][b]) {
-        freed += static_cast<std::int64_t>(blocks_[f][b]->bytes.size());
+        freed += blockBytes(blocks_[f][b]->type, grid.brickSize);
         blocks_[f][b].reset();
         --count_;
       } else if (want && !blocks_[f][b]) {
@@ -182,17 +195,17 @@ void ResidentVolume::update(BrickCache& cache, const std::vector<std::vector<std
   }
   if (missing.empty()) return;
   std::int64_t add = 0;
-  for (const auto& m : missing) {
-    const std::int64_t edge = grid.brickSize + 2 * kBlockMargin;
-    add += edge * edge * edge * static_cast<std::int64_t>(bytesPerVoxel(source_->info().fields[m.first].type));
-  }
+  for (const auto& m : missing) add += blockBytes(source_->info().fields[m.first].type, grid.brickSize);
+  const std::int64_t table = tableBytes_ > 0 ? 0 : blockTableBytes(source_->info()); // with the first blocks
+  add += table;
   try {
     account_.charge(GpuMemoryUse::Bricks, add);
   } catch (...) {
     clear();
     throw;
   }
-  bytes_ += add;
+  tableBytes_ += table;
+  bytes_ += add - table;
   try {
     tbb::parallel_for(std::size_t{0}, missing.size(), [&](std::size_t i) {
       const auto [field, brick] = missing[i];

@@ -519,32 +519,46 @@ TEST(Faults, ClientThatStopsReadingIsHeldByFlowControlAndBlocksNoOne) {
 
   EXPECT_EQ(a.moves(2 * kMovesPerCheck), 2 * kMovesPerCheck);
   EXPECT_EQ(b.moves(2 * kMovesPerCheck), 2 * kMovesPerCheck);
-  // What the server sent meanwhile: the frames flow control allows, then nothing. The stats
-  // reply comes after everything queued before it.
+  // What the server sent meanwhile: the frames flow control allows, then nothing. Each stats
+  // reply comes after everything queued before it, so polling stats and counting the frames read
+  // on the way says what was sent. The stalled session's own renders may still be running when
+  // the others are done (they share the cores), so poll until its first frame arrived, then go on
+  // for a settling time in which a third frame would arrive if flow control let it.
   const std::int64_t framesBefore = stalled.frames;
-  stalled.client.send(R"({"type":"stats_request","id":"count"})");
-  std::optional<json> stats;
-  std::int64_t framesQueued = 0, lastFrame = 0;
-  for (int i = 0; i < 256 && !stats; ++i) {
-    auto message = stalled.client.read();
-    ASSERT_TRUE(message);
-    if (message->binary) {
-      // Not acknowledged yet: the server must send no more while this loop reads.
-      ++framesQueued;
-      lastFrame = apbr::protocol::decodeFrame(
-                      std::span(reinterpret_cast<const std::byte*>(message->data.data()), message->data.size()))
-                      .header.frame;
-      continue;
+  std::int64_t framesQueued = 0, lastFrame = 0, sentByStats = 0;
+  constexpr int kMaxPolls = 240;                // 240 x 250 ms: a minute at most for the first frame
+  constexpr auto kPollPause = 250ms;
+  constexpr auto kSettle = 2s;                  // kept polling after the first frame
+  std::optional<std::chrono::steady_clock::time_point> firstSeen;
+  for (int poll = 0; poll < kMaxPolls; ++poll) {
+    const std::string id = "count" + std::to_string(poll);
+    stalled.client.send(R"({"type":"stats_request","id":")" + id + R"("})");
+    std::optional<json> stats;
+    for (int i = 0; i < 256 && !stats; ++i) {
+      auto message = stalled.client.read();
+      ASSERT_TRUE(message);
+      if (message->binary) {
+        // Not acknowledged yet: the server must send no more than flow control allows.
+        ++framesQueued;
+        lastFrame = apbr::protocol::decodeFrame(
+                        std::span(reinterpret_cast<const std::byte*>(message->data.data()), message->data.size()))
+                        .header.frame;
+        continue;
+      }
+      auto j = json::parse(message->data);
+      if (j.at("type") == "stats" && j.value("request_id", json()) == id) stats = j;
     }
-    auto j = json::parse(message->data);
-    if (j.at("type") == "stats" && j.value("request_id", json()) == "count") stats = j;
+    ASSERT_TRUE(stats);
+    sentByStats = stats->at("frames_sent").get<std::int64_t>() - framesBefore;
+    ASSERT_LE(framesQueued, 2) << "more unacknowledged frames than max_unacked_frames";
+    if (framesQueued >= 1 && !firstSeen) firstSeen = std::chrono::steady_clock::now();
+    if (firstSeen && std::chrono::steady_clock::now() - *firstSeen >= kSettle) break;
+    std::this_thread::sleep_for(kPollPause);
   }
-  ASSERT_TRUE(stats);
-  // The open's first frame at least was sent (round-robin served it between the others' frames),
-  // and no more than flow control allows.
+  // The newest view's frame at least was sent, and no more than flow control allows.
   EXPECT_GE(framesQueued, 1);
   EXPECT_LE(framesQueued, 2) << "more unacknowledged frames than max_unacked_frames";
-  EXPECT_EQ(stats->at("frames_sent").get<std::int64_t>() - framesBefore, framesQueued);
+  EXPECT_EQ(sentByStats, framesQueued);
   EXPECT_TRUE(server.running());
   // Acknowledged, it renders again.
   stalled.client.send(R"({"type":"ack","frame":)" + std::to_string(lastFrame) + "}");

@@ -149,6 +149,357 @@ ParticleSet generateParticles(BrickCache& bricks, std::int64_t step, const std::
 
 namespace particles {
 
+namespace {
+
+/// One set's particles of one unit, in the worker's arena of the set until the set is joined.
+struct Part {
+  const Particle* particles = nullptr;
+  std::size_t count = 0;
+  std::int64_t candidates = 0;
+  std::int64_t cappedCells = 0;
+};
+
+/// One occupied brick of one layer: the generator's unit of work.
+struct Unit {
+  std::uint32_t layer;
+  Index3 brick;
+  std::vector<Part> parts; // one per set
+};
+
+/// A remembered majorantOf(lo, hi): valid for the unit whose stamp it carries (a unit's memo
+/// depends on its layer's TF). Stamps instead of clearing the kMajorantMemo entries per brick.
+struct MajorantMemo {
+  std::uint32_t lo = 0, hi = 0; // the range's float bits
+  std::uint32_t stamp = 0;      // 0: never filled
+  bool nonZero = false;
+  CellMajorant majorant;
+};
+
+/// What one worker keeps between units (nothing is allocated once it is big enough).
+struct WorkerScratch {
+  std::vector<MajorantMemo> memo; // kMajorantMemo entries
+  std::uint32_t memoStamp = 0;    // the current unit's
+  std::vector<ParticleArena>* arenas = nullptr; // the worker's, one per set
+  std::vector<float> padded, lo, hi;
+  CellRangeScratch ranges;
+  std::vector<CellMajorant> majorants;  // the brick's occupied cells' (with a non-zero majorant)
+  std::vector<glm::vec3> corners;       // theirs (cellCorner)
+  std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
+  std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
+  std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
+  // One batch of drawBusyCells: its candidates' points, thinning uniforms and samples, and per
+  // cell the candidates it examines and whether its count passed maxCandidates.
+  std::vector<float> candidatePoints, candidateKeep, candidateValues;
+  std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
+  std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+  std::vector<float> normals;
+  std::vector<std::uint8_t> hasNormal;
+};
+
+/// The brick of the unit in hand: its voxels (in the worker's scratch) and how they are read.
+struct BrickInHand {
+  const LayerPlan* layer = nullptr;
+  PaddedBrickView view;
+  NormalBatch batch; // the same voxels for the SIMD kernels
+  bool anyMissing = false; // any NaN voxel: the SIMD kernels (all-valid branch only) do not apply
+  float valueLo = 0.0f, valueHi = 0.0f; // the occupied cells' value range
+};
+
+/// One generateSets call: the plan, the sets and their RNG keys.
+struct SetsJob {
+  BrickCache& bricks;
+  std::int64_t step;
+  const GenerationPlan& plan;
+  std::uint32_t firstEnsemble;
+  std::size_t sets;
+  std::uint32_t seed;
+};
+
+std::vector<Unit> makeUnits(const GenerationPlan& plan) {
+  std::vector<Unit> units;
+  for (std::size_t l = 0; l < plan.layers.size(); ++l)
+    for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}});
+  return units;
+}
+
+/// Loads the unit's padded brick and lists its cells that can draw particles (a non-zero
+/// majorant), with their majorants, corners and key prefixes; false where there are none.
+bool loadBrickCells(const SetsJob& job, const Unit& unit, WorkerScratch& scratch, BrickInHand& brick) {
+  const GenerationPlan& plan = job.plan;
+  const LayerPlan& layer = plan.layers[unit.layer];
+  loadPaddedBrick(job.bricks, job.step, plan, layer, unit.brick, scratch.padded.data());
+  const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
+  const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
+  brick.layer = &layer;
+  brick.view = PaddedBrickView{scratch.padded.data(), origin, plan.paddedEdge()};
+  const int size[3] = {static_cast<int>(end[0] - begin[0]), static_cast<int>(end[1] - begin[1]),
+                       static_cast<int>(end[2] - begin[2])};
+  const std::size_t cellCount = static_cast<std::size_t>(size[0]) * static_cast<std::size_t>(size[1]) *
+                                static_cast<std::size_t>(size[2]);
+  scratch.lo.resize(cellCount);
+  scratch.hi.resize(cellCount);
+  cellRanges(scratch.padded.data(), plan.paddedEdge(), size, scratch.ranges, scratch.lo.data(), scratch.hi.data());
+  if (++scratch.memoStamp == 0) { // wrapped: forget every entry once
+    for (MajorantMemo& m : scratch.memo) m.stamp = 0;
+    scratch.memoStamp = 1;
+  }
+  scratch.majorants.clear();
+  scratch.corners.clear();
+  scratch.keyPrefix.clear();
+  scratch.zeroBelow.clear();
+  float valueLo = std::numeric_limits<float>::infinity(), valueHi = -valueLo;
+  const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
+  for (std::size_t c = 0; c < cellCount; ++c) {
+    if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
+    // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
+    // (integer voxels above all): remembered per pair, direct-mapped.
+    const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]), hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
+    MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
+    if (memo.stamp != scratch.memoStamp || memo.lo != loBits || memo.hi != hiBits) {
+      memo.stamp = scratch.memoStamp;
+      memo.lo = loBits;
+      memo.hi = hiBits;
+      memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, memo.majorant);
+    }
+    if (!memo.nonZero) continue;
+    const CellMajorant& m = memo.majorant;
+    const auto local = static_cast<std::uint32_t>(c);
+    const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
+                      begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
+    const std::uint64_t linear = cellLinear(cell, plan.dims);
+    // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
+    scratch.keyPrefix.push_back(
+        pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^ pcgHash(static_cast<std::uint32_t>(linear))));
+    scratch.zeroBelow.push_back(m.count.zeroBelow());
+    scratch.corners.push_back(cellCorner(cell));
+    scratch.majorants.push_back(m);
+    valueLo = std::min(valueLo, scratch.lo[c]);
+    valueHi = std::max(valueHi, scratch.hi[c]);
+  }
+  if (scratch.majorants.empty()) return false;
+  brick.valueLo = valueLo;
+  brick.valueHi = valueHi;
+  brick.anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
+  brick.batch.voxels = scratch.padded.data();
+  brick.batch.edge = plan.paddedEdge();
+  for (int a = 0; a < 3; ++a) {
+    brick.batch.origin[a] = origin[a];
+    brick.batch.dims[a] = plan.dims[a];
+  }
+  std::memcpy(brick.batch.gradientToWorld, &plan.gradientToWorld[0][0], sizeof brick.batch.gradientToWorld);
+  return true;
+}
+
+/// drawCandidates for the busy cells of one set of a brick without missing voxels, in three
+/// passes over batches of cells: each cell's count and candidates from its stream (scalar), the
+/// candidates' samples (SIMD gathers, interpolateAt's all-valid branch operation for operation),
+/// then the thinning and the per-cell cap in draw order. Same particles, same counts.
+template <typename Emit>
+void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
+                   WorkerScratch& scratch, Part& part, Emit&& emit) {
+  std::size_t k = 0;
+  while (k < busy) {
+    // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
+    scratch.candidatePoints.clear();
+    scratch.candidateKeep.clear();
+    scratch.cellCandidates.clear();
+    const std::size_t first = k;
+    for (; k < busy && (k == first || scratch.candidateKeep.size() < kCandidateBatch); ++k) {
+      const std::size_t i = scratch.busy[k];
+      const CellMajorant& m = scratch.majorants[i];
+      CounterTabledStream rng(scratch.keys[k]);
+      const std::uint32_t n = m.count.draw(rng);
+      const std::uint32_t examined = std::min(n, plan.maxCandidates);
+      scratch.cellCandidates.push_back({examined, n > plan.maxCandidates});
+      const glm::vec3 corner = scratch.corners[i];
+      for (std::uint32_t j = 0; j < examined; ++j) {
+        const float ux = rng.uniform();
+        const float uy = rng.uniform();
+        const float uz = rng.uniform();
+        const float uKeep = rng.uniform();
+        const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
+        scratch.candidatePoints.insert(scratch.candidatePoints.end(), {p.x, p.y, p.z});
+        scratch.candidateKeep.push_back(uKeep);
+      }
+    }
+    const std::size_t candidates = scratch.candidateKeep.size();
+    scratch.candidateValues.resize(candidates);
+    cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+    std::size_t c = 0;
+    for (std::size_t b = first; b < k; ++b) {
+      const CellMajorant& m = scratch.majorants[scratch.busy[b]];
+      const auto [examined, overCandidates] = scratch.cellCandidates[b - first];
+      CellCounts counts;
+      counts.capped = overCandidates;
+      for (std::uint32_t j = 0; j < examined; ++j) {
+        counts.candidates = j + 1;
+        const float value = scratch.candidateValues[c + j];
+        if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
+        if (counts.kept == plan.maxPerCell) {
+          counts.capped = true;
+          break;
+        }
+        ++counts.kept;
+        const float* p = &scratch.candidatePoints[3 * (c + j)];
+        emit(glm::vec3(p[0], p[1], p[2]), value);
+      }
+      c += examined;
+      part.candidates += counts.candidates;
+      part.cappedCells += counts.capped ? 1 : 0;
+    }
+  }
+}
+
+/// drawCell for the cells [block, block + blockCells) of the brick in set s, split in two: the
+/// keys and first uniforms in SIMD lanes find the cells that draw candidates; only those run
+/// the scalar draws, from the same stream. The kept particles go to the set's points and values.
+void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t block,
+                  std::size_t blockCells, std::size_t s, WorkerScratch& scratch, Part& part) {
+  std::vector<float>& points = scratch.setPoints[s];
+  std::vector<float>& values = scratch.setValues[s];
+  auto emit = [&](const glm::vec3& p, float value) {
+    points.insert(points.end(), {p.x, p.y, p.z});
+    values.push_back(value);
+  };
+  const std::uint32_t e = job.firstEnsemble + static_cast<std::uint32_t>(s);
+  const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
+                                               blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data());
+  for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
+  if (!brick.anyMissing) {
+    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, emit);
+    return;
+  }
+  for (std::size_t k = 0; k < busy; ++k) {
+    const std::size_t i = scratch.busy[k];
+    const CellMajorant& m = scratch.majorants[i];
+    CounterTabledStream rng(scratch.keys[k]);
+    const CellCounts counts = drawCandidates(
+        brick.view, scratch.corners[i], rng, m, job.plan,
+        [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
+    part.candidates += counts.candidates;
+    part.cappedCells += counts.capped ? 1 : 0;
+  }
+}
+
+/// Set s's kept particles of the brick: their normals (the SIMD kernel where no voxel is
+/// missing), then packed into the set's arena with their world positions.
+void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, WorkerScratch& scratch, Part& part) {
+  const GenerationPlan& plan = job.plan;
+  const std::vector<float>& points = scratch.setPoints[s];
+  const std::vector<float>& values = scratch.setValues[s];
+  const std::size_t kept = values.size();
+  scratch.normals.resize(3 * kept);
+  scratch.hasNormal.resize(kept);
+  if (!brick.anyMissing) {
+    cellNormals(brick.batch, points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
+  } else {
+    for (std::size_t k = 0; k < kept; ++k) {
+      glm::vec3 n(0.0f);
+      const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
+      scratch.hasNormal[k] = worldNormalAt(brick.view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
+      for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
+    }
+  }
+  Particle* out = (*scratch.arenas)[s].take(kept);
+  part.particles = out;
+  part.count = kept;
+  const ScalarQuantisation& quantisation = brick.layer->quantisation;
+  for (std::size_t k = 0; k < kept; ++k) {
+    const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
+    const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
+    out[k] = {glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
+              packParticleAttributes(quantisation.encode(values[k]), scratch.hasNormal[k] ? std::optional(n) : std::nullopt)};
+  }
+}
+
+/// One brick of one layer for every set: its voxels, cell ranges and majorants are found once
+/// and drawn from `sets` times (each set's cells keyed by its own index, so every set is the
+/// one generateSet would make alone).
+void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
+  unit.parts.assign(job.sets, {});
+  BrickInHand brick;
+  if (!loadBrickCells(job, unit, scratch, brick)) return;
+  const std::size_t cells = scratch.majorants.size();
+  // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
+  const ExtinctionBounds bounds(*brick.layer->tf, brick.valueLo, brick.valueHi,
+                                static_cast<int>(std::clamp<std::size_t>(cells / 64, 16, 1024)));
+  const std::size_t room = std::min(cells, kCellBlock) + cellKeyLanes();
+  scratch.busy.resize(room);
+  scratch.keys.resize(room);
+  scratch.setPoints.resize(job.sets);
+  scratch.setValues.resize(job.sets);
+  for (std::size_t s = 0; s < job.sets; ++s) {
+    scratch.setPoints[s].clear();
+    scratch.setValues[s].clear();
+  }
+  // Block by block of cells, every set: a block's majorants, corners and keys stay in cache
+  // while the sets draw from them (set by set over the whole brick, they were read from
+  // memory once per set). Each set's particles still come in its cells' order.
+  for (std::size_t block = 0; block < cells; block += kCellBlock)
+    for (std::size_t s = 0; s < job.sets; ++s)
+      drawSetBlock(job, brick, bounds, block, std::min(kCellBlock, cells - block), s, scratch, unit.parts[s]);
+  for (std::size_t s = 0; s < job.sets; ++s) packPart(job, brick, s, scratch, unit.parts[s]);
+}
+
+/// Runs the units on the workers; returns how many were taken (always a prefix of them). A
+/// thread stops taking once the finished units hold more than maxParticles in every set: each
+/// set's first maxParticles particles then lie inside the taken prefix (its finished part alone
+/// holds more), whichever units finished.
+std::size_t generateUnits(const SetsJob& job, std::vector<Unit>& units, std::vector<std::vector<ParticleArena>>& arenas,
+                          int workers) {
+  std::atomic<std::size_t> next{0};
+  std::vector<std::atomic<std::int64_t>> finished(job.sets);
+  for (auto& f : finished) f = 0;
+  auto allFull = [&] {
+    for (const auto& f : finished)
+      if (f.load() <= job.plan.maxParticles) return false;
+    return true;
+  };
+  runWorkers(workers, [&](int worker, const std::atomic<bool>& failed) {
+    WorkerScratch scratch;
+    scratch.memo.resize(kMajorantMemo);
+    scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
+    scratch.padded.resize(job.plan.paddedVoxels());
+    while (!failed && !allFull()) {
+      const std::size_t u = next++;
+      if (u >= units.size()) break;
+      runUnit(job, units[u], scratch);
+      for (std::size_t s = 0; s < job.sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].count);
+    }
+  });
+  return std::min(next.load(), units.size());
+}
+
+/// Set s from the taken units' parts, in unit order, cut at maxParticles; frees the set's arenas.
+void joinSet(const GenerationPlan& plan, std::vector<Unit>& units, std::size_t taken,
+             std::vector<std::vector<ParticleArena>>& arenas, std::size_t s, ParticleSet& set) {
+  std::int64_t total = 0;
+  for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].count);
+  set.capReached = total > plan.maxParticles;
+  set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
+  adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
+  set.layerBegin.assign(plan.layers.size() + 1, 0);
+  std::size_t u = 0;
+  for (std::size_t l = 0; l < plan.layers.size(); ++l) {
+    set.layerBegin[l] = static_cast<std::int64_t>(set.particles.size());
+    set.quantisation.push_back(plan.layers[l].quantisation);
+    for (; u < units.size() && units[u].layer == l; ++u) {
+      // Units past the one that filled the set add nothing, not even to the statistics: which
+      // of them were generated depends on the threads' timing.
+      if (u >= taken || set.particles.size() >= static_cast<std::size_t>(plan.maxParticles)) continue;
+      Part& part = units[u].parts[s];
+      set.candidates += part.candidates;
+      set.cappedCells += part.cappedCells;
+      const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
+      set.particles.insert(set.particles.end(), part.particles, part.particles + std::min(room, part.count));
+    }
+  }
+  set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
+  for (std::vector<ParticleArena>& worker : arenas) worker[s].release(); // the set's peak is one copy, not two
+}
+
+} // namespace
+
 ParticleSet generateSet(BrickCache& bricks, std::int64_t step, const GenerationPlan& plan, int ensemble, std::uint32_t seed,
                         int threadCount) {
   std::vector<ParticleSet> sets = generateSets(bricks, step, plan, ensemble, 1, seed, threadCount);
@@ -160,308 +511,17 @@ std::vector<ParticleSet> generateSets(BrickCache& bricks, std::int64_t step, con
   if (firstEnsemble < 0) throw RequestError("particle set index must be >= 0");
   if (count < 1) throw RequestError("at least one particle set must be generated");
   if (threadCount < 0) throw RequestError("threads must be >= 0");
-  const auto sets = static_cast<std::size_t>(count);
-  struct Part {
-    const Particle* particles = nullptr; // in the worker's arena of the set
-    std::size_t count = 0;
-    std::int64_t candidates = 0;
-    std::int64_t cappedCells = 0;
-  };
-  struct Unit {
-    std::uint32_t layer;
-    Index3 brick;
-    std::vector<Part> parts; // one per set
-  };
-  std::vector<Unit> units;
-  for (std::size_t l = 0; l < plan.layers.size(); ++l)
-    for (const Index3& b : plan.layers[l].bricks) units.push_back({static_cast<std::uint32_t>(l), b, {}});
-
-  struct MajorantMemo {
-    std::uint32_t lo = 0, hi = 0; // the range's float bits
-    bool filled = false, nonZero = false;
-    CellMajorant majorant;
-  };
-  struct Scratch {
-    std::vector<MajorantMemo> memo; // kMajorantMemo entries
-    std::vector<ParticleArena>* arenas = nullptr; // the worker's, one per set
-    std::vector<float> padded, lo, hi;
-    CellRangeScratch ranges;
-    std::vector<std::uint32_t> cells;     // occupied cells of the brick, as local linear indices
-    std::vector<CellMajorant> majorants; // theirs
-    std::vector<glm::vec3> corners;      // theirs (cellCorner)
-    std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
-    std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
-    std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
-    // One batch of drawBusyCells: its candidates' points, thinning uniforms and samples, and per
-    // cell the candidates it examines and whether its count passed maxCandidates.
-    std::vector<float> candidatePoints, candidateKeep, candidateValues;
-    std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
-    std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
-    std::vector<float> normals;
-    std::vector<std::uint8_t> hasNormal;
-  };
-  // drawCandidates for the busy cells of one set of a brick without missing voxels, in three
-  // passes over batches of cells: each cell's count and candidates from its stream (scalar), the
-  // candidates' samples (SIMD gathers, interpolateAt's all-valid branch operation for operation),
-  // then the thinning and the per-cell cap in draw order. Same particles, same counts.
-  auto drawBusyCells = [&](const NormalBatch& samples, const ExtinctionBounds& bounds, std::size_t busy, Scratch& scratch,
-                           Part& part, auto&& emit) {
-    std::size_t k = 0;
-    while (k < busy) {
-      // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
-      scratch.candidatePoints.clear();
-      scratch.candidateKeep.clear();
-      scratch.cellCandidates.clear();
-      const std::size_t first = k;
-      for (; k < busy && (k == first || scratch.candidateKeep.size() < kCandidateBatch); ++k) {
-        const std::size_t i = scratch.busy[k];
-        const CellMajorant& m = scratch.majorants[i];
-        CounterTabledStream rng(scratch.keys[k]);
-        const std::uint32_t n = m.count.draw(rng);
-        const std::uint32_t examined = std::min(n, plan.maxCandidates);
-        scratch.cellCandidates.push_back({examined, n > plan.maxCandidates});
-        const glm::vec3 corner = scratch.corners[i];
-        for (std::uint32_t j = 0; j < examined; ++j) {
-          const float ux = rng.uniform();
-          const float uy = rng.uniform();
-          const float uz = rng.uniform();
-          const float uKeep = rng.uniform();
-          const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
-          scratch.candidatePoints.insert(scratch.candidatePoints.end(), {p.x, p.y, p.z});
-          scratch.candidateKeep.push_back(uKeep);
-        }
-      }
-      const std::size_t candidates = scratch.candidateKeep.size();
-      scratch.candidateValues.resize(candidates);
-      cellSamples(samples, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
-      std::size_t c = 0;
-      for (std::size_t b = first; b < k; ++b) {
-        const CellMajorant& m = scratch.majorants[scratch.busy[b]];
-        const auto [examined, overCandidates] = scratch.cellCandidates[b - first];
-        CellCounts counts;
-        counts.capped = overCandidates;
-        for (std::uint32_t j = 0; j < examined; ++j) {
-          counts.candidates = j + 1;
-          const float value = scratch.candidateValues[c + j];
-          if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
-          if (counts.kept == plan.maxPerCell) {
-            counts.capped = true;
-            break;
-          }
-          ++counts.kept;
-          const float* p = &scratch.candidatePoints[3 * (c + j)];
-          emit(glm::vec3(p[0], p[1], p[2]), value);
-        }
-        c += examined;
-        part.candidates += counts.candidates;
-        part.cappedCells += counts.capped ? 1 : 0;
-      }
-    }
-  };
-
-  // One brick of one layer for every set: its voxels, cell ranges and majorants are found once
-  // and drawn from `count` times (each set's cells keyed by its own index, so every set is the
-  // one generateSet would make alone).
-  auto run = [&](Unit& unit, Scratch& scratch) {
-    const LayerPlan& layer = plan.layers[unit.layer];
-    loadPaddedBrick(bricks, step, plan, layer, unit.brick, scratch.padded.data());
-    const Index3 begin = plan.brickGrid.voxelBegin(unit.brick), end = plan.brickGrid.voxelEnd(unit.brick);
-    const Index3 origin{begin[0] - kPadding, begin[1] - kPadding, begin[2] - kPadding};
-    scratch.memo.assign(kMajorantMemo, MajorantMemo{}); // per unit: its layer's TF
-    const PaddedBrickView view{scratch.padded.data(), origin, plan.paddedEdge()};
-    const int size[3] = {static_cast<int>(end[0] - begin[0]), static_cast<int>(end[1] - begin[1]),
-                         static_cast<int>(end[2] - begin[2])};
-    const std::size_t cellCount = static_cast<std::size_t>(size[0]) * static_cast<std::size_t>(size[1]) *
-                                  static_cast<std::size_t>(size[2]);
-    scratch.lo.resize(cellCount);
-    scratch.hi.resize(cellCount);
-    cellRanges(scratch.padded.data(), plan.paddedEdge(), size, scratch.ranges, scratch.lo.data(), scratch.hi.data());
-    scratch.cells.clear();
-    scratch.majorants.clear();
-    scratch.corners.clear();
-    scratch.keyPrefix.clear();
-    scratch.zeroBelow.clear();
-    float valueLo = std::numeric_limits<float>::infinity(), valueHi = -valueLo;
-    const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
-    for (std::size_t c = 0; c < cellCount; ++c) {
-      if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
-      // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
-      // (integer voxels above all): remembered per pair, direct-mapped.
-      const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]), hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
-      MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
-      if (!memo.filled || memo.lo != loBits || memo.hi != hiBits) {
-        memo.filled = true;
-        memo.lo = loBits;
-        memo.hi = hiBits;
-        memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, memo.majorant);
-      }
-      if (!memo.nonZero) continue;
-      const CellMajorant& m = memo.majorant;
-      const auto local = static_cast<std::uint32_t>(c);
-      const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
-                        begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
-      const std::uint64_t linear = cellLinear(cell, plan.dims);
-      // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
-      scratch.keyPrefix.push_back(
-          pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^ pcgHash(static_cast<std::uint32_t>(linear))));
-      scratch.zeroBelow.push_back(m.count.zeroBelow());
-      scratch.cells.push_back(local);
-      scratch.corners.push_back(cellCorner(cell));
-      scratch.majorants.push_back(m);
-      valueLo = std::min(valueLo, scratch.lo[c]);
-      valueHi = std::max(valueHi, scratch.hi[c]);
-    }
-    if (scratch.cells.empty()) {
-      unit.parts.assign(sets, {});
-      return;
-    }
-    // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
-    const ExtinctionBounds bounds(*layer.tf, valueLo, valueHi,
-                                  static_cast<int>(std::clamp<std::size_t>(scratch.cells.size() / 64, 16, 1024)));
-    const std::size_t room = std::min(scratch.cells.size(), kCellBlock) + cellKeyLanes();
-    scratch.busy.resize(room);
-    scratch.keys.resize(room);
-    // Without missing voxels every interpolation takes its all-valid branch: the normals of a
-    // set's particles then go through the SIMD kernel, after its cells are drawn.
-    const bool anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
-    NormalBatch normals;
-    normals.voxels = scratch.padded.data();
-    normals.edge = plan.paddedEdge();
-    for (int a = 0; a < 3; ++a) {
-      normals.origin[a] = origin[a];
-      normals.dims[a] = plan.dims[a];
-    }
-    std::memcpy(normals.gradientToWorld, &plan.gradientToWorld[0][0], sizeof normals.gradientToWorld);
-    unit.parts.assign(sets, {});
-    scratch.setPoints.resize(sets);
-    scratch.setValues.resize(sets);
-    for (std::size_t s = 0; s < sets; ++s) {
-      scratch.setPoints[s].clear();
-      scratch.setValues[s].clear();
-    }
-    // Block by block of cells, every set: a block's majorants, corners and keys stay in cache
-    // while the sets draw from them (set by set over the whole brick, they were read from
-    // memory once per set). Each set's particles still come in its cells' order.
-    for (std::size_t block = 0; block < scratch.cells.size(); block += kCellBlock) {
-      const std::size_t blockCells = std::min(kCellBlock, scratch.cells.size() - block);
-      for (std::size_t s = 0; s < sets; ++s) {
-        Part& part = unit.parts[s];
-        std::vector<float>& points = scratch.setPoints[s];
-        std::vector<float>& values = scratch.setValues[s];
-        auto emit = [&](const glm::vec3& p, float value) {
-          points.insert(points.end(), {p.x, p.y, p.z});
-          values.push_back(value);
-        };
-        const auto e = static_cast<std::uint32_t>(firstEnsemble) + static_cast<std::uint32_t>(s);
-        // drawCell for every cell, split in two: the keys and first uniforms in SIMD lanes find
-        // the cells that draw candidates; only those run the scalar draws, from the same stream.
-        const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
-                                                     blockCells, e, seed, scratch.busy.data(), scratch.keys.data());
-        for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
-        if (anyMissing) {
-          for (std::size_t k = 0; k < busy; ++k) {
-            const std::size_t i = scratch.busy[k];
-            const CellMajorant& m = scratch.majorants[i];
-            CounterTabledStream rng(scratch.keys[k]);
-            const CellCounts counts = drawCandidates(
-                view, scratch.corners[i], rng, m, plan,
-                [&](float uKeep, const CellSample& sample) { return bounds.keep(uKeep, sample, m); }, emit);
-            part.candidates += counts.candidates;
-            part.cappedCells += counts.capped ? 1 : 0;
-          }
-        } else {
-          drawBusyCells(normals, bounds, busy, scratch, part, emit);
-        }
-      }
-    }
-    for (std::size_t s = 0; s < sets; ++s) {
-      Part& part = unit.parts[s];
-      const std::vector<float>& points = scratch.setPoints[s];
-      const std::vector<float>& values = scratch.setValues[s];
-      const std::size_t kept = values.size();
-      scratch.normals.resize(3 * kept);
-      scratch.hasNormal.resize(kept);
-      if (!anyMissing) {
-        cellNormals(normals, points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
-      } else {
-        for (std::size_t k = 0; k < kept; ++k) {
-          glm::vec3 n(0.0f);
-          const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
-          scratch.hasNormal[k] = worldNormalAt(view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
-          for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
-        }
-      }
-      Particle* out = (*scratch.arenas)[s].take(kept);
-      part.particles = out;
-      part.count = kept;
-      for (std::size_t k = 0; k < kept; ++k) {
-        const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
-        const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
-        out[k] = {glm::vec3(plan.worldFromIndex * glm::vec4(p, 1.0f)),
-                  packParticleAttributes(layer.quantisation.encode(values[k]),
-                                         scratch.hasNormal[k] ? std::optional(n) : std::nullopt)};
-      }
-    }
-  };
-
-  // Units are taken in order, so the taken ones are always a prefix. A thread stops taking once
-  // the finished units hold more than maxParticles in every set: each set's first maxParticles
-  // particles then lie inside the taken prefix (its finished part alone holds more), whichever
-  // units finished.
-  std::atomic<std::size_t> next{0};
-  std::vector<std::atomic<std::int64_t>> finished(sets);
-  for (auto& f : finished) f = 0;
-  auto allFull = [&] {
-    for (const auto& f : finished)
-      if (f.load() <= plan.maxParticles) return false;
-    return true;
-  };
+  const SetsJob job{bricks, step, plan, static_cast<std::uint32_t>(firstEnsemble), static_cast<std::size_t>(count), seed};
+  std::vector<Unit> units = makeUnits(plan);
   const int workers = workerCount(threadCount, static_cast<long long>(units.size()));
   std::vector<std::vector<ParticleArena>> arenas(static_cast<std::size_t>(workers));
-  for (std::vector<ParticleArena>& worker : arenas) worker.resize(sets);
-  runWorkers(workers, [&](int worker, const std::atomic<bool>& failed) {
-    Scratch scratch;
-    scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
-    scratch.padded.resize(plan.paddedVoxels());
-    while (!failed && !allFull()) {
-      const std::size_t u = next++;
-      if (u >= units.size()) break;
-      run(units[u], scratch);
-      for (std::size_t s = 0; s < sets; ++s) finished[s] += static_cast<std::int64_t>(units[u].parts[s].count);
-    }
-  });
-
-  std::vector<ParticleSet> out(sets);
-  const std::size_t taken = std::min(next.load(), units.size());
+  for (std::vector<ParticleArena>& worker : arenas) worker.resize(job.sets);
+  const std::size_t taken = generateUnits(job, units, arenas, workers);
   // Each set is joined on its own (a worker's alone), in unit order.
-  auto joinSet = [&](std::size_t s, ParticleSet& set) {
-    std::int64_t total = 0;
-    for (std::size_t u = 0; u < taken; ++u) total += static_cast<std::int64_t>(units[u].parts[s].count);
-    set.capReached = total > plan.maxParticles;
-    set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
-    adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
-    set.layerBegin.assign(plan.layers.size() + 1, 0);
-    std::size_t u = 0;
-    for (std::size_t l = 0; l < plan.layers.size(); ++l) {
-      set.layerBegin[l] = static_cast<std::int64_t>(set.particles.size());
-      set.quantisation.push_back(plan.layers[l].quantisation);
-      for (; u < units.size() && units[u].layer == l; ++u) {
-        // Units past the one that filled the set add nothing, not even to the statistics: which
-        // of them were generated depends on the threads' timing.
-        if (u >= taken || set.particles.size() >= static_cast<std::size_t>(plan.maxParticles)) continue;
-        Part& part = units[u].parts[s];
-        set.candidates += part.candidates;
-        set.cappedCells += part.cappedCells;
-        const auto room = static_cast<std::size_t>(plan.maxParticles) - set.particles.size();
-        set.particles.insert(set.particles.end(), part.particles, part.particles + std::min(room, part.count));
-      }
-    }
-    set.layerBegin.back() = static_cast<std::int64_t>(set.particles.size());
-    for (std::vector<ParticleArena>& worker : arenas) worker[s].release(); // the set's peak is one copy, not two
-  };
+  std::vector<ParticleSet> out(job.sets);
   std::atomic<std::size_t> nextSet{0};
-  runWorkers(workerCount(threadCount, static_cast<long long>(sets)), [&](int, const std::atomic<bool>& failed) {
-    for (std::size_t s = nextSet++; s < sets && !failed; s = nextSet++) joinSet(s, out[s]);
+  runWorkers(workerCount(threadCount, static_cast<long long>(job.sets)), [&](int, const std::atomic<bool>& failed) {
+    for (std::size_t s = nextSet++; s < job.sets && !failed; s = nextSet++) joinSet(plan, units, taken, arenas, s, out[s]);
   });
   return out;
 }

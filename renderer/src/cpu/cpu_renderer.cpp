@@ -261,7 +261,16 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
   const std::int64_t brickCount = source.info().brickGrid().count();
   if (opbr) {
     std::int64_t fragments = 0;
-    arena.execute([&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, &fragments); });
+    // The projection's buffers are charged too: where they do not fit, the other keys' sets go first.
+    for (;;) {
+      try {
+        arena.execute([&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, impl_->account, &fragments); });
+        break;
+      } catch (const GpuBudgetExceeded&) {
+        if (!impl_->particles.dropOtherKeys()) throw;
+        stats.particleBytes = impl_->particles.bytes();
+      }
+    }
     stats.skippedBricks = brickCount - occupancy.occupiedCount();
   } else {
     image = castRays(setup, settings.base.width, settings.base.height, arena, stats);

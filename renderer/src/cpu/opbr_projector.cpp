@@ -10,6 +10,7 @@
 #include <glm/gtc/constants.hpp>
 
 #include <algorithm>
+#include <atomic>
 #include <bit>
 #include <chrono>
 #include <cmath>
@@ -39,6 +40,41 @@ struct Fragment {
 };
 static_assert(sizeof(Fragment) == 12);
 
+/// The projection's buffers, charged to the account as GpuMemoryUse::Scratch before each is
+/// allocated or grows, and released together once the frame's buffers are gone (declare it
+/// before them). Thread-safe: the binning tasks grow their own chunk's buffers in parallel. A
+/// charge that does not fit throws GpuBudgetExceeded before the buffer grows.
+class ScratchCharges {
+public:
+  explicit ScratchCharges(GpuMemoryAccount& account) : account_(account) {}
+  ~ScratchCharges() {
+    if (held_ > 0) account_.release(GpuMemoryUse::Scratch, held_);
+  }
+  ScratchCharges(const ScratchCharges&) = delete;
+  ScratchCharges& operator=(const ScratchCharges&) = delete;
+
+  /// Room for n elements in v (its capacity exactly n where it grows), the growth charged first.
+  template <typename T> void reserve(std::vector<T>& v, std::size_t n) {
+    if (n <= v.capacity()) return;
+    const auto bytes = static_cast<std::int64_t>((n - v.capacity()) * sizeof(T));
+    account_.charge(GpuMemoryUse::Scratch, bytes); // throws GpuBudgetExceeded
+    held_ += bytes;
+    v.reserve(n);
+  }
+  template <typename T> void resize(std::vector<T>& v, std::size_t n) {
+    reserve(v, n);
+    v.resize(n);
+  }
+  template <typename T> void assign(std::vector<T>& v, std::size_t n, const T& value) {
+    reserve(v, n);
+    v.assign(n, value);
+  }
+
+private:
+  GpuMemoryAccount& account_;
+  std::atomic<std::int64_t> held_{0};
+};
+
 std::uint64_t depthKey(float t, std::uint32_t index) {
   return (static_cast<std::uint64_t>(std::bit_cast<std::uint32_t>(t)) << 32) | index;
 }
@@ -50,15 +86,16 @@ struct ProjectionCamera {
   float nearPlane = 0.0f, focal = 0.0f;
   bool perspective = true;
   int width = 0, height = 0;
-  std::vector<glm::vec3> origins, directions; // per pixel
-  // The same as columns, padded (PixelRayColumns), for splatLarge.
+  // Per pixel, as columns padded by a SIMD step (PixelRayColumns) for splatLarge: 24 bytes a pixel.
   std::vector<float> originX, originY, originZ, directionX, directionY, directionZ;
   PixelRayColumns columns() const {
     return {originX.data(), originY.data(), originZ.data(), directionX.data(), directionY.data(), directionZ.data()};
   }
+  glm::vec3 origin(std::size_t p) const { return {originX[p], originY[p], originZ[p]}; }
+  glm::vec3 direction(std::size_t p) const { return {directionX[p], directionY[p], directionZ[p]}; }
 };
 
-ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
+ProjectionCamera makeProjection(const Camera& camera, int width, int height, ScratchCharges& charges) {
   ProjectionCamera pc;
   glm::dmat4 flipY(1.0); // image row 0 at the top, as Camera::pixelRay
   flipY[1][1] = -1.0;
@@ -71,22 +108,20 @@ ProjectionCamera makeProjection(const Camera& camera, int width, int height) {
   pc.focal = static_cast<float>(height / (2.0 * half));
   pc.width = width;
   pc.height = height;
-  pc.origins.resize(static_cast<std::size_t>(width) * static_cast<std::size_t>(height));
-  pc.directions.resize(pc.origins.size());
+  const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
   for (auto* column : {&pc.originX, &pc.originY, &pc.originZ, &pc.directionX, &pc.directionY, &pc.directionZ})
-    column->assign(pc.origins.size() + splatLanes(), 0.0f);
+    charges.assign(*column, pixels + splatLanes(), 0.0f);
   tbb::parallel_for(0, height, [&](int y) {
     for (int x = 0; x < width; ++x) {
       const Ray ray = camera.pixelRay(x + 0.5, y + 0.5, width, height);
       const std::size_t p = static_cast<std::size_t>(y) * static_cast<std::size_t>(width) + static_cast<std::size_t>(x);
-      pc.origins[p] = glm::vec3(ray.origin);
-      pc.directions[p] = glm::vec3(ray.direction);
-      pc.originX[p] = pc.origins[p].x;
-      pc.originY[p] = pc.origins[p].y;
-      pc.originZ[p] = pc.origins[p].z;
-      pc.directionX[p] = pc.directions[p].x;
-      pc.directionY[p] = pc.directions[p].y;
-      pc.directionZ[p] = pc.directions[p].z;
+      const glm::vec3 origin(ray.origin), direction(ray.direction);
+      pc.originX[p] = origin.x;
+      pc.originY[p] = origin.y;
+      pc.originZ[p] = origin.z;
+      pc.directionX[p] = direction.x;
+      pc.directionY[p] = direction.y;
+      pc.directionZ[p] = direction.z;
     }
   });
   return pc;
@@ -101,7 +136,7 @@ void splatLargeScalar(const ProjectionCamera& pc, const LargeFootprint& f, Emit&
     for (int x = f.x0; x <= f.x1; ++x) {
       const std::size_t at = static_cast<std::size_t>(y) * static_cast<std::size_t>(pc.width) + static_cast<std::size_t>(x);
       // |v x d| for a unit d: the distance to the ray without the cancellation of |v|^2 - (v.d)^2.
-      if (glm::length(glm::cross(p - pc.origins[at], pc.directions[at])) <= f.radius) emit(x, y, key);
+      if (glm::length(glm::cross(p - pc.origin(at), pc.direction(at))) <= f.radius) emit(x, y, key);
     }
 }
 
@@ -204,6 +239,12 @@ void ParticleSets::dropLeastRecent() {
   entries_.pop_back();
 }
 
+bool ParticleSets::dropOtherKeys() {
+  if (entries_.size() < 2) return false;
+  while (entries_.size() > 1) dropLeastRecent();
+  return true;
+}
+
 void ParticleSets::release() {
   while (!entries_.empty()) dropLeastRecent();
 }
@@ -283,13 +324,13 @@ struct MeshSurfaces {
   std::vector<glm::vec3> colour;
 };
 
-MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int ensembles) {
+MeshSurfaces surviveMeshes(const FrameSetup& setup, int width, int height, int ensembles, ScratchCharges& charges) {
   const FrameRequest& request = *setup.request;
   const FrameSettings& settings = request.settings;
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
   MeshSurfaces surfaces;
-  surfaces.distance.assign(pixels * static_cast<std::size_t>(ensembles), std::numeric_limits<float>::infinity());
-  surfaces.colour.assign(surfaces.distance.size(), glm::vec3(0.0f));
+  charges.assign(surfaces.distance, pixels * static_cast<std::size_t>(ensembles), std::numeric_limits<float>::infinity());
+  charges.assign(surfaces.colour, surfaces.distance.size(), glm::vec3(0.0f));
   tbb::parallel_for(0, height, [&](int y) {
     std::vector<reference::MeshHit> hits;
     for (int x = 0; x < width; ++x) {
@@ -325,9 +366,10 @@ struct ChunkFragments {
   std::vector<std::uint32_t> depthBits, index, pixel, tile, large;
   std::vector<std::uint32_t> fill; // the counting sort's next slot per tile
   std::size_t count = 0;
-  void reserve(std::size_t n) {
+  /// Room for n fragments (the columns grow, never shrink).
+  void reserve(std::size_t n, ScratchCharges& charges) {
     if (depthBits.size() >= n) return;
-    for (auto* v : {&depthBits, &index, &pixel, &tile}) v->resize(n);
+    for (auto* v : {&depthBits, &index, &pixel, &tile}) charges.resize(*v, n);
   }
   FragmentColumns columns(std::size_t at) {
     return {depthBits.data() + at, index.data() + at, pixel.data() + at, tile.data() + at};
@@ -348,13 +390,13 @@ struct TileBins {
 /// footprint under a pixel go through the SIMD kernel, the others (and a chunk's tail shorter
 /// than a SIMD step) through the scalar splat; both give the same fragments.
 std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, std::uint32_t seed, float radius,
-                    int width, int tilesX, std::size_t tileCount, bool simd, TileBins& bins) {
+                    int width, int tilesX, std::size_t tileCount, bool simd, TileBins& bins, ScratchCharges& charges) {
   const std::size_t count = set.particles.size();
   bins.chunks = (count + kChunk - 1) / kChunk;
   if (bins.unsorted.size() < bins.chunks) {
-    bins.unsorted.resize(bins.chunks);
-    bins.sorted.resize(bins.chunks);
-    bins.offsets.resize(bins.chunks);
+    charges.resize(bins.unsorted, bins.chunks);
+    charges.resize(bins.sorted, bins.chunks);
+    charges.resize(bins.offsets, bins.chunks);
   }
   SplatCamera camera;
   std::memcpy(camera.clipFromWorld, &pc.clipFromWorld[0][0], sizeof camera.clipFromWorld);
@@ -377,16 +419,13 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
     ChunkFragments& out = bins.unsorted[c];
     const std::size_t begin = c * kChunk, end = std::min(count, (c + 1) * kChunk);
     const std::size_t vectorEnd = simd ? begin + (end - begin) / lanes * lanes : begin;
-    out.reserve(end - begin + lanes);
-    out.large.resize(end - begin + lanes);
+    out.reserve(end - begin + lanes, charges);
+    charges.resize(out.large, end - begin + lanes);
     std::size_t large = 0;
     out.count = vectorEnd == begin ? 0 : splatSubPixel(camera, set.particles.data(), static_cast<std::uint32_t>(begin),
                               static_cast<std::uint32_t>(vectorEnd), out.columns(0), out.large.data(), large);
     auto emit = [&](int x, int y, std::uint64_t key) {
-      if (out.count == out.depthBits.size()) {
-        const std::size_t grown = 2 * out.count;
-        for (auto* v : {&out.depthBits, &out.index, &out.pixel, &out.tile}) v->resize(grown);
-      }
+      if (out.count == out.depthBits.size()) out.reserve(2 * out.count, charges);
       out.depthBits[out.count] = static_cast<std::uint32_t>(key >> 32);
       out.index[out.count] = static_cast<std::uint32_t>(key);
       out.pixel[out.count] = static_cast<std::uint32_t>(y) * static_cast<std::uint32_t>(width) + static_cast<std::uint32_t>(x);
@@ -401,10 +440,7 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
         return;
       }
       const std::size_t most = static_cast<std::size_t>(f.x1 - f.x0 + 1) * static_cast<std::size_t>(f.y1 - f.y0 + 1) + lanes;
-      if (out.count + most > out.depthBits.size()) {
-        const std::size_t grown = std::max(2 * out.depthBits.size(), out.count + most);
-        for (auto* v : {&out.depthBits, &out.index, &out.pixel, &out.tile}) v->resize(grown);
-      }
+      if (out.count + most > out.depthBits.size()) out.reserve(std::max(2 * out.depthBits.size(), out.count + most), charges);
       out.count += splatLarge(camera, rays, f, out.columns(out.count));
     };
     for (std::size_t k = 0; k < large; ++k) {
@@ -416,12 +452,13 @@ std::int64_t binSet(const ProjectionCamera& pc, const ParticleSet& set, int e, s
             splatLargeFootprint);
 
     std::vector<std::uint32_t>& start = bins.offsets[c];
-    start.assign(tileCount + 1, 0);
+    charges.assign(start, tileCount + 1, 0u);
     for (std::size_t f = 0; f < out.count; ++f) ++start[out.tile[f] + 1];
     for (std::size_t t = 0; t < tileCount; ++t) start[t + 1] += start[t];
     std::vector<Fragment>& sorted = bins.sorted[c];
-    sorted.resize(out.count);
+    charges.resize(sorted, out.count);
     std::vector<std::uint32_t>& fill = out.fill;
+    charges.reserve(fill, tileCount);
     fill.assign(start.begin(), start.end() - 1);
     for (std::size_t f = 0; f < out.count; ++f) sorted[fill[out.tile[f]]++] = {out.depthBits[f], out.index[f], out.pixel[f]};
   });
@@ -438,12 +475,13 @@ struct ColourTables {
   std::vector<std::vector<glm::vec3>> colour; // [layer][code]
 };
 
-ColourTables makeColourTables(const FrameSetup& setup, const ParticleSet& set) {
+ColourTables makeColourTables(const FrameSetup& setup, const ParticleSet& set, ScratchCharges& charges) {
   ColourTables t;
+  charges.reserve(t.quantisation, set.quantisation.size());
   t.quantisation = set.quantisation;
-  t.colour.resize(set.quantisation.size());
+  charges.resize(t.colour, set.quantisation.size());
+  for (std::vector<glm::vec3>& colours : t.colour) charges.resize(colours, std::size_t{1} << 16);
   tbb::parallel_for(std::size_t{0}, set.quantisation.size(), [&](std::size_t l) {
-    t.colour[l].resize(std::size_t{1} << 16);
     for (std::uint32_t code = 0; code < (1u << 16); ++code)
       t.colour[l][code] = setup.tfs[l].colour(set.quantisation[l].decode(code));
   });
@@ -516,7 +554,7 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const std:
       const float t = std::bit_cast<float>(static_cast<std::uint32_t>(out.winners[p] >> 32));
       glm::vec4 rgba;
       if (index != 0xffffffffu)
-        rgba = glm::vec4(particleColour(setup, tables, tablesApply, set, index, pc.directions[p]), 1.0f);
+        rgba = glm::vec4(particleColour(setup, tables, tablesApply, set, index, pc.direction(p)), 1.0f);
       else if (t < std::numeric_limits<float>::infinity())
         rgba = glm::vec4(surfaces.colour[static_cast<std::size_t>(e) * pixels + p], 1.0f);
       else
@@ -529,26 +567,31 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const std:
 } // namespace
 
 Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radiusWorld,
-                       std::int64_t* projected) {
+                       GpuMemoryAccount& account, std::int64_t* projected) {
   const FrameSettings& settings = setup.request->settings;
   const int width = settings.base.width, height = settings.base.height;
-  const ProjectionCamera pc = makeProjection(setup.request->camera, width, height);
+  ScratchCharges charges(account); // before every buffer below: released after they are freed
+  const ProjectionCamera pc = makeProjection(setup.request->camera, width, height, charges);
   const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
   const auto tileCount = static_cast<std::size_t>(tilesX * tilesY);
   const int ensembles = settings.ensembles;
   const std::size_t pixels = static_cast<std::size_t>(width) * static_cast<std::size_t>(height);
 
-  const MeshSurfaces surfaces = setup.meshes ? surviveMeshes(setup, width, height, ensembles) : MeshSurfaces{};
-  Resolve out{std::vector<glm::vec4>(pixels, glm::vec4(0.0f)),
-              std::vector<float>(pixels, std::numeric_limits<float>::infinity()), std::vector<std::uint64_t>(pixels)};
+  const MeshSurfaces surfaces = setup.meshes ? surviveMeshes(setup, width, height, ensembles, charges) : MeshSurfaces{};
+  Resolve out;
+  charges.assign(out.sum, pixels, glm::vec4(0.0f));
+  charges.assign(out.depth, pixels, std::numeric_limits<float>::infinity());
+  charges.assign(out.winners, pixels, std::uint64_t{0});
   TileBins bins;
-  const ColourTables tables = sets.empty() || ensembles < 1 ? ColourTables{} : makeColourTables(setup, sets.front());
+  const ColourTables tables =
+      sets.empty() || ensembles < 1 ? ColourTables{} : makeColourTables(setup, sets.front(), charges);
+  std::vector<std::uint8_t> tablesApply;
   std::int64_t fragments = 0;
   for (int e = 0; e < ensembles; ++e) {
     const ParticleSet& set = sets[static_cast<std::size_t>(setup.firstEnsemble + e)];
     fragments += binSet(pc, set, setup.firstEnsemble + e, settings.seed, static_cast<float>(radiusWorld), width, tilesX,
-                        tileCount, setup.simd, bins);
-    std::vector<std::uint8_t> tablesApply(set.quantisation.size());
+                        tileCount, setup.simd, bins, charges);
+    charges.resize(tablesApply, set.quantisation.size());
     for (std::size_t l = 0; l < tablesApply.size(); ++l)
       tablesApply[l] = l < tables.quantisation.size() && set.quantisation[l] == tables.quantisation[l] ? 1 : 0;
     tbb::parallel_for(std::size_t{0}, tileCount, [&](std::size_t tile) {

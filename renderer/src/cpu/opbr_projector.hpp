@@ -44,6 +44,9 @@ public:
   /// Keys whose sets are held, and their bytes.
   std::size_t keys() const { return entries_.size(); }
   std::int64_t bytes() const;
+  /// Drops the sets of every key but the last prepare's (the projection's buffers did not fit
+  /// beside them); false where there were none.
+  bool dropOtherKeys();
   void release();
 
 private:
@@ -58,8 +61,11 @@ private:
 /// Renders the request's O-PBR image from `sets`, ensemble e drawing sets[e] for the `ensembles`
 /// from setup.firstEnsemble on: per set, the nearest particle covering each pixel (ties to the
 /// lowest index), its TF colour shaded with its normal, else the set's surviving mesh surface,
-/// else the background; the mean over the sets.
+/// else the background; the mean over the sets. Its buffers (the pixels' rays, about 24 bytes a
+/// pixel; the resolve's 28; the fragment bins, about 28 bytes a fragment of a set; the colour
+/// tables) are charged to `account` as GpuMemoryUse::Scratch for the call: a charge that does
+/// not fit throws GpuBudgetExceeded and holds nothing.
 Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radius,
-                       std::int64_t* projected);
+                       GpuMemoryAccount& account, std::int64_t* projected);
 
 } // namespace apbr::renderer::cpu

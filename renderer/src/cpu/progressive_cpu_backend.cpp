@@ -258,7 +258,7 @@ struct ProgressiveCpuBackend::Impl {
     if (!oneSetAtATime) {
       if (batch.cancelRequested()) throw FrameCancelled();
       Image image;
-      arena.execute([&] { image = projectParticles(setup, sets, radius, nullptr); });
+      arena.execute([&] { image = projectParticles(setup, sets, radius, account, nullptr); });
       add(image, batch.count);
       return;
     }
@@ -268,7 +268,7 @@ struct ProgressiveCpuBackend::Impl {
       makeSet(e);
       setup.firstEnsemble = e;
       Image image;
-      arena.execute([&] { image = projectParticles(setup, sets, radius, nullptr); });
+      arena.execute([&] { image = projectParticles(setup, sets, radius, account, nullptr); });
       add(image, 1);
     }
   }

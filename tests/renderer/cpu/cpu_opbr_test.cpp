@@ -185,6 +185,31 @@ TEST(CpuOpbr, ABudgetBelowOneSetThrowsAndHoldsNothing) {
   EXPECT_EQ(small.used(), 0);
 }
 
+TEST(CpuOpbr, TheProjectionChargesItsBuffersAsScratchForTheFrameOnly) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  FrameStats stats;
+  f.render(&stats);
+  ASSERT_GT(stats.particles, 0);
+  EXPECT_EQ(f.account.used(GpuMemoryUse::Scratch), 0) << "released with the frame";
+  // While projecting, the sets and at least the rays' columns (24 bytes a pixel), the resolve's
+  // sum, depth and depth keys (28) and one layer's colour table (2^16 colours) were held.
+  const auto pixels = static_cast<std::int64_t>(f.request.settings.base.width * f.request.settings.base.height);
+  const std::int64_t scratch = 52 * pixels + (std::int64_t{1} << 16) * static_cast<std::int64_t>(sizeof(glm::vec3));
+  EXPECT_GE(f.account.peak(), stats.particleBytes + scratch);
+}
+
+TEST(CpuOpbr, AProjectionOverTheBudgetThrowsAndHoldsNoScratch) {
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  FrameStats stats;
+  f.render(&stats);
+  // Room for the sets but not for the projection's buffers.
+  GpuMemoryAccount tight("tight", stats.particleBytes + 1024);
+  CpuRenderer renderer(tight, 2);
+  EXPECT_THROW(renderer.render(f.request), GpuBudgetExceeded);
+  EXPECT_EQ(tight.used(GpuMemoryUse::Scratch), 0);
+  EXPECT_EQ(tight.used(), tight.used(GpuMemoryUse::Particles)) << "only the sets stay, charged as before";
+}
+
 TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
   // Radii under a pixel (splatSubPixel's fragments) and over it (splatLarge's rows; at 9 px
   // footprints reach past the image's edges), in perspective and orthographic views: the SIMD
@@ -254,8 +279,9 @@ TEST(CpuOpbr, TheSetCacheKeepsAtMostFourKeysAndFitsTheBudget) {
   Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
   f.request.settings.ensembles = 2;
   f.request.settings.particles.radius = 0.5;
-  // Each seed's bytes alone, from renderers with nothing cached.
-  std::vector<std::int64_t> bytes;
+  // Each seed's bytes alone, from renderers with nothing cached, and what its frame held at most
+  // (the sets and the projection's scratch).
+  std::vector<std::int64_t> bytes, frame;
   for (std::uint32_t seed = 0; seed < 6; ++seed) {
     f.request.settings.seed = seed;
     GpuMemoryAccount alone("alone", std::int64_t{1} << 30);
@@ -264,6 +290,7 @@ TEST(CpuOpbr, TheSetCacheKeepsAtMostFourKeysAndFitsTheBudget) {
     (void)renderer.render(f.request, &stats);
     ASSERT_GT(stats.particleBytes, 0);
     bytes.push_back(stats.particleBytes);
+    frame.push_back(alone.peak());
   }
   for (std::uint32_t seed = 0; seed < 6; ++seed) {
     f.request.settings.seed = seed;
@@ -271,8 +298,10 @@ TEST(CpuOpbr, TheSetCacheKeepsAtMostFourKeysAndFitsTheBudget) {
   }
   EXPECT_EQ(f.account.used(GpuMemoryUse::Particles), bytes[2] + bytes[3] + bytes[4] + bytes[5])
       << "the four most recent keys, the two oldest dropped";
-  // A budget for one key's sets but not two: the new key drops the old one's sets.
-  GpuMemoryAccount narrow("narrow", std::max(bytes[0], bytes[1]) + std::min(bytes[0], bytes[1]) / 2);
+  // A budget for one key's frame but not for a frame beside the other key's sets: the new key
+  // drops the old one's sets (when its sets are charged, or when its projection's are).
+  GpuMemoryAccount narrow("narrow", std::max(frame[0], frame[1]) + std::min(bytes[0], bytes[1]) / 2);
+  ASSERT_GT(bytes[0] + frame[1], narrow.limit());
   CpuRenderer renderer(narrow, 2);
   f.request.settings.seed = 0;
   (void)renderer.render(f.request);

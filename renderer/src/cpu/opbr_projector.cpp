@@ -53,13 +53,16 @@ public:
   ScratchCharges(const ScratchCharges&) = delete;
   ScratchCharges& operator=(const ScratchCharges&) = delete;
 
-  /// Room for n elements in v (its capacity exactly n where it grows), the growth charged first.
+  /// Room for n elements in v, the growth charged first. A buffer that grows again takes half
+  /// as much more as it holds: the bins follow each set's fragment count, and an exact fit
+  /// was allocated (and its pages faulted in) anew for most sets.
   template <typename T> void reserve(std::vector<T>& v, std::size_t n) {
     if (n <= v.capacity()) return;
-    const auto bytes = static_cast<std::int64_t>((n - v.capacity()) * sizeof(T));
+    const std::size_t capacity = std::max(n, v.capacity() + v.capacity() / 2);
+    const auto bytes = static_cast<std::int64_t>((capacity - v.capacity()) * sizeof(T));
     account_.charge(GpuMemoryUse::Scratch, bytes); // throws GpuBudgetExceeded
     held_ += bytes;
-    v.reserve(n);
+    v.reserve(capacity);
   }
   template <typename T> void resize(std::vector<T>& v, std::size_t n) {
     reserve(v, n);

@@ -60,6 +60,34 @@ std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* ze
   return written;
 }
 
+void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,
+                           float* points, float* keep) {
+  const DF df;
+  const DU du;
+  const DI di;
+  const std::size_t lanes = hn::Lanes(du);
+  const auto scale = hn::Set(df, 0x1.0p-24f);
+  // RandomStream::uniform: the top 24 bits of pcg(key ^ pcg(counter)), converted exactly.
+  auto uniform = [&](VU key, VU counter) {
+    return hn::Mul(hn::ConvertTo(df, hn::BitCast(di, hn::ShiftRight<8>(pcg(hn::Xor(key, pcg(counter)))))), scale);
+  };
+  std::size_t i = 0;
+  for (; i + lanes <= count; i += lanes) {
+    const VU key = hn::LoadU(du, keys + i), counter = hn::LoadU(du, counters + i);
+    const auto ux = uniform(key, counter), uy = uniform(key, hn::Add(counter, hn::Set(du, 1u)));
+    const auto uz = uniform(key, hn::Add(counter, hn::Set(du, 2u))), uKeep = uniform(key, hn::Add(counter, hn::Set(du, 3u)));
+    hn::Vec<DF> cx, cy, cz;
+    hn::LoadInterleaved3(df, corners + 3 * i, cx, cy, cz);
+    hn::StoreInterleaved3(hn::Add(cx, ux), hn::Add(cy, uy), hn::Add(cz, uz), df, points + 3 * i);
+    hn::StoreU(uKeep, df, keep + i);
+  }
+  for (; i < count; ++i) {
+    auto u = [&](std::uint32_t c) { return static_cast<float>(pcgHash(keys[i] ^ pcgHash(c)) >> 8) * 0x1.0p-24f; };
+    for (int a = 0; a < 3; ++a) points[3 * i + static_cast<std::size_t>(a)] = corners[3 * i + static_cast<std::size_t>(a)] + u(counters[i] + static_cast<std::uint32_t>(a));
+    keep[i] = u(counters[i] + 3u);
+  }
+}
+
 std::size_t CellKeyLanesImpl() { return hn::Lanes(DU()); }
 
 } // namespace apbr::renderer::particles::HWY_NAMESPACE
@@ -69,11 +97,16 @@ HWY_AFTER_NAMESPACE();
 namespace apbr::renderer::particles {
 HWY_EXPORT(CellsWithCandidatesImpl);
 HWY_EXPORT(CellKeyLanesImpl);
+HWY_EXPORT(CandidateUniformsImpl);
 
 std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
                                 std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys) {
   return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys);
 }
 std::size_t cellKeyLanes() { return HWY_DYNAMIC_DISPATCH(CellKeyLanesImpl)(); }
+void candidateUniforms(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,
+                       float* points, float* keep) {
+  HWY_DYNAMIC_DISPATCH(CandidateUniformsImpl)(keys, counters, corners, count, points, keep);
+}
 } // namespace apbr::renderer::particles
 #endif

@@ -18,5 +18,10 @@ std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBe
 
 /// Cells per SIMD step of cellsWithCandidates.
 std::size_t cellKeyLanes();
+/// The draws of candidates i in [0, count), each from its cell's stream (key keys[i]) at
+/// counters counters[i] .. + 3: points[3 i ..] = corners[3 i ..] + (u0, u1, u2) and keep[i] = u3,
+/// RandomStream's uniforms and drawCandidates' sums to the bit.
+void candidateUniforms(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,
+                       float* points, float* keep);
 
 } // namespace apbr::renderer::particles

@@ -1,6 +1,7 @@
-// cellNormals (cell_normals.hpp), compiled once per instruction set by Highway's foreach_target
-// and chosen at run time (HWY_DYNAMIC_DISPATCH). Built without fused multiply-adds (CMake), so
-// each lane computes what the scalar worldNormalAt computes.
+// cellParticles and cellSamples (cell_normals.hpp), compiled once per instruction set by
+// Highway's foreach_target and chosen at run time (HWY_DYNAMIC_DISPATCH). Built without fused
+// multiply-adds (CMake), so each lane computes what the scalar worldNormalAt, packing and
+// interpolateAt compute.
 #undef HWY_TARGET_INCLUDE
 #define HWY_TARGET_INCLUDE "particles/cell_normals.cpp"
 #ifndef HWY_DISABLED_TARGETS
@@ -92,37 +93,82 @@ void loadPoints(const DF df, const float* points, std::size_t i, std::size_t cou
   z = hn::Load(df, pz);
 }
 
-void CellNormalsImpl(const NormalBatch& b, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
+/// worldNormalAt at the lanes' points: the unit world gradient (nx, ny, nz), valid where `good`.
+HWY_INLINE hn::Mask<DF> normalAt(const NormalBatch& b, VF x, VF y, VF z, VF& nx, VF& ny, VF& nz) {
   const DF df;
-  const std::size_t lanes = hn::Lanes(df);
   const VF one = hn::Set(df, 1.0f), half = hn::Set(df, 0.5f);
   const float* m = b.gradientToWorld;
-  HWY_ALIGN float nx[hn::MaxLanes(df)], ny[hn::MaxLanes(df)], nz[hn::MaxLanes(df)], ok[hn::MaxLanes(df)];
+  const VF gx = hn::Mul(half, hn::Sub(interpolate(b, hn::Add(x, one), y, z), interpolate(b, hn::Sub(x, one), y, z)));
+  const VF gy = hn::Mul(half, hn::Sub(interpolate(b, x, hn::Add(y, one), z), interpolate(b, x, hn::Sub(y, one), z)));
+  const VF gz = hn::Mul(half, hn::Sub(interpolate(b, x, y, hn::Add(z, one)), interpolate(b, x, y, hn::Sub(z, one))));
+  // glm's mat3 * vec3: (m0 gx + m1 gy) + m2 gz per row.
+  auto row = [&](int r) {
+    return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), gx), hn::Mul(hn::Set(df, m[3 + r]), gy)),
+                   hn::Mul(hn::Set(df, m[6 + r]), gz));
+  };
+  const VF wx = row(0), wy = row(1), wz = row(2);
+  const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(wx, wx), hn::Mul(wy, wy)), hn::Mul(wz, wz)));
+  nx = hn::Div(wx, length);
+  ny = hn::Div(wy, length);
+  nz = hn::Div(wz, length);
+  return hn::And(hn::Gt(length, hn::Zero(df)), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
+}
+
+/// snorm8 of encodeOctahedral (particle_generator.cpp): floor(clamp(v, -1, 1) 127 + 0.5), as a byte.
+HWY_INLINE VI snorm8(VF v) {
+  const DF df;
+  const DI di;
+  const VF clamped = hn::Min(hn::Max(v, hn::Set(df, -1.0f)), hn::Set(df, 1.0f));
+  return hn::And(hn::ConvertTo(di, hn::Floor(hn::Add(hn::Mul(clamped, hn::Set(df, 127.0f)), hn::Set(df, 0.5f)))),
+                 hn::Set(di, 0xff));
+}
+
+void CellParticlesImpl(const NormalBatch& b, const ParticlePacking& pack, const float* points, const float* values,
+                       std::size_t count, float* out) {
+  const DF df;
+  const DI di;
+  const std::size_t lanes = hn::Lanes(df);
+  const VF zero = hn::Zero(df), one = hn::Set(df, 1.0f), minusOne = hn::Set(df, -1.0f);
+  const float* m = pack.worldFromIndex;
+  HWY_ALIGN float value[hn::MaxLanes(df)], particles[4 * hn::MaxLanes(df)];
   for (std::size_t i = 0; i < count; i += lanes) {
     const std::size_t n = std::min(lanes, count - i);
-    VF x, y, z;
+    VF x, y, z, nx, ny, nz;
     loadPoints(df, points, i, count, x, y, z);
-    const VF gx = hn::Mul(half, hn::Sub(interpolate(b, hn::Add(x, one), y, z), interpolate(b, hn::Sub(x, one), y, z)));
-    const VF gy = hn::Mul(half, hn::Sub(interpolate(b, x, hn::Add(y, one), z), interpolate(b, x, hn::Sub(y, one), z)));
-    const VF gz = hn::Mul(half, hn::Sub(interpolate(b, x, y, hn::Add(z, one)), interpolate(b, x, y, hn::Sub(z, one))));
-    // glm's mat3 * vec3: (m0 gx + m1 gy) + m2 gz per row.
+    const auto good = normalAt(b, x, y, z, nx, ny, nz);
+    // encodeOctahedral, lane by lane the scalar's operations.
+    const VF s = hn::Add(hn::Add(hn::Abs(nx), hn::Abs(ny)), hn::Abs(nz));
+    VF px = hn::Div(nx, s), py = hn::Div(ny, s);
+    const VF ox = hn::Mul(hn::Sub(one, hn::Abs(py)), hn::IfThenElse(hn::Ge(px, zero), one, minusOne));
+    const VF oy = hn::Mul(hn::Sub(one, hn::Abs(px)), hn::IfThenElse(hn::Ge(py, zero), one, minusOne));
+    const auto lower = hn::Lt(nz, zero);
+    px = hn::IfThenElse(lower, ox, px);
+    py = hn::IfThenElse(lower, oy, py);
+    const VI normal = hn::IfThenElse(hn::RebindMask(di, good), hn::Or(snorm8(px), hn::ShiftLeft<8>(snorm8(py))),
+                                     hn::Set(di, static_cast<std::int32_t>(kNoNormalCode)));
+    // ScalarQuantisation::encode: floor((v - low) scale + 0.5), 0 below (and for NaN), 65535 above.
+    VF v;
+    if (n == lanes) {
+      v = hn::LoadU(df, values + i);
+    } else {
+      for (std::size_t k = 0; k < lanes; ++k) value[k] = values[i + std::min(k, n - 1)];
+      v = hn::Load(df, value);
+    }
+    const VF q = hn::Floor(hn::Add(hn::Mul(hn::Sub(v, hn::Set(df, pack.low)), hn::Set(df, pack.scale)), hn::Set(df, 0.5f)));
+    const VI code = hn::IfThenElseZero(
+        hn::RebindMask(di, hn::Gt(q, zero)),
+        hn::IfThenElse(hn::RebindMask(di, hn::Lt(q, hn::Set(df, 65535.0f))), hn::ConvertTo(di, q), hn::Set(di, 65535)));
+    const VI attributes = hn::Or(hn::And(code, hn::Set(di, 0xffff)), hn::ShiftLeft<16>(normal));
+    // glm's mat4 * vec4(p, 1): (m0 x + m1 y) + (m2 z + m3) per row.
     auto row = [&](int r) {
-      return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), gx), hn::Mul(hn::Set(df, m[3 + r]), gy)),
-                     hn::Mul(hn::Set(df, m[6 + r]), gz));
+      return hn::Add(hn::Add(hn::Mul(hn::Set(df, m[r]), x), hn::Mul(hn::Set(df, m[4 + r]), y)),
+                     hn::Add(hn::Mul(hn::Set(df, m[8 + r]), z), hn::Set(df, m[12 + r])));
     };
-    const VF wx = row(0), wy = row(1), wz = row(2);
-    const VF length = hn::Sqrt(hn::Add(hn::Add(hn::Mul(wx, wx), hn::Mul(wy, wy)), hn::Mul(wz, wz)));
-    const auto good =
-        hn::And(hn::Gt(length, hn::Zero(df)), hn::Lt(length, hn::Set(df, std::numeric_limits<float>::infinity())));
-    hn::Store(hn::Div(wx, length), df, nx);
-    hn::Store(hn::Div(wy, length), df, ny);
-    hn::Store(hn::Div(wz, length), df, nz);
-    hn::Store(hn::IfThenElseZero(good, one), df, ok);
-    for (std::size_t k = 0; k < n; ++k) {
-      normals[3 * (i + k)] = nx[k];
-      normals[3 * (i + k) + 1] = ny[k];
-      normals[3 * (i + k) + 2] = nz[k];
-      has[i + k] = ok[k] > 0.0f ? 1 : 0;
+    if (n == lanes) {
+      hn::StoreInterleaved4(row(0), row(1), row(2), hn::BitCast(df, attributes), df, out + 4 * i);
+    } else {
+      hn::StoreInterleaved4(row(0), row(1), row(2), hn::BitCast(df, attributes), df, particles);
+      std::copy(particles, particles + 4 * n, out + 4 * i);
     }
   }
 }
@@ -149,15 +195,17 @@ HWY_AFTER_NAMESPACE();
 
 #if HWY_ONCE
 namespace apbr::renderer::particles {
-HWY_EXPORT(CellNormalsImpl);
 HWY_EXPORT(CellSamplesImpl);
+HWY_EXPORT(CellParticlesImpl);
+
+void cellParticles(const NormalBatch& batch, const ParticlePacking& pack, const float* points, const float* values,
+                   std::size_t count, float* out) {
+  HWY_DYNAMIC_DISPATCH(CellParticlesImpl)(batch, pack, points, values, count, out);
+}
 
 void cellSamples(const NormalBatch& batch, const float* points, std::size_t count, float* values) {
   HWY_DYNAMIC_DISPATCH(CellSamplesImpl)(batch, points, count, values);
 }
 
-void cellNormals(const NormalBatch& batch, const float* points, std::size_t count, float* normals, std::uint8_t* has) {
-  HWY_DYNAMIC_DISPATCH(CellNormalsImpl)(batch, points, count, normals, has);
-}
 } // namespace apbr::renderer::particles
 #endif

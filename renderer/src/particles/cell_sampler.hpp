@@ -237,6 +237,8 @@ public:
     return pcgHash(key_ ^ (c < kTabled ? table()[c] : pcgHash(c)));
   }
   float uniform() { return static_cast<float>(nextBits() >> 8) * 0x1.0p-24f; }
+  /// The counter of the next draw.
+  std::uint32_t counter() const { return counter_; }
 
 private:
   static const std::uint32_t* table() {

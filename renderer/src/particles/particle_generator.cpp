@@ -12,8 +12,9 @@
 #include "particles/cell_sampler.hpp"
 
 #include <algorithm>
-#include <bit>
 #include <atomic>
+#include <bit>
+#include <cstddef>
 #include <cstring>
 #include <exception>
 #include <limits>
@@ -114,7 +115,9 @@ private:
   std::size_t used_ = 0, capacity_ = 0;
 };
 
-constexpr std::uint32_t kNoNormal = 0x80u; // snorm8 -128: the spare code for -1
+constexpr std::uint32_t kNoNormal = particles::kNoNormalCode; // snorm8 -128: the spare code for -1
+static_assert(sizeof(Particle) == 4 * sizeof(float) && offsetof(Particle, attributes) == 3 * sizeof(float),
+              "cellParticles writes a particle as four floats");
 
 } // namespace
 
@@ -172,7 +175,14 @@ struct MajorantMemo {
   std::uint32_t lo = 0, hi = 0; // the range's float bits
   std::uint32_t stamp = 0;      // 0: never filled
   bool nonZero = false;
-  CellMajorant majorant;
+  std::uint32_t distinct = 0;   // where nonZero: the majorant's place in WorkerScratch::distinct
+};
+
+/// One busy cell's count draw in a batch of drawBusyCells.
+struct CellDraw {
+  std::uint32_t examined;     // candidates (the count, at most maxCandidates)
+  std::uint32_t firstCounter; // the stream's counter of the first candidate's first uniform
+  bool overCandidates;        // the count passed maxCandidates
 };
 
 /// What one worker keeps between units (nothing is allocated once it is big enough).
@@ -182,15 +192,17 @@ struct WorkerScratch {
   std::vector<ParticleArena>* arenas = nullptr; // the worker's, one per set
   std::vector<float> padded, lo, hi;
   CellRangeScratch ranges;
-  std::vector<CellMajorant> majorants;  // the brick's occupied cells' (with a non-zero majorant)
+  std::vector<CellMajorant> distinct;   // the brick's distinct non-zero majorants
+  std::vector<std::uint32_t> majorant;  // per occupied cell with a non-zero majorant: its place in distinct
   std::vector<glm::vec3> corners;       // theirs (cellCorner)
   std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
   std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
   std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
-  // One batch of drawBusyCells: its candidates' points, thinning uniforms and samples, and per
-  // cell the candidates it examines and whether its count passed maxCandidates.
-  std::vector<float> candidatePoints, candidateKeep, candidateValues;
-  std::vector<std::pair<std::uint32_t, bool>> cellCandidates;
+  // One batch of drawBusyCells: its cells' count draws, its candidates' streams (key, counter,
+  // cell corner), points, thinning uniforms and samples.
+  std::vector<CellDraw> cellDraws;
+  std::vector<std::uint32_t> candidateKeys, candidateCounters;
+  std::vector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
   std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
@@ -243,40 +255,45 @@ bool loadBrickCells(const SetsJob& job, const Unit& unit, WorkerScratch& scratch
     for (MajorantMemo& m : scratch.memo) m.stamp = 0;
     scratch.memoStamp = 1;
   }
-  scratch.majorants.clear();
+  scratch.distinct.clear();
+  scratch.majorant.clear();
   scratch.corners.clear();
   scratch.keyPrefix.clear();
   scratch.zeroBelow.clear();
   float valueLo = std::numeric_limits<float>::infinity(), valueHi = -valueLo;
-  const auto sx = static_cast<std::uint32_t>(size[0]), sy = static_cast<std::uint32_t>(size[1]);
-  for (std::size_t c = 0; c < cellCount; ++c) {
-    if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
-    // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
-    // (integer voxels above all): remembered per pair, direct-mapped.
-    const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]), hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
-    MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
-    if (memo.stamp != scratch.memoStamp || memo.lo != loBits || memo.hi != hiBits) {
-      memo.stamp = scratch.memoStamp;
-      memo.lo = loBits;
-      memo.hi = hiBits;
-      memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, memo.majorant);
-    }
-    if (!memo.nonZero) continue;
-    const CellMajorant& m = memo.majorant;
-    const auto local = static_cast<std::uint32_t>(c);
-    const Index3 cell{begin[0] + static_cast<std::int64_t>(local % sx), begin[1] + static_cast<std::int64_t>((local / sx) % sy),
-                      begin[2] + static_cast<std::int64_t>(local / (sx * sy))};
-    const std::uint64_t linear = cellLinear(cell, plan.dims);
-    // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
-    scratch.keyPrefix.push_back(
-        pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^ pcgHash(static_cast<std::uint32_t>(linear))));
-    scratch.zeroBelow.push_back(m.count.zeroBelow());
-    scratch.corners.push_back(cellCorner(cell));
-    scratch.majorants.push_back(m);
-    valueLo = std::min(valueLo, scratch.lo[c]);
-    valueHi = std::max(valueHi, scratch.hi[c]);
-  }
-  if (scratch.majorants.empty()) return false;
+  std::size_t c = 0;
+  for (std::int64_t z = begin[2]; z < end[2]; ++z)
+    for (std::int64_t y = begin[1]; y < end[1]; ++y)
+      for (std::int64_t x = begin[0]; x < end[0]; ++x, ++c) {
+        if (!(scratch.lo[c] <= scratch.hi[c])) continue; // no valid voxel
+        // majorantOf is a function of (lo, hi) alone, and a brick's cells repeat a few pairs
+        // (integer voxels above all): remembered per pair, direct-mapped.
+        const auto loBits = std::bit_cast<std::uint32_t>(scratch.lo[c]),
+                   hiBits = std::bit_cast<std::uint32_t>(scratch.hi[c]);
+        MajorantMemo& memo = scratch.memo[pcgHash(loBits ^ pcgHash(hiBits)) & (kMajorantMemo - 1)];
+        if (memo.stamp != scratch.memoStamp || memo.lo != loBits || memo.hi != hiBits) {
+          memo.stamp = scratch.memoStamp;
+          memo.lo = loBits;
+          memo.hi = hiBits;
+          CellMajorant m;
+          memo.nonZero = majorantOf(scratch.lo[c], scratch.hi[c], plan, layer, m);
+          memo.distinct = static_cast<std::uint32_t>(scratch.distinct.size());
+          if (memo.nonZero) scratch.distinct.push_back(m);
+        }
+        if (!memo.nonZero) continue;
+        const CellMajorant& m = scratch.distinct[memo.distinct];
+        const Index3 cell{x, y, z};
+        const std::uint64_t linear = cellLinear(cell, plan.dims);
+        // cellKey's first two rounds: hashKey(a, b, ensemble, seed) = pcg(seed ^ pcg(ensemble ^ pcg(b ^ pcg(a)))).
+        scratch.keyPrefix.push_back(pcgHash((static_cast<std::uint32_t>(linear >> 32) ^ (unit.layer << 24)) ^
+                                            pcgHash(static_cast<std::uint32_t>(linear))));
+        scratch.zeroBelow.push_back(m.count.zeroBelow());
+        scratch.corners.push_back(cellCorner(cell));
+        scratch.majorant.push_back(memo.distinct);
+        valueLo = std::min(valueLo, scratch.lo[c]);
+        valueHi = std::max(valueHi, scratch.hi[c]);
+      }
+  if (scratch.majorant.empty()) return false;
   brick.valueLo = valueLo;
   brick.valueHi = valueHi;
   brick.anyMissing = std::any_of(scratch.padded.begin(), scratch.padded.end(), [](float v) { return std::isnan(v); });
@@ -290,48 +307,60 @@ bool loadBrickCells(const SetsJob& job, const Unit& unit, WorkerScratch& scratch
   return true;
 }
 
-/// drawCandidates for the busy cells of one set of a brick without missing voxels, in three
-/// passes over batches of cells: each cell's count and candidates from its stream (scalar), the
-/// candidates' samples (SIMD gathers, interpolateAt's all-valid branch operation for operation),
-/// then the thinning and the per-cell cap in draw order. Same particles, same counts.
+/// The majorant of the brick's occupied cell i (in loadBrickCells' list).
+const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { return scratch.distinct[scratch.majorant[i]]; }
+
+/// drawCandidates for the busy cells of one set of a brick without missing voxels, in passes
+/// over batches of cells: each cell's count from its stream (scalar), its candidates' uniforms
+/// from the same stream (SIMD lanes, candidateUniforms), their samples (SIMD gathers,
+/// interpolateAt's all-valid branch operation for operation), then the thinning and the per-cell
+/// cap in draw order. Same particles, same counts.
 template <typename Emit>
 void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
                    WorkerScratch& scratch, Part& part, Emit&& emit) {
   std::size_t k = 0;
   while (k < busy) {
     // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
-    scratch.candidatePoints.clear();
-    scratch.candidateKeep.clear();
-    scratch.cellCandidates.clear();
+    scratch.cellDraws.clear();
     const std::size_t first = k;
-    for (; k < busy && (k == first || scratch.candidateKeep.size() < kCandidateBatch); ++k) {
-      const std::size_t i = scratch.busy[k];
-      const CellMajorant& m = scratch.majorants[i];
+    std::size_t candidates = 0;
+    for (; k < busy && (k == first || candidates < kCandidateBatch); ++k) {
       CounterTabledStream rng(scratch.keys[k]);
-      const std::uint32_t n = m.count.draw(rng);
+      const std::uint32_t n = cellMajorant(scratch, scratch.busy[k]).count.draw(rng);
       const std::uint32_t examined = std::min(n, plan.maxCandidates);
-      scratch.cellCandidates.push_back({examined, n > plan.maxCandidates});
-      const glm::vec3 corner = scratch.corners[i];
-      for (std::uint32_t j = 0; j < examined; ++j) {
-        const float ux = rng.uniform();
-        const float uy = rng.uniform();
-        const float uz = rng.uniform();
-        const float uKeep = rng.uniform();
-        const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
-        scratch.candidatePoints.insert(scratch.candidatePoints.end(), {p.x, p.y, p.z});
-        scratch.candidateKeep.push_back(uKeep);
-      }
+      scratch.cellDraws.push_back({examined, rng.counter(), n > plan.maxCandidates});
+      candidates += examined;
     }
-    const std::size_t candidates = scratch.candidateKeep.size();
+    scratch.candidateKeys.resize(candidates);
+    scratch.candidateCounters.resize(candidates);
+    scratch.candidateCorners.resize(3 * candidates);
+    scratch.candidatePoints.resize(3 * candidates);
+    scratch.candidateKeep.resize(candidates);
     scratch.candidateValues.resize(candidates);
-    cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
     std::size_t c = 0;
     for (std::size_t b = first; b < k; ++b) {
-      const CellMajorant& m = scratch.majorants[scratch.busy[b]];
-      const auto [examined, overCandidates] = scratch.cellCandidates[b - first];
+      const CellDraw& draw = scratch.cellDraws[b - first];
+      const std::uint32_t key = scratch.keys[b];
+      const glm::vec3 corner = scratch.corners[scratch.busy[b]];
+      // Per candidate four uniforms: x, y, z of the position, then the thinning test's.
+      for (std::uint32_t j = 0; j < draw.examined; ++j, ++c) {
+        scratch.candidateKeys[c] = key;
+        scratch.candidateCounters[c] = draw.firstCounter + 4 * j;
+        scratch.candidateCorners[3 * c] = corner.x;
+        scratch.candidateCorners[3 * c + 1] = corner.y;
+        scratch.candidateCorners[3 * c + 2] = corner.z;
+      }
+    }
+    candidateUniforms(scratch.candidateKeys.data(), scratch.candidateCounters.data(), scratch.candidateCorners.data(),
+                      candidates, scratch.candidatePoints.data(), scratch.candidateKeep.data());
+    cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+    c = 0;
+    for (std::size_t b = first; b < k; ++b) {
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
+      const CellDraw& draw = scratch.cellDraws[b - first];
       CellCounts counts;
-      counts.capped = overCandidates;
-      for (std::uint32_t j = 0; j < examined; ++j) {
+      counts.capped = draw.overCandidates;
+      for (std::uint32_t j = 0; j < draw.examined; ++j) {
         counts.candidates = j + 1;
         const float value = scratch.candidateValues[c + j];
         if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
@@ -343,7 +372,7 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
         const float* p = &scratch.candidatePoints[3 * (c + j)];
         emit(glm::vec3(p[0], p[1], p[2]), value);
       }
-      c += examined;
+      c += draw.examined;
       part.candidates += counts.candidates;
       part.cappedCells += counts.capped ? 1 : 0;
     }
@@ -371,7 +400,7 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
   }
   for (std::size_t k = 0; k < busy; ++k) {
     const std::size_t i = scratch.busy[k];
-    const CellMajorant& m = scratch.majorants[i];
+    const CellMajorant& m = cellMajorant(scratch, i);
     CounterTabledStream rng(scratch.keys[k]);
     const CellCounts counts = drawCandidates(
         brick.view, scratch.corners[i], rng, m, job.plan,
@@ -381,29 +410,33 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
   }
 }
 
-/// Set s's kept particles of the brick: their normals (the SIMD kernel where no voxel is
-/// missing), then packed into the set's arena with their world positions.
+/// Set s's kept particles of the brick: their normals, then packed into the set's arena with
+/// their world positions (in one SIMD kernel where no voxel is missing).
 void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, WorkerScratch& scratch, Part& part) {
   const GenerationPlan& plan = job.plan;
   const std::vector<float>& points = scratch.setPoints[s];
   const std::vector<float>& values = scratch.setValues[s];
   const std::size_t kept = values.size();
-  scratch.normals.resize(3 * kept);
-  scratch.hasNormal.resize(kept);
-  if (!brick.anyMissing) {
-    cellNormals(brick.batch, points.data(), kept, scratch.normals.data(), scratch.hasNormal.data());
-  } else {
-    for (std::size_t k = 0; k < kept; ++k) {
-      glm::vec3 n(0.0f);
-      const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
-      scratch.hasNormal[k] = worldNormalAt(brick.view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
-      for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
-    }
-  }
   Particle* out = (*scratch.arenas)[s].take(kept);
   part.particles = out;
   part.count = kept;
   const ScalarQuantisation& quantisation = brick.layer->quantisation;
+  if (!brick.anyMissing) {
+    ParticlePacking pack;
+    std::memcpy(pack.worldFromIndex, &plan.worldFromIndex[0][0], sizeof pack.worldFromIndex);
+    pack.low = quantisation.low;
+    pack.scale = quantisation.scale;
+    cellParticles(brick.batch, pack, points.data(), values.data(), kept, reinterpret_cast<float*>(out));
+    return;
+  }
+  scratch.normals.resize(3 * kept);
+  scratch.hasNormal.resize(kept);
+  for (std::size_t k = 0; k < kept; ++k) {
+    glm::vec3 n(0.0f);
+    const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
+    scratch.hasNormal[k] = worldNormalAt(brick.view, p, values[k], plan.dims, plan.gradientToWorld, n) ? 1 : 0;
+    for (int a = 0; a < 3; ++a) scratch.normals[3 * k + static_cast<std::size_t>(a)] = n[a];
+  }
   for (std::size_t k = 0; k < kept; ++k) {
     const glm::vec3 p(points[3 * k], points[3 * k + 1], points[3 * k + 2]);
     const glm::vec3 n(scratch.normals[3 * k], scratch.normals[3 * k + 1], scratch.normals[3 * k + 2]);
@@ -419,7 +452,7 @@ void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
   unit.parts.assign(job.sets, {});
   BrickInHand brick;
   if (!loadBrickCells(job, unit, scratch, brick)) return;
-  const std::size_t cells = scratch.majorants.size();
+  const std::size_t cells = scratch.majorant.size();
   // About 64 cells a bin and at most 1024 bins: the table costs little beside the draws.
   const ExtinctionBounds bounds(*brick.layer->tf, brick.valueLo, brick.valueHi,
                                 static_cast<int>(std::clamp<std::size_t>(cells / 64, 16, 1024)));

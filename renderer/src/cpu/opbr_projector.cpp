@@ -550,6 +550,14 @@ void resolveTile(const FrameSetup& setup, const ColourTables& tables, const std:
       const Fragment& f = bins.sorted[c][i];
       out.winners[f.pixel] = std::min(out.winners[f.pixel], f.key());
     }
+  // The winners lie anywhere in the set (20 MB a set at Lr 16 on ch2): their attributes are
+  // asked for the whole tile ahead of the colour loop, so the cache misses overlap instead of
+  // coming one by one.
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const auto index = static_cast<std::uint32_t>(out.winners[pixelOf(x, y)] & 0xffffffffu);
+      if (index != 0xffffffffu) __builtin_prefetch(&set.particles[index]);
+    }
   for (int y = y0; y < y1; ++y)
     for (int x = x0; x < x1; ++x) {
       const std::size_t p = pixelOf(x, y);

@@ -264,7 +264,8 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
     // The projection's buffers are charged too: where they do not fit, the other keys' sets go first.
     for (;;) {
       try {
-        arena.execute([&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, impl_->account, &fragments); });
+        arena.execute(
+            [&] { image = cpu::projectParticles(setup, impl_->particles.sets(), radius, impl_->account, &fragments); });
         break;
       } catch (const GpuBudgetExceeded&) {
         if (!impl_->particles.dropOtherKeys()) throw;

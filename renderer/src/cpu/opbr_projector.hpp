@@ -21,7 +21,8 @@ namespace apbr::renderer::cpu {
 /// first, and every particle is charged to the account as GpuMemoryUse::Particles: a set that
 /// does not fit (the account or maxBytes) drops the other keys' sets first; the current key's
 /// sets are bounded by the account alone, whose charge fails (holding nothing) only when they
-/// do not fit in it alone.
+/// do not fit in it alone. The projection's scratch is charged to the same account for the
+/// frame: where it does not fit, the renderer drops the other keys' sets (dropOtherKeys) too.
 class ParticleSets {
 public:
   static constexpr std::size_t kMaxKeys = 4;

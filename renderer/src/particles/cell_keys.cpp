@@ -60,8 +60,8 @@ std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* ze
   return written;
 }
 
-void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,
-                           float* points, float* keep) {
+void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners,
+                           std::size_t count, float* points, float* keep) {
   const DF df;
   const DU du;
   const DI di;
@@ -75,7 +75,8 @@ void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* count
   for (; i + lanes <= count; i += lanes) {
     const VU key = hn::LoadU(du, keys + i), counter = hn::LoadU(du, counters + i);
     const auto ux = uniform(key, counter), uy = uniform(key, hn::Add(counter, hn::Set(du, 1u)));
-    const auto uz = uniform(key, hn::Add(counter, hn::Set(du, 2u))), uKeep = uniform(key, hn::Add(counter, hn::Set(du, 3u)));
+    const auto uz = uniform(key, hn::Add(counter, hn::Set(du, 2u))),
+               uKeep = uniform(key, hn::Add(counter, hn::Set(du, 3u)));
     hn::Vec<DF> cx, cy, cz;
     hn::LoadInterleaved3(df, corners + 3 * i, cx, cy, cz);
     hn::StoreInterleaved3(hn::Add(cx, ux), hn::Add(cy, uy), hn::Add(cz, uz), df, points + 3 * i);
@@ -83,7 +84,9 @@ void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* count
   }
   for (; i < count; ++i) {
     auto u = [&](std::uint32_t c) { return static_cast<float>(pcgHash(keys[i] ^ pcgHash(c)) >> 8) * 0x1.0p-24f; };
-    for (int a = 0; a < 3; ++a) points[3 * i + static_cast<std::size_t>(a)] = corners[3 * i + static_cast<std::size_t>(a)] + u(counters[i] + static_cast<std::uint32_t>(a));
+    for (int a = 0; a < 3; ++a)
+      points[3 * i + static_cast<std::size_t>(a)] =
+          corners[3 * i + static_cast<std::size_t>(a)] + u(counters[i] + static_cast<std::uint32_t>(a));
     keep[i] = u(counters[i] + 3u);
   }
 }

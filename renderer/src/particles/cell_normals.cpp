@@ -154,7 +154,8 @@ void CellParticlesImpl(const NormalBatch& b, const ParticlePacking& pack, const 
       for (std::size_t k = 0; k < lanes; ++k) value[k] = values[i + std::min(k, n - 1)];
       v = hn::Load(df, value);
     }
-    const VF q = hn::Floor(hn::Add(hn::Mul(hn::Sub(v, hn::Set(df, pack.low)), hn::Set(df, pack.scale)), hn::Set(df, 0.5f)));
+    const VF q =
+        hn::Floor(hn::Add(hn::Mul(hn::Sub(v, hn::Set(df, pack.low)), hn::Set(df, pack.scale)), hn::Set(df, 0.5f)));
     const VI code = hn::IfThenElseZero(
         hn::RebindMask(di, hn::Gt(q, zero)),
         hn::IfThenElse(hn::RebindMask(di, hn::Lt(q, hn::Set(df, 65535.0f))), hn::ConvertTo(di, q), hn::Set(di, 65535)));

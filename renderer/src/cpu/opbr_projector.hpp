@@ -21,7 +21,8 @@ namespace apbr::renderer::cpu {
 /// first, and every particle is charged to the account as GpuMemoryUse::Particles: a set that
 /// does not fit (the account or maxBytes) drops the other keys' sets first; the current key's
 /// sets are bounded by the account alone, whose charge fails (holding nothing) only when they
-/// do not fit in it alone.
+/// do not fit in it alone. The projection's scratch is charged to the same account for the
+/// frame: where it does not fit, the renderer drops the other keys' sets (dropOtherKeys) too.
 class ParticleSets {
 public:
   static constexpr std::size_t kMaxKeys = 4;
@@ -44,6 +45,9 @@ public:
   /// Keys whose sets are held, and their bytes.
   std::size_t keys() const { return entries_.size(); }
   std::int64_t bytes() const;
+  /// Drops the sets of every key but the last prepare's (the projection's buffers did not fit
+  /// beside them); false where there were none.
+  bool dropOtherKeys();
   void release();
 
 private:
@@ -58,8 +62,11 @@ private:
 /// Renders the request's O-PBR image from `sets`, ensemble e drawing sets[e] for the `ensembles`
 /// from setup.firstEnsemble on: per set, the nearest particle covering each pixel (ties to the
 /// lowest index), its TF colour shaded with its normal, else the set's surviving mesh surface,
-/// else the background; the mean over the sets.
+/// else the background; the mean over the sets. Its buffers (the pixels' rays, about 24 bytes a
+/// pixel; the resolve's 28; the fragment bins, about 28 bytes a fragment of a set; the colour
+/// tables) are charged to `account` as GpuMemoryUse::Scratch for the call: a charge that does
+/// not fit throws GpuBudgetExceeded and holds nothing.
 Image projectParticles(const FrameSetup& setup, const std::vector<ParticleSet>& sets, double radius,
-                       std::int64_t* projected);
+                       GpuMemoryAccount& account, std::int64_t* projected);
 
 } // namespace apbr::renderer::cpu

@@ -1,7 +1,8 @@
 // apbr-bench-cpu: the CPU back end (CpuRenderer) on the brain MRI ch2 (181x217x181 uint8) at
 // 512x512, unshaded and shaded, step 0.5 voxel, a grey ramp TF with opacity 0 at 40 rising to 0.6
 // at 255 (dt_ref 1): frame time (median, p99) and PSNR against the double-precision reference
-// for the expected estimator, the stochastic one at N = 1, 4, 16 and at the smallest power-of-two
+// for the expected estimator (also with CpuRenderer's coarsest expected step at 1 and 1.5 voxels,
+// against the same step-0.5 reference), the stochastic one at N = 1, 4, 16 and at the smallest power-of-two
 // N that reaches 35 dB, and O-PBR at Lr = 16 (with its particle generation and projection
 // rates). Prints a Markdown table. --scene ocean renders the ocean temperature series instead
 // (step 6, the ocean-temperature preset, missing values masked), as apbr-bench-errors does.
@@ -176,9 +177,12 @@ struct Setting {
   Method method;
   IpbrEstimator estimator;
   int ensembles; // 0: the smallest power of two whose image reaches Options::stochasticTarget
+  double coarsestExpectedStep = 0.0; // CpuRenderer::setCoarsestExpectedStep (0: the request's 0.5)
 };
 
 const Setting kSettings[] = {{"cpu ipbr expected", Method::Ipbr, IpbrEstimator::Expected, 1},
+                             {"cpu ipbr expected, coarsest step 1", Method::Ipbr, IpbrEstimator::Expected, 1, 1.0},
+                             {"cpu ipbr expected, coarsest step 1.5", Method::Ipbr, IpbrEstimator::Expected, 1, 1.5},
                              {"cpu ipbr stochastic N 1", Method::Ipbr, IpbrEstimator::Stochastic, 1},
                              {"cpu ipbr stochastic N 4", Method::Ipbr, IpbrEstimator::Stochastic, 4},
                              {"cpu ipbr stochastic N 16", Method::Ipbr, IpbrEstimator::Stochastic, 16},
@@ -223,6 +227,7 @@ void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, 
   request.settings.method = s.method;
   request.settings.estimator = s.estimator;
   request.settings.ensembles = s.ensembles;
+  renderer.setCoarsestExpectedStep(s.coarsestExpectedStep);
   std::string label = s.label;
   if (s.ensembles == 0) {
     if (reference.width == 0) return; // the target needs the reference

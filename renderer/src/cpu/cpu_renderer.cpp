@@ -46,6 +46,7 @@ struct CpuRenderer::Impl {
   GpuMemoryAccount& account;
   int threads;
   bool simd;
+  double coarsestExpectedStep = 0.0; // setCoarsestExpectedStep; 0: the request's step
   std::optional<cpu::ResidentVolume> resident;
   cpu::ParticleSets particles{account};
   std::optional<tbb::task_arena> arena;
@@ -73,6 +74,12 @@ CpuRenderer::CpuRenderer(GpuMemoryAccount& account, int threads, bool simd)
 }
 
 CpuRenderer::~CpuRenderer() = default;
+
+void CpuRenderer::setCoarsestExpectedStep(double stepFraction) {
+  if (!(stepFraction >= 0.0) || !std::isfinite(stepFraction))
+    throw RequestError("CPU renderer: the coarsest expected step must be finite and >= 0");
+  impl_->coarsestExpectedStep = stepFraction;
+}
 
 std::string_view CpuRenderer::simdTarget() { return cpu::simdTargetName(); }
 
@@ -129,6 +136,20 @@ void markOccupiedCells(const FrameRequest& request, bool sampled, cpu::FrameSetu
   const std::size_t layerCount = request.scene.layers.size(), brickCount = setup.brickMask.size();
   setup.cellSize = cpu::skipCellSize(grid.brickSize);
   setup.cellsPerBrick = grid.brickSize / setup.cellSize;
+  const std::array<std::int64_t, 3> dims = request.scene.bricks->source().info().grid.dims, counts = grid.counts();
+  for (std::size_t a = 0; a < 3; ++a) {
+    cpu::FrameSetup::AxisCells& axis = setup.axisCells[a];
+    axis.brickOf.resize(static_cast<std::size_t>(dims[a]));
+    axis.cellOf.resize(axis.brickOf.size());
+    for (std::int64_t v = 0; v < dims[a]; ++v) {
+      axis.brickOf[static_cast<std::size_t>(v)] = static_cast<std::int32_t>(v / grid.brickSize);
+      axis.cellOf[static_cast<std::size_t>(v)] = static_cast<std::int32_t>((v % grid.brickSize) / setup.cellSize);
+    }
+    axis.lastCell.resize(static_cast<std::size_t>(counts[a]));
+    for (std::int64_t b = 0; b < counts[a]; ++b)
+      axis.lastCell[static_cast<std::size_t>(b)] =
+          static_cast<std::int32_t>(std::min(setup.cellsPerBrick - 1, (dims[a] - 1 - b * grid.brickSize) / setup.cellSize));
+  }
   setup.cellOccupied.assign(brickCount, {});
   if (!sampled || setup.cellsPerBrick <= 1 || !request.settings.base.skipEmptyBricks) return;
   const auto cells = static_cast<std::size_t>(setup.cellsPerBrick * setup.cellsPerBrick * setup.cellsPerBrick);
@@ -254,6 +275,8 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
   bindLayers(request, opbr ? nullptr : &*impl_->resident, setup);
   markOccupiedCells(request, !opbr, setup);
   describeSampling(request, setup);
+  if (!opbr && settings.estimator == IpbrEstimator::Expected && impl_->coarsestExpectedStep > settings.base.stepFraction)
+    setup.dt = referenceStepLength(source.info().grid, impl_->coarsestExpectedStep);
   setup.meshes = meshScene && !meshScene->empty() ? &*meshScene : nullptr;
   setup.simd = impl_->simd;
 

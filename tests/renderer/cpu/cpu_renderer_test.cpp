@@ -214,6 +214,45 @@ TEST(CpuSkipping, EmptyBricksAndCellsChangeNoBitOfEitherEstimator) {
     }
 }
 
+TEST(CpuExpected, ACoarsestStepGivesTheReferencesImageAtThatStepAndIsOffByDefault) {
+  // CpuRenderer::setCoarsestExpectedStep changes the expected estimator's step and nothing else:
+  // its image is the reference's at the coarser step (to 100 dB, as at the request's step), so
+  // its distance from the reference at the request's step is that of the reference's own two
+  // steps, to within their 100 dB distance (RMSE is a norm: the triangle inequality bounds it).
+  TwoFieldScene scene(32);
+  Cpu cpu;
+  for (bool shading : {false, true}) {
+    const std::string name = shading ? "cpu_expected_coarsest_step_shaded" : "cpu_expected_coarsest_step";
+    FrameRequest r = requestFor(scene.volume, {scene.layers[0]}, scene.camera, 48, IpbrEstimator::Expected, 1, shading);
+    const Image fine = reference(r); // the request's step, 0.5
+    FrameStats atRequest, atCoarse;
+    const Image plain = cpu.renderer->render(r, &atRequest);
+    cpu.renderer->setCoarsestExpectedStep(1.0);
+    const Image coarse = cpu.renderer->render(r, &atCoarse);
+    FrameRequest c = r;
+    c.settings.base.stepFraction = 1.0;
+    const Image coarseReference = reference(c);
+    expectPsnrAtLeast(name, coarse, coarseReference, 100.0);
+    const double own = compareImages(coarseReference, fine).rmse, ours = compareImages(coarse, fine).rmse;
+    const double between = compareImages(coarse, coarseReference).rmse;
+    EXPECT_GT(own, 0.0) << name << ": the coarser step is meant to change the image";
+    EXPECT_LE(std::abs(ours - own), between * (1.0 + 1e-9) + 1e-12) << name;
+    EXPECT_LT(atCoarse.samples, atRequest.samples) << name;
+    // A step finer than the request's, the stochastic estimator and 0 keep the request's step.
+    cpu.renderer->setCoarsestExpectedStep(0.25);
+    EXPECT_TRUE(identical(cpu.renderer->render(r), plain)) << name;
+    FrameRequest s = r;
+    s.settings.estimator = IpbrEstimator::Stochastic;
+    cpu.renderer->setCoarsestExpectedStep(1.0);
+    const Image stochasticCoarse = cpu.renderer->render(s);
+    cpu.renderer->setCoarsestExpectedStep(0.0);
+    EXPECT_TRUE(identical(cpu.renderer->render(s), stochasticCoarse)) << name;
+    EXPECT_TRUE(identical(cpu.renderer->render(r), plain)) << name;
+  }
+  EXPECT_THROW(cpu.renderer->setCoarsestExpectedStep(-1.0), RequestError);
+  EXPECT_THROW(cpu.renderer->setCoarsestExpectedStep(std::numeric_limits<double>::quiet_NaN()), RequestError);
+}
+
 TEST(CpuExpected, AlphaZeroEverywhereGivesExactlyTheBackground) {
   TwoFieldScene scene;
   const TransferFunction clear({{0.0, {1.0, 1.0, 1.0}}}, {{0.0, 0.0}}, 1.0);

@@ -32,6 +32,15 @@ public:
   /// those alone.
   void releaseResident();
 
+  /// A coarser step for the expected estimator, a speed for accuracy trade that is off by default
+  /// (0). Where set, the expected estimator samples at the larger of the request's stepFraction
+  /// and this one (a fraction of the smallest voxel side, as RenderSettings::stepFraction), with
+  /// the same opacity correction: its image is then the reference's at that step, whose distance
+  /// from the reference at the request's step is the rule's own discretization error
+  /// (bench/RESULTS.md gives time and PSNR on ch2). Stochastic frames and O-PBR keep the
+  /// request's step. RequestError for a negative or non-finite fraction.
+  void setCoarsestExpectedStep(double stepFraction);
+
   /// The instruction set the SIMD path runs on this CPU ("AVX3" is AVX-512, "AVX2", "SSE4", ...).
   static std::string_view simdTarget();
 

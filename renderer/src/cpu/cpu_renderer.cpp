@@ -136,20 +136,6 @@ void markOccupiedCells(const FrameRequest& request, bool sampled, cpu::FrameSetu
   const std::size_t layerCount = request.scene.layers.size(), brickCount = setup.brickMask.size();
   setup.cellSize = cpu::skipCellSize(grid.brickSize);
   setup.cellsPerBrick = grid.brickSize / setup.cellSize;
-  const std::array<std::int64_t, 3> dims = request.scene.bricks->source().info().grid.dims, counts = grid.counts();
-  for (std::size_t a = 0; a < 3; ++a) {
-    cpu::FrameSetup::AxisCells& axis = setup.axisCells[a];
-    axis.brickOf.resize(static_cast<std::size_t>(dims[a]));
-    axis.cellOf.resize(axis.brickOf.size());
-    for (std::int64_t v = 0; v < dims[a]; ++v) {
-      axis.brickOf[static_cast<std::size_t>(v)] = static_cast<std::int32_t>(v / grid.brickSize);
-      axis.cellOf[static_cast<std::size_t>(v)] = static_cast<std::int32_t>((v % grid.brickSize) / setup.cellSize);
-    }
-    axis.lastCell.resize(static_cast<std::size_t>(counts[a]));
-    for (std::int64_t b = 0; b < counts[a]; ++b)
-      axis.lastCell[static_cast<std::size_t>(b)] =
-          static_cast<std::int32_t>(std::min(setup.cellsPerBrick - 1, (dims[a] - 1 - b * grid.brickSize) / setup.cellSize));
-  }
   setup.cellOccupied.assign(brickCount, {});
   if (!sampled || setup.cellsPerBrick <= 1 || !request.settings.base.skipEmptyBricks) return;
   const auto cells = static_cast<std::size_t>(setup.cellsPerBrick * setup.cellsPerBrick * setup.cellsPerBrick);

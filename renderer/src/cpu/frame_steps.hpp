@@ -19,8 +19,7 @@ std::vector<std::vector<std::uint8_t>> markBricks(const FrameRequest& request, c
                                                   FrameSetup& setup);
 /// Each layer's TF table, missing value and resident blocks (`resident` null: O-PBR, no voxels).
 void bindLayers(const FrameRequest& request, const ResidentVolume* resident, FrameSetup& setup);
-/// The skip cells of the occupied bricks (`sampled`: I-PBR, which reads voxels), and the walk's
-/// per-axis voxel to brick and cell tables.
+/// The skip cells of the occupied bricks (`sampled`: I-PBR, which reads voxels).
 void markOccupiedCells(const FrameRequest& request, bool sampled, FrameSetup& setup);
 /// The grid's placement, the sample step, termination and shading, in the form the kernels take.
 void describeSampling(const FrameRequest& request, FrameSetup& setup);

@@ -294,10 +294,9 @@ private:
                           std::int64_t n, BrickCursor& c) const {
     std::array<std::int64_t, 3> b{}, voxel{};
     for (int a = 0; a < 3; ++a) {
-      const auto ua = static_cast<std::size_t>(a);
-      const double q = std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[ua] - 1));
-      voxel[ua] = static_cast<std::int64_t>(q);
-      b[ua] = s_.axisCells[ua].brickOf[static_cast<std::size_t>(voxel[ua])];
+      const double q = std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[static_cast<std::size_t>(a)] - 1));
+      voxel[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(q);
+      b[static_cast<std::size_t>(a)] = voxel[static_cast<std::size_t>(a)] / s_.brickSize;
     }
     c.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
     c.mask = s_.brickMask[static_cast<std::size_t>(c.brick)];
@@ -343,9 +342,10 @@ private:
                                     : kInfinity;
     };
     for (std::size_t ua = 0; ua < 3; ++ua) {
-      cell[ua] = s_.axisCells[ua].cellOf[static_cast<std::size_t>(voxel[ua])];
+      const std::int64_t begin = b[ua] * s_.brickSize;
+      cell[ua] = (voxel[ua] - begin) / size;
       // The cell holding the grid's last voxel along a: the one open towards the far face.
-      lastCell[ua] = s_.axisCells[ua].lastCell[static_cast<std::size_t>(b[ua])];
+      lastCell[ua] = std::min(perBrick - 1, (s_.dims[ua] - 1 - begin) / size);
       next[ua] = exitAlong(ua);
     }
     auto at = [&] { return cells[static_cast<std::size_t>((cell[2] * perBrick + cell[1]) * perBrick + cell[0])] != 0; };

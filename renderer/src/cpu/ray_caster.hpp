@@ -46,13 +46,6 @@ struct FrameSetup {
   /// Per brick: per skip cell, whether any layer can be non-zero there (empty: every cell may be).
   std::vector<std::vector<std::uint8_t>> cellOccupied;
   std::int64_t cellSize = 1, cellsPerBrick = 1;    // skip cell side (voxels) and cells per brick side
-  /// Per axis: each voxel index's brick and skip cell within it, and per brick the last cell
-  /// holding a voxel of the grid. The walk reads these instead of its nine 64-bit divisions per
-  /// run (about 2% of a ch2 frame, bench/RESULTS.md).
-  struct AxisCells {
-    std::vector<std::int32_t> brickOf, cellOf, lastCell;
-  };
-  std::array<AxisCells, 3> axisCells;
   std::vector<std::optional<float>> missingValues; // per layer: its field's missing value
   std::array<std::int64_t, 3> dims{};
   std::array<std::int64_t, 3> brickCounts{};

@@ -46,6 +46,7 @@ struct CpuRenderer::Impl {
   GpuMemoryAccount& account;
   int threads;
   bool simd;
+  double coarsestExpectedStep = 0.0; // setCoarsestExpectedStep; 0: the request's step
   std::optional<cpu::ResidentVolume> resident;
   cpu::ParticleSets particles{account};
   std::optional<tbb::task_arena> arena;
@@ -73,6 +74,12 @@ CpuRenderer::CpuRenderer(GpuMemoryAccount& account, int threads, bool simd)
 }
 
 CpuRenderer::~CpuRenderer() = default;
+
+void CpuRenderer::setCoarsestExpectedStep(double stepFraction) {
+  if (!(stepFraction >= 0.0) || !std::isfinite(stepFraction))
+    throw RequestError("CPU renderer: the coarsest expected step must be finite and >= 0");
+  impl_->coarsestExpectedStep = stepFraction;
+}
 
 std::string_view CpuRenderer::simdTarget() { return cpu::simdTargetName(); }
 
@@ -254,6 +261,8 @@ Image CpuRenderer::render(const FrameRequest& request, FrameStats* statsOut) {
   bindLayers(request, opbr ? nullptr : &*impl_->resident, setup);
   markOccupiedCells(request, !opbr, setup);
   describeSampling(request, setup);
+  if (!opbr && settings.estimator == IpbrEstimator::Expected && impl_->coarsestExpectedStep > settings.base.stepFraction)
+    setup.dt = referenceStepLength(source.info().grid, impl_->coarsestExpectedStep);
   setup.meshes = meshScene && !meshScene->empty() ? &*meshScene : nullptr;
   setup.simd = impl_->simd;
 

@@ -7,6 +7,7 @@
 //                             [--codec jpeg|png] [--data-root DIR --dataset NAME]
 //                             [--resolution-scale-moving 0.5] [--target-ensembles 8 | --target-psnr 40]
 //                             [--backend auto|gpu|cpu] [--gpu any|hardware|software]
+//                             [--estimator stochastic|expected]
 #include "apbr/protocol/frame.hpp"
 #include "apbr/renderer/synthetic_scene.hpp"
 #include "apbr/server/config.hpp"
@@ -33,6 +34,7 @@
 #include <numbers>
 #include <sstream>
 #include <string>
+#include <sys/resource.h>
 #include <vector>
 
 namespace {
@@ -68,6 +70,9 @@ class Client {
 public:
   explicit Client(unsigned short port) : ws_(ioc_) {
     beast::get_lowest_layer(ws_).connect(tcp::endpoint(net::ip::make_address("127.0.0.1"), port));
+    // As browsers do for WebSockets: without it the camera message written right after an ack
+    // waits for the server's delayed ACK of that ack (Nagle), about 40 ms on Linux loopback.
+    beast::get_lowest_layer(ws_).socket().set_option(tcp::no_delay(true));
     ws_.handshake("127.0.0.1:" + std::to_string(port), "/ws");
   }
   void send(const std::string& text) {
@@ -113,7 +118,16 @@ struct SizeResult {
   std::vector<double> latencyMs;
   std::vector<Frame> moving, still;
   std::vector<double> stillSeconds; // camera to the still frame
+  double cpuSeconds = 0.0;           // of the whole process (server and client) over the moves
 };
+
+/// User + system CPU seconds of this process so far (every thread: the server's and the client's).
+double processCpuSeconds() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  auto seconds = [](const timeval& t) { return double(t.tv_sec) + double(t.tv_usec) / 1e6; };
+  return seconds(usage.ru_utime) + seconds(usage.ru_stime);
+}
 
 void printFrames(const char* what, const std::vector<Frame>& frames) {
   std::vector<double> render, encode, bytes;
@@ -137,7 +151,8 @@ int main(int argc, char** argv) {
   std::string dataRoot;
   int moves = 20, targetEnsembles = 8;
   double scale = 0.5, targetPsnr = 0.0;
-  std::string backend = "auto", gpu = "any";
+  bool each = false;
+  std::string backend = "auto", gpu = "any", estimator = "stochastic";
   app.add_option("--sizes", sizes, "Comma-separated WxH");
   app.add_option("--moves", moves, "Camera moves per size")->check(CLI::Range(1, 10000));
   app.add_option("--mode", mode, "auto, opbr, ipbr");
@@ -150,6 +165,8 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1.0, 100.0));
   app.add_option("--backend", backend, "Server back end: auto, gpu, cpu");
   app.add_option("--gpu", gpu, "GL device: any, hardware, software");
+  app.add_flag("--each", each, "Print every move's latency, render and encode times, and the still frame's ensembles");
+  app.add_option("--estimator", estimator, "I-PBR estimator the session asks for: stochastic, expected");
   CLI11_PARSE(app, argc, argv);
   try {
     if (dataRoot.empty()) {
@@ -189,7 +206,8 @@ int main(int argc, char** argv) {
       client.text("welcome");
       client.send(R"({"type":"open","dataset":")" + dataset + R"("})");
       const auto opened = client.text("opened");
-      client.send(R"({"type":"render","mode":")" + mode + R"(","codec":")" + codec + R"(","resolution_scale_moving":)" +
+      client.send(R"({"type":"render","mode":")" + mode + R"(","codec":")" + codec + R"(","estimator":")" + estimator +
+                  R"(","resolution_scale_moving":)" +
                   std::to_string(scale) + R"(,"target_quality":)" +
                   (targetPsnr > 0.0 ? R"({"psnr_db":)" + std::to_string(targetPsnr) + "}"
                                     : R"({"ensembles":)" + std::to_string(targetEnsembles) + "}") +
@@ -203,6 +221,7 @@ int main(int argc, char** argv) {
       const double radius = std::hypot(dx, dy), start = std::atan2(dy, dx);
       SizeResult result;
       result.size = size;
+      const double cpuBefore = processCpuSeconds();
       for (int m = 0; m < moves; ++m) {
         // An orbit about the target, 3 degrees a move: every move changes the view.
         const double angle = start + (m + 1) * 3.0 * std::numbers::pi / 180.0;
@@ -212,6 +231,7 @@ int main(int argc, char** argv) {
         message["eye"] = {target[0] + radius * std::cos(angle), target[1] + radius * std::sin(angle), eye[2]};
         const auto sent = Clock::now();
         client.send(message.dump());
+        int frames = 0;
         for (;;) {
           const Frame f = client.frame();
           const bool answers = f.header.requestId && std::holds_alternative<std::int64_t>(*f.header.requestId) &&
@@ -221,26 +241,37 @@ int main(int argc, char** argv) {
             result.latencyMs.push_back(std::chrono::duration<double, std::milli>(Clock::now() - sent).count());
             result.moving.push_back(f);
           }
+          ++frames;
           if (f.header.still) {
             result.still.push_back(f);
             result.stillSeconds.push_back(std::chrono::duration<double>(Clock::now() - sent).count());
+            if (each) {
+              const auto& first = result.moving.back().header;
+              std::fprintf(stderr,
+                           "move %d: first frame %.1f ms (render %.1f, encode %.2f), still %.2f s after %d frames, %lld "
+                           "ensembles, last render %.1f ms\n",
+                           m, result.latencyMs.back(), first.renderMs, first.encodeMs, result.stillSeconds.back(), frames,
+                           (long long)f.header.ensembles, f.header.renderMs);
+            }
             break;
           }
         }
       }
+      result.cpuSeconds = processCpuSeconds() - cpuBefore;
       results.push_back(std::move(result));
     }
     std::printf(
-        "\nOne session, loopback, back end %s (gpu %s), mode %s, codec %s, moving scale %.2f, still target %s, %d "
-        "moves.\n\n",
-        backend.c_str(), gpu.c_str(), mode.c_str(), codec.c_str(), scale,
+        "\nOne session, loopback, back end %s (gpu %s), mode %s, estimator %s, codec %s, moving scale %.2f, still "
+        "target %s, %d moves.\n\n",
+        backend.c_str(), gpu.c_str(), mode.c_str(), estimator.c_str(), codec.c_str(), scale,
         (targetPsnr > 0.0 ? std::to_string(targetPsnr) + " dB" : std::to_string(targetEnsembles) + " ensembles").c_str(),
         moves);
-    std::printf("| viewport | camera -> first frame p50 ms | p99 ms | camera -> still frame p50 s |\n| --- | ---: | "
-                "---: | ---: |\n");
+    std::printf("| viewport | camera -> first frame p50 ms | p99 ms | camera -> still frame p50 s | CPU s per move |\n"
+                "| --- | ---: | ---: | ---: | ---: |\n");
     for (const auto& r : results)
-      std::printf("| %s | %.1f | %.1f | %.2f |\n", r.size.c_str(), percentile(r.latencyMs, 50),
-                  percentile(r.latencyMs, 99), percentile(r.stillSeconds, 50));
+      std::printf("| %s | %.1f | %.1f | %.2f | %.2f |\n", r.size.c_str(), percentile(r.latencyMs, 50),
+                  percentile(r.latencyMs, 99), percentile(r.stillSeconds, 50),
+                  r.latencyMs.empty() ? 0.0 : r.cpuSeconds / double(r.latencyMs.size()));
     std::printf("\n| frame | size | renderer | frames | render p50 ms | encode p50 ms | encode p99 ms | bytes mean |\n"
                 "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |\n");
     for (const auto& r : results) {

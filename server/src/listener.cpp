@@ -40,8 +40,14 @@ private:
     if (ec == net::error::operation_aborted) return;
     if (ec)
       fail(ec, "accept");
-    else
+    else {
+      // Frames go out as soon as written: with Nagle's rule a frame written while the previous
+      // message's segment waits for the client's delayed ACK is held for it (about 40 ms on
+      // Linux), which is most of a moving frame's time budget.
+      beast::error_code ignored;
+      socket.set_option(tcp::no_delay(true), ignored);
       startHttpSession(std::move(socket), state_, tls_);
+    }
     doAccept();
   }
 

@@ -48,6 +48,18 @@ struct FrameView {
   std::vector<std::int64_t> visible;
 };
 
+/// Whether every surface is drawn the same in every ensemble (opacity 1): then I-PBR's expected
+/// estimator has no variance, and one ensemble is the exact image.
+bool surfacesExact(const std::vector<TriangleMesh>& meshes) {
+  return std::all_of(meshes.begin(), meshes.end(), [](const TriangleMesh& m) { return m.opacity >= 1.0f; });
+}
+
+bool sameCamera(const Camera& a, const Camera& b) {
+  return a.eye == b.eye && a.target == b.target && a.up == b.up && a.projection == b.projection &&
+         a.fovYDegrees == b.fovYDegrees && a.orthoHeight == b.orthoHeight && a.nearPlane == b.nearPlane &&
+         a.farPlane == b.farPlane;
+}
+
 void appendFallback(std::string& fallback, const std::string& why) {
   fallback = (fallback.empty() ? "" : fallback + "; ") + why;
 }
@@ -85,6 +97,13 @@ struct AdaptiveRenderer::Impl {
   std::uint64_t callerRevision = 0;
   std::optional<Image> lastImage;
   std::optional<Method> lastMethod;
+  std::optional<IpbrEstimator> lastEstimator; // of the accumulation in lastImage (I-PBR)
+  struct Seen {
+    Camera camera;
+    std::int64_t step = 0;
+    std::uint64_t revision = 0;
+  };
+  std::optional<Seen> lastSeen; // the previous frame's view: the same camera again is a still view
   CachedParticleSets particleSets;
   std::int64_t maxSetParticles = 0; // ProgressiveBackend::maxParticlesPerSet
   double preparingRadius = 1.0;     // the radius of the sets the back end asks the provider for
@@ -172,17 +191,73 @@ struct AdaptiveRenderer::Impl {
     s.visibleBricks = estimate.visibleBricks;
   }
 
+  QualityTarget qualityTarget() const {
+    const RefinementSettings& refinement = settings.refinement;
+    return QualityTarget{refinement.targetEnsembles, refinement.targetRmse, refinement.maxEnsembles};
+  }
+
   /// Each method's predicted time to the refinement's target at this frame's image size: I-PBR
-  /// up to the refinement's bound, O-PBR up to its Lr sets.
+  /// up to the refinement's bound, with the estimator its still frames take (the expected one
+  /// where chooseEstimator may take it and it was measured, if that is sooner), O-PBR up to its
+  /// Lr sets. With an ensemble target beyond Lr (the server's defaults, Lr 2 and 256) O-PBR has
+  /// none: MethodCostModel::ensemblesToTarget says why.
   PredictedTimes predictTimes(const AdaptiveFrameRequest& r) const {
     const RefinementSettings& refinement = settings.refinement;
-    const QualityTarget target{refinement.targetEnsembles, refinement.targetRmse, refinement.maxEnsembles};
+    const QualityTarget target = qualityTarget();
     const int width = r.render.base.width, height = r.render.base.height;
     PredictedTimes predicted;
-    predicted.ipbr = costModel.predictSeconds(Method::Ipbr, width, height, target, refinement.maxEnsembles);
+    const bool autoEstimator = r.mode == ModeRequest::Auto && r.render.estimator == IpbrEstimator::Stochastic &&
+                               surfacesExact(r.meshes);
+    predicted.ipbr =
+        costModel.predictSeconds(Method::Ipbr, width, height, target, refinement.maxEnsembles, r.render.estimator);
+    if (autoEstimator) {
+      const std::optional<double> expected = exactFrameSeconds(width, height);
+      if (expected && (!predicted.ipbr || *expected < *predicted.ipbr)) predicted.ipbr = expected;
+    }
     predicted.opbr =
         costModel.predictSeconds(Method::Opbr, width, height, target, std::min(r.render.ensembles, refinement.maxEnsembles));
     return predicted;
+  }
+
+  /// The time of the expected estimator's one exact ensemble (no surface drawn stochastically):
+  /// whatever the target, that frame is final. None before it was measured at this size.
+  std::optional<double> exactFrameSeconds(int width, int height) const {
+    return costModel.secondsPerEnsemble(Method::Ipbr, width, height, IpbrEstimator::Expected);
+  }
+
+  /// The I-PBR estimator of this frame. The request's estimator, but in mode auto for a still
+  /// view (the camera of the frame before) asking for the stochastic one: the expected
+  /// estimator where it is exact (no surface or only opaque ones) and predicted to reach the
+  /// target sooner, or not measured yet at this size (one frame finds out, and it is the final
+  /// image). Both estimators converge to the same image; the stochastic one stays for moving
+  /// frames (its first-birth rays stop early: the quickest noisy image). With semi-transparent
+  /// surfaces the expected estimator is still correct (each ensemble draws the surfaces, the
+  /// volume is composited exactly up to the surviving one, so its variance is at most the
+  /// stochastic one's) but not exact, and each of its frames composites the volume behind the
+  /// surfaces down to termination: several times a stochastic frame's cost, with a noise the
+  /// model has not measured. It is not chosen there.
+  EstimatorChoice chooseEstimator(const AdaptiveFrameRequest& r, Method method, bool still) const {
+    const IpbrEstimator asked = r.render.estimator;
+    if (method != Method::Ipbr) return {asked, EstimatorReason::Requested};
+    if (r.mode != ModeRequest::Auto || asked == IpbrEstimator::Expected) return {asked, EstimatorReason::Requested};
+    if (!still) return {asked, EstimatorReason::Moving};
+    if (!surfacesExact(r.meshes)) return {asked, EstimatorReason::SurfacesNotExact};
+    const int width = r.render.base.width, height = r.render.base.height;
+    const std::optional<double> expected = exactFrameSeconds(width, height);
+    if (!expected) return {IpbrEstimator::Expected, EstimatorReason::ExpectedNotMeasured};
+    const std::optional<double> stochastic = costModel.predictSeconds(
+        Method::Ipbr, width, height, qualityTarget(), settings.refinement.maxEnsembles, IpbrEstimator::Stochastic);
+    if (!stochastic || *expected < *stochastic) return {IpbrEstimator::Expected, EstimatorReason::ExpectedSooner};
+    return {IpbrEstimator::Stochastic, EstimatorReason::StochasticSooner};
+  }
+
+  /// For a still view: the ensembles the stochastic estimator is predicted to need from the c
+  /// of earlier views at this size (0: none known), so the first full-size frame renders them.
+  int stillHint(const AdaptiveFrameRequest& r, Method method, IpbrEstimator estimator) const {
+    if (settings.refinement.targetRmse <= 0.0) return 0;
+    const std::optional<int> n = costModel.ensemblesToTarget(method, r.render.base.width, r.render.base.height,
+                                                             qualityTarget(), settings.refinement.maxEnsembles, estimator);
+    return n && *n > 1 ? *n : 0;
   }
 
   /// The seconds the cost model measures with (AdaptiveRendererSettings::workClock).
@@ -193,12 +268,12 @@ struct AdaptiveRenderer::Impl {
 
   /// One frame's ensembles and their time into the cost model, with the refinement's error
   /// estimate where it has one (an RMSE target).
-  void recordCost(const AdaptiveFrameRequest& r, Method method, int ensembles, double seconds,
+  void recordCost(const AdaptiveFrameRequest& r, Method method, IpbrEstimator estimator, int ensembles, double seconds,
                   const ProgressiveRefinement& refinement) {
     const int width = r.render.base.width, height = r.render.base.height;
-    costModel.recordFrame(method, width, height, ensembles, std::max(0.0, seconds));
+    costModel.recordFrame(method, width, height, ensembles, std::max(0.0, seconds), estimator);
     if (const std::optional<double> rmse = refinement.estimatedRmse())
-      costModel.recordRmse(method, width, height, *rmse, refinement.accumulated());
+      costModel.recordRmse(method, width, height, *rmse, refinement.accumulated(), estimator);
   }
 
   /// The policy's decision for this frame, and one step of a pending switch: a chunk of the
@@ -252,14 +327,34 @@ struct AdaptiveRenderer::Impl {
               AdaptiveFrameStats& s) {
     try {
       if (method == Method::Opbr) prepareOpbr(r, view, passStats, s.fallback, policy.pending() == Method::Ipbr);
+      const std::uint64_t revisionBefore = revision;
       trackRevision(r);
       refreshMeshes(r);
+      // The camera (and step, and scene) of the frame before: the view is still, whatever size
+      // this frame is (the server's moving frames are reduced, the still ones full size).
+      const bool still = lastSeen && sameCamera(lastSeen->camera, r.camera) && lastSeen->step == r.step &&
+                         lastSeen->revision == revision;
+      lastSeen = Seen{r.camera, r.step, revision};
+      const EstimatorChoice estimator = chooseEstimator(r, method, still);
+      s.estimator = estimator;
+      // What was measured before a scene change or a switch (caches, warm-up) does not carry over.
+      if (revision != revisionBefore) {
+        costModel.markChange(Method::Ipbr, IpbrEstimator::Stochastic);
+        costModel.markChange(Method::Ipbr, IpbrEstimator::Expected);
+        costModel.markChange(Method::Opbr);
+      } else if (lastMethod && lastMethod != method) {
+        costModel.markChange(method, estimator.estimator);
+      }
       ProgressiveRefinement& refinement = refinementFor(method, r.render.ensembles);
       const RefinementView refinementView{r.camera, r.render.base.width, r.render.base.height, r.step, method,
                                           revision};
-      // A method change, or a failed frame before, starts the other method's accumulation afresh.
+      // A method change, or a failed frame before, starts the other method's accumulation
+      // afresh; so does another estimator (their noise differs: one error estimate each).
       if (lastMethod != method || !lastImage) refinement.restart();
-      const RefinementStep plan = refinement.plan(refinementView);
+      if (method == Method::Ipbr && lastEstimator != estimator.estimator) refinement.restart();
+      const bool exact = method == Method::Ipbr && estimator.estimator == IpbrEstimator::Expected && surfacesExact(r.meshes);
+      const RefinementStep plan =
+          refinement.plan(refinementView, still && !exact ? stillHint(r, method, estimator.estimator) : 0, exact);
       s.method = method;
       if (plan.ensembles == 0 && lastImage) {
         s.unchanged = true;
@@ -267,7 +362,10 @@ struct AdaptiveRenderer::Impl {
         s.refined = true;
         return;
       }
-      accumulate(r, method, refinement, plan, passStats, s);
+      AdaptiveFrameRequest drawn = r;
+      drawn.render.estimator = estimator.estimator;
+      accumulate(drawn, method, refinement, plan, passStats, s);
+      if (method == Method::Ipbr) lastEstimator = estimator.estimator;
     } catch (const GpuBudgetExceeded& e) {
       forgetAccumulation();
       s.fallback = std::string("frame refused by the budget, previous image returned: ") + e.what();
@@ -284,6 +382,7 @@ struct AdaptiveRenderer::Impl {
     ipbrRefinement.restart();
     if (opbrRefinement) opbrRefinement->restart();
     lastMethod.reset();
+    lastEstimator.reset();
   }
 
   /// A TF or field edit of the layers counts as a scene change, as a new sceneRevision does.
@@ -324,7 +423,7 @@ struct AdaptiveRenderer::Impl {
     lastImage = std::move(refined);
     lastMethod = method;
     reportQuality(r, method, plan, previous, *lastImage, refinement);
-    recordCost(r, method, plan.ensembles, worked, refinement);
+    recordCost(r, method, r.render.estimator, plan.ensembles, worked, refinement);
     s.ensemblesThisFrame = plan.ensembles;
     if (method == Method::Opbr) s.particles = passStats.particles;
     s.ensembles = backend->accumulatedEnsembles();
@@ -333,17 +432,19 @@ struct AdaptiveRenderer::Impl {
   }
 
   /// Feeds the refinement's error estimate, without which an RMSE (PSNR) target never ends a
-  /// refinement. I-PBR's expected estimator without meshes has no variance: every ensemble is
-  /// the same image. Otherwise the change this frame's ensembles made to the refined image
+  /// refinement. I-PBR's expected estimator without meshes, or with opaque ones only, has no
+  /// variance: every ensemble is the same image, which is final whatever the target (an
+  /// ensemble count too). Otherwise the change this frame's ensembles made to the refined image
   /// estimates the per-ensemble variance (ProgressiveRefinement's comment derives it).
   static void reportQuality(const AdaptiveFrameRequest& r, Method method, const RefinementStep& plan,
                             const std::optional<Image>& previous, const Image& current,
                             ProgressiveRefinement& refinement) {
-    if (!refinement.usesErrorEstimate()) return; // a full-image pass per frame, only for an RMSE target
-    if (method == Method::Ipbr && r.render.estimator == IpbrEstimator::Expected && r.meshes.empty()) {
-      refinement.reportVariance(0.0);
+    if (method == Method::Ipbr && r.render.estimator == IpbrEstimator::Expected && surfacesExact(r.meshes)) {
+      refinement.reportExact();
+      if (refinement.usesErrorEstimate()) refinement.reportVariance(0.0);
       return;
     }
+    if (!refinement.usesErrorEstimate()) return; // a full-image pass per frame, only for an RMSE target
     if (plan.restart || !previous || previous->rgba.size() != current.rgba.size() || current.rgba.empty()) return;
     double sum = 0.0;
     for (std::size_t i = 0; i < current.rgba.size(); ++i) {
@@ -458,6 +559,18 @@ struct AdaptiveRenderer::Impl {
     return *opbrRefinement;
   }
 };
+
+const char* estimatorReasonName(EstimatorReason reason) {
+  switch (reason) {
+  case EstimatorReason::Requested: return "requested";
+  case EstimatorReason::Moving: return "moving";
+  case EstimatorReason::SurfacesNotExact: return "surfaces_not_exact";
+  case EstimatorReason::ExpectedNotMeasured: return "expected_not_measured";
+  case EstimatorReason::ExpectedSooner: return "expected_sooner";
+  case EstimatorReason::StochasticSooner: return "stochastic_sooner";
+  }
+  return "unknown";
+}
 
 AdaptiveRenderer::AdaptiveRenderer(std::unique_ptr<ProgressiveBackend> backend, BrickCache& bricks,
                                    const AdaptiveRendererSettings& settings) {

@@ -47,6 +47,7 @@ std::optional<double> ProgressiveRefinement::estimatedRmse() const {
 
 bool ProgressiveRefinement::done() const {
   if (!view_) return false;
+  if (exact_ && accumulated_ >= 1) return true;
   if (accumulated_ >= settings_.maxEnsembles) return true;
   if (settings_.targetEnsembles > 0 && accumulated_ >= settings_.targetEnsembles) return true;
   if (settings_.targetRmse > 0.0) {
@@ -56,15 +57,24 @@ bool ProgressiveRefinement::done() const {
   return false;
 }
 
-RefinementStep ProgressiveRefinement::plan(const RefinementView& view) {
+RefinementStep ProgressiveRefinement::plan(const RefinementView& view, int stillHint, bool exact) {
+  APBR_CHECK(stillHint >= 0, "a still hint is a count of ensembles");
   RefinementStep step;
+  int wanted = 0; // the ensembles a frame takes where an estimate or the hint says so
   if (!view_ || !(*view_ == view)) {
     view_ = view;
     accumulated_ = 0;
     varianceSum_ = 0.0;
     varianceCount_ = 0;
+    exact_ = false;
     ramp_ = settings_.movingEnsembles;
     step.restart = true;
+    // The frame after this one adds the ramp's first step, and measures the view's own error.
+    if (stillHint > 0) wanted = std::max(settings_.movingEnsembles, stillHint - 2 * settings_.movingEnsembles);
+    if (exact) {
+      exact_ = true;
+      wanted = 1;
+    }
   } else if (done()) {
     lastEnsembles_ = 0;
     lastWasRestart_ = false;
@@ -73,8 +83,17 @@ RefinementStep ProgressiveRefinement::plan(const RefinementView& view) {
     return step;
   } else {
     ramp_ = std::min(settings_.stillEnsemblesPerFrame, 2 * ramp_);
+    if (settings_.targetRmse > 0.0 && varianceCount_ > 0) {
+      // N >= s^2 / rmse^2 meets the target; the estimate is a mean over every pixel, so it is
+      // close, and one frame more than it says costs more than the few ensembles it may miss.
+      const double variance = std::max(0.0, varianceSum_ / static_cast<double>(varianceCount_));
+      const double need = std::ceil(variance / (settings_.targetRmse * settings_.targetRmse));
+      if (need > accumulated_)
+        wanted = static_cast<int>(std::min<double>(need - accumulated_, RefinementSettings::kMaxEnsemblesPerFrame));
+    }
   }
-  int k = std::min(ramp_, settings_.maxEnsembles - accumulated_);
+  int k = wanted > 0 ? std::min(wanted, RefinementSettings::kMaxEnsemblesPerFrame) : ramp_;
+  k = std::min(k, settings_.maxEnsembles - accumulated_);
   if (settings_.targetEnsembles > 0) k = std::min(k, settings_.targetEnsembles - accumulated_);
   APBR_CHECK(k >= 1, "a frame that is not done adds ensembles"); // targets and bounds are >= 1 past done()
   accumulated_ += k;
@@ -93,6 +112,11 @@ void ProgressiveRefinement::reportDifference(double meanSquaredDifference) {
   const double n = accumulated_, k = lastEnsembles_;
   varianceSum_ += meanSquaredDifference * n * (n - k) / k;
   ++varianceCount_;
+}
+
+void ProgressiveRefinement::reportExact() {
+  APBR_CHECK(view_.has_value(), "an exact image needs a planned frame");
+  exact_ = true;
 }
 
 void ProgressiveRefinement::reportVariance(double meanPixelVariance) {

@@ -34,6 +34,7 @@ PredictedTimes times(double opbr, double ipbr) { return PredictedTimes{opbr, ipb
 TEST(MethodCostModel, PredictsNothingBeforeItsMinimumFrames) {
   CostModelSettings settings;
   settings.minFrames = 3;
+  settings.warmupFrames = 0; // MethodCostModel.WarmUpFramesAreNotAveraged
   MethodCostModel model(settings);
   const QualityTarget target{8, 0.0, 4096};
   model.recordFrame(Method::Ipbr, 64, 64, 2, 0.02);
@@ -68,7 +69,11 @@ TEST(MethodCostModel, TheExpectedEstimatorReachesAnRmseTargetInOneEnsemble) {
 }
 
 TEST(MethodCostModel, AnEnsembleTargetBeyondLrIsOutOfOpbrsReach) {
-  MethodCostModel model;
+  // The server's defaults (Lr 2, target 256) are this case: O-PBR stops at Lr sets, short of
+  // the target, so it has no time to the target and the paper's rule decides.
+  CostModelSettings settings;
+  settings.warmupFrames = 0;
+  MethodCostModel model(settings);
   for (int i = 0; i < 3; ++i) model.recordFrame(Method::Opbr, 8, 8, 2, 0.002);
   EXPECT_FALSE(model.predictSeconds(Method::Opbr, 8, 8, QualityTarget{256, 0.0, 4096}, 16));
   EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, QualityTarget{16, 0.0, 4096}, 16), 16 * 0.001);
@@ -77,6 +82,7 @@ TEST(MethodCostModel, AnEnsembleTargetBeyondLrIsOutOfOpbrsReach) {
 TEST(MethodCostModel, RememberedSizesAreBounded) {
   CostModelSettings settings;
   settings.minFrames = 1;
+  settings.warmupFrames = 0;
   settings.sizeLimit = 2;
   MethodCostModel model(settings);
   model.recordFrame(Method::Ipbr, 1, 1, 1, 1.0);
@@ -88,12 +94,79 @@ TEST(MethodCostModel, RememberedSizesAreBounded) {
   EXPECT_TRUE(model.secondsPerEnsemble(Method::Ipbr, 3, 3));
 }
 
+TEST(MethodCostModel, WarmUpFramesAreNotAveraged) {
+  CostModelSettings settings;
+  settings.minFrames = 2;
+  settings.warmupFrames = 1;
+  MethodCostModel model(settings);
+  const QualityTarget target{8, 0.0, 4096};
+  model.recordFrame(Method::Opbr, 8, 8, 2, 2.0); // the first: the particle sets were made
+  model.recordFrame(Method::Opbr, 8, 8, 2, 0.02);
+  EXPECT_FALSE(model.predictSeconds(Method::Opbr, 8, 8, target, 16)) << "one measured frame of the two needed";
+  model.recordFrame(Method::Opbr, 8, 8, 2, 0.02);
+  ASSERT_TRUE(model.predictSeconds(Method::Opbr, 8, 8, target, 16));
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 8 * 0.01) << "the warm-up frame left out";
+  // A switch back to it (or a scene change) warms up again: the next frame is skipped too.
+  model.markChange(Method::Opbr);
+  model.recordFrame(Method::Opbr, 8, 8, 2, 2.0);
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 8 * 0.01);
+  model.recordFrame(Method::Opbr, 8, 8, 2, 0.04);
+  EXPECT_GT(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 8 * 0.01) << "measured again after the warm-up";
+  model.markChange(Method::Ipbr); // another method's change does not touch it
+  model.recordFrame(Method::Opbr, 8, 8, 2, 0.04);
+  EXPECT_GT(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 8 * 0.0125);
+}
+
+TEST(MethodCostModel, AnEstimateNotMeasuredForStaleFramesGoesBackToUnknown) {
+  CostModelSettings settings;
+  settings.minFrames = 1;
+  settings.warmupFrames = 0;
+  settings.staleFrames = 4;
+  MethodCostModel model(settings);
+  const QualityTarget target{8, 0.0, 4096};
+  model.recordFrame(Method::Opbr, 8, 8, 8, 0.08);
+  for (int i = 0; i < 3; ++i) model.recordFrame(Method::Ipbr, 8, 8, 8, 0.8);
+  for (int i = 0; i < 10; ++i) model.recordFrame(Method::Ipbr, 4, 4, 8, 0.8); // another size: no ageing here
+  EXPECT_TRUE(model.predictSeconds(Method::Opbr, 8, 8, target, 16)) << "3 frames of the other method: still known";
+  model.recordFrame(Method::Ipbr, 8, 8, 8, 0.8);
+  EXPECT_FALSE(model.predictSeconds(Method::Opbr, 8, 8, target, 16))
+      << "4 frames of I-PBR without one of O-PBR: back to the prior, the paper's rule decides";
+  EXPECT_TRUE(model.predictSeconds(Method::Ipbr, 8, 8, target, 4096)) << "the method in use stays measured";
+  model.recordFrame(Method::Opbr, 8, 8, 8, 0.16);
+  ASSERT_TRUE(model.predictSeconds(Method::Opbr, 8, 8, target, 16));
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 0.16) << "measured afresh, not averaged with the old";
+}
+
+TEST(MethodCostModel, TheTwoIpbrEstimatorsAreMeasuredApart) {
+  CostModelSettings settings;
+  settings.minFrames = 1;
+  settings.warmupFrames = 0;
+  MethodCostModel model(settings);
+  const QualityTarget target{0, 0.01, 4096};
+  model.recordFrame(Method::Ipbr, 8, 8, 4, 0.04, IpbrEstimator::Stochastic);
+  model.recordRmse(Method::Ipbr, 8, 8, 0.05, 4, IpbrEstimator::Stochastic);
+  model.recordFrame(Method::Ipbr, 8, 8, 1, 0.5, IpbrEstimator::Expected);
+  model.recordRmse(Method::Ipbr, 8, 8, 0.0, 1, IpbrEstimator::Expected);
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Ipbr, 8, 8, target, 4096, IpbrEstimator::Stochastic), 100 * 0.01);
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Ipbr, 8, 8, target, 4096, IpbrEstimator::Expected), 0.5);
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Ipbr, 8, 8, target, 4096), 100 * 0.01) << "stochastic by default";
+  EXPECT_TRUE(model.secondsPerEnsemble(Method::Opbr, 8, 8, IpbrEstimator::Expected) ==
+              model.secondsPerEnsemble(Method::Opbr, 8, 8))
+      << "O-PBR has no estimator";
+}
+
 TEST(MethodCostModel, BadSettingsAreRequestErrors) {
   CostModelSettings s;
   s.minFrames = 0;
   EXPECT_THROW(MethodCostModel{s}, RequestError);
   s = {};
   s.weight = 0.0;
+  EXPECT_THROW(MethodCostModel{s}, RequestError);
+  s = {};
+  s.warmupFrames = -1;
+  EXPECT_THROW(MethodCostModel{s}, RequestError);
+  s = {};
+  s.staleFrames = 0;
   EXPECT_THROW(MethodCostModel{s}, RequestError);
   SwitchPolicySettings p;
   p.costMargin = 1.0;
@@ -192,8 +265,9 @@ namespace {
 /// stream in over the first `streamingFrames` switch steps, and which holds nothing.
 class TimedBackend final : public ProgressiveBackend {
 public:
-  TimedBackend(double& clock, double opbrSeconds, double ipbrSeconds, std::int64_t streamingFrames)
-      : clock_(clock), opbr_(opbrSeconds), ipbr_(ipbrSeconds), streaming_(streamingFrames) {}
+  TimedBackend(double& clock, double opbrSeconds, double ipbrSeconds, std::int64_t streamingFrames,
+               double expectedSeconds)
+      : clock_(clock), opbr_(opbrSeconds), ipbr_(ipbrSeconds), expected_(expectedSeconds), streaming_(streamingFrames) {}
   Backend backend() const override { return Backend::Cpu; }
   GpuMemoryAccount& account() override { return account_; }
   std::int64_t deviceFreeBytes() const override { return -1; }
@@ -217,7 +291,9 @@ public:
   void accumulate(const EnsembleBatch& batch) override {
     if (batch.restart) count_ = 0;
     count_ += batch.count;
-    clock_ += batch.count * (batch.method == Method::Opbr ? opbr_ : ipbr_);
+    const bool expected = batch.settings.estimator == IpbrEstimator::Expected;
+    clock_ += batch.count * (batch.method == Method::Opbr ? opbr_ : expected ? expected_ : ipbr_);
+    estimators_.push_back(batch.method == Method::Ipbr ? std::optional(batch.settings.estimator) : std::nullopt);
     width_ = batch.settings.base.width;
     height_ = batch.settings.base.height;
   }
@@ -226,8 +302,13 @@ public:
 
 private:
   double& clock_;
-  double opbr_, ipbr_;
+  double opbr_, ipbr_, expected_;
   std::int64_t streaming_;
+
+public:
+  std::vector<std::optional<IpbrEstimator>> estimators_; // per accumulate: I-PBR's estimator
+
+private:
   GpuMemoryAccount account_{"timed", std::int64_t{1} << 30};
   int count_ = 0, width_ = 1, height_ = 1;
 };
@@ -235,7 +316,7 @@ private:
 struct TimedSession {
   static constexpr int kEnsembles = 8; // the count target, and Lr: both methods can reach it
 
-  TimedSession(double opbrSeconds, double ipbrSeconds) {
+  TimedSession(double opbrSeconds, double ipbrSeconds, double expectedSeconds = -1.0) {
     DatasetInfo info;
     info.name = "timed";
     info.grid.dims = {16, 16, 16};
@@ -250,8 +331,10 @@ struct TimedSession {
     settings.refinement.targetEnsembles = kEnsembles;
     settings.refinement.movingEnsembles = 2;
     settings.workClock = [this] { return clock; };
-    renderer = std::make_unique<AdaptiveRenderer>(std::make_unique<TimedBackend>(clock, opbrSeconds, ipbrSeconds, 4),
-                                                  *cache, settings);
+    auto timed = std::make_unique<TimedBackend>(clock, opbrSeconds, ipbrSeconds, 4,
+                                                expectedSeconds < 0.0 ? ipbrSeconds : expectedSeconds);
+    backend = timed.get();
+    renderer = std::make_unique<AdaptiveRenderer>(std::move(timed), *cache, settings);
     request.layers.push_back({0, TransferFunction({{0.0, {1.0, 1.0, 1.0}}}, {{0.0, 0.2}}, 1.0)});
     request.render.base.width = request.render.base.height = 16;
     request.render.ensembles = kEnsembles;
@@ -262,12 +345,17 @@ struct TimedSession {
   /// One moving frame (the camera nudged, so every frame restarts and is measured) at `now`.
   AdaptiveFrameStats frame(double now) {
     request.camera.eye.x += 0.01;
+    return stillFrame(now);
+  }
+  /// A frame of the same camera as the one before: the view is still.
+  AdaptiveFrameStats stillFrame(double now) {
     AdaptiveFrameStats stats;
     renderer->frame(request, now, &stats);
     return stats;
   }
 
   double clock = 0.0;
+  TimedBackend* backend = nullptr;
   std::unique_ptr<MemoryDataset> data;
   std::unique_ptr<BrickCache> cache;
   std::unique_ptr<AdaptiveRenderer> renderer;
@@ -320,4 +408,120 @@ TEST(CostAwareController, AForcedModeIsTheChoiceWhateverTheTimes) {
   for (int i = 0; i < 20; ++i) stats = session.frame(0.1 * i);
   EXPECT_EQ(stats.method, Method::Ipbr);
   EXPECT_EQ(stats.choice.reason, SwitchReason::Forced);
+}
+
+// ----- the still refinement's I-PBR estimator
+
+namespace {
+
+TriangleMesh square(float opacity) {
+  TriangleMesh mesh;
+  mesh.positions = {{0.0f, 0.0f, 8.0f}, {16.0f, 0.0f, 8.0f}, {0.0f, 16.0f, 8.0f}};
+  mesh.triangles = {{0, 1, 2}};
+  mesh.opacity = opacity;
+  return mesh;
+}
+
+/// Moving frames until I-PBR is in use and measured.
+void moveUntilIpbr(TimedSession& session) {
+  for (int i = 0; i < 20; ++i) session.frame(0.1 * i);
+  ASSERT_EQ(session.frame(2.0).method, Method::Ipbr);
+}
+
+} // namespace
+
+TEST(CostAwareEstimator, MovingFramesKeepTheStochasticEstimatorAStillViewTakesTheExactExpectedOne) {
+  TimedSession session(0.010, 0.001, 0.002);
+  moveUntilIpbr(session);
+  const AdaptiveFrameStats moving = session.frame(2.1);
+  EXPECT_EQ(moving.estimator.estimator, IpbrEstimator::Stochastic);
+  EXPECT_EQ(moving.estimator.reason, EstimatorReason::Moving);
+  EXPECT_FALSE(moving.refined);
+  // The camera held: the expected estimator, not measured yet, and its one ensemble is final
+  // although the target counts 8 ensembles (every ensemble would be the same image).
+  const AdaptiveFrameStats still = session.stillFrame(2.2);
+  EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Expected);
+  EXPECT_EQ(still.estimator.reason, EstimatorReason::ExpectedNotMeasured);
+  EXPECT_EQ(still.ensemblesThisFrame, 1);
+  EXPECT_TRUE(still.refined);
+  EXPECT_EQ(session.backend->estimators_.back(), IpbrEstimator::Expected);
+  EXPECT_TRUE(session.stillFrame(2.3).unchanged) << "refined: nothing more to render";
+}
+
+TEST(CostAwareEstimator, TheMeasuredTimesDecideBetweenTheEstimators) {
+  // Stochastic 1 ms an ensemble (8 to the target: 8 ms); the expected frame 2 ms: it is sooner.
+  {
+    TimedSession session(0.010, 0.001, 0.002);
+    moveUntilIpbr(session);
+    AdaptiveFrameStats still;
+    for (int view = 0; view < 6; ++view) {
+      session.frame(3.0 + view);
+      still = session.stillFrame(3.5 + view);
+    }
+    EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Expected);
+    EXPECT_EQ(still.estimator.reason, EstimatorReason::ExpectedSooner);
+    ASSERT_TRUE(still.choice.predicted.ipbr);
+    EXPECT_NEAR(*still.choice.predicted.ipbr, 0.002, 1e-12) << "I-PBR's time is its still estimator's";
+  }
+  // The expected frame 50 ms: once measured, the stochastic estimator's 8 ms win.
+  {
+    TimedSession session(0.010, 0.001, 0.050);
+    moveUntilIpbr(session);
+    AdaptiveFrameStats still;
+    for (int view = 0; view < 6; ++view) {
+      session.frame(3.0 + view);
+      still = session.stillFrame(3.5 + view);
+    }
+    EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Stochastic);
+    EXPECT_EQ(still.estimator.reason, EstimatorReason::StochasticSooner);
+    ASSERT_TRUE(still.choice.predicted.ipbr);
+    EXPECT_NEAR(*still.choice.predicted.ipbr, TimedSession::kEnsembles * 0.001, 1e-12);
+  }
+}
+
+TEST(CostAwareEstimator, SemiTransparentSurfacesKeepTheStochasticEstimatorOpaqueOnesAllowTheExpectedOne) {
+  {
+    TimedSession session(0.010, 0.001, 0.002);
+    session.request.meshes = {square(1.0f), square(0.4f)};
+    moveUntilIpbr(session);
+    session.frame(2.1);
+    const AdaptiveFrameStats still = session.stillFrame(2.2);
+    EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Stochastic);
+    EXPECT_EQ(still.estimator.reason, EstimatorReason::SurfacesNotExact);
+    EXPECT_FALSE(still.refined) << "the stochastic refinement goes on to its 8 ensembles";
+  }
+  {
+    TimedSession session(0.010, 0.001, 0.002);
+    session.request.meshes = {square(1.0f)};
+    moveUntilIpbr(session);
+    session.frame(2.1);
+    const AdaptiveFrameStats still = session.stillFrame(2.2);
+    EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Expected);
+    EXPECT_TRUE(still.refined) << "opaque surfaces are drawn the same in every ensemble: exact";
+  }
+}
+
+TEST(CostAwareEstimator, AForcedModeOrAnAskedEstimatorIsKept) {
+  TimedSession session(0.010, 0.001, 0.002);
+  session.request.mode = ModeRequest::Ipbr;
+  for (int i = 0; i < 5; ++i) session.frame(0.1 * i);
+  AdaptiveFrameStats still = session.stillFrame(1.0);
+  EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Stochastic);
+  EXPECT_EQ(still.estimator.reason, EstimatorReason::Requested);
+  session.request.mode = ModeRequest::Auto;
+  session.request.render.estimator = IpbrEstimator::Expected;
+  still = session.stillFrame(1.1);
+  EXPECT_EQ(still.estimator.estimator, IpbrEstimator::Expected);
+  EXPECT_EQ(still.estimator.reason, EstimatorReason::Requested);
+}
+
+TEST(CostAwareController, WithTheServersDefaultsOpbrHasNoPredictionAndThePapersRuleDecides) {
+  // Lr 2 and a target of 256 ensembles: O-PBR stops at 2 sets, short of the target.
+  TimedSession session(0.001, 0.010);
+  session.request.render.ensembles = 2;
+  AdaptiveFrameStats stats;
+  for (int i = 0; i < 40; ++i) stats = session.frame(0.1 * i);
+  EXPECT_FALSE(stats.choice.predicted.opbr);
+  EXPECT_EQ(stats.method, Method::Ipbr) << "although its ensembles cost 10x O-PBR's sets";
+  EXPECT_EQ(stats.choice.reason, SwitchReason::Fits);
 }

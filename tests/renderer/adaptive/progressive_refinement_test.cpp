@@ -112,8 +112,52 @@ TEST(ProgressiveRefinement, AKnownVarianceStopsAtTheTargetRmse) {
     step = refinement.plan(viewAt(0));
     refinement.reportVariance(0.04);
   } while (!step.done);
-  EXPECT_EQ(refinement.accumulated(), 110) << "2, 6, 14, 30, 46, 62, 78, 94, 110: the first at or past 100";
-  EXPECT_NEAR(*refinement.estimatedRmse(), 0.2 / std::sqrt(110.0), 1e-15);
+  EXPECT_EQ(refinement.accumulated(), 100) << "2, then the 98 the known variance says the target needs";
+  EXPECT_NEAR(*refinement.estimatedRmse(), 0.2 / std::sqrt(100.0), 1e-15);
+}
+
+TEST(ProgressiveRefinement, WithoutAnRmseTargetTheRampDoubles) {
+  ProgressiveRefinement refinement(rampTo(110));
+  std::vector<int> added;
+  RefinementStep step;
+  do {
+    step = refinement.plan(viewAt(0));
+    added.push_back(step.ensembles);
+  } while (!step.done);
+  EXPECT_EQ(added, (std::vector<int>{2, 4, 8, 16, 16, 16, 16, 16, 16}));
+}
+
+TEST(ProgressiveRefinement, AStillHintRendersThePredictedEnsemblesAtTheRestart) {
+  RefinementSettings s = rampTo(0);
+  s.targetRmse = 0.02; // variance 0.04: N >= 100
+  ProgressiveRefinement refinement(s);
+  RefinementStep step = refinement.plan(viewAt(0), 100);
+  EXPECT_TRUE(step.restart);
+  EXPECT_EQ(step.ensembles, 96) << "all the hint's but the next frame's 4, which measure this view's error";
+  refinement.reportVariance(0.04);
+  step = refinement.plan(viewAt(0), 100);
+  EXPECT_EQ(step.ensembles, 4);
+  EXPECT_TRUE(step.done);
+  // A hint short of what the view needs: its own estimate adds the rest in one more frame.
+  ProgressiveRefinement shortHint(s);
+  shortHint.plan(viewAt(0), 40);
+  shortHint.reportVariance(0.04);
+  step = shortHint.plan(viewAt(0), 40);
+  EXPECT_EQ(step.ensembles, 100 - 36) << "the estimate's 100 less the 36 accumulated";
+  EXPECT_TRUE(step.done);
+}
+
+TEST(ProgressiveRefinement, AnExactImageIsFinalWhateverTheTarget) {
+  ProgressiveRefinement refinement(rampTo(256));
+  RefinementStep step = refinement.plan(viewAt(0));
+  EXPECT_FALSE(step.done);
+  refinement.reportExact();
+  EXPECT_TRUE(refinement.done());
+  EXPECT_TRUE(refinement.plan(viewAt(0)).done);
+  EXPECT_EQ(refinement.accumulated(), 2);
+  step = refinement.plan(viewAt(1)); // another view: no longer exact until reported again
+  EXPECT_TRUE(step.restart);
+  EXPECT_FALSE(refinement.done());
 }
 
 // Simulated ensembles: every pixel of every ensemble is the true image plus independent noise

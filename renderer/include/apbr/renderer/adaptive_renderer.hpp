@@ -103,8 +103,25 @@ struct AdaptiveFrameRequest {
   std::function<bool()> cancelled;
 };
 
+/// Why a frame's I-PBR estimator is the one it is (AdaptiveRenderer's chooseEstimator).
+enum class EstimatorReason : std::uint8_t {
+  Requested,           // the request's: a forced mode, the expected one asked for, or O-PBR
+  Moving,              // the view changes: the request's stochastic one, the quickest noisy image
+  SurfacesNotExact,    // semi-transparent surfaces: the expected one is not exact there
+  ExpectedNotMeasured, // a still view: the expected one, not measured yet at this size
+  ExpectedSooner,      // a still view: the expected one is predicted to reach the target sooner
+  StochasticSooner,    // a still view: the stochastic one is predicted to reach the target sooner
+};
+const char* estimatorReasonName(EstimatorReason reason);
+
+struct EstimatorChoice {
+  IpbrEstimator estimator = IpbrEstimator::Stochastic;
+  EstimatorReason reason = EstimatorReason::Requested;
+};
+
 struct AdaptiveFrameStats {
   Method method = Method::Opbr;        // what rendered this frame's image
+  EstimatorChoice estimator;           // I-PBR's estimator for this frame, and why
   Backend backend = Backend::Gl;       // the back end the controller drives (Gl or Cpu)
   bool unchanged = false;              // refinement done and nothing changed: no work, same image
   bool cancelled = false;              // request.cancelled stopped the frame: no image came back

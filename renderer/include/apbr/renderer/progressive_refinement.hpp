@@ -58,12 +58,26 @@ public:
   explicit ProgressiveRefinement(const RefinementSettings& settings = {});
 
   /// Once per frame. The ensembles returned count as accumulated (the caller renders them).
-  RefinementStep plan(const RefinementView& view);
+  ///
+  /// With an RMSE target and an error estimate of this view, a frame adds what the estimate says
+  /// the target still needs (ceil(s^2 / rmse^2) - N, up to kMaxEnsemblesPerFrame), not the next
+  /// step of the doubling ramp: each frame has a fixed cost (rays, surfaces, the read-back), so
+  /// fewer, larger frames reach the target sooner. `stillHint` (> 0: the caller knows the view
+  /// is still, e.g. the camera is that of the frame before) is the ensembles predicted from
+  /// earlier views (the cost model's c): a restart then renders all of them but the ramp's first
+  /// step, and the frame after it (that first step) measures this view's own error. `exact`:
+  /// the caller knows the estimator has no variance in this view (reportExact): a restart then
+  /// renders one ensemble, which is final.
+  RefinementStep plan(const RefinementView& view, int stillHint = 0, bool exact = false);
   /// After rendering a frame that was not a restart: the mean, over pixels and channels, of the
   /// squared difference between this frame's refined image and the previous one.
   void reportDifference(double meanSquaredDifference);
   /// Or, where the accumulator keeps squares: the mean over pixels of one ensemble's variance.
   void reportVariance(double meanPixelVariance);
+  /// The estimator has no variance in this view (I-PBR's expected estimator with no surface
+  /// drawn stochastically): every ensemble is the same image, so the one rendered is final
+  /// whatever the targets, until the view restarts.
+  void reportExact();
   /// Forces a restart at the next plan() (a failed frame, a fallback the view does not show).
   void restart() { view_.reset(); }
 
@@ -81,6 +95,7 @@ private:
   int ramp_ = 0;                // ensembles per still frame before the target clips them
   int lastEnsembles_ = 0;       // added by the last plan()
   bool lastWasRestart_ = false;
+  bool exact_ = false;          // reportExact since the restart
   double varianceSum_ = 0.0;    // of the per-ensemble variance estimates since the restart
   std::int64_t varianceCount_ = 0;
 };

@@ -250,8 +250,9 @@ TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
       ASSERT_FALSE(stats.unchanged) << "not before the target";
       ASSERT_LT(++frames, 20);
     } while (!stats.refined);
-    // Target 8 for I-PBR; O-PBR refines up to its Lr sets.
-    EXPECT_EQ(stats.ensembles, mode == ModeRequest::Ipbr ? 8 : 4);
+    // I-PBR's expected estimator without meshes is exact: its first ensemble is final, although
+    // the target counts 8 (ProgressiveRefinement::reportExact); O-PBR refines up to its Lr sets.
+    EXPECT_EQ(stats.ensembles, mode == ModeRequest::Ipbr ? 1 : 4);
     for (int again = 0; again < 3; ++again) {
       const Image same = renderer.frame(r, now += 0.1, &stats);
       EXPECT_TRUE(stats.unchanged);

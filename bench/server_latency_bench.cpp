@@ -118,7 +118,7 @@ struct SizeResult {
   std::vector<double> latencyMs;
   std::vector<Frame> moving, still;
   std::vector<double> stillSeconds; // camera to the still frame
-  double cpuSeconds = 0.0;           // of the whole process (server and client) over the moves
+  double cpuSeconds = 0.0;          // of the whole process (server and client) over the moves
 };
 
 /// User + system CPU seconds of this process so far (every thread: the server's and the client's).
@@ -207,8 +207,7 @@ int main(int argc, char** argv) {
       client.send(R"({"type":"open","dataset":")" + dataset + R"("})");
       const auto opened = client.text("opened");
       client.send(R"({"type":"render","mode":")" + mode + R"(","codec":")" + codec + R"(","estimator":")" + estimator +
-                  R"(","resolution_scale_moving":)" +
-                  std::to_string(scale) + R"(,"target_quality":)" +
+                  R"(","resolution_scale_moving":)" + std::to_string(scale) + R"(,"target_quality":)" +
                   (targetPsnr > 0.0 ? R"({"psnr_db":)" + std::to_string(targetPsnr) + "}"
                                     : R"({"ensembles":)" + std::to_string(targetEnsembles) + "}") +
                   "}");
@@ -247,11 +246,12 @@ int main(int argc, char** argv) {
             result.stillSeconds.push_back(std::chrono::duration<double>(Clock::now() - sent).count());
             if (each) {
               const auto& first = result.moving.back().header;
-              std::fprintf(stderr,
-                           "move %d: first frame %.1f ms (render %.1f, encode %.2f), still %.2f s after %d frames, %lld "
-                           "ensembles, last render %.1f ms\n",
-                           m, result.latencyMs.back(), first.renderMs, first.encodeMs, result.stillSeconds.back(), frames,
-                           (long long)f.header.ensembles, f.header.renderMs);
+              std::fprintf(
+                  stderr,
+                  "move %d: first frame %.1f ms (render %.1f, encode %.2f), still %.2f s after %d frames, %lld "
+                  "ensembles, last render %.1f ms\n",
+                  m, result.latencyMs.back(), first.renderMs, first.encodeMs, result.stillSeconds.back(), frames,
+                  (long long)f.header.ensembles, f.header.renderMs);
             }
             break;
           }
@@ -264,7 +264,8 @@ int main(int argc, char** argv) {
         "\nOne session, loopback, back end %s (gpu %s), mode %s, estimator %s, codec %s, moving scale %.2f, still "
         "target %s, %d moves.\n\n",
         backend.c_str(), gpu.c_str(), mode.c_str(), estimator.c_str(), codec.c_str(), scale,
-        (targetPsnr > 0.0 ? std::to_string(targetPsnr) + " dB" : std::to_string(targetEnsembles) + " ensembles").c_str(),
+        (targetPsnr > 0.0 ? std::to_string(targetPsnr) + " dB" : std::to_string(targetEnsembles) + " ensembles")
+            .c_str(),
         moves);
     std::printf("| viewport | camera -> first frame p50 ms | p99 ms | camera -> still frame p50 s | CPU s per move |\n"
                 "| --- | ---: | ---: | ---: | ---: |\n");

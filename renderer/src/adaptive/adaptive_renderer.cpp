@@ -206,8 +206,8 @@ struct AdaptiveRenderer::Impl {
     const QualityTarget target = qualityTarget();
     const int width = r.render.base.width, height = r.render.base.height;
     PredictedTimes predicted;
-    const bool autoEstimator = r.mode == ModeRequest::Auto && r.render.estimator == IpbrEstimator::Stochastic &&
-                               surfacesExact(r.meshes);
+    const bool autoEstimator =
+        r.mode == ModeRequest::Auto && r.render.estimator == IpbrEstimator::Stochastic && surfacesExact(r.meshes);
     predicted.ipbr =
         costModel.predictSeconds(Method::Ipbr, width, height, target, refinement.maxEnsembles, r.render.estimator);
     if (autoEstimator) {
@@ -255,8 +255,9 @@ struct AdaptiveRenderer::Impl {
   /// of earlier views at this size (0: none known), so the first full-size frame renders them.
   int stillHint(const AdaptiveFrameRequest& r, Method method, IpbrEstimator estimator) const {
     if (settings.refinement.targetRmse <= 0.0) return 0;
-    const std::optional<int> n = costModel.ensemblesToTarget(method, r.render.base.width, r.render.base.height,
-                                                             qualityTarget(), settings.refinement.maxEnsembles, estimator);
+    const std::optional<int> n =
+        costModel.ensemblesToTarget(method, r.render.base.width, r.render.base.height, qualityTarget(),
+                                    settings.refinement.maxEnsembles, estimator);
     return n && *n > 1 ? *n : 0;
   }
 
@@ -352,7 +353,8 @@ struct AdaptiveRenderer::Impl {
       // afresh; so does another estimator (their noise differs: one error estimate each).
       if (lastMethod != method || !lastImage) refinement.restart();
       if (method == Method::Ipbr && lastEstimator != estimator.estimator) refinement.restart();
-      const bool exact = method == Method::Ipbr && estimator.estimator == IpbrEstimator::Expected && surfacesExact(r.meshes);
+      const bool exact =
+          method == Method::Ipbr && estimator.estimator == IpbrEstimator::Expected && surfacesExact(r.meshes);
       const RefinementStep plan =
           refinement.plan(refinementView, still && !exact ? stillHint(r, method, estimator.estimator) : 0, exact);
       s.method = method;
@@ -562,12 +564,18 @@ struct AdaptiveRenderer::Impl {
 
 const char* estimatorReasonName(EstimatorReason reason) {
   switch (reason) {
-  case EstimatorReason::Requested: return "requested";
-  case EstimatorReason::Moving: return "moving";
-  case EstimatorReason::SurfacesNotExact: return "surfaces_not_exact";
-  case EstimatorReason::ExpectedNotMeasured: return "expected_not_measured";
-  case EstimatorReason::ExpectedSooner: return "expected_sooner";
-  case EstimatorReason::StochasticSooner: return "stochastic_sooner";
+  case EstimatorReason::Requested:
+    return "requested";
+  case EstimatorReason::Moving:
+    return "moving";
+  case EstimatorReason::SurfacesNotExact:
+    return "surfaces_not_exact";
+  case EstimatorReason::ExpectedNotMeasured:
+    return "expected_not_measured";
+  case EstimatorReason::ExpectedSooner:
+    return "expected_sooner";
+  case EstimatorReason::StochasticSooner:
+    return "stochastic_sooner";
   }
   return "unknown";
 }

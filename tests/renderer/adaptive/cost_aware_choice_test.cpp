@@ -134,7 +134,8 @@ TEST(MethodCostModel, AnEstimateNotMeasuredForStaleFramesGoesBackToUnknown) {
   EXPECT_TRUE(model.predictSeconds(Method::Ipbr, 8, 8, target, 4096)) << "the method in use stays measured";
   model.recordFrame(Method::Opbr, 8, 8, 8, 0.16);
   ASSERT_TRUE(model.predictSeconds(Method::Opbr, 8, 8, target, 16));
-  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 0.16) << "measured afresh, not averaged with the old";
+  EXPECT_DOUBLE_EQ(*model.predictSeconds(Method::Opbr, 8, 8, target, 16), 0.16)
+      << "measured afresh, not averaged with the old";
 }
 
 TEST(MethodCostModel, TheTwoIpbrEstimatorsAreMeasuredApart) {
@@ -267,7 +268,8 @@ class TimedBackend final : public ProgressiveBackend {
 public:
   TimedBackend(double& clock, double opbrSeconds, double ipbrSeconds, std::int64_t streamingFrames,
                double expectedSeconds)
-      : clock_(clock), opbr_(opbrSeconds), ipbr_(ipbrSeconds), expected_(expectedSeconds), streaming_(streamingFrames) {}
+      : clock_(clock), opbr_(opbrSeconds), ipbr_(ipbrSeconds), expected_(expectedSeconds), streaming_(streamingFrames) {
+  }
   Backend backend() const override { return Backend::Cpu; }
   GpuMemoryAccount& account() override { return account_; }
   std::int64_t deviceFreeBytes() const override { return -1; }

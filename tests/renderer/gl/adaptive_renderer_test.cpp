@@ -278,6 +278,7 @@ TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestar
   for (ModeRequest mode : {ModeRequest::Ipbr, ModeRequest::Opbr}) {
     AdaptiveFrameRequest r = request(scene, kZoomedIn, mode);
     r.camera.eye.x += mode == ModeRequest::Ipbr ? 2.0 : 3.0; // a new view: the accumulation restarts
+    r.render.estimator = IpbrEstimator::Stochastic; // the expected one is exact: its first ensemble is final
     AdaptiveFrameStats stats;
     Image first;
     for (int frames = 0; stats.method != (mode == ModeRequest::Ipbr ? Method::Ipbr : Method::Opbr) || frames == 0;

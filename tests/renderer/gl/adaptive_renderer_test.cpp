@@ -250,8 +250,9 @@ TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
       ASSERT_FALSE(stats.unchanged) << "not before the target";
       ASSERT_LT(++frames, 20);
     } while (!stats.refined);
-    // Target 8 for I-PBR; O-PBR refines up to its Lr sets.
-    EXPECT_EQ(stats.ensembles, mode == ModeRequest::Ipbr ? 8 : 4);
+    // I-PBR's expected estimator without meshes is exact: its first ensemble is final, although
+    // the target counts 8 (ProgressiveRefinement::reportExact); O-PBR refines up to its Lr sets.
+    EXPECT_EQ(stats.ensembles, mode == ModeRequest::Ipbr ? 1 : 4);
     for (int again = 0; again < 3; ++again) {
       const Image same = renderer.frame(r, now += 0.1, &stats);
       EXPECT_TRUE(stats.unchanged);
@@ -277,6 +278,7 @@ TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestar
   for (ModeRequest mode : {ModeRequest::Ipbr, ModeRequest::Opbr}) {
     AdaptiveFrameRequest r = request(scene, kZoomedIn, mode);
     r.camera.eye.x += mode == ModeRequest::Ipbr ? 2.0 : 3.0; // a new view: the accumulation restarts
+    r.render.estimator = IpbrEstimator::Stochastic; // the expected one is exact: its first ensemble is final
     AdaptiveFrameStats stats;
     Image first;
     for (int frames = 0; stats.method != (mode == ModeRequest::Ipbr ? Method::Ipbr : Method::Opbr) || frames == 0;

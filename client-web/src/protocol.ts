@@ -58,11 +58,13 @@ export interface RendererSwitch { from: Method; to: Method; reason: string; seco
 /** What the APBR rule wants and why (README 6.4 `choice`); a predicted time is null where there is none. */
 export interface MethodChoice { method: Method; reason: string; predicted_seconds: { opbr: number | null; ipbr: number | null }; }
 
-export interface Welcome { type: "welcome"; request_id: RequestId | null; protocol: number; server: string; session: string; budget_bytes: number; limits: Limits; transfer_function_presets: string[]; idle_timeout_s: number; }
+export interface Welcome { type: "welcome"; request_id: RequestId | null; protocol: number; server: string; session: string; budget_bytes: number; limits: Limits; transfer_function_presets: string[]; idle_timeout_s: number; max_image_pixels: number | null; }
 export interface Datasets { type: "datasets"; request_id: RequestId | null; list: DatasetDescription[]; }
 export interface Opened {
   type: "opened"; request_id: RequestId | null; dataset: string; camera: CameraState;
   time: PlaybackState; transfer_functions: TransferFunctionState[]; render: RenderState;
+  /** The most pixels (width x height) a frame may have in this session (README 6.3). */
+  max_image_pixels: number;
 }
 export interface Stats {
   type: "stats"; request_id: RequestId | null; renderer: Method | null; backend: "gl" | "cpu" | null; mode: RenderMode;

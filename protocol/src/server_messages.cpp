@@ -90,7 +90,7 @@ Json writeLimits(const Limits& limits) {
 
 Welcome readWelcome(const Object& object) {
   object.checkKeys({"protocol", "server", "session", "budget_bytes", "limits", "transfer_function_presets",
-                    "idle_timeout_s"},
+                    "idle_timeout_s", "max_image_pixels"},
                    kEnvelope);
   Welcome welcome;
   welcome.protocol = object.at("protocol").integer(1, 2147483647);
@@ -102,6 +102,7 @@ Welcome readWelcome(const Object& object) {
   for (std::size_t i = 0; i < presets.size(); ++i)
     welcome.transferFunctionPresets.push_back(presets.at(i).string(1, kNameLength));
   welcome.idleTimeoutSeconds = object.at("idle_timeout_s").number({0.0, 86400.0, true, false});
+  welcome.maxImagePixels = readNullable<std::int64_t>(object.at("max_image_pixels"), readCount);
   return welcome;
 }
 
@@ -113,6 +114,7 @@ void write(const Welcome& welcome, Json& out) {
   out["limits"] = writeLimits(welcome.limits);
   out["transfer_function_presets"] = welcome.transferFunctionPresets;
   out["idle_timeout_s"] = detail::finiteNumber(welcome.idleTimeoutSeconds, "welcome.idle_timeout_s");
+  out["max_image_pixels"] = welcome.maxImagePixels ? Json(*welcome.maxImagePixels) : Json(nullptr);
 }
 
 // ----- datasets
@@ -238,7 +240,7 @@ void write(const DatasetList& datasets, Json& out) {
 // ----- opened
 
 Opened readOpened(const Object& object) {
-  object.checkKeys({"dataset", "camera", "time", "transfer_functions", "render"}, kEnvelope);
+  object.checkKeys({"dataset", "camera", "time", "transfer_functions", "render", "max_image_pixels"}, kEnvelope);
   Opened opened;
   opened.dataset = object.at("dataset").string(1, kNameLength);
   opened.camera = detail::readCamera(object.at("camera").object(), {}, true);
@@ -247,6 +249,7 @@ Opened readOpened(const Object& object) {
   for (std::size_t i = 0; i < tfs.size(); ++i)
     opened.transferFunctions.push_back(detail::readTransferFunction(tfs.at(i).object(), {}, Limits{}));
   opened.render = detail::readRenderSettings(object.at("render").object());
+  opened.maxImagePixels = readCount(object.at("max_image_pixels"));
   return opened;
 }
 
@@ -268,6 +271,7 @@ void write(const Opened& opened, Json& out) {
   Json render = Json::object();
   detail::writeRender(detail::asUpdate(opened.render), render);
   out["render"] = std::move(render);
+  out["max_image_pixels"] = opened.maxImagePixels;
 }
 
 // ----- stats

@@ -67,6 +67,7 @@ void ServerConfig::validate() const {
   requireRange(levels.count(logLevel) == 1, "log_level must be one of trace, debug, info, warn, err, critical, off");
   requireRange(renderer::parseBackendChoice(backend).has_value(),
                "backend must be one of auto, gpu, cpu (got '" + backend + "')");
+  requireRange(renderWorkers >= 0 && renderWorkers <= 64, "render_workers must be in 0..64 (0: one per session up to 8)");
   requireRange(renderer::parseGpuPreference(gpu).has_value(),
                "gpu must be one of any, hardware, software (got '" + gpu + "')");
 }
@@ -106,6 +107,7 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     } else if (key == "log_level") config.logLevel = text(j, key);
     else if (key == "backend") config.backend = text(j, key);
     else if (key == "gpu") config.gpu = text(j, key);
+    else if (key == "render_workers") config.renderWorkers = number<int>(j, key);
     else if (key == "max_messages_per_second") config.maxMessagesPerSecond = number<int>(j, key);
     else if (key == "max_image_size") config.maxImageSize = number<int>(j, key);
     else if (key == "max_sessions_per_address") config.maxSessionsPerAddress = number<int>(j, key);

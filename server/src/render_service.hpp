@@ -1,6 +1,7 @@
 #pragma once
 // What a session asks of the renderer and what comes back, and the interface of the one that
 // renders (RenderWorker: the server's render threads; the controller's unit tests: a fake).
+#include "apbr/bridge/image_budget.hpp"
 #include "apbr/protocol/errors.hpp"
 #include "apbr/protocol/messages.hpp"
 #include "apbr/renderer/adaptive.hpp"
@@ -13,6 +14,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -97,6 +99,9 @@ public:
   virtual std::int64_t limitBytes() const = 0; // the server's GPU budget
   /// The back end rendering ("gl", "cpu"); empty while unknown.
   virtual std::string backendName() const { return {}; }
+  /// The back end rendering, for the largest image a budget admits (bridge/image_budget.hpp);
+  /// none while unknown.
+  virtual std::optional<bridge::BackEnd> backEnd() const { return std::nullopt; }
 };
 
 } // namespace apbr::server

@@ -50,24 +50,19 @@ std::string RenderWorker::backendName() const {
   return backendName_;
 }
 
-int RenderWorker::workerCount() const {
+std::optional<bridge::BackEnd> RenderWorker::backEnd() const {
   std::lock_guard lock(mutex_);
-  return workers_;
+  if (backendName_.empty()) return std::nullopt;
+  return backendName_ == "gl" ? bridge::BackEnd::Gl : bridge::BackEnd::Cpu;
 }
 
 bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes) {
-  return addSession(session, budgetBytes, 1.0);
-}
-
-bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes, double share) {
-  if (!(share > 0.0) || !std::isfinite(share)) throw std::invalid_argument("render worker: a share must be > 0");
   std::lock_guard lock(mutex_);
   std::size_t live = 0;
   for (const auto& [id, slot] : slots_) live += slot.removed ? 0 : 1;
   if (stopping_ || live >= maxSlots_ || slots_.count(session)) return false;
   Slot& slot = slots_[session];
   slot.budgetBytes = budgetBytes;
-  slot.share = share;
   slot.pass = virtualTime_;
   return true;
 }
@@ -86,6 +81,9 @@ void RenderWorker::removeSession(std::uint64_t session) {
 }
 
 void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback done) {
+  // Made before the slot changes: if it cannot be, the caller's dispatcher answers the request
+  // and the slot keeps its old job whole.
+  auto token = std::make_shared<std::atomic<bool>>(false);
   {
     std::lock_guard lock(mutex_);
     auto it = slots_.find(session);
@@ -96,7 +94,7 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
     slot.job = std::move(job); // replaces a job not started yet: the newest request wins
     slot.done = std::move(done);
     // The job rendering now goes on: the session says when it can no longer answer (cancel).
-    slot.queuedCancel = std::make_shared<std::atomic<bool>>(false);
+    slot.queuedCancel = std::move(token);
   }
   wake_.notify_all();
 }
@@ -119,6 +117,10 @@ RenderWorker::Taken RenderWorker::take() {
       if (!slot.busy && (slot.removed || slot.job)) return true;
     return false;
   });
+  // Allocations first (they may throw), then the changes, which cannot.
+  std::size_t removals = 0;
+  for (const auto& [id, slot] : slots_) removals += slot.removed && !slot.busy && slot.gpu ? 1 : 0;
+  taken.removed.reserve(removals);
   for (auto it = slots_.begin(); it != slots_.end();) {
     if (it->second.removed && !it->second.busy) {
       if (it->second.gpu) taken.removed.push_back(std::move(it->second.gpu));
@@ -137,16 +139,26 @@ RenderWorker::Taken RenderWorker::take() {
     taken.session = id;
   }
   if (!pick) return taken;
+  std::unique_ptr<SessionGpu> gpu;
+  CancelToken cancel = pick->queuedCancel;
+  try {
+    if (!pick->gpu) gpu = std::make_unique<SessionGpu>();
+    if (!cancel) cancel = std::make_shared<std::atomic<bool>>(false);
+  } catch (const std::exception& e) {
+    // Nothing changed yet: the job leaves its slot unrendered, answered with the reason.
+    taken.failure = std::string("render worker: out of memory taking the frame: ") + e.what();
+  }
   taken.job = std::move(pick->job);
   pick->job.reset();
   taken.done = std::move(pick->done);
   pick->done = nullptr;
+  pick->queuedCancel.reset();
+  if (taken.failure) return taken; // the slot stays free; its next job may fare better
   taken.budget = pick->budgetBytes;
-  if (!pick->gpu) pick->gpu = std::make_unique<SessionGpu>();
+  if (gpu) pick->gpu = std::move(gpu);
   taken.gpu = pick->gpu.get();
   pick->busy = true;
-  pick->cancel = pick->queuedCancel ? std::move(pick->queuedCancel) : std::make_shared<std::atomic<bool>>(false);
-  pick->queuedCancel.reset();
+  pick->cancel = std::move(cancel);
   taken.cancel = pick->cancel;
   virtualTime_ = std::max(virtualTime_, pick->pass);
   return taken;
@@ -161,7 +173,7 @@ bool RenderWorker::finish(const Taken& taken, double renderSeconds, std::unique_
       Slot& slot = it->second;
       slot.busy = false;
       slot.cancel.reset();
-      slot.pass += renderSeconds / slot.share;
+      slot.pass += renderSeconds;
       if (slot.removed) {
         // A session removed while its job ran gets no result; its GPU memory goes now.
         removed = std::move(slot.gpu);
@@ -237,11 +249,17 @@ void RenderWorker::run() {
     workers = requestedWorkers_ > 0 ? requestedWorkers_ : std::min(static_cast<int>(maxSlots_), kMaxAutomaticWorkers);
     workers = std::max(workers, 1);
   }
-  {
-    std::lock_guard lock(mutex_);
-    workers_ = workers;
+  // A thread that cannot be started (the system's limit, memory) leaves fewer workers, not a
+  // server that terminates: this thread serves whatever happens.
+  for (int i = 1; i < workers; ++i) {
+    try {
+      helpers_.emplace_back([this] { serve(); });
+    } catch (const std::exception& e) {
+      spdlog::error("render worker: {} of {} render threads started: {}", helpers_.size() + 1, workers, e.what());
+      break;
+    }
   }
-  for (int i = 1; i < workers; ++i) helpers_.emplace_back([this] { serve(); });
+  spdlog::info("render worker: {} render thread{}", helpers_.size() + 1, helpers_.empty() ? "" : "s");
   serve();
   for (auto& helper : helpers_) helper.join();
   {
@@ -255,9 +273,51 @@ void RenderWorker::run() {
   context_.reset();
 }
 
+std::optional<RenderResult> RenderWorker::refuseOversized(const Taken& taken) const {
+  if (!backendResolved_ || !contextError_.empty()) return std::nullopt; // the render says why
+  const RenderJob& job = *taken.job;
+  const auto backEnd = context_ ? bridge::BackEnd::Gl : bridge::BackEnd::Cpu;
+  const std::int64_t largest = bridge::largestImagePixels(taken.budget, backEnd, !job.dataset->meshes.empty());
+  const std::int64_t pixels = std::int64_t{job.width} * job.height;
+  if (pixels <= largest) return std::nullopt;
+  RenderResult result;
+  result.errorCode = protocol::ErrorCode::BudgetExceeded;
+  result.errorMessage = "frame: " + std::to_string(job.width) + "x" + std::to_string(job.height) + " = " +
+                        std::to_string(pixels) + " pixels are over the " + std::to_string(largest) +
+                        " the session's GPU budget of " + std::to_string(taken.budget) +
+                        " bytes admits (opened.max_image_pixels)";
+  return result;
+}
+
+namespace {
+
+/// The error a failed job is answered with; never throws (the worker thread must not end).
+void failWith(RenderResult& result, std::exception_ptr error) noexcept {
+  result = RenderResult{};
+  result.errorCode = protocol::ErrorCode::Internal;
+  try {
+    const auto protocolError = bridge::toProtocolError(error);
+    result.errorCode = protocolError.code();
+    result.errorMessage = protocolError.what();
+  } catch (...) {
+    result.errorMessage.clear(); // the code alone: there was not even room for the reason
+  }
+}
+
+} // namespace
+
 void RenderWorker::serve() {
   for (;;) {
-    auto taken = take();
+    Taken taken;
+    try {
+      taken = take();
+    } catch (const std::exception& e) {
+      // Nothing was taken (take() changes the slots only once nothing can throw): try again
+      // after a pause, so that a shortage of memory is not met with a busy loop.
+      spdlog::error("render worker: taking a job failed: {}", e.what());
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+      continue;
+    }
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
     // stays charged: the session's GPU memory is back in the server's account after this.
     taken.removed.clear();
@@ -266,28 +326,36 @@ void RenderWorker::serve() {
 
     RenderResult result;
     const auto start = std::chrono::steady_clock::now();
-    try {
-      if (taken.cancel->load()) {
-        result.cancelled = true; // cancelled while it waited: a newer request answers instead
-      } else {
-        resolveBackend(); // no context for the GL back end: every job fails with the reason
-        prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
-        result = render(*taken.gpu, *taken.job, taken.cancel);
+    if (taken.failure) {
+      result.errorCode = protocol::ErrorCode::Internal;
+      result.errorMessage = std::move(*taken.failure);
+    } else {
+      try {
+        if (taken.cancel->load()) {
+          result.cancelled = true; // cancelled while it waited: a newer request answers instead
+        } else {
+          resolveBackend(); // no context for the GL back end: every job fails with the reason
+          if (auto refused = refuseOversized(taken)) {
+            result = std::move(*refused);
+          } else {
+            prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
+            result = render(*taken.gpu, *taken.job, taken.cancel);
+          }
+        }
+      } catch (...) {
+        failWith(result, std::current_exception());
       }
-    } catch (...) {
-      const auto error = bridge::toProtocolError(std::current_exception());
-      result = RenderResult{};
-      result.errorCode = error.code();
-      result.errorMessage = error.what();
     }
     std::unique_ptr<SessionGpu> removed;
-    const bool answer = finish(taken, millisecondsSince(start) / 1000.0, removed);
+    const bool answer = taken.failure.has_value() || finish(taken, millisecondsSince(start) / 1000.0, removed);
     removed.reset();
     if (!answer) continue;
     try {
       taken.done(std::move(result));
     } catch (const std::exception& e) {
       spdlog::error("render worker: session {}: result callback failed: {}", taken.session, e.what());
+    } catch (...) {
+      spdlog::error("render worker: session {}: result callback failed", taken.session);
     }
   }
 }

@@ -20,9 +20,15 @@
 // - GL back end: one context, so one worker: a frame runs to its end (or its cancellation) and
 //   the sessions take turns frame by frame.
 // Which waiting session goes next, when sessions outnumber free workers: the one with the least
-// render time served per unit of share (stride scheduling: its pass grows by its frame's time /
-// share; a session that was idle joins at the current pass), so with equal shares a session
-// that asks for heavy frames gets as much time as the others, not more frames' worth of it.
+// render time served (stride scheduling with equal shares: its pass grows by its frame's time;
+// a session that was idle joins at the current pass), so a session that asks for heavy frames
+// gets as much time as the others, not more frames' worth of it.
+//
+// Failures stay with their request: a frame larger than the session's budget admits
+// (bridge/image_budget.hpp) is refused with budget_exceeded before it renders, an allocation
+// that fails while a job is taken answers that job with `internal`, and a worker thread that
+// cannot be started leaves the others serving; no exception leaves a worker thread.
+#include "apbr/bridge/image_budget.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/backend_choice.hpp"
 #include "apbr/renderer/gpu_context.hpp"
@@ -49,7 +55,7 @@ public:
   /// `backend` and `gpu` pick the back end (renderer/backend_choice.hpp), resolved on the worker
   /// thread when it starts: the CPU back end needs no GL context at all.
   /// `workers`: threads rendering at once on the CPU back end (0: one per session up to
-  /// kMaxAutomaticWorkers); the GL back end has one whatever it says.
+  /// kMaxAutomaticWorkers; config key render_workers); the GL back end has one whatever it says.
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions,
                renderer::BackendChoice backend = renderer::BackendChoice::Auto,
                renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0);
@@ -61,10 +67,9 @@ public:
   RenderWorker(const RenderWorker&) = delete;
   RenderWorker& operator=(const RenderWorker&) = delete;
 
-  /// Registers a session with its budget (a child account of the server's) and its share of
-  /// render time (> 0; 1 for every session today). False when the slots are full.
+  /// Registers a session with its budget (a child account of the server's). False when the
+  /// slots are full.
   bool addSession(std::uint64_t session, std::int64_t budgetBytes) override;
-  bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share);
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
   void removeSession(std::uint64_t session) override;
   /// Replaces the pending job (a job of the session rendering now goes on).
@@ -81,8 +86,8 @@ public:
   std::string glRenderer() const;
   /// "gl" or "cpu" once the worker has resolved its back end, empty before (or when GL failed).
   std::string backendName() const override;
-  /// Threads rendering (1 on GL; 0 until the back end is resolved).
-  int workerCount() const;
+  /// The back end once resolved (none before, or when GL failed).
+  std::optional<bridge::BackEnd> backEnd() const override;
 
 private:
   /// Declaration order is destruction order reversed: the renderer (its GPU objects) goes
@@ -97,8 +102,7 @@ private:
   using CancelToken = std::shared_ptr<std::atomic<bool>>;
   struct Slot {
     std::int64_t budgetBytes = 0;
-    double share = 1.0;
-    double pass = 0.0; // render seconds served / share (stride scheduling)
+    double pass = 0.0; // render seconds served (stride scheduling)
     std::optional<RenderJob> job;
     RenderCallback done;
     bool removed = false;
@@ -120,14 +124,19 @@ private:
     CancelToken cancel;
     std::vector<std::unique_ptr<SessionGpu>> removed; // sessions whose GPU memory is to be freed
     bool stop = false;
+    /// The job could not be taken (an allocation failed): answered with this, not rendered.
+    std::optional<std::string> failure;
   };
 
   void run();
   /// One worker's loop: take, render, answer, until stop.
   void serve();
   /// Waits for a job of a session no other worker holds, a removal or stop; the job is the
-  /// waiting session's with the least pass.
+  /// waiting session's with the least pass. Every allocation comes before the slots change, so
+  /// one that throws leaves them as they were; the job is then handed back with `failure`.
   Taken take();
+  /// The back end's refusal of a frame larger than the session's budget admits, if it is one.
+  std::optional<RenderResult> refuseOversized(const Taken& taken) const;
   /// The job is done: the slot is free again, its pass advanced; the GPU memory of a session
   /// removed meanwhile comes back to be freed. False when the session is gone (no callback).
   bool finish(const Taken& taken, double renderSeconds, std::unique_ptr<SessionGpu>& removed);
@@ -147,7 +156,6 @@ private:
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
   double virtualTime_ = 0.0;            // the pass of the job taken last: where idle sessions rejoin
   bool stopping_ = false;
-  int workers_ = 0;
   std::string glRenderer_;
   std::string backendName_;
   const renderer::BackendChoice backendChoice_;

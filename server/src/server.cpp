@@ -11,7 +11,8 @@ namespace apbr::server {
 struct Server::Impl {
   explicit Impl(const ServerConfig& config)
       : worker(config.gpuBudgetMb << 20, config.maxSessions, *renderer::parseBackendChoice(config.backend),
-               *renderer::parseGpuPreference(config.gpu)), state(std::make_shared<SharedState>(config, worker)),
+               *renderer::parseGpuPreference(config.gpu), config.renderWorkers),
+        state(std::make_shared<SharedState>(config, worker)),
         network(config, state) {}
 
   // Declaration order is destruction order reversed: the network (and with it every session,

@@ -118,6 +118,13 @@ bool SessionController::setViewport(const protocol::Viewport& viewport, double d
   return changed;
 }
 
+std::int64_t SessionController::largestImagePixels(bool meshes) const {
+  // The budget's figure (the render worker refuses a larger frame with it), and never more
+  // than the server's own bound on a side allows.
+  const std::int64_t side = state_.limits().maxImageSize;
+  return std::min(bridge::largestImagePixels(budget_.value_or(0), state_.render().backEnd(), meshes), side * side);
+}
+
 void SessionController::dispatch(const protocol::RequestId& id, const protocol::Hello& hello) {
   if (budget_) throw error(protocol::ErrorCode::DuplicateHello, "hello: the session has already started", id);
   // README 4: the viewport is checked before admission, so a refused hello holds no budget.
@@ -134,6 +141,7 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   welcome.limits = state_.limits();
   welcome.transferFunctionPresets = renderer::transferFunctionPresetNames();
   welcome.idleTimeoutSeconds = state_.config().idleTimeoutSeconds;
+  if (state_.render().backEnd()) welcome.maxImagePixels = largestImagePixels(false); // README 6.1
   sendMessage(id, welcome);
   sendMessage(id, state_.catalog().datasets());
 }
@@ -168,6 +176,7 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   for (const auto& layer : layers_)
     opened.transferFunctions.push_back(bridge::toProtocol(info.fields[layer.field].name, layer.tf));
   opened.render = render_;
+  opened.maxImagePixels = largestImagePixels(!dataset_->meshes.empty()); // README 6.3
   sendMessage(id, opened);
   // README 4 step 3: one histogram per field at the current step, for the TF editors.
   for (std::size_t f = 0; f < info.fields.size(); ++f) sendHistogram(id, f, time_.step, kDefaultHistogramBins);

@@ -112,6 +112,9 @@ private:
   bool preparePlayingFrame(RenderJob& job);
   void submit(FrameKind kind, RenderJob job);
   void onRendered(RenderResult result);
+  /// The most pixels a frame of this session may have (README 6.1, 6.3): the budget's figure
+  /// for the back end (the least over both while it is unknown), at most max_image_size squared.
+  std::int64_t largestImagePixels(bool meshes) const;
   void onFailed(const InFlight& job, const RenderResult& result);
   void onUnchanged(const InFlight& job, const renderer::AdaptiveFrameStats& stats);
   void sendFrame(const InFlight& job, const RenderResult& result, bool still);

@@ -1,5 +1,6 @@
 #include "websocket_session.hpp"
 
+#include "message_rate.hpp"
 #include "session_controller.hpp"
 
 #include <chrono>
@@ -156,7 +157,7 @@ private:
     message_.reset();
     std::string text = beast::buffers_to_string(buffer_.data());
     buffer_.consume(buffer_.size());
-    if (admitMessage()) {
+    if (admitMessage(text)) {
       guarded(controller_->id(), [&] { controller_->handle(text); }); // handle() replies to every error itself
       if (!closing_) armIdleTimer(); // after handle(): a hello changes which timeout applies
     }
@@ -167,22 +168,20 @@ private:
     doRead();
   }
 
-  /// README 8: at most max_messages_per_second in any one-second window; the excess is dropped
-  /// with a rate_limited error, at most one such error a second.
-  bool admitMessage() {
+  /// README 8: at most max_messages_per_second in any one-second window, acks in their own
+  /// (MessageRate); the excess is dropped with a rate_limited error, at most one such error a
+  /// second.
+  bool admitMessage(const std::string& text) {
     const auto now = std::chrono::steady_clock::now();
-    while (!recentMessages_.empty() && now - recentMessages_.front() >= std::chrono::seconds(1))
-      recentMessages_.pop_front();
-    const auto limit = state_->limits().maxMessagesPerSecond;
-    if (recentMessages_.size() < static_cast<std::size_t>(limit)) {
-      recentMessages_.push_back(now);
-      return true;
-    }
+    const auto kind = MessageRate::kindOf(text, state_->limits());
+    if (rate_.admit(kind, now)) return true;
     state_->metrics().refuse(Refusal::RateLimited); // every message dropped, not only those reported
-    if (!lastRateLimitError_ || now - *lastRateLimitError_ >= std::chrono::seconds(1)) {
-      lastRateLimitError_ = now;
+    if (rate_.errorDue(now)) {
+      const auto limit = std::to_string(state_->limits().maxMessagesPerSecond);
       controller_->sendError(protocol::ErrorCode::RateLimited,
-                             "message: over " + std::to_string(limit) + " messages a second, dropped", {});
+                             kind == MessageRate::Kind::Ack ? "ack: over " + limit + " acks a second, dropped"
+                                                            : "message: over " + limit + " messages a second, dropped",
+                             {});
     }
     return false;
   }
@@ -294,8 +293,7 @@ private:
   std::optional<MessageStart> message_; // the message being read, from its first frame header
   std::uint64_t idleGeneration_ = 0;
   bool helloTimerArmed_ = false;
-  std::deque<std::chrono::steady_clock::time_point> recentMessages_; // at most max_messages_per_second
-  std::optional<std::chrono::steady_clock::time_point> lastRateLimitError_;
+  MessageRate rate_{state_->limits().maxMessagesPerSecond};
   std::optional<SessionController> controller_; // last: it talks to everything above
 };
 

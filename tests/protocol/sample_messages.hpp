@@ -149,6 +149,9 @@ inline std::vector<ServerMessage> sampleServerMessages() {
   welcome.limits.maxStringLength = 128;
   welcome.transferFunctionPresets = {"ct-bone", "rbc"};
   welcome.idleTimeoutSeconds = 120.5;
+  welcome.maxImagePixels = std::int64_t{13421772};
+  Welcome welcomeBeforeTheBackEnd = welcome; // the back end not known yet: max_image_pixels null
+  welcomeBeforeTheBackEnd.maxImagePixels.reset();
 
   DatasetDescription dataset;
   dataset.name = "bloodflow";
@@ -173,12 +176,14 @@ inline std::vector<ServerMessage> sampleServerMessages() {
   opened.time = {3, true, 12.5, false};
   opened.transferFunctions = {samplePointsTransferFunction(), sampleDataTransferFunction(), samplePresetTransferFunction()};
   opened.render = sampleRenderSettings();
+  opened.maxImagePixels = 3276800;
 
   Stats empty; // a fresh session: nothing known yet
 
   Histogram histogram{"rbc", 4, {10, 0, 3, kMaxSafeInteger}, {0.0, 255.0}};
   return {
       {std::int64_t{1}, welcome},
+      {std::int64_t{2}, welcomeBeforeTheBackEnd},
       {std::int64_t{1}, DatasetList{{dataset, bare}}},
       {{}, DatasetList{}},
       {std::string("o1"), opened},

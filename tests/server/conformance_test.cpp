@@ -4,6 +4,8 @@
 // Each fatal case: an `error` first, then the close code the spec's table names.
 #include "server_harness.hpp"
 
+#include "apbr/bridge/image_budget.hpp"
+#include "apbr/protocol/frame.hpp"
 #include "apbr/server/server.hpp"
 
 #include <boost/asio/ip/tcp.hpp>
@@ -14,7 +16,9 @@
 #include <fstream>
 #include <functional>
 #include <memory>
+#include <span>
 #include <string>
+#include <thread>
 
 namespace {
 
@@ -165,6 +169,41 @@ void expectFatal(RawClient& client, const std::string& code, int closeCode) {
   EXPECT_FALSE(client.readText()) << "a message after the fatal error";
   EXPECT_EQ(client.closeCode(), closeCode);
   EXPECT_EQ(client.closeReason(), code);
+}
+
+/// What came next: a frame's header, or a text message (stats skipped); nothing at a close.
+struct Reply {
+  std::optional<apbr::protocol::FrameHeader> frame;
+  nlohmann::json text;
+};
+std::optional<Reply> readReply(RawClient& client) {
+  for (int i = 0; i < 256; ++i) {
+    auto frame = client.readFrame();
+    if (!frame || frame->opcode == 0x8) return std::nullopt;
+    if (frame->opcode == 0x2) {
+      const auto bytes = std::as_bytes(std::span(frame->payload.data(), frame->payload.size()));
+      return Reply{apbr::protocol::decodeFrame(bytes).header, {}};
+    }
+    if (frame->opcode != 0x1) continue;
+    auto j = nlohmann::json::parse(frame->payload);
+    if (j.at("type") != "stats") return Reply{std::nullopt, std::move(j)};
+  }
+  return std::nullopt;
+}
+
+/// Reads, acking every frame, until a frame of width x height or an error: which came.
+std::optional<Reply> frameOfSizeOrError(RawClient& client, std::int64_t width, std::int64_t height) {
+  for (int i = 0; i < 64; ++i) {
+    auto reply = readReply(client);
+    if (!reply) return std::nullopt;
+    if (reply->frame) {
+      client.sendText(R"({"type":"ack","frame":)" + std::to_string(reply->frame->frame) + "}");
+      if (reply->frame->width == width && reply->frame->height == height) return reply;
+    } else if (reply->text.at("type") == "error") {
+      return reply;
+    }
+  }
+  return std::nullopt;
 }
 
 class Conformance : public ::testing::Test {
@@ -415,6 +454,97 @@ TEST_F(Conformance, ErrorsNameTheDatasetAsOpenNamesIt) {
   const auto error = client.readText("error");
   ASSERT_TRUE(error);
   EXPECT_NE(error->at("message").get<std::string>().find("in dataset 'tiny'"), std::string::npos) << error->dump();
+}
+
+TEST_F(Conformance, AFrameOfTheLargestImageIsRenderedAndOneRowMoreIsBudgetExceeded) {
+  // A 1 MiB session budget: the largest image is a few tens of thousands of pixels, quick to
+  // render on any back end.
+  auto server = startServer([](auto& c) { c.sessionBudgetMb = 1; });
+  // The back end is resolved when the render thread starts; /metrics names it once it is, and
+  // only then does opened carry that back end's figure rather than the least of both.
+  const auto backEndKnown = [&] {
+    const auto body = httpGet(server->port(), "/metrics").body;
+    return metric(body, "apbr_render_backend{backend=\"cpu\"}") == 1.0 ||
+           metric(body, "apbr_render_backend{backend=\"gl\"}") == 1.0;
+  };
+  for (int i = 0; i < 200 && !backEndKnown(); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  RawClient client(server->port());
+  client.sendText(kHelloText);
+  const auto welcome = client.readText("welcome");
+  ASSERT_TRUE(welcome);
+  ASSERT_TRUE(welcome->at("max_image_pixels").is_number_integer()) << welcome->dump();
+  ASSERT_TRUE(client.readText("datasets"));
+  client.sendText(R"({"type":"open","id":2,"dataset":"tiny"})");
+  const auto opened = client.readText("opened");
+  ASSERT_TRUE(opened);
+  const auto largest = opened->at("max_image_pixels").get<std::int64_t>();
+  ASSERT_GT(largest, 0);
+  EXPECT_LE(largest, welcome->at("max_image_pixels").get<std::int64_t>()) << "a dataset's meshes only lower it";
+  EXPECT_LE(largest, apbr::bridge::largestImagePixels(std::int64_t{1} << 20, apbr::bridge::BackEnd::Cpu, false));
+  // The widest frame of the largest image with a whole number of rows.
+  const std::int64_t width = 256;
+  const std::int64_t height = largest / width;
+  ASSERT_GT(height, 1);
+  client.sendText(R"({"type":"resize","id":"fits","viewport":{"width":)" + std::to_string(width) + R"(,"height":)" +
+                  std::to_string(height) + "}}");
+  auto reply = frameOfSizeOrError(client, width, height);
+  ASSERT_TRUE(reply);
+  ASSERT_TRUE(reply->frame) << "the largest image was refused: " << reply->text.dump();
+  // One row more: the full-size frame is refused, with the error the spec names.
+  client.sendText(R"({"type":"resize","id":"over","viewport":{"width":)" + std::to_string(width) + R"(,"height":)" +
+                  std::to_string(height + 1) + "}}");
+  reply = frameOfSizeOrError(client, width, height + 1);
+  ASSERT_TRUE(reply);
+  ASSERT_FALSE(reply->frame) << "a frame one row over the largest image was rendered";
+  EXPECT_EQ(reply->text.at("code"), "budget_exceeded") << reply->text.dump();
+  EXPECT_EQ(reply->text.at("fatal"), false);
+  EXPECT_EQ(reply->text.at("request_id"), "over");
+  EXPECT_NE(reply->text.at("message").get<std::string>().find(std::to_string(largest)), std::string::npos)
+      << reply->text.dump();
+  // The session goes on: back to the largest image, which renders again.
+  client.sendText(R"({"type":"resize","id":"back","viewport":{"width":)" + std::to_string(width) + R"(,"height":)" +
+                  std::to_string(height) + "}}");
+  reply = frameOfSizeOrError(client, width, height);
+  ASSERT_TRUE(reply);
+  EXPECT_TRUE(reply->frame) << reply->text.dump();
+}
+
+TEST_F(Conformance, AcksHaveTheirOwnRateWindowSoAckingEveryFrameIsNeverLimited) {
+  // 4 messages a second: hello, open and the ping below fit; the acks have a window of their own.
+  auto server = startServer([](auto& c) { c.maxMessagesPerSecond = 4; });
+  RawClient client(server->port());
+  hello(client);
+  client.sendText(R"({"type":"open","id":2,"dataset":"tiny"})");
+  ASSERT_TRUE(client.readText("opened"));
+  std::optional<std::int64_t> frame;
+  for (int i = 0; i < 64 && !frame; ++i) {
+    const auto reply = readReply(client);
+    ASSERT_TRUE(reply);
+    if (reply->frame) frame = reply->frame->frame;
+  }
+  ASSERT_TRUE(frame) << "no frame";
+  // Three times the limit of acks at once (an ack at or below an earlier one changes nothing),
+  // then a ping: the acks fill their own window, never the messages'.
+  for (int i = 0; i < 12; ++i) client.sendText(R"({"type":"ack","frame":)" + std::to_string(*frame) + "}");
+  client.sendText(R"({"type":"ping","id":"after-acks"})");
+  std::vector<nlohmann::json> errors;
+  std::optional<nlohmann::json> pong;
+  for (int i = 0; i < 64 && !pong; ++i) {
+    const auto reply = readReply(client);
+    ASSERT_TRUE(reply) << "the session closed";
+    if (reply->frame) continue;
+    if (reply->text.at("type") == "pong") pong = reply->text;
+    if (reply->text.at("type") == "error") errors.push_back(reply->text);
+  }
+  ASSERT_TRUE(pong) << "the ping after the acks was dropped";
+  EXPECT_EQ(pong->at("request_id"), "after-acks");
+  // The acks' own limit: those beyond 4 within a second are dropped, reported at most once a
+  // second, and the report names the acks' window.
+  ASSERT_FALSE(errors.empty()) << "12 acks at once within the acks' limit of 4";
+  for (const auto& error : errors) {
+    EXPECT_EQ(error.at("code"), "rate_limited");
+    EXPECT_NE(error.at("message").get<std::string>().find("acks"), std::string::npos) << error.dump();
+  }
 }
 
 } // namespace

@@ -14,9 +14,12 @@ namespace apbr::renderer::gl {
 
 /// Adds ensembles [first, first + count) into `accumulator`: per ensemble the frame UBO with its
 /// ensemble index (the RNG key), the mesh pass, then `methodPass(e)` (the I-PBR or O-PBR pass
-/// for ensemble e). The TF buffers are bound by the caller.
+/// for ensemble e). The TF buffers are bound by the caller. `beforeEnsemble(e)`, when given,
+/// runs before each ensemble's passes (the mesh pass included): where a caller that may be
+/// cancelled throws, so that a cancellation costs no pass of the ensemble it stops.
 void drawEnsembles(EnsembleAccumulator& accumulator, FrameUniformBuffer& uniforms, MeshPass& meshes,
                    const Camera& camera, const GridGeometry& grid, const RenderSettings& base, int layerCount,
-                   FrameKeys keys, int first, int count, const std::function<void(int ensemble)>& methodPass);
+                   FrameKeys keys, int first, int count, const std::function<void(int ensemble)>& methodPass,
+                   const std::function<void(int ensemble)>& beforeEnsemble = {});
 
 } // namespace apbr::renderer::gl

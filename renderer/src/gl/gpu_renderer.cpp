@@ -128,8 +128,10 @@ namespace gl {
 
 void drawEnsembles(EnsembleAccumulator& accumulator, FrameUniformBuffer& uniforms, MeshPass& meshes, const Camera& camera,
                    const GridGeometry& grid, const RenderSettings& base, int layerCount, FrameKeys keys, int first, int count,
-                   const std::function<void(int ensemble)>& methodPass) {
+                   const std::function<void(int ensemble)>& methodPass,
+                   const std::function<void(int ensemble)>& beforeEnsemble) {
   for (int e = first; e < first + count; ++e) {
+    if (beforeEnsemble) beforeEnsemble(e);
     keys.ensembleBase = e;
     uniforms.update(makeFrameUniforms(camera, grid, base, layerCount, keys));
     uniforms.bind();

@@ -57,14 +57,20 @@ void ProgressiveGlBackend::accumulate(const EnsembleBatch& batch) {
   const FrameKeys keys{batch.settings.seed, batch.settings.frame, static_cast<std::uint32_t>(batch.step), 0};
   tfBuffers.bind();
   drawEnsembles(*accumulator_, uniforms, *meshes_, batch.camera, batch.grid, base,
-                static_cast<int>(batch.layers.size()), keys, batch.first, batch.count, [&](int e) {
-                  // Between ensembles: the GL back end's slice. The accumulator then holds part
-                  // of the batch, which the controller discards by restarting the next frame.
+                static_cast<int>(batch.layers.size()), keys, batch.first, batch.count,
+                [&](int e) {
+                  // After the mesh pass too: the method's pass is the longer one of an ensemble.
                   if (batch.cancelRequested()) throw FrameCancelled();
                   if (batch.method == Method::Ipbr)
                     ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator);
                   else
                     opbr_.renderEnsemble(*accumulator_, *meshes_, e);
+                },
+                [&](int) {
+                  // Between ensembles, before the mesh pass: the GL back end's slice. The
+                  // accumulator then holds part of the batch, which the controller discards by
+                  // restarting the next frame.
+                  if (batch.cancelRequested()) throw FrameCancelled();
                 });
 }
 

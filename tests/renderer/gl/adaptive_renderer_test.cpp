@@ -285,13 +285,14 @@ TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestar
       ASSERT_LT(frames, 20);
     }
     ASSERT_EQ(stats.ensembles, 1);
-    // The next frame adds 2 ensembles; the predicate lets the first through and stops the second.
+    // The next frame adds 2 ensembles; the predicate lets the first through (asked before its
+    // mesh pass and before its method's pass) and stops the second before its mesh pass.
     auto calls = std::make_shared<std::atomic<int>>(0);
-    r.cancelled = [calls] { return calls->fetch_add(1) >= 1; };
+    r.cancelled = [calls] { return calls->fetch_add(1) >= 2; };
     const Image cut = renderer.frame(r, now += 0.1, &stats);
     EXPECT_TRUE(stats.cancelled);
     EXPECT_EQ(cut.width, 0);
-    EXPECT_EQ(calls->load(), 2) << "asked before each ensemble";
+    EXPECT_EQ(calls->load(), 3) << "asked before each ensemble's mesh pass and before its method's pass";
     EXPECT_LE(stats.used, stats.budget);
     r.cancelled = nullptr;
     const Image restarted = renderer.frame(r, now += 0.1, &stats);
@@ -299,6 +300,33 @@ TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestar
     EXPECT_EQ(stats.ensembles, 1) << "the cut frame's ensemble is not counted: the view restarts";
     EXPECT_EQ(restarted.rgba, first.rgba) << "the same first ensemble, nothing of the cut frame in it";
   }
+}
+
+TEST(AdaptiveRenderer, ACancellationIsAskedBeforeEachEnsemblesMeshPassAndBeforeItsMethodsPass) {
+  REQUIRE_GPU();
+  GpuContext context;
+  AdaptiveScene scene;
+  GpuMemoryAccount account("cancel checks", std::int64_t{64} << 20);
+  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Opbr);
+  AdaptiveFrameStats stats;
+  renderer.frame(r, 0.1, &stats); // 1 ensemble, no predicate
+  ASSERT_EQ(stats.ensembles, 1);
+  // The next frame adds 2 ensembles (stillEnsemblesPerFrame allows 4, the target 8), none cut.
+  auto calls = std::make_shared<std::atomic<int>>(0);
+  r.cancelled = [calls] { return calls->fetch_add(1) < 0; };
+  renderer.frame(r, 0.2, &stats);
+  ASSERT_FALSE(stats.cancelled);
+  const int added = stats.ensembles - 1;
+  ASSERT_GT(added, 0);
+  EXPECT_EQ(calls->load(), 2 * added) << "two checks per ensemble: before the mesh pass, before the method's pass";
+  // A cancellation already set stops the frame at the first check, before any pass.
+  calls->store(0);
+  r.camera.eye.x += 1.0; // a new view: the frame would render
+  r.cancelled = [calls] { return calls->fetch_add(1) >= 0; };
+  renderer.frame(r, 0.3, &stats);
+  EXPECT_TRUE(stats.cancelled);
+  EXPECT_EQ(calls->load(), 1);
 }
 
 TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {

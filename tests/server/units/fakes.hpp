@@ -143,6 +143,7 @@ public:
   void cancel(std::uint64_t) override { ++cancels; }
   std::int64_t usedBytes() const override { return 5; }
   std::int64_t limitBytes() const override { return 1000; }
+  std::optional<bridge::BackEnd> backEnd() const override { return backEndInUse; }
 
   bool pending() const { return static_cast<bool>(done_); }
   /// Completes the newest job with `result` (the callback posts its handling to the strand).
@@ -155,6 +156,7 @@ public:
   std::vector<RenderJob> jobs;
   std::map<std::uint64_t, std::int64_t> budgets;
   int cancels = 0; // cancel() calls
+  std::optional<bridge::BackEnd> backEndInUse; // none: not resolved yet
 
 private:
   RenderCallback done_;

@@ -247,6 +247,10 @@ struct Welcome {
   std::vector<std::string> transferFunctionPresets;
   /// Seconds without a message before the session is closed (README 4), warned before.
   double idleTimeoutSeconds = 300.0;
+  /// The most pixels (width x height) a frame of this session may have before a dataset is
+  /// open: what the session's budget leaves for the back end's per-pixel buffers (README 6.1).
+  /// None while the server does not know its back end yet. `Opened` gives the dataset's own.
+  std::optional<std::int64_t> maxImagePixels;
   bool operator==(const Welcome&) const = default;
 };
 
@@ -302,6 +306,9 @@ struct Opened {
   Playback time;
   std::vector<TransferFunction> transferFunctions;
   RenderSettings render;
+  /// The most pixels (width x height) a frame of this dataset may have in this session: a
+  /// larger one is budget_exceeded (README 6.3).
+  std::int64_t maxImagePixels = 0;
   bool operator==(const Opened&) const = default;
 };
 

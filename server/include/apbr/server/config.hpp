@@ -49,6 +49,10 @@ struct ServerConfig {
   /// The GL device: "any", "hardware" or "software" (Mesa's llvmpipe). With backend "auto" only
   /// "software" puts the GL back end on llvmpipe; without a hardware GPU "auto" takes the CPU.
   std::string gpu = "any";
+  /// Sessions rendering at once on the CPU back end, each frame on the shared thread pool
+  /// (server/src/render_worker.hpp); 0: one per session up to 8. The GL back end has one
+  /// context, so one render thread, whatever this says.
+  int renderWorkers = 0;
 
   // Security (server/README.md "Security").
   /// A file holding the token that /ws, /api/* and /metrics require (whitespace around it

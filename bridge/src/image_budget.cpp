@@ -1,0 +1,32 @@
+#include "apbr/bridge/image_budget.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+namespace apbr::bridge {
+
+namespace {
+
+// The formats' sizes as the back ends allocate them (renderer/src/cpu/progressive_cpu_backend.cpp
+// ensureAccumulation; renderer/src/gl ensemble_accumulator.cpp, opbr_pass.cpp, mesh_pass.cpp).
+constexpr std::int64_t kAccumulationBytes = 4 * 4 + 4; // RGBA32F sum + R32F depth
+constexpr std::int64_t kOpbrTargetBytes = 4 + 4;       // R32UI depth keys + R32UI winners
+constexpr std::int64_t kMeshTargetBytes = 16 + 4 + 4;  // RGBA32F colour + R32F distance + DEPTH32F
+
+} // namespace
+
+std::int64_t imageBytesPerPixel(BackEnd backEnd, bool meshes) {
+  if (backEnd == BackEnd::Cpu) return kAccumulationBytes;
+  return kAccumulationBytes + kOpbrTargetBytes + (meshes ? kMeshTargetBytes : 0);
+}
+
+std::int64_t largestImagePixels(std::int64_t budgetBytes, std::optional<BackEnd> backEnd, bool meshes) {
+  const std::int64_t perPixel = backEnd ? imageBytesPerPixel(*backEnd, meshes)
+                                        : std::max(imageBytesPerPixel(BackEnd::Cpu, meshes),
+                                                   imageBytesPerPixel(BackEnd::Gl, meshes));
+  const auto share = static_cast<std::int64_t>(std::floor(static_cast<double>(std::max<std::int64_t>(budgetBytes, 0)) *
+                                                          kImageShareOfBudget));
+  return share / perPixel;
+}
+
+} // namespace apbr::bridge

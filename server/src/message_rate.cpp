@@ -1,0 +1,34 @@
+#include "message_rate.hpp"
+
+#include "apbr/protocol/json_codec.hpp"
+
+#include <variant>
+
+namespace apbr::server {
+
+MessageRate::Kind MessageRate::kindOf(std::string_view text, const protocol::Limits& limits) {
+  if (text.size() > kMaxAckBytes) return Kind::Message;
+  try {
+    // Parsed twice when it is one (here and by the session): an ack is a few dozen bytes.
+    const auto message = protocol::parseClientMessage(text, limits);
+    return std::holds_alternative<protocol::Ack>(message.payload) ? Kind::Ack : Kind::Message;
+  } catch (...) {
+    return Kind::Message; // the session's parser answers it with its error
+  }
+}
+
+bool MessageRate::admit(Kind kind, Clock::time_point now) {
+  auto& window = kind == Kind::Ack ? acks_ : messages_;
+  while (!window.empty() && now - window.front() >= std::chrono::seconds(1)) window.pop_front();
+  if (window.size() >= perSecond_) return false;
+  window.push_back(now);
+  return true;
+}
+
+bool MessageRate::errorDue(Clock::time_point now) {
+  if (lastError_ && now - *lastError_ < std::chrono::seconds(1)) return false;
+  lastError_ = now;
+  return true;
+}
+
+} // namespace apbr::server

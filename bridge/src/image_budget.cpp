@@ -15,15 +15,15 @@ constexpr std::int64_t kMeshTargetBytes = 16 + 4 + 4;  // RGBA32F colour + R32F 
 
 } // namespace
 
-std::int64_t imageBytesPerPixel(BackEnd backEnd, bool meshes) {
+std::int64_t imageBytesPerPixel(BackEnd backEnd) {
   if (backEnd == BackEnd::Cpu) return kAccumulationBytes;
-  return kAccumulationBytes + kOpbrTargetBytes + (meshes ? kMeshTargetBytes : 0);
+  return kAccumulationBytes + kOpbrTargetBytes + kMeshTargetBytes;
 }
 
-std::int64_t largestImagePixels(std::int64_t budgetBytes, std::optional<BackEnd> backEnd, bool meshes) {
-  const std::int64_t perPixel = backEnd ? imageBytesPerPixel(*backEnd, meshes)
-                                        : std::max(imageBytesPerPixel(BackEnd::Cpu, meshes),
-                                                   imageBytesPerPixel(BackEnd::Gl, meshes));
+std::int64_t largestImagePixels(std::int64_t budgetBytes, std::optional<BackEnd> backEnd) {
+  const std::int64_t perPixel =
+      backEnd ? imageBytesPerPixel(*backEnd)
+              : std::max(imageBytesPerPixel(BackEnd::Cpu), imageBytesPerPixel(BackEnd::Gl));
   const auto share = static_cast<std::int64_t>(std::floor(static_cast<double>(std::max<std::int64_t>(budgetBytes, 0)) *
                                                           kImageShareOfBudget));
   return share / perPixel;

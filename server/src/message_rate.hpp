@@ -8,6 +8,7 @@
 
 #include <chrono>
 #include <cstddef>
+#include <cstdint>
 #include <deque>
 #include <optional>
 #include <string_view>
@@ -23,7 +24,7 @@ public:
   /// max_string_length code points, written as \u escapes, fits; a longer text is a message.
   static constexpr std::size_t kMaxAckBytes = 4096;
 
-  explicit MessageRate(int perSecond) : perSecond_(static_cast<std::size_t>(perSecond)) {}
+  explicit MessageRate(std::int64_t perSecond) : perSecond_(static_cast<std::size_t>(perSecond)) {}
 
   /// An ack (README 5.8) when `text` parses as one under `limits`; anything else, malformed
   /// included, is a message (the parser answers it later).

@@ -277,7 +277,7 @@ std::optional<RenderResult> RenderWorker::refuseOversized(const Taken& taken) co
   if (!backendResolved_ || !contextError_.empty()) return std::nullopt; // the render says why
   const RenderJob& job = *taken.job;
   const auto backEnd = context_ ? bridge::BackEnd::Gl : bridge::BackEnd::Cpu;
-  const std::int64_t largest = bridge::largestImagePixels(taken.budget, backEnd, !job.dataset->meshes.empty());
+  const std::int64_t largest = bridge::largestImagePixels(taken.budget, backEnd);
   const std::int64_t pixels = std::int64_t{job.width} * job.height;
   if (pixels <= largest) return std::nullopt;
   RenderResult result;

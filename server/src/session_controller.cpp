@@ -118,11 +118,11 @@ bool SessionController::setViewport(const protocol::Viewport& viewport, double d
   return changed;
 }
 
-std::int64_t SessionController::largestImagePixels(bool meshes) const {
+std::int64_t SessionController::largestImagePixels() const {
   // The budget's figure (the render worker refuses a larger frame with it), and never more
   // than the server's own bound on a side allows.
   const std::int64_t side = state_.limits().maxImageSize;
-  return std::min(bridge::largestImagePixels(budget_.value_or(0), state_.render().backEnd(), meshes), side * side);
+  return std::min(bridge::largestImagePixels(budget_.value_or(0), state_.render().backEnd()), side * side);
 }
 
 void SessionController::dispatch(const protocol::RequestId& id, const protocol::Hello& hello) {
@@ -141,7 +141,7 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   welcome.limits = state_.limits();
   welcome.transferFunctionPresets = renderer::transferFunctionPresetNames();
   welcome.idleTimeoutSeconds = state_.config().idleTimeoutSeconds;
-  if (state_.render().backEnd()) welcome.maxImagePixels = largestImagePixels(false); // README 6.1
+  if (state_.render().backEnd()) welcome.maxImagePixels = largestImagePixels(); // README 6.1
   sendMessage(id, welcome);
   sendMessage(id, state_.catalog().datasets());
 }
@@ -176,7 +176,7 @@ void SessionController::dispatch(const protocol::RequestId& id, const protocol::
   for (const auto& layer : layers_)
     opened.transferFunctions.push_back(bridge::toProtocol(info.fields[layer.field].name, layer.tf));
   opened.render = render_;
-  opened.maxImagePixels = largestImagePixels(!dataset_->meshes.empty()); // README 6.3
+  opened.maxImagePixels = largestImagePixels(); // README 6.3: the back end may be known now
   sendMessage(id, opened);
   // README 4 step 3: one histogram per field at the current step, for the TF editors.
   for (std::size_t f = 0; f < info.fields.size(); ++f) sendHistogram(id, f, time_.step, kDefaultHistogramBins);

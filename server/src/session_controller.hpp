@@ -114,7 +114,7 @@ private:
   void onRendered(RenderResult result);
   /// The most pixels a frame of this session may have (README 6.1, 6.3): the budget's figure
   /// for the back end (the least over both while it is unknown), at most max_image_size squared.
-  std::int64_t largestImagePixels(bool meshes) const;
+  std::int64_t largestImagePixels() const;
   void onFailed(const InFlight& job, const RenderResult& result);
   void onUnchanged(const InFlight& job, const renderer::AdaptiveFrameStats& stats);
   void sendFrame(const InFlight& job, const RenderResult& result, bool still);

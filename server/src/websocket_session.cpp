@@ -293,7 +293,7 @@ private:
   std::optional<MessageStart> message_; // the message being read, from its first frame header
   std::uint64_t idleGeneration_ = 0;
   bool helloTimerArmed_ = false;
-  MessageRate rate_{state_->limits().maxMessagesPerSecond};
+  MessageRate rate_{state_->limits().maxMessagesPerSecond}; // constructed after state_
   std::optional<SessionController> controller_; // last: it talks to everything above
 };
 

@@ -31,6 +31,7 @@ using boost::system::error_code;
 struct Frame {
   unsigned opcode = 0;
   std::string payload;
+  bool fin = true; // the last frame of its message
 };
 
 /// A WebSocket client of a few lines: the upgrade by hand, frames written with a zero mask key
@@ -77,6 +78,7 @@ public:
     const auto byte = [&](std::size_t i) { return static_cast<unsigned char>(buffer_[i]); };
     Frame frame;
     frame.opcode = byte(0) & 0x0F;
+    frame.fin = (byte(0) & 0x80) != 0;
     std::uint64_t length = byte(1) & 0x7F;
     std::size_t header = 2;
     if (length >= 126) {
@@ -181,6 +183,13 @@ std::optional<Reply> readReply(RawClient& client) {
     auto frame = client.readFrame();
     if (!frame || frame->opcode == 0x8) return std::nullopt;
     if (frame->opcode == 0x2) {
+      // A large binary message may come in several frames: its continuations follow.
+      for (bool fin = frame->fin; !fin;) {
+        const auto next = client.readFrame();
+        if (!next || next->opcode != 0x0) return std::nullopt;
+        frame->payload += next->payload;
+        fin = next->fin;
+      }
       const auto bytes = std::as_bytes(std::span(frame->payload.data(), frame->payload.size()));
       return Reply{apbr::protocol::decodeFrame(bytes).header, {}};
     }
@@ -479,8 +488,8 @@ TEST_F(Conformance, AFrameOfTheLargestImageIsRenderedAndOneRowMoreIsBudgetExceed
   ASSERT_TRUE(opened);
   const auto largest = opened->at("max_image_pixels").get<std::int64_t>();
   ASSERT_GT(largest, 0);
-  EXPECT_LE(largest, welcome->at("max_image_pixels").get<std::int64_t>()) << "a dataset's meshes only lower it";
-  EXPECT_LE(largest, apbr::bridge::largestImagePixels(std::int64_t{1} << 20, apbr::bridge::BackEnd::Cpu, false));
+  EXPECT_EQ(largest, welcome->at("max_image_pixels").get<std::int64_t>()) << "the back end was known at hello";
+  EXPECT_LE(largest, apbr::bridge::largestImagePixels(std::int64_t{1} << 20, apbr::bridge::BackEnd::Cpu));
   // The widest frame of the largest image with a whole number of rows.
   const std::int64_t width = 256;
   const std::int64_t height = largest / width;

@@ -1,6 +1,7 @@
 // The largest image a session's budget admits (bridge/image_budget.hpp, protocol README 6.3):
 // the bytes per pixel it counts are the ones each back end charges for a frame, the figure is
 // the image share of the budget over them, and the session announces it in welcome and opened.
+// Meshes add no per-pixel image on either back end (GL makes the mesh pass's images anyway).
 // The server's refusal of a larger frame is tested end to end in tests/server/conformance_test.
 #include "apbr/bridge/image_budget.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
@@ -99,12 +100,12 @@ std::int64_t renderTargetBytes(renderer::AdaptiveRenderer& adaptive, renderer::G
 TEST(ImageBudget, TheCpuBackEndChargesTheBytesPerPixelTheFigureCounts) {
   const SmallScene scene;
   for (const bool meshes : {false, true})
-    for (const auto [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
+    for (const auto& [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
                                       std::pair{renderer::ModeRequest::Ipbr, renderer::Method::Ipbr}}) {
       renderer::GpuMemoryAccount account("cpu", std::int64_t{64} << 20);
       renderer::AdaptiveRenderer adaptive(renderer::CpuBackendOptions{}, account, *scene.cache, settings());
       const auto bytes = renderTargetBytes(adaptive, account, scene.request(mode, 40, 30, meshes), method);
-      EXPECT_EQ(bytes, 40 * 30 * bridge::imageBytesPerPixel(BackEnd::Cpu, meshes))
+      EXPECT_EQ(bytes, 40 * 30 * bridge::imageBytesPerPixel(BackEnd::Cpu))
           << "meshes " << meshes << ", method " << renderer::methodName(method);
     }
 }
@@ -114,10 +115,10 @@ TEST(ImageBudget, TheGlBackEndChargesAtMostTheBytesPerPixelAndExactlyThemForOpbr
   renderer::GpuContext context;
   const SmallScene scene;
   for (const bool meshes : {false, true}) {
-    const std::int64_t counted = 24 * 16 * bridge::imageBytesPerPixel(BackEnd::Gl, meshes);
+    const std::int64_t counted = 24 * 16 * bridge::imageBytesPerPixel(BackEnd::Gl);
     {
-      // O-PBR holds every per-pixel image the figure counts: the accumulator, its own two, the
-      // mesh pass's with meshes.
+      // O-PBR holds every per-pixel image the figure counts: the accumulator, its own two and
+      // the mesh pass's (made with or without meshes: the fused passes read them).
       renderer::GpuMemoryAccount account("gl opbr", std::int64_t{64} << 20);
       renderer::AdaptiveRenderer adaptive(context, account, *scene.cache, settings());
       EXPECT_EQ(renderTargetBytes(adaptive, account, scene.request(renderer::ModeRequest::Opbr, 24, 16, meshes),
@@ -139,15 +140,13 @@ TEST(ImageBudget, TheGlBackEndChargesAtMostTheBytesPerPixelAndExactlyThemForOpbr
 TEST(ImageBudget, TheFigureIsTheImageShareOfTheBudgetOverTheBytesPerPixel) {
   const std::int64_t budget = std::int64_t{1} << 20;
   const auto share = static_cast<std::int64_t>(static_cast<double>(budget) * bridge::kImageShareOfBudget);
-  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Cpu, false), share / 20);
-  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Cpu, true), share / 20) << "CPU meshes hold no image";
-  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Gl, false), share / 28);
-  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Gl, true), share / 52);
-  EXPECT_EQ(bridge::largestImagePixels(budget, std::nullopt, true), share / 52) << "unknown: the least of both";
-  EXPECT_EQ(bridge::largestImagePixels(0, BackEnd::Cpu, false), 0);
+  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Cpu), share / 20);
+  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Gl), share / 52);
+  EXPECT_EQ(bridge::largestImagePixels(budget, std::nullopt), share / 52) << "unknown: the least of both";
+  EXPECT_EQ(bridge::largestImagePixels(0, BackEnd::Cpu), 0);
   // The defaults (512 MiB a session): 4096 x 4096 fits the CPU back end, not GL.
-  EXPECT_GE(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Cpu, false), 4096 * 4096);
-  EXPECT_LT(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Gl, false), 4096 * 4096);
+  EXPECT_GE(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Cpu), 4096 * 4096);
+  EXPECT_LT(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Gl), 4096 * 4096);
 }
 
 class ImageBudgetAnnounced : public ControllerFixture {};
@@ -157,11 +156,9 @@ TEST_F(ImageBudgetAnnounced, WelcomeSaysNothingBeforeTheBackEndIsKnownAndOpenedA
   const auto budget = config.sessionBudgetMb << 20;
   ASSERT_EQ(transport.payloads<protocol::Welcome>().size(), 1u);
   EXPECT_FALSE(transport.payloads<protocol::Welcome>()[0].maxImagePixels);
-  const bool meshes = !transport.payloads<protocol::DatasetList>().at(0).list.at(0).meshes.empty();
   controller->handle(R"({"type":"open","id":2,"dataset":"tiny"})");
   ASSERT_EQ(transport.payloads<protocol::Opened>().size(), 1u);
-  EXPECT_EQ(transport.payloads<protocol::Opened>()[0].maxImagePixels,
-            bridge::largestImagePixels(budget, std::nullopt, meshes));
+  EXPECT_EQ(transport.payloads<protocol::Opened>()[0].maxImagePixels, bridge::largestImagePixels(budget, std::nullopt));
 }
 
 TEST_F(ImageBudgetAnnounced, WelcomeAndOpenedCarryTheBackEndsFigureAtMostTheLargestSideSquared) {
@@ -172,11 +169,9 @@ TEST_F(ImageBudgetAnnounced, WelcomeAndOpenedCarryTheBackEndsFigureAtMostTheLarg
   controller->handle(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":48,"height":32}})");
   const auto welcome = transport.payloads<protocol::Welcome>().at(0);
   ASSERT_TRUE(welcome.maxImagePixels);
-  EXPECT_EQ(*welcome.maxImagePixels, bridge::largestImagePixels(std::int64_t{64} << 20, BackEnd::Gl, false));
-  const bool meshes = !transport.payloads<protocol::DatasetList>().at(0).list.at(0).meshes.empty();
+  EXPECT_EQ(*welcome.maxImagePixels, bridge::largestImagePixels(std::int64_t{64} << 20, BackEnd::Gl));
   controller->handle(R"({"type":"open","id":2,"dataset":"tiny"})");
-  EXPECT_EQ(transport.payloads<protocol::Opened>().at(0).maxImagePixels,
-            bridge::largestImagePixels(std::int64_t{64} << 20, BackEnd::Gl, meshes));
+  EXPECT_EQ(transport.payloads<protocol::Opened>().at(0).maxImagePixels, *welcome.maxImagePixels);
   // A small largest side bounds it too.
   transport.sent.clear();
   config.maxImageSize = 100;

@@ -12,20 +12,21 @@ namespace apbr::bridge {
 /// The render back end a figure is for (the render worker's, once it has resolved it).
 enum class BackEnd { Cpu, Gl };
 
-/// Bytes the back end charges per pixel of a frame, for the method that needs the most:
-/// CPU: the RGBA32F sum and the 32-bit depth of the accumulation (20), whatever the scene.
-/// GL: the same accumulator (20) and O-PBR's depth keys and winners (2 x R32UI, 8); with meshes
-/// the mesh pass's colour, distance and depth targets (RGBA32F, R32F, DEPTH32F: 24) on top.
-std::int64_t imageBytesPerPixel(BackEnd backEnd, bool meshes);
+/// Bytes the back end charges per pixel of a frame, for the method that needs the most,
+/// whatever the scene: CPU: the RGBA32F sum and the 32-bit depth of the accumulation (20).
+/// GL: the same accumulator (20), O-PBR's depth keys and winners (2 x R32UI, 8) and the mesh
+/// pass's colour, distance and depth targets (RGBA32F, R32F, DEPTH32F: 24), which the fused
+/// passes read with or without meshes (cleared when there are none).
+std::int64_t imageBytesPerPixel(BackEnd backEnd);
 
 /// The part of a session's budget a frame's images may take: the rest stays for the view's data
 /// (bricks for I-PBR, the particle sets for O-PBR, which the renderer coarsens until they fit,
-/// and the meshes). With it the largest image leaves the data a quarter of the budget: a frame at
+/// and the meshes' geometry). With it the largest image leaves the data a quarter of the budget: a frame at
 /// the figure renders wherever the view's data fits that quarter, and one above it never renders.
 inline constexpr double kImageShareOfBudget = 0.75;
 
 /// The most pixels (width x height) of a frame in a session of `budgetBytes`: the image share of
 /// the budget over imageBytesPerPixel. Without a back end (not resolved yet) the least over both.
-std::int64_t largestImagePixels(std::int64_t budgetBytes, std::optional<BackEnd> backEnd, bool meshes);
+std::int64_t largestImagePixels(std::int64_t budgetBytes, std::optional<BackEnd> backEnd);
 
 } // namespace apbr::bridge

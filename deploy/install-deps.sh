@@ -1,21 +1,25 @@
 #!/usr/bin/env bash
 # Installs every Debian package the project builds, tests and runs with.
 # Idempotent: when everything is present it only checks (a few seconds) and exits.
-# Usage: deploy/install-deps.sh [--build-only] [--peers]
+# Usage: deploy/install-deps.sh [--build-only] [--peers] [--image-tools]
 #   --build-only: only what compiles apbr-server and apbr without tests, benchmarks or the web
 #   client (cmake -DAPBR_BUILD_TESTS=OFF -DAPBR_BUILD_BENCH=OFF -DAPBR_WEB_CLIENT=OFF): the
 #   container image's build stage (deploy/Dockerfile). No browser, fuzzing, Python or test tools.
 #   --peers: also the comparison peers the benchmarks run against (VTK 9.1 for Python and a
 #   virtual X server for it: bench/peer_vtk.sh); not needed to build, test or run the project.
+#   --image-tools: also what deploy/image-smoke.sh builds and runs the container image with
+#   (podman, and debootstrap for a base image where no image registry is reachable).
 set -euo pipefail
 
 peers=0
 build_only=0
+image_tools=0
 for arg in "$@"; do
   case "$arg" in
     --peers) peers=1 ;;
     --build-only) build_only=1 ;;
-    *) echo "install-deps: unknown option '$arg' (known: --build-only, --peers)" >&2; exit 2 ;;
+    --image-tools) image_tools=1 ;;
+    *) echo "install-deps: unknown option '$arg' (known: --build-only, --peers, --image-tools)" >&2; exit 2 ;;
   esac
 done
 
@@ -54,6 +58,10 @@ build_packages+=(python3-websockets python3-pil python3-pytest python3-openimage
 
 if [ "$peers" = 1 ]; then build_packages+=(python3-vtk9 xvfb xauth); fi
 if [ "$build_only" = 1 ]; then build_packages=("${compile_packages[@]}"); fi
+# podman with its rootful defaults (crun, netavark, slirp4netns, fuse-overlayfs come as its
+# dependencies or recommends on Debian 12); debootstrap makes the Debian 12 base where no registry
+# serves debian:12; uidmap for the user namespaces podman sets up.
+if [ "$image_tools" = 1 ]; then build_packages+=(podman runc debootstrap uidmap); fi
 
 missing=()
 for p in "${build_packages[@]}"; do

@@ -18,7 +18,8 @@
 #   registry reachable), it makes them with debootstrap from the Debian mirror this machine's apt
 #   uses, imports the result and tags it as the Dockerfile names it: debian:12, and debian:12-slim
 #   as the same system less documentation, manual pages and translations (the official slim
-#   image's dpkg exclusions).
+#   image's dpkg exclusions). The host's local certificate authorities (/usr/local/share/
+#   ca-certificates) go into them, so that the build reaches npm's registry where the host does.
 # - Podman in a sandbox: crun refuses cgroups in hybrid mode and setrlimit raises beyond the
 #   sandbox's limits; the script then tries runc with the open-file and process limits set to the
 #   host's own (4096 processes, far above the server's threads).
@@ -109,12 +110,20 @@ Suites: bookworm-security
 Components: main
 Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
 EOF
+  # Certificate authorities this machine adds to Debian's (a TLS-inspecting proxy's, say) go into
+  # the made base too: a stage that installs ca-certificates then trusts them, as the host does,
+  # and npm reaches its registry through the same proxy. A pulled base never gets them.
+  if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+    cp /usr/local/share/ca-certificates/*.crt "$work/rootfs/usr/local/share/ca-certificates/"
+    log "bases: with this machine's local certificate authorities: $(cd /usr/local/share/ca-certificates && echo *.crt)"
+  fi
   chroot "$work/rootfs" apt-get clean
   rm -rf "$work/rootfs/var/lib/apt/lists/"* "$work/rootfs/var/log/"*.log "$work/rootfs/var/cache/apt/"*.bin
 }
 import_rootfs() { # folder, image name
   tar -C "$1" --numeric-owner -cf "$work/base.tar" .
-  "$engine" import --change 'CMD ["bash"]' "$work/base.tar" "$(qualified "$2")" >/dev/null
+  "$engine" import --change 'CMD ["bash"]' "$work/base.tar" "$(qualified "$2")" >"$work/import.log" 2>&1 \
+    || { cat "$work/import.log" >&2; fail "'$engine import' of $2 failed"; }
   rm -f "$work/base.tar"
 }
 make_base() { # image name

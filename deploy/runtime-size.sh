@@ -3,19 +3,22 @@
 # the image: the packages deploy/Dockerfile's runtime stage names, their dependency closure
 # (Depends and Pre-Depends, no Recommends, as --no-install-recommends installs), its installed
 # size, and the largest packages; with --without PACKAGE (repeatable) the same for the list less
-# those packages, to see what one of them costs. Where a dependency has alternatives (the BLAS
+# those packages, to see what one of them costs, and with --with PACKAGE (repeatable) the list plus
+# those, to see what a replacement would cost (--without libopenimageio2.4 --with libpng16-16). Where a dependency has alternatives (the BLAS
 # libraries OpenCV may load), apt installs one: the closure keeps the first of each group only.
 # The slim base adds about 75 MB. Needs apt's package lists (apt-get update); reads nothing else.
-# Usage: deploy/runtime-size.sh [--top N] [--without PACKAGE]...
+# Usage: deploy/runtime-size.sh [--top N] [--without PACKAGE]... [--with PACKAGE]...
 set -euo pipefail
 cd "$(dirname "$0")/.."
 top=25
 without=()
+with=()
 while [ $# -gt 0 ]; do
   case "$1" in
   --top) top="$2"; shift 2 ;;
   --without) without+=("$2"); shift 2 ;;
-  *) echo "runtime-size.sh: unknown option '$1' (known: --top N, --without PACKAGE)" >&2; exit 2 ;;
+  --with) with+=("$2"); shift 2 ;;
+  *) echo "runtime-size.sh: unknown option '$1' (known: --top N, --without PACKAGE, --with PACKAGE)" >&2; exit 2 ;;
   esac
 done
 
@@ -38,6 +41,7 @@ for drop in "${without[@]}"; do
   if [ ${#kept[@]} -eq ${#packages[@]} ]; then echo "runtime-size.sh: '$drop' is not in the runtime list" >&2; exit 2; fi
   packages=("${kept[@]}")
 done
+packages+=("${with[@]}")
 
 python3 - "$top" "${packages[@]}" <<'EOF'
 import subprocess, sys

@@ -114,6 +114,7 @@ EOF
   # the made base too: a stage that installs ca-certificates then trusts them, as the host does,
   # and npm reaches its registry through the same proxy. A pulled base never gets them.
   if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+    mkdir -p "$work/rootfs/usr/local/share/ca-certificates"
     cp /usr/local/share/ca-certificates/*.crt "$work/rootfs/usr/local/share/ca-certificates/"
     log "bases: with this machine's local certificate authorities: $(cd /usr/local/share/ca-certificates && echo *.crt)"
   fi

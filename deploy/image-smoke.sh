@@ -5,10 +5,12 @@
 # cores); deploy/README.md and bench/RESULTS.md keep its last figures.
 #
 # Usage: deploy/image-smoke.sh [--engine docker|podman] [--tag TAG] [--port PORT] [--keep]
+#        deploy/image-smoke.sh --checks-only URL    (the checks alone, against a running server)
 #   --engine: the container engine (default: docker if its daemon answers, else podman)
 #   --tag:    the image built and tested (default localhost/apbr-server:smoke)
 #   --port:   the loopback port the server is reached on (default 18080)
 #   --keep:   keep the work folder (build log, exported filesystem) instead of removing it
+#   --checks-only: no build and no start: /healthz, the page and a frame of the server at URL
 # Needs root for podman's default storage, for debootstrap and for the chroot fallback;
 # deploy/install-deps.sh --image-tools installs podman, runc and debootstrap. The client side is
 # the project's client-python (websockets, numpy, Pillow: deploy/install-deps.sh).
@@ -33,21 +35,25 @@ engine=""
 tag="localhost/apbr-server:smoke"
 port=18080
 keep=0
+checks_only=""
 while [ $# -gt 0 ]; do
   case "$1" in
   --engine) engine="$2"; shift 2 ;;
   --tag) tag="$2"; shift 2 ;;
   --port) port="$2"; shift 2 ;;
   --keep) keep=1; shift ;;
-  *) echo "image-smoke: unknown option '$1' (known: --engine, --tag, --port, --keep)" >&2; exit 2 ;;
+  --checks-only) checks_only="$2"; shift 2 ;;
+  *) echo "image-smoke: unknown option '$1' (known: --engine, --tag, --port, --keep, --checks-only)" >&2; exit 2 ;;
   esac
 done
 
+# Debian's Python, which deploy/install-deps.sh gives client-python's packages (as tests/ uses it).
+python=/usr/bin/python3
 log() { echo "image-smoke: $*"; }
 fail() { echo "image-smoke: FAIL: $*" >&2; exit 1; }
 # Seconds since the epoch with a tenth, for the phase times.
 now() { date +%s.%N; }
-since() { python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$(now)"; }
+since() { "$python" -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$(now)"; }
 
 work="$(mktemp -d /tmp/apbr-image-smoke.XXXXXX)"
 container=""
@@ -61,6 +67,51 @@ cleanup() {
   if [ "$keep" = 1 ]; then log "work folder kept: $work"; else rm -rf "$work"; fi
 }
 trap cleanup EXIT
+
+# --- what a user reaches: the page, its script and one rendered frame (base_url set) ---------
+server_log() { :; }
+check_server() {
+  t0="$(now)"
+  page="$(curl -fsS "$base_url/")" || fail "GET / failed"
+  grep -qi '<html' <<<"$page" || fail "GET / is not the client's page"
+  script="$(grep -oE '<script[^>]* src="[^"]+"' <<<"$page" | head -n 1 | sed -E 's/.* src="([^"]+)"/\1/')"
+  [ -n "$script" ] || fail "the client's page names no script"
+  script_bytes="$(curl -fsS "$base_url/${script#/}" | wc -c)" || fail "the page's script $script did not load"
+  [ "$script_bytes" -gt 0 ] || fail "the page's script $script is empty"
+  log "client page: $(wc -c <<<"$page") bytes, its script $script $script_bytes bytes"
+
+  PYTHONPATH=client-python/src "$python" - "ws://${base_url#http://}/ws" <<'EOF' || { server_log >&2; fail "no WebSocket frame (server log above)"; }
+import sys
+from apbr_client import Session
+
+with Session(sys.argv[1], viewport=(96, 64), timeout=120, auto_reconnect=False, client="image-smoke") as session:
+    names = session.dataset_names
+    if not names:
+        sys.exit("image-smoke: FAIL: the server lists no dataset")
+    session.open(names[0])
+    image, header = session.frame()
+    # A moving view's frames may come at a reduced scale of the viewport (the first one does):
+    # the decoded image must be what the header says, at the viewport's shape or a fraction of it.
+    if image.shape != (header.height, header.width, 3):
+        sys.exit(f"image-smoke: FAIL: decoded {image.shape}, the header says {header.width}x{header.height}")
+    if not (0 < header.width <= 96 and header.width * 64 == header.height * 96):
+        sys.exit(f"image-smoke: FAIL: a {header.width}x{header.height} frame for a 96x64 viewport")
+    if int(image.max()) == int(image.min()):
+        sys.exit("image-smoke: FAIL: the frame is one flat colour")
+    print(f"image-smoke: WebSocket frame {header.frame} of '{names[0]}': {header.width}x{header.height}"
+          f" {header.codec} by {header.renderer}, render {header.render_ms:.0f} ms,"
+          f" values {int(image.min())}..{int(image.max())}")
+EOF
+  log "checks done in $(since "$t0") s"
+}
+
+if [ -n "$checks_only" ]; then
+  base_url="${checks_only%/}"
+  curl -fsS -o /dev/null "$base_url/healthz" || fail "$base_url/healthz does not answer"
+  check_server
+  log "PASS: checks of $base_url"
+  exit 0
+fi
 
 # --- the engine ----------------------------------------------------------------------------
 if [ -z "$engine" ]; then
@@ -203,12 +254,12 @@ context_cid="$("$engine" create localhost/apbr-context:smoke /none)"
 "$engine" rmi localhost/apbr-context:smoke >/dev/null
 context_bytes="$(awk '$1 !~ /^d/ { s += $3 } END { print s + 0 }' "$work/context.list")"
 context_files="$(awk '$1 !~ /^d/' "$work/context.list" | wc -l)"
-context_mb="$(python3 -c "print(f'{$context_bytes / 1e6:.1f}')")"
+context_mb="$("$python" -c "print(f'{$context_bytes / 1e6:.1f}')")"
 log "build context: $context_mb MB in $context_files files"
 if grep -qE ' (\./)?context/(\.git|build[^/]*|client-web/node_modules)/' "$work/context.list"; then
   fail "the build context holds .git, build or node_modules: .dockerignore is not applied"
 fi
-python3 -c "import sys; sys.exit(0 if $context_bytes < 20e6 else 1)" || fail "build context $context_mb MB, over 20 MB"
+"$python" -c "import sys; sys.exit(0 if $context_bytes < 20e6 else 1)" || fail "build context $context_mb MB, over 20 MB"
 
 # --- the image -----------------------------------------------------------------------------
 log "building $tag (log: $work/build.log)"
@@ -222,7 +273,7 @@ fi
 build_s="$(since "$t0")"
 build_cpu="$(awk '{ printf "%.0f", $1 + $2 }' "$work/build.cpu")"
 image_bytes="$("$engine" image inspect --format '{{.Size}}' "$tag")"
-image_mb="$(python3 -c "print(f'{$image_bytes / 1e6:.0f}')")"
+image_mb="$("$python" -c "print(f'{$image_bytes / 1e6:.0f}')")"
 user="$("$engine" image inspect --format '{{.Config.User}}' "$tag")"
 log "built in $build_s s (CPU of the engine's process tree: $build_cpu s); image $image_mb MB; user $user"
 [ "$user" = "10001:10001" ] || fail "the image runs as '$user', not 10001:10001"
@@ -247,7 +298,7 @@ else
   mount -t tmpfs tmpfs "$root/tmp" && mounts+=("$root/tmp")
   # The image's entrypoint, command, environment and working folder, on the host's network: so
   # the address it binds is the loopback one and the port the one asked for.
-  mapfile -d '' -t launch < <("$engine" image inspect --format '{{json .Config}}' "$tag" | python3 -c '
+  mapfile -d '' -t launch < <("$engine" image inspect --format '{{json .Config}}' "$tag" | "$python" -c '
 import json, sys
 config, port = json.load(sys.stdin), sys.argv[1]
 argv = (config.get("Entrypoint") or []) + (config.get("Cmd") or [])
@@ -269,35 +320,7 @@ for _ in $(seq 1 240); do
 done
 healthz="$(curl -fsS "$base_url/healthz")" || { server_log >&2; fail "/healthz did not answer within 120 s"; }
 log "started ($run_mode) and healthy in $(since "$t0") s: /healthz says $healthz"
+check_server
 
-# --- what a user reaches ---------------------------------------------------------------------
-t0="$(now)"
-page="$(curl -fsS "$base_url/")" || fail "GET / failed"
-grep -qi '<html' <<<"$page" || fail "GET / is not the client's page"
-script="$(grep -oE '<script[^>]* src="[^"]+"' <<<"$page" | head -n 1 | sed -E 's/.* src="([^"]+)"/\1/')"
-[ -n "$script" ] || fail "the client's page names no script"
-script_bytes="$(curl -fsS "$base_url/${script#/}" | wc -c)" || fail "the page's script $script did not load"
-[ "$script_bytes" -gt 0 ] || fail "the page's script $script is empty"
-log "client page: $(wc -c <<<"$page") bytes, its script $script $script_bytes bytes"
-
-PYTHONPATH=client-python/src python3 - "ws://127.0.0.1:$port/ws" <<'EOF' || { server_log >&2; fail "no WebSocket frame (server log above)"; }
-import sys
-from apbr_client import Session
-
-with Session(sys.argv[1], viewport=(96, 64), timeout=120, auto_reconnect=False, client="image-smoke") as session:
-    names = session.dataset_names
-    if not names:
-        sys.exit("image-smoke: FAIL: the server lists no dataset")
-    session.open(names[0])
-    image, header = session.frame()
-    if image.shape != (64, 96, 3):
-        sys.exit(f"image-smoke: FAIL: frame of shape {image.shape}, not 64 x 96 x 3")
-    if int(image.max()) == int(image.min()):
-        sys.exit("image-smoke: FAIL: the frame is one flat colour")
-    print(f"image-smoke: WebSocket frame {header.frame} of '{names[0]}': {header.width}x{header.height}"
-          f" {header.codec} by {header.renderer}, render {header.render_ms:.0f} ms,"
-          f" values {int(image.min())}..{int(image.max())}")
-EOF
-log "checks done in $(since "$t0") s"
 server_alive || fail "the server stopped during the checks"
 log "PASS: engine $engine, $run_mode, context $context_mb MB, build $build_s s, image $image_mb MB"

@@ -45,6 +45,12 @@ class RawFrame:
     image: bytes
 
 
+def _fails_open(message: Dict[str, Any]) -> bool:
+    """Whether an error carrying the open's id, after ``opened``, fails the open: every error
+    but a refusal of the open's first frame (``budget_exceeded``), which belongs to the frames."""
+    return message["type"] == "error" and message.get("code") != "budget_exceeded"
+
+
 def _encode(message: Dict[str, Any]) -> str:
     # The protocol's JSON: no NaN or infinity (allow_nan=False raises ValueError on them).
     return json.dumps(message, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
@@ -192,12 +198,17 @@ class AsyncSession:
             fields = len(opened["transfer_functions"])
 
             def answered() -> bool:
-                return self.closed is not None or sum(m["type"] in ("histogram", "error") for m in inbox) >= fields
+                histograms = sum(m["type"] == "histogram" for m in inbox)
+                return self.closed is not None or histograms >= fields or any(_fails_open(m) for m in inbox)
 
             await self._wait(answered, timeout, f"the {fields} histograms after opening {name!r}")
             for message in inbox:
-                if message["type"] == "error":
+                if _fails_open(message):
                     raise ServerError.from_message(message)
+                if message["type"] == "error":
+                    # The open's first frame refused (section 5.7): the open itself succeeded,
+                    # and the next frame() raises it, as for any later view.
+                    self._errors.append(ServerError.from_message(message))
             histograms = [m for m in inbox if m["type"] == "histogram"]
             if len(histograms) < fields:
                 raise self._closed_error()

@@ -72,6 +72,9 @@ public:
     reserve(v, n);
     v.assign(n, value);
   }
+  /// Whether `bytes` more fit the account now: a buffer that only saves time (the colour
+  /// tables) is left out where it does not, rather than refusing the frame.
+  bool fits(std::int64_t bytes) const { return account_.available() >= bytes; }
 
 private:
   GpuMemoryAccount& account_;
@@ -478,8 +481,16 @@ struct ColourTables {
   std::vector<std::vector<glm::vec3>> colour; // [layer][code]
 };
 
+/// Each layer's colour per 16-bit scalar code, where the tables fit the budget beside what the
+/// frame holds; none otherwise (a small session budget: particleColour then evaluates the TF
+/// per particle, the same colours more slowly).
 ColourTables makeColourTables(const FrameSetup& setup, const ParticleSet& set, ScratchCharges& charges) {
   ColourTables t;
+  const auto layers = static_cast<std::int64_t>(set.quantisation.size());
+  const std::int64_t bytes =
+      layers * (static_cast<std::int64_t>(sizeof(set.quantisation.front()) + sizeof(std::vector<glm::vec3>)) +
+                (std::int64_t{1} << 16) * static_cast<std::int64_t>(sizeof(glm::vec3)));
+  if (!charges.fits(bytes)) return t;
   charges.reserve(t.quantisation, set.quantisation.size());
   t.quantisation = set.quantisation;
   charges.resize(t.colour, set.quantisation.size());

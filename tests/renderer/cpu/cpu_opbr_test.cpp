@@ -210,6 +210,21 @@ TEST(CpuOpbr, AProjectionOverTheBudgetThrowsAndHoldsNoScratch) {
   EXPECT_EQ(tight.used(), tight.used(GpuMemoryUse::Particles)) << "only the sets stay, charged as before";
 }
 
+TEST(CpuOpbr, ABudgetWithoutRoomForTheColourTablesGivesTheSameImageWithoutThem) {
+  // The tables (2^16 colours a layer, 768 KiB) only save time: under a budget that holds the
+  // frame's other buffers but not them, the TF is evaluated per particle, the same colours.
+  Fixture f(Volume({16, 16, 16}, 8, gaussian({7.5, 7.5, 7.5}, 4.0)), rampTf(0.2, 0.6));
+  f.request.settings.base.shading.enabled = true;
+  const Image withTables = f.render();
+  const std::int64_t tables = (std::int64_t{1} << 16) * static_cast<std::int64_t>(sizeof(glm::vec3));
+  GpuMemoryAccount tight("no room for the tables", f.account.peak() - tables / 2);
+  CpuRenderer renderer(tight, 2);
+  const Image without = renderer.render(f.request);
+  EXPECT_EQ(without.rgba, withTables.rgba);
+  EXPECT_LE(tight.peak(), f.account.peak() - tables) << "the tables were made after all";
+  EXPECT_EQ(tight.used(GpuMemoryUse::Scratch), 0);
+}
+
 TEST(CpuOpbr, TheSimdSplatGivesTheScalarSplatsImage) {
   // Radii under a pixel (splatSubPixel's fragments) and over it (splatLarge's rows; at 9 px
   // footprints reach past the image's edges), in perspective and orthographic views: the SIMD

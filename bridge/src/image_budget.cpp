@@ -12,11 +12,15 @@ namespace {
 constexpr std::int64_t kAccumulationBytes = 4 * 4 + 4; // RGBA32F sum + R32F depth
 constexpr std::int64_t kOpbrTargetBytes = 4 + 4;       // R32UI depth keys + R32UI winners
 constexpr std::int64_t kMeshTargetBytes = 16 + 4 + 4;  // RGBA32F colour + R32F distance + DEPTH32F
+// The CPU O-PBR projection's per-pixel buffers for the frame (renderer/src/cpu/opbr_projector.cpp
+// projectParticles, charged as Scratch): the rays' six float columns, the resolve's RGBA32F
+// sum, float depth and 64-bit depth keys.
+constexpr std::int64_t kCpuProjectionBytes = 6 * 4 + 16 + 4 + 8;
 
 } // namespace
 
 std::int64_t imageBytesPerPixel(BackEnd backEnd) {
-  if (backEnd == BackEnd::Cpu) return kAccumulationBytes;
+  if (backEnd == BackEnd::Cpu) return kAccumulationBytes + kCpuProjectionBytes;
   return kAccumulationBytes + kOpbrTargetBytes + kMeshTargetBytes;
 }
 

@@ -20,15 +20,16 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-/// A size inside the fixture's 128 MiB session budget (20 bytes a pixel of accumulation on the
-/// CPU back end, 80 MiB here): the 2048x2048 resize the issue measured. Under AddressSanitizer
-/// (the Debug build of deploy/test.sh --asan, some 15x slower) such a frame outlasts the
-/// harness's wait for a frame, so there 512x512: still 170 times the small session's pixels,
-/// and the ordering the test asserts holds at any size whose frame is many small frames long.
+/// A size inside the largest image of the fixture's 128 MiB session budget (opened's
+/// max_image_pixels: 72 bytes a pixel on the CPU back end, 1398101 pixels), so the large session
+/// asks for about the largest frame it may: 1152x1152, 864 times the small session's pixels a
+/// frame at full size. Under AddressSanitizer (the Debug build of deploy/test.sh --asan, some
+/// 15x slower) such a frame outlasts the harness's wait for a frame, so there 512x512: still
+/// many small frames long, and the ordering the test asserts holds at any such size.
 #if defined(__SANITIZE_ADDRESS__)
 constexpr int kLargeSide = 512;
 #else
-constexpr int kLargeSide = 2048;
+constexpr int kLargeSide = 1152;
 #endif
 
 /// A session's sample of a per-session figure in /metrics ("name{session="id",...} value");

@@ -97,7 +97,10 @@ std::int64_t renderTargetBytes(renderer::AdaptiveRenderer& adaptive, renderer::G
   return account.used(renderer::GpuMemoryUse::RenderTargets);
 }
 
-TEST(ImageBudget, TheCpuBackEndChargesTheBytesPerPixelTheFigureCounts) {
+TEST(ImageBudget, TheCpuBackEndsAccumulationIsTwentyBytesAPixelOfTheFigure) {
+  // What stays charged after a frame: the accumulation's RGBA32F sum and depth, for either
+  // method, with or without meshes. O-PBR's projection buffers (the other 52) are the frame's
+  // scratch, held while it projects (tests/renderer/cpu/cpu_opbr_test.cpp).
   const SmallScene scene;
   for (const bool meshes : {false, true})
     for (const auto& [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
@@ -105,9 +108,27 @@ TEST(ImageBudget, TheCpuBackEndChargesTheBytesPerPixelTheFigureCounts) {
       renderer::GpuMemoryAccount account("cpu", std::int64_t{64} << 20);
       renderer::AdaptiveRenderer adaptive(renderer::CpuBackendOptions{}, account, *scene.cache, settings());
       const auto bytes = renderTargetBytes(adaptive, account, scene.request(mode, 40, 30, meshes), method);
-      EXPECT_EQ(bytes, 40 * 30 * bridge::imageBytesPerPixel(BackEnd::Cpu))
-          << "meshes " << meshes << ", method " << renderer::methodName(method);
+      EXPECT_EQ(bytes, 40 * 30 * 20) << "meshes " << meshes << ", method " << renderer::methodName(method);
+      EXPECT_LE(20, bridge::imageBytesPerPixel(BackEnd::Cpu));
     }
+}
+
+TEST(ImageBudget, AFrameOfTheCpuFigureRendersWithEitherMethodInABudgetOfThatSize) {
+  // The figure's promise on the CPU back end: a frame of max_image_pixels renders, O-PBR's
+  // projection included, where the view's data fits the quarter left (this scene's particles
+  // and brick do; the colour tables are left out where they do not fit).
+  const SmallScene scene;
+  const std::int64_t budget = std::int64_t{2} << 20;
+  const std::int64_t largest = bridge::largestImagePixels(budget, BackEnd::Cpu);
+  const int side = static_cast<int>(std::floor(std::sqrt(static_cast<double>(largest))));
+  ASSERT_LE(std::int64_t{side} * side, largest);
+  for (const auto& [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
+                                    std::pair{renderer::ModeRequest::Ipbr, renderer::Method::Ipbr}}) {
+    renderer::GpuMemoryAccount account("cpu at the figure", budget);
+    renderer::AdaptiveRenderer adaptive(renderer::CpuBackendOptions{}, account, *scene.cache, settings());
+    renderTargetBytes(adaptive, account, scene.request(mode, side, side, false), method);
+    EXPECT_LE(account.peak(), budget) << renderer::methodName(method);
+  }
 }
 
 TEST(ImageBudget, TheGlBackEndChargesAtMostTheBytesPerPixelAndExactlyThemForOpbr) {
@@ -140,12 +161,12 @@ TEST(ImageBudget, TheGlBackEndChargesAtMostTheBytesPerPixelAndExactlyThemForOpbr
 TEST(ImageBudget, TheFigureIsTheImageShareOfTheBudgetOverTheBytesPerPixel) {
   const std::int64_t budget = std::int64_t{1} << 20;
   const auto share = static_cast<std::int64_t>(static_cast<double>(budget) * bridge::kImageShareOfBudget);
-  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Cpu), share / 20);
+  EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Cpu), share / 72);
   EXPECT_EQ(bridge::largestImagePixels(budget, BackEnd::Gl), share / 52);
-  EXPECT_EQ(bridge::largestImagePixels(budget, std::nullopt), share / 52) << "unknown: the least of both";
+  EXPECT_EQ(bridge::largestImagePixels(budget, std::nullopt), share / 72) << "unknown: the least of both";
   EXPECT_EQ(bridge::largestImagePixels(0, BackEnd::Cpu), 0);
-  // The defaults (512 MiB a session): 4096 x 4096 fits the CPU back end, not GL.
-  EXPECT_GE(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Cpu), 4096 * 4096);
+  // The defaults (512 MiB a session): 4096 x 4096 fits neither back end.
+  EXPECT_LT(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Cpu), 4096 * 4096);
   EXPECT_LT(bridge::largestImagePixels(std::int64_t{512} << 20, BackEnd::Gl), 4096 * 4096);
 }
 

@@ -13,7 +13,11 @@ namespace apbr::bridge {
 enum class BackEnd { Cpu, Gl };
 
 /// Bytes the back end charges per pixel of a frame, for the method that needs the most,
-/// whatever the scene: CPU: the RGBA32F sum and the 32-bit depth of the accumulation (20).
+/// whatever the scene: CPU: the RGBA32F sum and the 32-bit depth of the accumulation (20) and
+/// O-PBR's projection buffers for the frame (52: the rays' six float columns, the resolve's
+/// RGBA32F sum, float depth and 64-bit depth keys; I-PBR holds only the accumulation). Not
+/// per pixel, so from the quarter left: O-PBR's fragment bins (per particle) and, with
+/// semi-transparent meshes, 16 bytes a pixel per particle set the CPU frame projects at once.
 /// GL: the same accumulator (20), O-PBR's depth keys and winners (2 x R32UI, 8) and the mesh
 /// pass's colour, distance and depth targets (RGBA32F, R32F, DEPTH32F: 24), which the fused
 /// passes read with or without meshes (cleared when there are none).

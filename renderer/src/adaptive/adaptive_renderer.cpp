@@ -8,6 +8,7 @@
 #include "adaptive/particle_sets.hpp"
 #include "adaptive/playback_step.hpp"
 #include "adaptive/progressive_backend.hpp"
+#include "adaptive/same_camera.hpp"
 #include "adaptive/step_generator.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/frustum.hpp"
@@ -52,12 +53,6 @@ struct FrameView {
 /// estimator has no variance, and one ensemble is the exact image.
 bool surfacesExact(const std::vector<TriangleMesh>& meshes) {
   return std::all_of(meshes.begin(), meshes.end(), [](const TriangleMesh& m) { return m.opacity >= 1.0f; });
-}
-
-bool sameCamera(const Camera& a, const Camera& b) {
-  return a.eye == b.eye && a.target == b.target && a.up == b.up && a.projection == b.projection &&
-         a.fovYDegrees == b.fovYDegrees && a.orthoHeight == b.orthoHeight && a.nearPlane == b.nearPlane &&
-         a.farPlane == b.farPlane;
 }
 
 void appendFallback(std::string& fallback, const std::string& why) {

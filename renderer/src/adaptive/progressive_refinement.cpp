@@ -1,5 +1,6 @@
 #include "apbr/renderer/progressive_refinement.hpp"
 
+#include "adaptive/same_camera.hpp"
 #include "apbr/renderer/errors.hpp"
 
 #include <algorithm>
@@ -7,16 +8,6 @@
 #include <string>
 
 namespace apbr::renderer {
-
-namespace {
-
-bool sameCamera(const Camera& a, const Camera& b) {
-  return a.eye == b.eye && a.target == b.target && a.up == b.up && a.projection == b.projection &&
-         a.fovYDegrees == b.fovYDegrees && a.orthoHeight == b.orthoHeight && a.nearPlane == b.nearPlane &&
-         a.farPlane == b.farPlane;
-}
-
-} // namespace
 
 bool RefinementView::operator==(const RefinementView& other) const {
   return sameCamera(camera, other.camera) && width == other.width && height == other.height && step == other.step &&

@@ -12,9 +12,9 @@
 #include "fakes.hpp"
 #include "require_gpu.hpp"
 
-#include <gtest/gtest.h>
-
+#include <array>
 #include <cmath>
+#include <gtest/gtest.h>
 #include <memory>
 
 namespace apbr::server::test {
@@ -81,6 +81,10 @@ renderer::AdaptiveRendererSettings settings() {
   return s;
 }
 
+/// Each method forced by its mode.
+constexpr std::array kForcedMethods{std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
+                                    std::pair{renderer::ModeRequest::Ipbr, renderer::Method::Ipbr}};
+
 /// The render targets a forced-`mode` frame of width x height holds, once its method renders.
 std::int64_t renderTargetBytes(renderer::AdaptiveRenderer& adaptive, renderer::GpuMemoryAccount& account,
                                const renderer::AdaptiveFrameRequest& request, renderer::Method method) {
@@ -103,8 +107,7 @@ TEST(ImageBudget, TheCpuBackEndsAccumulationIsTwentyBytesAPixelOfTheFigure) {
   // scratch, held while it projects (tests/renderer/cpu/cpu_opbr_test.cpp).
   const SmallScene scene;
   for (const bool meshes : {false, true})
-    for (const auto& [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
-                                      std::pair{renderer::ModeRequest::Ipbr, renderer::Method::Ipbr}}) {
+    for (const auto& [mode, method] : kForcedMethods) {
       renderer::GpuMemoryAccount account("cpu", std::int64_t{64} << 20);
       renderer::AdaptiveRenderer adaptive(renderer::CpuBackendOptions{}, account, *scene.cache, settings());
       const auto bytes = renderTargetBytes(adaptive, account, scene.request(mode, 40, 30, meshes), method);
@@ -122,8 +125,7 @@ TEST(ImageBudget, AFrameOfTheCpuFigureRendersWithEitherMethodInABudgetOfThatSize
   const std::int64_t largest = bridge::largestImagePixels(budget, BackEnd::Cpu);
   const int side = static_cast<int>(std::floor(std::sqrt(static_cast<double>(largest))));
   ASSERT_LE(std::int64_t{side} * side, largest);
-  for (const auto& [mode, method] : {std::pair{renderer::ModeRequest::Opbr, renderer::Method::Opbr},
-                                    std::pair{renderer::ModeRequest::Ipbr, renderer::Method::Ipbr}}) {
+  for (const auto& [mode, method] : kForcedMethods) {
     renderer::GpuMemoryAccount account("cpu at the figure", budget);
     renderer::AdaptiveRenderer adaptive(renderer::CpuBackendOptions{}, account, *scene.cache, settings());
     renderTargetBytes(adaptive, account, scene.request(mode, side, side, false), method);

@@ -7,9 +7,10 @@
 namespace apbr::server {
 
 MessageRate::Kind MessageRate::kindOf(std::string_view text, const protocol::Limits& limits) {
-  if (text.size() > kMaxAckBytes) return Kind::Message;
+  // Only a short text that names an ack is parsed here (and again by the session): every other
+  // message is parsed once. An ack spelled with JSON escapes ("\u0061ck") counts as a message.
+  if (text.size() > kMaxAckBytes || text.find("\"ack\"") == std::string_view::npos) return Kind::Message;
   try {
-    // Parsed twice when it is one (here and by the session): an ack is a few dozen bytes.
     const auto message = protocol::parseClientMessage(text, limits);
     return std::holds_alternative<protocol::Ack>(message.payload) ? Kind::Ack : Kind::Message;
   } catch (...) {

@@ -26,8 +26,8 @@ public:
 
   explicit MessageRate(std::int64_t perSecond) : perSecond_(static_cast<std::size_t>(perSecond)) {}
 
-  /// An ack (README 5.8) when `text` parses as one under `limits`; anything else, malformed
-  /// included, is a message (the parser answers it later).
+  /// An ack (README 5.8) when `text` holds `"ack"` unescaped and parses as one under `limits`;
+  /// anything else, malformed included, is a message (the parser answers it later).
   static Kind kindOf(std::string_view text, const protocol::Limits& limits);
 
   /// Whether a message of `kind` read at `now` is admitted; a refused one is not counted.

@@ -125,6 +125,7 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<std::string>("--backend", &C::backend,
                          "Render back end: auto (GL on a hardware GPU, else cpu), gpu (GL) or cpu");
   flags.add<std::string>("--gpu", &C::gpu, "GL device: any, hardware or software (llvmpipe; asked for by name)");
+  flags.add<bool>("--lod", &C::lod, "Levels of detail: true (the level the view needs) or false (level 0 always)");
   flags.add<int>("--render-workers", &C::renderWorkers,
                  "Sessions rendering at once on the CPU back end, 0..64 (0: one per session up to 8; GL: always 1)");
 }

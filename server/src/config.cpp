@@ -111,7 +111,10 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     else if (key == "max_messages_per_second") config.maxMessagesPerSecond = number<int>(j, key);
     else if (key == "max_image_size") config.maxImageSize = number<int>(j, key);
     else if (key == "max_sessions_per_address") config.maxSessionsPerAddress = number<int>(j, key);
-    else if (key == "trust_forwarded_for") {
+    else if (key == "lod") {
+      if (!value.is_boolean()) throw ConfigError("config key 'lod': expected true or false");
+      config.lod = value.get<bool>();
+    } else if (key == "trust_forwarded_for") {
       if (!value.is_boolean()) throw ConfigError("config key 'trust_forwarded_for': expected true or false");
       config.trustForwardedFor = value.get<bool>();
     } else if (key == "allowed_origins") {

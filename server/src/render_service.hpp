@@ -27,6 +27,7 @@ struct RefinementKey {
   int targetEnsembles = 256;
   double targetRmse = 0.0; // 0: the ensemble target alone
   std::int64_t particleCacheBytes = 0;
+  bool lod = true; // levels of detail (config key "lod")
   bool operator==(const RefinementKey&) const = default;
 };
 

@@ -228,6 +228,7 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
   settings.refinement.stillEnsemblesPerFrame =
       std::max(settings.refinement.stillEnsemblesPerFrame, job.refinement.movingEnsembles);
   settings.particleCacheBytes = job.refinement.particleCacheBytes;
+  settings.lod.enabled = job.refinement.lod;
   gpu.dataset = job.dataset;
   gpu.refinement = job.refinement;
   if (context_)
@@ -376,6 +377,7 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job, const C
   // still frames share one particle set, and zooming back finds the sets made before.
   request.render.particles.radius = renderer::bucketParticleRadius(
       renderer::defaultParticleRadius(job.camera, job.fullWidth, job.fullHeight, job.dataset->store.info().grid));
+  request.lodHeight = job.fullHeight; // moving frames draw the level still ones do
   request.mode = job.mode;
   request.sceneRevision = job.sceneRevision;
   request.playing = job.playing;

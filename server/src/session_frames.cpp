@@ -89,6 +89,7 @@ void SessionController::submit(FrameKind kind, RenderJob job) {
   job.refinement.targetEnsembles = settings.targetEnsembles;
   job.refinement.targetRmse = settings.targetRmse;
   job.refinement.particleCacheBytes = state_.config().particleCacheMb << 20;
+  job.refinement.lod = state_.config().lod;
   job.mode = settings.mode;
   job.sceneRevision = sceneRevision_;
   job.frameKey = static_cast<std::uint32_t>(framesSent_ + 1);

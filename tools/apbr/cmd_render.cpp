@@ -8,6 +8,7 @@
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
+#include "apbr/renderer/level_of_detail.hpp"
 #include "apbr/renderer/particle_radius.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/renderer.hpp"
@@ -52,6 +53,7 @@ struct RenderOptions {
   std::string backend = "auto";
   std::int64_t budgetMegabytes = 4096;
   std::string script;
+  std::string lod = "on";
 };
 
 glm::vec3 parseColour(const std::string& text) {
@@ -130,9 +132,17 @@ public:
       request_.settings.particles.radius = renderer::bucketParticleRadius(renderer::defaultParticleRadius(
           camera, request_.settings.base.width, request_.settings.base.height, cache_.source().info().grid));
     request_.settings.frame = frame_++;
+    // Levels of detail: the level the view needs (the reference draws level 0, the exact image).
+    renderer::LevelOfDetailSettings lod;
+    lod.enabled = o_.lod == "on" && o_.renderer != "reference";
+    request_.scene.bricks = &cache_;
+    const int level = renderer::frameLevel(cache_, request_, lod);
+    request_.scene.bricks = &cache_.level(level);
     renderer::FrameStats stats;
     renderer::Image image = renderer_->render(request_, &stats);
     printStats(o_, request_.settings, stats);
+    if (cache_.levelCount() > 1)
+      std::fprintf(stderr, "level of detail %d of 0..%d (--lod %s)\n", level, cache_.levelCount() - 1, o_.lod.c_str());
     return image;
   }
 
@@ -180,6 +190,8 @@ Command renderCommand() {
                     "auto (the default: GL on a hardware GPU, else cpu)")
         ->check(CLI::IsMember({"auto", "gpu", "cpu"}));
     sub->add_option("--budget-mb", o->budgetMegabytes, "GPU memory budget in MB")->check(CLI::Range(1, 1 << 24));
+    sub->add_option("--lod", o->lod, "Levels of detail: on (the coarsest level whose voxel is about a pixel; O-PBR: the particle's size) or off (level 0)")
+        ->check(CLI::IsMember({"on", "off"}));
     sub->add_option("--script", o->script, "Camera path JSON (keyframes); renders numbered frames into --out DIR");
     return [=] {
       if (!sub->parsed()) return;

@@ -12,6 +12,7 @@
 #include "adaptive/step_generator.hpp"
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/frustum.hpp"
+#include "apbr/renderer/level_of_detail.hpp"
 
 #include <algorithm>
 #include <chrono>
@@ -31,6 +32,7 @@ void AdaptiveRendererSettings::validate() const {
   if (prefetchSteps < 1 || prefetchSteps > PlaybackSettings::kMaxPrefetch)
     throw RequestError("adaptive renderer: prefetch steps must be 1.." +
                        std::to_string(PlaybackSettings::kMaxPrefetch));
+  lod.validate();
 }
 
 namespace {
@@ -38,15 +40,36 @@ namespace {
 /// Radius doublings tried when the particle sets do not fit the budget (64x fewer particles).
 constexpr int kCoarserTries = 3;
 
-/// What one frame sees: the occupied bricks, those in the view frustum, and both together.
+/// What one frame sees of one level of detail: the occupied bricks, those in the view frustum,
+/// and both together; `bricks` is the cache's view of that level.
 struct FrameView {
-  FrameView(const BrickSource& source, const AdaptiveFrameRequest& r)
-      : occupancy(source, r.step, r.layers),
-        frustum(r.camera, r.render.base.width, r.render.base.height, source.info().grid),
+  FrameView(BrickCache& levelBricks, const AdaptiveFrameRequest& r)
+      : bricks(levelBricks), occupancy(levelBricks.source(), r.step, r.layers),
+        frustum(r.camera, r.render.base.width, r.render.base.height, levelBricks.source().info().grid),
         visible(frustum.visibleBricks(occupancy)) {}
+  BrickCache& bricks;
   BrickOccupancy occupancy;
   FrustumQuery frustum;
   std::vector<std::int64_t> visible;
+  const GridGeometry& grid() const { return bricks.source().info().grid; }
+};
+
+/// The frame's views of the levels it draws, each made when first asked for (level 0's always:
+/// its visible bricks choose I-PBR's level).
+class FrameViews {
+public:
+  FrameViews(BrickCache& whole, const AdaptiveFrameRequest& r)
+      : whole_(whole), request_(r), views_(static_cast<std::size_t>(whole.levelCount())) {}
+  const FrameView& at(int level) {
+    std::optional<FrameView>& v = views_.at(static_cast<std::size_t>(level));
+    if (!v) v.emplace(whole_.level(level), request_);
+    return *v;
+  }
+
+private:
+  BrickCache& whole_;
+  const AdaptiveFrameRequest& request_;
+  std::vector<std::optional<FrameView>> views_; // per level
 };
 
 /// Whether every surface is drawn the same in every ensemble (opacity 1): then I-PBR's expected
@@ -109,6 +132,8 @@ struct AdaptiveRenderer::Impl {
   };
   std::optional<Shown> opbrShown;       // playback: the step whose sets the back end holds now
   std::optional<double> residentRadius; // of the sets the back end holds, if any
+  int residentOpbrLevel = 0;            // of detail of those sets
+  int ipbrLevelNow = 0;                 // of detail I-PBR draws this frame
   BrickPrefetcher prefetcher;           // its thread stops before the cache's users go
   StepGenerator stepGenerator;          // last: its thread stops first (it uses the members above)
 
@@ -127,10 +152,13 @@ struct AdaptiveRenderer::Impl {
         defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info().grid));
   }
 
+  /// O-PBR's level of detail for particles of `radius` (level_of_detail.hpp).
+  int opbrLevelFor(double radius) const { return opbrLevel(radius, info().grid, bricks.levelCount(), settings.lod); }
+
   ParticleSetSpec specFor(const AdaptiveFrameRequest& r) const {
-    return makeParticleSetSpec(r.layers, resolvedRadius(r), r.render.ensembles, r.render.seed,
-                               r.render.particles.maxPerCell,
-                               std::min(r.render.particles.maxParticles, maxSetParticles));
+    const double radius = resolvedRadius(r);
+    return makeParticleSetSpec(r.layers, radius, r.render.ensembles, r.render.seed, r.render.particles.maxPerCell,
+                               std::min(r.render.particles.maxParticles, maxSetParticles), opbrLevelFor(radius));
   }
 
   /// Whether `step` can be drawn now without generating anything.
@@ -174,7 +202,8 @@ struct AdaptiveRenderer::Impl {
   void measure(const AdaptiveFrameRequest& r, const FrameView& view, AdaptiveFrameStats& s) const {
     s.deviceFreeBytes = backend->deviceFreeBytes();
     const ResidencyEstimate estimate =
-        estimateResidency(info(), r.layers, view.occupancy, view.frustum, account, s.deviceFreeBytes, backend->brickLayout());
+        estimateResidency(view.bricks.source().info(), r.layers, view.occupancy, view.frustum, account,
+                          s.deviceFreeBytes, backend->brickLayout());
     // The particles count as free room too: they are released when the bricks need it, so the
     // policy compares S_D with everything I-PBR could have, as the paper's rule frees the other
     // method's data on a switch.
@@ -274,13 +303,18 @@ struct AdaptiveRenderer::Impl {
 
   /// The policy's decision for this frame, and one step of a pending switch: a chunk of the
   /// bricks for I-PBR (read ahead on the prefetcher), or the particle sets for O-PBR (at once).
-  void advanceSwitch(const AdaptiveFrameRequest& r, const FrameView& view, double now, FrameStats& passStats,
+  void advanceSwitch(const AdaptiveFrameRequest& r, FrameViews& views, double now, FrameStats& passStats,
                      AdaptiveFrameStats& s) {
+    const FrameView& view = views.at(ipbrLevelNow);
     policy.setMode(r.mode);
     const SwitchDecision decision = policy.update(s.dataBytes, s.gpuBytes, now, predictTimes(r));
     if (decision.cancelled) prefetcher.cancel();
     if (decision.prepare == Method::Ipbr) {
-      if (decision.requested) prefetcher.request(prefetchKeys(view.visible, r.layers, r.step, view.occupancy.grid()));
+      if (decision.requested) {
+        std::vector<BrickKey> keys = prefetchKeys(view.visible, r.layers, r.step, view.occupancy.grid());
+        for (BrickKey& key : keys) key.level = ipbrLevelNow;
+        prefetcher.request(std::move(keys));
+      }
       try {
         s.bricksMissing = prepareIpbr(r, view, settings.uploadsPerFrame, true, passStats, s.fallback);
         if (s.bricksMissing == 0) policy.reportReady(Method::Ipbr, now);
@@ -292,7 +326,7 @@ struct AdaptiveRenderer::Impl {
     } else if (decision.prepare == Method::Opbr) {
       // Immediate: the particle sets are kept while the budget allows, else made again now.
       try {
-        prepareOpbr(r, view, passStats, s.fallback);
+        prepareOpbr(r, views, passStats, s.fallback);
         policy.reportReady(Method::Opbr, now);
       } catch (const GpuBudgetExceeded& e) {
         policy.reportFailed(Method::Opbr, now);
@@ -319,10 +353,12 @@ struct AdaptiveRenderer::Impl {
   /// The frame's ensembles with `method`, or nothing when the refinement is done and nothing
   /// changed. Where nothing fits, not even O-PBR with the bricks freed, the last image stays,
   /// and the next frame that fits starts its accumulation afresh.
-  void render(const AdaptiveFrameRequest& r, const FrameView& view, Method method, FrameStats& passStats,
+  void render(const AdaptiveFrameRequest& r, FrameViews& views, Method method, FrameStats& passStats,
               AdaptiveFrameStats& s) {
     try {
-      if (method == Method::Opbr) prepareOpbr(r, view, passStats, s.fallback, policy.pending() == Method::Ipbr);
+      if (method == Method::Opbr) prepareOpbr(r, views, passStats, s.fallback, policy.pending() == Method::Ipbr);
+      const int level = method == Method::Ipbr ? ipbrLevelNow : residentOpbrLevel;
+      s.level = level;
       const std::uint64_t revisionBefore = revision;
       trackRevision(r);
       refreshMeshes(r);
@@ -361,7 +397,7 @@ struct AdaptiveRenderer::Impl {
       }
       AdaptiveFrameRequest drawn = r;
       drawn.render.estimator = estimator.estimator;
-      accumulate(drawn, method, refinement, plan, passStats, s);
+      accumulate(drawn, views.at(level).grid(), method, refinement, plan, passStats, s);
       if (method == Method::Ipbr) lastEstimator = estimator.estimator;
     } catch (const GpuBudgetExceeded& e) {
       forgetAccumulation();
@@ -400,12 +436,14 @@ struct AdaptiveRenderer::Impl {
   }
 
   /// The plan's ensembles into the accumulation, and the refined image read back.
-  void accumulate(const AdaptiveFrameRequest& r, Method method, ProgressiveRefinement& refinement,
-                  const RefinementStep& plan, const FrameStats& passStats, AdaptiveFrameStats& s) {
+  /// `grid`: of the level of detail the method's data comes from.
+  void accumulate(const AdaptiveFrameRequest& r, const GridGeometry& grid, Method method,
+                  ProgressiveRefinement& refinement, const RefinementStep& plan, const FrameStats& passStats,
+                  AdaptiveFrameStats& s) {
     const double started = workSeconds();
     backend->accumulate(EnsembleBatch{.method = method,
                                       .camera = r.camera,
-                                      .grid = info().grid,
+                                      .grid = grid,
                                       .layers = r.layers,
                                       .step = r.step,
                                       .settings = r.render,
@@ -485,9 +523,13 @@ struct AdaptiveRenderer::Impl {
   /// `keepRadius` (a switch to I-PBR is pending) the resident sets' radius is kept although the
   /// zoom moved the automatic one: those frames only bridge the switch, and new sets for them
   /// would stall it (a whole generation in one frame).
-  void prepareOpbr(const AdaptiveFrameRequest& r, const FrameView& view, FrameStats& stats, std::string& fallback,
+  void prepareOpbr(const AdaptiveFrameRequest& r, FrameViews& views, FrameStats& stats, std::string& fallback,
                    bool keepRadius = false) {
     const double radius = keepRadius && residentRadius ? *residentRadius : resolvedRadius(r);
+    // The level matching the radius asked for (a radius coarsened below keeps it: the budget's
+    // fallback, not the view, made it larger).
+    const int level = keepRadius && residentRadius ? residentOpbrLevel : opbrLevelFor(radius);
+    const FrameView& view = views.at(level);
     ParticleSettings particles = r.render.particles;
     // CPU sets go through the particle cache (the back end's provider); playback generates on
     // the CPU in the background, so it must draw the CPU sets. A hardware GPU generates faster
@@ -501,7 +543,7 @@ struct AdaptiveRenderer::Impl {
     for (int coarser = 0;;) {
       preparingRadius = used;
       try {
-        backend->prepareParticles(bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles,
+        backend->prepareParticles(view.bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles,
                                   r.render.seed, stats);
         break;
       } catch (const GpuBudgetExceeded&) {
@@ -518,6 +560,7 @@ struct AdaptiveRenderer::Impl {
       appendFallback(fallback, "O-PBR particles coarsened from radius " + std::to_string(radius) + " to " +
                                    std::to_string(used) + " to fit the budget");
     residentRadius = used;
+    residentOpbrLevel = level;
     if (r.playing && used == radius) opbrShown = Shown{r.step, specFor(r).signature};
   }
 
@@ -527,12 +570,12 @@ struct AdaptiveRenderer::Impl {
   std::int64_t prepareIpbr(const AdaptiveFrameRequest& r, const FrameView& view, std::int64_t maxUploads,
                            bool mayReleaseParticles, FrameStats& stats, std::string& fallback) {
     try {
-      return backend->prepareBricks(bricks, r.step, r.layers, view.occupancy, view.visible, maxUploads, stats);
+      return backend->prepareBricks(view.bricks, r.step, r.layers, view.occupancy, view.visible, maxUploads, stats);
     } catch (const GpuBudgetExceeded&) {
       if (!mayReleaseParticles || account.used(GpuMemoryUse::Particles) == 0) throw;
       releaseParticles();
       fallback = "O-PBR particles released to make room for the I-PBR bricks";
-      return backend->prepareBricks(bricks, r.step, r.layers, view.occupancy, view.visible, -1, stats);
+      return backend->prepareBricks(view.bricks, r.step, r.layers, view.occupancy, view.visible, -1, stats);
     }
   }
 
@@ -602,12 +645,19 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   const AdaptiveFrameRequest& r = played ? *played : request;
   const std::int64_t uploadedBefore = m.backend->uploadedBricks();
 
-  const FrameView view(m.bricks.source(), r);
+  // Level 0's visible bricks choose I-PBR's level of detail; S_D and the switch count that level.
+  FrameViews views(m.bricks, r);
+  const FrameView& whole = views.at(0);
+  m.ipbrLevelNow = ipbrLevel(r.camera, r.lodHeight > 0 ? r.lodHeight : r.render.base.height, whole.grid(), whole.occupancy.grid(), whole.visible,
+                             m.bricks.levelCount(), m.settings.lod);
+  s.ipbrLevel = m.ipbrLevelNow;
+  s.levelCount = m.bricks.levelCount();
+  const FrameView& view = views.at(m.ipbrLevelNow);
   m.measure(r, view, s);
   FrameStats passStats; // the back end's counts: alive until the ensembles are drawn
-  m.advanceSwitch(r, view, now, passStats, s);
+  m.advanceSwitch(r, views, now, passStats, s);
   const Method method = m.methodThisFrame(r, view, passStats, s);
-  m.render(r, view, method, passStats, s);
+  m.render(r, views, method, passStats, s);
 
   Image image = s.cancelled ? Image{} : m.currentImage(r);
   m.report(uploadedBefore, r.step, s);

@@ -15,7 +15,7 @@ std::string layersSignature(const std::vector<FieldLayer>& layers) {
 }
 
 ParticleSetSpec makeParticleSetSpec(const std::vector<FieldLayer>& layers, double radius, int sets, std::uint32_t seed,
-                                    std::int64_t maxPerCell, std::int64_t maxParticles) {
+                                    std::int64_t maxPerCell, std::int64_t maxParticles, int level) {
   ParticleSetSpec spec;
   spec.layers = layers;
   spec.radius = radius;
@@ -23,23 +23,26 @@ ParticleSetSpec makeParticleSetSpec(const std::vector<FieldLayer>& layers, doubl
   spec.seed = seed;
   spec.maxPerCell = maxPerCell;
   spec.maxParticles = maxParticles;
+  spec.level = level;
   spec.signature =
       nlohmann::json{
           layersSignature(layers), std::bit_cast<std::uint64_t>(spec.radius), spec.sets, spec.seed, spec.maxPerCell,
-          spec.maxParticles}
+          spec.maxParticles, spec.level}
           .dump();
   return spec;
 }
 
 CachedParticleSets::CachedParticleSets(BrickCache& bricks, const ParticleCacheSettings& settings)
-    : bricks_(bricks), cache_(settings), datasetId_(particleDatasetIdentity(bricks.source())) {}
+    : bricks_(bricks), cache_(settings) {
+  for (int l = 0; l < bricks.levelCount(); ++l) datasetIds_.push_back(particleDatasetIdentity(bricks.level(l).source()));
+}
 
-ParticleSetKey CachedParticleSets::key(std::size_t field, std::size_t layer, const TransferFunction& tf,
+ParticleSetKey CachedParticleSets::key(int level, std::size_t field, std::size_t layer, const TransferFunction& tf,
                                        const ScalarQuantisation& quantisation, std::int64_t step, int ensemble,
                                        std::uint32_t seed, double radius, std::int64_t maxPerCell,
                                        std::int64_t maxParticles) const {
   ParticleSetKey k;
-  k.dataset = datasetId_;
+  k.dataset = datasetIds_.at(static_cast<std::size_t>(level));
   k.step = step;
   k.field = field;
   k.layer = static_cast<std::uint32_t>(layer);
@@ -55,7 +58,7 @@ ParticleSetKey CachedParticleSets::key(std::size_t field, std::size_t layer, con
 ParticleSetKey CachedParticleSets::key(const particles::GenerationPlan& plan, std::size_t layer, std::int64_t step,
                                        int ensemble, std::uint32_t seed, double radius) const {
   const particles::LayerPlan& lp = plan.layers[layer];
-  return key(lp.field, layer, *lp.tf, lp.quantisation, step, ensemble, seed, radius, plan.maxPerCell,
+  return key(plan.level, lp.field, layer, *lp.tf, lp.quantisation, step, ensemble, seed, radius, plan.maxPerCell,
              plan.maxParticles);
 }
 
@@ -68,7 +71,7 @@ std::shared_ptr<const ParticleSet> CachedParticleSets::layerSet(const particles:
     particles::GenerationPlan single = plan;
     single.layers.resize(layer + 1);
     for (std::size_t j = 0; j < layer; ++j) single.layers[j].bricks.clear();
-    ParticleSet all = particles::generateSet(bricks_, step, single, ensemble, seed, 0);
+    ParticleSet all = particles::generateSet(bricks_.level(plan.level), step, single, ensemble, seed, 0);
     ParticleSet one;
     one.particles.assign(all.particles.begin() + all.layerBegin[layer],
                          all.particles.begin() + all.layerBegin[layer + 1]);
@@ -105,18 +108,19 @@ ParticleSet CachedParticleSets::merged(const particles::GenerationPlan& plan, st
 bool CachedParticleSets::cached(const ParticleSetSpec& spec, std::int64_t step) const {
   for (std::size_t l = 0; l < spec.layers.size(); ++l) {
     const FieldLayer& layer = spec.layers[l];
-    const ScalarQuantisation q = particleScalarQuantisation(bricks_.source(), step, layer);
+    const ScalarQuantisation q = particleScalarQuantisation(bricks_.level(spec.level).source(), step, layer);
     for (int e = 0; e < spec.sets; ++e)
       if (!cache_.contains(
-              key(layer.field, l, layer.tf, q, step, e, spec.seed, spec.radius, spec.maxPerCell, spec.maxParticles)))
+              key(spec.level, layer.field, l, layer.tf, q, step, e, spec.seed, spec.radius, spec.maxPerCell, spec.maxParticles)))
         return false;
   }
   return true;
 }
 
 void CachedParticleSets::generateStep(const ParticleSetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
-  const BrickOccupancy occupancy(bricks_.source(), step, spec.layers);
-  particles::GenerationPlan plan = particles::makeGenerationPlan(bricks_.source(), step, spec.layers, occupancy,
+  const BrickSource& source = bricks_.level(spec.level).source();
+  const BrickOccupancy occupancy(source, step, spec.layers);
+  particles::GenerationPlan plan = particles::makeGenerationPlan(source, step, spec.layers, occupancy,
                                                                  spec.radius, spec.maxPerCell, spec.maxParticles);
   for (int e = 0; e < spec.sets; ++e)
     for (std::size_t l = 0; l < plan.layers.size(); ++l) {

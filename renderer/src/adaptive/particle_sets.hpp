@@ -26,6 +26,7 @@ struct ParticleSetSpec {
   std::uint32_t seed = 1;
   std::int64_t maxPerCell = 64;
   std::int64_t maxParticles = 1;
+  int level = 0; // of detail the sets are generated from (level_of_detail.hpp's opbrLevel)
   std::string signature; // all of the above as text: equal specs make equal sets
 };
 
@@ -35,10 +36,13 @@ std::string layersSignature(const std::vector<FieldLayer>& layers);
 
 /// The spec of the other members, with its signature.
 ParticleSetSpec makeParticleSetSpec(const std::vector<FieldLayer>& layers, double radius, int sets, std::uint32_t seed,
-                                    std::int64_t maxPerCell, std::int64_t maxParticles);
+                                    std::int64_t maxPerCell, std::int64_t maxParticles, int level);
 
+/// Sets of any level of detail: a plan's level (GenerationPlan::level) picks the cache's level
+/// view to generate from, and the cache keys name the level's own dataset identity.
 class CachedParticleSets {
 public:
+  /// `bricks`: the whole cache (level 0), whose level views the plans' levels select.
   CachedParticleSets(BrickCache& bricks, const ParticleCacheSettings& settings);
 
   /// Set `ensemble` of all the plan's layers from their cached parts: what generateSet gives,
@@ -54,7 +58,7 @@ public:
   ParticleCacheStats stats() const { return cache_.stats(); }
 
 private:
-  ParticleSetKey key(std::size_t field, std::size_t layer, const TransferFunction& tf,
+  ParticleSetKey key(int level, std::size_t field, std::size_t layer, const TransferFunction& tf,
                      const ScalarQuantisation& quantisation, std::int64_t step, int ensemble, std::uint32_t seed,
                      double radius, std::int64_t maxPerCell, std::int64_t maxParticles) const;
   ParticleSetKey key(const particles::GenerationPlan& plan, std::size_t layer, std::int64_t step, int ensemble,
@@ -65,7 +69,7 @@ private:
 
   BrickCache& bricks_;
   ParticleCache cache_;
-  std::uint64_t datasetId_ = 0; // particleDatasetIdentity of the source
+  std::vector<std::uint64_t> datasetIds_; // particleDatasetIdentity of each level's source
 };
 
 } // namespace apbr::renderer

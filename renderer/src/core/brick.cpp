@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <cstring>
+#include <string>
 
 namespace apbr::renderer {
 
@@ -14,6 +15,26 @@ BrickData::BrickData(ScalarType type, std::int64_t edge)
 
 double BrickData::valueAt(std::size_t index) const {
   return decodeVoxel(type_, bytes_.data() + index * bytesPerVoxel(type_));
+}
+
+namespace {
+
+void checkOnlyLevel(const BrickSource& source, int level) {
+  if (level != 0)
+    throw RequestError("level " + std::to_string(level) + " asked of dataset '" + source.info().name +
+                       "', which has one level of detail (level 0)");
+}
+
+} // namespace
+
+BrickData BrickSource::readLevelBrick(std::size_t field, std::int64_t step, int level, const Index3& brick) const {
+  checkOnlyLevel(*this, level);
+  return readBrick(field, step, brick);
+}
+
+BrickRange BrickSource::levelBrickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const {
+  checkOnlyLevel(*this, level);
+  return brickRange(field, step, brick);
 }
 
 } // namespace apbr::renderer

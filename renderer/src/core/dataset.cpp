@@ -18,6 +18,7 @@ glm::dmat4 GridGeometry::worldFromIndex() const {
 double GridGeometry::cellVolume() const { return std::abs(glm::determinant(glm::dmat3(worldFromIndex()))); }
 
 glm::dvec3 GridGeometry::indexBoxMax() const {
+  if (boxEnd) return *boxEnd;
   return glm::dvec3(static_cast<double>(dims[0]), static_cast<double>(dims[1]), static_cast<double>(dims[2])) - 0.5;
 }
 

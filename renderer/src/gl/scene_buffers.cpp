@@ -22,8 +22,8 @@ FrameUniforms makeFrameUniforms(const Camera& camera, const GridGeometry& grid, 
   u.forward = glm::vec4(glm::vec3(forward), float(camera.nearPlane));
   u.right = glm::vec4(glm::vec3(right), float(ortho ? 0.5 * camera.orthoHeight : std::tan(glm::radians(camera.fovYDegrees) * 0.5)));
   u.up = glm::vec4(glm::vec3(up), float(aspect));
-  u.gridDims = glm::vec4(float(grid.dims[0]), float(grid.dims[1]), float(grid.dims[2]),
-                         float(settings.stepFraction * grid.smallestWorldSpacing()));
+  const glm::dvec3 boxEnd = grid.indexBoxMax() + 0.5; // dims, or where a coarse level's box ends
+  u.gridDims = glm::vec4(glm::vec3(boxEnd), float(settings.stepFraction * grid.smallestWorldSpacing()));
   u.shading = glm::vec4(float(settings.shading.ambient), float(settings.shading.diffuse), float(settings.shading.specular),
                         float(settings.shading.shininess));
   u.background = glm::vec4(settings.background);

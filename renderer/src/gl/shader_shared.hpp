@@ -123,7 +123,7 @@ struct FrameUniforms {
   glm::vec4 forward;         // unit; w: near plane distance
   glm::vec4 right;           // unit; w: tan(fovY / 2) (perspective) or half the ortho height
   glm::vec4 up;              // unit; w: aspect (width / height)
-  glm::vec4 gridDims;        // voxels xyz; w: world sample step dt
+  glm::vec4 gridDims;        // xyz: the box's end + 0.5 (dims; less on a coarse level, GridGeometry::boxEnd); w: world sample step dt
   glm::vec4 shading;         // ambient, diffuse, specular, shininess
   glm::vec4 background;      // premultiplied RGBA
   glm::ivec4 image;          // width, height, first ensemble index of this pass, layer count

@@ -43,6 +43,7 @@ struct LayerPlan {
 struct GenerationPlan {
   Index3 dims{1, 1, 1};
   BrickGrid brickGrid;
+  int level = 0;                      // of detail its source presents (the cache view to read: BrickCache::level)
   float meanScale = 0.0f;             // V_cell / (pi r^2): candidates per unit of majorant
   glm::mat4 worldFromIndex{1.0f};
   glm::mat3 gradientToWorld{1.0f};    // inverse transpose of the index-to-world Jacobian

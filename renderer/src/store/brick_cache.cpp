@@ -1,10 +1,12 @@
 #include "apbr/renderer/brick_cache.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/level_of_detail.hpp"
 
 #include <future>
 #include <list>
 #include <mutex>
+#include <string>
 #include <unordered_map>
 
 namespace apbr::renderer {
@@ -18,6 +20,7 @@ struct BrickKeyHash {
     auto mix = [&h](std::int64_t v) { h ^= std::hash<std::int64_t>{}(v) + 0x9e3779b97f4a7c15ULL + (h << 6) + (h >> 2); };
     mix(k.step);
     for (std::int64_t v : k.brick) mix(v);
+    mix(k.level);
     return h;
   }
 };
@@ -72,13 +75,34 @@ struct BrickCache::Impl {
 };
 
 BrickCache::BrickCache(const BrickSource& source, std::int64_t byteLimit)
-    : impl_(std::make_unique<Impl>(source, byteLimit)) {
+    : impl_(std::make_shared<Impl>(source, byteLimit)), source_(&source) {
   if (byteLimit < 0) throw RequestError("brick cache byte limit must not be negative");
+  for (int l = 1; l < source.levelCount(); ++l) {
+    levelSources_.push_back(std::make_unique<LevelSource>(source, l));
+    levels_.push_back(std::unique_ptr<BrickCache>(new BrickCache(impl_, l, *levelSources_.back())));
+    levels_.back()->whole_ = this;
+  }
 }
+
+BrickCache::BrickCache(std::shared_ptr<Impl> impl, int level, const BrickSource& source)
+    : impl_(std::move(impl)), level_(level), source_(&source) {}
 
 BrickCache::~BrickCache() = default;
 
-std::shared_ptr<const BrickData> BrickCache::get(const BrickKey& key) {
+int BrickCache::levelCount() const { return impl_->source.levelCount(); }
+
+BrickCache& BrickCache::level(int level) {
+  BrickCache& whole = *whole_;
+  if (level == 0) return whole;
+  if (level < 0 || level > static_cast<int>(whole.levels_.size()))
+    throw RequestError("level " + std::to_string(level) + " asked of dataset '" + impl_->source.info().name +
+                       "', which has " + std::to_string(levelCount()) + " levels of detail");
+  return *whole.levels_[static_cast<std::size_t>(level - 1)];
+}
+
+std::shared_ptr<const BrickData> BrickCache::get(const BrickKey& asked) {
+  BrickKey key = asked;
+  if (level_ > 0) key.level = level_;
   Impl& s = *impl_;
   std::unique_lock lock(s.mutex);
   if (auto it = s.resident.find(key); it != s.resident.end()) {
@@ -98,7 +122,8 @@ std::shared_ptr<const BrickData> BrickCache::get(const BrickKey& key) {
 
   BrickPointer brick;
   try {
-    brick = std::make_shared<const BrickData>(s.source.readBrick(key.field, key.step, key.brick));
+    brick = std::make_shared<const BrickData>(key.level == 0 ? s.source.readBrick(key.field, key.step, key.brick)
+                                                             : s.source.readLevelBrick(key.field, key.step, key.level, key.brick));
   } catch (...) {
     lock.lock();
     s.inFlight.erase(key); // not cached: the next get tries again
@@ -124,6 +149,6 @@ BrickCacheStats BrickCache::stats() const {
   return {s.hits, s.misses, s.evictions, s.heldBytes, s.byteLimit};
 }
 
-const BrickSource& BrickCache::source() const { return impl_->source; }
+const BrickSource& BrickCache::source() const { return *source_; }
 
 } // namespace apbr::renderer

@@ -14,6 +14,7 @@
 #include "apbr/renderer/gpu_memory.hpp"
 #include "apbr/renderer/gpu_renderer.hpp"
 #include "apbr/renderer/image.hpp"
+#include "apbr/renderer/level_of_detail.hpp"
 #include "apbr/renderer/mesh.hpp"
 #include "apbr/renderer/particle_cache.hpp"
 
@@ -56,6 +57,10 @@ struct AdaptiveRendererSettings {
   /// Seconds on a monotonic clock, read around each frame's ensembles (accumulate and resolve)
   /// for the cost model; empty: std::chrono::steady_clock. Tests give the methods known costs.
   std::function<double()> workClock;
+  /// Levels of detail (level_of_detail.hpp): per frame I-PBR draws the coarsest level whose
+  /// voxel projects to at most about a pixel at the nearest visible brick, O-PBR generates from
+  /// the level matching the particle radius; S_D counts the chosen level's bricks. Off: level 0.
+  LevelOfDetailSettings lod;
   void validate() const; // throws RequestError naming the bad setting
 };
 
@@ -101,6 +106,10 @@ struct AdaptiveFrameRequest {
   /// the back end's threads, and stay true once true. The accumulation restarts at the next
   /// frame, so a cancelled frame leaves nothing half-added. Empty: never cancelled.
   std::function<bool()> cancelled;
+  /// The image height the level of detail is chosen for (AdaptiveRendererSettings::lod); 0:
+  /// render.base.height. A server whose moving frames are reduced gives the full size here, so
+  /// moving and still frames draw the same level (no bricks rebuilt between them).
+  int lodHeight = 0;
 };
 
 /// Why a frame's I-PBR estimator is the one it is (AdaptiveRenderer's chooseEstimator).
@@ -128,6 +137,9 @@ struct AdaptiveFrameStats {
   int ensemblesThisFrame = 0;
   int ensembles = 0;                   // accumulated in the image
   bool refined = false;                // the refinement target is reached
+  int level = 0;                       // of detail the image was drawn from (0: full resolution)
+  int ipbrLevel = 0;                   // I-PBR's level for this view (what S_D counts)
+  int levelCount = 1;                  // the dataset's levels of detail
   std::int64_t dataBytes = 0;          // S_D
   std::int64_t gpuBytes = 0;           // S_GPU as the policy saw it (the other method's data counts as free)
   std::int64_t budget = 0;             // the account's limit

@@ -48,6 +48,19 @@ public:
   virtual BrickData readBrick(std::size_t field, std::int64_t step, const Index3& brick) const = 0;
   /// Min/max of one brick's valid voxels, from the store's metadata (no voxel read).
   virtual BrickRange brickRange(std::size_t field, std::int64_t step, const Index3& brick) const = 0;
+
+  // Levels of detail (zarr_store.hpp: level l + 1 is the 2 x 2 x 2 box mean of level l, its
+  // grid levelGrid(info().grid, l), bricks of brickSize^3 voxels at every level). A source
+  // without a pyramid has one level, level 0, which is readBrick() / brickRange().
+  virtual int levelCount() const { return 1; }
+  /// One brick of level `level`; throws RequestError for a level the source does not have.
+  virtual BrickData readLevelBrick(std::size_t field, std::int64_t step, int level, const Index3& brick) const;
+  /// Min/max of every level-0 voxel the brick of `level` covers (so a brick skipped by it hides
+  /// no finer voxel); throws RequestError for a level the source does not have.
+  virtual BrickRange levelBrickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const;
+  /// Which level of a pyramid this source presents: 0 for a dataset itself, l for the view of
+  /// level l (level_of_detail.hpp's LevelSource).
+  virtual int presentedLevel() const { return 0; }
 };
 
 } // namespace apbr::renderer

@@ -23,12 +23,16 @@ struct GridGeometry {
   glm::dvec3 spacing{1.0};
   glm::dvec3 origin{0.0};
   glm::dmat4 transform{1.0}; // rigid or affine placement on top of origin and spacing
+  /// Where the volume's box ends in index space when that is inside the last voxel: a coarse
+  /// level of a grid whose axis lengths are not multiples of 2^level (levelGrid) ends where
+  /// level 0 does. Unset: dims - 0.5. Derived, never stored (the JSON form leaves it out).
+  std::optional<glm::dvec3> boxEnd;
 
   std::int64_t voxelCount() const { return dims[0] * dims[1] * dims[2]; }
   glm::dmat4 worldFromIndex() const;
   /// |det| of the index-to-world Jacobian: the real cell volume in world units (DESIGN.md 2).
   double cellVolume() const;
-  /// Corners of the volume's box in index space (cell-centred convention above).
+  /// Corners of the volume's box in index space (cell-centred convention above; boxEnd).
   glm::dvec3 indexBoxMin() const { return glm::dvec3(-0.5); }
   glm::dvec3 indexBoxMax() const;
   /// Smallest world length of one index step along any axis: the default TF reference step and

@@ -52,14 +52,19 @@ inline int fullLevelCount(const Index3& dims, std::int64_t brickSize) {
 /// The grid of level `level`: spacing 2^level times the grid's, and the centre of its voxel 0 at
 /// the centre of the 2^level fine voxels it averages, index (2^level - 1) / 2 of level 0. Where
 /// an axis has an odd length the last coarse voxel averages fewer voxels than it spans, so its
-/// box reaches up to 2^level - 1 fine voxels past the level-0 box: renderers clip to the
-/// level-0 box (GridGeometry::indexBoxMax of level 0).
+/// box would reach up to 2^level - 1 fine voxels past the level-0 box: the level's box ends
+/// where level 0's does (GridGeometry::boxEnd), so renderers clip a level's rays and particles
+/// to the same box at every level.
 inline GridGeometry levelGrid(const GridGeometry& grid, int level) {
   GridGeometry g = grid;
   const double scale = static_cast<double>(std::int64_t{1} << level);
   g.dims = levelDims(grid.dims, level);
   g.origin = grid.origin + grid.spacing * (0.5 * (scale - 1.0));
   g.spacing = grid.spacing * scale;
+  // Level-0 index x is level index (x - (scale - 1) / 2) / scale.
+  const glm::dvec3 end = (grid.indexBoxMax() - 0.5 * (scale - 1.0)) / scale;
+  g.boxEnd.reset();
+  if (end != g.indexBoxMax()) g.boxEnd = end;
   return g;
 }
 
@@ -125,7 +130,14 @@ public:
   BrickRange brickRange(std::size_t field, std::int64_t step, const Index3& brick) const override;
 
   /// Levels of detail of every field (1 for a store written before levels existed).
-  int levelCount() const;
+  int levelCount() const override;
+  /// readBrick / brickRange of a level (BrickSource's level interface).
+  BrickData readLevelBrick(std::size_t field, std::int64_t step, int level, const Index3& brick) const override {
+    return readBrick(field, step, level, brick);
+  }
+  BrickRange levelBrickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const override {
+    return brickRange(field, step, level, brick);
+  }
   /// The grid and brick layout of one level (levelGrid, levelBrickGrid above).
   GridGeometry levelGrid(int level) const;
   BrickGrid levelBrickGrid(int level) const;

@@ -35,6 +35,7 @@ struct ServerConfig {
   int jpegQualityStill = 95;
   double resolutionScaleMoving = 0.5;           // of the width and height while the view moves
   std::int64_t particleCacheMb = 128;           // each session's particle-set cache (host RAM)
+  bool lod = true; // levels of detail: frames draw the coarsest level the view needs; false: level 0
   std::int64_t brickCacheMb = 256;              // each open dataset's brick cache (host RAM), shared by its sessions
   double datasetRescanSeconds = 10.0;           // data roots scanned again when asked after this long; 0: never
   std::int64_t maxMessageBytes = std::int64_t{1} << 20;

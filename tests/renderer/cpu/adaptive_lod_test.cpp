@@ -1,0 +1,222 @@
+// Levels of detail in the adaptive controller on the CPU back end (issue 15 item 2): a zoomed-out
+// view draws the coarse level that level_of_detail.hpp chooses, exactly as a renderer handed that
+// level would; S_D and the resident bricks are that level's; the image stays within the issue's
+// bound (the error against the full-resolution image no more than 1 dB above the level-0 frame's
+// own noise at the same N); `lod.enabled = false` draws level 0.
+#include "apbr/renderer/adaptive_renderer.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "apbr/renderer/cpu_renderer.hpp"
+#include "apbr/renderer/frustum.hpp"
+#include "apbr/renderer/image.hpp"
+#include "apbr/renderer/level_of_detail.hpp"
+#include "apbr/renderer/memory_dataset.hpp"
+#include "apbr/renderer/particle_radius.hpp"
+#include "apbr/renderer/reference_renderer.hpp"
+#include "apbr/renderer/residency_estimate.hpp"
+#include "apbr/renderer/zarr_store.hpp"
+#include "cpu/progressive_cpu_backend.hpp"
+#include "test_support.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <iostream>
+#include <memory>
+
+namespace apbr::renderer {
+namespace {
+
+constexpr int kWidth = 64, kHeight = 32;
+constexpr std::uint32_t kSeed = 77;
+/// Float rounding of the same sums taken in another order (see progressive_cpu_backend_test).
+constexpr double kRounding = 1e-6;
+
+/// Two smooth uint8 blobs in a 256 x 128 x 128 grid (bricks of 32: a pyramid of 4 levels),
+/// written to a multiscale store, seen whole from the front by an orthographic camera 32 pixels
+/// high: 128 voxels over 32 pixels, so level 2's voxel is one pixel.
+struct LodScene {
+  test::TempDir dir;
+  std::unique_ptr<ZarrStore> store;
+  std::unique_ptr<BrickCache> cache;
+  std::vector<FieldLayer> layers;
+  Camera camera;
+
+  LodScene() {
+    DatasetInfo info;
+    info.name = "lod-test";
+    info.grid.dims = {256, 128, 128};
+    info.brickSize = 32;
+    info.fields.push_back({"density", ScalarType::UInt8, 0.0, 255.0, std::nullopt, ""});
+    MemoryDataset data(info);
+    const auto blob = [](double x, double y, double z, double cx, double cy, double cz, double sigma) {
+      const double dx = x - cx, dy = y - cy, dz = z - cz;
+      return std::exp(-(dx * dx + dy * dy + dz * dz) / (2.0 * sigma * sigma));
+    };
+    for (std::int64_t z = 0; z < 128; ++z)
+      for (std::int64_t y = 0; y < 128; ++y)
+        for (std::int64_t x = 0; x < 256; ++x) {
+          const double v = blob(x, y, z, 80, 64, 64, 22) + 0.8 * blob(x, y, z, 180, 70, 60, 16);
+          data.set(0, 0, {x, y, z}, std::round(255.0 * std::min(1.0, v)));
+        }
+    data.updateValueRanges();
+    ZarrStoreWriter writer(dir / "lod.zarr", data.info(), StoreWriteOptions{});
+    writer.writeStep(0, 0, *data.slabReader(0, 0));
+    writer.commit();
+    store = std::make_unique<ZarrStore>(dir / "lod.zarr");
+    cache = std::make_unique<BrickCache>(*store, std::int64_t{512} << 20);
+    layers.push_back({0, TransferFunction({{0.0, {0.2, 0.4, 1.0}}, {255.0, {1.0, 0.8, 0.3}}},
+                                          {{0.0, 0.0}, {40.0, 0.0}, {255.0, 0.5}}, 1.0)});
+    camera.projection = Projection::Orthographic;
+    camera.orthoHeight = 128.0;
+    camera.eye = {127.5, 63.5, 600.0};
+    camera.target = {127.5, 63.5, 63.5};
+    camera.nearPlane = 1.0;
+    camera.farPlane = 2000.0;
+  }
+};
+
+AdaptiveRendererSettings settingsWith(bool lod, int target) {
+  AdaptiveRendererSettings s;
+  s.policy.minDwellSeconds = 0.0;
+  s.refinement.movingEnsembles = 1;
+  s.refinement.stillEnsemblesPerFrame = 4;
+  s.refinement.targetEnsembles = target;
+  s.refinement.maxEnsembles = 64;
+  s.lod.enabled = lod;
+  return s;
+}
+
+AdaptiveFrameRequest requestFor(const LodScene& scene, ModeRequest mode, IpbrEstimator estimator, int ensembles) {
+  AdaptiveFrameRequest r;
+  r.camera = scene.camera;
+  r.layers = scene.layers;
+  r.mode = mode;
+  r.render.base.width = kWidth;
+  r.render.base.height = kHeight;
+  r.render.base.threads = 2;
+  r.render.base.shading.enabled = false;
+  r.render.estimator = estimator;
+  r.render.ensembles = ensembles;
+  r.render.seed = kSeed;
+  return r;
+}
+
+/// Frames of one still view until `method` is refined.
+Image refine(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, Method method, AdaptiveFrameStats& stats) {
+  Image image;
+  for (int frame = 0; frame < 64; ++frame) {
+    image = renderer.frame(r, 0.1 * frame, &stats);
+    EXPECT_TRUE(stats.fallback.empty()) << stats.fallback;
+    if (stats.refined && stats.method == method) break;
+  }
+  EXPECT_TRUE(stats.refined);
+  EXPECT_EQ(stats.method, method);
+  return image;
+}
+
+/// CpuRenderer's image of one level, handed that level's cache view.
+Image levelImage(LodScene& scene, int level, const AdaptiveFrameRequest& r, Method method, int ensembles) {
+  GpuMemoryAccount account("level", std::int64_t{512} << 20);
+  CpuRenderer renderer(account, 2);
+  FrameRequest f;
+  f.scene.bricks = &scene.cache->level(level);
+  f.scene.layers = scene.layers;
+  f.camera = r.camera;
+  f.settings = r.render;
+  f.settings.method = method;
+  f.settings.ensembles = ensembles;
+  return renderer.render(f);
+}
+
+TEST(AdaptiveLod, AZoomedOutIpbrViewDrawsTheCoarseLevelAndCountsItsBricks) {
+  LodScene scene;
+  ASSERT_EQ(scene.store->levelCount(), 4);
+  const AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Ipbr, IpbrEstimator::Expected, 1);
+  GpuMemoryAccount account("lod", std::int64_t{512} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.cache, settingsWith(true, 1));
+  AdaptiveFrameStats stats;
+  const Image image = refine(renderer, r, Method::Ipbr, stats);
+  EXPECT_EQ(stats.levelCount, 4);
+  EXPECT_EQ(stats.ipbrLevel, 2);
+  EXPECT_EQ(stats.level, 2);
+  // What a renderer handed level 2 draws, sample for sample.
+  const Image direct = levelImage(scene, 2, r, Method::Ipbr, 1);
+  const ImageDifference same = compareImages(image, direct);
+  EXPECT_LE(same.maxError, kRounding);
+  // S_D is level 2's visible occupied bricks, as the residency estimate counts them there.
+  const BrickSource& level2 = scene.cache->level(2).source();
+  const BrickOccupancy occupancy(level2, 0, scene.layers);
+  const FrustumQuery frustum(r.camera, kWidth, kHeight, level2.info().grid);
+  GpuMemoryAccount probe("probe", std::int64_t{512} << 20);
+  const cpu::ProgressiveCpuBackend layoutOf(probe, 1);
+  const ResidencyEstimate expected =
+      estimateResidency(level2.info(), scene.layers, occupancy, frustum, probe, -1, layoutOf.brickLayout());
+  EXPECT_EQ(stats.dataBytes, expected.dataBytes);
+  EXPECT_EQ(stats.visibleBricks, expected.visibleBricks);
+  EXPECT_EQ(stats.residentBricks, expected.visibleBricks);
+
+  // The same view with LOD off: level 0, and 8^2 times the voxels, so many more bytes.
+  GpuMemoryAccount accountOff("lod off", std::int64_t{512} << 20);
+  AdaptiveRenderer off(CpuBackendOptions{2}, accountOff, *scene.cache, settingsWith(false, 1));
+  AdaptiveFrameStats statsOff;
+  const Image full = refine(off, r, Method::Ipbr, statsOff);
+  EXPECT_EQ(statsOff.level, 0);
+  EXPECT_EQ(statsOff.ipbrLevel, 0);
+  EXPECT_GT(statsOff.dataBytes, 16 * stats.dataBytes);
+  const ImageDifference fullVsDirect = compareImages(full, levelImage(scene, 0, r, Method::Ipbr, 1));
+  EXPECT_LE(fullVsDirect.maxError, kRounding);
+  const ImageDifference lodVsFull = compareImages(image, full);
+  std::cout << "  expected estimator, level 2 against level 0: PSNR " << lodVsFull.psnr << " dB, S_D "
+            << stats.dataBytes << " against " << statsOff.dataBytes << " bytes\n";
+  EXPECT_GT(lodVsFull.maxError, 0.0); // really another level
+}
+
+TEST(AdaptiveLod, TheStochasticLodFramesErrorIsWithinOneDecibelOfTheLevelZeroFramesNoise) {
+  LodScene scene;
+  const int n = 4;
+  const AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Ipbr, IpbrEstimator::Stochastic, 1);
+  const Image truth = renderReference(*scene.cache, 0, scene.layers, {}, r.camera, r.render.base);
+  double psnr[2] = {0.0, 0.0};
+  for (const bool lod : {false, true}) {
+    GpuMemoryAccount account("lod", std::int64_t{512} << 20);
+    AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.cache, settingsWith(lod, n));
+    AdaptiveFrameStats stats;
+    const Image image = refine(renderer, r, Method::Ipbr, stats);
+    ASSERT_EQ(stats.ensembles, n);
+    EXPECT_EQ(stats.level, lod ? 2 : 0);
+    psnr[lod ? 1 : 0] = compareImages(image, truth).psnr;
+  }
+  std::cout << "  stochastic N " << n << " against the level-0 reference: level 0 " << psnr[0] << " dB, LOD (level 2) "
+            << psnr[1] << " dB\n";
+  EXPECT_GE(psnr[1], psnr[0] - 1.0);
+}
+
+TEST(AdaptiveLod, OpbrGeneratesFromTheLevelMatchingTheParticleDiameter) {
+  LodScene scene;
+  const int lr = 2;
+  AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Opbr, IpbrEstimator::Stochastic, lr);
+  // The automatic radius: half a pixel at the volume's centre, 2 voxels; diameter 4: level 2.
+  GpuMemoryAccount account("lod", std::int64_t{512} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.cache, settingsWith(true, lr));
+  AdaptiveFrameStats stats;
+  const Image image = refine(renderer, r, Method::Opbr, stats);
+  EXPECT_EQ(stats.level, 2);
+  EXPECT_GT(stats.particles, 0);
+  // The sets are CpuRenderer's from level 2 at the same radius and seed.
+  r.render.particles.radius = bucketParticleRadius(defaultParticleRadius(r.camera, kWidth, kHeight,
+                                                                         scene.store->info().grid));
+  EXPECT_DOUBLE_EQ(r.render.particles.radius, 2.0);
+  const ImageDifference same = compareImages(image, levelImage(scene, 2, r, Method::Opbr, lr));
+  EXPECT_LE(same.maxError, kRounding);
+
+  GpuMemoryAccount accountOff("lod off", std::int64_t{512} << 20);
+  AdaptiveRenderer off(CpuBackendOptions{2}, accountOff, *scene.cache, settingsWith(false, lr));
+  AdaptiveFrameStats statsOff;
+  (void)refine(off, requestFor(scene, ModeRequest::Opbr, IpbrEstimator::Stochastic, lr), Method::Opbr, statsOff);
+  EXPECT_EQ(statsOff.level, 0);
+  std::cout << "  O-PBR Lr " << lr << ": " << stats.particles << " particles from level 2, " << statsOff.particles
+            << " from level 0\n";
+}
+
+} // namespace
+} // namespace apbr::renderer

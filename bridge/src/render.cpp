@@ -87,6 +87,7 @@ void fillStats(const renderer::AdaptiveFrameStats& s, std::int64_t switchFrame, 
   stats.particleCacheHits = s.particleCacheHits;
   stats.particleCacheMisses = s.particleCacheMisses;
   if (!s.fallback.empty()) stats.fallback = s.fallback;
+  stats.lod = protocol::LevelOfDetail{s.level, s.ipbrLevel, s.levelCount};
   stats.choice = protocol::MethodChoice{toProtocol(s.choice.method), toProtocol(s.choice.reason),
                                         s.choice.predicted.opbr, s.choice.predicted.ipbr};
   // The newest completed switch; a pending one shows in pending_switch.

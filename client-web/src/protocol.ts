@@ -76,6 +76,8 @@ export interface Stats {
   switches?: number; cache_hits?: number; cache_misses?: number; particle_cache_hits?: number;
   particle_cache_misses?: number; steps_skipped?: number; fallback?: string | null;
   choice?: MethodChoice | null;
+  /** Levels of detail of the last frame (README 6.4 `lod`); absent from servers before it. */
+  lod?: { level: number; ipbr_level: number; levels: number } | null;
 }
 export interface Histogram { type: "histogram"; request_id: RequestId | null; field: string; step: number; bins: number[]; range: [number, number]; }
 export interface ErrorReply { type: "error"; request_id: RequestId | null; code: string; message: string; fatal: boolean; }

@@ -306,7 +306,7 @@ Stats readStats(const Object& object) {
   object.checkKeys({"renderer", "backend", "mode", "pending_switch", "budget_bytes", "used_bytes", "s_d_bytes", "s_gpu_bytes",
                     "particle_bytes", "brick_bytes", "device_free_bytes", "fps", "latency_ms", "ensembles", "step",
                     "still", "frames_sent", "frames_dropped", "last_switch", "switches", "cache_hits", "cache_misses",
-                    "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback", "choice"},
+                    "particle_cache_hits", "particle_cache_misses", "steps_skipped", "fallback", "choice", "lod"},
                    kEnvelope);
   const auto method = [](const Value& v) { return v.enumeration(detail::kRenderMethods); };
   Stats stats;
@@ -339,6 +339,16 @@ Stats readStats(const Object& object) {
   stats.fallback = readNullable<std::string>(object.at("fallback"), [](const Value& v) { return v.string(0, kMaxTextLength); });
   // A later addition (README 6.4): optional, so that stats from a server before it still parse.
   if (const auto choice = object.find("choice")) stats.choice = readNullable<MethodChoice>(*choice, readChoice);
+  if (const auto lod = object.find("lod"))
+    stats.lod = readNullable<LevelOfDetail>(*lod, [](const Value& v) {
+      const Object o = v.object();
+      o.checkKeys({"level", "ipbr_level", "levels"});
+      LevelOfDetail l;
+      l.levels = static_cast<int>(o.at("levels").integer(1, kMaxLevelsPerDataset));
+      l.level = static_cast<int>(o.at("level").integer(0, l.levels - 1));
+      l.ipbrLevel = static_cast<int>(o.at("ipbr_level").integer(0, l.levels - 1));
+      return l;
+    });
   return stats;
 }
 
@@ -389,6 +399,13 @@ void write(const Stats& stats, Json& out) {
     predicted["ipbr"] = writeNullable(c.ipbrSeconds, seconds);
     choice["predicted_seconds"] = std::move(predicted);
     return choice;
+  });
+  out["lod"] = writeNullable(stats.lod, [](const LevelOfDetail& l) {
+    Json lod = Json::object();
+    lod["level"] = l.level;
+    lod["ipbr_level"] = l.ipbrLevel;
+    lod["levels"] = l.levels;
+    return lod;
   });
 }
 

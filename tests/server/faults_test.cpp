@@ -692,9 +692,10 @@ TEST(Faults, BudgetsTooSmallAreRefusedOrFallBackAndTheTotalHolds) {
   writeStore(root, "big", {160, 64, 64}, 1, 8);
   // 2 + 2 + 1 MiB: the third session gets what is left of the total, the fourth nothing. The
   // sizes are the GL back end's (3-D textures with aprons); the CPU back end holds the same view
-  // in less (tests/server/server_test.cpp's budget tests cover it), so GL is asked for.
+  // in less (tests/server/server_test.cpp's budget tests cover it), so GL is asked for. Level 0
+  // always: a coarse level of "big" would fit the 1 MiB, and bricks over the budget are the point.
   ServerProcess server(serverArgs(root, {"--gpu-budget-mb", "5", "--session-budget-mb", "2", "--max-sessions", "8",
-                                         "--backend", "gpu", "--gpu", "software"}));
+                                         "--backend", "gpu", "--gpu", "software", "--lod", "false"}));
   std::vector<Metrics> samples;
   auto sample = [&] { samples.push_back(sampleMetrics(server.port())); };
 

@@ -178,6 +178,7 @@ void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
   config.logLevel = "err";
   config.backend = backend.backend;
   config.gpu = backend.gpu;
+  config.lod = false; // level 0: a coarse level of it would fit the 1 MiB, and bricks over it are the point
   apbr::server::Server server(config);
   server.start(1);
   WsClient client(server.port());
@@ -214,6 +215,60 @@ void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
   EXPECT_GT(stats->at("s_d_bytes").get<std::int64_t>(), stats->at("budget_bytes").get<std::int64_t>())
       << "the dataset must not fit the budget for this test to mean anything";
   EXPECT_EQ(stats->at("renderer"), "opbr");
+}
+
+TEST(ServerBudget, ACoarseLevelBringsTheSameViewInsideTheBudget) {
+  // The dataset and budget of the test above with levels of detail on (the default): 160 voxels
+  // across 32 pixels draw level 2, whose bricks fit the 1 MiB, so forced I-PBR renders I-PBR.
+  apbr::test::TempDir dir;
+  apbr::renderer::SynthOptions options;
+  options.dims = {160, 64, 64};
+  options.steps = 1;
+  options.brickSize = 8;
+  options.threads = 2;
+  apbr::renderer::StoreWriteOptions storeOptions;
+  storeOptions.threads = 2;
+  std::filesystem::create_directories(dir / "data");
+  apbr::renderer::writeSyntheticScene(dir / "data" / "big.zarr", options, storeOptions);
+  apbr::server::ServerConfig config;
+  config.port = 0;
+  config.dataRoots = {dir / "data"};
+  config.gpuBudgetMb = 1;
+  config.sessionBudgetMb = 1;
+  config.logLevel = "err";
+  config.backend = kCpuBackend.backend;
+  apbr::server::Server server(config);
+  server.start(1);
+  WsClient client(server.port());
+  client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":24}})");
+  ASSERT_TRUE(client.readText("welcome"));
+  client.send(R"({"type":"open","id":2,"dataset":"big"})");
+  ASSERT_TRUE(client.readText("opened"));
+  client.send(R"({"type":"render","id":"force","mode":"ipbr","target_quality":{"ensembles":2}})");
+  std::optional<DecodedImage> last;
+  for (int i = 0; i < 64; ++i) {
+    const auto message = client.read();
+    ASSERT_TRUE(message);
+    if (message->binary) {
+      last = decode(message->data);
+      client.send(R"({"type":"ack","frame":)" + std::to_string(last->header.frame) + "}");
+      if (last->header.renderer == apbr::protocol::RenderMethod::Ipbr) break;
+      continue;
+    }
+    const auto j = nlohmann::json::parse(message->data);
+    ASSERT_NE(j.at("type"), "error") << j.dump();
+  }
+  ASSERT_TRUE(last);
+  EXPECT_EQ(last->header.renderer, apbr::protocol::RenderMethod::Ipbr);
+  client.send(R"({"type":"stats_request","id":"s"})");
+  const auto stats = client.readText("stats");
+  ASSERT_TRUE(stats);
+  ASSERT_TRUE(stats->contains("lod")) << stats->dump();
+  EXPECT_GT(stats->at("lod").at("level").get<int>(), 0) << stats->dump();
+  EXPECT_EQ(stats->at("lod").at("level"), stats->at("lod").at("ipbr_level"));
+  EXPECT_GT(stats->at("lod").at("levels").get<int>(), 2);
+  EXPECT_LE(stats->at("s_d_bytes").get<std::int64_t>(), stats->at("budget_bytes").get<std::int64_t>());
+  EXPECT_LE(stats->at("used_bytes").get<std::int64_t>(), stats->at("budget_bytes").get<std::int64_t>());
 }
 
 TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbrOnCpu) {

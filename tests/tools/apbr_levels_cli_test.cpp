@@ -80,3 +80,26 @@ TEST(ApbrLevelsCli, ConvertWritesTheLevelsAsked) {
   EXPECT_EQ(opened.readBrick(0, 0, 1, {0, 0, 0}).value(0, 0, 0), 2.0);
   EXPECT_EQ(opened.readBrick(0, 0, 1, {0, 0, 0}).value(1, 0, 0), 4.0); // x 2..3: mean 3.5
 }
+
+TEST(ApbrLevelsCli, RenderDrawsTheLevelTheViewNeedsAndLodOffLevelZero) {
+  test::TempDir dir;
+  const auto store = (dir / "scene.zarr").string();
+  auto r = runCommand(apbrCommand("synth --out " + store + " --dims 320,80,80 --steps 1"));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  // The whole 320-voxel vessel framed in 40 pixels: about 8 voxels a pixel, so a coarse level.
+  const std::string render = "render --backend cpu --renderer ipbr --estimator expected --ensembles 1 --dataset " +
+                             store + " --size 40x40 --no-shading --out " + (dir / "f.png").string();
+  r = runCommand(apbrCommand(render));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  EXPECT_NE(r.output.find("level of detail 2 of 0..3 (--lod on)"), std::string::npos) << r.output;
+  r = runCommand(apbrCommand(render + " --lod off"));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  EXPECT_NE(r.output.find("level of detail 0 of 0..3 (--lod off)"), std::string::npos) << r.output;
+  r = runCommand(apbrCommand(render + " --lod sometimes"));
+  EXPECT_NE(r.exitCode, 0);
+  // The reference is the exact image: level 0 whatever --lod says.
+  r = runCommand(apbrCommand("render --renderer reference --dataset " + store + " --size 40x40 --no-shading --out " +
+                             (dir / "g.png").string()));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  EXPECT_NE(r.output.find("level of detail 0 of 0..3"), std::string::npos) << r.output;
+}

@@ -331,6 +331,14 @@ struct MethodChoice {
   bool operator==(const MethodChoice&) const = default;
 };
 
+/// The levels of detail of the last frame (README 6.4 `lod`).
+struct LevelOfDetail {
+  int level = 0;      // the image was drawn from this level (0: full resolution)
+  int ipbrLevel = 0;  // I-PBR's level for the view: the one S_D counts
+  int levels = 1;     // the dataset's levels
+  bool operator==(const LevelOfDetail&) const = default;
+};
+
 struct Stats {
   std::optional<RenderMethod> renderer; // none before the first frame
   std::optional<RenderBackend> backend; // none before the first frame
@@ -359,6 +367,7 @@ struct Stats {
   std::int64_t stepsSkipped = 0;        // playback steps passed and never shown
   std::optional<std::string> fallback;  // why the last frame did not do what was asked; none if it did
   std::optional<MethodChoice> choice;   // none before the first frame (or from a server without it)
+  std::optional<LevelOfDetail> lod;     // none before the first frame (or from a server without it)
   bool operator==(const Stats&) const = default;
 };
 

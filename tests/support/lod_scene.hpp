@@ -1,0 +1,66 @@
+#pragma once
+// The scene of the level-of-detail tests of both back ends (tests/renderer/cpu/adaptive_lod_test,
+// tests/renderer/gl/adaptive_lod_test): smooth data in a multiscale store, seen zoomed out.
+#include "apbr/renderer/brick_cache.hpp"
+#include "apbr/renderer/camera.hpp"
+#include "apbr/renderer/memory_dataset.hpp"
+#include "apbr/renderer/renderer.hpp"
+#include "apbr/renderer/transfer_function.hpp"
+#include "apbr/renderer/zarr_store.hpp"
+#include "test_support.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <vector>
+
+namespace apbr::renderer::test_scenes {
+
+/// The image the scene's camera frames: 64 x 32 pixels.
+inline constexpr int kLodWidth = 64, kLodHeight = 32;
+
+/// Two smooth uint8 blobs in a 256 x 128 x 128 grid (bricks of 32: a pyramid of 4 levels),
+/// written to a multiscale store, seen whole from the front by an orthographic camera 32 pixels
+/// high: 128 voxels over 32 pixels, so level 2's voxel is one pixel.
+struct LodScene {
+  test::TempDir dir;
+  std::unique_ptr<ZarrStore> store;
+  std::unique_ptr<BrickCache> cache;
+  std::vector<FieldLayer> layers;
+  Camera camera;
+
+  LodScene() {
+    DatasetInfo info;
+    info.name = "lod-test";
+    info.grid.dims = {256, 128, 128};
+    info.brickSize = 32;
+    info.fields.push_back({"density", ScalarType::UInt8, 0.0, 255.0, std::nullopt, ""});
+    MemoryDataset data(info);
+    const auto blob = [](double x, double y, double z, double cx, double cy, double cz, double sigma) {
+      const double dx = x - cx, dy = y - cy, dz = z - cz;
+      return std::exp(-(dx * dx + dy * dy + dz * dz) / (2.0 * sigma * sigma));
+    };
+    for (std::int64_t z = 0; z < 128; ++z)
+      for (std::int64_t y = 0; y < 128; ++y)
+        for (std::int64_t x = 0; x < 256; ++x) {
+          const double v = blob(x, y, z, 80, 64, 64, 22) + 0.8 * blob(x, y, z, 180, 70, 60, 16);
+          data.set(0, 0, {x, y, z}, std::round(255.0 * std::min(1.0, v)));
+        }
+    data.updateValueRanges();
+    ZarrStoreWriter writer(dir / "lod.zarr", data.info(), StoreWriteOptions{});
+    writer.writeStep(0, 0, *data.slabReader(0, 0));
+    writer.commit();
+    store = std::make_unique<ZarrStore>(dir / "lod.zarr");
+    cache = std::make_unique<BrickCache>(*store, std::int64_t{512} << 20);
+    layers.push_back({0, TransferFunction({{0.0, {0.2, 0.4, 1.0}}, {255.0, {1.0, 0.8, 0.3}}},
+                                          {{0.0, 0.0}, {40.0, 0.0}, {255.0, 0.5}}, 1.0)});
+    camera.projection = Projection::Orthographic;
+    camera.orthoHeight = 128.0;
+    camera.eye = {127.5, 63.5, 600.0};
+    camera.target = {127.5, 63.5, 63.5};
+    camera.nearPlane = 1.0;
+    camera.farPlane = 2000.0;
+  }
+};
+
+} // namespace apbr::renderer::test_scenes

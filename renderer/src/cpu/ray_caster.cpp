@@ -223,13 +223,6 @@ struct Sample {
   glm::vec3 colour{0.0f};       // the extinction-weighted mix (only when asked for)
 };
 
-/// The march state of one brick region along one ray interval.
-struct BrickCursor {
-  std::int64_t brick = -1;
-  std::uint32_t mask = 0;
-  glm::dvec3 low{0.0}, high{-1.0};
-};
-
 class PixelRenderer {
 public:
   PixelRenderer(const FrameSetup& setup, TileCounters& counters)
@@ -237,6 +230,8 @@ public:
     layers_ = setup.tfs.size();
     ensembles_ = r_.method == Method::Ipbr ? r_.ensembles : 1;
     if (r_.estimator == IpbrEstimator::Stochastic || setup.meshes) state_.resize(static_cast<std::size_t>(ensembles_));
+    brickStride_ = {1, setup.brickCounts[0], setup.brickCounts[0] * setup.brickCounts[1]};
+    for (std::size_t a = 0; a < 3; ++a) lastCell_[a] = (setup.dims[a] - 1) / setup.cellSize;
   }
 
   void render(int x, int y, float* rgba, float* depthOut);
@@ -285,91 +280,102 @@ private:
                                       : sumColour / static_cast<float>(out.contributing);
   }
 
-  /// Moves the cursor to the brick holding p's clamped lower corner and returns the first sample
-  /// index that may lie outside what the cursor now says: samples before it are at least one
-  /// segment length h inside the run, far beyond rounding, so they need no test. The run is the
-  /// brick itself where it is empty; in an occupied brick, a 3-D DDA over its skip cells finds
-  /// the longest stretch of empty (cursor.mask = 0) or of occupied cells from p on.
-  std::int64_t enterBrick(const glm::dvec3& p, const glm::dvec3& ob, const glm::dvec3& d, double h, std::int64_t k,
-                          std::int64_t n, BrickCursor& c) const {
-    std::array<std::int64_t, 3> b{}, voxel{};
-    for (int a = 0; a < 3; ++a) {
-      const double q = std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[static_cast<std::size_t>(a)] - 1));
-      voxel[static_cast<std::size_t>(a)] = static_cast<std::int64_t>(q);
-      b[static_cast<std::size_t>(a)] = voxel[static_cast<std::size_t>(a)] / s_.brickSize;
-    }
-    c.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
-    c.mask = s_.brickMask[static_cast<std::size_t>(c.brick)];
-    double exitT = kInfinity;
-    for (int a = 0; a < 3; ++a) {
-      const auto ua = static_cast<std::size_t>(a);
-      const double low = static_cast<double>(b[ua] * s_.brickSize), high = low + static_cast<double>(s_.brickSize);
-      const bool first = b[ua] == 0, last = b[ua] == s_.brickCounts[ua] - 1;
-      if (d[a] > 0.0 && !last) exitT = std::min(exitT, (high - ob[a]) * inverseDirection_[a]);
-      if (d[a] < 0.0 && !first) exitT = std::min(exitT, (low - ob[a]) * inverseDirection_[a]);
-    }
-    const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(c.brick)];
-    if (c.mask != 0 && !cells.empty()) exitT = std::min(exitT, cellRun(ob, d, b, voxel, cells, c));
-    if (exitT == kInfinity) return n;
-    // The first sample not surely inside: sample j sits at (j + 0.5) h, and those before `next`
-    // lie at least kRunMargin h before the exit, a margin far above the rounding of positions
-    // and exits (about 1e-13 in index units) yet small enough that a sample just inside the
-    // run stays in it (a margin of a whole h left that sample to a run of its own, a DDA and a
-    // mostly empty SIMD batch for one sample, at every other run end).
-    const double next = std::ceil(exitT / h - 0.5 - kRunMargin);
-    return next >= static_cast<double>(n) ? n : std::max(k + 1, static_cast<std::int64_t>(next));
+  /// The walk over the grid's skip cells along one interval: a 3-D DDA that keeps its state from
+  /// the first sample to the last, so that a ray pays one set-up per interval, not one per brick
+  /// and run. `cell` is the global skip cell (voxel / cellSize per axis; the first and the last
+  /// cell of each axis open towards the grid's faces, as the box reaches half a voxel past them),
+  /// `local` the cell within its brick; `next` where the ray leaves the cell along each axis.
+  struct CellWalk {
+    std::array<std::int64_t, 3> cell{}, local{};
+    std::array<double, 3> next{};
+    std::int64_t brick = 0, localIndex = 0; // the brick's linear index, the cell's within it
+  };
+
+  /// Where the ray leaves the walk's cell along axis a (infinity towards an open grid face), as
+  /// (face - ob) / d: the exits only bound runs, with a margin of kRunMargin h.
+  double cellExit(const CellWalk& w, std::size_t a) const {
+    const int ia = static_cast<int>(a);
+    if (intervalDirection_[ia] > 0.0)
+      return w.cell[a] < lastCell_[a] ? (static_cast<double>((w.cell[a] + 1) * s_.cellSize) - intervalStart_[ia]) * inverseDirection_[ia]
+                                      : kInfinity;
+    if (intervalDirection_[ia] < 0.0)
+      return w.cell[a] > 0 ? (static_cast<double>(w.cell[a] * s_.cellSize) - intervalStart_[ia]) * inverseDirection_[ia] : kInfinity;
+    return kInfinity;
   }
 
-  /// The DDA over the brick's skip cells from the one holding `voxel` (p's clamped lower
-  /// corner): where the ray leaves the stretch of cells that are all empty or all occupied like
-  /// the first (the brick's own exit bounds it; a cell on a grid face is open towards the face,
-  /// as the bricks are). Sets c.mask to 0 for an empty stretch.
-  double cellRun(const glm::dvec3& ob, const glm::dvec3& d, const std::array<std::int64_t, 3>& b,
-                 const std::array<std::int64_t, 3>& voxel, const std::vector<std::uint8_t>& cells, BrickCursor& c) const {
-    const std::int64_t size = s_.cellSize, perBrick = s_.cellsPerBrick;
-    std::array<std::int64_t, 3> cell{}, lastCell{};
-    std::array<double, 3> next{};
-    // Where the ray leaves cell[a] along axis a (infinity towards an open grid face).
-    auto exitAlong = [&](std::size_t ua) {
-      const int a = static_cast<int>(ua);
-      const std::int64_t begin = b[ua] * s_.brickSize;
-      const bool first = b[ua] == 0 && cell[ua] == 0;
-      const bool last = b[ua] == s_.brickCounts[ua] - 1 && cell[ua] == lastCell[ua];
-      const double low = static_cast<double>(begin + cell[ua] * size), high = low + static_cast<double>(size);
-      // Multiplied by 1 / d: the exits only bound runs, with a whole segment h of margin.
-      return d[a] > 0.0 && !last ? (high - ob[a]) * inverseDirection_[a]
-             : d[a] < 0.0 && !first ? (low - ob[a]) * inverseDirection_[a]
-                                    : kInfinity;
-    };
-    for (std::size_t ua = 0; ua < 3; ++ua) {
-      const std::int64_t begin = b[ua] * s_.brickSize;
-      cell[ua] = (voxel[ua] - begin) / size;
-      // The cell holding the grid's last voxel along a: the one open towards the far face.
-      lastCell[ua] = std::min(perBrick - 1, (s_.dims[ua] - 1 - begin) / size);
-      next[ua] = exitAlong(ua);
+  /// The cell of the clamped voxel holding p's lower corner.
+  std::array<std::int64_t, 3> voxelOf(const glm::dvec3& p) const {
+    std::array<std::int64_t, 3> voxel{};
+    for (int a = 0; a < 3; ++a) {
+      const auto ua = static_cast<std::size_t>(a);
+      voxel[ua] = static_cast<std::int64_t>(std::clamp(std::floor(p[a]), 0.0, static_cast<double>(s_.dims[ua] - 1)));
     }
-    auto at = [&] { return cells[static_cast<std::size_t>((cell[2] * perBrick + cell[1]) * perBrick + cell[0])] != 0; };
-    const bool occupied = at();
-    if (!occupied) c.mask = 0;
-    // Every step leaves one cell; at most 3 perBrick steps cross the brick.
-    for (std::int64_t guard = 0; guard < 3 * perBrick + 3; ++guard) {
-      int axis = 0;
-      if (next[1] < next[axis]) axis = 1;
-      if (next[2] < next[axis]) axis = 2;
-      const auto ua = static_cast<std::size_t>(axis);
-      const double t = next[ua];
-      if (t == kInfinity) return kInfinity;
-      cell[ua] += d[axis] > 0.0 ? 1 : -1;
-      if (cell[ua] < 0 || cell[ua] >= perBrick) return t; // the brick's face: its own exit
-      if (at() != occupied) return t;
-      next[ua] = exitAlong(ua);
+    return voxel;
+  }
+
+  /// Puts the walk in the cell of `voxel`.
+  void placeWalk(const std::array<std::int64_t, 3>& voxel, CellWalk& w) const {
+    std::array<std::int64_t, 3> b{};
+    for (std::size_t a = 0; a < 3; ++a) {
+      w.cell[a] = voxel[a] / s_.cellSize;
+      b[a] = voxel[a] / s_.brickSize;
+      w.local[a] = w.cell[a] - b[a] * s_.cellsPerBrick;
+      w.next[a] = cellExit(w, a);
     }
-    return next[0] < next[1] ? std::min(next[0], next[2]) : std::min(next[1], next[2]);
+    w.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
+    w.localIndex = (w.local[2] * s_.cellsPerBrick + w.local[1]) * s_.cellsPerBrick + w.local[0];
+  }
+
+  /// The layers that can be non-zero in the walk's cell: the brick's mask, or 0 where the brick
+  /// or its skip cell is empty.
+  std::uint32_t maskAt(const CellWalk& w) const {
+    const std::uint32_t mask = s_.brickMask[static_cast<std::size_t>(w.brick)];
+    if (mask == 0) return 0;
+    const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(w.brick)];
+    return cells.empty() || cells[static_cast<std::size_t>(w.localIndex)] != 0 ? mask : 0;
+  }
+
+  /// Steps the walk on through the cells of its stretch (all empty, or all occupied in one
+  /// brick: a run of one block) while the ray enters them before `until`. Returns true where the
+  /// stretch ends, the walk then in the first cell of the next one; `exit` is where the stretch
+  /// ends, or the current cell's exit where it goes on past `until` (at least that far).
+  bool extendStretch(CellWalk& w, bool occupied, double until, double& exit) const {
+    const std::int64_t perBrick = s_.cellsPerBrick;
+    for (;;) {
+      std::size_t a = 0;
+      if (w.next[1] < w.next[a]) a = 1;
+      if (w.next[2] < w.next[a]) a = 2;
+      exit = w.next[a];
+      if (exit == kInfinity) return true; // on to the grid's far side
+      if (exit >= until) return false;
+      const std::int64_t sign = intervalDirection_[static_cast<int>(a)] > 0.0 ? 1 : -1;
+      w.cell[a] += sign;
+      w.local[a] += sign;
+      bool newBrick = false;
+      if (w.local[a] < 0 || w.local[a] >= perBrick) {
+        w.local[a] -= sign * perBrick;
+        w.brick += sign * brickStride_[a];
+        newBrick = true;
+      }
+      w.localIndex = (w.local[2] * perBrick + w.local[1]) * perBrick + w.local[0];
+      w.next[a] = cellExit(w, a);
+      if (occupied && newBrick) return true;
+      if ((maskAt(w) != 0) != occupied) return true;
+    }
   }
 
   /// Rule 3 over [from, to] (world t): n equal segments, a sample at each midpoint. `visit(k,
   /// kInterval, t0, h, sample, brick, mask)` gets every sample with alpha > 0 (k counts over the
   /// pixel's intervals, kInterval within this one) and returns false to stop.
+  ///
+  /// The samples of an empty stretch of cells are skipped (whole segments, so the positions and
+  /// the RNG counters of the samples after the gap are those of a full march); an occupied
+  /// stretch in one brick is a run, evaluated in SIMD batches of kSampleBatch from its first
+  /// sample. A sample belongs to a stretch where it lies at least kRunMargin h inside it, far
+  /// beyond the rounding of positions and exits (about 1e-13 in index units); the rare one
+  /// closer to a stretch's end is placed by its own clamped lower corner, as a run of its own
+  /// where that is not the next stretch's first cell. The occupied stretch is walked only as far
+  /// as the next batch needs, so a ray that ends a few voxels into the skin walks no further.
   template <typename Visit>
   bool march(double from, double to, const glm::dvec3& o, const glm::dvec3& d, bool withColour,
              const glm::vec3& direction, Visit&& visit) {
@@ -382,8 +388,6 @@ private:
     intervalStart_ = ob;
     intervalDirection_ = d;
     inverseDirection_ = 1.0 / d; // +-inf on an axis the ray does not move along: never used there
-    BrickCursor cursor;
-    std::int64_t check = 0;
     const bool simd = s_.simd && layers_ == 1;
     if (simd) {
       batch_.tf = &s_.tfs[0];
@@ -401,55 +405,90 @@ private:
       batch_.missing = s_.missingValues[0].value_or(0.0f);
     }
 
-    for (std::int64_t k = 0; k < n;) {
-      const glm::dvec3 p = ob + ((static_cast<double>(k) + 0.5) * h) * d;
-      if (k >= check) {
-        check = enterBrick(p, ob, d, h, k, n, cursor);
-        if (cursor.mask == 0) {
-          // Empty under every layer: whole segments skipped, so the positions (and the RNG
-          // counters) of the samples after the gap are those of a full march.
-          counters_.skipped += check - k;
-          k = check;
-          continue;
-        }
-      }
-      const VoxelBlock* block = simd ? s_.layerBlocks[static_cast<std::size_t>(cursor.brick)] : nullptr;
+    // Samples [k, k + count) of brick `brick`, under the layers `mask` (not 0); false: stop.
+    auto run = [&](std::int64_t k, std::int64_t count, std::int64_t brick, std::uint32_t mask) {
+      const VoxelBlock* block = simd ? s_.layerBlocks[static_cast<std::size_t>(brick)] : nullptr;
       if (block) {
-        // The run [k, check) lies in this brick: SIMD batches of it, composited in order.
-        while (k < check) {
-          const int count = static_cast<int>(std::min<std::int64_t>(kSampleBatch, check - k));
-          batch_.block = block;
-          batch_.count = count;
-          batch_.first = ob + ((static_cast<double>(k) + 0.5) * h) * d -
-                         glm::dvec3(block->origin[0], block->origin[1], block->origin[2]);
-          sampleBatch(batch_);
-          counters_.samples += count;
-          for (int j = 0; j < count; ++j) {
-            if (!(batch_.alpha[j] > 0.0f)) continue;
-            Sample sample;
-            sample.alpha = batch_.alpha[j];
-            sample.transmittance = 1.0f - sample.alpha;
-            sample.contributing = 1;
-            sample.colour = {batch_.red[j], batch_.green[j], batch_.blue[j]};
-            const std::int64_t kj = k + j;
-            if (!visit(kBase_ + kj, kj, from + static_cast<double>(kj) * h, h, sample, cursor.brick, cursor.mask)) {
-              kBase_ += n;
-              return false;
-            }
+        batch_.block = block;
+        batch_.count = static_cast<int>(count);
+        batch_.first = ob + ((static_cast<double>(k) + 0.5) * h) * d -
+                       glm::dvec3(block->origin[0], block->origin[1], block->origin[2]);
+        sampleBatch(batch_);
+        counters_.samples += count;
+        for (int j = 0; j < batch_.count; ++j) {
+          if (!(batch_.alpha[j] > 0.0f)) continue;
+          Sample sample;
+          sample.alpha = batch_.alpha[j];
+          sample.transmittance = 1.0f - sample.alpha;
+          sample.contributing = 1;
+          sample.colour = {batch_.red[j], batch_.green[j], batch_.blue[j]};
+          const std::int64_t kj = k + j;
+          if (!visit(kBase_ + kj, kj, from + static_cast<double>(kj) * h, h, sample, brick, mask)) return false;
+        }
+        return true;
+      }
+      for (std::int64_t kj = k; kj < k + count; ++kj) {
+        ++counters_.samples;
+        Sample sample;
+        evaluate(ob + ((static_cast<double>(kj) + 0.5) * h) * d, hf, mask, brick, withColour, direction, sample);
+        if (sample.contributing > 0 && !visit(kBase_ + kj, kj, from + static_cast<double>(kj) * h, h, sample, brick, mask))
+          return false;
+      }
+      return true;
+    };
+    // The first sample not surely before `exit`.
+    auto firstAtOrAfter = [&](double exit) {
+      if (exit == kInfinity) return n;
+      const double next = std::ceil(exit / h - 0.5 - kRunMargin);
+      return next >= static_cast<double>(n) ? n : std::max<std::int64_t>(0, static_cast<std::int64_t>(next));
+    };
+
+    CellWalk walk;
+    placeWalk(voxelOf(ob + (0.5 * h) * d), walk);
+    const double beyond = (static_cast<double>(n) + 1.0) * h; // past the last sample
+    std::int64_t k = 0;
+    while (k < n) {
+      const std::uint32_t mask = maskAt(walk);
+      const std::int64_t brick = walk.brick;
+      double exit = kInfinity;
+      bool ended = false;
+      if (mask == 0) {
+        ended = extendStretch(walk, false, beyond, exit);
+        const std::int64_t end = std::max(k, firstAtOrAfter(exit));
+        counters_.skipped += end - k;
+        k = end;
+      } else {
+        for (;;) {
+          if (!ended)
+            ended = extendStretch(walk, true, (static_cast<double>(k + kSampleBatch) + 0.5 + kRunMargin) * h, exit);
+          // Where the stretch goes on, it holds at least the next whole batch.
+          const std::int64_t end = firstAtOrAfter(exit);
+          if (end <= k) break;
+          const std::int64_t count = std::min<std::int64_t>(kSampleBatch, end - k);
+          if (!run(k, count, brick, mask)) {
+            kBase_ += n;
+            return false;
           }
           k += count;
+          if (k >= n || (ended && k >= end)) break;
         }
-        continue;
       }
-      ++counters_.samples;
-      Sample sample;
-      evaluate(p, hf, cursor.mask, cursor.brick, withColour, direction, sample);
-      if (sample.contributing > 0 &&
-          !visit(kBase_ + k, k, from + static_cast<double>(k) * h, h, sample, cursor.brick, cursor.mask)) {
-        kBase_ += n;
-        return false;
+      if (k >= n || !ended) break;
+      // A sample within kRunMargin h of the stretch's end: placed by its own lower corner.
+      if (static_cast<double>(k) + 0.5 < exit / h + kRunMargin) {
+        const std::array<std::int64_t, 3> voxel = voxelOf(ob + ((static_cast<double>(k) + 0.5) * h) * d);
+        CellWalk own;
+        placeWalk(voxel, own);
+        if (own.cell != walk.cell) {
+          const std::uint32_t ownMask = maskAt(own);
+          if (ownMask == 0) ++counters_.skipped;
+          else if (!run(k, 1, own.brick, ownMask)) {
+            kBase_ += n;
+            return false;
+          }
+          ++k;
+        }
       }
-      ++k;
     }
     kBase_ += n;
     return true;
@@ -477,6 +516,8 @@ private:
   std::vector<reference::MeshHit> hits_;
   SampleBatch batch_;
   glm::dvec3 intervalStart_{0.0}, intervalDirection_{0.0}, inverseDirection_{0.0};
+  std::array<std::int64_t, 3> brickStride_{}; // linear brick index per brick step along each axis
+  std::array<std::int64_t, 3> lastCell_{};    // the global skip cell holding the grid's last voxel
 };
 
 glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {

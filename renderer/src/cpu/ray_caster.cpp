@@ -223,6 +223,69 @@ struct Sample {
   glm::vec3 colour{0.0f};       // the extinction-weighted mix (only when asked for)
 };
 
+/// The expected estimator's front-to-back compositing (rules 7 and 8) of one pixel's samples,
+/// one at a time or a SIMD batch at once: the same float operations in the same order either
+/// way, the batch's in a loop that keeps the accumulators in registers.
+struct ExpectedComposite {
+  explicit ExpectedComposite(float t) : termination(t) {}
+
+  glm::vec3 colour{0.0f};
+  float opacity = 0.0f, transmittance = 1.0f;
+  double depth = kInfinity; // where the opacity reaches one half
+  bool terminated = false;
+  float termination;
+
+  bool operator()(std::int64_t, std::int64_t, double start, double h, const Sample& sm, std::int64_t, std::uint32_t) {
+    const float before = opacity, t0 = transmittance;
+    const float weight = t0 * sm.alpha;
+    colour += weight * sm.colour;
+    opacity += weight;
+    if (depth == kInfinity && before < 0.5f && opacity >= 0.5f) depth = start + depthInside(before, t0, sm.alpha, h);
+    transmittance = t0 * sm.transmittance;
+    if (transmittance <= 0.0f || transmittance < termination) {
+      terminated = true;
+      return false;
+    }
+    return true;
+  }
+
+  /// The batch's samples, which are samples k, k + 1, ... of an interval from `from` in steps h.
+  bool batch(const SampleBatch& b, double from, std::int64_t k, double h) {
+    glm::vec3 c = colour;
+    float o = opacity, t = transmittance;
+    bool more = true;
+    for (int j = 0; j < b.count; ++j) {
+      const float a = b.alpha[j];
+      if (!(a > 0.0f)) continue;
+      const float before = o, t0 = t;
+      const float weight = t0 * a;
+      c += weight * glm::vec3(b.red[j], b.green[j], b.blue[j]);
+      o += weight;
+      if (depth == kInfinity && before < 0.5f && o >= 0.5f)
+        depth = (from + static_cast<double>(k + j) * h) + depthInside(before, t0, a, h);
+      t = t0 * (1.0f - a);
+      if (t <= 0.0f || t < termination) {
+        terminated = true;
+        more = false;
+        break;
+      }
+    }
+    colour = c;
+    opacity = o;
+    transmittance = t;
+    return more;
+  }
+
+private:
+  /// Where in its segment of length h a sample of alpha a lifts the opacity from `before`
+  /// (transmittance t0 in front of it) to one half.
+  static double depthInside(float before, float t0, float a, double h) {
+    if (!(a < 1.0f)) return 0.0;
+    const double s = h * std::log1p(-(0.5 - static_cast<double>(before)) / static_cast<double>(t0)) / std::log1p(-static_cast<double>(a));
+    return std::isfinite(s) ? std::clamp(s, 0.0, h) : 0.0;
+  }
+};
+
 class PixelRenderer {
 public:
   PixelRenderer(const FrameSetup& setup, TileCounters& counters)
@@ -415,6 +478,7 @@ private:
                        glm::dvec3(block->origin[0], block->origin[1], block->origin[2]);
         sampleBatch(batch_);
         counters_.samples += count;
+        if constexpr (requires { visit.batch(batch_, from, k, h); }) return visit.batch(batch_, from, k, h);
         for (int j = 0; j < batch_.count; ++j) {
           if (!(batch_.alpha[j] > 0.0f)) continue;
           Sample sample;
@@ -586,31 +650,13 @@ void PixelRenderer::render(int x, int y, float* rgba, float* depth) {
 /// one march serves every ensemble, each taking the accumulation as it stands at its surface.
 void PixelRenderer::renderExpected(int, int, const glm::dvec3& o, const glm::dvec3& d, const glm::dvec3& direction,
                                    double spanBegin, double spanEnd, float* rgba, float* depthOut) {
-  glm::vec3 colour(0.0f);
-  float opacity = 0.0f, transmittance = 1.0f;
-  double depth = kInfinity;
-  bool terminated = false;
+  ExpectedComposite visit(s_.termination);
+  glm::vec3& colour = visit.colour;
+  float& opacity = visit.opacity;
+  float& transmittance = visit.transmittance;
+  double& depth = visit.depth;
+  const bool& terminated = visit.terminated;
   const glm::vec3 dir(direction);
-  auto visit = [&](std::int64_t, std::int64_t, double start, double h, const Sample& sm, std::int64_t, std::uint32_t) {
-    const float before = opacity, t0 = transmittance;
-    const float weight = t0 * sm.alpha;
-    colour += weight * sm.colour;
-    opacity += weight;
-    if (depth == kInfinity && before < 0.5f && opacity >= 0.5f) {
-      double s = 0.0;
-      if (sm.alpha < 1.0f) {
-        s = h * std::log1p(-(0.5 - static_cast<double>(before)) / static_cast<double>(t0)) / std::log1p(-static_cast<double>(sm.alpha));
-        s = std::isfinite(s) ? std::clamp(s, 0.0, h) : 0.0;
-      }
-      depth = start + s;
-    }
-    transmittance = t0 * sm.transmittance;
-    if (transmittance <= 0.0f || transmittance < s_.termination) {
-      terminated = true;
-      return false;
-    }
-    return true;
-  };
 
   const glm::vec4 bg(r_.base.background);
   glm::vec4 sum(0.0f);

@@ -295,9 +295,13 @@ public:
     if (r_.estimator == IpbrEstimator::Stochastic || setup.meshes) state_.resize(static_cast<std::size_t>(ensembles_));
     brickStride_ = {1, setup.brickCounts[0], setup.brickCounts[0] * setup.brickCounts[1]};
     for (std::size_t a = 0; a < 3; ++a) lastCell_[a] = (setup.dims[a] - 1) / setup.cellSize;
+    localStride_ = {1, setup.cellsPerBrick, setup.cellsPerBrick * setup.cellsPerBrick};
   }
 
   void render(int x, int y, float* rgba, float* depthOut);
+  /// What render gives a pixel whose ray misses the volume's box: the background (and no mesh
+  /// hits, which the caller makes sure of), through the same code.
+  void renderBackground(int x, int y, float* rgba, float* depthOut);
 
 private:
   struct EnsembleState {
@@ -350,20 +354,19 @@ private:
   /// `local` the cell within its brick; `next` where the ray leaves the cell along each axis.
   struct CellWalk {
     std::array<std::int64_t, 3> cell{}, local{};
+    std::array<std::int64_t, 3> left{}; // cells ahead along each axis before the grid's open face
     std::array<double, 3> next{};
     std::int64_t brick = 0, localIndex = 0; // the brick's linear index, the cell's within it
+    std::uint32_t brickMask = 0;            // the brick's layers
+    const std::uint8_t* cells = nullptr;    // its skip cells' occupancy; null: every cell occupied
   };
 
   /// Where the ray leaves the walk's cell along axis a (infinity towards an open grid face), as
   /// (face - ob) / d: the exits only bound runs, with a margin of kRunMargin h.
   double cellExit(const CellWalk& w, std::size_t a) const {
     const int ia = static_cast<int>(a);
-    if (intervalDirection_[ia] > 0.0)
-      return w.cell[a] < lastCell_[a] ? (static_cast<double>((w.cell[a] + 1) * s_.cellSize) - intervalStart_[ia]) * inverseDirection_[ia]
-                                      : kInfinity;
-    if (intervalDirection_[ia] < 0.0)
-      return w.cell[a] > 0 ? (static_cast<double>(w.cell[a] * s_.cellSize) - intervalStart_[ia]) * inverseDirection_[ia] : kInfinity;
-    return kInfinity;
+    return w.left[a] > 0 ? (static_cast<double>(w.cell[a] * s_.cellSize + faceOffset_[a]) - intervalStart_[ia]) * inverseDirection_[ia]
+                         : kInfinity;
   }
 
   /// The cell of the clamped voxel holding p's lower corner.
@@ -376,26 +379,31 @@ private:
     return voxel;
   }
 
-  /// Puts the walk in the cell of `voxel`.
+  void enterBrick(CellWalk& w) const {
+    const auto b = static_cast<std::size_t>(w.brick);
+    w.brickMask = s_.brickMask[b];
+    w.cells = s_.cellOccupied[b].empty() ? nullptr : s_.cellOccupied[b].data();
+  }
+
+  /// Puts the walk in the cell of `voxel` (the interval's direction set by march).
   void placeWalk(const std::array<std::int64_t, 3>& voxel, CellWalk& w) const {
     std::array<std::int64_t, 3> b{};
     for (std::size_t a = 0; a < 3; ++a) {
       w.cell[a] = voxel[a] / s_.cellSize;
       b[a] = voxel[a] / s_.brickSize;
       w.local[a] = w.cell[a] - b[a] * s_.cellsPerBrick;
+      w.left[a] = walkSign_[a] > 0 ? lastCell_[a] - w.cell[a] : walkSign_[a] < 0 ? w.cell[a] : 0;
       w.next[a] = cellExit(w, a);
     }
     w.brick = (b[2] * s_.brickCounts[1] + b[1]) * s_.brickCounts[0] + b[0];
     w.localIndex = (w.local[2] * s_.cellsPerBrick + w.local[1]) * s_.cellsPerBrick + w.local[0];
+    enterBrick(w);
   }
 
   /// The layers that can be non-zero in the walk's cell: the brick's mask, or 0 where the brick
   /// or its skip cell is empty.
-  std::uint32_t maskAt(const CellWalk& w) const {
-    const std::uint32_t mask = s_.brickMask[static_cast<std::size_t>(w.brick)];
-    if (mask == 0) return 0;
-    const std::vector<std::uint8_t>& cells = s_.cellOccupied[static_cast<std::size_t>(w.brick)];
-    return cells.empty() || cells[static_cast<std::size_t>(w.localIndex)] != 0 ? mask : 0;
+  static std::uint32_t maskAt(const CellWalk& w) {
+    return w.brickMask != 0 && (!w.cells || w.cells[static_cast<std::size_t>(w.localIndex)] != 0) ? w.brickMask : 0;
   }
 
   /// Steps the walk on through the cells of its stretch (all empty, or all occupied in one
@@ -405,24 +413,28 @@ private:
   bool extendStretch(CellWalk& w, bool occupied, double until, double& exit) const {
     const std::int64_t perBrick = s_.cellsPerBrick;
     for (;;) {
-      std::size_t a = 0;
-      if (w.next[1] < w.next[a]) a = 1;
-      if (w.next[2] < w.next[a]) a = 2;
-      exit = w.next[a];
+      // The nearest exit, x before y before z on ties, without branches (the axis a ray steps
+      // along next is a coin toss to the branch predictor).
+      const bool y = w.next[1] < w.next[0];
+      const double nearXy = y ? w.next[1] : w.next[0];
+      const bool z = w.next[2] < nearXy;
+      const std::size_t a = z ? 2 : y ? 1 : 0;
+      exit = z ? w.next[2] : nearXy;
       if (exit == kInfinity) return true; // on to the grid's far side
       if (exit >= until) return false;
-      const std::int64_t sign = intervalDirection_[static_cast<int>(a)] > 0.0 ? 1 : -1;
+      const std::int64_t sign = walkSign_[a];
       w.cell[a] += sign;
       w.local[a] += sign;
-      bool newBrick = false;
+      w.localIndex += sign * localStride_[a];
+      --w.left[a];
+      w.next[a] = cellExit(w, a);
       if (w.local[a] < 0 || w.local[a] >= perBrick) {
         w.local[a] -= sign * perBrick;
+        w.localIndex -= sign * perBrick * localStride_[a];
         w.brick += sign * brickStride_[a];
-        newBrick = true;
+        enterBrick(w);
+        if (occupied) return true;
       }
-      w.localIndex = (w.local[2] * perBrick + w.local[1]) * perBrick + w.local[0];
-      w.next[a] = cellExit(w, a);
-      if (occupied && newBrick) return true;
       if ((maskAt(w) != 0) != occupied) return true;
     }
   }
@@ -451,6 +463,11 @@ private:
     intervalStart_ = ob;
     intervalDirection_ = d;
     inverseDirection_ = 1.0 / d; // +-inf on an axis the ray does not move along: never used there
+    for (std::size_t a = 0; a < 3; ++a) {
+      const double da = d[static_cast<int>(a)];
+      walkSign_[a] = da > 0.0 ? 1 : da < 0.0 ? -1 : 0;
+      faceOffset_[a] = da > 0.0 ? s_.cellSize : 0; // the face ahead: the cell's upper or lower one
+    }
     const bool simd = s_.simd && layers_ == 1;
     if (simd) {
       batch_.tf = &s_.tfs[0];
@@ -582,6 +599,9 @@ private:
   glm::dvec3 intervalStart_{0.0}, intervalDirection_{0.0}, inverseDirection_{0.0};
   std::array<std::int64_t, 3> brickStride_{}; // linear brick index per brick step along each axis
   std::array<std::int64_t, 3> lastCell_{};    // the global skip cell holding the grid's last voxel
+  std::array<std::int64_t, 3> localStride_{}; // linear cell index within a brick per cell step
+  std::array<std::int64_t, 3> walkSign_{};    // per axis: +1, -1 or 0, the interval's direction
+  std::array<std::int64_t, 3> faceOffset_{};  // the cell's face ahead, from its lower one (voxels)
 };
 
 glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {
@@ -611,6 +631,14 @@ void PixelRenderer::survivors(int x, int y) {
       }
     }
   }
+}
+
+void PixelRenderer::renderBackground(int x, int y, float* rgba, float* depth) {
+  hits_.clear();
+  kBase_ = 0;
+  const glm::dvec3 none(0.0);
+  if (r_.estimator == IpbrEstimator::Expected) renderExpected(x, y, none, none, none, 0.0, -1.0, rgba, depth);
+  else renderStochastic(x, y, none, none, none, 0.0, -1.0, rgba, depth);
 }
 
 void PixelRenderer::render(int x, int y, float* rgba, float* depth) {
@@ -817,14 +845,55 @@ Ray PixelRays::ray(int px, int py) const {
   return r;
 }
 
+std::optional<ScreenBox> PixelRays::boxOnScreen(const glm::dmat4& worldFromIndex, const glm::dvec3& low,
+                                                const glm::dvec3& high) const {
+  ScreenBox box;
+  for (int c = 0; c < 8; ++c) {
+    const glm::dvec3 corner((c & 1) ? high.x : low.x, (c & 2) ? high.y : low.y, (c & 4) ? high.z : low.z);
+    const glm::dvec3 v = glm::dvec3(worldFromIndex * glm::dvec4(corner, 1.0)) - eye;
+    const double f = glm::dot(v, forward), r = glm::dot(v, right), u = glm::dot(v, up);
+    if (!std::isfinite(f) || !std::isfinite(r) || !std::isfinite(u)) return std::nullopt;
+    double x = 0.0, y = 0.0;
+    if (perspective) {
+      if (!(f > 0.0)) return std::nullopt; // a corner at or behind the eye: no bound
+      x = r / (f * tanY * aspect);
+      y = u / (f * tanY);
+    } else {
+      x = r / (halfHeight * aspect);
+      y = u / halfHeight;
+    }
+    box.xLow = std::min(box.xLow, x);
+    box.xHigh = std::max(box.xHigh, x);
+    box.yLow = std::min(box.yLow, y);
+    box.yHigh = std::max(box.yHigh, y);
+  }
+  // Two pixels of margin, far beyond the rounding of the rays and of the box test.
+  box.xLow -= 4.0 / width;
+  box.xHigh += 4.0 / width;
+  box.yLow -= 4.0 / height;
+  box.yHigh += 4.0 / height;
+  return box;
+}
+
 void renderTile(const FrameSetup& setup, int x0, int x1, int y0, int y1, Image& image, TileCounters& counters) {
   PixelRenderer pixel(setup, counters);
   const auto width = static_cast<std::size_t>(image.width);
-  for (int y = y0; y < y1; ++y)
+  // Without meshes, a pixel whose ray misses the volume's box is the background: the box's
+  // bound on screen (where it lies wholly in front of the eye) spares those rays their set-up.
+  std::optional<ScreenBox> box;
+  if (!setup.meshes && !setup.tfs.empty())
+    box = setup.rays->boxOnScreen(glm::inverse(setup.indexFromWorld), setup.boxLow, setup.boxHigh);
+  for (int y = y0; y < y1; ++y) {
+    // The pixel centre's screen coordinates, as PixelRays::ray computes them.
+    const double sy = 1.0 - 2.0 * (y + 0.5) / setup.rays->height;
+    const bool rowOut = box && (sy < box->yLow || sy > box->yHigh);
     for (int x = x0; x < x1; ++x) {
       const std::size_t p = static_cast<std::size_t>(y) * width + static_cast<std::size_t>(x);
-      pixel.render(x, y, &image.rgba[4 * p], &image.depth[p]);
+      const double sx = 2.0 * (x + 0.5) / setup.rays->width - 1.0;
+      if (rowOut || (box && (sx < box->xLow || sx > box->xHigh))) pixel.renderBackground(x, y, &image.rgba[4 * p], &image.depth[p]);
+      else pixel.render(x, y, &image.rgba[4 * p], &image.depth[p]);
     }
+  }
 }
 
 } // namespace apbr::renderer::cpu

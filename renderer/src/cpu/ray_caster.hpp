@@ -11,6 +11,7 @@
 
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <optional>
 #include <vector>
 
@@ -23,12 +24,23 @@ namespace apbr::renderer::cpu {
 /// smaller threshold (the default 1e-4, as the reference), never for a larger one.
 inline constexpr double kMaxTerminationTransmittance = 1.0 / 1024.0;
 
+/// A rectangle of screen coordinates (x, y in [-1, 1] across the image, y up, as the pixel
+/// rays' (2 (px + 0.5) / width - 1, 1 - 2 (py + 0.5) / height)).
+struct ScreenBox {
+  double xLow = std::numeric_limits<double>::infinity(), xHigh = -std::numeric_limits<double>::infinity();
+  double yLow = std::numeric_limits<double>::infinity(), yHigh = -std::numeric_limits<double>::infinity();
+};
+
 /// Camera::pixelRay and Camera::farDistance with the camera's basis and tangent computed once
 /// per frame instead of once per pixel; the same double operations, so the same rays.
 struct PixelRays {
   explicit PixelRays(const Camera& camera, int width, int height);
   Ray ray(int x, int y) const;
   double farDistance(const Ray& ray) const { return (farPlane - nearPlane) / glm::dot(ray.direction, forward); }
+  /// Where the box [low, high] (index space, placed by worldFromIndex) can meet a pixel ray: a
+  /// pixel whose coordinates lie outside misses it. None where a corner is at or behind the eye
+  /// (perspective), which leaves every pixel to the box test.
+  std::optional<ScreenBox> boxOnScreen(const glm::dmat4& worldFromIndex, const glm::dvec3& low, const glm::dvec3& high) const;
 
   glm::dvec3 eye{0.0}, forward{0.0}, right{0.0}, up{0.0};
   bool perspective = true;

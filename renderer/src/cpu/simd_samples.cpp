@@ -15,6 +15,7 @@
 
 #include "cpu/simd_samples.hpp"
 
+#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -247,6 +248,12 @@ HWY_INLINE VF clampedPosition(VF k, float stride, float first, VF lowest, VF hig
   return hn::Min(hn::Max(hn::MulAdd(k, hn::Set(df, stride), hn::Set(df, first)), lowest), highest);
 }
 
+/// The largest float below edge - 2 (std::nextafter towards 0, which is a library call per
+/// batch): edge - 2 >= 1 is a positive normal float, its predecessor one bit pattern lower.
+HWY_INLINE float belowEdge(std::int32_t edge) {
+  return std::bit_cast<float>(std::bit_cast<std::uint32_t>(static_cast<float>(edge - 2)) - 1u);
+}
+
 template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const DF df;
   const DI di;
@@ -256,7 +263,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const auto edge = static_cast<std::int32_t>(block.edge);
   const VI vE = hn::Set(di, edge), vE2 = hn::Set(di, edge * edge);
   const VF lowestF = hn::Set(df, 1.0f);
-  const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
+  const VF highestF = hn::Set(df, belowEdge(edge));
   const DenseTransferFunction& tf = *b.tf;
   Lookup opacity, colour;
   makeLookup(tf.opacity(), 1, opacity);
@@ -409,7 +416,7 @@ template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
   const SpecialVoxels voxels{block.data(), hn::Set(di, edge), hn::Set(di, edge * edge), hn::Set(df, tf.infHigh()),
                              hn::Set(df, tf.infLow()), hn::Set(df, b.missing), b.hasMissing};
   const VF lowestF = hn::Set(df, 1.0f);
-  const VF highestF = hn::Set(df, std::nextafter(static_cast<float>(edge - 2), 0.0f));
+  const VF highestF = hn::Set(df, belowEdge(edge));
   Lookup opacity, colour;
   makeLookup(tf.opacity(), 1, opacity);
   makeLookup(tf.colours(), 3, colour);

@@ -427,7 +427,7 @@ private:
       w.local[a] += sign;
       w.localIndex += sign * localStride_[a];
       --w.left[a];
-      w.next[a] = cellExit(w, a);
+      w.next[a] = w.left[a] > 0 ? w.next[a] + cellCrossing_[a] : kInfinity;
       if (w.local[a] < 0 || w.local[a] >= perBrick) {
         w.local[a] -= sign * perBrick;
         w.localIndex -= sign * perBrick * localStride_[a];
@@ -467,6 +467,7 @@ private:
       const double da = d[static_cast<int>(a)];
       walkSign_[a] = da > 0.0 ? 1 : da < 0.0 ? -1 : 0;
       faceOffset_[a] = da > 0.0 ? s_.cellSize : 0; // the face ahead: the cell's upper or lower one
+      cellCrossing_[a] = static_cast<double>(s_.cellSize) * std::abs(inverseDirection_[static_cast<int>(a)]);
     }
     const bool simd = s_.simd && layers_ == 1;
     if (simd) {
@@ -517,10 +518,12 @@ private:
       }
       return true;
     };
-    // The first sample not surely before `exit`.
+    // The first sample not surely before `exit` (exits in segments by a product: the margin
+    // dwarfs its rounding).
+    const double perSegment = 1.0 / h;
     auto firstAtOrAfter = [&](double exit) {
       if (exit == kInfinity) return n;
-      const double next = std::ceil(exit / h - 0.5 - kRunMargin);
+      const double next = std::ceil(exit * perSegment - 0.5 - kRunMargin);
       return next >= static_cast<double>(n) ? n : std::max<std::int64_t>(0, static_cast<std::int64_t>(next));
     };
 
@@ -556,7 +559,7 @@ private:
       }
       if (k >= n || !ended) break;
       // A sample within kRunMargin h of the stretch's end: placed by its own lower corner.
-      if (static_cast<double>(k) + 0.5 < exit / h + kRunMargin) {
+      if (static_cast<double>(k) + 0.5 < exit * perSegment + kRunMargin) {
         const std::array<std::int64_t, 3> voxel = voxelOf(ob + ((static_cast<double>(k) + 0.5) * h) * d);
         CellWalk own;
         placeWalk(voxel, own);
@@ -602,6 +605,7 @@ private:
   std::array<std::int64_t, 3> localStride_{}; // linear cell index within a brick per cell step
   std::array<std::int64_t, 3> walkSign_{};    // per axis: +1, -1 or 0, the interval's direction
   std::array<std::int64_t, 3> faceOffset_{};  // the cell's face ahead, from its lower one (voxels)
+  std::array<double, 3> cellCrossing_{};      // t to cross one skip cell along each axis
 };
 
 glm::vec3 PixelRenderer::meshColour(const reference::MeshHit& hit, const glm::dvec3& direction) const {

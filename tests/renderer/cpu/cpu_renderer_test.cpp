@@ -12,6 +12,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <functional>
@@ -153,6 +154,63 @@ TEST(CpuExpected, EveryScalarTypeAndMissingValuesMatchTheReference) {
     Cpu cpu;
     const FrameRequest r = requestFor(v, {{0, tf}}, camera, 48, IpbrEstimator::Expected, 1);
     expectPsnrAtLeast("cpu_expected_" + c.name, cpu.renderer->render(r), reference(r), 100.0);
+  }
+}
+
+TEST(CpuExpected, RaysAlongTheAxesAndAnEyeInsideTheVolumeMatchTheReference) {
+  // The cell walk with a ray direction of zero along two axes (orthographic views down z and
+  // down x: the walk never steps along those), and from an eye inside the volume (the box's
+  // bound on screen is then off: every pixel takes the box test). Brick size 16, partial bricks
+  // at the far faces, 8^3 skip cells.
+  TwoFieldScene scene(16);
+  glm::dvec3 lo, hi;
+  scene.volume.grid().worldBounds(lo, hi);
+  const glm::dvec3 centre = 0.5 * (lo + hi);
+  Camera downZ;
+  downZ.projection = Projection::Orthographic;
+  downZ.eye = centre + glm::dvec3(0.0, 0.0, 100.0);
+  downZ.target = centre;
+  downZ.up = {0.0, 1.0, 0.0};
+  downZ.orthoHeight = 1.3 * (hi.y - lo.y);
+  Camera downX = downZ;
+  downX.eye = centre + glm::dvec3(100.0, 0.0, 0.0);
+  downX.up = {0.0, 0.0, 1.0};
+  Camera inside;
+  inside.eye = centre + glm::dvec3(3.0, -2.0, 4.0);
+  inside.target = centre + glm::dvec3(-6.0, 4.0, -9.0);
+  inside.fovYDegrees = 70.0;
+  inside.nearPlane = 0.01;
+  Cpu cpu;
+  for (const auto& [name, camera] : {std::pair{std::string("down_z"), downZ}, std::pair{std::string("down_x"), downX},
+                                     std::pair{std::string("inside"), inside}})
+    for (std::size_t layers : {std::size_t{1}, std::size_t{2}}) {
+      const std::vector<FieldLayer> used(scene.layers.begin(), scene.layers.begin() + static_cast<std::ptrdiff_t>(layers));
+      const FrameRequest r = requestFor(scene.volume, used, camera, 40, IpbrEstimator::Expected, 1);
+      expectPsnrAtLeast("cpu_expected_" + name + "_" + std::to_string(layers), cpu.renderer->render(r), reference(r), 100.0);
+    }
+}
+
+TEST(CpuRenderer, PixelsBesideTheVolumeAreExactlyTheBackground) {
+  // A wide view: most pixels miss the volume's box, and those outside its bound on screen skip
+  // the ray set-up. Every pixel the reference leaves at the background is that background, to
+  // the bit, with no depth, under either estimator.
+  TwoFieldScene scene;
+  scene.camera.fovYDegrees = 70.0;
+  Cpu cpu;
+  for (IpbrEstimator estimator : {IpbrEstimator::Expected, IpbrEstimator::Stochastic}) {
+    FrameRequest r = requestFor(scene.volume, scene.layers, scene.camera, 48, estimator, 4);
+    r.settings.base.background = {0.125, 0.25, 0.375, 0.5};
+    const Image expected = reference(r);
+    const Image actual = cpu.renderer->render(r);
+    const float bg[4] = {0.125f, 0.25f, 0.375f, 0.5f};
+    std::size_t background = 0;
+    for (std::size_t p = 0; p < expected.pixelCount(); ++p) {
+      if (!std::equal(bg, bg + 4, &expected.rgba[4 * p])) continue;
+      ++background;
+      EXPECT_TRUE(std::equal(bg, bg + 4, &actual.rgba[4 * p])) << "pixel " << p;
+      EXPECT_TRUE(std::isinf(actual.depth[p])) << "pixel " << p;
+    }
+    EXPECT_GT(background, expected.pixelCount() / 2);
   }
 }
 

@@ -379,6 +379,7 @@ private:
     return voxel;
   }
 
+  /// The walk's brick's mask and cell table, read where it enters the brick.
   void enterBrick(CellWalk& w) const {
     const auto b = static_cast<std::size_t>(w.brick);
     w.brickMask = s_.brickMask[b];

@@ -3,10 +3,10 @@
 // AVX2 or SSE4 as the CPU allows): a run of consecutive samples of one ray inside one brick, one
 // sample per lane. The lanes hold samples rather than rays because consecutive samples of a ray
 // in one brick read one block (one gather base, no divergence), while a packet of rays splits at
-// every brick face and every early termination. The run comes from the brick walk (every sample
-// before the walk's next check lies in the brick), so the sample positions are exactly the
-// rule's; only float rounding differs from the scalar path (ray_caster.cpp), which stays the
-// reference for this one in the tests.
+// every brick face and every early termination. The run comes from the cell walk (every sample
+// lies inside one stretch of the brick's occupied skip cells), so the sample positions are
+// exactly the rule's; only float rounding differs from the scalar path (ray_caster.cpp), which
+// stays the reference for this one in the tests.
 #include "cpu/dense_tf.hpp"
 #include "cpu/resident_volume.hpp"
 

@@ -95,6 +95,10 @@ TEST(ApbrLevelsCli, RenderDrawsTheLevelTheViewNeedsAndLodOffLevelZero) {
   r = runCommand(apbrCommand(render + " --lod off"));
   ASSERT_EQ(r.exitCode, 0) << r.output;
   EXPECT_NE(r.output.find("level of detail 0 of 0..3 (--lod off)"), std::string::npos) << r.output;
+  // Half a pixel a voxel at most: one level finer.
+  r = runCommand(apbrCommand(render + " --lod-pixels 0.5"));
+  ASSERT_EQ(r.exitCode, 0) << r.output;
+  EXPECT_NE(r.output.find("level of detail 1 of 0..3 (--lod on)"), std::string::npos) << r.output;
   r = runCommand(apbrCommand(render + " --lod sometimes"));
   EXPECT_NE(r.exitCode, 0);
   // The reference is the exact image: level 0 whatever --lod says.

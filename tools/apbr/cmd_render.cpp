@@ -54,6 +54,7 @@ struct RenderOptions {
   std::int64_t budgetMegabytes = 4096;
   std::string script;
   std::string lod = "on";
+  double lodPixels = 1.0;
 };
 
 glm::vec3 parseColour(const std::string& text) {
@@ -135,6 +136,7 @@ public:
     // Levels of detail: the level the view needs (the reference draws level 0, the exact image).
     renderer::LevelOfDetailSettings lod;
     lod.enabled = o_.lod == "on" && o_.renderer != "reference";
+    lod.pixelsPerVoxel = o_.lodPixels;
     request_.scene.bricks = &cache_;
     const int level = renderer::frameLevel(cache_, request_, lod);
     request_.scene.bricks = &cache_.level(level);
@@ -192,6 +194,8 @@ Command renderCommand() {
     sub->add_option("--budget-mb", o->budgetMegabytes, "GPU memory budget in MB")->check(CLI::Range(1, 1 << 24));
     sub->add_option("--lod", o->lod, "Levels of detail: on (the coarsest level whose voxel is about a pixel; O-PBR: the particle's size) or off (level 0)")
         ->check(CLI::IsMember({"on", "off"}));
+    sub->add_option("--lod-pixels", o->lodPixels, "I-PBR: the largest size in pixels of a voxel of the level drawn (default 1)")
+        ->check(CLI::Range(1e-3, 1e3));
     sub->add_option("--script", o->script, "Camera path JSON (keyframes); renders numbered frames into --out DIR");
     return [=] {
       if (!sub->parsed()) return;

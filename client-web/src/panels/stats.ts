@@ -15,7 +15,7 @@ export class StatsPanel {
       ["budget", "session budget"], ["used", "GPU memory used"], ["device_free", "device free memory"],
       ["s_d", "S_D (bricks in view)"], ["s_gpu", "S_GPU (room for bricks)"], ["particles", "particle data"],
       ["bricks", "resident bricks"], ["fps", "fps (server / drawn)"], ["latency", "latency (server / input to picture)"],
-      ["ensembles", "ensembles"], ["step", "step"], ["still", "still"], ["frames", "frames sent / dropped / drawn"],
+      ["ensembles", "ensembles"], ["lod", "level of detail"], ["step", "step"], ["still", "still"], ["frames", "frames sent / dropped / drawn"],
       ["switch", "last switch"], ["switches", "switches"], ["fallback", "fallback"],
       ["cache", "brick cache hits / misses"], ["particle_cache", "particle cache hits / misses"],
       ["skipped", "steps skipped (playing)"], ["frame", "last frame"],
@@ -50,6 +50,8 @@ export class StatsPanel {
     this.set("fps", `${s.fps.toFixed(1)} / ${drawnFps.toFixed(1)}`);
     this.set("latency", `${s.latency_ms === null ? "n/a" : s.latency_ms.toFixed(0) + " ms"} / ${inputLatencyMs === null ? "n/a" : inputLatencyMs.toFixed(0) + " ms"}`);
     this.set("ensembles", String(s.ensembles));
+    const l = s.lod;
+    this.set("lod", l ? `${l.level} of 0..${l.levels - 1}${l.level === 0 ? " (full resolution)" : ""}${l.ipbr_level !== l.level ? `, I-PBR's ${l.ipbr_level}` : ""}` : "n/a");
     this.set("step", String(s.step));
     this.set("still", s.still ? "yes" : "no");
     this.set("frames", `${s.frames_sent} / ${s.frames_dropped} / ${framesDrawn}`);

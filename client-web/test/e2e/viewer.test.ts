@@ -259,6 +259,8 @@ const cases: [string, () => Promise<void>][] = [
     assert.ok(psnr(ipbr.image, expected.image) >= EXPECTED_PSNR_DB, "I-PBR again shows the exact picture");
     assert.equal(await page.locator('[data-stat="renderer"]').textContent(), "I-PBR");
     assert.equal(await page.locator('[data-stat="mode"]').textContent(), "I-PBR");
+    // The stats name the level of detail drawn, out of the dataset's levels (README 6.4 `lod`).
+    assert.match((await page.locator('[data-stat="lod"]').textContent()) ?? "", /^\d+ of 0\.\.\d+/);
     await screenshot(page, "07-ipbr");
   })],
 

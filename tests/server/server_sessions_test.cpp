@@ -157,36 +157,50 @@ TEST_P(ServerFixture, NewMessageCancelsARunningScript) {
   EXPECT_EQ(done->at("status"), "cancelled");
 }
 
-void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
-  // Bricks of 8 voxels: many small (field, brick) slots, about 4 MB in all for both fields,
-  // against a 1 MiB session budget (the smallest the configuration takes).
+/// A server with a 1 MiB session budget (the smallest the configuration takes) over "big":
+/// bricks of 8 voxels, many small (field, brick) slots, about 4 MB in all for both fields at
+/// level 0. Started with levels of detail on or off.
+struct BigDatasetServer {
+  BigDatasetServer(const ServerBackend& backend, bool lod) {
+    apbr::renderer::SynthOptions options;
+    options.dims = {160, 64, 64};
+    options.steps = 1;
+    options.brickSize = 8;
+    options.threads = 2;
+    apbr::renderer::StoreWriteOptions storeOptions;
+    storeOptions.threads = 2;
+    std::filesystem::create_directories(dir / "data");
+    apbr::renderer::writeSyntheticScene(dir / "data" / "big.zarr", options, storeOptions);
+    apbr::server::ServerConfig config;
+    config.port = 0;
+    config.dataRoots = {dir / "data"};
+    config.gpuBudgetMb = 1;
+    config.sessionBudgetMb = 1;
+    config.logLevel = "err";
+    config.backend = backend.backend;
+    config.gpu = backend.gpu;
+    config.lod = lod;
+    server.emplace(config);
+    server->start(1);
+  }
+  /// A session at a 32 x 24 viewport with "big" open, forced to I-PBR.
+  void openForcedIpbr(WsClient& client) {
+    client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":24}})");
+    ASSERT_TRUE(client.readText("welcome"));
+    client.send(R"({"type":"open","id":2,"dataset":"big"})");
+    ASSERT_TRUE(client.readText("opened"));
+    client.send(R"({"type":"render","id":"force","mode":"ipbr","target_quality":{"ensembles":2}})");
+  }
   apbr::test::TempDir dir;
-  apbr::renderer::SynthOptions options;
-  options.dims = {160, 64, 64};
-  options.steps = 1;
-  options.brickSize = 8;
-  options.threads = 2;
-  apbr::renderer::StoreWriteOptions storeOptions;
-  storeOptions.threads = 2;
-  std::filesystem::create_directories(dir / "data");
-  apbr::renderer::writeSyntheticScene(dir / "data" / "big.zarr", options, storeOptions);
-  apbr::server::ServerConfig config;
-  config.port = 0;
-  config.dataRoots = {dir / "data"};
-  config.gpuBudgetMb = 1;
-  config.sessionBudgetMb = 1;
-  config.logLevel = "err";
-  config.backend = backend.backend;
-  config.gpu = backend.gpu;
-  config.lod = false; // level 0: a coarse level of it would fit the 1 MiB, and bricks over it are the point
-  apbr::server::Server server(config);
-  server.start(1);
-  WsClient client(server.port());
-  client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":24}})");
-  ASSERT_TRUE(client.readText("welcome"));
-  client.send(R"({"type":"open","id":2,"dataset":"big"})");
-  ASSERT_TRUE(client.readText("opened"));
-  client.send(R"({"type":"render","id":"force","mode":"ipbr","target_quality":{"ensembles":2}})");
+  std::optional<apbr::server::Server> server;
+};
+
+void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
+  // Level 0: a coarse level of "big" would fit the 1 MiB, and bricks over the budget are the point.
+  BigDatasetServer big(backend, false);
+  WsClient client(big.server->port());
+  big.openForcedIpbr(client);
+  if (::testing::Test::HasFatalFailure()) return;
   std::optional<nlohmann::json> error;
   std::vector<DecodedImage> frames;
   for (int i = 0; i < 64 && (!error || frames.empty()); ++i) {
@@ -218,33 +232,12 @@ void ipbrBeyondTheBudgetFallsBackToOpbr(const ServerBackend& backend) {
 }
 
 TEST(ServerBudget, ACoarseLevelBringsTheSameViewInsideTheBudget) {
-  // The dataset and budget of the test above with levels of detail on (the default): 160 voxels
-  // across 32 pixels draw level 2, whose bricks fit the 1 MiB, so forced I-PBR renders I-PBR.
-  apbr::test::TempDir dir;
-  apbr::renderer::SynthOptions options;
-  options.dims = {160, 64, 64};
-  options.steps = 1;
-  options.brickSize = 8;
-  options.threads = 2;
-  apbr::renderer::StoreWriteOptions storeOptions;
-  storeOptions.threads = 2;
-  std::filesystem::create_directories(dir / "data");
-  apbr::renderer::writeSyntheticScene(dir / "data" / "big.zarr", options, storeOptions);
-  apbr::server::ServerConfig config;
-  config.port = 0;
-  config.dataRoots = {dir / "data"};
-  config.gpuBudgetMb = 1;
-  config.sessionBudgetMb = 1;
-  config.logLevel = "err";
-  config.backend = kCpuBackend.backend;
-  apbr::server::Server server(config);
-  server.start(1);
-  WsClient client(server.port());
-  client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":24}})");
-  ASSERT_TRUE(client.readText("welcome"));
-  client.send(R"({"type":"open","id":2,"dataset":"big"})");
-  ASSERT_TRUE(client.readText("opened"));
-  client.send(R"({"type":"render","id":"force","mode":"ipbr","target_quality":{"ensembles":2}})");
+  // The dataset and budget of the test below with levels of detail on (the default): the view
+  // draws a coarse level, whose bricks fit the 1 MiB, so forced I-PBR renders I-PBR.
+  BigDatasetServer big(kCpuBackend, true);
+  WsClient client(big.server->port());
+  big.openForcedIpbr(client);
+  if (HasFatalFailure()) return;
   std::optional<DecodedImage> last;
   for (int i = 0; i < 64; ++i) {
     const auto message = client.read();

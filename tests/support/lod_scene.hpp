@@ -1,6 +1,7 @@
 #pragma once
 // The scene of the level-of-detail tests of both back ends (tests/renderer/cpu/adaptive_lod_test,
 // tests/renderer/gl/adaptive_lod_test): smooth data in a multiscale store, seen zoomed out.
+#include "apbr/renderer/adaptive_renderer.hpp"
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/camera.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
@@ -62,5 +63,22 @@ struct LodScene {
     camera.farPlane = 2000.0;
   }
 };
+
+/// The adaptive request of the scene's view: kLodWidth x kLodHeight, unshaded, two threads.
+inline AdaptiveFrameRequest lodRequest(const LodScene& scene, ModeRequest mode, IpbrEstimator estimator, int ensembles,
+                                       std::uint32_t seed) {
+  AdaptiveFrameRequest r;
+  r.camera = scene.camera;
+  r.layers = scene.layers;
+  r.mode = mode;
+  r.render.base.width = kLodWidth;
+  r.render.base.height = kLodHeight;
+  r.render.base.threads = 2;
+  r.render.base.shading.enabled = false;
+  r.render.estimator = estimator;
+  r.render.ensembles = ensembles;
+  r.render.seed = seed;
+  return r;
+}
 
 } // namespace apbr::renderer::test_scenes

@@ -46,18 +46,7 @@ AdaptiveRendererSettings settingsWith(bool lod, int target) {
 }
 
 AdaptiveFrameRequest requestFor(const LodScene& scene, ModeRequest mode, IpbrEstimator estimator, int ensembles) {
-  AdaptiveFrameRequest r;
-  r.camera = scene.camera;
-  r.layers = scene.layers;
-  r.mode = mode;
-  r.render.base.width = kWidth;
-  r.render.base.height = kHeight;
-  r.render.base.threads = 2;
-  r.render.base.shading.enabled = false;
-  r.render.estimator = estimator;
-  r.render.ensembles = ensembles;
-  r.render.seed = kSeed;
-  return r;
+  return test_scenes::lodRequest(scene, mode, estimator, ensembles, kSeed);
 }
 
 /// Frames of one still view until `method` is refined.

@@ -29,17 +29,7 @@ AdaptiveRendererSettings lodSettings(bool lod) {
 }
 
 AdaptiveFrameRequest lodRequest(const LodScene& scene, ModeRequest mode, IpbrEstimator estimator) {
-  AdaptiveFrameRequest r;
-  r.camera = scene.camera;
-  r.layers = scene.layers;
-  r.mode = mode;
-  r.render.base.width = kLodWidth;
-  r.render.base.height = kLodHeight;
-  r.render.base.shading.enabled = false;
-  r.render.estimator = estimator;
-  r.render.ensembles = 1;
-  r.render.seed = 5;
-  return r;
+  return test_scenes::lodRequest(scene, mode, estimator, 1, 5);
 }
 
 Image refined(AdaptiveRenderer& renderer, const AdaptiveFrameRequest& r, Method method, AdaptiveFrameStats& stats) {

@@ -178,11 +178,13 @@ void SessionController::onFailed(const InFlight& job, const RenderResult& result
 
 void SessionController::onUnchanged(const InFlight& job, const renderer::AdaptiveFrameStats& stats) {
   // Refined and nothing changed: nothing is sent. While a switch is being prepared the frames
-  // go on (each uploads its share of bricks) until the new method renders. A reduced frame the
+  // go on (each uploads its share of bricks) until the new method renders; so do they while a
+  // coarser level of detail stands in for the view's (coarse first: each waits a bounded time
+  // for the read-ahead, renderer/README.md). A reduced frame the
   // renderer had already made (the last playing frame, shown again on pause) still owes the
   // full-size refinement.
   const bool owesFullSize = job.reduced && job.kind != FrameKind::Playing;
-  const bool owesMore = stats.preparing.has_value() || owesFullSize;
+  const bool owesMore = stats.preparing.has_value() || stats.streaming || owesFullSize;
   if (job.viewSerial == view_.serial) view_.on(owesMore ? ViewEvent::BelowTarget : ViewEvent::TargetReached);
   if (!owesMore) {
     owedSince_.reset(); // the view is at its target: nothing owed until the next change

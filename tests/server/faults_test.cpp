@@ -194,11 +194,19 @@ public:
   }
 
   /// Sends one request and waits for the frame answering it or the error about it.
-  Outcome request(json message) {
-    const std::string id = name_ + "-" + std::to_string(++serial_);
-    message["id"] = id;
-    client.send(message.dump());
-    return waitFor(id);
+  Outcome request(json message) { return waitFor(send(std::move(message))); }
+
+  /// Sends one request and waits for its view's final frame (`still`) or the error about it:
+  /// a cold view may first be sent at a coarser level of detail, whose bricks are others than
+  /// the final level's (renderer/README.md, coarse first).
+  Outcome requestFinal(json message) {
+    const std::string id = send(std::move(message));
+    for (int i = 0; i < kMessageBound; ++i) {
+      Outcome outcome = waitFor(id);
+      if (!outcome.frame || outcome.frame->still) return outcome;
+    }
+    ADD_FAILURE() << name_ << ": no final frame and no error for request " << id;
+    return {};
   }
 
   /// The camera orbited about the opened camera's up axis by `degrees`, as a camera message.
@@ -228,6 +236,14 @@ public:
     int answered = 0;
     for (int i = 0; i < n; ++i) answered += move() ? 1 : 0;
     return answered;
+  }
+
+  /// Sends `message` with a new id, which it returns.
+  std::string send(json message) {
+    const std::string id = name_ + "-" + std::to_string(++serial_);
+    message["id"] = id;
+    client.send(message.dump());
+    return id;
   }
 
   /// Reads until a frame answering `id` or an error carrying it; other frames are counted and
@@ -389,7 +405,7 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
     const std::string good = readBytes(file);
     writeBytes(file, fault.damage(good));
 
-    const auto failed = hit.request(timeStep(fault.step));
+    const auto failed = hit.requestFinal(timeStep(fault.step));
     ASSERT_TRUE(failed.error) << "a frame of a step whose brick is " << fault.what;
     EXPECT_EQ(failed.error->at("code"), "data_error");
     EXPECT_EQ(failed.error->at("fatal"), false);
@@ -593,7 +609,7 @@ TEST(Faults, StoreMovedAwayOrBrickReplacedByAFolderIsADataErrorUntilRestored) {
     // The whole store goes away (renamed out of the data root) while both sessions have it open.
     const auto away = dir / "elsewhere.zarr";
     std::filesystem::rename(store, away);
-    const auto failed = hit.request(timeStep(1));
+    const auto failed = hit.requestFinal(timeStep(1));
     ASSERT_TRUE(failed.error);
     EXPECT_EQ(failed.error->at("code"), "data_error");
     // Whichever brick of step 1 is read first: its chunk file is missing.
@@ -625,7 +641,7 @@ TEST(Faults, StoreMovedAwayOrBrickReplacedByAFolderIsADataErrorUntilRestored) {
     const std::string good = readBytes(file);
     std::filesystem::remove(file);
     std::filesystem::create_directory(file);
-    const auto failed = hit.request(timeStep(2));
+    const auto failed = hit.requestFinal(timeStep(2));
     ASSERT_TRUE(failed.error);
     EXPECT_EQ(failed.error->at("code"), "data_error");
     expectNames(*failed.error, file, root);

@@ -161,7 +161,7 @@ TEST_P(ServerFixture, NewMessageCancelsARunningScript) {
 /// bricks of 8 voxels, many small (field, brick) slots, about 4 MB in all for both fields at
 /// level 0. Started with levels of detail on or off.
 struct BigDatasetServer {
-  BigDatasetServer(const ServerBackend& backend, bool lod) {
+  BigDatasetServer(const ServerBackend& backend, bool lod, int maxUnackedFrames = 2) {
     apbr::renderer::SynthOptions options;
     options.dims = {160, 64, 64};
     options.steps = 1;
@@ -180,6 +180,7 @@ struct BigDatasetServer {
     config.backend = backend.backend;
     config.gpu = backend.gpu;
     config.lod = lod;
+    config.maxUnackedFrames = maxUnackedFrames;
     server.emplace(config);
     server->start(1);
   }
@@ -245,7 +246,8 @@ TEST(ServerBudget, ACoarseLevelBringsTheSameViewInsideTheBudget) {
     if (message->binary) {
       last = decode(message->data);
       client.send(R"({"type":"ack","frame":)" + std::to_string(last->header.frame) + "}");
-      if (last->header.renderer == apbr::protocol::RenderMethod::Ipbr) break;
+      // The final frame: before it, coarser levels may stand in while the view's are read.
+      if (last->header.renderer == apbr::protocol::RenderMethod::Ipbr && last->header.still) break;
       continue;
     }
     const auto j = nlohmann::json::parse(message->data);
@@ -262,6 +264,44 @@ TEST(ServerBudget, ACoarseLevelBringsTheSameViewInsideTheBudget) {
   EXPECT_GT(stats->at("lod").at("levels").get<int>(), 2);
   EXPECT_LE(stats->at("s_d_bytes").get<std::int64_t>(), stats->at("budget_bytes").get<std::int64_t>());
   EXPECT_LE(stats->at("used_bytes").get<std::int64_t>(), stats->at("budget_bytes").get<std::int64_t>());
+}
+
+TEST(ServerLod, AColdViewIsSentCoarseFirstAndSharpensToItsLevelInTheFinalFrame) {
+  // One unacknowledged frame at a time: while a frame is not acked nothing else renders, so
+  // the stats after each frame are that frame's.
+  BigDatasetServer big(kCpuBackend, true, 1);
+  WsClient client(big.server->port());
+  big.openForcedIpbr(client);
+  if (HasFatalFailure()) return;
+  std::vector<nlohmann::json> levels; // each I-PBR frame's lod stats
+  bool final = false;
+  for (int i = 0; i < 64 && !final; ++i) {
+    const auto message = client.read();
+    ASSERT_TRUE(message);
+    if (!message->binary) {
+      const auto j = nlohmann::json::parse(message->data);
+      ASSERT_NE(j.at("type"), "error") << j.dump();
+      continue;
+    }
+    const DecodedImage frame = decode(message->data);
+    if (frame.header.renderer == apbr::protocol::RenderMethod::Ipbr) {
+      client.send(R"({"type":"stats_request","id":"s"})");
+      const auto stats = client.readText("stats");
+      ASSERT_TRUE(stats);
+      levels.push_back(stats->at("lod"));
+      final = frame.header.still;
+      // A frame of a coarser level than the view's is never its final one.
+      EXPECT_EQ(final, stats->at("lod").at("level") == stats->at("lod").at("ipbr_level")) << stats->dump();
+    }
+    client.send(R"({"type":"ack","frame":)" + std::to_string(frame.header.frame) + "}");
+  }
+  ASSERT_TRUE(final);
+  ASSERT_GE(levels.size(), 2u) << "a cold view shows a coarser level first";
+  EXPECT_EQ(levels.front().at("level").get<int>(), levels.front().at("levels").get<int>() - 1)
+      << "the first frame draws the coarsest level: " << levels.front().dump();
+  EXPECT_GT(levels.front().at("level").get<int>(), levels.front().at("ipbr_level").get<int>());
+  for (std::size_t i = 1; i < levels.size(); ++i)
+    EXPECT_LE(levels[i].at("level").get<int>(), levels[i - 1].at("level").get<int>()) << "it only sharpens";
 }
 
 TEST(ServerBudget, IpbrBeyondTheSessionBudgetIsAnsweredOnceAndFallsBackToOpbrOnCpu) {

@@ -133,7 +133,24 @@ struct AdaptiveRenderer::Impl {
   std::optional<Shown> opbrShown;       // playback: the step whose sets the back end holds now
   std::optional<double> residentRadius; // of the sets the back end holds, if any
   int residentOpbrLevel = 0;            // of detail of those sets
-  int ipbrLevelNow = 0;                 // of detail I-PBR draws this frame
+  int ipbrLevelNow = 0;                 // of detail I-PBR chooses for this frame's view (S_D's)
+  int ipbrDrawnLevel = 0;               // what I-PBR draws: ipbrLevelNow, or coarser while streamed
+  std::optional<int> accumulatedLevel;  // of the I-PBR accumulation in lastImage
+  /// A view and its chosen I-PBR level (coarse first): the one being streamed, or the last one
+  /// found with all of its bricks in the host cache.
+  struct StreamView {
+    Camera camera;
+    std::int64_t step = 0;
+    std::string layers; // layersSignature
+    std::uint64_t sceneRevision = 0;
+    int level = 0;
+    bool operator==(const StreamView& o) const {
+      return sameCamera(camera, o.camera) && step == o.step && layers == o.layers &&
+             sceneRevision == o.sceneRevision && level == o.level;
+    }
+  };
+  std::optional<StreamView> streamingView; // its read-ahead was requested and is not yet all held
+  std::optional<StreamView> settledView;   // its chosen level was all held: drawn without checks
   BrickPrefetcher prefetcher;           // its thread stops before the cache's users go
   StepGenerator stepGenerator;          // last: its thread stops first (it uses the members above)
 
@@ -301,20 +318,75 @@ struct AdaptiveRenderer::Impl {
       costModel.recordRmse(method, width, height, *rmse, refinement.accumulated(), estimator);
   }
 
+  /// The bricks level `level`'s visible ones read (BrickPrefetcher's prefetchKeys), the visible
+  /// ones nearest the eye first, keyed by that level.
+  std::vector<BrickKey> levelKeys(const AdaptiveFrameRequest& r, FrameViews& views, int level) {
+    const FrameView& view = views.at(level);
+    const BrickGrid& grid = view.occupancy.grid();
+    std::vector<BrickKey> keys =
+        prefetchKeys(nearestFirst(r.camera, view.grid(), grid, view.visible), r.layers, r.step, grid);
+    for (BrickKey& key : keys) key.level = level;
+    return keys;
+  }
+
+  /// Coarse first (LevelOfDetailSettings::coarseFirst): the level I-PBR draws this frame for the
+  /// chosen level `chosen`, and the read-ahead that brings the chosen one. The chosen level when
+  /// its bricks are all in the host cache, or coarse first is off, or it is the coarsest, or the
+  /// read-ahead of this view ended without all of them (a host cache smaller than the level, a
+  /// failed read): the frame then reads what it lacks itself, as without coarse first.
+  /// Otherwise the finest coarser level that is all in the cache, or the coarsest level (one
+  /// brick per field when the pyramid is complete: read now). A still view's next frame waits
+  /// for the read-ahead up to streamWaitSeconds (asking request.cancelled), so a view that
+  /// sharpens costs a bounded frame rate, not frames that find nothing new. `requested`: a new
+  /// read-ahead was queued.
+  int streamLevel(const AdaptiveFrameRequest& r, FrameViews& views, int chosen, bool& requested) {
+    const int coarsest = bricks.levelCount() - 1;
+    if (!settings.lod.coarseFirst || r.playing || chosen >= coarsest) {
+      streamingView.reset();
+      return chosen;
+    }
+    const StreamView here{r.camera, r.step, layersSignature(r.layers), r.sceneRevision, chosen};
+    if (settledView == here) return chosen; // resident since: its bricks are the back end's now
+    const std::vector<BrickKey> wanted = levelKeys(r, views, chosen);
+    const auto settle = [&] {
+      streamingView.reset();
+      settledView = here;
+      return chosen;
+    };
+    if (bricks.holdsAll(wanted)) return settle();
+    if (streamingView == here) {
+      const bool ended = prefetcher.waitIdle(settings.lod.streamWaitSeconds, r.cancelled);
+      if (ended || bricks.holdsAll(wanted)) return settle();
+    } else {
+      std::vector<BrickKey> keys; // the coarsest level first, the chosen one last
+      for (int level = coarsest; level > chosen; --level) {
+        std::vector<BrickKey> k = levelKeys(r, views, level);
+        keys.insert(keys.end(), k.begin(), k.end());
+      }
+      keys.insert(keys.end(), wanted.begin(), wanted.end());
+      prefetcher.request(std::move(keys));
+      streamingView = here;
+      requested = true;
+    }
+    for (int level = chosen + 1; level < coarsest; ++level)
+      if (bricks.holdsAll(levelKeys(r, views, level))) return level;
+    return coarsest;
+  }
+
   /// The policy's decision for this frame, and one step of a pending switch: a chunk of the
   /// bricks for I-PBR (read ahead on the prefetcher), or the particle sets for O-PBR (at once).
+  /// Heading for I-PBR, it sets the level I-PBR draws (streamLevel).
   void advanceSwitch(const AdaptiveFrameRequest& r, FrameViews& views, double now, FrameStats& passStats,
                      AdaptiveFrameStats& s) {
-    const FrameView& view = views.at(ipbrLevelNow);
     policy.setMode(r.mode);
     const SwitchDecision decision = policy.update(s.dataBytes, s.gpuBytes, now, predictTimes(r));
     if (decision.cancelled) prefetcher.cancel();
+    const Method heading = decision.prepare.value_or(decision.render);
+    bool streamed = false;
+    ipbrDrawnLevel = heading == Method::Ipbr ? streamLevel(r, views, ipbrLevelNow, streamed) : ipbrLevelNow;
+    const FrameView& view = views.at(ipbrDrawnLevel);
     if (decision.prepare == Method::Ipbr) {
-      if (decision.requested) {
-        std::vector<BrickKey> keys = prefetchKeys(view.visible, r.layers, r.step, view.occupancy.grid());
-        for (BrickKey& key : keys) key.level = ipbrLevelNow;
-        prefetcher.request(std::move(keys));
-      }
+      if (decision.requested && !streamed) prefetcher.request(levelKeys(r, views, ipbrDrawnLevel));
       try {
         s.bricksMissing = prepareIpbr(r, view, settings.uploadsPerFrame, true, passStats, s.fallback);
         if (s.bricksMissing == 0) policy.reportReady(Method::Ipbr, now);
@@ -357,8 +429,10 @@ struct AdaptiveRenderer::Impl {
               AdaptiveFrameStats& s) {
     try {
       if (method == Method::Opbr) prepareOpbr(r, views, passStats, s.fallback, policy.pending() == Method::Ipbr);
-      const int level = method == Method::Ipbr ? ipbrLevelNow : residentOpbrLevel;
+      const int level = method == Method::Ipbr ? ipbrDrawnLevel : residentOpbrLevel;
       s.level = level;
+      // Coarse first: a coarser level than the view's is not its final image.
+      s.streaming = method == Method::Ipbr && level != ipbrLevelNow;
       const std::uint64_t revisionBefore = revision;
       trackRevision(r);
       refreshMeshes(r);
@@ -384,6 +458,7 @@ struct AdaptiveRenderer::Impl {
       // afresh; so does another estimator (their noise differs: one error estimate each).
       if (lastMethod != method || !lastImage) refinement.restart();
       if (method == Method::Ipbr && lastEstimator != estimator.estimator) refinement.restart();
+      if (method == Method::Ipbr && accumulatedLevel != level) refinement.restart(); // a level streamed in
       const bool exact =
           method == Method::Ipbr && estimator.estimator == IpbrEstimator::Expected && surfacesExact(r.meshes);
       const RefinementStep plan =
@@ -392,13 +467,16 @@ struct AdaptiveRenderer::Impl {
       if (plan.ensembles == 0 && lastImage) {
         s.unchanged = true;
         s.ensembles = plan.accumulated;
-        s.refined = true;
+        s.refined = !s.streaming;
         return;
       }
       AdaptiveFrameRequest drawn = r;
       drawn.render.estimator = estimator.estimator;
       accumulate(drawn, views.at(level).grid(), method, refinement, plan, passStats, s);
-      if (method == Method::Ipbr) lastEstimator = estimator.estimator;
+      if (method == Method::Ipbr) {
+        lastEstimator = estimator.estimator;
+        accumulatedLevel = level;
+      }
     } catch (const GpuBudgetExceeded& e) {
       forgetAccumulation();
       s.fallback = std::string("frame refused by the budget, previous image returned: ") + e.what();
@@ -416,6 +494,7 @@ struct AdaptiveRenderer::Impl {
     if (opbrRefinement) opbrRefinement->restart();
     lastMethod.reset();
     lastEstimator.reset();
+    accumulatedLevel.reset();
   }
 
   /// A TF or field edit of the layers counts as a scene change, as a new sceneRevision does.
@@ -463,7 +542,7 @@ struct AdaptiveRenderer::Impl {
     if (method == Method::Opbr) s.particles = passStats.particles;
     s.ensembles = backend->accumulatedEnsembles();
     // The error estimate just reported may meet an RMSE target: this image is then the final one.
-    s.refined = plan.done || refinement.done();
+    s.refined = (plan.done || refinement.done()) && !s.streaming;
   }
 
   /// Feeds the refinement's error estimate, without which an RMSE (PSNR) target never ends a
@@ -652,11 +731,10 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
                              m.bricks.levelCount(), m.settings.lod);
   s.ipbrLevel = m.ipbrLevelNow;
   s.levelCount = m.bricks.levelCount();
-  const FrameView& view = views.at(m.ipbrLevelNow);
-  m.measure(r, view, s);
+  m.measure(r, views.at(m.ipbrLevelNow), s);
   FrameStats passStats; // the back end's counts: alive until the ensembles are drawn
   m.advanceSwitch(r, views, now, passStats, s);
-  const Method method = m.methodThisFrame(r, view, passStats, s);
+  const Method method = m.methodThisFrame(r, views.at(m.ipbrDrawnLevel), passStats, s);
   m.render(r, views, method, passStats, s);
 
   Image image = s.cancelled ? Image{} : m.currentImage(r);

@@ -1,5 +1,7 @@
 #include "adaptive/brick_prefetcher.hpp"
 
+#include <algorithm>
+#include <chrono>
 #include <exception>
 #include <set>
 #include <spdlog/spdlog.h>
@@ -30,8 +32,34 @@ void BrickPrefetcher::request(std::vector<BrickKey> keys) {
 }
 
 void BrickPrefetcher::cancel() {
+  {
+    std::lock_guard lock(mutex_);
+    queue_.clear();
+  }
+  progress_.notify_all();
+}
+
+bool BrickPrefetcher::idle() const {
   std::lock_guard lock(mutex_);
-  queue_.clear();
+  return queue_.empty() && !reading_;
+}
+
+bool BrickPrefetcher::waitIdle(double seconds, const std::function<bool()>& stop) {
+  using Clock = std::chrono::steady_clock;
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                           std::chrono::duration<double>(std::max(0.0, seconds)));
+  std::unique_lock lock(mutex_);
+  const auto isIdle = [this] { return queue_.empty() && !reading_; };
+  while (!isIdle()) {
+    const auto now = Clock::now();
+    if (now >= deadline) break;
+    lock.unlock();
+    const bool stopped = stop && stop();
+    lock.lock();
+    if (stopped) break;
+    progress_.wait_until(lock, std::min(deadline, now + std::chrono::milliseconds(10)), isIdle);
+  }
+  return isIdle();
 }
 
 void BrickPrefetcher::run() {
@@ -41,6 +69,7 @@ void BrickPrefetcher::run() {
     if (stop_) return;
     const BrickKey key = queue_.front();
     queue_.pop_front();
+    reading_ = true;
     lock.unlock();
     std::string failure;
     try {
@@ -49,6 +78,8 @@ void BrickPrefetcher::run() {
       failure = e.what();
     }
     lock.lock();
+    reading_ = false;
+    progress_.notify_all();
     if (!failure.empty()) {
       spdlog::log(failureLogged_ ? spdlog::level::debug : spdlog::level::warn,
                   "brick prefetch of field {} step {} brick ({}, {}, {}) failed: {}", key.field, key.step, key.brick[0],

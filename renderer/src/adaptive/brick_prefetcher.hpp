@@ -8,6 +8,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -30,14 +31,21 @@ public:
   /// Replaces the queue with the first `limit` keys (the soonest needed come first).
   void request(std::vector<BrickKey> keys);
   void cancel();
+  /// Whether the queue is empty and no read is in progress.
+  bool idle() const;
+  /// Waits until idle(), at most `seconds`, asking `stop` (if any) every 10 ms and returning
+  /// early once it says true (a cancelled frame does not wait for the disk). Returns idle().
+  bool waitIdle(double seconds, const std::function<bool()>& stop);
 
 private:
   void run();
 
   BrickCache& cache_;
   std::size_t limit_;
-  std::mutex mutex_;
+  mutable std::mutex mutex_;
   std::condition_variable wake_;
+  std::condition_variable progress_; // a read ended (or the queue was replaced or cleared)
+  bool reading_ = false;             // a read taken from the queue is in progress
   std::deque<BrickKey> queue_; // at most limit_ keys
   bool failureLogged_ = false; // since the newest request
   bool stop_ = false;

@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 namespace apbr::renderer {
 
@@ -29,22 +30,51 @@ int coarsestLevelWithin(const GridGeometry& grid, int levelCount, double worldSi
   return level;
 }
 
+namespace {
+
+/// View depth (along the view direction) of the nearest corner of each brick of `bricks`.
+class BrickDepth {
+public:
+  BrickDepth(const Camera& camera, const GridGeometry& grid, const BrickGrid& bricks) : bricks_(bricks) {
+    const glm::dmat4 world = grid.worldFromIndex();
+    const glm::dvec3 forward = glm::normalize(camera.target - camera.eye);
+    // Depth is affine in the index, so a box's nearest depth is at one of its corners: with
+    // depth(p) = c + g . p, the corner taking lo or hi per axis by the sign of g.
+    g_ = glm::transpose(glm::dmat3(world)) * forward;
+    c_ = glm::dot(glm::dvec3(world[3]) - camera.eye, forward);
+  }
+  double operator()(std::int64_t brick) const {
+    const IndexBox box = brickIndexBox(bricks_, bricks_.fromLinear(brick));
+    double depth = c_;
+    for (int a = 0; a < 3; ++a) depth += g_[a] * (g_[a] >= 0.0 ? box.lo[a] : box.hi[a]);
+    return depth;
+  }
+
+private:
+  const BrickGrid& bricks_;
+  glm::dvec3 g_;
+  double c_ = 0.0;
+};
+
+} // namespace
+
 double nearestBrickDepth(const Camera& camera, const GridGeometry& grid, const BrickGrid& bricks,
                          const std::vector<std::int64_t>& visible) {
-  const glm::dmat4 world = grid.worldFromIndex();
-  const glm::dvec3 forward = glm::normalize(camera.target - camera.eye);
-  // Depth is affine in the index, so a box's nearest depth is at one of its corners: with
-  // depth(p) = c + g . p, the corner taking lo or hi per axis by the sign of g.
-  const glm::dvec3 g = glm::transpose(glm::dmat3(world)) * forward;
-  const double c = glm::dot(glm::dvec3(world[3]) - camera.eye, forward);
+  const BrickDepth depth(camera, grid, bricks);
   double nearest = std::numeric_limits<double>::infinity();
-  for (const std::int64_t b : visible) {
-    const IndexBox box = brickIndexBox(bricks, bricks.fromLinear(b));
-    double depth = c;
-    for (int a = 0; a < 3; ++a) depth += g[a] * (g[a] >= 0.0 ? box.lo[a] : box.hi[a]);
-    nearest = std::min(nearest, depth);
-  }
+  for (const std::int64_t b : visible) nearest = std::min(nearest, depth(b));
   return nearest;
+}
+
+std::vector<std::int64_t> nearestFirst(const Camera& camera, const GridGeometry& grid, const BrickGrid& bricks,
+                                       std::vector<std::int64_t> visible) {
+  const BrickDepth depth(camera, grid, bricks);
+  std::vector<std::pair<double, std::int64_t>> keyed;
+  keyed.reserve(visible.size());
+  for (const std::int64_t b : visible) keyed.emplace_back(depth(b), b);
+  std::sort(keyed.begin(), keyed.end()); // ties by brick index: the same order on every call
+  for (std::size_t i = 0; i < keyed.size(); ++i) visible[i] = keyed[i].second;
+  return visible;
 }
 
 int ipbrLevel(const Camera& camera, int height, const GridGeometry& grid, const BrickGrid& bricks,

@@ -3,6 +3,7 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/level_of_detail.hpp"
 
+#include <algorithm>
 #include <future>
 #include <list>
 #include <mutex>
@@ -141,6 +142,15 @@ std::shared_ptr<const BrickData> BrickCache::get(const BrickKey& asked) {
   lock.unlock();
   promise.set_value(brick);
   return brick;
+}
+
+bool BrickCache::holdsAll(const std::vector<BrickKey>& keys) const {
+  const Impl& s = *impl_;
+  const std::lock_guard lock(s.mutex);
+  return std::all_of(keys.begin(), keys.end(), [&](BrickKey key) {
+    if (level_ > 0) key.level = level_;
+    return s.resident.contains(key);
+  });
 }
 
 BrickCacheStats BrickCache::stats() const {

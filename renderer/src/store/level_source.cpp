@@ -29,6 +29,8 @@ BrickRange LevelSource::brickRange(std::size_t field, std::int64_t step, const I
 void LevelOfDetailSettings::validate() const {
   if (!(pixelsPerVoxel > 0.0) || !std::isfinite(pixelsPerVoxel))
     throw RequestError("level of detail: pixels per voxel must be finite and > 0");
+  if (!(streamWaitSeconds >= 0.0 && streamWaitSeconds <= 10.0))
+    throw RequestError("level of detail: stream wait seconds must be in [0, 10]");
 }
 
 } // namespace apbr::renderer

@@ -9,6 +9,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -95,6 +96,29 @@ TEST(LevelOfDetail, NearestBrickDepthIsTheBruteForceMinimumOverCorners) {
     EXPECT_NEAR(nearestBrickDepth(c, g, bricks, visible), brute, 1e-9 * std::abs(brute));
   }
   EXPECT_EQ(nearestBrickDepth(c, g, bricks, {}), std::numeric_limits<double>::infinity());
+}
+
+TEST(LevelOfDetail, NearestFirstOrdersBricksByTheirNearestDepth) {
+  GridGeometry g = unitGrid({100, 70, 90});
+  g.spacing = {1.0, 2.0, 0.5};
+  const BrickGrid bricks{g.dims, 32};
+  Camera c;
+  c.eye = {250.0, -120.0, 300.0};
+  c.target = {40.0, 60.0, 20.0};
+  std::vector<std::int64_t> all = allBricks(bricks);
+  std::reverse(all.begin(), all.end());
+  const std::vector<std::int64_t> ordered = nearestFirst(c, g, bricks, all);
+  ASSERT_EQ(ordered.size(), all.size());
+  EXPECT_TRUE(std::is_permutation(ordered.begin(), ordered.end(), all.begin()));
+  for (std::size_t i = 1; i < ordered.size(); ++i)
+    EXPECT_LE(nearestBrickDepth(c, g, bricks, {ordered[i - 1]}), nearestBrickDepth(c, g, bricks, {ordered[i]}));
+  EXPECT_EQ(ordered.front(), [&] { // the brick holding the nearest corner of the box
+    std::int64_t best = all.front();
+    for (const std::int64_t b : all)
+      if (nearestBrickDepth(c, g, bricks, {b}) < nearestBrickDepth(c, g, bricks, {best})) best = b;
+    return best;
+  }());
+  EXPECT_TRUE(nearestFirst(c, g, bricks, {}).empty());
 }
 
 TEST(LevelOfDetail, IpbrTakesTheCoarsestLevelWhoseVoxelIsAtMostAPixel) {

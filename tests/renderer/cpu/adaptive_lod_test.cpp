@@ -119,6 +119,73 @@ TEST(AdaptiveLod, AZoomedOutIpbrViewDrawsTheCoarseLevelAndCountsItsBricks) {
   EXPECT_GT(lodVsFull.maxError, 0.0); // really another level
 }
 
+TEST(AdaptiveLod, AColdViewDrawsTheCoarsestLevelFirstAndSharpensToTheChosenOne) {
+  LodScene scene;
+  const AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Ipbr, IpbrEstimator::Expected, 1);
+  BrickCache cold(*scene.store, std::int64_t{512} << 20);
+  GpuMemoryAccount account("coarse first", std::int64_t{512} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, cold, settingsWith(true, 1));
+  AdaptiveFrameStats stats;
+  // The first frame: nothing cached, so the coarsest level (one brick) stands in at once.
+  const Image first = renderer.frame(r, 0.0, &stats);
+  EXPECT_EQ(stats.ipbrLevel, 2);
+  EXPECT_EQ(stats.level, 3);
+  EXPECT_TRUE(stats.streaming);
+  EXPECT_FALSE(stats.refined); // not the view's final image
+  EXPECT_EQ(stats.method, Method::Ipbr);
+  EXPECT_LE(compareImages(first, levelImage(scene, 3, r, Method::Ipbr, 1)).maxError, kRounding);
+  // Then frames of the same still view until the chosen level is in the cache and drawn.
+  int frames = 1;
+  Image image = first;
+  while (stats.streaming && frames < 50) image = renderer.frame(r, 0.1 * frames++, &stats);
+  EXPECT_FALSE(stats.streaming);
+  EXPECT_TRUE(stats.refined);
+  EXPECT_EQ(stats.level, 2);
+  EXPECT_LE(compareImages(image, levelImage(scene, 2, r, Method::Ipbr, 1)).maxError, kRounding);
+  // Refined: the next frame is unchanged.
+  (void)renderer.frame(r, 10.0, &stats);
+  EXPECT_TRUE(stats.unchanged);
+  EXPECT_EQ(stats.level, 2);
+  std::cout << "  coarse first: level 3 at once, level 2 after " << frames << " frames\n";
+
+  // Off: the first frame reads what it lacks and draws the chosen level.
+  BrickCache cold2(*scene.store, std::int64_t{512} << 20);
+  GpuMemoryAccount account2("at once", std::int64_t{512} << 20);
+  AdaptiveRendererSettings off = settingsWith(true, 1);
+  off.lod.coarseFirst = false;
+  AdaptiveRenderer direct(CpuBackendOptions{2}, account2, cold2, off);
+  (void)direct.frame(r, 0.0, &stats);
+  EXPECT_EQ(stats.level, 2);
+  EXPECT_FALSE(stats.streaming);
+  EXPECT_TRUE(stats.refined);
+}
+
+TEST(AdaptiveLod, CoarseFirstEndsWithTheChosenLevelWhenTheHostCacheCannotHoldIt) {
+  LodScene scene;
+  const AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Ipbr, IpbrEstimator::Expected, 1);
+  // Room for one brick: level 2's bricks (and the coarser ones) evict each other, so the
+  // read-ahead ends without the level all cached; the frame after it reads what it lacks.
+  const std::int64_t oneBrick =
+      static_cast<std::int64_t>(scene.cache->level(2).get({0, 0, {0, 0, 0}})->byteSize());
+  BrickCache small(*scene.store, oneBrick);
+  GpuMemoryAccount account("small cache", std::int64_t{512} << 20);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, small, settingsWith(true, 1));
+  AdaptiveFrameStats stats;
+  Image image;
+  int frames = 0;
+  do {
+    image = renderer.frame(r, 0.1 * frames++, &stats);
+    if (frames == 1) {
+      EXPECT_EQ(stats.level, 3); // coarse first all the same
+    }
+  } while (!stats.refined && frames < 50);
+  EXPECT_TRUE(stats.refined);
+  EXPECT_FALSE(stats.streaming);
+  EXPECT_EQ(stats.level, 2);
+  EXPECT_LE(compareImages(image, levelImage(scene, 2, r, Method::Ipbr, 1)).maxError, kRounding);
+  EXPECT_LE(frames, 4); // a first coarse frame, at most two waits, then the level read at once
+}
+
 TEST(AdaptiveLod, TheStochasticLodFramesErrorIsWithinOneDecibelOfTheLevelZeroFramesNoise) {
   LodScene scene;
   const int n = 4;

@@ -89,6 +89,31 @@ TEST(BrickCacheLevels, LevelsShareOneCacheAndOneLimitButNotBricks) {
   EXPECT_EQ(cache.stats().bytes, 3 * brick);
 }
 
+TEST(BrickCacheLevels, HoldsAllSaysWhatIsResidentPerLevelWithoutReadingOrCounting) {
+  const ThreeLevels source;
+  const std::int64_t brick = 16 * 16 * 16;
+  BrickCache cache(source, 2 * brick);
+  const BrickKey a{0, 0, {1, 0, 0}, 1}, b{0, 0, {0, 1, 0}, 1};
+  EXPECT_TRUE(cache.holdsAll({}));
+  EXPECT_FALSE(cache.holdsAll({a}));
+  (void)cache.get(a);
+  EXPECT_TRUE(cache.holdsAll({a}));
+  EXPECT_FALSE(cache.holdsAll({a, b}));
+  EXPECT_FALSE(cache.holdsAll({BrickKey{0, 0, {1, 0, 0}, 0}})); // the same index at level 0
+  // A view asks for its own level whatever the key says.
+  EXPECT_TRUE(cache.level(1).holdsAll({BrickKey{0, 0, {1, 0, 0}, 0}}));
+  EXPECT_FALSE(cache.level(2).holdsAll({a}));
+  EXPECT_EQ(source.reads.load(), 1);
+  EXPECT_EQ(cache.stats().hits, 0);
+  EXPECT_EQ(cache.stats().misses, 1);
+  // Nor does it touch the recency: `a` is still the oldest and goes first.
+  (void)cache.get(b);
+  (void)cache.holdsAll({a});
+  (void)cache.get(BrickKey{0, 0, {0, 0, 1}, 1});
+  EXPECT_FALSE(cache.holdsAll({a}));
+  EXPECT_TRUE(cache.holdsAll({b}));
+}
+
 TEST(BrickCacheLevels, ASourceWithoutLevelsHasOneAndRefusesOthers) {
   DatasetInfo info;
   info.name = "flat";

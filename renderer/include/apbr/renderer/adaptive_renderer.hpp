@@ -139,6 +139,9 @@ struct AdaptiveFrameStats {
   bool refined = false;                // the refinement target is reached
   int level = 0;                       // of detail the image was drawn from (0: full resolution)
   int ipbrLevel = 0;                   // I-PBR's level for this view (what S_D counts)
+  /// Coarse first (LevelOfDetailSettings::coarseFirst): I-PBR drew a coarser level than
+  /// ipbrLevel while that one is read ahead; `refined` stays false until it is drawn.
+  bool streaming = false;
   int levelCount = 1;                  // the dataset's levels of detail
   std::int64_t dataBytes = 0;          // S_D
   std::int64_t gpuBytes = 0;           // S_GPU as the policy saw it (the other method's data counts as free)

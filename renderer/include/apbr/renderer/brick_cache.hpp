@@ -44,6 +44,9 @@ public:
   BrickCache& operator=(const BrickCache&) = delete;
 
   std::shared_ptr<const BrickData> get(const BrickKey& key);
+  /// Whether every key's brick is resident now (a view asks for its own level), without reading,
+  /// counting or touching the recency: what a frame may draw without waiting on the disk.
+  bool holdsAll(const std::vector<BrickKey>& keys) const;
   BrickCacheStats stats() const;
   const BrickSource& source() const;
 

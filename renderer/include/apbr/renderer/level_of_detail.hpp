@@ -46,6 +46,15 @@ struct LevelOfDetailSettings {
   /// I-PBR: the largest projected size, in pixels, of a voxel of the chosen level. 1: the finest
   /// level the image can tell apart from the next coarser one. > 0.
   double pixelsPerVoxel = 1.0;
+  /// I-PBR, coarse first (issue 15 item 3): while the chosen level's bricks are not all in the
+  /// host cache, a frame draws the finest coarser level whose bricks are, and the chosen one is
+  /// read ahead (coarser levels first, each nearest the eye first), so a cold view shows a whole
+  /// image at once and sharpens level by level. false: the frame reads what it lacks and waits.
+  bool coarseFirst = true;
+  /// Coarse first: how long a frame of the same still view waits for the read-ahead before it
+  /// draws what is there (the next frame follows at once; the wait bounds the frame rate of a
+  /// view that is still sharpening, instead of frames that find nothing new). >= 0, <= 10.
+  double streamWaitSeconds = 0.2;
   void validate() const; // throws RequestError naming the bad setting
 };
 
@@ -65,6 +74,11 @@ int coarsestLevelWithin(const GridGeometry& grid, int levelCount, double worldSi
 /// the list is empty.
 double nearestBrickDepth(const Camera& camera, const GridGeometry& grid, const BrickGrid& bricks,
                          const std::vector<std::int64_t>& visible);
+
+/// `visible` (BrickGrid linear indices of `grid`'s bricks) ordered by their nearest view depth,
+/// nearest first (ties by index): the order a level's bricks are read in when streamed.
+std::vector<std::int64_t> nearestFirst(const Camera& camera, const GridGeometry& grid, const BrickGrid& bricks,
+                                       std::vector<std::int64_t> visible);
 
 /// I-PBR's level: the coarsest whose voxel projects to at most settings.pixelsPerVoxel pixels at
 /// the nearest of the visible occupied level-0 bricks; 0 when LOD is off. With nothing visible,

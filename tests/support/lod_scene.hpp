@@ -64,6 +64,42 @@ struct LodScene {
   }
 };
 
+/// A constant field in a 37 x 21 x 19 grid (bricks of 8) written to a multiscale store: its
+/// dimensions are no multiple of 4, so level 2's last voxels overhang level 0's box (by up to
+/// three level-0 voxels, x: 40 against 37), and O-PBR from level 2 must clip its particles to the
+/// box. `boxHigh`: the world far corner of level 0's box.
+struct OverhangLevels {
+  test::TempDir dir;
+  std::unique_ptr<ZarrStore> store;
+  std::unique_ptr<BrickCache> cache;
+  std::vector<FieldLayer> layers;
+  glm::dvec3 boxLow{0.0}, boxHigh{0.0};
+
+  OverhangLevels() {
+    DatasetInfo info;
+    info.name = "overhang";
+    info.grid.dims = {37, 21, 19};
+    info.grid.spacing = {1.0, 0.5, 2.0};
+    info.brickSize = 8;
+    info.fields.push_back({"value", ScalarType::UInt8, 0.0, 255.0, std::nullopt, ""});
+    MemoryDataset data(info);
+    for (std::int64_t z = 0; z < 19; ++z)
+      for (std::int64_t y = 0; y < 21; ++y)
+        for (std::int64_t x = 0; x < 37; ++x) data.set(0, 0, {x, y, z}, 200.0);
+    data.updateValueRanges();
+    ZarrStoreWriter writer(dir / "overhang.zarr", data.info(), StoreWriteOptions{});
+    writer.writeStep(0, 0, *data.slabReader(0, 0));
+    writer.commit();
+    store = std::make_unique<ZarrStore>(dir / "overhang.zarr");
+    cache = std::make_unique<BrickCache>(*store, std::int64_t{64} << 20);
+    layers.push_back({0, TransferFunction({{0.0, {1.0, 1.0, 1.0}}, {255.0, {1.0, 1.0, 1.0}}},
+                                          {{0.0, 0.3}, {255.0, 0.3}}, 1.0)});
+    const GridGeometry& grid = store->info().grid;
+    boxLow = glm::dvec3(grid.worldFromIndex() * glm::dvec4(grid.indexBoxMin(), 1.0));
+    boxHigh = glm::dvec3(grid.worldFromIndex() * glm::dvec4(grid.indexBoxMax(), 1.0));
+  }
+};
+
 /// The adaptive request of the scene's view: kLodWidth x kLodHeight, unshaded, two threads.
 inline AdaptiveFrameRequest lodRequest(const LodScene& scene, ModeRequest mode, IpbrEstimator estimator, int ensembles,
                                        std::uint32_t seed) {

@@ -223,6 +223,7 @@ void OpbrGpuGenerator::setPlanUniforms(const GenerationPlan& plan, int ensemble,
   const GLuint gp = generate_.get();
   glProgramUniform3i(gp, location(gp, "gridDims"), static_cast<GLint>(plan.dims[0]), static_cast<GLint>(plan.dims[1]),
                      static_cast<GLint>(plan.dims[2]));
+  glProgramUniform3fv(gp, location(gp, "boxHigh"), 1, glm::value_ptr(plan.boxHigh));
   glProgramUniform1i(gp, location(gp, "brickSize"), static_cast<GLint>(plan.brickGrid.brickSize));
   glProgramUniform1i(gp, location(gp, "paddedEdge"), plan.paddedEdge());
   glProgramUniform1ui(gp, location(gp, "ensemble"), static_cast<GLuint>(ensemble));

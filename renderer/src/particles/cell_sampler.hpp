@@ -352,6 +352,11 @@ private:
   std::vector<float> low_, high_;
 };
 
+/// Whether an index-space candidate lies past the box's far corner (GenerationPlan::boxHigh).
+inline bool outsideBox(const glm::vec3& p, const GenerationPlan& plan) {
+  return p.x > plan.boxHigh.x || p.y > plan.boxHigh.y || p.z > plan.boxHigh.z;
+}
+
 /// The candidates of one cell of one set, from its stream (positioned at its count draw):
 /// `keep(uKeep, sample)` thins them and `emit(indexPoint, value)` is called for each kept one,
 /// in draw order. Draw order per candidate: x, y, z of the position, then the thinning uniform.
@@ -369,6 +374,7 @@ CellCounts drawCandidates(const PaddedBrickView& b, const glm::vec3& corner, Str
     const float uKeep = rng.uniform();
     counts.candidates = j + 1;
     const glm::vec3 p = corner + glm::vec3(ux, uy, uz);
+    if (outsideBox(p, plan)) continue;
     const CellSample s = interpolateAt(b, p, plan.dims);
     if (!(s.weight > 0.0f)) continue;
     if (!keep(uKeep, s)) continue;

@@ -47,6 +47,7 @@ GenerationPlan makeGenerationPlan(const BrickSource& source, std::int64_t step, 
   plan.dims = info.grid.dims;
   plan.brickGrid = info.brickGrid();
   plan.level = source.presentedLevel();
+  plan.boxHigh = glm::vec3(info.grid.indexBoxMax());
   const std::int64_t brickCells = plan.brickGrid.brickSize * plan.brickGrid.brickSize * plan.brickGrid.brickSize;
   // The GPU generator counts a batch's kept particles in 32 bits (at least one brick per batch)
   // and builds the 64-bit cell index from a 32-bit y-z product.

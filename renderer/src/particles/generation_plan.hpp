@@ -44,6 +44,10 @@ struct GenerationPlan {
   Index3 dims{1, 1, 1};
   BrickGrid brickGrid;
   int level = 0;                      // of detail its source presents (the cache view to read: BrickCache::level)
+  /// The box's far corner in index space (GridGeometry::indexBoxMax): a coarse level whose
+  /// voxels overhang level 0's box there keeps no candidate beyond it (the near corner is -0.5
+  /// on every level).
+  glm::vec3 boxHigh{0.5f};
   float meanScale = 0.0f;             // V_cell / (pi r^2): candidates per unit of majorant
   glm::mat4 worldFromIndex{1.0f};
   glm::mat3 gradientToWorld{1.0f};    // inverse transpose of the index-to-world Jacobian

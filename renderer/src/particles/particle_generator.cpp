@@ -363,13 +363,14 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
       for (std::uint32_t j = 0; j < draw.examined; ++j) {
         counts.candidates = j + 1;
         const float value = scratch.candidateValues[c + j];
+        const float* p = &scratch.candidatePoints[3 * (c + j)];
+        if (outsideBox(glm::vec3(p[0], p[1], p[2]), plan)) continue;
         if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
         if (counts.kept == plan.maxPerCell) {
           counts.capped = true;
           break;
         }
         ++counts.kept;
-        const float* p = &scratch.candidatePoints[3 * (c + j)];
         emit(glm::vec3(p[0], p[1], p[2]), value);
       }
       c += draw.examined;

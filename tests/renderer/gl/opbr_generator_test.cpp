@@ -7,6 +7,8 @@
 #include "apbr/renderer/particles.hpp"
 #include "gl/opbr_generator.hpp"
 #include "gl/scene_buffers.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "lod_scene.hpp"
 #include "opbr_test_scenes.hpp"
 
 #include <gtest/gtest.h>
@@ -184,6 +186,39 @@ TEST(OpbrGenerator, GpuAndCpuSetsShareTheirStreamAndMatchTheIntegralOfRho) {
       }
     }
   }
+}
+
+TEST(OpbrGenerator, ACoarseLevelOverhangingTheBoxKeepsItsParticlesInsideItLikeTheCpu) {
+  test_scenes::OverhangLevels scene;
+  BrickCache& level2 = scene.cache->level(2);
+  ASSERT_TRUE(level2.source().info().grid.boxEnd.has_value());
+  GpuContext context;
+  GpuMemoryAccount account("overhang", std::int64_t{1} << 28);
+  const double radius = 1.0;
+  const BrickOccupancy occupancy(level2.source(), 0, scene.layers);
+  const particles::GenerationPlan plan =
+      particles::makeGenerationPlan(level2.source(), 0, scene.layers, occupancy, radius, 64, std::int64_t{1} << 24);
+  const ParticleSet cpu = particles::generateSet(level2, 0, plan, 0, 9, 2);
+  gl::TransferFunctionBuffers tf(account, scene.layers);
+  tf.bind();
+  gl::OpbrGpuGenerator generator(account);
+  gl::ParticleBuffer buffer;
+  const gl::SetLayout layout = generator.generate(level2, 0, plan, 0, 9, buffer);
+  ParticleSet gpu;
+  gpu.particles.resize(static_cast<std::size_t>(layout.count));
+  ASSERT_GT(layout.count, 0);
+  glGetNamedBufferSubData(buffer.get(), 0, layout.count * std::int64_t(sizeof(Particle)), gpu.particles.data());
+  for (const Particle& p : gpu.particles)
+    for (int a = 0; a < 3; ++a) {
+      ASSERT_GE(double(p.position[a]), scene.boxLow[a] - 1e-4) << "axis " << a;
+      ASSERT_LE(double(p.position[a]), scene.boxHigh[a] + 1e-4) << "axis " << a << ": a particle past level 0's box";
+    }
+  // The same stream as the CPU's, clipped the same: (nearly) the same particles.
+  const std::size_t matched = twins(gpu, cpu);
+  std::cout << "  overhanging level 2: " << gpu.particles.size() << " GPU particles, " << cpu.particles.size()
+            << " CPU, " << matched << " twins\n";
+  EXPECT_GT(double(matched), 0.995 * double(cpu.particles.size()));
+  EXPECT_NEAR(double(gpu.particles.size()), double(cpu.particles.size()), 0.005 * double(cpu.particles.size()));
 }
 
 TEST(OpbrGenerator, BrickBatchesOfAnySizeMakeTheSameSet) {

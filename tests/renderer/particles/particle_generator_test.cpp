@@ -3,6 +3,8 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/particles.hpp"
+#include "apbr/renderer/brick_occupancy.hpp"
+#include "lod_scene.hpp"
 #include "particles/cell_sampler.hpp"
 
 #include <gtest/gtest.h>
@@ -493,3 +495,39 @@ TEST(ParticleGenerator, SixteenSetsOfOnePassHoldTheIntegralOfRhoEachAndTogether)
   EXPECT_LT(15.0 * sampleVariance / mean, 40.0);
   EXPECT_FALSE(identical(sets[0], sets[1])) << "each set draws from its own stream";
 }
+
+namespace {
+
+TEST(ParticleGenerator, ACoarseLevelOverhangingTheBoxKeepsItsParticlesInsideIt) {
+  apbr::renderer::test_scenes::OverhangLevels scene;
+  ASSERT_GE(scene.store->levelCount(), 3);
+  BrickCache& level2 = scene.cache->level(2);
+  ASSERT_TRUE(level2.source().info().grid.boxEnd.has_value()) << "level 2 must overhang for the test to mean anything";
+  const double radius = 1.0;
+  const BrickOccupancy occupancy(level2.source(), 0, scene.layers);
+  const particles::GenerationPlan plan =
+      particles::makeGenerationPlan(level2.source(), 0, scene.layers, occupancy, radius, 64, std::int64_t{1} << 24);
+  const ParticleSet set = particles::generateSet(level2, 0, plan, 0, 9, 2);
+  ASSERT_FALSE(set.particles.empty());
+  EXPECT_EQ(set.cappedCells, 0);
+  glm::dvec3 highest(-1e30);
+  for (const Particle& p : set.particles) {
+    const glm::dvec3 q(p.position);
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_GE(q[a], scene.boxLow[a] - 1e-4) << "axis " << a;
+      ASSERT_LE(q[a], scene.boxHigh[a] + 1e-4) << "axis " << a << ": a particle past level 0's box";
+      highest[a] = std::max(highest[a], q[a]);
+    }
+  }
+  // Clipped, not shrunk: the particles reach to within a level-0 voxel of the box's end.
+  const glm::dvec3 spacing = scene.store->info().grid.spacing;
+  for (int a = 0; a < 3; ++a) EXPECT_GT(highest[a], scene.boxHigh[a] - spacing[a]) << "axis " << a;
+  // The count is rho's integral over level 0's box, not over level 2's larger one (1.30x):
+  // Poisson, so within 5 standard deviations.
+  const glm::dvec3 extent = scene.boxHigh - scene.boxLow;
+  const double expected = expectedParticleCount(scene.layers[0].tf.extinction(200.0), extent.x * extent.y * extent.z, radius);
+  const double n = static_cast<double>(set.particles.size());
+  EXPECT_NEAR(n, expected, 5.0 * std::sqrt(expected)) << "expected " << expected;
+}
+
+} // namespace

@@ -37,6 +37,7 @@ uniform uint countMode;
 uniform uint outputBase;  // write mode: the batch's first particle index
 uniform uint outputLimit; // write mode: indices from here on are dropped (the set cap)
 uniform uint batchTotal;  // write mode: kept particles of the whole batch (the last cell's end)
+uniform vec3 boxHigh;     // the box's far corner in index space (GenerationPlan::boxHigh)
 
 uint currentSlot;
 ivec3 currentOrigin;
@@ -88,6 +89,7 @@ void main() {
         float uKeep = uniform01(rng);
         examined = j + 1u;
         vec3 p = corner + vec3(ux, uy, uz);
+        if (any(greaterThan(p, boxHigh))) continue; // a coarse level's voxel past level 0's box
         CellSample s = interpolateAt(p);
         if (!(s.weight > 0.0)) continue;
         if (overflow) {

@@ -537,7 +537,9 @@ struct AdaptiveRenderer::Impl {
     lastImage = std::move(refined);
     lastMethod = method;
     reportQuality(r, method, plan, previous, *lastImage, refinement);
-    recordCost(r, method, r.render.estimator, plan.ensembles, worked, refinement);
+    // A coarser level streamed in for the view's costs less than the view's own: the model,
+    // which predicts the view's frames, learns only from those.
+    if (!s.streaming) recordCost(r, method, r.render.estimator, plan.ensembles, worked, refinement);
     s.ensemblesThisFrame = plan.ensembles;
     if (method == Method::Opbr) s.particles = passStats.particles;
     s.ensembles = backend->accumulatedEnsembles();

@@ -124,7 +124,10 @@ TEST(AdaptiveLod, AColdViewDrawsTheCoarsestLevelFirstAndSharpensToTheChosenOne) 
   const AdaptiveFrameRequest r = requestFor(scene, ModeRequest::Ipbr, IpbrEstimator::Expected, 1);
   BrickCache cold(*scene.store, std::int64_t{512} << 20);
   GpuMemoryAccount account("coarse first", std::int64_t{512} << 20);
-  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, cold, settingsWith(true, 1));
+  AdaptiveRendererSettings settings = settingsWith(true, 1);
+  settings.cost.warmupFrames = 0; // one frame measured is a prediction (below)
+  settings.cost.minFrames = 1;
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, cold, settings);
   AdaptiveFrameStats stats;
   // The first frame: nothing cached, so the coarsest level (one brick) stands in at once.
   const Image first = renderer.frame(r, 0.0, &stats);
@@ -142,10 +145,14 @@ TEST(AdaptiveLod, AColdViewDrawsTheCoarsestLevelFirstAndSharpensToTheChosenOne) 
   EXPECT_TRUE(stats.refined);
   EXPECT_EQ(stats.level, 2);
   EXPECT_LE(compareImages(image, levelImage(scene, 2, r, Method::Ipbr, 1)).maxError, kRounding);
+  // The cost model predicts the view's own frames: the coarse ones taught it nothing (the
+  // prediction this frame's policy saw), the chosen level's first frame did.
+  EXPECT_FALSE(stats.choice.predicted.ipbr.has_value());
   // Refined: the next frame is unchanged.
   (void)renderer.frame(r, 10.0, &stats);
   EXPECT_TRUE(stats.unchanged);
   EXPECT_EQ(stats.level, 2);
+  EXPECT_TRUE(stats.choice.predicted.ipbr.has_value());
   std::cout << "  coarse first: level 3 at once, level 2 after " << frames << " frames\n";
 
   // Off: the first frame reads what it lacks and draws the chosen level.

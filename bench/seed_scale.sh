@@ -75,11 +75,12 @@ IFS=, read -r dx dy dz <<<"$dims"
 # --- the store: reuse one of the same dims and steps, else synthesise after a disk check --------
 store_matches() {
   [[ -f "$store/.complete" ]] || return 1
-  /usr/bin/python3 - "$store" "$dx" "$dy" "$dz" <<'PY'
+  if /usr/bin/python3 - "$store" "$dx" "$dy" "$dz" <<'PY'
 import json, sys, os
 store, x, y, z = sys.argv[1], *map(int, sys.argv[2:5])
 sys.exit(0 if json.load(open(os.path.join(store, ".zattrs")))["apbr"]["grid"]["dims"] == [x, y, z] else 1)
 PY
+  then :; else return 1; fi
   [[ "$("$apbr" info "$store" | awk '$1 == "steps" {print $2}')" == "$steps" ]]
 }
 if store_matches; then
@@ -109,11 +110,13 @@ store_bytes=$(du -sb "$store" | cut -f1)
 server_pid=""
 sampler_pid=""
 client_pid=""
+keeper_pid=""
 stop_all() {
+  if [[ -n "$keeper_pid" ]]; then kill "$keeper_pid" 2>/dev/null || true; wait "$keeper_pid" 2>/dev/null || true; fi
   if [[ -n "$client_pid" ]]; then kill "$client_pid" 2>/dev/null || true; wait "$client_pid" 2>/dev/null || true; fi
   if [[ -n "$sampler_pid" ]]; then kill "$sampler_pid" 2>/dev/null || true; wait "$sampler_pid" 2>/dev/null || true; fi
   if [[ -n "$server_pid" ]]; then kill "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true; fi
-  client_pid="" sampler_pid="" server_pid=""
+  client_pid="" keeper_pid="" sampler_pid="" server_pid=""
 }
 trap stop_all EXIT
 trap 'exit 130' INT TERM
@@ -137,6 +140,21 @@ host="$(nproc) cores, $(awk '/MemTotal/ {printf "%.0f GiB", $2 / 1048576}' /proc
 load_start="$(cut -d' ' -f1-3 /proc/loadavg)"
 echo "seed_scale.sh: $(date -u '+%Y-%m-%d %H:%M UTC'); $host; load average $load_start; results in $out"
 
+session_json() { # $1: file, then mode t0 t1 rc error command
+  /usr/bin/python3 - "$@" <<'PY'
+import json, sys
+path, mode, t0, t1, rc, err, command = sys.argv[1:]
+json.dump({"lod": mode, "client_start_epoch": float(t0), "wall_s": float(t1) - float(t0), "client_rc": int(rc),
+           "client_error": err if int(rc) else "", "command": command}, open(path, "w"))
+PY
+}
+
+# One setting: a server, then one apbr-client session per phase, in order. A keeper session
+# (64x64, silent) joins once the first phase has its first frame and stays to the end, so that
+# the dataset, and with it the brick cache, stays open between the phases' sessions (an open
+# dataset lives while a session views it); the server's total budget has 64 MiB for it besides
+# the measured session's 1 GiB. A phase whose session fails (a server error, a capped command)
+# keeps its frames so far and the next phase goes on.
 run_lod() { # $1: on | off
   local mode="$1" dir="$out/lod-$1" phases
   rm -rf "$dir"
@@ -146,9 +164,9 @@ run_lod() { # $1: on | off
   else
     phases=("$here/bench/seed-scale/1-zoomed-out.json" "$here/bench/seed-scale/3-orbit.json")
   fi
-  $report script --out "$dir/script.json" --phases-out "$dir/phases.json" --timeout "$cap" "${phases[@]}"
-  "$server" --port "$port" --data-root "$roots" --backend cpu --brick-cache-mb 2048 --gpu-budget-mb 1024 \
-    --session-budget-mb 1024 --lod "$([[ $mode == on ]] && echo true || echo false)" --log-level info \
+  "$server" --port "$port" --data-root "$roots" --backend cpu --brick-cache-mb 2048 --gpu-budget-mb 1088 \
+    --session-budget-mb 1024 --max-sessions 2 --max-sessions-per-address 2 --idle-timeout-s 7200 \
+    --lod "$([[ $mode == on ]] && echo true || echo false)" --log-level info \
     >"$dir/server.out" 2>"$dir/server.log" &
   server_pid=$!
   local p=""
@@ -161,29 +179,54 @@ run_lod() { # $1: on | off
   [[ -n "$p" ]] || { echo "seed_scale.sh: the server did not start (log: $(tail -3 "$dir/server.log"))" >&2; exit 1; }
   sampler "$server_pid" "$p" "$dir/samples.csv" &
   sampler_pid=$!
-  sleep 1.5 # an idle sample or two before the session
-  local t0 cpu0 rc=0
-  t0="$(date +%s.%N)"
+  sleep 1.5 # an idle sample or two before the sessions
+  local cpu0 t_start phase name pdir t0 t1 rc
+  keeper_pid=""
   cpu0="$(awk '{print $14 + $15}' "/proc/$server_pid/stat")"
-  "$client" --url "ws://127.0.0.1:$p/ws" --dataset flow --script "$dir/script.json" --out "$dir/frames" --save png \
-    >"$dir/client.out" 2>"$dir/client.err" &
-  client_pid=$!
-  wait "$client_pid" || rc=$?
-  client_pid=""
-  local t1 cpu1
-  t1="$(date +%s.%N)"
+  t_start="$(date +%s.%N)"
+  echo '{"viewport": {"width": 64, "height": 64}, "commands": [{"type": "wait", "seconds": 3600}]}' >"$dir/keeper.json"
+  for phase in "${phases[@]}"; do
+    name="$(basename "$phase" .json)"
+    pdir="$dir/$name"
+    mkdir -p "$pdir"
+    $report script --out "$pdir/script.json" --phases-out "$pdir/phases.json" --timeout "$cap" "$phase"
+    rc=0
+    t0="$(date +%s.%N)"
+    "$client" --url "ws://127.0.0.1:$p/ws" --dataset flow --script "$pdir/script.json" --out "$pdir/frames" \
+      --save png >"$pdir/client.out" 2>"$pdir/client.err" &
+    client_pid=$!
+    if [[ -z "$keeper_pid" ]]; then
+      while kill -0 "$client_pid" 2>/dev/null && (( $( { wc -l <"$pdir/frames/frames.csv"; } 2>/dev/null || echo 0) < 2 )); do
+        sleep 0.2
+      done
+      "$client" --url "ws://127.0.0.1:$p/ws" --dataset flow --script "$dir/keeper.json" --out "$dir/keeper" \
+        --save none >"$dir/keeper.out" 2>"$dir/keeper.err" &
+      keeper_pid=$!
+    fi
+    wait "$client_pid" || rc=$?
+    client_pid=""
+    t1="$(date +%s.%N)"
+    session_json "$pdir/run.json" "$mode" "$t0" "$t1" "$rc" "$(tail -1 "$pdir/client.err" 2>/dev/null)" \
+      "apbr-client --script $name"
+    echo "seed_scale.sh: --lod $mode, $name: client exit $rc, $(cat "$pdir/client.out" 2>/dev/null)$(
+      [[ $rc == 0 ]] || tail -1 "$pdir/client.err")"
+  done
+  local cpu1 t_end
+  t_end="$(date +%s.%N)"
   cpu1="$(awk '{print $14 + $15}' "/proc/$server_pid/stat" 2>/dev/null || echo "$cpu0")"
+  local keeper_alive=0
+  [[ -n "$keeper_pid" ]] && kill -0 "$keeper_pid" 2>/dev/null && keeper_alive=1
   sleep 1.5
   stop_all
-  /usr/bin/python3 - "$dir/run.json" "$mode" "$t0" "$t1" "$cpu0" "$cpu1" "$(getconf CLK_TCK)" "$rc" \
-    "$(tail -1 "$dir/client.err" 2>/dev/null)" "bench/seed_scale.sh --dims $dims --steps $steps --lod $mode --cap $cap" <<'PY'
+  /usr/bin/python3 - "$dir/run.json" "$mode" "$t_start" "$t_end" "$cpu0" "$cpu1" "$(getconf CLK_TCK)" "$keeper_alive" \
+    "$(tail -1 "$dir/keeper.err" 2>/dev/null)" "bench/seed_scale.sh --dims $dims --steps $steps --lod $mode --cap $cap" \
+    "$(basename -a "${phases[@]}" | sed 's/\.json$//' | tr '\n' ' ')" <<'PY'
 import json, sys
-path, mode, t0, t1, c0, c1, tck, rc, err, command = sys.argv[1:]
-json.dump({"lod": mode, "client_start_epoch": float(t0), "wall_s": float(t1) - float(t0),
-           "server_cpu_s": (float(c1) - float(c0)) / float(tck), "clk_tck": int(tck), "client_rc": int(rc),
-           "client_error": err if int(rc) else "", "command": command}, open(path, "w"))
+path, mode, t0, t1, c0, c1, tck, keeper, kerr, command, phases = sys.argv[1:]
+json.dump({"lod": mode, "wall_s": float(t1) - float(t0), "server_cpu_s": (float(c1) - float(c0)) / float(tck),
+           "clk_tck": int(tck), "keeper_alive": keeper == "1", "keeper_error": kerr, "command": command,
+           "phases": phases.split()}, open(path, "w"))
 PY
-  echo "seed_scale.sh: --lod $mode: client exit $rc, $(cat "$dir/client.out" 2>/dev/null)"
 }
 
 runs=()

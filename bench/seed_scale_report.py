@@ -188,32 +188,35 @@ def mib(b):
 
 
 def run_report(run, store, steps, errors, views, lod_on):
-    frames = read_csv(os.path.join(run, "frames", "frames.csv"))
-    phases = json.load(open(os.path.join(run, "phases.json")))
-    samples = read_csv(os.path.join(run, "samples.csv"))
+    """One setting: the phases' sessions (RUN/NAME/{frames/frames.csv,run.json}) and the samples."""
     meta = json.load(open(os.path.join(run, "run.json")))
-    t_client = meta["client_start_epoch"]
+    samples = read_csv(os.path.join(run, "samples.csv"))
     clock = int(meta.get("clk_tck", 100))
     _, fields = store_grid(store)
-
-    for row in frames:
-        row["_t"] = num(row["time_s"], 0.0)
-        row["_cmd"] = int(row["command"]) if row["command"] not in ("", None) else -1
-    # Phase intervals on the client's clock: a phase ends with its last frame; the open's frame
-    # belongs to the first phase.
     intervals = []
-    start = 0.0
-    for p in phases:
-        rows = [r for r in frames if p["first"] <= r["_cmd"] <= p["last"] or (p["first"] == 0 and r["_cmd"] < 0)]
-        end = max((r["_t"] for r in rows), default=None)
-        intervals.append((p, rows, start, end))
-        if end is not None:
-            start = end
+    for name in meta["phases"]:
+        pdir = os.path.join(run, name)
+        session = json.load(open(os.path.join(pdir, "run.json")))
+        frames = read_csv(os.path.join(pdir, "frames", "frames.csv"))
+        for row in frames:
+            row["_t"] = num(row["time_s"], 0.0)
+            row["_cmd"] = int(row["command"]) if row["command"] not in ("", None) else -1
+        first = name == meta["phases"][0]
+        # The first phase's session opens the cold dataset: its open frames are the phase. Later
+        # sessions open a dataset the keeper holds: their open frames show the opened view
+        # before the phase's commands begin, and are left out.
+        rows = frames if first else [r for r in frames if r["_cmd"] >= 0]
+        opened = [r["_t"] for r in frames if r["_cmd"] < 0]
+        t0 = 0.0 if first or not opened else max(opened)
+        t1 = max((r["_t"] for r in rows), default=None)
+        p = {"phase": name, "first": 0, "epoch": session["client_start_epoch"], "wall": session["wall_s"],
+             "rc": session["client_rc"], "error": session.get("client_error", "")}
+        intervals.append((p, rows, t0, t1))
 
-    def samples_in(t0, t1):
+    def samples_in(p, t0, t1):
         out = []
         for s in samples:
-            t = num(s["epoch"]) - t_client
+            t = num(s["epoch"]) - p["epoch"]
             if t0 - 0.5 <= t <= t1 + 0.5:
                 out.append(s)
         return out
@@ -230,8 +233,10 @@ def run_report(run, store, steps, errors, views, lod_on):
     for p, rows, t0, t1 in intervals:
         name = p["phase"]
         row = {"phase": PHASE_NAMES.get(name, name), "frames": len(rows)}
+        if p["rc"]:
+            row["error"] = p["error"]
         if not rows or t1 is None:
-            row["note"] = "not run or no frame (cap)"
+            row["note"] = "no frame: " + (p["error"] or "-")
             table.append(row)
             continue
         lat = [num(r["latency_ms"]) for r in rows if num(r["latency_ms"]) is not None]
@@ -243,7 +248,7 @@ def run_report(run, store, steps, errors, views, lod_on):
         row["render_max"] = max(rms) if rms else None
         row["wall_s"] = t1 - t0
         row["renderers"] = "/".join(sorted({r["renderer"] for r in rows}))
-        ss = samples_in(t0, t1)
+        ss = samples_in(p, t0, t1 if not p["rc"] else p["wall"])
         if ss:
             rss = [num(s["rss_kib"], 0) / 1024 for s in ss]
             row["rss_max"] = max(rss)
@@ -327,8 +332,8 @@ def cmd_report(a):
         table, meta = run_report(run, a.store, a.steps, a.errors, views, lod_on)
         w(f"### `--lod {meta['lod']}`: {meta['command']}")
         w("")
-        w(f"client exit {meta['client_rc']}" + (f" ({meta['client_error']})" if meta.get("client_error") else "") +
-          f"; server CPU {meta.get('server_cpu_s', 0):.0f} s over {meta.get('wall_s', 0):.0f} s wall")
+        w(f"server CPU {meta.get('server_cpu_s', 0):.0f} s over {meta.get('wall_s', 0):.0f} s wall; the keeper session "
+          + ("held to the end" if meta.get("keeper_alive") else f"ended early ({meta.get('keeper_error') or '-'})"))
         w("")
         w("| phase | frames | renderer | levels | first frame ms | first 512x512 frame s (from phase start) | render ms p50 / max | "
           "phase wall s | server CPU s | read from disk MB | chosen levels need MB | read / need | "
@@ -344,6 +349,10 @@ def cmd_report(a):
               f"{fmt(r['wall_s'], '.1f')} | {fmt(r.get('cpu_s'), '.1f')} | {fmt((r.get('read') or 0) / 1e6, '.0f')} | "
               f"{fmt(r['need'] / 1e6, '.0f')} | {fmt(ratio)} | {fmt(r.get('rss_max'), '.0f')} ({r.get('rss_samples', 0)}) | "
               f"{fmt(mib(r.get('budget_max')), '.0f')} / {fmt(mib(r.get('budget_total')), '.0f')} |")
+        for r in table:
+            if r.get("error"):
+                w("")
+                w(f"{r['phase']}: the session ended with `{r['error']}`")
         play = [r for r in table if r["phase"] == "playback" and "note" not in r]
         if play:
             p = play[0]

@@ -13,12 +13,12 @@
 # and the issue's targets.
 #
 #   bench/seed_scale.sh [--store DIR] [--dims 3072,640,640] [--steps 8] [--port 0]
-#                       [--lod on|off|both] [--cap 300] [--out DIR] [--build DIR]
+#                       [--lod on|off|both|none] [--cap 300] [--out DIR] [--build DIR]
 #                       [--ensembles 16] [--no-error]
 #
 # --store: the data root holding flow.zarr (default /tmp/seed-scale/roots); a store there of the
 # same dims and steps made by this script is reused, another one is refused (remove it or name
-# another folder). Free disk space is checked before synthesis. --lod off serves level 0 only:
+# another folder). --lod none: only the error renders. Free disk space is checked before synthesis. --lod off serves level 0 only:
 # I-PBR does not fit the budget, so frames are O-PBR from level 0 (minutes per step at the seed
 # size); it runs only the zoomed-out and orbit phases, each command capped at --cap seconds
 # (its frame timeout: a capped phase ends the session and the table says so). Builds nothing:
@@ -53,7 +53,7 @@ while [[ $# -gt 0 ]]; do
     *) echo "seed_scale.sh: unknown argument '$1'" >&2; usage 2 ;;
   esac
 done
-[[ "$lod" =~ ^(on|off|both)$ ]] || { echo "seed_scale.sh: --lod must be on, off or both" >&2; exit 2; }
+[[ "$lod" =~ ^(on|off|both|none)$ ]] || { echo "seed_scale.sh: --lod must be on, off, both or none" >&2; exit 2; }
 [[ "$dims" =~ ^[0-9]+,[0-9]+,[0-9]+$ ]] || { echo "seed_scale.sh: --dims must be X,Y,Z" >&2; exit 2; }
 [[ "$steps" =~ ^[1-9][0-9]*$ ]] || { echo "seed_scale.sh: --steps must be a positive integer" >&2; exit 2; }
 [[ -d "$build" ]] || { echo "seed_scale.sh: no build directory $build" >&2; exit 1; }
@@ -152,8 +152,9 @@ PY
 # One setting: a server, then one apbr-client session per phase, in order. A keeper session
 # (64x64, silent) joins once the first phase has its first frame and stays to the end, so that
 # the dataset, and with it the brick cache, stays open between the phases' sessions (an open
-# dataset lives while a session views it); the server's total budget has 64 MiB for it besides
-# the measured session's 1 GiB. A phase whose session fails (a server error, a capped command)
+# dataset lives while a session views it). Each session has a 1 GiB budget (the server's total is
+# 2 GiB so that the keeper's share never shrinks the measured session's); the keeper's use is a
+# few MB, and the budget figures are the server's total use, keeper included. A phase whose session fails (a server error, a capped command)
 # keeps its frames so far and the next phase goes on.
 run_lod() { # $1: on | off
   local mode="$1" dir="$out/lod-$1" phases
@@ -164,7 +165,7 @@ run_lod() { # $1: on | off
   else
     phases=("$here/bench/seed-scale/1-zoomed-out.json" "$here/bench/seed-scale/3-orbit.json")
   fi
-  "$server" --port "$port" --data-root "$roots" --backend cpu --brick-cache-mb 2048 --gpu-budget-mb 1088 \
+  "$server" --port "$port" --data-root "$roots" --backend cpu --brick-cache-mb 2048 --gpu-budget-mb 2048 \
     --session-budget-mb 1024 --max-sessions 2 --max-sessions-per-address 2 --idle-timeout-s 7200 \
     --lod "$([[ $mode == on ]] && echo true || echo false)" --log-level info \
     >"$dir/server.out" 2>"$dir/server.log" &
@@ -184,7 +185,7 @@ run_lod() { # $1: on | off
   keeper_pid=""
   cpu0="$(awk '{print $14 + $15}' "/proc/$server_pid/stat")"
   t_start="$(date +%s.%N)"
-  echo '{"viewport": {"width": 64, "height": 64}, "commands": [{"type": "wait", "seconds": 3600}]}' >"$dir/keeper.json"
+  echo '{"viewport": {"width": 64, "height": 64}, "frame_timeout_seconds": 3600, "commands": [{"type": "wait", "seconds": 3600}]}' >"$dir/keeper.json"
   for phase in "${phases[@]}"; do
     name="$(basename "$phase" .json)"
     pdir="$dir/$name"
@@ -239,20 +240,22 @@ if [[ $do_error == 1 ]]; then
   rm -rf "$errors"
   mkdir -p "$errors"
   $report views --store "$store" --out "$errors" >"$errors/views.txt"
-  common=(--dataset "$store" --renderer ipbr --backend cpu --size 512x512 --cache-mb 2048 --budget-mb 1024
-          --ensembles "$ensembles")
+  # The level-0 frames are references, not the server's: a budget that holds level 0 of a step
+  # (3 GB of bricks at the seed size); the LOD frame has the server's 1 GiB.
+  common=(--dataset "$store" --renderer ipbr --backend cpu --size 512x512 --cache-mb 2048 --ensembles "$ensembles")
+  level0=(--budget-mb 16384 --lod off)
   while read -r view camera tfs; do
     tf=()
     [[ "$tfs" == - ]] || read -r -a tf <<<"--tf $tfs"
     base="$errors/$view"
-    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" --lod off --estimator expected --seed 2 \
-      --out "$base.ref.exr" >/dev/null 2>"$base.ref.log"
-    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" --lod off --seed 1 \
-      --out "$base.l0.exr" >/dev/null 2>"$base.l0.log"
-    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" --lod on --seed 1 \
-      --out "$base.lod.exr" >/dev/null 2>"$base.lod.log"
-    "$apbr" compare "$base.ref.exr" "$base.l0.exr" --json >"$base.l0.cmp.json"
-    "$apbr" compare "$base.ref.exr" "$base.lod.exr" --json >"$base.lod.cmp.json"
+    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" "${level0[@]}" --estimator expected --seed 2 \
+      --out "$base.ref.exr" >/dev/null 2>"$base.ref.log" || true
+    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" "${level0[@]}" --seed 1 \
+      --out "$base.l0.exr" >/dev/null 2>"$base.l0.log" || true
+    "$apbr" render "${common[@]}" --camera "$camera" "${tf[@]}" --budget-mb 1024 --lod on --seed 1 \
+      --out "$base.lod.exr" >/dev/null 2>"$base.lod.log" || true
+    "$apbr" compare "$base.ref.exr" "$base.l0.exr" --json >"$base.l0.cmp.json" 2>/dev/null || true
+    "$apbr" compare "$base.ref.exr" "$base.lod.exr" --json >"$base.lod.cmp.json" 2>/dev/null || true
     echo "seed_scale.sh: error of view $view: $(tr -d '\n' <"$base.lod.log" | head -c 200)"
   done <"$errors/views.txt"
   # The level O-PBR plays from (zoomed out, LOD on): what playback needs.
@@ -260,6 +263,7 @@ if [[ $do_error == 1 ]]; then
     --lr 2 --lod on --seed 1 --out "$errors/zoomed-out.opbr.exr" >/dev/null 2>"$errors/zoomed-out.opbr.log" || true
 fi
 
+(( ${#runs[@]} )) || runs=(--run "")
 $report report --store "$store" "${runs[@]}" --errors "$([[ $do_error == 1 ]] && echo "$errors")" \
   --out "$out/summary.md" --steps "$steps" --dims "$dims" --ensembles "$ensembles" --host "$host" \
   --load-start "$load_start" --load-end "$(cut -d' ' -f1-3 /proc/loadavg)" --store-bytes "$store_bytes"

@@ -23,6 +23,7 @@ PHASE_NAMES = {"1-zoomed-out": "zoomed out", "2-zoom": "zoom into the middle", "
                "4-play": "playback", "5-tf": "TF change"}
 FIELDS = ("rbc", "platelet")
 HOST_CACHE_MIB = 2048
+SESSION_BUDGET_MIB = 1024  # the measured session's; the server's total is twice it (seed_scale.sh)
 
 
 def store_grid(store):
@@ -256,7 +257,7 @@ def run_report(run, store, steps, errors, views, lod_on):
             used = [num(s["budget_used_bytes"], 0) for s in ss]
             total = [num(s["budget_bytes"], 0) for s in ss]
             row["budget_max"] = max(used)
-            row["budget_total"] = max(total)
+            row["budget_total"] = SESSION_BUDGET_MIB * 1048576.0  # the session's; used: the server's total
             row["cache_max"] = max(num(s["brick_cache_bytes"], 0) for s in ss)
             row["read"] = num(ss[-1]["rchar"], 0) - num(ss[0]["rchar"], 0)
             row["cpu_s"] = (num(ss[-1]["cpu_ticks"], 0) - num(ss[0]["cpu_ticks"], 0)) / clock
@@ -327,6 +328,8 @@ def cmd_report(a):
     w("")
     verdicts = {}
     for run in a.run:
+        if not run:
+            continue
         meta = json.load(open(os.path.join(run, "run.json")))
         lod_on = meta["lod"] == "on"
         table, meta = run_report(run, a.store, a.steps, a.errors, views, lod_on)
@@ -337,7 +340,7 @@ def cmd_report(a):
         w("")
         w("| phase | frames | renderer | levels | first frame ms | first 512x512 frame s (from phase start) | render ms p50 / max | "
           "phase wall s | server CPU s | read from disk MB | chosen levels need MB | read / need | "
-          "RSS max MiB (samples) | budget max / total MiB |")
+          "RSS max MiB (samples) | budget used max / session budget MiB |")
         w("|---|---:|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---|")
         for r in table:
             if "note" in r:

@@ -2,8 +2,9 @@
 # Seed-scale run (issue 15, item 4; not in CI): the synthetic blood-flow scene at the seed's size
 # (apbr synth --dims 3072,640,640 --steps 8), served by apbr-server on the CPU back end with a
 # 2 GiB host brick cache and a 1 GiB GPU budget a session, driven by apbr-client, one session a
-# phase of bench/seed-scale/*.json in order at 512x512 (a keeper session holds the cache open): zoomed out (the opened view), a zoom into
-# the middle of the vessel, an orbit, playback over the steps, a TF change. Every second the
+# phase of bench/seed-scale/*.json in order at 512x512 (a keeper session holds the cache open):
+# zoomed out (the opened view), a zoom into the middle of the vessel, an orbit, playback over the
+# steps, a TF change. Every second the
 # server's VmRSS, its bytes read (rchar of /proc/PID/io: the store is read with pread), its CPU
 # time and /metrics (GPU budget used and total, brick cache bytes) go into samples.csv. Then,
 # with the server stopped, apbr render draws the level-0 reference and the level-0 and LOD frames

@@ -153,6 +153,21 @@ bool BrickCache::holdsAll(const std::vector<BrickKey>& keys) const {
   });
 }
 
+std::shared_ptr<const BrickData> BrickCache::getUncached(const BrickKey& asked) {
+  BrickKey key = asked;
+  if (level_ > 0) key.level = level_;
+  Impl& s = *impl_;
+  {
+    const std::lock_guard lock(s.mutex);
+    if (auto it = s.resident.find(key); it != s.resident.end()) {
+      ++s.hits;
+      return it->second.brick;
+    }
+  }
+  return std::make_shared<const BrickData>(key.level == 0 ? s.source.readBrick(key.field, key.step, key.brick)
+                                                          : s.source.readLevelBrick(key.field, key.step, key.level, key.brick));
+}
+
 BrickCacheStats BrickCache::stats() const {
   const Impl& s = *impl_;
   const std::lock_guard lock(s.mutex);

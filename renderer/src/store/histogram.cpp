@@ -30,11 +30,13 @@ FieldHistogram computeHistogram(BrickCache& bricks, std::size_t field, std::int6
   histogram.range = {lo, hi};
   const double scale = double(bins) / (hi - lo);
   const BrickGrid grid = info.brickGrid();
+  const bool keep = bricks.levelCount() == 1;
   for (std::int64_t b = 0; b < grid.count(); ++b) {
     const Index3 brick = grid.fromLinear(b);
     // The store's per-brick range says, without a read, that a brick holds no valid voxel.
     if (bricks.source().brickRange(field, step, brick).allMissing()) continue;
-    const auto data = bricks.get(BrickKey{field, step, brick});
+    const BrickKey key{field, step, brick};
+    const auto data = keep ? bricks.get(key) : bricks.getUncached(key);
     const Index3 begin = grid.voxelBegin(brick), end = grid.voxelEnd(brick);
     for (std::int64_t z = 0; z < end[2] - begin[2]; ++z)
       for (std::int64_t y = 0; y < end[1] - begin[1]; ++y)

@@ -3,7 +3,9 @@
 // bricks, byte limit and statistics.
 #include "apbr/renderer/brick_cache.hpp"
 #include "apbr/renderer/errors.hpp"
+#include "apbr/renderer/histogram.hpp"
 #include "apbr/renderer/level_of_detail.hpp"
+#include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/zarr_store.hpp"
 #include "store_test_util.hpp"
 #include "test_support.hpp"
@@ -112,6 +114,45 @@ TEST(BrickCacheLevels, HoldsAllSaysWhatIsResidentPerLevelWithoutReadingOrCountin
   (void)cache.get(BrickKey{0, 0, {0, 0, 1}, 1});
   EXPECT_FALSE(cache.holdsAll({a}));
   EXPECT_TRUE(cache.holdsAll({b}));
+}
+
+TEST(BrickCacheLevels, GetUncachedServesWhatIsResidentAndReadsTheRestWithoutKeepingIt) {
+  const ThreeLevels source;
+  BrickCache cache(source, std::int64_t{1} << 20);
+  const BrickKey a{0, 0, {1, 0, 0}, 1};
+  EXPECT_EQ(cache.getUncached(a)->value(0, 0, 0), 11.0);
+  EXPECT_EQ(cache.level(2).getUncached(BrickKey{0, 0, {1, 0, 0}})->value(0, 0, 0), 21.0); // a view's level
+  EXPECT_EQ(source.reads.load(), 2);
+  EXPECT_FALSE(cache.holdsAll({a}));
+  EXPECT_EQ(cache.stats().bytes, 0);
+  (void)cache.get(a);
+  EXPECT_EQ(cache.getUncached(a)->value(0, 0, 0), 11.0);
+  EXPECT_EQ(source.reads.load(), 3); // the resident one is served, not read again
+  EXPECT_EQ(cache.stats().hits, 1);
+}
+
+TEST(BrickCacheLevels, AHistogramOfAMultiscaleStoreCountsTheSameAndLeavesTheCacheToTheRenders) {
+  DatasetInfo info;
+  info.name = "histogram";
+  info.grid.dims = {40, 24, 20};
+  info.brickSize = 8;
+  info.fields.push_back({"u", ScalarType::UInt16, 0.0, 65535.0, std::nullopt, ""});
+  MemoryDataset data(info);
+  test::fillPattern(data);
+  data.updateValueRanges(); // the range the store records, so both histograms have the same bins
+  const test::TempDir dir;
+  test::writeStore(data, dir / "s.zarr");
+  const ZarrStore store(dir / "s.zarr");
+  ASSERT_GT(store.levelCount(), 1);
+  ASSERT_EQ(store.info().fields[0].valueMin, data.info().fields[0].valueMin);
+  ASSERT_EQ(store.info().fields[0].valueMax, data.info().fields[0].valueMax);
+  BrickCache storeCache(store, std::int64_t{64} << 20), memoryCache(data, std::int64_t{64} << 20);
+  const FieldHistogram fromStore = computeHistogram(storeCache, 0, 0, 64);
+  const FieldHistogram fromMemory = computeHistogram(memoryCache, 0, 0, 64);
+  EXPECT_EQ(fromStore.voxels, 40 * 24 * 20);
+  EXPECT_EQ(fromStore.bins, fromMemory.bins);
+  EXPECT_EQ(storeCache.stats().bytes, 0);  // level 0 of a multiscale store is not kept
+  EXPECT_GT(memoryCache.stats().bytes, 0); // one level: the renders read the same bricks
 }
 
 TEST(BrickCacheLevels, ASourceWithoutLevelsHasOneAndRefusesOthers) {

@@ -44,6 +44,10 @@ public:
   BrickCache& operator=(const BrickCache&) = delete;
 
   std::shared_ptr<const BrickData> get(const BrickKey& key);
+  /// The resident brick (a hit, as get() counts it) or else one read from the source for the
+  /// caller alone: not kept, so a pass over data no frame draws (a histogram of level 0 of a
+  /// multiscale store) leaves the cache to the bricks the renders use.
+  std::shared_ptr<const BrickData> getUncached(const BrickKey& key);
   /// Whether every key's brick is resident now (a view asks for its own level), without reading,
   /// counting or touching the recency: what a frame may draw without waiting on the disk.
   bool holdsAll(const std::vector<BrickKey>& keys) const;

@@ -20,8 +20,11 @@ struct FieldHistogram {
 
 inline constexpr int kMaxHistogramBins = 4096;
 
-/// Reads every brick of `field` at `step` through `bricks` (so that the render path's cache
-/// serves and keeps them) and counts its valid voxels; a value v lands in bin
+/// Reads every brick of `field` at `step` (level 0) through `bricks` and counts its valid
+/// voxels. A source of one level keeps them in the cache (the renders that follow read the same
+/// bricks); a multiscale source does not (BrickCache::getUncached): its zoomed-out views draw
+/// coarse levels, and a step's level 0 may be larger than the whole cache (the seed's 2.5 GB
+/// against 2 GiB), so keeping it would only evict what the renders use; a value v lands in bin
 /// floor((v - lo) / (hi - lo) * bins), hi itself in the last bin. Throws RequestError for a
 /// field or step the dataset lacks or `bins` outside 1..kMaxHistogramBins, DataError for an
 /// unreadable brick.

@@ -15,7 +15,7 @@
 #
 #   bench/seed_scale.sh [--store DIR] [--dims 3072,640,640] [--steps 8] [--port 0]
 #                       [--lod on|off|both|none] [--cap 300] [--out DIR] [--build DIR]
-#                       [--ensembles 16] [--no-error]
+#                       [--ensembles 16] [--no-error] [--particle-cache-mb N]
 #
 # --store: the data root holding flow.zarr (default /tmp/seed-scale/roots); a store there of the
 # same dims and steps made by this script is reused, another one is refused (remove it or name
@@ -24,7 +24,9 @@
 # size); it runs only the zoomed-out and orbit phases, each command capped at --cap seconds
 # (its frame timeout: a capped phase ends the session and the table says so). Builds nothing:
 # apbr, apbr-server and apbr-client come from --build (default build/release). Results go to
-# --out (default BUILD/bench-results/seed-scale-DIMS-STEPS).
+# --out (default BUILD/bench-results/seed-scale-DIMS-STEPS). --particle-cache-mb: the server's
+# per-session O-PBR particle cache (default: the server's, 128 MiB); the issue's playback target
+# assumes the 8 steps' sets cached (at the seed size about 196 MB a step at level 2, Lr 2).
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 roots="/tmp/seed-scale/roots"
@@ -37,7 +39,8 @@ out=""
 build="$here/build/release"
 ensembles=16
 do_error=1
-usage() { sed -n '2,27p' "$0" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
+particle_cache_mb=""
+usage() { sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --store) roots="$2"; shift 2 ;;
@@ -50,6 +53,7 @@ while [[ $# -gt 0 ]]; do
     --build) build="$2"; shift 2 ;;
     --ensembles) ensembles="$2"; shift 2 ;;
     --no-error) do_error=0; shift ;;
+    --particle-cache-mb) particle_cache_mb="$2"; shift 2 ;;
     -h|--help) usage 0 ;;
     *) echo "seed_scale.sh: unknown argument '$1'" >&2; usage 2 ;;
   esac
@@ -169,6 +173,7 @@ run_lod() { # $1: on | off
   "$server" --port "$port" --data-root "$roots" --backend cpu --brick-cache-mb 2048 --gpu-budget-mb 2048 \
     --session-budget-mb 1024 --max-sessions 2 --max-sessions-per-address 2 --idle-timeout-s 7200 \
     --lod "$([[ $mode == on ]] && echo true || echo false)" --log-level info \
+    ${particle_cache_mb:+--particle-cache-mb "$particle_cache_mb"} \
     >"$dir/server.out" 2>"$dir/server.log" &
   server_pid=$!
   local p=""

@@ -101,8 +101,11 @@ struct Viewer {
 
 TEST(Datasets, SessionsViewingOneStoreShareItsOpenDatasetAndBrickCache) {
   TempDir dir;
-  writeTestStore(dir / "tiny.zarr", {32, 16, 16}, 1);
-  writeTestStore(dir / "other.zarr", {16, 16, 16}, 1);
+  // One level each: the histograms then read level 0 through the cache, and the frames read the
+  // same bricks, so the cache's bytes are the same whichever comes first (a multiscale store's
+  // histograms keep nothing, and its frames read coarse levels first: renderer/README.md).
+  writeTestStore(dir / "tiny.zarr", {32, 16, 16}, 1, 1);
+  writeTestStore(dir / "other.zarr", {16, 16, 16}, 1, 1);
   auto server = startServer(dir.path(), 10.0);
   const auto port = server->port();
   EXPECT_EQ(metricOf(port, "apbr_open_datasets"), 0.0);

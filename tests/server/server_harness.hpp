@@ -139,7 +139,8 @@ void startSession(Client& client) {
 }
 
 /// A small synthetic store (a few bricks of 16^3): fast to write and to render on llvmpipe.
-inline void writeTestStore(const std::filesystem::path& store, std::array<int, 3> dims, int steps) {
+/// `levels`: StoreWriteOptions::levels (0: the whole pyramid).
+inline void writeTestStore(const std::filesystem::path& store, std::array<int, 3> dims, int steps, int levels = 0) {
   renderer::SynthOptions options;
   options.dims = {dims[0], dims[1], dims[2]};
   options.steps = steps;
@@ -147,6 +148,7 @@ inline void writeTestStore(const std::filesystem::path& store, std::array<int, 3
   options.threads = 2;
   renderer::StoreWriteOptions storeOptions;
   storeOptions.threads = 2;
+  storeOptions.levels = levels;
   renderer::writeSyntheticScene(store, options, storeOptions);
 }
 

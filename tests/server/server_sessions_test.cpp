@@ -271,8 +271,13 @@ TEST(ServerLod, AColdViewIsSentCoarseFirstAndSharpensToItsLevelInTheFinalFrame) 
   // the stats after each frame are that frame's.
   BigDatasetServer big(kCpuBackend, true, 1);
   WsClient client(big.server->port());
-  big.openForcedIpbr(client);
-  if (HasFatalFailure()) return;
+  // I-PBR forced before the open, so that the open's first frame is already I-PBR from a cold
+  // cache (an O-PBR frame before it would bring its own level into the cache).
+  client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":24}})");
+  ASSERT_TRUE(client.readText("welcome"));
+  client.send(R"({"type":"render","id":"force","mode":"ipbr","target_quality":{"ensembles":2}})");
+  client.send(R"({"type":"open","id":2,"dataset":"big"})");
+  ASSERT_TRUE(client.readText("opened"));
   std::vector<nlohmann::json> levels; // each I-PBR frame's lod stats
   bool final = false;
   for (int i = 0; i < 64 && !final; ++i) {
@@ -296,9 +301,13 @@ TEST(ServerLod, AColdViewIsSentCoarseFirstAndSharpensToItsLevelInTheFinalFrame) 
     client.send(R"({"type":"ack","frame":)" + std::to_string(frame.header.frame) + "}");
   }
   ASSERT_TRUE(final);
+  std::string sequence;
+  for (const auto& l : levels) sequence += l.dump() + " ";
+  SCOPED_TRACE("the I-PBR frames' lod stats: " + sequence);
+  // A cold view shows a coarser level first. Which one the first frame sent draws depends on
+  // how far the read-ahead got before it (a first render the session dropped or cut short is
+  // rendered again): the coarsest when it is the first render, else a finer coarse one.
   ASSERT_GE(levels.size(), 2u) << "a cold view shows a coarser level first";
-  EXPECT_EQ(levels.front().at("level").get<int>(), levels.front().at("levels").get<int>() - 1)
-      << "the first frame draws the coarsest level: " << levels.front().dump();
   EXPECT_GT(levels.front().at("level").get<int>(), levels.front().at("ipbr_level").get<int>());
   for (std::size_t i = 1; i < levels.size(); ++i)
     EXPECT_LE(levels[i].at("level").get<int>(), levels[i - 1].at("level").get<int>()) << "it only sharpens";

@@ -331,7 +331,8 @@ struct AdaptiveRenderer::Impl {
 
   /// Coarse first (LevelOfDetailSettings::coarseFirst): the level I-PBR draws this frame for the
   /// chosen level `chosen`, and the read-ahead that brings the chosen one. The chosen level when
-  /// its bricks are all in the host cache, or coarse first is off, or it is the coarsest, or the
+  /// its bricks are all in the host cache, or levels of detail or coarse first are off (LOD off
+  /// draws level 0 only, coarse frames included), or it is the coarsest, or the
   /// read-ahead of this view ended without all of them (a host cache smaller than the level, a
   /// failed read): the frame then reads what it lacks itself, as without coarse first.
   /// Otherwise the finest coarser level that is all in the cache, or the coarsest level (one
@@ -341,7 +342,7 @@ struct AdaptiveRenderer::Impl {
   /// read-ahead was queued.
   int streamLevel(const AdaptiveFrameRequest& r, FrameViews& views, int chosen, bool& requested) {
     const int coarsest = bricks.levelCount() - 1;
-    if (!settings.lod.coarseFirst || r.playing || chosen >= coarsest) {
+    if (!settings.lod.enabled || !settings.lod.coarseFirst || r.playing || chosen >= coarsest) {
       streamingView.reset();
       return chosen;
     }

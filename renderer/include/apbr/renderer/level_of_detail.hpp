@@ -49,7 +49,8 @@ struct LevelOfDetailSettings {
   /// I-PBR, coarse first (issue 15 item 3): while the chosen level's bricks are not all in the
   /// host cache, a frame draws the finest coarser level whose bricks are, and the chosen one is
   /// read ahead (coarser levels first, each nearest the eye first), so a cold view shows a whole
-  /// image at once and sharpens level by level. false: the frame reads what it lacks and waits.
+  /// image at once and sharpens level by level. false (or `enabled` false): the frame reads what
+  /// it lacks and waits.
   bool coarseFirst = true;
   /// Coarse first: how long a frame of the same still view waits for the read-ahead before it
   /// draws what is there (the next frame follows at once; the wait bounds the frame rate of a

@@ -348,7 +348,14 @@ struct AdaptiveRenderer::Impl {
     }
     const StreamView here{r.camera, r.step, layersSignature(r.layers), r.sceneRevision, chosen};
     if (settledView == here) return chosen; // resident since: its bricks are the back end's now
-    const std::vector<BrickKey> wanted = levelKeys(r, views, chosen);
+    // Each level's keys once per frame (a sort and a neighbour walk over its visible bricks).
+    std::vector<std::optional<std::vector<BrickKey>>> keysOf(static_cast<std::size_t>(coarsest + 1));
+    const auto keys = [&](int level) -> const std::vector<BrickKey>& {
+      std::optional<std::vector<BrickKey>>& k = keysOf[static_cast<std::size_t>(level)];
+      if (!k) k = levelKeys(r, views, level);
+      return *k;
+    };
+    const std::vector<BrickKey>& wanted = keys(chosen);
     const auto settle = [&] {
       streamingView.reset();
       settledView = here;
@@ -359,18 +366,14 @@ struct AdaptiveRenderer::Impl {
       const bool ended = prefetcher.waitIdle(settings.lod.streamWaitSeconds, r.cancelled);
       if (ended || bricks.holdsAll(wanted)) return settle();
     } else {
-      std::vector<BrickKey> keys; // the coarsest level first, the chosen one last
-      for (int level = coarsest; level > chosen; --level) {
-        std::vector<BrickKey> k = levelKeys(r, views, level);
-        keys.insert(keys.end(), k.begin(), k.end());
-      }
-      keys.insert(keys.end(), wanted.begin(), wanted.end());
-      prefetcher.request(std::move(keys));
+      std::vector<BrickKey> queue; // the coarsest level first, the chosen one last
+      for (int level = coarsest; level >= chosen; --level) queue.insert(queue.end(), keys(level).begin(), keys(level).end());
+      prefetcher.request(std::move(queue));
       streamingView = here;
       requested = true;
     }
     for (int level = chosen + 1; level < coarsest; ++level)
-      if (bricks.holdsAll(levelKeys(r, views, level))) return level;
+      if (bricks.holdsAll(keys(level))) return level;
     return coarsest;
   }
 

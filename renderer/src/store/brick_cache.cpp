@@ -34,6 +34,16 @@ using BrickPointer = std::shared_ptr<const BrickData>;
 // would pass it; a brick larger than the whole limit is handed out but not kept). Evicted bricks
 // live on in the callers' shared_ptrs, which is how held bricks can push real memory past the
 // limit. The in-flight table holds at most one entry per thread inside get().
+namespace {
+
+/// The key's brick from the source: level 0 or the key's level.
+std::shared_ptr<const BrickData> readFromSource(const BrickSource& source, const BrickKey& key) {
+  return std::make_shared<const BrickData>(key.level == 0 ? source.readBrick(key.field, key.step, key.brick)
+                                                          : source.readLevelBrick(key.field, key.step, key.level, key.brick));
+}
+
+} // namespace
+
 struct BrickCache::Impl {
   struct Resident {
     BrickPointer brick;
@@ -123,8 +133,7 @@ std::shared_ptr<const BrickData> BrickCache::get(const BrickKey& asked) {
 
   BrickPointer brick;
   try {
-    brick = std::make_shared<const BrickData>(key.level == 0 ? s.source.readBrick(key.field, key.step, key.brick)
-                                                             : s.source.readLevelBrick(key.field, key.step, key.level, key.brick));
+    brick = readFromSource(s.source, key);
   } catch (...) {
     lock.lock();
     s.inFlight.erase(key); // not cached: the next get tries again
@@ -164,8 +173,7 @@ std::shared_ptr<const BrickData> BrickCache::getUncached(const BrickKey& asked) 
       return it->second.brick;
     }
   }
-  return std::make_shared<const BrickData>(key.level == 0 ? s.source.readBrick(key.field, key.step, key.brick)
-                                                          : s.source.readLevelBrick(key.field, key.step, key.level, key.brick));
+  return readFromSource(s.source, key);
 }
 
 BrickCacheStats BrickCache::stats() const {

@@ -39,11 +39,6 @@ void BrickPrefetcher::cancel() {
   progress_.notify_all();
 }
 
-bool BrickPrefetcher::idle() const {
-  std::lock_guard lock(mutex_);
-  return queue_.empty() && !reading_;
-}
-
 bool BrickPrefetcher::waitIdle(double seconds, const std::function<bool()>& stop) {
   using Clock = std::chrono::steady_clock;
   const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(

@@ -31,10 +31,9 @@ public:
   /// Replaces the queue with the first `limit` keys (the soonest needed come first).
   void request(std::vector<BrickKey> keys);
   void cancel();
-  /// Whether the queue is empty and no read is in progress.
-  bool idle() const;
-  /// Waits until idle(), at most `seconds`, asking `stop` (if any) every 10 ms and returning
-  /// early once it says true (a cancelled frame does not wait for the disk). Returns idle().
+  /// Waits until the queue is empty and no read is in progress (idle), at most `seconds`, asking
+  /// `stop` (if any) every 10 ms and returning early once it says true (a cancelled frame does
+  /// not wait for the disk). Returns whether it is idle; 0 seconds only asks.
   bool waitIdle(double seconds, const std::function<bool()>& stop);
 
 private:
@@ -42,7 +41,7 @@ private:
 
   BrickCache& cache_;
   std::size_t limit_;
-  mutable std::mutex mutex_;
+  std::mutex mutex_;
   std::condition_variable wake_;
   std::condition_variable progress_; // a read ended (or the queue was replaced or cleared)
   bool reading_ = false;             // a read taken from the queue is in progress

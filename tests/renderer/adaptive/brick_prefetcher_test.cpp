@@ -60,7 +60,7 @@ TEST(BrickPrefetcher, ReadsTheQueueIntoTheCacheAndIsThenIdle) {
   GatedSource source;
   BrickCache cache(source, 1 << 20);
   BrickPrefetcher prefetcher(cache, 16);
-  EXPECT_TRUE(prefetcher.idle());
+  EXPECT_TRUE(prefetcher.waitIdle(0.0, {}));
   prefetcher.request(firstBricks(4));
   EXPECT_TRUE(prefetcher.waitIdle(10.0, {}));
   EXPECT_TRUE(cache.holdsAll(firstBricks(4)));
@@ -76,7 +76,7 @@ TEST(BrickPrefetcher, WaitIdleEndsAtItsBoundOrWhenStoppedAndSaysItIsNotIdle) {
   const auto start = std::chrono::steady_clock::now();
   EXPECT_FALSE(prefetcher.waitIdle(0.05, {}));
   EXPECT_GE(std::chrono::steady_clock::now() - start, std::chrono::milliseconds(50));
-  EXPECT_FALSE(prefetcher.idle());
+  EXPECT_FALSE(prefetcher.waitIdle(0.0, {}));
   int asked = 0;
   EXPECT_FALSE(prefetcher.waitIdle(60.0, [&] { return ++asked >= 2; })); // stopped long before 60 s
   EXPECT_GE(asked, 2);

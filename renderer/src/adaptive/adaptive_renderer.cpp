@@ -96,7 +96,9 @@ struct AdaptiveRenderer::Impl {
         }) {
     backend->setParticleProvider(
         [this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
-          return particleSets.merged(plan, step, e, seed, preparingRadius);
+          ParticleSet set = particleSets.merged(plan, step, e, seed, preparingRadius);
+          providedParticles = static_cast<std::int64_t>(set.particles.size());
+          return set;
         });
   }
 
@@ -132,6 +134,16 @@ struct AdaptiveRenderer::Impl {
   };
   std::optional<Shown> opbrShown;       // playback: the step whose sets the back end holds now
   std::optional<double> residentRadius; // of the sets the back end holds, if any
+  /// The particles of the last set the provider made (CPU sets), and what they say of the
+  /// particle density of those layers.
+  std::optional<std::int64_t> providedParticles;
+  struct Density {
+    std::string key; // the layers' signature
+    double particlesTimesRadius2 = 0.0;
+  };
+  std::optional<Density> density;
+  std::int64_t learnedBytesToHoldParticle = 0; // coarsenAfterRefusedProjection's
+  double minimumRadius = 0.0;                  // of this frame's O-PBR sets (0: none)
   int residentOpbrLevel = 0;            // of detail of those sets
   int ipbrLevelNow = 0;                 // of detail I-PBR chooses for this frame's view (S_D's)
   int ipbrDrawnLevel = 0;               // what I-PBR draws: ipbrLevelNow, or coarser while streamed
@@ -624,14 +636,39 @@ struct AdaptiveRenderer::Impl {
     opbrShown.reset();
     // What does not fit falls back: first the bricks go, then the particles get coarser (each
     // doubling of the radius makes a quarter of the particles), at most kCoarserTries times.
+    // Each try generates a whole set before its charge is refused, so a radius that the density
+    // measured for these layers predicts will not fit is skipped without a try. The density is
+    // that of any level: the particles per unit of volume do not depend on the cell size (the
+    // box means of a coarser level change it a little), so a zoom to a finer level predicts
+    // from the coarser one it leaves.
+    const std::string densityKey = layersSignature(r.layers);
+    const bool held = residentRadius && *residentRadius == radius && residentOpbrLevel == level;
     double used = radius;
-    for (int coarser = 0;;) {
+    int coarser = 0;
+    auto skipWhatCannotFit = [&] {
+      while (coarser < kCoarserTries && used < minimumRadius) {
+        ++coarser;
+        used *= 2.0;
+      }
+      if (held || !density || density->key != densityKey) return;
+      const std::int64_t room = account.available() + account.used(GpuMemoryUse::Particles) + backend->brickBytes();
+      const double perParticle = double(std::max(backend->bytesToHoldParticle(), learnedBytesToHoldParticle));
+      while (coarser < kCoarserTries && density->particlesTimesRadius2 / (used * used) * perParticle > double(room)) {
+        ++coarser;
+        used *= 2.0;
+      }
+    };
+    skipWhatCannotFit();
+    for (;;) {
       preparingRadius = used;
+      providedParticles.reset();
       try {
         backend->prepareParticles(view.bricks, r.step, r.layers, view.occupancy, particles, used, r.render.ensembles,
                                   r.render.seed, stats);
+        measureDensity(densityKey, used);
         break;
       } catch (const GpuBudgetExceeded&) {
+        measureDensity(densityKey, used);
         if (backend->brickBytes() > 0) {
           backend->releaseBricks();
           fallback = "I-PBR bricks released to make room for the O-PBR particles";
@@ -639,6 +676,7 @@ struct AdaptiveRenderer::Impl {
         }
         if (coarser++ == kCoarserTries) throw;
         used *= 2.0;
+        skipWhatCannotFit();
       }
     }
     if (used != radius)
@@ -662,6 +700,27 @@ struct AdaptiveRenderer::Impl {
       fallback = "O-PBR particles released to make room for the I-PBR bricks";
       return backend->prepareBricks(view.bricks, r.step, r.layers, view.occupancy, view.visible, -1, stats);
     }
+  }
+
+  /// After a frame whose O-PBR sets fit but whose projection did not: the next try of the frame
+  /// asks for particles twice as large, and the cost of a particle held and projected is at
+  /// least what this one showed (the room there was over its particles), so later views predict
+  /// with it. False when there is nothing to coarsen.
+  bool coarsenAfterRefusedProjection(int tries) {
+    if (tries >= kCoarserTries || !residentRadius || account.used(GpuMemoryUse::Particles) == 0) return false;
+    const std::int64_t particles = account.used(GpuMemoryUse::Particles) / std::int64_t(sizeof(Particle));
+    const std::int64_t room = account.available() + account.used(GpuMemoryUse::Particles);
+    learnedBytesToHoldParticle = std::max(learnedBytesToHoldParticle, room / std::max<std::int64_t>(particles, 1) + 1);
+    minimumRadius = 2.0 * *residentRadius;
+    releaseParticles();
+    return true;
+  }
+
+  /// The particles of a set the provider made at `radius` just now, as N r^2 (a set's count
+  /// goes as 1 / r^2 for one TF, wherever the camera is: sets cover the whole volume).
+  void measureDensity(const std::string& key, double radius) {
+    if (providedParticles && *providedParticles > 0)
+      density = Density{key, double(*providedParticles) * radius * radius};
   }
 
   void releaseParticles() {
@@ -741,7 +800,20 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   FrameStats passStats; // the back end's counts: alive until the ensembles are drawn
   m.advanceSwitch(r, views, now, passStats, s);
   const Method method = m.methodThisFrame(r, views.at(m.ipbrDrawnLevel), passStats, s);
+  m.minimumRadius = 0.0;
+  const auto seenBefore = m.lastSeen;
+  const std::string fallbackBefore = s.fallback;
   m.render(r, views, method, passStats, s);
+  // O-PBR sets that fit but left too little for their projection: the frame again with coarser
+  // particles, rather than a refusal.
+  for (int tries = 0; s.refused && method == Method::Opbr && m.coarsenAfterRefusedProjection(tries); ++tries) {
+    m.lastSeen = seenBefore;
+    s.refused = false;
+    s.fallback = fallbackBefore;
+    appendFallback(s.fallback, "O-PBR projection refused by the budget; particles coarsened");
+    passStats = FrameStats{};
+    m.render(r, views, method, passStats, s);
+  }
 
   Image image = s.cancelled ? Image{} : m.currentImage(r);
   m.report(uploadedBefore, r.step, s);

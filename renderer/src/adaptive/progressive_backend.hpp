@@ -75,6 +75,10 @@ public:
   /// The most particles one set may hold (a device limit): plans are clipped to it, and the
   /// controller's cache keys with them.
   virtual std::int64_t maxParticlesPerSet() const = 0;
+  /// What one particle costs while its set is held and drawn: the set's own bytes, plus the
+  /// projection's scratch for it where the back end needs one. The controller predicts from it
+  /// which radius fits before it generates a set.
+  virtual std::int64_t bytesToHoldParticle() const = 0;
 
   // I-PBR: the visible occupied bricks, resident in chunks.
   /// Makes the visible occupied bricks of (step, layers) resident, uploading at most

@@ -13,6 +13,7 @@
 #include <chrono>
 #include <limits>
 #include <optional>
+#include <string>
 #include <tbb/task_arena.h>
 #include <utility>
 
@@ -67,6 +68,17 @@ ParticleKey particleKey(BrickCache& bricks, std::int64_t step, const std::vector
 std::int64_t bytesOf(const ParticleSet& set) {
   return static_cast<std::int64_t>(set.particles.size() * sizeof(Particle));
 }
+
+/// The projection's scratch (cpu/opbr_projector.cpp, charged there as it grows). Per particle:
+/// each fragment is four 32-bit columns, a 32-bit index of the large footprints and a 12-byte
+/// sorted record, 32 bytes, and a particle of the matched radius makes about one fragment; the
+/// buffers are kept across the sets of a frame, so one set's worth covers any number projected
+/// together. Per pixel: the rays' six float columns, the resolve's sum, depth and depth keys
+/// (bridge/image_budget.cpp counts the same 52). A set is held only with this much left beside
+/// it: a set that filled the budget would be made (the costly part) and then refused at its
+/// projection. The controller coarsens further where a frame's fragments exceed it.
+constexpr std::int64_t kProjectionBytesPerParticle = 32;
+constexpr std::int64_t kProjectionBytesPerPixel = 52;
 
 /// The meshes' host copy, counted twice: Embree's scene holds its own copy of the triangles and a
 /// BVH of about the same size, which it does not report.
@@ -164,8 +176,25 @@ struct ProgressiveCpuBackend::Impl {
       }
   }
 
+  int heldSets() const { return static_cast<int>(std::count(made.begin(), made.end(), std::uint8_t{1})); }
+
+  /// The set's charge, refused (nothing charged) when what is left beside it cannot take its
+  /// projection's scratch.
+  Charge chargeWithRoomToProject(const ParticleSet& set) {
+    const std::int64_t bytes = bytesOf(set);
+    const std::int64_t reserve = static_cast<std::int64_t>(set.particles.size()) * kProjectionBytesPerParticle +
+                                 std::int64_t{width} * height * kProjectionBytesPerPixel;
+    if (account.available() - bytes < reserve)
+      throw GpuBudgetExceeded("GPU memory budget '" + account.name() + "': an O-PBR set of " +
+                              std::to_string(set.particles.size()) + " particles (" + std::to_string(bytes) +
+                              " bytes) leaves no room for its projection (" + std::to_string(reserve) +
+                              " bytes); " + std::to_string(account.available()) + " available");
+    return Charge(account, GpuMemoryUse::Particles, bytes);
+  }
+
   /// Makes set e and charges it; when the sets held with it do not fit, drops them and holds one
-  /// set at a time from then on. Throws GpuBudgetExceeded when not even this set fits alone.
+  /// set at a time from then on. Throws GpuBudgetExceeded when not even this set fits alone with
+  /// room for its projection.
   void makeSet(int e) {
     const auto index = static_cast<std::size_t>(e);
     if (made[index]) return;
@@ -178,11 +207,11 @@ struct ProgressiveCpuBackend::Impl {
     });
     Charge charge;
     try {
-      charge = Charge(account, GpuMemoryUse::Particles, bytesOf(set));
+      charge = chargeWithRoomToProject(set);
     } catch (const GpuBudgetExceeded&) {
       dropSetsExcept(-1);
       oneSetAtATime = true;
-      charge = Charge(account, GpuMemoryUse::Particles, bytesOf(set)); // throws: not even one set fits
+      charge = chargeWithRoomToProject(set); // throws: not even one set fits
     }
     setCharges[index] = std::move(charge);
     if (particleStats) {
@@ -258,9 +287,18 @@ struct ProgressiveCpuBackend::Impl {
     if (!oneSetAtATime) {
       if (batch.cancelRequested()) throw FrameCancelled();
       Image image;
-      arena.execute([&] { image = projectParticles(setup, sets, radius, account, nullptr); });
-      add(image, batch.count);
-      return;
+      try {
+        arena.execute([&] { image = projectParticles(setup, sets, radius, account, nullptr); });
+        add(image, batch.count);
+        return;
+      } catch (const GpuBudgetExceeded&) {
+        // The sets fit together but leave no room for their projection's scratch (its fragment
+        // bins grow with the particles projected at once): one set at a time from now on. Nothing
+        // was added, so the batch starts again below.
+        if (heldSets() <= 1) throw;
+        dropSetsExcept(-1);
+        oneSetAtATime = true;
+      }
     }
     request.settings.ensembles = 1;
     for (int e = batch.first; e < batch.first + batch.count; ++e) {
@@ -284,6 +322,10 @@ ProgressiveCpuBackend::~ProgressiveCpuBackend() = default;
 GpuMemoryAccount& ProgressiveCpuBackend::account() { return impl_->account; }
 
 std::int64_t ProgressiveCpuBackend::maxParticlesPerSet() const { return std::numeric_limits<std::int64_t>::max(); }
+
+std::int64_t ProgressiveCpuBackend::bytesToHoldParticle() const {
+  return std::int64_t(sizeof(Particle)) + kProjectionBytesPerParticle;
+}
 
 std::int64_t ProgressiveCpuBackend::prepareBricks(BrickCache& bricks, std::int64_t step,
                                                   const std::vector<FieldLayer>& layers,

@@ -23,6 +23,8 @@ public:
   ParticleGenerator automaticGenerator() const override { return ParticleGenerator::Cpu; }
   /// No device limit: a set is a host vector, bounded by the plan's maxParticles alone.
   std::int64_t maxParticlesPerSet() const override;
+  /// The set's 16 bytes a particle and the projection's scratch for it (32).
+  std::int64_t bytesToHoldParticle() const override;
 
   /// The wanted (field, brick) blocks are those of `visible` where a layer drawing the field is
   /// occupied; blocks of bricks that left the view are freed (rebuilding one from the host cache

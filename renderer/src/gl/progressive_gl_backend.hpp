@@ -25,6 +25,8 @@ public:
   /// One SSBO per set: GL_MAX_SHADER_STORAGE_BLOCK_SIZE over the particle size, as OpbrPass
   /// clamps its plans.
   std::int64_t maxParticlesPerSet() const override;
+  /// A set's 16 bytes a particle: the projection draws into per-pixel images only.
+  std::int64_t bytesToHoldParticle() const override { return std::int64_t(sizeof(Particle)); }
 
   std::int64_t prepareBricks(BrickCache& bricks, std::int64_t step, const std::vector<FieldLayer>& layers,
                              const BrickOccupancy& occupancy, const std::vector<std::int64_t>& visible,

@@ -275,6 +275,7 @@ public:
   std::int64_t deviceFreeBytes() const override { return -1; }
   ParticleGenerator automaticGenerator() const override { return ParticleGenerator::Cpu; }
   std::int64_t maxParticlesPerSet() const override { return std::int64_t{1} << 20; }
+  std::int64_t bytesToHoldParticle() const override { return 16; }
   std::int64_t prepareBricks(BrickCache&, std::int64_t, const std::vector<FieldLayer>&, const BrickOccupancy&,
                              const std::vector<std::int64_t>&, std::int64_t maxUploads, FrameStats&) override {
     if (maxUploads >= 0 && streaming_ > 0) return streaming_--;

@@ -242,6 +242,57 @@ TEST(ProgressiveCpuBackend, UploadsAreBoundedPerFrameAndARefusedBudgetHoldsNothi
   EXPECT_EQ(backend.brickBytes(), 0);
 }
 
+/// Lr sets that fit the budget together but leave no room for their projection's scratch (the
+/// seed-size zoom: about 800 MiB of sets in a 1 GiB session, then a few hundred KiB of fragment
+/// bins refused) are projected one at a time instead of refusing the frame: the same image.
+TEST(ProgressiveCpuBackend, SetsThatLeaveNoRoomForTheirProjectionAreProjectedOneAtATime) {
+  TwoFieldScene scene;
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  const FrameSettings settings = settingsFor(Method::Opbr, IpbrEstimator::Stochastic, 4);
+  const EnsembleBatch batch{.method = Method::Opbr,
+                            .camera = scene.camera,
+                            .grid = scene.volume.grid(),
+                            .layers = scene.layers,
+                            .step = 0,
+                            .settings = settings,
+                            .first = 0,
+                            .count = 4,
+                            .restart = true};
+  // What the four sets and their projection need, measured in a large budget.
+  std::int64_t held = 0, scratch = 0, oneSet = 0;
+  Image together;
+  {
+    GpuMemoryAccount account("large", std::int64_t{256} << 20);
+    cpu::ProgressiveCpuBackend backend(account, 2);
+    FrameStats stats;
+    backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
+                             settings.particles.radius, 4, kSeed, stats);
+    oneSet = account.used(GpuMemoryUse::Particles);
+    backend.setMeshes({});
+    backend.accumulate(batch);
+    together = backend.resolve();
+    held = account.used();
+    scratch = account.peak() - held;
+    ASSERT_GT(account.used(GpuMemoryUse::Particles), 2 * oneSet) << "four sets held together";
+    ASSERT_GT(scratch, 0) << "the projection charged its scratch";
+  }
+  // A budget that holds the four sets but not their projection's scratch beside them.
+  GpuMemoryAccount account("tight", held + scratch - 1);
+  cpu::ProgressiveCpuBackend backend(account, 2);
+  FrameStats stats;
+  backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
+                           settings.particles.radius, 4, kSeed, stats);
+  backend.setMeshes({});
+  ASSERT_NO_THROW(backend.accumulate(batch));
+  EXPECT_EQ(backend.accumulatedEnsembles(), 4);
+  EXPECT_LE(maxDifference(backend.resolve(), together), kRounding);
+  EXPECT_LE(account.peak(), account.limit());
+  EXPECT_LT(account.used(GpuMemoryUse::Particles), 2 * oneSet) << "one set held at a time";
+  // And the next frame too: the sets are made and projected one at a time from then on.
+  ASSERT_NO_THROW(backend.accumulate(batch));
+  EXPECT_LE(maxDifference(backend.resolve(), together), kRounding);
+}
+
 // --- AdaptiveRenderer on the CPU back end ---------------------------------------------------------
 
 AdaptiveRendererSettings controllerSettings(int target) {
@@ -334,6 +385,86 @@ TEST(AdaptiveRendererOnCpu, OpbrOverFramesIsCpuRenderersImageOfTheSameSets) {
   ASSERT_EQ(stats.ensembles, 8);
   EXPECT_GT(stats.particleBytes, 0);
   EXPECT_LE(maxDifference(image, cpuRendererImage(scene, {}, Method::Opbr, IpbrEstimator::Stochastic, 8)), kRounding);
+}
+
+/// Sets that do not fit with their projection are coarsened (each doubling of the radius a
+/// quarter of the particles) instead of refusing the frame. A view asking for another radius
+/// of the same level then starts at the radius the measured density predicts will fit: no set
+/// is generated only to be refused (each such try costs a whole generation).
+TEST(AdaptiveRendererOnCpu, OpbrSetsCoarsenedToFitAndTheNextRadiusSkipsWhatCannotFit) {
+  TwoFieldScene scene;
+  AdaptiveFrameRequest r = controllerRequest(scene, ModeRequest::Opbr, IpbrEstimator::Stochastic, false);
+  r.render.ensembles = 1;
+  const double radius = 0.15;
+  r.render.particles.radius = radius;
+  std::int64_t particles = 0; // of the set at `radius`, both layers
+  {
+    GpuMemoryAccount account("large", std::int64_t{256} << 20);
+    AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(1));
+    AdaptiveFrameStats stats;
+    (void)renderer.frame(r, 0.0, &stats);
+    ASSERT_TRUE(stats.fallback.empty()) << stats.fallback;
+    particles = stats.particles;
+    ASSERT_GT(particles, 1000);
+  }
+  // Room for the image (72 bytes a pixel: the accumulation and the projection's per-pixel
+  // buffers, bridge/image_budget.hpp) and half the set at the radius asked, at 48 bytes a
+  // particle (its 16 and about 32 of fragments): the set at twice the radius (a quarter of the
+  // particles) fits, the one asked for does not.
+  GpuMemoryAccount account("tight", std::int64_t{kSize} * kSize * 72 + 24 * particles);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(1));
+  AdaptiveFrameStats stats;
+  (void)renderer.frame(r, 0.0, &stats);
+  ASSERT_FALSE(stats.refused) << stats.fallback;
+  EXPECT_NE(stats.fallback.find("coarsened"), std::string::npos) << stats.fallback;
+  EXPECT_LT(stats.particles, particles / 2);
+  EXPECT_LE(account.peak(), account.limit());
+  const std::int64_t triedFirst = stats.particleCacheMisses; // the refused set's two layers and the kept one's
+  EXPECT_GE(triedFirst, 4);
+
+  // Another radius at the same level (a zoom): one set made, the coarsened one.
+  r.render.particles.radius = radius * 1.05;
+  (void)renderer.frame(r, 0.1, &stats);
+  ASSERT_FALSE(stats.refused) << stats.fallback;
+  EXPECT_NE(stats.fallback.find("coarsened"), std::string::npos) << stats.fallback;
+  EXPECT_EQ(stats.particleCacheMisses - triedFirst, std::int64_t(scene.layers.size()))
+      << "one set of each layer generated, at the radius that fits";
+  EXPECT_LE(account.peak(), account.limit());
+}
+
+/// A set that passed its charge but whose projection is still refused (here: the first frame,
+/// before the back end knows the image size its per-pixel buffers need) is drawn again in the
+/// same frame with coarser particles, not refused.
+TEST(AdaptiveRendererOnCpu, AFrameWhoseOpbrProjectionIsRefusedIsDrawnAgainWithCoarserParticles) {
+  TwoFieldScene scene;
+  AdaptiveFrameRequest r = controllerRequest(scene, ModeRequest::Opbr, IpbrEstimator::Stochastic, false);
+  r.render.ensembles = 1;
+  r.render.particles.radius = 0.15;
+  r.render.base.width = r.render.base.height = 96; // per-pixel buffers larger than the fragments
+  // What the frame needs at the radius asked, in a budget without room for the projection's
+  // colour tables (a speed-up it leaves out where they do not fit, 768 KiB a layer): its peak.
+  std::int64_t needed = 0, particles = 0;
+  {
+    GpuMemoryAccount account("measure", std::int64_t{1} << 20);
+    AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(1));
+    AdaptiveFrameStats stats;
+    (void)renderer.frame(r, 0.0, &stats);
+    ASSERT_FALSE(stats.refused) << stats.fallback;
+    ASSERT_EQ(stats.fallback.find("coarsened"), std::string::npos) << stats.fallback;
+    needed = account.peak();
+    particles = stats.particles;
+  }
+  // A byte less: the set passes its charge (the back end does not know the image size before
+  // its first frame), its projection does not.
+  GpuMemoryAccount account("tight", needed - 1);
+  AdaptiveRenderer renderer(CpuBackendOptions{2}, account, *scene.volume.cache, controllerSettings(1));
+  AdaptiveFrameStats stats;
+  const Image image = renderer.frame(r, 0.0, &stats);
+  ASSERT_FALSE(stats.refused) << stats.fallback;
+  EXPECT_NE(stats.fallback.find("projection refused"), std::string::npos) << stats.fallback;
+  EXPECT_LT(stats.particles, particles / 2);
+  EXPECT_EQ(image.width, 96);
+  EXPECT_LE(account.peak(), account.limit());
 }
 
 /// A predicate that says "cancelled" from its `after`-th call on (0: at once), counting calls

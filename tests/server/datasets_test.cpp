@@ -63,8 +63,9 @@ bool listed(unsigned short port, const std::string& name) {
 }
 
 /// A session that said hello and opened `dataset`; `reply` is the open's answer. The server
-/// follows an open with one histogram of step 0 per field, read through the brick cache on its
-/// histogram thread; they are awaited here.
+/// follows an open with one histogram of step 0 per field, on its histogram thread (from the
+/// store's value counts, or where it has none by reading the bricks through the brick cache);
+/// they are awaited here.
 struct Viewer {
   Viewer(unsigned short port, const std::string& dataset) : client(port) {
     client.send(R"({"type":"hello","id":1,"protocol":1,"viewport":{"width":32,"height":32}})");
@@ -101,11 +102,13 @@ struct Viewer {
 
 TEST(Datasets, SessionsViewingOneStoreShareItsOpenDatasetAndBrickCache) {
   TempDir dir;
-  // One level each: the histograms then read level 0 through the cache, and the frames read the
-  // same bricks, so the cache's bytes are the same whichever comes first (a multiscale store's
-  // histograms keep nothing, and its frames read coarse levels first: renderer/README.md).
+  // One level each and no value counts (stores written before them): the histograms then read
+  // level 0 through the cache, and the frames read the same bricks, so the cache's bytes are the
+  // same whichever comes first (a multiscale store's histograms keep nothing, and its frames
+  // read coarse levels first: renderer/README.md).
   writeTestStore(dir / "tiny.zarr", {32, 16, 16}, 1, 1);
   writeTestStore(dir / "other.zarr", {16, 16, 16}, 1, 1);
+  for (const char* store : {"tiny.zarr", "other.zarr"}) std::filesystem::remove_all(dir / store / "value_counts");
   auto server = startServer(dir.path(), 10.0);
   const auto port = server->port();
   EXPECT_EQ(metricOf(port, "apbr_open_datasets"), 0.0);

@@ -1,6 +1,7 @@
 #include "apbr/renderer/histogram.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "store/store_layout.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -29,6 +30,22 @@ FieldHistogram computeHistogram(BrickCache& bricks, std::size_t field, std::int6
   if (hi == lo) hi = lo + 1.0;
   histogram.range = {lo, hi};
   const double scale = double(bins) / (hi - lo);
+  auto count = [&](double v, std::int64_t voxels) {
+    // Values outside the recorded range (a store written by another tool) go to the nearest
+    // end bin rather than being lost.
+    const auto bin = static_cast<std::int64_t>(std::floor((v - lo) * scale));
+    histogram.bins[static_cast<std::size_t>(std::clamp<std::int64_t>(bin, 0, bins - 1))] += voxels;
+    histogram.voxels += voxels;
+  };
+  // The store's value counts of the step, where it keeps them, make the same histogram without
+  // a brick read.
+  if (const std::vector<std::int64_t> codes = bricks.source().valueCounts(field, step); !codes.empty()) {
+    for (std::size_t c = 0; c < codes.size(); ++c) {
+      const double v = store::codeValue(fieldInfo.type, static_cast<std::int64_t>(c));
+      if (codes[c] > 0 && !(fieldInfo.missingValue && v == *fieldInfo.missingValue)) count(v, codes[c]);
+    }
+    return histogram;
+  }
   const BrickGrid grid = info.brickGrid();
   const bool keep = bricks.levelCount() == 1;
   for (std::int64_t b = 0; b < grid.count(); ++b) {
@@ -43,11 +60,7 @@ FieldHistogram computeHistogram(BrickCache& bricks, std::size_t field, std::int6
         for (std::int64_t x = 0; x < end[0] - begin[0]; ++x) {
           const double v = data->value(x, y, z);
           if (std::isnan(v) || (fieldInfo.missingValue && v == *fieldInfo.missingValue)) continue;
-          // Values outside the recorded range (a store written by another tool) go to the
-          // nearest end bin rather than being lost.
-          const auto bin = static_cast<std::int64_t>(std::floor((v - lo) * scale));
-          ++histogram.bins[static_cast<std::size_t>(std::clamp<std::int64_t>(bin, 0, bins - 1))];
-          ++histogram.voxels;
+          count(v, 1);
         }
   }
   return histogram;

@@ -12,6 +12,30 @@ namespace apbr::renderer::store {
 
 inline constexpr const char* brickRangeGroup = "brick_range";
 inline constexpr const char* meshGroup = "meshes";
+/// Per step, how many level-0 voxels hold each stored code of an integer field (zarr_store.hpp):
+/// what a histogram of the step needs, without reading its bricks.
+inline constexpr const char* valueCountGroup = "value_counts";
+
+/// The codes of a stored type that value_counts counts: every value of an integer type (256 or
+/// 65536), none for float32 (its histograms read the bricks).
+inline std::int64_t valueCodes(ScalarType type) {
+  switch (type) {
+  case ScalarType::UInt8:
+    return 256;
+  case ScalarType::UInt16:
+  case ScalarType::Int16:
+    return 65536;
+  case ScalarType::Float32:
+    return 0;
+  }
+  return 0;
+}
+
+/// The value of code `code` of an integer type: the value itself, int16's offset by 32768 so
+/// that codes run from 0.
+inline double codeValue(ScalarType type, std::int64_t code) {
+  return type == ScalarType::Int16 ? double(code - 32768) : double(code);
+}
 /// The OME-Zarr version of the per-field multiscales metadata (NGFF 0.4,
 /// https://ngff.openmicroscopy.org/0.4/#multiscale-md) and the name of the filter it states.
 inline constexpr const char* ngffVersion = "0.4";

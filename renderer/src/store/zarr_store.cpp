@@ -109,6 +109,8 @@ struct ZarrStore::Impl {
   /// Per field, per level.
   std::vector<std::vector<FieldLevel>> fields;
   std::vector<MeshArrays> meshes;
+  /// Per field: its value_counts array, where the store has one.
+  std::vector<std::optional<store::ZarrArray>> valueCounts;
 
   /// The levels of one field: the multiscales group of this layout, or the one array of a store
   /// written before levels existed.
@@ -170,6 +172,17 @@ ZarrStore::ZarrStore(std::filesystem::path path) : impl_(std::make_unique<Impl>(
                       " levels, where field '" + s.info.fields[0].name + "' has " + std::to_string(s.levelCount));
     s.levelCount = count;
     s.fields.push_back(std::move(levels));
+  }
+
+  for (const FieldInfo& f : s.info.fields) {
+    const fs::path dir = s.path / store::valueCountGroup / f.name;
+    std::optional<store::ZarrArray> counts;
+    if (const std::int64_t codes = store::valueCodes(f.type); codes > 0 && fs::exists(dir / ".zarray", ec)) {
+      counts.emplace(dir);
+      counts->requireDtype("<i8");
+      counts->requireLayout({s.info.stepCount(), codes}, {1, codes});
+    }
+    s.valueCounts.push_back(std::move(counts));
   }
 
   for (const MeshInfo& m : s.info.meshes) {
@@ -248,6 +261,24 @@ GridGeometry ZarrStore::levelGrid(int level) const {
 BrickGrid ZarrStore::levelBrickGrid(int level) const {
   impl_->checkLevel(level);
   return renderer::levelBrickGrid(impl_->info, level);
+}
+
+std::vector<std::int64_t> ZarrStore::valueCounts(std::size_t field, std::int64_t step) const {
+  const Impl& s = *impl_;
+  s.checkRequest(field, step, {0, 0, 0});
+  const std::optional<store::ZarrArray>& array = s.valueCounts[field];
+  if (!array) return {};
+  std::vector<std::int64_t> counts(static_cast<std::size_t>(array->shape()[1]));
+  const std::int64_t at[] = {step, 0};
+  array->readChunk(at, std::as_writable_bytes(std::span(counts)));
+  std::int64_t total = 0;
+  for (const std::int64_t c : counts) {
+    if (c < 0 || c > s.info.grid.voxelCount() - total)
+      throw DataError(store::quoted(array->chunkFile(at)) + ": value counts that are negative or sum past the " +
+                      std::to_string(s.info.grid.voxelCount()) + " voxels of a step");
+    total += c;
+  }
+  return counts;
 }
 
 std::int64_t ZarrStore::brickBytes(std::size_t field) const {

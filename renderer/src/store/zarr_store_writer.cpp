@@ -105,7 +105,22 @@ struct WorkerBuffers {
   std::vector<std::byte> checked; // the brick behind its CRC-32 (StoreWriteOptions::checksums)
   std::vector<std::byte> packed;
   store::ValueRange range;
+  std::vector<std::int64_t> counts; // value_counts of the step so far (integer fields)
 };
+
+/// Counts `count` stored voxels of an integer type into `counts` (store::valueCodes entries).
+void countCodes(ScalarType type, const std::byte* data, std::size_t count, std::vector<std::int64_t>& counts) {
+  if (type == ScalarType::UInt8) {
+    for (std::size_t i = 0; i < count; ++i) ++counts[static_cast<std::uint8_t>(data[i])];
+    return;
+  }
+  for (std::size_t i = 0; i < count; ++i) {
+    std::uint16_t v;
+    std::memcpy(&v, data + 2 * i, 2);
+    // int16: the two's-complement bits plus 32768 are the offset code.
+    ++counts[type == ScalarType::Int16 ? static_cast<std::uint16_t>(v ^ 0x8000u) : v];
+  }
+}
 
 /// Where the bricks of one level go while a step is written.
 struct LevelTarget {
@@ -195,6 +210,7 @@ struct ZarrStoreWriter::Impl {
   }
 
   fs::path levelDir(const FieldInfo& f, int level) const { return partial.path() / f.name / store::levelName(level); }
+  fs::path countDir(const FieldInfo& f) const { return partial.path() / store::valueCountGroup / f.name; }
   fs::path rangeDir(const FieldInfo& f, int level) const {
     return partial.path() / store::brickRangeGroup / f.name / store::levelName(level);
   }
@@ -205,7 +221,13 @@ struct ZarrStoreWriter::Impl {
     const std::int64_t b = info.brickSize;
     writeGroup(root / store::brickRangeGroup);
     writeGroup(root / store::meshGroup);
+    writeGroup(root / store::valueCountGroup);
     for (const FieldInfo& f : info.fields) {
+      if (const std::int64_t codes = store::valueCodes(f.type); codes > 0) {
+        makeDirectory(countDir(f));
+        store::writeJsonFile(countDir(f) / ".zarray", store::zarrArrayJson({info.stepCount(), codes}, {1, codes}, "<i8",
+                                                                           0, Compressor::None, 0));
+      }
       writeGroup(root / f.name);
       store::writeJsonFile(root / f.name / ".zattrs", store::multiscalesAttributes(info, f.name, levelCount));
       writeGroup(root / store::brickRangeGroup / f.name);
@@ -249,6 +271,7 @@ struct ZarrStoreWriter::Impl {
         const std::byte* src = slab.data() + static_cast<std::size_t>((z * d[1] + by * b + y) * d[0] + bx * b) * bpv;
         std::memcpy(w.brick.data() + static_cast<std::size_t>((z * b + y) * b) * bpv, src, static_cast<std::size_t>(nx) * bpv);
         if (target.ranges) store::accumulateRange(f.type, src, static_cast<std::size_t>(nx), f.missingValue, range);
+        if (target.ranges && !w.counts.empty()) countCodes(f.type, src, static_cast<std::size_t>(nx), w.counts);
       }
     if (target.ranges) {
       w.range.merge(range);
@@ -358,6 +381,7 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
     const std::size_t encodedBytes = brickBytes + (s.options.checksums ? store::checksumBytes : 0);
     if (s.options.checksums) w.checked.resize(encodedBytes);
     if (s.options.compressor != Compressor::None) w.packed.resize(encodedBytes + store::bloscOverhead);
+    w.counts.assign(static_cast<std::size_t>(store::valueCodes(f.type)), 0);
   }
   std::vector<float> ranges(static_cast<std::size_t>(s.info.brickGrid().count()) * 2);
   const LevelTarget full{0, d, s.levelDir(f, 0), &ranges};
@@ -393,6 +417,13 @@ void ZarrStoreWriter::writeStep(std::size_t field, std::int64_t step, SlabReader
     store::writeFile(s.rangeDir(f, level) / store::chunkName(index, '.'), std::as_bytes(std::span(ranges)), "chunk");
   }
   for (const WorkerBuffers& w : workers) s.fieldRanges[field].merge(w.range);
+  if (store::valueCodes(f.type) > 0) {
+    std::vector<std::int64_t> values(static_cast<std::size_t>(store::valueCodes(f.type)), 0);
+    for (const WorkerBuffers& w : workers)
+      for (std::size_t c = 0; c < values.size(); ++c) values[c] += w.counts[c];
+    const std::int64_t at[] = {step, 0};
+    store::writeFile(s.countDir(f) / store::chunkName(at, '.'), std::as_bytes(std::span(values)), "chunk");
+  }
   s.voxelsWritten = done;
   s.written[s.slot(field, step)] = true;
 }

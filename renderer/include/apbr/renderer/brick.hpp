@@ -61,6 +61,11 @@ public:
   /// Which level of a pyramid this source presents: 0 for a dataset itself, l for the view of
   /// level l (level_of_detail.hpp's LevelSource).
   virtual int presentedLevel() const { return 0; }
+  /// How many level-0 voxels of `field` at `step` hold each stored code of an integer field
+  /// (code c is the value c, int16's c - 32768), missing values included, where the source keeps
+  /// them (a store's value_counts); empty where it does not. A histogram reads them instead of
+  /// every brick of the step.
+  virtual std::vector<std::int64_t> valueCounts(std::size_t /*field*/, std::int64_t /*step*/) const { return {}; }
 };
 
 } // namespace apbr::renderer

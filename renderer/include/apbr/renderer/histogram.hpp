@@ -20,8 +20,9 @@ struct FieldHistogram {
 
 inline constexpr int kMaxHistogramBins = 4096;
 
-/// Reads every brick of `field` at `step` (level 0) through `bricks` and counts its valid
-/// voxels. A source of one level keeps them in the cache (the renders that follow read the same
+/// Counts the valid voxels of `field` at `step` (level 0): from the source's value counts where
+/// it keeps them (an integer field of a store, zarr_store.hpp: no brick is read), else by reading
+/// every brick through `bricks`. A source of one level keeps them in the cache (the renders that follow read the same
 /// bricks); a multiscale source does not (BrickCache::getUncached): its zoomed-out views draw
 /// coarse levels, and a step's level 0 may be larger than the whole cache (the seed's 2.5 GB
 /// against 2 GiB), so keeping it would only evict what the renders use; a value v lands in bin

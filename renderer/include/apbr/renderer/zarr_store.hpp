@@ -10,6 +10,13 @@
 //   NAME.zarr/<field>/<l>/<t>.<z>.<y>.<x>  chunk files (absent chunk = error, never fill values)
 //   NAME.zarr/brick_range/<field>/<l>/   float32 array (t, bz, by, bx, 2): per-brick min, max of
 //                                        every level-0 voxel the brick of level l covers
+//   NAME.zarr/value_counts/<field>/      int64 array (t, codes), integer fields only: how many
+//                                        level-0 voxels of the step hold each stored value (256
+//                                        codes for uint8, 65536 for (u)int16, int16 offset by
+//                                        32768), missing values included; histograms of any
+//                                        binning come from it without reading a brick (a step
+//                                        of the seed's size is 2.5 GB of level 0). Stores
+//                                        without it (written before it, or float32) read bricks.
 //
 // Level l + 1 is the 2 x 2 x 2 box mean of level l (levelDims, levelGrid below), computed
 // from the level-0 voxels (sums and counts carried down the pyramid, so a coarse voxel is the
@@ -138,6 +145,9 @@ public:
   BrickRange levelBrickRange(std::size_t field, std::int64_t step, int level, const Index3& brick) const override {
     return brickRange(field, step, level, brick);
   }
+  /// The step's value_counts row, or empty for a field the store has none for. Throws
+  /// RequestError for a field or step outside the store, DataError for a damaged row.
+  std::vector<std::int64_t> valueCounts(std::size_t field, std::int64_t step) const override;
   /// The grid and brick layout of one level (levelGrid, levelBrickGrid above).
   GridGeometry levelGrid(int level) const;
   BrickGrid levelBrickGrid(int level) const;

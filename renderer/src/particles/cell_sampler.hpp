@@ -163,6 +163,15 @@ public:
     if (!(mean > 0.0f) || std::isinf(mean)) return;
     if (mean < kPtrsMinMean) {
       expNegMean_ = std::exp(-mean);
+      // The search's cumulative sums, term by term with its operations (so its floats).
+      float p = expNegMean_, cumulative = p;
+      cumulative_[0] = cumulative;
+      for (int k = 1; k < kTabledTerms; ++k) {
+        p *= mean / static_cast<float>(k);
+        cumulative += p;
+        cumulative_[k] = cumulative;
+      }
+      lastTerm_ = p;
       return;
     }
     slam_ = std::sqrt(mean);
@@ -188,18 +197,7 @@ public:
     if (!(mean > 0.0f)) return 0;
     // An infinite mean (the extinction overflowed float) has no finite draw: saturate, drawing nothing.
     if (std::isinf(mean)) return 0xFFFFFFFFu;
-    if (mean < kPtrsMinMean) {
-      const float u = rng.uniform();
-      float p = expNegMean_;
-      float cumulative = p;
-      int k = 0;
-      while (u >= cumulative && k < kInversionLimit) {
-        ++k;
-        p *= mean / static_cast<float>(k);
-        cumulative += p;
-      }
-      return static_cast<std::uint32_t>(k);
-    }
+    if (mean < kPtrsMinMean) return inversionCount(rng.uniform());
     for (int i = 0; i < kPtrsTries; ++i) {
       const float u = rng.uniform() - 0.5f;
       const float v = rng.uniform();
@@ -214,9 +212,50 @@ public:
     return saturatingCount(std::floor(mean + 0.5f));
   }
 
+  /// The inversion count of uniform u (a mean below kPtrsMinMean): the first k whose cumulative
+  /// probability passes u, at most kInversionLimit. The first kTabledTerms sums come from the
+  /// table, counted without a branch (they never decrease, so the count of those at or below u is
+  /// the search's k); past them the search goes on from the last term, so the count is
+  /// inversionCountBySearch's to the bit. The search alone waited on a division per step.
+  std::uint32_t inversionCount(float u) const {
+    if (u < cumulative_[kTabledTerms - 1]) {
+      std::uint32_t k = 0;
+      for (int j = 0; j < kTabledTerms - 1; ++j) k += cumulative_[j] <= u ? 1u : 0u;
+      return k;
+    }
+    float p = lastTerm_, cumulative = cumulative_[kTabledTerms - 1];
+    int k = kTabledTerms - 1;
+    while (u >= cumulative && k < kInversionLimit) {
+      ++k;
+      p *= mean_ / static_cast<float>(k);
+      cumulative += p;
+    }
+    return static_cast<std::uint32_t>(k);
+  }
+
+  /// The sequential search of the CDF, term by term (what inversionCount must equal; the GLSL twin's loop).
+  std::uint32_t inversionCountBySearch(float u) const {
+    float p = expNegMean_;
+    float cumulative = p;
+    int k = 0;
+    while (u >= cumulative && k < kInversionLimit) {
+      ++k;
+      p *= mean_ / static_cast<float>(k);
+      cumulative += p;
+    }
+    return static_cast<std::uint32_t>(k);
+  }
+
 private:
+  /// Cumulative sums kept per sampler: 8 cover all but about 1e-4 of the draws at mean 1, and
+  /// cost 8 divisions per distinct majorant of a brick.
+  static constexpr int kTabledTerms = 8;
+  static_assert(kTabledTerms <= kInversionLimit);
+
   float mean_;
   float expNegMean_ = 0.0f;
+  float cumulative_[kTabledTerms] = {};
+  float lastTerm_ = 0.0f;
   float slam_ = 0.0f, loglam_ = 0.0f, b_ = 0.0f, a_ = 0.0f, invAlpha_ = 0.0f, vr_ = 0.0f, logInvAlpha_ = 0.0f;
 };
 
@@ -344,6 +383,18 @@ public:
       if (threshold >= high_[bin]) return false;
     }
     return keepCandidate(uKeep, s, m, *tf_);
+  }
+
+  /// keep()'s answer for an all-valid sample (weight 1) without a branch: 1 kept, 0 not, 2 not
+  /// decided by the bounds (a value outside the bins, an overflowed majorant, or the threshold
+  /// between a bin's bounds: rare), where keepCandidate must decide.
+  std::uint32_t boundsAnswer(float uKeep, float value, const CellMajorant& m) const {
+    const bool binned = !m.overflow & (value >= lo_) & (value <= hi_);
+    const float threshold = uKeep * m.sigmaMax;
+    const double at = (double(value) - lo_) * invWidth_;
+    const auto bin = static_cast<std::size_t>(std::clamp(at, 0.0, static_cast<double>(low_.size() - 1)));
+    const std::uint32_t below = threshold < low_[bin], atOrAbove = threshold >= high_[bin];
+    return binned ? below + 2u * ((below | atOrAbove) ^ 1u) : 2u;
   }
 
 private:

@@ -203,6 +203,7 @@ struct WorkerScratch {
   std::vector<CellDraw> cellDraws;
   std::vector<std::uint32_t> candidateKeys, candidateCounters;
   std::vector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
+  std::vector<std::uint8_t> candidateAnswers; // ExtinctionBounds::boundsAnswer, 0 outside the box
   std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
@@ -314,10 +315,10 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// over batches of cells: each cell's count from its stream (scalar), its candidates' uniforms
 /// from the same stream (SIMD lanes, candidateUniforms), their samples (SIMD gathers,
 /// interpolateAt's all-valid branch operation for operation), then the thinning and the per-cell
-/// cap in draw order. Same particles, same counts.
-template <typename Emit>
+/// cap in draw order. Same particles, same counts; the kept ones are appended to points (index
+/// space, 3 floats each) and values.
 void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
-                   WorkerScratch& scratch, Part& part, Emit&& emit) {
+                   WorkerScratch& scratch, Part& part, std::vector<float>& points, std::vector<float>& values) {
   std::size_t k = 0;
   while (k < busy) {
     // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
@@ -354,29 +355,58 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     candidateUniforms(scratch.candidateKeys.data(), scratch.candidateCounters.data(), scratch.candidateCorners.data(),
                       candidates, scratch.candidatePoints.data(), scratch.candidateKeep.data());
     cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+    // The thinning and the per-cell cap in draw order, in two passes: the bounds' answers
+    // (branch-free), then the cap and the writes. Every candidate is written at the end of the
+    // set's points and values and only the kept ones advance it: the tests' answers were
+    // branches, mispredicted about as often as taken.
+    scratch.candidateAnswers.resize(candidates);
+    c = 0;
+    for (std::size_t b = first; b < k; ++b) {
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
+      const std::uint32_t examined = scratch.cellDraws[b - first].examined;
+      for (std::uint32_t j = 0; j < examined; ++j, ++c) {
+        const float* p = &scratch.candidatePoints[3 * c];
+        const std::uint32_t inside = !(p[0] > plan.boxHigh.x) & !(p[1] > plan.boxHigh.y) & !(p[2] > plan.boxHigh.z);
+        scratch.candidateAnswers[c] =
+            static_cast<std::uint8_t>(inside * bounds.boundsAnswer(scratch.candidateKeep[c], scratch.candidateValues[c], m));
+      }
+    }
+    const std::size_t before = values.size();
+    values.resize(before + candidates);
+    points.resize(3 * (before + candidates));
+    float* outValue = values.data() + before;
+    float* outPoint = points.data() + 3 * before;
+    std::size_t kept = 0;
     c = 0;
     for (std::size_t b = first; b < k; ++b) {
       const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
       const CellDraw& draw = scratch.cellDraws[b - first];
-      CellCounts counts;
-      counts.capped = draw.overCandidates;
+      std::uint32_t cellKept = 0, examined = draw.examined;
+      bool capped = draw.overCandidates;
       for (std::uint32_t j = 0; j < draw.examined; ++j) {
-        counts.candidates = j + 1;
         const float value = scratch.candidateValues[c + j];
         const float* p = &scratch.candidatePoints[3 * (c + j)];
-        if (outsideBox(glm::vec3(p[0], p[1], p[2]), plan)) continue;
-        if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
-        if (counts.kept == plan.maxPerCell) {
-          counts.capped = true;
+        std::uint32_t keep = scratch.candidateAnswers[c + j];
+        if (keep == 2u) [[unlikely]]
+          keep = keepCandidate(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m, *brick.layer->tf) ? 1u : 0u;
+        if (keep != 0u && cellKept == plan.maxPerCell) [[unlikely]] {
+          capped = true;
+          examined = j + 1;
           break;
         }
-        ++counts.kept;
-        emit(glm::vec3(p[0], p[1], p[2]), value);
+        outValue[kept] = value;
+        outPoint[3 * kept] = p[0];
+        outPoint[3 * kept + 1] = p[1];
+        outPoint[3 * kept + 2] = p[2];
+        kept += keep;
+        cellKept += keep;
       }
       c += draw.examined;
-      part.candidates += counts.candidates;
-      part.cappedCells += counts.capped ? 1 : 0;
+      part.candidates += examined;
+      part.cappedCells += capped ? 1 : 0;
     }
+    values.resize(before + kept);
+    points.resize(3 * (before + kept));
   }
 }
 
@@ -396,7 +426,7 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
                                                blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data());
   for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
   if (!brick.anyMissing) {
-    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, emit);
+    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, points, values);
     return;
   }
   for (std::size_t k = 0; k < busy; ++k) {

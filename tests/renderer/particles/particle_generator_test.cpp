@@ -325,6 +325,33 @@ TEST(PoissonSampler, SmallCountsHaveThePoissonProbabilities) {
   }
 }
 
+TEST(PoissonSampler, TabledInversionCountIsTheSearchsCountForEveryUniform) {
+  // The table of cumulative sums must give the sequential search's k to the bit: at every
+  // uniform of a fine grid and at each tabled sum and its neighbours (where a search step flips),
+  // for means whose counts stay in the table and those (up to kPtrsMinMean) that pass it.
+  for (float mean : {1e-6f, 0.05f, 0.48f, 1.0f, 2.5f, 4.0f, 7.3f, 9.99f}) {
+    const particles::PoissonSampler sampler(mean);
+    std::vector<float> uniforms;
+    for (std::uint32_t i = 0; i < (1u << 24); i += 97) uniforms.push_back(static_cast<float>(i) * 0x1.0p-24f);
+    float p = std::exp(-mean), cumulative = p;
+    for (int k = 1; k < 40; ++k) {
+      for (float u : {cumulative, std::nextafter(cumulative, 0.0f), std::nextafter(cumulative, 1.0f)}) {
+        if (u < 1.0f) uniforms.push_back(u);
+      }
+      p *= mean / static_cast<float>(k);
+      cumulative += p;
+    }
+    std::uint32_t largest = 0;
+    for (float u : uniforms) {
+      ASSERT_EQ(sampler.inversionCount(u), sampler.inversionCountBySearch(u)) << "mean " << mean << " u " << u;
+      largest = std::max(largest, sampler.inversionCount(u));
+    }
+    if (mean > 2.0f) {
+      EXPECT_GT(largest, 8u) << "the search past the table was not reached at mean " << mean;
+    }
+  }
+}
+
 TEST(ParticleGenerator, BadSettingsAreRequestErrors) {
   Scene scene(gridInfo({4, 4, 4}, 4), {constantLayer(0.5)});
   fill(scene.dataset, [](auto, auto, auto) { return 0.5; });

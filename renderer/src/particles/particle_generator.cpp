@@ -26,6 +26,7 @@
 
 #ifdef __linux__
 #include <sys/mman.h>
+#include <unistd.h>
 #endif
 
 namespace apbr::renderer {
@@ -64,6 +65,23 @@ void adviseHugePages(void* data, std::size_t bytes) {
 #endif
 }
 
+/// Faults in the pages under [data, data + bytes) in one call (MADV_POPULATE_WRITE, Linux 5.14):
+/// a buffer about to be written whole. On this kind of VM each page fault costs about 4 us
+/// besides the zeroing, so a 20 MB set's head and tail (4 KiB pages outside the huge ones)
+/// cost more in traps than in writes. Only a hint: where the kernel refuses, the writes fault.
+void populatePages(void* data, std::size_t bytes) {
+#if defined(__linux__) && defined(MADV_POPULATE_WRITE)
+  if (bytes == 0) return;
+  const auto page = static_cast<std::uintptr_t>(sysconf(_SC_PAGESIZE));
+  const auto begin = reinterpret_cast<std::uintptr_t>(data) & ~(page - 1);
+  const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes + page - 1) & ~(page - 1);
+  (void)madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
+
 /// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
 /// the passes over a batch in L2.
 constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
@@ -76,9 +94,9 @@ constexpr std::size_t kCellBlock = 2048;
 /// data has at most 32 K ranges, and most bricks far fewer.
 constexpr std::size_t kMajorantMemo = 4096;
 
-/// Where one worker keeps one set's particles until the set is joined: blocks that double from
-/// 256 KiB to 32 MiB (a part larger than a block gets its own), those of 4 MiB and more advised
-/// to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
+/// Where one worker keeps one set's particles until the set is joined: a first block of 256 KiB,
+/// then blocks that double from 2 MiB to 32 MiB (a part larger than a block gets its own), those
+/// of 2 MiB and more advised to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
 /// was a vector of its own; and with a set's parts in blocks of their own, joining the set frees
 /// them, so the peak stays one copy of the sets and a part.
 class ParticleArena {
@@ -86,14 +104,15 @@ public:
   Particle* take(std::size_t count) {
     if (count == 0) return nullptr;
     if (blocks_.empty() || used_ + count > capacity_) {
-      capacity_ = std::max(count, std::min(2 * capacity_, kLargest));
-      capacity_ = std::max(capacity_, kSmallest);
+      // The first block small (a set of a small scene stays small), every later one a huge page
+      // or more: a worker's part of a large set then faults in 2 MiB at a time.
+      capacity_ = blocks_.empty() ? std::max(count, kSmallest) : std::max(count, std::clamp(2 * capacity_, kHuge, kLargest));
       const std::size_t bytes = capacity_ * sizeof(Particle);
       constexpr std::size_t kAlign = std::size_t{2} << 20;
       void* block = std::aligned_alloc(kAlign, (bytes + kAlign - 1) / kAlign * kAlign);
       if (!block) throw std::bad_alloc();
       blocks_.emplace_back(static_cast<Particle*>(block));
-      if (bytes >= (std::size_t{4} << 20)) adviseHugePages(block, bytes);
+      if (bytes >= (std::size_t{2} << 20)) adviseHugePages(block, bytes);
       used_ = 0;
     }
     Particle* at = blocks_.back().get() + used_;
@@ -107,6 +126,7 @@ public:
 
 private:
   static constexpr std::size_t kSmallest = (std::size_t{256} << 10) / sizeof(Particle);
+  static constexpr std::size_t kHuge = (std::size_t{2} << 20) / sizeof(Particle);
   static constexpr std::size_t kLargest = (std::size_t{32} << 20) / sizeof(Particle);
   struct Free {
     void operator()(Particle* p) const { std::free(p); }
@@ -542,6 +562,7 @@ void joinSet(const GenerationPlan& plan, std::vector<Unit>& units, std::size_t t
   set.capReached = total > plan.maxParticles;
   set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
   adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
+  populatePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
   set.layerBegin.assign(plan.layers.size() + 1, 0);
   std::size_t u = 0;
   for (std::size_t l = 0; l < plan.layers.size(); ++l) {

@@ -48,10 +48,32 @@ HWY_INLINE Axis stencil(VF p, float last, std::int64_t origin) {
 
 HWY_INLINE VF lerp(VF a, VF b, VF f) { return hn::Add(a, hn::Mul(f, hn::Sub(b, a))); }
 
+/// The corners (row + lo, row + hi) of every lane. On AVX2 and AVX-512 as one 64-bit gather of
+/// the adjacent pair (row + lo, row + lo + 1) per half of the lanes: half the loads of two 32-bit
+/// gathers, which were most of the six interpolations of a normal. Where hi is lo (the point
+/// clamped to the grid's last voxel) the second corner is the first, as the scalar code reads it;
+/// the pair's second float is then read but not used (NormalBatch: one float of room past the
+/// brick).
+HWY_INLINE void gatherCorners(const float* v, VI row, const Axis& ax, VF& first, VF& second) {
+  const DF df;
+#if HWY_TARGET == HWY_AVX3 || HWY_TARGET == HWY_AVX2
+  const hn::Repartition<std::int64_t, DF> d64;
+  const hn::Half<DI> dh;
+  const VI bytes = hn::ShiftLeft<2>(hn::Add(row, ax.lo));
+  const auto* base = reinterpret_cast<const std::int64_t*>(v);
+  const VF lower = hn::BitCast(df, hn::GatherOffset(d64, base, hn::PromoteTo(d64, hn::LowerHalf(dh, bytes))));
+  const VF upper = hn::BitCast(df, hn::GatherOffset(d64, base, hn::PromoteTo(d64, hn::UpperHalf(dh, bytes))));
+  first = hn::ConcatEven(df, upper, lower);
+  second = hn::IfThenElse(hn::RebindMask(df, hn::Eq(ax.hi, ax.lo)), first, hn::ConcatOdd(df, upper, lower));
+#else
+  first = hn::GatherIndex(df, v, hn::Add(row, ax.lo));
+  second = hn::GatherIndex(df, v, hn::Add(row, ax.hi));
+#endif
+}
+
 /// interpolateAt's all-valid branch: trilinear in the order of the scalar code, clamped to the
 /// corners' range.
 HWY_INLINE VF interpolate(const NormalBatch& b, VF x, VF y, VF z) {
-  const DF df;
   const DI di;
   const Axis ax = stencil(x, static_cast<float>(b.dims[0] - 1), b.origin[0]);
   const Axis ay = stencil(y, static_cast<float>(b.dims[1] - 1), b.origin[1]);
@@ -59,11 +81,11 @@ HWY_INLINE VF interpolate(const NormalBatch& b, VF x, VF y, VF z) {
   const VI edge = hn::Set(di, static_cast<std::int32_t>(b.edge));
   auto row = [&](VI yi, VI zi) { return hn::Mul(hn::Add(hn::Mul(zi, edge), yi), edge); };
   const VI r00 = row(ay.lo, az.lo), r10 = row(ay.hi, az.lo), r01 = row(ay.lo, az.hi), r11 = row(ay.hi, az.hi);
-  const float* v = b.voxels;
-  const VF v0 = hn::GatherIndex(df, v, hn::Add(r00, ax.lo)), v1 = hn::GatherIndex(df, v, hn::Add(r00, ax.hi));
-  const VF v2 = hn::GatherIndex(df, v, hn::Add(r10, ax.lo)), v3 = hn::GatherIndex(df, v, hn::Add(r10, ax.hi));
-  const VF v4 = hn::GatherIndex(df, v, hn::Add(r01, ax.lo)), v5 = hn::GatherIndex(df, v, hn::Add(r01, ax.hi));
-  const VF v6 = hn::GatherIndex(df, v, hn::Add(r11, ax.lo)), v7 = hn::GatherIndex(df, v, hn::Add(r11, ax.hi));
+  VF v0, v1, v2, v3, v4, v5, v6, v7;
+  gatherCorners(b.voxels, r00, ax, v0, v1);
+  gatherCorners(b.voxels, r10, ax, v2, v3);
+  gatherCorners(b.voxels, r01, ax, v4, v5);
+  gatherCorners(b.voxels, r11, ax, v6, v7);
   const VF lo = hn::Min(hn::Min(hn::Min(v0, v1), hn::Min(v2, v3)), hn::Min(hn::Min(v4, v5), hn::Min(v6, v7)));
   const VF hi = hn::Max(hn::Max(hn::Max(v0, v1), hn::Max(v2, v3)), hn::Max(hn::Max(v4, v5), hn::Max(v6, v7)));
   const VF c00 = lerp(v0, v1, ax.fraction), c10 = lerp(v2, v3, ax.fraction);

@@ -10,7 +10,7 @@
 namespace apbr::renderer::particles {
 
 struct NormalBatch {
-  const float* voxels = nullptr; // the padded brick, no NaN in it
+  const float* voxels = nullptr; // the padded brick, no NaN in it, and one float of room past its end
   std::int64_t origin[3] = {0, 0, 0};
   std::int64_t edge = 0;
   std::int64_t dims[3] = {1, 1, 1};

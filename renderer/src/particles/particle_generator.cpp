@@ -543,7 +543,7 @@ std::size_t generateUnits(const SetsJob& job, std::vector<Unit>& units, std::vec
     WorkerScratch scratch;
     scratch.memo.resize(kMajorantMemo);
     scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
-    scratch.padded.resize(job.plan.paddedVoxels());
+    scratch.padded.resize(job.plan.paddedVoxels() + 1); // NormalBatch: one float of room past the brick
     while (!failed && !allFull()) {
       const std::size_t u = next++;
       if (u >= units.size()) break;

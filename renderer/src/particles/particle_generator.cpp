@@ -23,6 +23,8 @@
 #include <memory>
 #include <cstdlib>
 #include <thread>
+#include <type_traits>
+#include <utility>
 
 #ifdef __linux__
 #include <sys/mman.h>
@@ -81,6 +83,23 @@ void populatePages(void* data, std::size_t bytes) {
   (void)bytes;
 #endif
 }
+
+/// An allocator whose resize leaves new elements of a trivial type uninitialised: the scratch of
+/// a batch of candidates and of a brick's kept particles is sized before it is written whole,
+/// and std::vector's zeroing of it on every resize took about 3% of a generation.
+template <typename T> struct UninitialisedAllocator : std::allocator<T> {
+  template <typename U> struct rebind {
+    using other = UninitialisedAllocator<U>;
+  };
+  UninitialisedAllocator() = default;
+  template <typename U> UninitialisedAllocator(const UninitialisedAllocator<U>&) noexcept {}
+  template <typename U> void construct(U* p) noexcept { ::new (static_cast<void*>(p)) U; }
+  template <typename U, typename... Args> void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+};
+template <typename T> using ScratchVector = std::vector<T, UninitialisedAllocator<T>>;
+static_assert(std::is_trivial_v<float> && std::is_trivial_v<std::uint32_t>);
 
 /// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
 /// the passes over a batch in L2.
@@ -221,10 +240,10 @@ struct WorkerScratch {
   // One batch of drawBusyCells: its cells' count draws, its candidates' streams (key, counter,
   // cell corner), points, thinning uniforms and samples.
   std::vector<CellDraw> cellDraws;
-  std::vector<std::uint32_t> candidateKeys, candidateCounters;
-  std::vector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
-  std::vector<std::uint8_t> candidateAnswers; // ExtinctionBounds::boundsAnswer, 0 outside the box
-  std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+  ScratchVector<std::uint32_t> candidateKeys, candidateCounters;
+  ScratchVector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
+  ScratchVector<std::uint8_t> candidateAnswers; // ExtinctionBounds::boundsAnswer, 0 outside the box
+  std::vector<ScratchVector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
 };
@@ -338,7 +357,7 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// cap in draw order. Same particles, same counts; the kept ones are appended to points (index
 /// space, 3 floats each) and values.
 void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
-                   WorkerScratch& scratch, Part& part, std::vector<float>& points, std::vector<float>& values) {
+                   WorkerScratch& scratch, Part& part, ScratchVector<float>& points, ScratchVector<float>& values) {
   std::size_t k = 0;
   while (k < busy) {
     // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
@@ -435,8 +454,8 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
 /// the scalar draws, from the same stream. The kept particles go to the set's points and values.
 void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t block,
                   std::size_t blockCells, std::size_t s, WorkerScratch& scratch, Part& part) {
-  std::vector<float>& points = scratch.setPoints[s];
-  std::vector<float>& values = scratch.setValues[s];
+  ScratchVector<float>& points = scratch.setPoints[s];
+  ScratchVector<float>& values = scratch.setValues[s];
   auto emit = [&](const glm::vec3& p, float value) {
     points.insert(points.end(), {p.x, p.y, p.z});
     values.push_back(value);
@@ -465,8 +484,8 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
 /// their world positions (in one SIMD kernel where no voxel is missing).
 void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, WorkerScratch& scratch, Part& part) {
   const GenerationPlan& plan = job.plan;
-  const std::vector<float>& points = scratch.setPoints[s];
-  const std::vector<float>& values = scratch.setValues[s];
+  const ScratchVector<float>& points = scratch.setPoints[s];
+  const ScratchVector<float>& values = scratch.setValues[s];
   const std::size_t kept = values.size();
   Particle* out = (*scratch.arenas)[s].take(kept);
   part.particles = out;

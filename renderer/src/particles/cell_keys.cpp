@@ -32,7 +32,8 @@ HWY_INLINE VU pcg(VU v) {
 }
 
 std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
-                                    std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys) {
+                                    std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,
+                                    float* firstUniforms) {
   const DF df;
   const DU du;
   const DI di;
@@ -48,12 +49,15 @@ std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* ze
     const auto needed = hn::RebindMask(du, hn::Not(hn::Lt(u, hn::LoadU(df, zeroBelow + i))));
     if (hn::AllFalse(du, needed)) continue;
     hn::CompressStore(key, needed, du, keys + written);
+    hn::CompressStore(u, hn::RebindMask(df, needed), df, firstUniforms + written);
     written += hn::CompressStore(hn::Add(hn::Set(du, static_cast<std::uint32_t>(i)), laneIndex), needed, du, busy + written);
   }
   for (; i < count; ++i) {
     const std::uint32_t key = pcgHash(seed ^ pcgHash(ensemble ^ prefix[i]));
     RandomStream rng(key);
-    if (rng.uniform() < zeroBelow[i]) continue;
+    const float u = rng.uniform();
+    if (u < zeroBelow[i]) continue;
+    firstUniforms[written] = u;
     keys[written] = key;
     busy[written++] = static_cast<std::uint32_t>(i);
   }
@@ -103,8 +107,9 @@ HWY_EXPORT(CellKeyLanesImpl);
 HWY_EXPORT(CandidateUniformsImpl);
 
 std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
-                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys) {
-  return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys);
+                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,
+                                float* firstUniforms) {
+  return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys, firstUniforms);
 }
 std::size_t cellKeyLanes() { return HWY_DYNAMIC_DISPATCH(CellKeyLanesImpl)(); }
 void candidateUniforms(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,

@@ -11,10 +11,12 @@ namespace apbr::renderer::particles {
 /// cellKey (generation_plan.hpp) with its set-independent half prefix[i] = pcgHash(b ^ pcgHash(a))
 /// found once per brick, and the stream's first uniform u (RandomStream's value 0). A cell needs
 /// its scalar draws unless u < zeroBelow[i] (the inversion sampler's exp(-mean): a count of zero;
-/// a cell with zeroBelow <= 0 always needs them). Writes those cells' positions to `busy` and
-/// their keys to `keys` (each with room for count + cellKeyLanes() entries); returns how many.
+/// a cell with zeroBelow <= 0 always needs them). Writes those cells' positions to `busy`, their
+/// keys to `keys` and their u to `firstUniforms` (each with room for count + cellKeyLanes()
+/// entries); returns how many.
 std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
-                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys);
+                                std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,
+                                float* firstUniforms);
 
 /// Cells per SIMD step of cellsWithCandidates.
 std::size_t cellKeyLanes();

@@ -190,6 +190,9 @@ public:
     return mean_ < kPtrsMinMean ? expNegMean_ : -1.0f;
   }
 
+  /// Whether draw() takes the inversion count of its first uniform (a finite mean in (0, kPtrsMinMean)).
+  bool inverts() const { return mean_ > 0.0f && mean_ < kPtrsMinMean; }
+
   /// Stream: RandomStream or anything that yields the same uniforms (CounterTabledStream).
   template <typename Stream>
   std::uint32_t draw(Stream& rng) const {

@@ -237,6 +237,7 @@ struct WorkerScratch {
   std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
   std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
   std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
+  std::vector<float> firstUniforms;      // and their streams' first uniforms
   // One batch of drawBusyCells: its cells' count draws, its candidates' streams (key, counter,
   // cell corner), points, thinning uniforms and samples.
   std::vector<CellDraw> cellDraws;
@@ -365,10 +366,18 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     const std::size_t first = k;
     std::size_t candidates = 0;
     for (; k < busy && (k == first || candidates < kCandidateBatch); ++k) {
-      CounterTabledStream rng(scratch.keys[k]);
-      const std::uint32_t n = cellMajorant(scratch, scratch.busy[k]).count.draw(rng);
+      // An inversion count is its first uniform's, which cellsWithCandidates drew already.
+      const PoissonSampler& sampler = cellMajorant(scratch, scratch.busy[k]).count;
+      std::uint32_t n = 0, firstCounter = 1;
+      if (sampler.inverts()) {
+        n = sampler.inversionCount(scratch.firstUniforms[k]);
+      } else {
+        CounterTabledStream rng(scratch.keys[k]);
+        n = sampler.draw(rng);
+        firstCounter = rng.counter();
+      }
       const std::uint32_t examined = std::min(n, plan.maxCandidates);
-      scratch.cellDraws.push_back({examined, rng.counter(), n > plan.maxCandidates});
+      scratch.cellDraws.push_back({examined, firstCounter, n > plan.maxCandidates});
       candidates += examined;
     }
     scratch.candidateKeys.resize(candidates);
@@ -462,7 +471,8 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
   };
   const std::uint32_t e = job.firstEnsemble + static_cast<std::uint32_t>(s);
   const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
-                                               blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data());
+                                               blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data(),
+                                               scratch.firstUniforms.data());
   for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
   if (!brick.anyMissing) {
     drawBusyCells(job.plan, brick, bounds, busy, scratch, part, points, values);
@@ -529,6 +539,7 @@ void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
   const std::size_t room = std::min(cells, kCellBlock) + cellKeyLanes();
   scratch.busy.resize(room);
   scratch.keys.resize(room);
+  scratch.firstUniforms.resize(room);
   scratch.setPoints.resize(job.sets);
   scratch.setValues.resize(job.sets);
   for (std::size_t s = 0; s < job.sets; ++s) {

@@ -10,6 +10,8 @@
 
 #include "core/random.hpp"
 
+#include <algorithm>
+
 #include <hwy/foreach_target.h> // must come before highway.h
 #include <hwy/highway.h>
 
@@ -97,6 +99,85 @@ void CandidateUniformsImpl(const std::uint32_t* keys, const std::uint32_t* count
 
 std::size_t CellKeyLanesImpl() { return hn::Lanes(DU()); }
 
+void ThinningAnswersImpl(const ThinningBins& bins, const float* points, const float* keep, const float* values,
+                         const float* sigmaMax, std::size_t count, std::uint8_t* answers) {
+  const DF df;
+  const DI di;
+  const hn::Rebind<std::uint8_t, DI> d8;
+  const std::size_t lanes = hn::Lanes(df);
+  const auto lo = hn::Set(df, bins.lo), hi = hn::Set(df, bins.hi), invWidth = hn::Set(df, bins.invWidth);
+  const auto lastBin = hn::Set(df, static_cast<float>(bins.count - 1));
+  const auto bx = hn::Set(df, bins.boxHigh[0]), by = hn::Set(df, bins.boxHigh[1]), bz = hn::Set(df, bins.boxHigh[2]);
+  const auto one = hn::Set(di, 1), two = hn::Set(di, 2);
+  std::size_t i = 0;
+  for (; i + lanes <= count; i += lanes) {
+    hn::Vec<DF> x, y, z;
+    hn::LoadInterleaved3(df, points + 3 * i, x, y, z);
+    const auto inside = hn::Not(hn::Or(hn::Or(hn::Gt(x, bx), hn::Gt(y, by)), hn::Gt(z, bz)));
+    const auto value = hn::LoadU(df, values + i);
+    const auto binned = hn::And(hn::Ge(value, lo), hn::Le(value, hi));
+    // Lanes outside the bins take bin 0 (their answer is 2 whatever it holds).
+    const auto at = hn::IfThenElseZero(binned, hn::Mul(hn::Sub(value, lo), invWidth));
+    const auto bin = hn::ConvertTo(di, hn::Min(hn::Max(at, hn::Zero(df)), lastBin));
+    const auto threshold = hn::Mul(hn::LoadU(df, keep + i), hn::LoadU(df, sigmaMax + i));
+    const auto below = hn::RebindMask(di, hn::Lt(threshold, hn::GatherIndex(df, bins.low, bin)));
+    const auto atOrAbove = hn::RebindMask(di, hn::Ge(threshold, hn::GatherIndex(df, bins.high, bin)));
+    const auto decided = hn::IfThenElse(below, one, hn::IfThenElse(atOrAbove, hn::Zero(di), two));
+    const auto answer = hn::IfThenElseZero(hn::RebindMask(di, inside), hn::IfThenElse(hn::RebindMask(di, binned), decided, two));
+    hn::StoreU(hn::DemoteTo(d8, answer), d8, answers + i);
+  }
+  for (; i < count; ++i) {
+    const float* p = points + 3 * i;
+    if (p[0] > bins.boxHigh[0] || p[1] > bins.boxHigh[1] || p[2] > bins.boxHigh[2]) {
+      answers[i] = 0;
+      continue;
+    }
+    const float value = values[i];
+    if (!(value >= bins.lo && value <= bins.hi)) {
+      answers[i] = 2;
+      continue;
+    }
+    const float at = std::min(std::max((value - bins.lo) * bins.invWidth, 0.0f), static_cast<float>(bins.count - 1));
+    const auto bin = static_cast<std::size_t>(at);
+    const float threshold = keep[i] * sigmaMax[i];
+    answers[i] = threshold < bins.low[bin] ? 1 : threshold >= bins.high[bin] ? 0 : 2;
+  }
+}
+
+std::size_t CompactKeptImpl(const std::uint8_t* answers, const float* points, const float* values, std::size_t count,
+                            float* outPoints, float* outValues) {
+  const DF df;
+  const DU du;
+  const hn::Rebind<std::uint8_t, DU> d8;
+  const std::size_t lanes = hn::Lanes(df);
+  HWY_ALIGN float x[hn::MaxLanes(df)], y[hn::MaxLanes(df)], z[hn::MaxLanes(df)];
+  std::size_t written = 0, i = 0;
+  for (; i + lanes <= count; i += lanes) {
+    const auto kept = hn::RebindMask(df, hn::Eq(hn::PromoteTo(du, hn::LoadU(d8, answers + i)), hn::Set(du, 1u)));
+    if (hn::AllFalse(df, kept)) continue;
+    const std::size_t n = hn::CompressBlendedStore(hn::LoadU(df, values + i), kept, df, outValues + written);
+    hn::Vec<DF> px, py, pz;
+    hn::LoadInterleaved3(df, points + 3 * i, px, py, pz);
+    hn::CompressStore(px, kept, df, x);
+    hn::CompressStore(py, kept, df, y);
+    hn::CompressStore(pz, kept, df, z);
+    float* out = outPoints + 3 * written;
+    for (std::size_t k = 0; k < n; ++k) {
+      out[3 * k] = x[k];
+      out[3 * k + 1] = y[k];
+      out[3 * k + 2] = z[k];
+    }
+    written += n;
+  }
+  for (; i < count; ++i) {
+    if (answers[i] != 1) continue;
+    outValues[written] = values[i];
+    for (int a = 0; a < 3; ++a) outPoints[3 * written + static_cast<std::size_t>(a)] = points[3 * i + static_cast<std::size_t>(a)];
+    ++written;
+  }
+  return written;
+}
+
 } // namespace apbr::renderer::particles::HWY_NAMESPACE
 HWY_AFTER_NAMESPACE();
 
@@ -105,6 +186,17 @@ namespace apbr::renderer::particles {
 HWY_EXPORT(CellsWithCandidatesImpl);
 HWY_EXPORT(CellKeyLanesImpl);
 HWY_EXPORT(CandidateUniformsImpl);
+HWY_EXPORT(ThinningAnswersImpl);
+HWY_EXPORT(CompactKeptImpl);
+
+void thinningAnswers(const ThinningBins& bins, const float* points, const float* keep, const float* values,
+                     const float* sigmaMax, std::size_t count, std::uint8_t* answers) {
+  HWY_DYNAMIC_DISPATCH(ThinningAnswersImpl)(bins, points, keep, values, sigmaMax, count, answers);
+}
+std::size_t compactKept(const std::uint8_t* answers, const float* points, const float* values, std::size_t count,
+                        float* outPoints, float* outValues) {
+  return HWY_DYNAMIC_DISPATCH(CompactKeptImpl)(answers, points, values, count, outPoints, outValues);
+}
 
 std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
                                 std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,

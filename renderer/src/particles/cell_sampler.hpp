@@ -388,17 +388,13 @@ public:
     return keepCandidate(uKeep, s, m, *tf_);
   }
 
-  /// keep()'s answer for an all-valid sample (weight 1) without a branch: 1 kept, 0 not, 2 not
-  /// decided by the bounds (a value outside the bins, an overflowed majorant, or the threshold
-  /// between a bin's bounds: rare), where keepCandidate must decide.
-  std::uint32_t boundsAnswer(float uKeep, float value, const CellMajorant& m) const {
-    const bool binned = !m.overflow & (value >= lo_) & (value <= hi_);
-    const float threshold = uKeep * m.sigmaMax;
-    const double at = (double(value) - lo_) * invWidth_;
-    const auto bin = static_cast<std::size_t>(std::clamp(at, 0.0, static_cast<double>(low_.size() - 1)));
-    const std::uint32_t below = threshold < low_[bin], atOrAbove = threshold >= high_[bin];
-    return binned ? below + 2u * ((below | atOrAbove) ^ 1u) : 2u;
-  }
+  /// The bins for the SIMD thinning (cell_keys.hpp's ThinningBins).
+  const float* lowBounds() const { return low_.data(); }
+  const float* highBounds() const { return high_.data(); }
+  int bins() const { return static_cast<int>(low_.size()); }
+  double lo() const { return lo_; }
+  double hi() const { return hi_; }
+  double invWidth() const { return invWidth_; }
 
 private:
   const TransferFunction* tf_;

@@ -243,7 +243,9 @@ struct WorkerScratch {
   std::vector<CellDraw> cellDraws;
   ScratchVector<std::uint32_t> candidateKeys, candidateCounters;
   ScratchVector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
-  ScratchVector<std::uint8_t> candidateAnswers; // ExtinctionBounds::boundsAnswer, 0 outside the box
+  ScratchVector<float> candidateMajorants;      // their cells' sigmaMax (NaN where it overflowed)
+  ScratchVector<std::uint32_t> candidateCells;  // their cells' places in the batch
+  ScratchVector<std::uint8_t> candidateAnswers; // thinningAnswers, then keepCandidate's where it was 2
   std::vector<ScratchVector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
@@ -359,6 +361,14 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// space, 3 floats each) and values.
 void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
                    WorkerScratch& scratch, Part& part, ScratchVector<float>& points, ScratchVector<float>& values) {
+  ThinningBins thinning;
+  thinning.low = bounds.lowBounds();
+  thinning.high = bounds.highBounds();
+  thinning.count = bounds.bins();
+  thinning.lo = static_cast<float>(bounds.lo()); // the brick's float value range: exact
+  thinning.hi = static_cast<float>(bounds.hi());
+  thinning.invWidth = static_cast<float>(bounds.invWidth());
+  for (int a = 0; a < 3; ++a) thinning.boxHigh[a] = plan.boxHigh[a];
   std::size_t k = 0;
   while (k < busy) {
     // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
@@ -386,13 +396,20 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     scratch.candidatePoints.resize(3 * candidates);
     scratch.candidateKeep.resize(candidates);
     scratch.candidateValues.resize(candidates);
+    scratch.candidateMajorants.resize(candidates);
+    scratch.candidateCells.resize(candidates);
+    scratch.candidateAnswers.resize(candidates);
     std::size_t c = 0;
     for (std::size_t b = first; b < k; ++b) {
       const CellDraw& draw = scratch.cellDraws[b - first];
       const std::uint32_t key = scratch.keys[b];
       const glm::vec3 corner = scratch.corners[scratch.busy[b]];
       // Per candidate four uniforms: x, y, z of the position, then the thinning test's.
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
+      const float sigmaMax = m.overflow ? std::numeric_limits<float>::quiet_NaN() : m.sigmaMax; // NaN: undecided
       for (std::uint32_t j = 0; j < draw.examined; ++j, ++c) {
+        scratch.candidateMajorants[c] = sigmaMax;
+        scratch.candidateCells[c] = static_cast<std::uint32_t>(b - first);
         scratch.candidateKeys[c] = key;
         scratch.candidateCounters[c] = draw.firstCounter + 4 * j;
         scratch.candidateCorners[3 * c] = corner.x;
@@ -403,56 +420,62 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     candidateUniforms(scratch.candidateKeys.data(), scratch.candidateCounters.data(), scratch.candidateCorners.data(),
                       candidates, scratch.candidatePoints.data(), scratch.candidateKeep.data());
     cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
-    // The thinning and the per-cell cap in draw order, in two passes: the bounds' answers
-    // (branch-free), then the cap and the writes. Every candidate is written at the end of the
-    // set's points and values and only the kept ones advance it: the tests' answers were
-    // branches, mispredicted about as often as taken.
-    scratch.candidateAnswers.resize(candidates);
-    c = 0;
-    for (std::size_t b = first; b < k; ++b) {
-      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
-      const std::uint32_t examined = scratch.cellDraws[b - first].examined;
-      for (std::uint32_t j = 0; j < examined; ++j, ++c) {
-        const float* p = &scratch.candidatePoints[3 * c];
-        const std::uint32_t inside = !(p[0] > plan.boxHigh.x) & !(p[1] > plan.boxHigh.y) & !(p[2] > plan.boxHigh.z);
-        scratch.candidateAnswers[c] =
-            static_cast<std::uint8_t>(inside * bounds.boundsAnswer(scratch.candidateKeep[c], scratch.candidateValues[c], m));
-      }
+    // The thinning in SIMD lanes: the bounds' answers (the rare undecided ones then by
+    // keepCandidate), and the kept candidates of every cell that cannot reach maxPerCell
+    // compacted in runs; a cell that can (more candidates than maxPerCell) takes the scalar
+    // loop of drawCandidates for its cap. The tests' answers as branches were mispredicted
+    // about as often as taken.
+    thinningAnswers(thinning, scratch.candidatePoints.data(), scratch.candidateKeep.data(),
+                    scratch.candidateValues.data(), scratch.candidateMajorants.data(), candidates,
+                    scratch.candidateAnswers.data());
+    std::uint8_t* answers = scratch.candidateAnswers.data();
+    for (std::size_t i = 0; i < candidates; ++i) {
+      const void* at = std::memchr(answers + i, 2, candidates - i);
+      if (at == nullptr) break;
+      i = static_cast<std::size_t>(static_cast<const std::uint8_t*>(at) - answers);
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[first + scratch.candidateCells[i]]);
+      answers[i] = keepCandidate(scratch.candidateKeep[i], CellSample{scratch.candidateValues[i], 1.0f}, m, *brick.layer->tf) ? 1 : 0;
     }
     const std::size_t before = values.size();
     values.resize(before + candidates);
     points.resize(3 * (before + candidates));
-    float* outValue = values.data() + before;
-    float* outPoint = points.data() + 3 * before;
     std::size_t kept = 0;
+    auto compactRun = [&](std::size_t from, std::size_t to) {
+      kept += compactKept(scratch.candidateAnswers.data() + from, scratch.candidatePoints.data() + 3 * from,
+                          scratch.candidateValues.data() + from, to - from, points.data() + 3 * (before + kept),
+                          values.data() + before + kept);
+    };
+    std::size_t runBegin = 0;
     c = 0;
     for (std::size_t b = first; b < k; ++b) {
-      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
       const CellDraw& draw = scratch.cellDraws[b - first];
+      if (draw.examined <= plan.maxPerCell) { // joins the run: never capped here
+        c += draw.examined;
+        part.candidates += draw.examined;
+        part.cappedCells += draw.overCandidates ? 1 : 0;
+        continue;
+      }
+      compactRun(runBegin, c);
       std::uint32_t cellKept = 0, examined = draw.examined;
       bool capped = draw.overCandidates;
       for (std::uint32_t j = 0; j < draw.examined; ++j) {
-        const float value = scratch.candidateValues[c + j];
-        const float* p = &scratch.candidatePoints[3 * (c + j)];
-        std::uint32_t keep = scratch.candidateAnswers[c + j];
-        if (keep == 2u) [[unlikely]]
-          keep = keepCandidate(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m, *brick.layer->tf) ? 1u : 0u;
-        if (keep != 0u && cellKept == plan.maxPerCell) [[unlikely]] {
+        if (scratch.candidateAnswers[c + j] == 0) continue;
+        if (cellKept == plan.maxPerCell) {
           capped = true;
           examined = j + 1;
           break;
         }
-        outValue[kept] = value;
-        outPoint[3 * kept] = p[0];
-        outPoint[3 * kept + 1] = p[1];
-        outPoint[3 * kept + 2] = p[2];
-        kept += keep;
-        cellKept += keep;
+        ++cellKept;
+        values[before + kept] = scratch.candidateValues[c + j];
+        for (std::size_t a = 0; a < 3; ++a) points[3 * (before + kept) + a] = scratch.candidatePoints[3 * (c + j) + a];
+        ++kept;
       }
       c += draw.examined;
+      runBegin = c;
       part.candidates += examined;
       part.cappedCells += capped ? 1 : 0;
     }
+    compactRun(runBegin, c);
     values.resize(before + kept);
     points.resize(3 * (before + kept));
   }

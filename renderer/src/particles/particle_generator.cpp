@@ -138,6 +138,23 @@ public:
     used_ += count;
     return at;
   }
+  /// Room for `more` particles right after the part [*begin, *begin + count), the last one
+  /// taken or extended: where the block has no room, the part moves to a new block first (a
+  /// part's particles stay contiguous, as joinSet copies them).
+  Particle* extend(Particle*& begin, std::size_t count, std::size_t more) {
+    if (count == 0) {
+      begin = take(more);
+      return begin;
+    }
+    if (used_ + more <= capacity_) {
+      used_ += more;
+      return begin + count;
+    }
+    const Particle* old = begin;
+    begin = take(count + more);
+    std::memcpy(static_cast<void*>(begin), old, count * sizeof(Particle));
+    return begin + count;
+  }
   void release() {
     blocks_.clear();
     used_ = capacity_ = 0;
@@ -195,7 +212,7 @@ namespace {
 
 /// One set's particles of one unit, in the worker's arena of the set until the set is joined.
 struct Part {
-  const Particle* particles = nullptr;
+  Particle* particles = nullptr;
   std::size_t count = 0;
   std::int64_t candidates = 0;
   std::int64_t cappedCells = 0;
@@ -246,7 +263,8 @@ struct WorkerScratch {
   ScratchVector<float> candidateMajorants;      // their cells' sigmaMax (NaN where it overflowed)
   ScratchVector<std::uint32_t> candidateCells;  // their cells' places in the batch
   ScratchVector<std::uint8_t> candidateAnswers; // thinningAnswers, then keepCandidate's where it was 2
-  std::vector<ScratchVector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+  std::vector<ScratchVector<float>> setPoints, setValues; // each set's kept particles (index space) before packing, where voxels are missing
+  ScratchVector<float> keptPoints, keptValues;            // a batch's kept particles before packing, where none is
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
 };
@@ -256,6 +274,7 @@ struct BrickInHand {
   const LayerPlan* layer = nullptr;
   PaddedBrickView view;
   NormalBatch batch; // the same voxels for the SIMD kernels
+  ParticlePacking pack;
   bool anyMissing = false; // any NaN voxel: the SIMD kernels (all-valid branch only) do not apply
   float valueLo = 0.0f, valueHi = 0.0f; // the occupied cells' value range
 };
@@ -347,6 +366,9 @@ bool loadBrickCells(const SetsJob& job, const Unit& unit, WorkerScratch& scratch
     brick.batch.dims[a] = plan.dims[a];
   }
   std::memcpy(brick.batch.gradientToWorld, &plan.gradientToWorld[0][0], sizeof brick.batch.gradientToWorld);
+  std::memcpy(brick.pack.worldFromIndex, &plan.worldFromIndex[0][0], sizeof brick.pack.worldFromIndex);
+  brick.pack.low = layer.quantisation.low;
+  brick.pack.scale = layer.quantisation.scale;
   return true;
 }
 
@@ -360,7 +382,7 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// cap in draw order. Same particles, same counts; the kept ones are appended to points (index
 /// space, 3 floats each) and values.
 void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
-                   WorkerScratch& scratch, Part& part, ScratchVector<float>& points, ScratchVector<float>& values) {
+                   WorkerScratch& scratch, Part& part, ParticleArena& arena) {
   ThinningBins thinning;
   thinning.low = bounds.lowBounds();
   thinning.high = bounds.highBounds();
@@ -436,14 +458,15 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
       const CellMajorant& m = cellMajorant(scratch, scratch.busy[first + scratch.candidateCells[i]]);
       answers[i] = keepCandidate(scratch.candidateKeep[i], CellSample{scratch.candidateValues[i], 1.0f}, m, *brick.layer->tf) ? 1 : 0;
     }
-    const std::size_t before = values.size();
-    values.resize(before + candidates);
-    points.resize(3 * (before + candidates));
+    ScratchVector<float>& points = scratch.keptPoints;
+    ScratchVector<float>& values = scratch.keptValues;
+    values.resize(candidates);
+    points.resize(3 * candidates);
     std::size_t kept = 0;
     auto compactRun = [&](std::size_t from, std::size_t to) {
       kept += compactKept(scratch.candidateAnswers.data() + from, scratch.candidatePoints.data() + 3 * from,
-                          scratch.candidateValues.data() + from, to - from, points.data() + 3 * (before + kept),
-                          values.data() + before + kept);
+                          scratch.candidateValues.data() + from, to - from, points.data() + 3 * kept,
+                          values.data() + kept);
     };
     std::size_t runBegin = 0;
     c = 0;
@@ -466,8 +489,8 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
           break;
         }
         ++cellKept;
-        values[before + kept] = scratch.candidateValues[c + j];
-        for (std::size_t a = 0; a < 3; ++a) points[3 * (before + kept) + a] = scratch.candidatePoints[3 * (c + j) + a];
+        values[kept] = scratch.candidateValues[c + j];
+        for (std::size_t a = 0; a < 3; ++a) points[3 * kept + a] = scratch.candidatePoints[3 * (c + j) + a];
         ++kept;
       }
       c += draw.examined;
@@ -476,14 +499,18 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
       part.cappedCells += capped ? 1 : 0;
     }
     compactRun(runBegin, c);
-    values.resize(before + kept);
-    points.resize(3 * (before + kept));
+    // Packed into the set's arena batch by batch, while the points are in cache; the part
+    // stays contiguous (ParticleArena::extend).
+    Particle* out = arena.extend(part.particles, part.count, kept);
+    cellParticles(brick.batch, brick.pack, points.data(), values.data(), kept, reinterpret_cast<float*>(out));
+    part.count += kept;
   }
 }
 
 /// drawCell for the cells [block, block + blockCells) of the brick in set s, split in two: the
 /// keys and first uniforms in SIMD lanes find the cells that draw candidates; only those run
-/// the scalar draws, from the same stream. The kept particles go to the set's points and values.
+/// the scalar draws, from the same stream. The kept particles go to the set's arena (no voxel
+/// missing) or to its points and values (packPart).
 void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t block,
                   std::size_t blockCells, std::size_t s, WorkerScratch& scratch, Part& part) {
   ScratchVector<float>& points = scratch.setPoints[s];
@@ -498,7 +525,7 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
                                                scratch.firstUniforms.data());
   for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
   if (!brick.anyMissing) {
-    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, points, values);
+    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, (*scratch.arenas)[s]);
     return;
   }
   for (std::size_t k = 0; k < busy; ++k) {
@@ -513,8 +540,9 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
   }
 }
 
-/// Set s's kept particles of the brick: their normals, then packed into the set's arena with
-/// their world positions (in one SIMD kernel where no voxel is missing).
+/// Set s's kept particles of a brick with missing voxels: their normals, then packed into the
+/// set's arena with their world positions (a brick without them packs batch by batch in
+/// drawBusyCells).
 void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, WorkerScratch& scratch, Part& part) {
   const GenerationPlan& plan = job.plan;
   const ScratchVector<float>& points = scratch.setPoints[s];
@@ -524,14 +552,6 @@ void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, Worke
   part.particles = out;
   part.count = kept;
   const ScalarQuantisation& quantisation = brick.layer->quantisation;
-  if (!brick.anyMissing) {
-    ParticlePacking pack;
-    std::memcpy(pack.worldFromIndex, &plan.worldFromIndex[0][0], sizeof pack.worldFromIndex);
-    pack.low = quantisation.low;
-    pack.scale = quantisation.scale;
-    cellParticles(brick.batch, pack, points.data(), values.data(), kept, reinterpret_cast<float*>(out));
-    return;
-  }
   scratch.normals.resize(3 * kept);
   scratch.hasNormal.resize(kept);
   for (std::size_t k = 0; k < kept; ++k) {
@@ -575,7 +595,8 @@ void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
   for (std::size_t block = 0; block < cells; block += kCellBlock)
     for (std::size_t s = 0; s < job.sets; ++s)
       drawSetBlock(job, brick, bounds, block, std::min(kCellBlock, cells - block), s, scratch, unit.parts[s]);
-  for (std::size_t s = 0; s < job.sets; ++s) packPart(job, brick, s, scratch, unit.parts[s]);
+  if (brick.anyMissing) // the all-valid path packed its batches as it drew them
+    for (std::size_t s = 0; s < job.sets; ++s) packPart(job, brick, s, scratch, unit.parts[s]);
 }
 
 /// Runs the units on the workers; returns how many were taken (always a prefix of them). A

@@ -11,7 +11,6 @@
 #include "core/random.hpp"
 
 #include <algorithm>
-
 #include <hwy/foreach_target.h> // must come before highway.h
 #include <hwy/highway.h>
 
@@ -34,8 +33,8 @@ HWY_INLINE VU pcg(VU v) {
 }
 
 std::size_t CellsWithCandidatesImpl(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
-                                    std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,
-                                    float* firstUniforms) {
+                                    std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy,
+                                    std::uint32_t* keys, float* firstUniforms) {
   const DF df;
   const DU du;
   const DI di;
@@ -123,7 +122,8 @@ void ThinningAnswersImpl(const ThinningBins& bins, const float* points, const fl
     const auto below = hn::RebindMask(di, hn::Lt(threshold, hn::GatherIndex(df, bins.low, bin)));
     const auto atOrAbove = hn::RebindMask(di, hn::Ge(threshold, hn::GatherIndex(df, bins.high, bin)));
     const auto decided = hn::IfThenElse(below, one, hn::IfThenElse(atOrAbove, hn::Zero(di), two));
-    const auto answer = hn::IfThenElseZero(hn::RebindMask(di, inside), hn::IfThenElse(hn::RebindMask(di, binned), decided, two));
+    const auto answer =
+        hn::IfThenElseZero(hn::RebindMask(di, inside), hn::IfThenElse(hn::RebindMask(di, binned), decided, two));
     hn::StoreU(hn::DemoteTo(d8, answer), d8, answers + i);
   }
   for (; i < count; ++i) {
@@ -172,7 +172,8 @@ std::size_t CompactKeptImpl(const std::uint8_t* answers, const float* points, co
   for (; i < count; ++i) {
     if (answers[i] != 1) continue;
     outValues[written] = values[i];
-    for (int a = 0; a < 3; ++a) outPoints[3 * written + static_cast<std::size_t>(a)] = points[3 * i + static_cast<std::size_t>(a)];
+    for (int a = 0; a < 3; ++a)
+      outPoints[3 * written + static_cast<std::size_t>(a)] = points[3 * i + static_cast<std::size_t>(a)];
     ++written;
   }
   return written;
@@ -201,7 +202,8 @@ std::size_t compactKept(const std::uint8_t* answers, const float* points, const 
 std::size_t cellsWithCandidates(const std::uint32_t* prefix, const float* zeroBelow, std::size_t count,
                                 std::uint32_t ensemble, std::uint32_t seed, std::uint32_t* busy, std::uint32_t* keys,
                                 float* firstUniforms) {
-  return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys, firstUniforms);
+  return HWY_DYNAMIC_DISPATCH(CellsWithCandidatesImpl)(prefix, zeroBelow, count, ensemble, seed, busy, keys,
+                                                       firstUniforms);
 }
 std::size_t cellKeyLanes() { return HWY_DYNAMIC_DISPATCH(CellKeyLanesImpl)(); }
 void candidateUniforms(const std::uint32_t* keys, const std::uint32_t* counters, const float* corners, std::size_t count,

@@ -31,8 +31,8 @@ struct ThinningBins {
   const float* low = nullptr;  // per bin: a lower bound on float(sigma)
   const float* high = nullptr; // and an upper one
   int count = 1;
-  float lo = 0.0f, hi = 0.0f;  // the values the bins cover
-  float invWidth = 0.0f;       // bins per unit of value
+  float lo = 0.0f, hi = 0.0f; // the values the bins cover
+  float invWidth = 0.0f;      // bins per unit of value
   float boxHigh[3] = {0.0f, 0.0f, 0.0f};
 };
 

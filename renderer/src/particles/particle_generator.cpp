@@ -88,9 +88,7 @@ void populatePages(void* data, std::size_t bytes) {
 /// a batch of candidates and of a brick's kept particles is sized before it is written whole,
 /// and std::vector's zeroing of it on every resize took about 3% of a generation.
 template <typename T> struct UninitialisedAllocator : std::allocator<T> {
-  template <typename U> struct rebind {
-    using other = UninitialisedAllocator<U>;
-  };
+  template <typename U> struct rebind { using other = UninitialisedAllocator<U>; };
   UninitialisedAllocator() = default;
   template <typename U> UninitialisedAllocator(const UninitialisedAllocator<U>&) noexcept {}
   template <typename U> void construct(U* p) noexcept { ::new (static_cast<void*>(p)) U; }
@@ -115,9 +113,9 @@ constexpr std::size_t kMajorantMemo = 4096;
 
 /// Where one worker keeps one set's particles until the set is joined: a first block of 256 KiB,
 /// then blocks that double from 2 MiB to 32 MiB (a part larger than a block gets its own), those
-/// of 2 MiB and more advised to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
-/// was a vector of its own; and with a set's parts in blocks of their own, joining the set frees
-/// them, so the peak stays one copy of the sets and a part.
+/// of 2 MiB and more advised to huge pages. Faulting in the parts 4 KiB at a time took a fifth of
+/// the generation when each was a vector of its own; and with a set's parts in blocks of their
+/// own, joining the set frees them, so the peak stays one copy of the sets and a part.
 class ParticleArena {
 public:
   Particle* take(std::size_t count) {
@@ -125,7 +123,8 @@ public:
     if (blocks_.empty() || used_ + count > capacity_) {
       // The first block small (a set of a small scene stays small), every later one a huge page
       // or more: a worker's part of a large set then faults in 2 MiB at a time.
-      capacity_ = blocks_.empty() ? std::max(count, kSmallest) : std::max(count, std::clamp(2 * capacity_, kHuge, kLargest));
+      capacity_ =
+          blocks_.empty() ? std::max(count, kSmallest) : std::max(count, std::clamp(2 * capacity_, kHuge, kLargest));
       const std::size_t bytes = capacity_ * sizeof(Particle);
       constexpr std::size_t kAlign = std::size_t{2} << 20;
       void* block = std::aligned_alloc(kAlign, (bytes + kAlign - 1) / kAlign * kAlign);
@@ -263,8 +262,9 @@ struct WorkerScratch {
   ScratchVector<float> candidateMajorants;      // their cells' sigmaMax (NaN where it overflowed)
   ScratchVector<std::uint32_t> candidateCells;  // their cells' places in the batch
   ScratchVector<std::uint8_t> candidateAnswers; // thinningAnswers, then keepCandidate's where it was 2
-  std::vector<ScratchVector<float>> setPoints, setValues; // each set's kept particles (index space) before packing, where voxels are missing
-  ScratchVector<float> keptPoints, keptValues;            // a batch's kept particles before packing, where none is
+  std::vector<ScratchVector<float>> setPoints,
+      setValues; // each set's kept particles (index space) before packing, where voxels are missing
+  ScratchVector<float> keptPoints, keptValues; // a batch's kept particles before packing, where none is
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
 };
@@ -381,8 +381,8 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// interpolateAt's all-valid branch operation for operation), then the thinning and the per-cell
 /// cap in draw order. Same particles, same counts; the kept ones are appended to points (index
 /// space, 3 floats each) and values.
-void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
-                   WorkerScratch& scratch, Part& part, ParticleArena& arena) {
+void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds,
+                   std::size_t busy, WorkerScratch& scratch, Part& part, ParticleArena& arena) {
   ThinningBins thinning;
   thinning.low = bounds.lowBounds();
   thinning.high = bounds.highBounds();
@@ -456,7 +456,10 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
       if (at == nullptr) break;
       i = static_cast<std::size_t>(static_cast<const std::uint8_t*>(at) - answers);
       const CellMajorant& m = cellMajorant(scratch, scratch.busy[first + scratch.candidateCells[i]]);
-      answers[i] = keepCandidate(scratch.candidateKeep[i], CellSample{scratch.candidateValues[i], 1.0f}, m, *brick.layer->tf) ? 1 : 0;
+      answers[i] =
+          keepCandidate(scratch.candidateKeep[i], CellSample{scratch.candidateValues[i], 1.0f}, m, *brick.layer->tf)
+              ? 1
+              : 0;
     }
     ScratchVector<float>& points = scratch.keptPoints;
     ScratchVector<float>& values = scratch.keptValues;
@@ -464,9 +467,9 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     points.resize(3 * candidates);
     std::size_t kept = 0;
     auto compactRun = [&](std::size_t from, std::size_t to) {
-      kept += compactKept(scratch.candidateAnswers.data() + from, scratch.candidatePoints.data() + 3 * from,
-                          scratch.candidateValues.data() + from, to - from, points.data() + 3 * kept,
-                          values.data() + kept);
+      kept +=
+          compactKept(scratch.candidateAnswers.data() + from, scratch.candidatePoints.data() + 3 * from,
+                      scratch.candidateValues.data() + from, to - from, points.data() + 3 * kept, values.data() + kept);
     };
     std::size_t runBegin = 0;
     c = 0;
@@ -520,9 +523,9 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
     values.push_back(value);
   };
   const std::uint32_t e = job.firstEnsemble + static_cast<std::uint32_t>(s);
-  const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
-                                               blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data(),
-                                               scratch.firstUniforms.data());
+  const std::size_t busy =
+      cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block, blockCells, e, job.seed,
+                          scratch.busy.data(), scratch.keys.data(), scratch.firstUniforms.data());
   for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
   if (!brick.anyMissing) {
     drawBusyCells(job.plan, brick, bounds, busy, scratch, part, (*scratch.arenas)[s]);

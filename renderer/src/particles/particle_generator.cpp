@@ -23,9 +23,12 @@
 #include <memory>
 #include <cstdlib>
 #include <thread>
+#include <type_traits>
+#include <utility>
 
 #ifdef __linux__
 #include <sys/mman.h>
+#include <unistd.h>
 #endif
 
 namespace apbr::renderer {
@@ -64,6 +67,38 @@ void adviseHugePages(void* data, std::size_t bytes) {
 #endif
 }
 
+/// Faults in the pages under [data, data + bytes) in one call (MADV_POPULATE_WRITE, Linux 5.14):
+/// a buffer about to be written whole. On this kind of VM each page fault costs about 4 us
+/// besides the zeroing, so a 20 MB set's head and tail (4 KiB pages outside the huge ones)
+/// cost more in traps than in writes. Only a hint: where the kernel refuses, the writes fault.
+void populatePages(void* data, std::size_t bytes) {
+#if defined(__linux__) && defined(MADV_POPULATE_WRITE)
+  if (bytes == 0) return;
+  const auto page = static_cast<std::uintptr_t>(sysconf(_SC_PAGESIZE));
+  const auto begin = reinterpret_cast<std::uintptr_t>(data) & ~(page - 1);
+  const auto end = (reinterpret_cast<std::uintptr_t>(data) + bytes + page - 1) & ~(page - 1);
+  (void)madvise(reinterpret_cast<void*>(begin), end - begin, MADV_POPULATE_WRITE);
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
+
+/// An allocator whose resize leaves new elements of a trivial type uninitialised: the scratch of
+/// a batch of candidates and of a brick's kept particles is sized before it is written whole,
+/// and std::vector's zeroing of it on every resize took about 3% of a generation.
+template <typename T> struct UninitialisedAllocator : std::allocator<T> {
+  template <typename U> struct rebind { using other = UninitialisedAllocator<U>; };
+  UninitialisedAllocator() = default;
+  template <typename U> UninitialisedAllocator(const UninitialisedAllocator<U>&) noexcept {}
+  template <typename U> void construct(U* p) noexcept { ::new (static_cast<void*>(p)) U; }
+  template <typename U, typename... Args> void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+};
+template <typename T> using ScratchVector = std::vector<T, UninitialisedAllocator<T>>;
+static_assert(std::is_trivial_v<float> && std::is_trivial_v<std::uint32_t>);
+
 /// Candidates per batch of the generator's SIMD sampling: 64 K of them (1 MiB of scratch) keep
 /// the passes over a batch in L2.
 constexpr std::size_t kCandidateBatch = std::size_t{1} << 16;
@@ -76,29 +111,48 @@ constexpr std::size_t kCellBlock = 2048;
 /// data has at most 32 K ranges, and most bricks far fewer.
 constexpr std::size_t kMajorantMemo = 4096;
 
-/// Where one worker keeps one set's particles until the set is joined: blocks that double from
-/// 256 KiB to 32 MiB (a part larger than a block gets its own), those of 4 MiB and more advised
-/// to huge pages. Faulting in the parts 4 KiB at a time took a fifth of the generation when each
-/// was a vector of its own; and with a set's parts in blocks of their own, joining the set frees
-/// them, so the peak stays one copy of the sets and a part.
+/// Where one worker keeps one set's particles until the set is joined: a first block of 256 KiB,
+/// then blocks that double from 2 MiB to 32 MiB (a part larger than a block gets its own), those
+/// of 2 MiB and more advised to huge pages. Faulting in the parts 4 KiB at a time took a fifth of
+/// the generation when each was a vector of its own; and with a set's parts in blocks of their
+/// own, joining the set frees them, so the peak stays one copy of the sets and a part.
 class ParticleArena {
 public:
   Particle* take(std::size_t count) {
     if (count == 0) return nullptr;
     if (blocks_.empty() || used_ + count > capacity_) {
-      capacity_ = std::max(count, std::min(2 * capacity_, kLargest));
-      capacity_ = std::max(capacity_, kSmallest);
+      // The first block small (a set of a small scene stays small), every later one a huge page
+      // or more: a worker's part of a large set then faults in 2 MiB at a time.
+      capacity_ =
+          blocks_.empty() ? std::max(count, kSmallest) : std::max(count, std::clamp(2 * capacity_, kHuge, kLargest));
       const std::size_t bytes = capacity_ * sizeof(Particle);
       constexpr std::size_t kAlign = std::size_t{2} << 20;
       void* block = std::aligned_alloc(kAlign, (bytes + kAlign - 1) / kAlign * kAlign);
       if (!block) throw std::bad_alloc();
       blocks_.emplace_back(static_cast<Particle*>(block));
-      if (bytes >= (std::size_t{4} << 20)) adviseHugePages(block, bytes);
+      if (bytes >= (std::size_t{2} << 20)) adviseHugePages(block, bytes);
       used_ = 0;
     }
     Particle* at = blocks_.back().get() + used_;
     used_ += count;
     return at;
+  }
+  /// Room for `more` particles right after the part [*begin, *begin + count), the last one
+  /// taken or extended: where the block has no room, the part moves to a new block first (a
+  /// part's particles stay contiguous, as joinSet copies them).
+  Particle* extend(Particle*& begin, std::size_t count, std::size_t more) {
+    if (count == 0) {
+      begin = take(more);
+      return begin;
+    }
+    if (used_ + more <= capacity_) {
+      used_ += more;
+      return begin + count;
+    }
+    const Particle* old = begin;
+    begin = take(count + more);
+    std::memcpy(static_cast<void*>(begin), old, count * sizeof(Particle));
+    return begin + count;
   }
   void release() {
     blocks_.clear();
@@ -107,6 +161,7 @@ public:
 
 private:
   static constexpr std::size_t kSmallest = (std::size_t{256} << 10) / sizeof(Particle);
+  static constexpr std::size_t kHuge = (std::size_t{2} << 20) / sizeof(Particle);
   static constexpr std::size_t kLargest = (std::size_t{32} << 20) / sizeof(Particle);
   struct Free {
     void operator()(Particle* p) const { std::free(p); }
@@ -156,7 +211,7 @@ namespace {
 
 /// One set's particles of one unit, in the worker's arena of the set until the set is joined.
 struct Part {
-  const Particle* particles = nullptr;
+  Particle* particles = nullptr;
   std::size_t count = 0;
   std::int64_t candidates = 0;
   std::int64_t cappedCells = 0;
@@ -198,12 +253,18 @@ struct WorkerScratch {
   std::vector<std::uint32_t> keyPrefix; // theirs: the set-independent half of cellKey
   std::vector<float> zeroBelow;         // theirs: PoissonSampler::zeroBelow
   std::vector<std::uint32_t> busy, keys; // one set's cells that draw candidates, and their keys
+  std::vector<float> firstUniforms;      // and their streams' first uniforms
   // One batch of drawBusyCells: its cells' count draws, its candidates' streams (key, counter,
   // cell corner), points, thinning uniforms and samples.
   std::vector<CellDraw> cellDraws;
-  std::vector<std::uint32_t> candidateKeys, candidateCounters;
-  std::vector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
-  std::vector<std::vector<float>> setPoints, setValues; // each set's kept particles (index space) before packing
+  ScratchVector<std::uint32_t> candidateKeys, candidateCounters;
+  ScratchVector<float> candidateCorners, candidatePoints, candidateKeep, candidateValues;
+  ScratchVector<float> candidateMajorants;      // their cells' sigmaMax (NaN where it overflowed)
+  ScratchVector<std::uint32_t> candidateCells;  // their cells' places in the batch
+  ScratchVector<std::uint8_t> candidateAnswers; // thinningAnswers, then keepCandidate's where it was 2
+  std::vector<ScratchVector<float>> setPoints,
+      setValues; // each set's kept particles (index space) before packing, where voxels are missing
+  ScratchVector<float> keptPoints, keptValues; // a batch's kept particles before packing, where none is
   std::vector<float> normals;
   std::vector<std::uint8_t> hasNormal;
 };
@@ -213,6 +274,7 @@ struct BrickInHand {
   const LayerPlan* layer = nullptr;
   PaddedBrickView view;
   NormalBatch batch; // the same voxels for the SIMD kernels
+  ParticlePacking pack;
   bool anyMissing = false; // any NaN voxel: the SIMD kernels (all-valid branch only) do not apply
   float valueLo = 0.0f, valueHi = 0.0f; // the occupied cells' value range
 };
@@ -304,6 +366,9 @@ bool loadBrickCells(const SetsJob& job, const Unit& unit, WorkerScratch& scratch
     brick.batch.dims[a] = plan.dims[a];
   }
   std::memcpy(brick.batch.gradientToWorld, &plan.gradientToWorld[0][0], sizeof brick.batch.gradientToWorld);
+  std::memcpy(brick.pack.worldFromIndex, &plan.worldFromIndex[0][0], sizeof brick.pack.worldFromIndex);
+  brick.pack.low = layer.quantisation.low;
+  brick.pack.scale = layer.quantisation.scale;
   return true;
 }
 
@@ -314,10 +379,18 @@ const CellMajorant& cellMajorant(const WorkerScratch& scratch, std::size_t i) { 
 /// over batches of cells: each cell's count from its stream (scalar), its candidates' uniforms
 /// from the same stream (SIMD lanes, candidateUniforms), their samples (SIMD gathers,
 /// interpolateAt's all-valid branch operation for operation), then the thinning and the per-cell
-/// cap in draw order. Same particles, same counts.
-template <typename Emit>
-void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t busy,
-                   WorkerScratch& scratch, Part& part, Emit&& emit) {
+/// cap in draw order. Same particles, same counts; the kept ones are appended to points (index
+/// space, 3 floats each) and values.
+void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const ExtinctionBounds& bounds,
+                   std::size_t busy, WorkerScratch& scratch, Part& part, ParticleArena& arena) {
+  ThinningBins thinning;
+  thinning.low = bounds.lowBounds();
+  thinning.high = bounds.highBounds();
+  thinning.count = bounds.bins();
+  thinning.lo = static_cast<float>(bounds.lo()); // the brick's float value range: exact
+  thinning.hi = static_cast<float>(bounds.hi());
+  thinning.invWidth = static_cast<float>(bounds.invWidth());
+  for (int a = 0; a < 3; ++a) thinning.boxHigh[a] = plan.boxHigh[a];
   std::size_t k = 0;
   while (k < busy) {
     // A batch: cells until kCandidateBatch candidates (or the one cell that holds more).
@@ -325,10 +398,18 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     const std::size_t first = k;
     std::size_t candidates = 0;
     for (; k < busy && (k == first || candidates < kCandidateBatch); ++k) {
-      CounterTabledStream rng(scratch.keys[k]);
-      const std::uint32_t n = cellMajorant(scratch, scratch.busy[k]).count.draw(rng);
+      // An inversion count is its first uniform's, which cellsWithCandidates drew already.
+      const PoissonSampler& sampler = cellMajorant(scratch, scratch.busy[k]).count;
+      std::uint32_t n = 0, firstCounter = 1;
+      if (sampler.inverts()) {
+        n = sampler.inversionCount(scratch.firstUniforms[k]);
+      } else {
+        CounterTabledStream rng(scratch.keys[k]);
+        n = sampler.draw(rng);
+        firstCounter = rng.counter();
+      }
       const std::uint32_t examined = std::min(n, plan.maxCandidates);
-      scratch.cellDraws.push_back({examined, rng.counter(), n > plan.maxCandidates});
+      scratch.cellDraws.push_back({examined, firstCounter, n > plan.maxCandidates});
       candidates += examined;
     }
     scratch.candidateKeys.resize(candidates);
@@ -337,13 +418,20 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     scratch.candidatePoints.resize(3 * candidates);
     scratch.candidateKeep.resize(candidates);
     scratch.candidateValues.resize(candidates);
+    scratch.candidateMajorants.resize(candidates);
+    scratch.candidateCells.resize(candidates);
+    scratch.candidateAnswers.resize(candidates);
     std::size_t c = 0;
     for (std::size_t b = first; b < k; ++b) {
       const CellDraw& draw = scratch.cellDraws[b - first];
       const std::uint32_t key = scratch.keys[b];
       const glm::vec3 corner = scratch.corners[scratch.busy[b]];
       // Per candidate four uniforms: x, y, z of the position, then the thinning test's.
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
+      const float sigmaMax = m.overflow ? std::numeric_limits<float>::quiet_NaN() : m.sigmaMax; // NaN: undecided
       for (std::uint32_t j = 0; j < draw.examined; ++j, ++c) {
+        scratch.candidateMajorants[c] = sigmaMax;
+        scratch.candidateCells[c] = static_cast<std::uint32_t>(b - first);
         scratch.candidateKeys[c] = key;
         scratch.candidateCounters[c] = draw.firstCounter + 4 * j;
         scratch.candidateCorners[3 * c] = corner.x;
@@ -354,49 +442,93 @@ void drawBusyCells(const GenerationPlan& plan, const BrickInHand& brick, const E
     candidateUniforms(scratch.candidateKeys.data(), scratch.candidateCounters.data(), scratch.candidateCorners.data(),
                       candidates, scratch.candidatePoints.data(), scratch.candidateKeep.data());
     cellSamples(brick.batch, scratch.candidatePoints.data(), candidates, scratch.candidateValues.data());
+    // The thinning in SIMD lanes: the bounds' answers (the rare undecided ones then by
+    // keepCandidate), and the kept candidates of every cell that cannot reach maxPerCell
+    // compacted in runs; a cell that can (more candidates than maxPerCell) takes the scalar
+    // loop of drawCandidates for its cap. The tests' answers as branches were mispredicted
+    // about as often as taken.
+    thinningAnswers(thinning, scratch.candidatePoints.data(), scratch.candidateKeep.data(),
+                    scratch.candidateValues.data(), scratch.candidateMajorants.data(), candidates,
+                    scratch.candidateAnswers.data());
+    std::uint8_t* answers = scratch.candidateAnswers.data();
+    for (std::size_t i = 0; i < candidates; ++i) {
+      const void* at = std::memchr(answers + i, 2, candidates - i);
+      if (at == nullptr) break;
+      i = static_cast<std::size_t>(static_cast<const std::uint8_t*>(at) - answers);
+      const CellMajorant& m = cellMajorant(scratch, scratch.busy[first + scratch.candidateCells[i]]);
+      answers[i] =
+          keepCandidate(scratch.candidateKeep[i], CellSample{scratch.candidateValues[i], 1.0f}, m, *brick.layer->tf)
+              ? 1
+              : 0;
+    }
+    ScratchVector<float>& points = scratch.keptPoints;
+    ScratchVector<float>& values = scratch.keptValues;
+    values.resize(candidates);
+    points.resize(3 * candidates);
+    std::size_t kept = 0;
+    auto compactRun = [&](std::size_t from, std::size_t to) {
+      kept +=
+          compactKept(scratch.candidateAnswers.data() + from, scratch.candidatePoints.data() + 3 * from,
+                      scratch.candidateValues.data() + from, to - from, points.data() + 3 * kept, values.data() + kept);
+    };
+    std::size_t runBegin = 0;
     c = 0;
     for (std::size_t b = first; b < k; ++b) {
-      const CellMajorant& m = cellMajorant(scratch, scratch.busy[b]);
       const CellDraw& draw = scratch.cellDraws[b - first];
-      CellCounts counts;
-      counts.capped = draw.overCandidates;
+      if (draw.examined <= plan.maxPerCell) { // joins the run: never capped here
+        c += draw.examined;
+        part.candidates += draw.examined;
+        part.cappedCells += draw.overCandidates ? 1 : 0;
+        continue;
+      }
+      compactRun(runBegin, c);
+      std::uint32_t cellKept = 0, examined = draw.examined;
+      bool capped = draw.overCandidates;
       for (std::uint32_t j = 0; j < draw.examined; ++j) {
-        counts.candidates = j + 1;
-        const float value = scratch.candidateValues[c + j];
-        const float* p = &scratch.candidatePoints[3 * (c + j)];
-        if (outsideBox(glm::vec3(p[0], p[1], p[2]), plan)) continue;
-        if (!bounds.keep(scratch.candidateKeep[c + j], CellSample{value, 1.0f}, m)) continue;
-        if (counts.kept == plan.maxPerCell) {
-          counts.capped = true;
+        if (scratch.candidateAnswers[c + j] == 0) continue;
+        if (cellKept == plan.maxPerCell) {
+          capped = true;
+          examined = j + 1;
           break;
         }
-        ++counts.kept;
-        emit(glm::vec3(p[0], p[1], p[2]), value);
+        ++cellKept;
+        values[kept] = scratch.candidateValues[c + j];
+        for (std::size_t a = 0; a < 3; ++a) points[3 * kept + a] = scratch.candidatePoints[3 * (c + j) + a];
+        ++kept;
       }
       c += draw.examined;
-      part.candidates += counts.candidates;
-      part.cappedCells += counts.capped ? 1 : 0;
+      runBegin = c;
+      part.candidates += examined;
+      part.cappedCells += capped ? 1 : 0;
     }
+    compactRun(runBegin, c);
+    // Packed into the set's arena batch by batch, while the points are in cache; the part
+    // stays contiguous (ParticleArena::extend).
+    Particle* out = arena.extend(part.particles, part.count, kept);
+    cellParticles(brick.batch, brick.pack, points.data(), values.data(), kept, reinterpret_cast<float*>(out));
+    part.count += kept;
   }
 }
 
 /// drawCell for the cells [block, block + blockCells) of the brick in set s, split in two: the
 /// keys and first uniforms in SIMD lanes find the cells that draw candidates; only those run
-/// the scalar draws, from the same stream. The kept particles go to the set's points and values.
+/// the scalar draws, from the same stream. The kept particles go to the set's arena (no voxel
+/// missing) or to its points and values (packPart).
 void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const ExtinctionBounds& bounds, std::size_t block,
                   std::size_t blockCells, std::size_t s, WorkerScratch& scratch, Part& part) {
-  std::vector<float>& points = scratch.setPoints[s];
-  std::vector<float>& values = scratch.setValues[s];
+  ScratchVector<float>& points = scratch.setPoints[s];
+  ScratchVector<float>& values = scratch.setValues[s];
   auto emit = [&](const glm::vec3& p, float value) {
     points.insert(points.end(), {p.x, p.y, p.z});
     values.push_back(value);
   };
   const std::uint32_t e = job.firstEnsemble + static_cast<std::uint32_t>(s);
-  const std::size_t busy = cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block,
-                                               blockCells, e, job.seed, scratch.busy.data(), scratch.keys.data());
+  const std::size_t busy =
+      cellsWithCandidates(scratch.keyPrefix.data() + block, scratch.zeroBelow.data() + block, blockCells, e, job.seed,
+                          scratch.busy.data(), scratch.keys.data(), scratch.firstUniforms.data());
   for (std::size_t k = 0; k < busy; ++k) scratch.busy[k] += static_cast<std::uint32_t>(block);
   if (!brick.anyMissing) {
-    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, emit);
+    drawBusyCells(job.plan, brick, bounds, busy, scratch, part, (*scratch.arenas)[s]);
     return;
   }
   for (std::size_t k = 0; k < busy; ++k) {
@@ -411,25 +543,18 @@ void drawSetBlock(const SetsJob& job, const BrickInHand& brick, const Extinction
   }
 }
 
-/// Set s's kept particles of the brick: their normals, then packed into the set's arena with
-/// their world positions (in one SIMD kernel where no voxel is missing).
+/// Set s's kept particles of a brick with missing voxels: their normals, then packed into the
+/// set's arena with their world positions (a brick without them packs batch by batch in
+/// drawBusyCells).
 void packPart(const SetsJob& job, const BrickInHand& brick, std::size_t s, WorkerScratch& scratch, Part& part) {
   const GenerationPlan& plan = job.plan;
-  const std::vector<float>& points = scratch.setPoints[s];
-  const std::vector<float>& values = scratch.setValues[s];
+  const ScratchVector<float>& points = scratch.setPoints[s];
+  const ScratchVector<float>& values = scratch.setValues[s];
   const std::size_t kept = values.size();
   Particle* out = (*scratch.arenas)[s].take(kept);
   part.particles = out;
   part.count = kept;
   const ScalarQuantisation& quantisation = brick.layer->quantisation;
-  if (!brick.anyMissing) {
-    ParticlePacking pack;
-    std::memcpy(pack.worldFromIndex, &plan.worldFromIndex[0][0], sizeof pack.worldFromIndex);
-    pack.low = quantisation.low;
-    pack.scale = quantisation.scale;
-    cellParticles(brick.batch, pack, points.data(), values.data(), kept, reinterpret_cast<float*>(out));
-    return;
-  }
   scratch.normals.resize(3 * kept);
   scratch.hasNormal.resize(kept);
   for (std::size_t k = 0; k < kept; ++k) {
@@ -460,6 +585,7 @@ void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
   const std::size_t room = std::min(cells, kCellBlock) + cellKeyLanes();
   scratch.busy.resize(room);
   scratch.keys.resize(room);
+  scratch.firstUniforms.resize(room);
   scratch.setPoints.resize(job.sets);
   scratch.setValues.resize(job.sets);
   for (std::size_t s = 0; s < job.sets; ++s) {
@@ -472,7 +598,8 @@ void runUnit(const SetsJob& job, Unit& unit, WorkerScratch& scratch) {
   for (std::size_t block = 0; block < cells; block += kCellBlock)
     for (std::size_t s = 0; s < job.sets; ++s)
       drawSetBlock(job, brick, bounds, block, std::min(kCellBlock, cells - block), s, scratch, unit.parts[s]);
-  for (std::size_t s = 0; s < job.sets; ++s) packPart(job, brick, s, scratch, unit.parts[s]);
+  if (brick.anyMissing) // the all-valid path packed its batches as it drew them
+    for (std::size_t s = 0; s < job.sets; ++s) packPart(job, brick, s, scratch, unit.parts[s]);
 }
 
 /// Runs the units on the workers; returns how many were taken (always a prefix of them). A
@@ -493,7 +620,7 @@ std::size_t generateUnits(const SetsJob& job, std::vector<Unit>& units, std::vec
     WorkerScratch scratch;
     scratch.memo.resize(kMajorantMemo);
     scratch.arenas = &arenas[static_cast<std::size_t>(worker)];
-    scratch.padded.resize(job.plan.paddedVoxels());
+    scratch.padded.resize(job.plan.paddedVoxels() + 1); // NormalBatch: one float of room past the brick
     while (!failed && !allFull()) {
       const std::size_t u = next++;
       if (u >= units.size()) break;
@@ -512,6 +639,7 @@ void joinSet(const GenerationPlan& plan, std::vector<Unit>& units, std::size_t t
   set.capReached = total > plan.maxParticles;
   set.particles.reserve(static_cast<std::size_t>(std::min(total, plan.maxParticles)));
   adviseHugePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
+  populatePages(set.particles.data(), set.particles.capacity() * sizeof(Particle));
   set.layerBegin.assign(plan.layers.size() + 1, 0);
   std::size_t u = 0;
   for (std::size_t l = 0; l < plan.layers.size(); ++l) {

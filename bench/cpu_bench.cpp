@@ -10,7 +10,7 @@
 // voxels (raw, x fastest), the scene (JSON: grid, camera, TF, step) and the reference images.
 //
 //   apbr-bench-cpu [--scene ch2|ocean] [--store X.zarr | --data ../shared/data --work DIR]
-//                  [--size 512] [--repeats 5] [--threads 0] [--export-peer DIR]
+//                  [--size 512] [--repeats 5] [--threads 0] [--export-peer DIR] [--hashes]
 #include "apbr/renderer/cpu_renderer.hpp"
 #include "apbr/renderer/importers.hpp"
 #include "apbr/renderer/presets.hpp"
@@ -24,6 +24,7 @@
 #include <nlohmann/json.hpp>
 
 #include <chrono>
+#include <cstdint>
 #include <ctime>
 #include <cstring>
 #include <cstdio>
@@ -169,7 +170,7 @@ struct Options {
   double termination = 1.0 / 1024.0;
   std::string only, shadings = "unshaded,shaded";
   double stochasticTarget = 35.0;
-  bool noReference = false, noSimd = false;
+  bool noReference = false, noSimd = false, hashes = false;
 };
 
 struct Setting {
@@ -199,6 +200,19 @@ struct OpbrRate {
   double generationCpuSeconds = 0.0; // the cold frame's CPU time less a warm frame's
 };
 
+/// FNV-1a (64-bit) of an image's colour and depth bytes: equal hashes mean bit-identical frames,
+/// which is how a change meant to keep the images is checked against the binary before it.
+std::uint64_t imageHash(const Image& image) {
+  std::uint64_t h = 14695981039346656037ull;
+  auto add = [&](const void* data, std::size_t bytes) {
+    const auto* p = static_cast<const unsigned char*>(data);
+    for (std::size_t i = 0; i < bytes; ++i) h = (h ^ p[i]) * 1099511628211ull;
+  };
+  add(image.rgba.data(), image.rgba.size() * sizeof(float));
+  add(image.depth.data(), image.depth.size() * sizeof(float));
+  return h;
+}
+
 /// The reference image of the request's view, with its row of the table.
 Image timeReference(BrickCache& cache, const FrameRequest& request, const char* shadingName) {
   const auto refStart = std::chrono::steady_clock::now();
@@ -223,7 +237,7 @@ int ensemblesForTarget(CpuRenderer& renderer, FrameRequest request, const Image&
 }
 
 void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, const char* shadingName,
-                 const Image& reference, int repeats, double stochasticTarget, std::vector<OpbrRate>& opbrRates) {
+                 const Image& reference, int repeats, double stochasticTarget, bool hashes, std::vector<OpbrRate>& opbrRates) {
   request.settings.method = s.method;
   request.settings.estimator = s.estimator;
   request.settings.ensembles = s.ensembles;
@@ -255,6 +269,7 @@ void timeSetting(CpuRenderer& renderer, FrameRequest request, const Setting& s, 
   std::printf("| %s | %s | %.4f | %.4f | %.4f | %.2f | %lld |\n", label.c_str(), shadingName, percentile(times, 0.5),
               percentile(times, 0.99), percentile(cpuTimes, 0.5), psnr,
               static_cast<long long>(s.method == Method::Opbr ? stats.particles : stats.samples));
+  if (hashes) std::printf("image hash: %s, %s: %016llx\n", label.c_str(), shadingName, static_cast<unsigned long long>(imageHash(image)));
   if (s.method == Method::Opbr) {
     opbrRates.back().projectionSeconds = percentile(times, 0.5);
     opbrRates.back().projectionCpuSeconds = percentile(cpuTimes, 0.5);
@@ -320,7 +335,7 @@ void run(const Options& o) {
     request.settings.base.terminationTransmittance = o.termination;
     for (const Setting& s : kSettings)
       if (o.only.empty() || std::string(s.label).find(o.only) != std::string::npos)
-        timeSetting(renderer, request, s, shadingName, references[shaded], o.repeats, o.stochasticTarget, opbrRates);
+        timeSetting(renderer, request, s, shadingName, references[shaded], o.repeats, o.stochasticTarget, o.hashes, opbrRates);
   }
   printOpbrRates(opbrRates);
   if (!o.exportDir.empty()) {
@@ -350,6 +365,7 @@ int main(int argc, char** argv) {
   app.add_option("--shading", o.shadings, "unshaded, shaded or both (comma-separated)");
   app.add_flag("--no-reference", o.noReference, "Skip the reference render (no PSNR)");
   app.add_flag("--scalar", o.noSimd, "The scalar path only (no SIMD)");
+  app.add_flag("--hashes", o.hashes, "Print an FNV-1a hash of each setting's last image (bit-identity checks)");
   app.add_option("--export-peer", o.exportDir, "Write the scene, voxels and reference images for bench/peer_vtk.sh");
   CLI11_PARSE(app, argc, argv);
   try {

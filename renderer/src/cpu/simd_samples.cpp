@@ -254,6 +254,71 @@ HWY_INLINE float belowEdge(std::int32_t edge) {
   return std::bit_cast<float>(std::bit_cast<std::uint32_t>(static_cast<float>(edge - 2)) - 1u);
 }
 
+/// Rule 4's opacity correction 1 - (1 - a)^ratio through Log1p and Expm1 (DenseTransferFunction::
+/// corrected), lane by lane.
+HWY_INLINE VF correctedAlpha(VF alphaTf, VF ratio) {
+  const DF df;
+  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df);
+  VF a = hn::Neg(hn::Expm1(df, hn::Mul(hn::Log1p(df, hn::Neg(alphaTf)), ratio)));
+  a = hn::Min(hn::Max(a, zero), one);
+  a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
+  return hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
+}
+
+/// What every vector of an unshaded batch in a plain block shares.
+struct PlainBatch {
+  const void* base;
+  VI vE, vE2;
+  VF lowest, highest, ratio, iota;
+  glm::vec3 first, stride;
+};
+
+/// The interpolated value of the vector of samples from `start`, the nested lerps of its eight
+/// corners (as sampleTyped's).
+template <typename T> HWY_INLINE VF plainValue(const PlainBatch& p, int start) {
+  const DF df;
+  const DI di;
+  const VF k = hn::Add(p.iota, hn::Set(df, float(start)));
+  const VF px = clampedPosition(k, p.stride.x, p.first.x, p.lowest, p.highest);
+  const VF py = clampedPosition(k, p.stride.y, p.first.y, p.lowest, p.highest);
+  const VF pz = clampedPosition(k, p.stride.z, p.first.z, p.lowest, p.highest);
+  const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
+  const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
+  const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
+  const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, p.vE), ly), p.vE), lx);
+  VF v[8];
+  const VI rows[4] = {at, hn::Add(at, p.vE), hn::Add(at, p.vE2), hn::Add(hn::Add(at, p.vE), p.vE2)};
+  for (int r = 0; r < 4; ++r) Rows<T>::pair(p.base, rows[r], v[2 * r], v[2 * r + 1]);
+  return lerp(lerp(lerp(v[0], v[1], fx), lerp(v[2], v[3], fx), fy), lerp(lerp(v[4], v[5], fx), lerp(v[6], v[7], fx), fy), fz);
+}
+
+/// Two vectors of an unshaded batch at once (samples start .. start + 2 lanes): the same
+/// operations per lane as sampleTyped's one vector, so the same bits, but two independent chains
+/// of gathers, lerps, Log1p and Expm1 in flight where one leaves the core waiting on latency.
+template <typename T>
+HWY_INLINE void sampleTwoPlain(const PlainBatch& p, const Lookup& opacity, const Lookup& colour, SampleBatch& b, int start) {
+  const DF df;
+  const int lanes = static_cast<int>(hn::Lanes(df));
+  const VF zero = hn::Zero(df);
+  VF value[2], alphaTf[2];
+  for (int i = 0; i < 2; ++i) value[i] = plainValue<T>(p, start + i * lanes);
+  for (int i = 0; i < 2; ++i) alphaTf[i] = segmentValue(opacity, findSegments(opacity, value[i]), value[i], 0);
+  // Both vectors wholly where the TF is zero: exactly the alphas the code below would give.
+  if (hn::AllTrue(df, hn::Le(hn::Max(alphaTf[0], alphaTf[1]), zero))) {
+    hn::Store(zero, df, b.alpha + start);
+    hn::Store(zero, df, b.alpha + start + lanes);
+    return;
+  }
+  for (int i = 0; i < 2; ++i) hn::Store(correctedAlpha(alphaTf[i], p.ratio), df, b.alpha + start + i * lanes);
+  if (!b.colour) return;
+  for (int i = 0; i < 2; ++i) {
+    const Segments cs = findSegments(colour, value[i]);
+    hn::Store(segmentValue(colour, cs, value[i], 0), df, b.red + start + i * lanes);
+    hn::Store(segmentValue(colour, cs, value[i], 1), df, b.green + start + i * lanes);
+    hn::Store(segmentValue(colour, cs, value[i], 2), df, b.blue + start + i * lanes);
+  }
+}
+
 template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const DF df;
   const DI di;
@@ -269,11 +334,16 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   makeLookup(tf.opacity(), 1, opacity);
   makeLookup(tf.colours(), 3, colour);
   const VF ratio = hn::Set(df, b.length * tf.inverseDtRef());
-  const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df), half = hn::Set(df, 0.5f);
+  const VF zero = hn::Zero(df), half = hn::Set(df, 0.5f);
   const glm::vec3 first(b.first), stride(b.stride);
   const VF iota = hn::Iota(df, 0.0f);
 
-  for (int start = 0; start < b.count; start += lanes) {
+  int start = 0;
+  if (!(b.colour && b.shading)) {
+    const PlainBatch plain{base, vE, vE2, lowestF, highestF, ratio, iota, first, stride};
+    for (; start + lanes < b.count; start += 2 * lanes) sampleTwoPlain<T>(plain, opacity, colour, b, start);
+  }
+  for (; start < b.count; start += lanes) {
     const VF k = hn::Add(iota, hn::Set(df, float(start)));
     const VF px = clampedPosition(k, stride.x, first.x, lowestF, highestF);
     const VF py = clampedPosition(k, stride.y, first.y, lowestF, highestF);
@@ -302,11 +372,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
       hn::Store(zero, df, b.alpha + start);
       continue;
     }
-    VF a = hn::Neg(hn::Expm1(df, hn::Mul(hn::Log1p(df, hn::Neg(alphaTf)), ratio)));
-    a = hn::Min(hn::Max(a, zero), one);
-    a = hn::IfThenElse(hn::Ge(alphaTf, one), one, a);
-    a = hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
-    hn::Store(a, df, b.alpha + start);
+    hn::Store(correctedAlpha(alphaTf, ratio), df, b.alpha + start);
     if (b.colour) {
       const Segments cs = findSegments(colour, value);
       VF c[3] = {segmentValue(colour, cs, value, 0), segmentValue(colour, cs, value, 1), segmentValue(colour, cs, value, 2)};

@@ -265,10 +265,19 @@ HWY_INLINE VF correctedAlpha(VF alphaTf, VF ratio) {
   return hn::IfThenZeroElse(hn::Le(alphaTf, zero), a);
 }
 
+/// The voxel index in the block of the lower corners (bx, by, bz) (whole floats in the block):
+/// computed in float, where whole numbers below 2^24 are exact, so one conversion instead of
+/// three and two dependent integer multiplies.
+HWY_INLINE VI cornerIndex(VF bx, VF by, VF bz, VF edge, VF edgeSquared) {
+  const DI di;
+  return hn::ConvertTo(di, hn::MulAdd(bz, edgeSquared, hn::MulAdd(by, edge, bx)));
+}
+
 /// What every vector of an unshaded batch in a plain block shares.
 struct PlainBatch {
   const void* base;
   VI vE, vE2;
+  VF edgeF, edgeSquaredF;
   VF lowest, highest, ratio, iota;
   glm::vec3 first, stride;
 };
@@ -277,15 +286,13 @@ struct PlainBatch {
 /// corners (as sampleTyped's).
 template <typename T> HWY_INLINE VF plainValue(const PlainBatch& p, int start) {
   const DF df;
-  const DI di;
   const VF k = hn::Add(p.iota, hn::Set(df, float(start)));
   const VF px = clampedPosition(k, p.stride.x, p.first.x, p.lowest, p.highest);
   const VF py = clampedPosition(k, p.stride.y, p.first.y, p.lowest, p.highest);
   const VF pz = clampedPosition(k, p.stride.z, p.first.z, p.lowest, p.highest);
   const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
   const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
-  const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
-  const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, p.vE), ly), p.vE), lx);
+  const VI at = cornerIndex(bx, by, bz, p.edgeF, p.edgeSquaredF);
   VF v[8];
   const VI rows[4] = {at, hn::Add(at, p.vE), hn::Add(at, p.vE2), hn::Add(hn::Add(at, p.vE), p.vE2)};
   for (int r = 0; r < 4; ++r) Rows<T>::pair(p.base, rows[r], v[2 * r], v[2 * r + 1]);
@@ -327,6 +334,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
   const void* base = block.data();
   const auto edge = static_cast<std::int32_t>(block.edge);
   const VI vE = hn::Set(di, edge), vE2 = hn::Set(di, edge * edge);
+  const VF edgeF = hn::Set(df, float(edge)), edgeSquaredF = hn::Set(df, float(edge * edge));
   const VF lowestF = hn::Set(df, 1.0f);
   const VF highestF = hn::Set(df, belowEdge(edge));
   const DenseTransferFunction& tf = *b.tf;
@@ -340,7 +348,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
 
   int start = 0;
   if (!(b.colour && b.shading)) {
-    const PlainBatch plain{base, vE, vE2, lowestF, highestF, ratio, iota, first, stride};
+    const PlainBatch plain{base, vE, vE2, edgeF, edgeSquaredF, lowestF, highestF, ratio, iota, first, stride};
     for (; start + lanes < b.count; start += 2 * lanes) sampleTwoPlain<T>(plain, opacity, colour, b, start);
   }
   for (; start < b.count; start += lanes) {
@@ -350,8 +358,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
     const VF pz = clampedPosition(k, stride.z, first.z, lowestF, highestF);
     const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
     const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
-    const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
-    const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, vE), ly), vE), lx);
+    const VI at = cornerIndex(bx, by, bz, edgeF, edgeSquaredF);
     // Corner c = dx + 2 dy + 4 dz, and for the gradient the x - 1 / x + 2 voxels of each row.
     VF v[8], ex[8], ey[8], ez[8];
     for (int i = 0; i < 8; ++i) v[i] = ex[i] = ey[i] = ez[i] = hn::Undefined(df); // every read one is set below
@@ -412,6 +419,7 @@ template <typename T> HWY_INLINE void sampleTyped(SampleBatch& b) {
 struct SpecialVoxels {
   const void* base;
   VI vE, vE2;
+  VF edgeF, edgeSquaredF;
   VF infHigh, infLow, missing;
   bool hasMissing;
 };
@@ -424,13 +432,11 @@ struct SpecialVoxels {
 /// weight > 0 (elsewhere value and weight are 0). p's lower corner must lie in the block.
 template <typename T> HWY_INLINE void checkedValue(const SpecialVoxels& k, VF px, VF py, VF pz, VF& value, VF& weight, MF& has) {
   const DF df;
-  const DI di;
   const VF one = hn::Set(df, 1.0f), zero = hn::Zero(df);
   const VF infinity = hn::Set(df, std::numeric_limits<float>::infinity());
   const VF bx = hn::Floor(px), by = hn::Floor(py), bz = hn::Floor(pz);
   const VF fx = hn::Sub(px, bx), fy = hn::Sub(py, by), fz = hn::Sub(pz, bz);
-  const VI lx = hn::ConvertTo(di, bx), ly = hn::ConvertTo(di, by), lz = hn::ConvertTo(di, bz);
-  const VI at = hn::Add(hn::Mul(hn::Add(hn::Mul(lz, k.vE), ly), k.vE), lx);
+  const VI at = cornerIndex(bx, by, bz, k.edgeF, k.edgeSquaredF);
   VF v[8];
   const VI rows[4] = {at, hn::Add(at, k.vE), hn::Add(at, k.vE2), hn::Add(hn::Add(at, k.vE), k.vE2)};
   for (int r = 0; r < 4; ++r) Rows<T>::pair(k.base, rows[r], v[2 * r], v[2 * r + 1]);
@@ -479,7 +485,12 @@ template <typename T> HWY_INLINE void sampleSpecialTyped(SampleBatch& b) {
   const auto edge = static_cast<std::int32_t>(block.edge);
   const DenseTransferFunction& tf = *b.tf;
   const DI di;
-  const SpecialVoxels voxels{block.data(), hn::Set(di, edge), hn::Set(di, edge * edge), hn::Set(df, tf.infHigh()),
+  const SpecialVoxels voxels{block.data(),
+                             hn::Set(di, edge),
+                             hn::Set(di, edge * edge),
+                             hn::Set(df, float(edge)),
+                             hn::Set(df, float(edge * edge)),
+                             hn::Set(df, tf.infHigh()),
                              hn::Set(df, tf.infLow()), hn::Set(df, b.missing), b.hasMissing};
   const VF lowestF = hn::Set(df, 1.0f);
   const VF highestF = hn::Set(df, belowEdge(edge));

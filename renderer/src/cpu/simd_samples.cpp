@@ -564,6 +564,7 @@ void SampleBatchImpl(SampleBatch& batch) {
 }
 
 const char* TargetNameImpl() { return hwy::TargetName(HWY_TARGET); }
+int LanesImpl() { return static_cast<int>(hn::Lanes(DF())); }
 
 } // namespace apbr::renderer::cpu::HWY_NAMESPACE
 HWY_AFTER_NAMESPACE();
@@ -574,9 +575,11 @@ namespace apbr::renderer::cpu {
 
 HWY_EXPORT(SampleBatchImpl);
 HWY_EXPORT(TargetNameImpl);
+HWY_EXPORT(LanesImpl);
 
 void sampleBatch(SampleBatch& batch) { HWY_DYNAMIC_DISPATCH(SampleBatchImpl)(batch); }
 const char* simdTargetName() { return HWY_DYNAMIC_DISPATCH(TargetNameImpl)(); }
+int sampleBatchLanes() { return HWY_DYNAMIC_DISPATCH(LanesImpl)(); }
 
 } // namespace apbr::renderer::cpu
 #endif

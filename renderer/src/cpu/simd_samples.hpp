@@ -45,6 +45,8 @@ struct SampleBatch {
 };
 
 void sampleBatch(SampleBatch& batch);
+/// Samples per vector of sampleBatch on this CPU (16 with AVX-512).
+int sampleBatchLanes();
 /// The instruction set the dispatch chose on this CPU (e.g. "AVX3" for AVX-512, "AVX2").
 const char* simdTargetName();
 

@@ -7,6 +7,8 @@
 #include "apbr/renderer/errors.hpp"
 #include "apbr/renderer/memory_dataset.hpp"
 #include "apbr/renderer/reference_renderer.hpp"
+#include "cpu/dense_tf.hpp"
+#include "cpu/simd_samples.hpp"
 #include "test_support.hpp"
 #include "volume_scenes.hpp"
 
@@ -20,6 +22,7 @@
 #include <limits>
 #include <memory>
 #include <optional>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -361,6 +364,71 @@ TEST(CpuSimd, TheSimdPathMatchesTheScalarPathForEveryScalarTypeShadedAndNot) {
       expectPsnrAtLeast(name + "_vs_scalar", fast, slow, 100.0);
       expectPsnrAtLeast(name + "_vs_reference", fast, reference(r), 100.0);
     }
+  }
+}
+
+/// A plain block of random voxels of type T (edge^3, block-local), for the SIMD batch alone.
+template <typename T> cpu::VoxelBlock randomBlock(ScalarType type, std::int64_t edge, double low, double high) {
+  cpu::VoxelBlock block;
+  block.type = type;
+  block.edge = edge;
+  block.bytes.resize(static_cast<std::size_t>(edge * edge * edge) * sizeof(T));
+  std::mt19937 random(7);
+  std::uniform_real_distribution<double> value(low, high);
+  T* voxels = reinterpret_cast<T*>(block.bytes.data());
+  for (std::int64_t i = 0; i < edge * edge * edge; ++i) voxels[i] = static_cast<T>(value(random));
+  return block;
+}
+
+// Unshaded batches take two vectors a step (more work in flight); the shaded ones and a batch's
+// odd last vector one. The lanes must not see which: the same operations, the same bits.
+TEST(CpuSimd, TwoVectorsAStepGiveTheBitsOfOneVectorAStep) {
+  const int lanes = cpu::sampleBatchLanes();
+  ASSERT_LE(2 * lanes, cpu::kSampleBatch);
+  struct Case {
+    std::string name;
+    cpu::VoxelBlock block;
+    double low, high;
+  };
+  std::vector<Case> cases;
+  cases.push_back({"uint8", randomBlock<std::uint8_t>(ScalarType::UInt8, 20, 0.0, 255.0), 0.0, 255.0});
+  cases.push_back({"uint16", randomBlock<std::uint16_t>(ScalarType::UInt16, 20, 0.0, 60000.0), 0.0, 60000.0});
+  cases.push_back({"int16", randomBlock<std::int16_t>(ScalarType::Int16, 20, -10000.0, 20000.0), -10000.0, 20000.0});
+  cases.push_back({"float", randomBlock<float>(ScalarType::Float32, 20, -1.0, 2.0), -1.0, 2.0});
+  for (const Case& c : cases) {
+    const double lo = c.low, hi = c.high;
+    const cpu::DenseTransferFunction tf(TransferFunction(
+        {{lo, {1.0, 0.2, 0.1}}, {lo + 0.5 * (hi - lo), {0.2, 0.9, 0.4}}, {hi, {1.0, 0.9, 0.2}}},
+        {{lo, 0.0}, {lo + 0.2 * (hi - lo), 0.0}, {lo + 0.6 * (hi - lo), 0.3}, {hi, 0.5}}, 1.0));
+    auto batchOf = [&](int count, bool shading) {
+      auto b = std::make_unique<cpu::SampleBatch>();
+      b->block = &c.block;
+      b->tf = &tf;
+      b->first = {2.3, 3.7, 4.1};
+      b->stride = glm::dvec3(0.31, 0.17, 0.23) * (16.0 / lanes); // 2 lanes samples stay within the block
+      b->count = count;
+      b->length = 0.43f;
+      b->colour = true;
+      b->shading = shading;
+      b->ambient = 0.3f;
+      b->diffuse = 0.7f;
+      b->direction = {0.0f, 0.0f, 1.0f};
+      cpu::sampleBatch(*b);
+      return b;
+    };
+    const auto pair = batchOf(2 * lanes, false), single = batchOf(lanes, false), shaded = batchOf(2 * lanes, true);
+    int nonZero = 0;
+    for (int j = 0; j < 2 * lanes; ++j) {
+      // The alphas do not depend on the shading, which takes the one-vector path.
+      EXPECT_EQ(std::memcmp(&pair->alpha[j], &shaded->alpha[j], sizeof(float)), 0) << c.name << " sample " << j;
+      nonZero += pair->alpha[j] > 0.0f ? 1 : 0;
+      if (j >= lanes || !(pair->alpha[j] > 0.0f)) continue;
+      EXPECT_EQ(std::memcmp(&pair->alpha[j], &single->alpha[j], sizeof(float)), 0) << c.name << " sample " << j;
+      EXPECT_EQ(std::memcmp(&pair->red[j], &single->red[j], sizeof(float)), 0) << c.name << " sample " << j;
+      EXPECT_EQ(std::memcmp(&pair->green[j], &single->green[j], sizeof(float)), 0) << c.name << " sample " << j;
+      EXPECT_EQ(std::memcmp(&pair->blue[j], &single->blue[j], sizeof(float)), 0) << c.name << " sample " << j;
+    }
+    EXPECT_GT(nonZero, lanes / 2) << c.name << ": the TF must reach most samples for the test to mean something";
   }
 }
 

@@ -127,7 +127,7 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<std::string>("--gpu", &C::gpu, "GL device: any, hardware or software (llvmpipe; asked for by name)");
   flags.add<bool>("--lod", &C::lod, "Levels of detail: true (the level the view needs) or false (level 0 always)");
   flags.add<int>("--render-workers", &C::renderWorkers,
-                 "Sessions rendering at once on the CPU back end, 0..64 (0: one per session up to 8; GL: always 1)");
+                 "Sessions rendering at once, 0..64 (0: one per session up to 8; GL: taking turns on one context)");
 }
 
 } // namespace

@@ -7,6 +7,7 @@
 #include "apbr/server/frame_encoding.hpp"
 
 #include <algorithm>
+#include <exception>
 #include <chrono>
 #include <cmath>
 #include <spdlog/spdlog.h>
@@ -187,6 +188,128 @@ bool RenderWorker::finish(const Taken& taken, double renderSeconds, std::unique_
   return answered;
 }
 
+class RenderWorker::TurnScope {
+public:
+  TurnScope(RenderWorker& worker, std::uint64_t session, bool housekeeping)
+      : worker_(worker), session_(session), housekeeping_(housekeeping) {
+    worker_.acquireTurn(session_, housekeeping_);
+    held_ = true;
+  }
+  ~TurnScope() { release(); }
+  TurnScope(const TurnScope&) = delete;
+  TurnScope& operator=(const TurnScope&) = delete;
+  /// Gives the turn up before the scope ends (the CPU's part of a frame needs no context).
+  void release() {
+    if (!held_) return;
+    held_ = false;
+    worker_.releaseTurn(session_, housekeeping_);
+  }
+
+private:
+  RenderWorker& worker_;
+  std::uint64_t session_;
+  bool housekeeping_;
+  bool held_ = false;
+};
+
+const RenderWorker::TurnWaiter* RenderWorker::nextTurn() const {
+  const TurnWaiter* best = nullptr;
+  int bestRank = 0;
+  double bestPass = 0.0;
+  for (const TurnWaiter* waiter : turnWaiters_) {
+    int rank = 2;
+    double pass = 0.0;
+    if (waiter->housekeeping) {
+      rank = 0;
+    } else if (auto it = slots_.find(waiter->session); it != slots_.end()) {
+      const Slot& slot = it->second;
+      rank = slot.cancel && slot.cancel->load() ? 1 : 2;
+      pass = slot.pass;
+    }
+    const bool better = !best || rank < bestRank || (rank == bestRank && pass < bestPass) ||
+                        (rank == bestRank && pass == bestPass && waiter->order < best->order);
+    if (better) {
+      best = waiter;
+      bestRank = rank;
+      bestPass = pass;
+    }
+  }
+  return best;
+}
+
+void RenderWorker::chargeTurn(std::uint64_t session) {
+  const auto now = std::chrono::steady_clock::now();
+  if (auto it = slots_.find(session); it != slots_.end())
+    it->second.pass += std::chrono::duration<double>(now - turnCharged_).count();
+  turnCharged_ = now;
+}
+
+void RenderWorker::waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me) {
+  // The bound of this wait is acquireTurn's (render_worker.hpp); every release notifies.
+  turnWake_.wait(lock, [&] { return !turnHeld_ && nextTurn() == &me; });
+  turnWaiters_.erase(std::find(turnWaiters_.begin(), turnWaiters_.end(), &me));
+  turnHeld_ = true;
+  turnCharged_ = std::chrono::steady_clock::now();
+  if (auto it = slots_.find(me.session); !me.housekeeping && it != slots_.end())
+    virtualTime_ = std::max(virtualTime_, it->second.pass);
+}
+
+void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
+  if (!context_) return;
+  {
+    std::unique_lock lock(mutex_);
+    const TurnWaiter me{session, housekeeping, turnArrivals_++};
+    turnWaiters_.push_back(&me); // reserved by run() for every worker: cannot throw
+    waitForTurn(lock, me);
+  }
+  try {
+    context_->makeCurrent();
+  } catch (...) {
+    // No scope holds the turn yet: give it up here, or no one ever gets it again.
+    {
+      std::lock_guard lock(mutex_);
+      turnHeld_ = false;
+    }
+    turnWake_.notify_all();
+    throw;
+  }
+}
+
+void RenderWorker::releaseTurn(std::uint64_t session, bool housekeeping) {
+  if (!context_) return;
+  context_->releaseCurrent(); // flushes: the next holder's commands come after these
+  {
+    std::lock_guard lock(mutex_);
+    if (!housekeeping) chargeTurn(session);
+    turnHeld_ = false;
+  }
+  turnWake_.notify_all();
+}
+
+double RenderWorker::yieldTurn(std::uint64_t session) {
+  if (!context_) return 0.0;
+  std::unique_lock lock(mutex_);
+  chargeTurn(session);
+  if (turnWaiters_.empty()) return 0.0; // no one waits: no hand-over, no context switch
+  const TurnWaiter me{session, false, turnArrivals_++};
+  turnWaiters_.push_back(&me);
+  if (nextTurn() == &me) {
+    // Still the least pass: this frame goes on with the turn it holds.
+    turnWaiters_.pop_back();
+    return 0.0;
+  }
+  const auto start = std::chrono::steady_clock::now();
+  lock.unlock();
+  context_->releaseCurrent(); // still held: no one takes it before it is released here
+  lock.lock();
+  turnHeld_ = false;
+  turnWake_.notify_all();
+  waitForTurn(lock, me);
+  lock.unlock();
+  context_->makeCurrent(); // if it throws, the frame's scope still holds the turn and gives it up
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
 void RenderWorker::resolveBackend() {
   if (!backendResolved_) {
     backendResolved_ = true;
@@ -229,6 +352,10 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
       std::max(settings.refinement.stillEnsemblesPerFrame, job.refinement.movingEnsembles);
   settings.particleCacheBytes = job.refinement.particleCacheBytes;
   settings.lod.enabled = job.refinement.lod;
+  // The frame's own time: the seconds it waited for the GL turn are not its cost.
+  settings.workClock = [waited = &gpu.turnWaitSeconds] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count() - waited->load();
+  };
   gpu.dataset = job.dataset;
   gpu.refinement = job.refinement;
   if (context_)
@@ -244,11 +371,18 @@ void RenderWorker::run() {
   } catch (const std::exception&) {
     // logged; every job fails with the reason
   }
-  // One GL context is current on this thread only; the CPU back end's renderers may run on any.
+  // The GL context is current on the worker holding the turn only (acquireTurn).
+  if (context_) context_->releaseCurrent();
   int workers = 1;
-  if (!context_ && contextError_.empty()) {
+  if (contextError_.empty()) {
     workers = requestedWorkers_ > 0 ? requestedWorkers_ : std::min(static_cast<int>(maxSlots_), kMaxAutomaticWorkers);
     workers = std::max(workers, 1);
+  }
+  {
+    // One waiter a worker at most (plus the one a yield adds before it leaves): no allocation
+    // while waiting for the turn.
+    std::lock_guard lock(mutex_);
+    turnWaiters_.reserve(static_cast<std::size_t>(workers) + 1);
   }
   // A thread that cannot be started (the system's limit, memory) leaves fewer workers, not a
   // server that terminates: this thread serves whatever happens.
@@ -263,6 +397,13 @@ void RenderWorker::run() {
   spdlog::info("render worker: {} render thread{}", helpers_.size() + 1, helpers_.empty() ? "" : "s");
   serve();
   for (auto& helper : helpers_) helper.join();
+  if (context_) {
+    try {
+      context_->makeCurrent(); // every worker has ended: the turn is this thread's
+    } catch (const std::exception& e) {
+      spdlog::error("render worker: freeing the GPU memory without a current context: {}", e.what());
+    }
+  }
   {
     // GPU objects go while the context still exists, on this (the context's) thread.
     std::map<std::uint64_t, Slot> slots;
@@ -321,7 +462,7 @@ void RenderWorker::serve() {
     }
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
     // stays charged: the session's GPU memory is back in the server's account after this.
-    taken.removed.clear();
+    freeWithTurn(taken.removed);
     if (taken.stop) break;
     if (!taken.job) continue;
 
@@ -339,17 +480,24 @@ void RenderWorker::serve() {
           if (auto refused = refuseOversized(taken)) {
             result = std::move(*refused);
           } else {
-            prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
-            result = render(*taken.gpu, *taken.job, taken.cancel);
+            TurnScope turn(*this, taken.session, false);
+            if (taken.cancel->load()) {
+              result.cancelled = true; // cancelled while it waited for the turn
+            } else {
+              prepare(*taken.gpu, taken.session, taken.budget, *taken.job);
+              result = render(*taken.gpu, taken.session, *taken.job, taken.cancel, turn);
+            }
           }
         }
       } catch (...) {
         failWith(result, std::current_exception());
       }
     }
-    std::unique_ptr<SessionGpu> removed;
-    const bool answer = taken.failure.has_value() || finish(taken, millisecondsSince(start) / 1000.0, removed);
-    removed.reset();
+    std::vector<std::unique_ptr<SessionGpu>> removed(1);
+    // On GL the pass grew by the time the frame held the turn, slice by slice.
+    const double served = context_ ? 0.0 : millisecondsSince(start) / 1000.0;
+    const bool answer = taken.failure.has_value() || finish(taken, served, removed.front());
+    if (removed.front()) freeWithTurn(removed);
     if (!answer) continue;
     try {
       taken.done(std::move(result));
@@ -361,7 +509,22 @@ void RenderWorker::serve() {
   }
 }
 
-RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job, const CancelToken& cancel) {
+void RenderWorker::freeWithTurn(std::vector<std::unique_ptr<SessionGpu>>& sessions) noexcept {
+  if (sessions.empty()) return;
+  try {
+    TurnScope turn(*this, 0, true);
+    sessions.clear();
+    return;
+  } catch (const std::exception& e) {
+    spdlog::error("render worker: freeing GPU memory: {}", e.what());
+  } catch (...) {
+    spdlog::error("render worker: freeing GPU memory failed");
+  }
+  sessions.clear(); // the context could not be made current: its objects go with it at the end
+}
+
+RenderResult RenderWorker::render(SessionGpu& gpu, std::uint64_t session, const RenderJob& job,
+                                  const CancelToken& cancel, TurnScope& turn) {
   RenderResult result;
   renderer::AdaptiveFrameRequest request;
   request.camera = job.camera;
@@ -383,11 +546,16 @@ RenderResult RenderWorker::render(SessionGpu& gpu, const RenderJob& job, const C
   request.playing = job.playing;
   request.upcomingSteps = job.upcomingSteps;
   request.cancelled = [cancel] { return cancel->load(std::memory_order_relaxed); };
+  if (context_)
+    request.betweenSlices = [this, session, waited = &gpu.turnWaitSeconds] {
+      waited->store(waited->load() + yieldTurn(session));
+    };
 
   const auto renderStart = std::chrono::steady_clock::now();
   const double now = std::chrono::duration<double>(renderStart - epoch_).count();
   const auto image = gpu.renderer->frame(request, now, &result.stats);
   result.renderMs = millisecondsSince(renderStart);
+  turn.release(); // what follows is the CPU's: composite and encode
   if (result.stats.cancelled) {
     result.cancelled = true; // a newer request of the session answers instead
     return result;

@@ -17,12 +17,24 @@
 //   top of one worker could cut finer. Why not one worker that switches sessions at a slice
 //   deadline: a frame's state lives on its call stack (the controller, the back end), so pausing
 //   it needs a thread per frame anyway, and its particle generation has no slice boundary.
-// - GL back end: one context, so one worker: a frame runs to its end (or its cancellation) and
-//   the sessions take turns frame by frame.
-// Which waiting session goes next, when sessions outnumber free workers: the one with the least
-// render time served (stride scheduling with equal shares: its pass grows by its frame's time;
-// a session that was idle joins at the current pass), so a session that asks for heavy frames
-// gets as much time as the others, not more frames' worth of it.
+// - GL back end: one context, shared by the workers (as many as on the CPU back end) through
+//   the GL turn: a worker issues GL commands only while it holds the turn, with the context
+//   current on its thread. A frame takes the turn before its first GL command and gives it up
+//   at each slice boundary the renderer reports (AdaptiveFrameRequest::betweenSlices: between
+//   ensembles, and between I-PBR slices of about 512x512 pixels) when another frame waits, and
+//   at its end, before the CPU encodes its image. So a session waits at most one slice of
+//   another's frame per session ahead of it, not the whole frame. The context is released by
+//   the thread that gives the turn up and made current by the one that takes it; one context's
+//   commands stay in the order they were issued. A slice is GL work issued, which llvmpipe
+//   runs before the call returns; on a hardware GPU the commands may still run after the hand-
+//   over, in order. A frame's state stays on its worker's stack while it waits: that is why the
+//   GL back end has several workers, not one that switches frames.
+// Which session goes next, when sessions outnumber free workers and (GL) when several wait for
+// the turn: the one with the least render time served (stride scheduling with equal shares: its
+// pass grows by its frame's time, on GL by the time it held the turn; a session that was idle
+// joins at the current pass), so a session that asks for heavy frames gets as much time as the
+// others, not more frames' worth of it. Waiting for the turn, GPU memory to be freed goes first,
+// then a frame already cancelled (it only unwinds), then the least pass.
 //
 // Failures stay with their request: a frame larger than the session's budget admits
 // (bridge/image_budget.hpp) is refused with budget_exceeded before it renders, an allocation
@@ -54,8 +66,8 @@ public:
   /// `totalBudgetBytes` is the server account's limit; `maxSessions` bounds the job slots.
   /// `backend` and `gpu` pick the back end (renderer/backend_choice.hpp), resolved on the worker
   /// thread when it starts: the CPU back end needs no GL context at all.
-  /// `workers`: threads rendering at once on the CPU back end (0: one per session up to
-  /// kMaxAutomaticWorkers; config key render_workers); the GL back end has one whatever it says.
+  /// `workers`: threads rendering at once (0: one per session up to kMaxAutomaticWorkers; config
+  /// key render_workers); on the GL back end they take turns on its one context slice by slice.
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions,
                renderer::BackendChoice backend = renderer::BackendChoice::Auto,
                renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0);
@@ -94,6 +106,11 @@ private:
   /// first, then the account that checks everything was released, then the dataset whose
   /// brick cache the renderer read.
   struct SessionGpu {
+    /// Seconds this session's frames waited for the GL turn inside the renderer: taken off the
+    /// renderer's work clock, so its cost model learns the frames' own time, not the others'.
+    /// Only the worker rendering the session touches it; atomic as the clock may be read from
+    /// the renderer's threads.
+    std::atomic<double> turnWaitSeconds{0.0};
     std::shared_ptr<OpenDataset> dataset;
     RefinementKey refinement;
     std::unique_ptr<renderer::GpuMemoryAccount> account;
@@ -128,6 +145,38 @@ private:
     std::optional<std::string> failure;
   };
 
+  /// One request for the GL turn, on its worker's stack while it waits (at most one a worker).
+  struct TurnWaiter {
+    std::uint64_t session = 0;
+    bool housekeeping = false; // freeing GPU memory, for no session's frame
+    std::uint64_t order = 0;   // arrival: ties of pass go first come, first served
+  };
+  /// Takes the GL turn (a no-op without a context): waits, with no timeout, until the turn is
+  /// free and this waiter is the one next() picks. The bound: the holder gives it up at its next
+  /// slice boundary (one slice of at most about 512x512 pixels of one ensemble) or its frame's
+  /// end, and every holder's pass grows by the time it held the turn while this waiter's does
+  /// not, so it is passed over at most once per waiting session with a smaller pass before its
+  /// pass is the least. Then makes the context current on this thread.
+  void acquireTurn(std::uint64_t session, bool housekeeping);
+  /// Releases the context on this thread and gives the turn up: the time held counts into the
+  /// session's pass.
+  void releaseTurn(std::uint64_t session, bool housekeeping);
+  /// A slice boundary of a frame holding the turn: hands it over when another waits, else keeps
+  /// it. Returns the seconds this frame waited.
+  double yieldTurn(std::uint64_t session);
+  /// The waiter that gets the turn next (mutex_ held): housekeeping, then a cancelled frame,
+  /// then the least pass, then the earliest. Null when none waits.
+  const TurnWaiter* nextTurn() const;
+  /// The time held since the turn was taken or last charged, into the session's pass (mutex_
+  /// held).
+  void chargeTurn(std::uint64_t session);
+  /// Waits (mutex_ held by `lock`) until `me`, in turnWaiters_, may take the turn; takes it.
+  void waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me);
+  /// The GL turn held for a scope (nothing without a context).
+  class TurnScope;
+  /// Frees sessions' GPU objects with the turn held (housekeeping); never throws.
+  void freeWithTurn(std::vector<std::unique_ptr<SessionGpu>>& sessions) noexcept;
+
   void run();
   /// One worker's loop: take, render, answer, until stop.
   void serve();
@@ -145,7 +194,9 @@ private:
   void resolveBackend();
   /// Makes the session's renderer when it has none or its dataset or refinement changed.
   void prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job);
-  RenderResult render(SessionGpu& gpu, const RenderJob& job, const CancelToken& cancel);
+  /// Renders with the GL turn held (on GL) and gives it up before encoding the image.
+  RenderResult render(SessionGpu& gpu, std::uint64_t session, const RenderJob& job, const CancelToken& cancel,
+                      TurnScope& turn);
 
   renderer::GpuMemoryAccount account_; // the server's total; outlives every session account
   const std::size_t maxSlots_;
@@ -155,17 +206,23 @@ private:
   std::condition_variable wake_;
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
   double virtualTime_ = 0.0;            // the pass of the job taken last: where idle sessions rejoin
+  // The GL turn: held by at most one worker; waiters on their workers' stacks (at most one each).
+  std::condition_variable turnWake_;
+  bool turnHeld_ = false;
+  std::chrono::steady_clock::time_point turnCharged_; // when the holder's time was last charged
+  std::vector<const TurnWaiter*> turnWaiters_;
+  std::uint64_t turnArrivals_ = 0;
   bool stopping_ = false;
   std::string glRenderer_;
   std::string backendName_;
   const renderer::BackendChoice backendChoice_;
   const renderer::GpuPreference gpuPreference_;
-  // The worker thread's only: the context (after the sessions' renderers, which it outlives),
-  // null on the CPU back end.
+  // Set by the first worker before the others start: the context (after the sessions'
+  // renderers, which it outlives), null on the CPU back end; used under the GL turn only.
   bool backendResolved_ = false;
   std::unique_ptr<renderer::GpuContext> context_;
   std::string contextError_;
-  std::vector<std::thread> helpers_; // the CPU back end's workers after the first, started by run()
+  std::vector<std::thread> helpers_; // the workers after the first, started by run()
   std::thread thread_;               // last: starts after everything above exists
 };
 

@@ -3,10 +3,10 @@
 // short. The bounds are the large frame's own render time measured in the same test, never a
 // wall-clock figure.
 //
-// CPU back end only: there the sessions render at once on the thread pool. The GL back end has
-// one context and so one worker, on which frames take turns whole; on llvmpipe a frame of the
-// largest size would also take minutes. Its cancellation between ensembles is tested in
-// tests/renderer/gl.
+// Both back ends: on the CPU the sessions render at once on the thread pool; on GL they take
+// turns on the one context slice by slice (the GL turn: between ensembles and between I-PBR
+// slices of about 512x512 pixels, renderer/src/gl/ipbr_pass.hpp), so the small session waits
+// about one slice of the large frame, not the whole of it.
 #include "server_fixture.hpp"
 
 #include <algorithm>
@@ -21,7 +21,8 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 /// A size inside the largest image of the fixture's 128 MiB session budget (opened's
-/// max_image_pixels: 72 bytes a pixel on the CPU back end, 1398101 pixels), so the large session
+/// max_image_pixels: 72 bytes a pixel on the CPU back end, 1398101 pixels; 52 on GL, 1935949
+/// pixels), so the large session
 /// asks for about the largest frame it may: 1152x1152, 864 times the small session's pixels a
 /// frame at full size. Under AddressSanitizer (the Debug build of deploy/test.sh --asan, some
 /// 15x slower) such a frame outlasts the harness's wait for a frame, so there 512x512: still
@@ -106,12 +107,23 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
   std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds
             << " s render; small session: " << smallFrames.load() << " frames meanwhile, longest gap " << smallGap
             << " s (" << clientGap << " s at the client); large session's gap " << largeGap << " s\n";
+  if (gl()) {
+    // The GL turn's slices of the large frame, if it was I-PBR: per ensemble, slices of whole
+    // rows of about 512 x 512 pixels (IpbrPass::sliceRows); O-PBR's slice is an ensemble.
+    const int rows = std::max(8, 512 * 512 / kLargeSide / 8 * 8);
+    const auto slices = full->header.ensembles * ((kLargeSide + rows - 1) / rows);
+    const double slice = largeSeconds / static_cast<double>(std::max<std::int64_t>(slices, 1));
+    std::cout << "  GL turn: " << full->header.ensembles << " ensembles in the large frame, " << slices
+              << " slices if I-PBR, about " << slice << " s each; the small session's longest gap is "
+              << smallGap / slice << " of them\n";
+  }
   ASSERT_FALSE(orbitFailed) << "the small session kept asking and getting frames until the large frame came";
   ASSERT_GE(smallGap, 0.0) << body;
   EXPECT_GE(largeGap, largeSeconds) << "the large session's gap includes its large frame";
   EXPECT_GE(smallFrames.load(), 2) << "the small session kept getting frames during the large one";
   // Behind one worker the small session waited for each of the large session's frames whole;
-  // sharing the cores tile by tile, its gap is a small part of one.
+  // sharing the cores tile by tile (CPU) or the context slice by slice (GL), its gap is a small
+  // part of one.
   EXPECT_LT(smallGap, 0.5 * largeSeconds);
   EXPECT_LT(clientGap, 0.5 * largeSeconds);
 }
@@ -139,7 +151,7 @@ TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
   EXPECT_LT(waited, 0.5 * largeSeconds);
 }
 
-INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend),
+INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
 
 } // namespace

@@ -533,7 +533,8 @@ struct AdaptiveRenderer::Impl {
                                       .first = plan.accumulated - plan.ensembles,
                                       .count = plan.ensembles,
                                       .restart = plan.restart,
-                                      .cancelled = &r.cancelled});
+                                      .cancelled = &r.cancelled,
+                                      .betweenSlices = &r.betweenSlices});
     Image refined = backend->resolve(); // waits for the device
     const double worked = workSeconds() - started;
     std::optional<Image> previous;

@@ -47,7 +47,14 @@ struct EnsembleBatch {
   /// when it says true the back end throws FrameCancelled, and the controller restarts the
   /// accumulation at the next frame (what this batch added so far is not counted).
   const std::function<bool()>* cancelled = nullptr;
+  /// AdaptiveFrameRequest::betweenSlices (null or empty: none): the GL back end calls it at its
+  /// slice boundaries, through sliceBoundary().
+  const std::function<void()>* betweenSlices = nullptr;
   bool cancelRequested() const { return cancelled && *cancelled && (*cancelled)(); }
+  /// A slice boundary: throws FrameCancelled when cancelled, else hands over (betweenSlices) and
+  /// asks again, so a frame cancelled while it waited for its turn stops at once. True when it
+  /// handed over: the caller's GL state is to be bound again.
+  bool sliceBoundary() const;
 };
 
 /// Thrown by ProgressiveBackend::accumulate when the batch's cancellation said so.
@@ -55,6 +62,14 @@ class FrameCancelled : public std::exception {
 public:
   const char* what() const noexcept override { return "frame cancelled by a newer request"; }
 };
+
+inline bool EnsembleBatch::sliceBoundary() const {
+  if (cancelRequested()) throw FrameCancelled();
+  if (!betweenSlices || !*betweenSlices) return false;
+  (*betweenSlices)();
+  if (cancelRequested()) throw FrameCancelled();
+  return true;
+}
 
 /// Not thread-safe: the controller calls it from its frame thread only (its background threads
 /// touch the BrickCache and the particle cache, never the back end).

@@ -6,13 +6,16 @@
 
 #include <algorithm>
 #include <array>
+#include <limits>
 #include <string>
 
 namespace apbr::renderer::gl {
 
 struct IpbrPass::Impl {
-  Impl(GpuMemoryAccount& account, std::int64_t maxAtlasBytes) : residency(account, maxAtlasBytes) {}
+  Impl(GpuMemoryAccount& account, std::int64_t maxAtlasBytes, std::int64_t pixelsPerSlice)
+      : residency(account, maxAtlasBytes), slicePixels(pixelsPerSlice > 0 ? pixelsPerSlice : kIpbrSlicePixels) {}
   BrickResidency residency;
+  std::int64_t slicePixels;
   // Per estimator and atlas count (1 .. kMaxAtlases), linked on first use: a renderer that only
   // draws O-PBR never pays for them, and a program sized to its atlases tests no others.
   std::array<std::array<Program, kMaxAtlases>, 2> programs;
@@ -30,8 +33,8 @@ struct IpbrPass::Impl {
   }
 };
 
-IpbrPass::IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes)
-    : impl_(std::make_unique<Impl>(account, maxAtlasBytes)) {}
+IpbrPass::IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes, std::int64_t slicePixels)
+    : impl_(std::make_unique<Impl>(account, maxAtlasBytes, slicePixels)) {}
 
 IpbrPass::~IpbrPass() = default;
 
@@ -57,14 +60,28 @@ std::int64_t IpbrPass::bytes() const { return impl_->residency.bytes(); }
 std::int64_t IpbrPass::residentBricks() const { return impl_->residency.residentBricks(); }
 std::int64_t IpbrPass::uploadedBricks() const { return impl_->residency.uploadedBricks(); }
 
-void IpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator) {
+int IpbrPass::sliceRows(int width) const {
+  // Whole pixel groups, so that no group of a slice but the last one's is cut by the image.
+  const auto group = static_cast<std::int64_t>(kPixelGroupSize);
+  const std::int64_t rows = impl_->slicePixels / std::max(width, 1) / group * group;
+  return static_cast<int>(std::clamp<std::int64_t>(rows, group, std::numeric_limits<int>::max() / 2));
+}
+
+void IpbrPass::renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator,
+                              const std::function<void()>& betweenSlices) {
   const Program& program = impl_->program(estimator);
-  glUseProgram(program.get());
-  impl_->residency.bind(kBrickTable);
-  bindFusionImages(accumulator, meshes);
-  glDispatchCompute(pixelGroups(accumulator.width()), pixelGroups(accumulator.height()), 1);
-  // The next ensemble's pass reads the sum, the mesh pass overwrites the textures read here, and
-  // the accumulator reads back with glGetTextureImage.
+  const int width = accumulator.width(), height = accumulator.height(), rows = sliceRows(width);
+  for (int y = 0; y < height; y += rows) {
+    if (y > 0 && betweenSlices) betweenSlices(); // another frame may have bound its own state since
+    glUseProgram(program.get());
+    impl_->residency.bind(kBrickTable);
+    bindFusionImages(accumulator, meshes);
+    glUniform2i(static_cast<GLint>(kIpbrTileOrigin), 0, y);
+    glDispatchCompute(pixelGroups(width), pixelGroups(std::min(rows, height - y)), 1);
+  }
+  // The slices write disjoint pixels, so none waits for another. The next ensemble's pass reads
+  // the sum, the mesh pass overwrites the textures read here, and the accumulator reads back
+  // with glGetTextureImage.
   glMemoryBarrier(GL_SHADER_IMAGE_ACCESS_BARRIER_BIT | GL_TEXTURE_FETCH_BARRIER_BIT | GL_FRAMEBUFFER_BARRIER_BIT |
                   GL_TEXTURE_UPDATE_BARRIER_BIT);
   checkError("I-PBR ensemble");

@@ -9,6 +9,7 @@
 #include "gl/ensemble_accumulator.hpp"
 #include "gl/mesh_pass.hpp"
 
+#include <functional>
 #include <memory>
 
 namespace apbr::renderer::gl {
@@ -16,8 +17,9 @@ namespace apbr::renderer::gl {
 class IpbrPass {
 public:
   /// `maxAtlasBytes` caps one brick atlas texture (0: the default, kMaxAtlasBytes); tests pass
-  /// less to exercise several atlases.
-  explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0);
+  /// less to exercise several atlases. `slicePixels` bounds the pixels of one dispatch (0: the
+  /// default, kIpbrSlicePixels); tests pass less to cut a small image into several slices.
+  explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0, std::int64_t slicePixels = 0);
   ~IpbrPass();
   /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same source,
   /// step, fields and occupancy keeps what is resident. Otherwise the bricks missing are uploaded
@@ -38,8 +40,17 @@ public:
   std::int64_t residentBricks() const;
   std::int64_t uploadedBricks() const;
   /// Adds one ensemble into the accumulator. The frame UBO (with this ensemble's index) and the
-  /// TF buffers are bound; `meshes` has been rendered for this ensemble.
-  void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator);
+  /// TF buffers are bound; `meshes` has been rendered for this ensemble. The image is cut into
+  /// slices of whole rows (at most slicePixels pixels, at least one pixel group high), one
+  /// dispatch each; `betweenSlices`, when given, runs between two slices (not after the last):
+  /// where a frame may stop (it throws) or hand the context to another frame. When it returns,
+  /// the frame UBO and TF buffers must be bound again (the caller's), and the pass binds its own
+  /// program, bricks and images again itself. The slices cover disjoint pixels and the RNG is
+  /// keyed per pixel, so the image does not depend on the slice size.
+  void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator,
+                      const std::function<void()>& betweenSlices = {});
+  /// Rows of one slice at `width` pixels a row.
+  int sliceRows(int width) const;
   /// Frees the resident bricks (switching to O-PBR).
   void release();
   /// Atlas textures in use (0 when nothing is resident).

@@ -62,15 +62,22 @@ void ProgressiveGlBackend::accumulate(const EnsembleBatch& batch) {
                   // After the mesh pass too: the method's pass is the longer one of an ensemble.
                   if (batch.cancelRequested()) throw FrameCancelled();
                   if (batch.method == Method::Ipbr)
-                    ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator);
+                    ipbr_.renderEnsemble(*accumulator_, *meshes_, batch.settings.estimator, [&] {
+                      // Between slices of rows: the pass binds its own state again, the frame's
+                      // buffers are bound here.
+                      if (!batch.sliceBoundary()) return;
+                      tfBuffers.bind();
+                      uniforms.bind();
+                    });
                   else
                     opbr_.renderEnsemble(*accumulator_, *meshes_, e);
                 },
                 [&](int) {
-                  // Between ensembles, before the mesh pass: the GL back end's slice. The
-                  // accumulator then holds part of the batch, which the controller discards by
-                  // restarting the next frame.
-                  if (batch.cancelRequested()) throw FrameCancelled();
+                  // Between ensembles, before the mesh pass (which binds the frame UBO): the
+                  // slice boundary of both methods. A frame that stops here leaves part of the
+                  // batch in the accumulator, which the controller discards by restarting the
+                  // next frame.
+                  if (batch.sliceBoundary()) tfBuffers.bind();
                 });
 }
 

@@ -58,6 +58,17 @@ enum MeshLocation : unsigned {
   kMeshDistanceOutput = 1,    // ray distance
 };
 
+/// Uniform locations of plain (non-block) uniforms.
+enum UniformLocation : unsigned {
+  kIpbrTileOrigin = 0, // ivec2 (ipbr.comp): the first pixel of the slice a dispatch covers
+};
+
+/// The pixels of one I-PBR dispatch (IpbrPass's slice): about 512x512, so a slice of a large
+/// frame costs about what one ensemble of a 512x512 one does (0.37 s stochastic on llvmpipe,
+/// DESIGN.md 6), and a frame of the largest size yields its turn on a shared context between
+/// slices instead of once per ensemble.
+inline constexpr std::int64_t kIpbrSlicePixels = 512 * 512;
+
 /// Work group sizes. Per-pixel programs use square groups; one scan group scans a block of
 /// kScanGroupSize * kScanValuesPerInvocation counts.
 inline constexpr unsigned kPixelGroupSize = 8;     // per axis: ipbr.comp, opbr_clear.comp, opbr_resolve.comp
@@ -106,6 +117,7 @@ inline constexpr ShaderConstant kShaderConstants[] = {
     {"APBR_MESH_NORMAL_ATTRIBUTE", kMeshNormalAttribute},
     {"APBR_MESH_COLOUR_OUTPUT", kMeshColourOutput},
     {"APBR_MESH_DISTANCE_OUTPUT", kMeshDistanceOutput},
+    {"APBR_IPBR_TILE_ORIGIN_LOCATION", kIpbrTileOrigin},
     {"APBR_PIXEL_GROUP", kPixelGroupSize},
     {"APBR_SPLAT_GROUP", kSplatGroupSize},
     {"APBR_GENERATE_GROUP", kGenerateGroupSize},

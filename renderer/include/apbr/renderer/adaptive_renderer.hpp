@@ -106,6 +106,14 @@ struct AdaptiveFrameRequest {
   /// the back end's threads, and stay true once true. The accumulation restarts at the next
   /// frame, so a cancelled frame leaves nothing half-added. Empty: never cancelled.
   std::function<bool()> cancelled;
+  /// Sharing one GL context among frames (issue 16): called on the frame's thread at the GL back
+  /// end's slice boundaries (between ensembles and between I-PBR slices of rows, where
+  /// `cancelled` is asked), with the context current. A caller that renders several frames on
+  /// one context from several threads releases the context here, lets another frame issue its
+  /// slice, and returns once this frame may go on, with the context current on this thread
+  /// again; the back end then binds its state anew. Empty: the frame keeps the context to its
+  /// end. The CPU back end does not call it (its frames share the cores, not a context).
+  std::function<void()> betweenSlices;
   /// The image height the level of detail is chosen for (AdaptiveRendererSettings::lod); 0:
   /// render.base.height. A server whose moving frames are reduced gives the full size here, so
   /// moving and still frames draw the same level (no bricks rebuilt between them).

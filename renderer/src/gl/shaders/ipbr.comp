@@ -7,6 +7,9 @@
 // sample them alike (sampleLayer, shadedColour).
 // Composed after shared.glsl, random.glsl and shading.glsl.
 layout(local_size_x = APBR_PIXEL_GROUP, local_size_y = APBR_PIXEL_GROUP) in;
+// A dispatch covers one slice of rows (IpbrPass): its first pixel. The pixel, not the
+// invocation, keys the RNG, so an image cut into slices is the uncut one bit for bit.
+layout(location = APBR_IPBR_TILE_ORIGIN_LOCATION) uniform ivec2 tileOrigin;
 
 layout(rgba32f, binding = APBR_IMAGE_SUM) uniform image2D sumImage;
 layout(r32f, binding = APBR_IMAGE_DEPTH) writeonly uniform image2D depthImage;
@@ -555,7 +558,7 @@ vec4 marchExpected(VolumeRay r, out float depth) {
 }
 
 void main() {
-  ivec2 pixel = ivec2(gl_GlobalInvocationID.xy);
+  ivec2 pixel = ivec2(gl_GlobalInvocationID.xy) + tileOrigin;
   if (pixel.x >= frame.image.x || pixel.y >= frame.image.y) return;
   VolumeRay r = volumeRay(pixel);
   float depth;

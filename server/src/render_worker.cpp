@@ -244,9 +244,21 @@ void RenderWorker::chargeTurn(std::uint64_t session) {
   turnCharged_ = now;
 }
 
+void RenderWorker::passTurn() {
+  // Chosen once, here: who is next depends on passes and cancellations that change without a
+  // notification, so a waiter is woken by its grant, not by re-ranking the others.
+  turnGranted_ = nextTurn();
+  turnHeld_ = turnGranted_ != nullptr; // held for the grantee until it wakes
+  if (turnGranted_) turnWake_.notify_all();
+}
+
 void RenderWorker::waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me) {
-  // The bound of this wait is acquireTurn's (render_worker.hpp); every release notifies.
-  turnWake_.wait(lock, [&] { return !turnHeld_ && nextTurn() == &me; });
+  if (turnHeld_) {
+    // The bound of this wait is acquireTurn's (render_worker.hpp); every grant notifies.
+    turnWake_.wait(lock, [&] { return turnGranted_ == &me; });
+    turnGranted_ = nullptr;
+  }
+  // Free and not granted: no one waits (a release with waiters grants), so this one takes it.
   turnWaiters_.erase(std::find(turnWaiters_.begin(), turnWaiters_.end(), &me));
   turnHeld_ = true;
   turnCharged_ = std::chrono::steady_clock::now();
@@ -265,12 +277,9 @@ void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
   try {
     context_->makeCurrent();
   } catch (...) {
-    // No scope holds the turn yet: give it up here, or no one ever gets it again.
-    {
-      std::lock_guard lock(mutex_);
-      turnHeld_ = false;
-    }
-    turnWake_.notify_all();
+    // No scope holds the turn yet: pass it on here, or no one ever gets it again.
+    std::lock_guard lock(mutex_);
+    passTurn();
     throw;
   }
 }
@@ -278,12 +287,9 @@ void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
 void RenderWorker::releaseTurn(std::uint64_t session, bool housekeeping) {
   if (!context_) return;
   context_->releaseCurrent(); // flushes: the next holder's commands come after these
-  {
-    std::lock_guard lock(mutex_);
-    if (!housekeeping) chargeTurn(session);
-    turnHeld_ = false;
-  }
-  turnWake_.notify_all();
+  std::lock_guard lock(mutex_);
+  if (!housekeeping) chargeTurn(session);
+  passTurn();
 }
 
 double RenderWorker::yieldTurn(std::uint64_t session) {
@@ -302,11 +308,10 @@ double RenderWorker::yieldTurn(std::uint64_t session) {
   lock.unlock();
   context_->releaseCurrent(); // still held: no one takes it before it is released here
   lock.lock();
-  turnHeld_ = false;
-  turnWake_.notify_all();
+  passTurn(); // to another waiter, or back to this one if it has become the next meanwhile
   waitForTurn(lock, me);
   lock.unlock();
-  context_->makeCurrent(); // if it throws, the frame's scope still holds the turn and gives it up
+  context_->makeCurrent(); // if it throws, the frame's scope still holds the turn and passes it on
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 

@@ -170,7 +170,10 @@ private:
   /// The time held since the turn was taken or last charged, into the session's pass (mutex_
   /// held).
   void chargeTurn(std::uint64_t session);
-  /// Waits (mutex_ held by `lock`) until `me`, in turnWaiters_, may take the turn; takes it.
+  /// The turn given up (mutex_ held): granted to next(), or free when no one waits.
+  void passTurn();
+  /// Waits (mutex_ held by `lock`) until `me`, in turnWaiters_, is granted the turn, or takes it
+  /// when it is free.
   void waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me);
   /// The GL turn held for a scope (nothing without a context).
   class TurnScope;
@@ -208,7 +211,8 @@ private:
   double virtualTime_ = 0.0;            // the pass of the job taken last: where idle sessions rejoin
   // The GL turn: held by at most one worker; waiters on their workers' stacks (at most one each).
   std::condition_variable turnWake_;
-  bool turnHeld_ = false;
+  bool turnHeld_ = false;                 // held, or granted to turnGranted_ which has not woken yet
+  const TurnWaiter* turnGranted_ = nullptr; // the waiter passTurn() chose, until it wakes
   std::chrono::steady_clock::time_point turnCharged_; // when the holder's time was last charged
   std::vector<const TurnWaiter*> turnWaiters_;
   std::uint64_t turnArrivals_ = 0;

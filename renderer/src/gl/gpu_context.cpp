@@ -9,6 +9,7 @@
 #include <spdlog/spdlog.h>
 
 #include <cstring>
+#include <map>
 #include <mutex>
 #include <vector>
 
@@ -68,6 +69,43 @@ std::vector<Candidate> enumerateDevices() {
   return found;
 }
 
+/// The EGL displays in use and their users. eglGetPlatformDisplay gives every GpuContext on one
+/// device the same display, and eglTerminate ends it for all of them: a context that is current
+/// on no thread at that moment dies with it (a server that hands its context between threads,
+/// or a context made and dropped beside it, as gpuAvailable()'s probe does). So a display is
+/// initialised by its first user and terminated by its last. Process-wide, as EGL's displays are.
+struct DisplayUsers {
+  std::mutex mutex;
+  std::map<EGLDisplay, int> users;
+};
+
+DisplayUsers& displayUsers() {
+  static DisplayUsers displays;
+  return displays;
+}
+
+bool retainDisplay(EGLDisplay display) {
+  DisplayUsers& displays = displayUsers();
+  std::lock_guard lock(displays.mutex);
+  int& users = displays.users[display];
+  EGLint major = 0, minor = 0;
+  if (users == 0 && !eglInitialize(display, &major, &minor)) {
+    displays.users.erase(display);
+    return false;
+  }
+  ++users;
+  return true;
+}
+
+void releaseDisplay(EGLDisplay display) {
+  DisplayUsers& displays = displayUsers();
+  std::lock_guard lock(displays.mutex);
+  auto it = displays.users.find(display);
+  if (it == displays.users.end() || --it->second > 0) return;
+  displays.users.erase(it);
+  eglTerminate(display);
+}
+
 void APIENTRY logGlDebugMessage(GLenum, GLenum type, GLuint, GLenum severity, GLsizei, const GLchar* message, const void*) {
   if (severity == GL_DEBUG_SEVERITY_NOTIFICATION) return;
   if (type == GL_DEBUG_TYPE_ERROR) spdlog::error("GL: {}", message);
@@ -85,19 +123,18 @@ struct GpuContext::Impl {
     if (display == EGL_NO_DISPLAY) return;
     eglMakeCurrent(display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
     if (context != EGL_NO_CONTEXT) eglDestroyContext(display, context);
-    eglTerminate(display);
+    releaseDisplay(display);
   }
 
   bool tryDisplay(EGLDisplay candidate, const GpuContextOptions& options, std::string& failures) {
-    EGLint major = 0, minor = 0;
-    if (candidate == EGL_NO_DISPLAY || !eglInitialize(candidate, &major, &minor)) {
+    if (candidate == EGL_NO_DISPLAY || !retainDisplay(candidate)) {
       failures += " eglInitialize: " + eglErrorName(eglGetError()) + ";";
       return false;
     }
     if (!hasExtension(eglQueryString(candidate, EGL_EXTENSIONS), "EGL_KHR_surfaceless_context") ||
         !eglBindAPI(EGL_OPENGL_API)) {
       failures += " no surfaceless desktop GL;";
-      eglTerminate(candidate);
+      releaseDisplay(candidate);
       return false;
     }
     const EGLint configAttributes[] = {EGL_RENDERABLE_TYPE, EGL_OPENGL_BIT, EGL_NONE};
@@ -114,7 +151,7 @@ struct GpuContext::Impl {
     if (created == EGL_NO_CONTEXT || !eglMakeCurrent(candidate, EGL_NO_SURFACE, EGL_NO_SURFACE, created)) {
       failures += " GL 4.5 core context: " + eglErrorName(eglGetError()) + ";";
       if (created != EGL_NO_CONTEXT) eglDestroyContext(candidate, created);
-      eglTerminate(candidate);
+      releaseDisplay(candidate);
       return false;
     }
     display = candidate;

@@ -42,3 +42,16 @@ TEST(GpuContext, MovesBetweenThreads) {
   worker.join();
   EXPECT_TRUE(ok);
 }
+
+TEST(GpuContext, DroppingAnotherContextLeavesOneCurrentOnNoThreadUsable) {
+  REQUIRE_GPU();
+  // The server hands its context between render threads, so at times it is current on none;
+  // another context on the same device (gpuAvailable()'s probe, a test's own) shares its EGL
+  // display, and terminating that display with it would end the first context too.
+  GpuContext context;
+  context.releaseCurrent();
+  { GpuContext other; }
+  EXPECT_NO_THROW(context.makeCurrent());
+  EXPECT_FALSE(context.info().renderer.empty());
+  context.releaseCurrent();
+}

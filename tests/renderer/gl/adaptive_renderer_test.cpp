@@ -331,6 +331,44 @@ TEST(AdaptiveRenderer, ACancellationIsAskedBeforeEachEnsemblesMeshPassAndBeforeI
   EXPECT_EQ(calls->load(), 1);
 }
 
+TEST(AdaptiveRenderer, TheHandOverIsCalledBeforeEachEnsembleAndACancellationDuringItStopsTheFrame) {
+  REQUIRE_GPU();
+  GpuContext context;
+  AdaptiveScene scene;
+  GpuMemoryAccount account("hand-over", std::int64_t{64} << 20);
+  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Opbr);
+  AdaptiveFrameStats stats;
+  renderer.frame(r, 0.1, &stats);
+  ASSERT_EQ(stats.ensembles, 1);
+  // A small image is one I-PBR slice, and an O-PBR ensemble is one: one hand-over an ensemble,
+  // with the context current when it is called (the server releases and takes it back there).
+  auto handOvers = std::make_shared<std::atomic<int>>(0);
+  r.betweenSlices = [handOvers, &context] {
+    ++*handOvers;
+    context.releaseCurrent();
+    context.makeCurrent();
+  };
+  renderer.frame(r, 0.2, &stats);
+  ASSERT_FALSE(stats.cancelled);
+  const int added = stats.ensembles - 1;
+  ASSERT_GT(added, 0);
+  EXPECT_EQ(handOvers->load(), added);
+  // A newer request arrives while the frame waits for its turn: it stops there, before any pass.
+  auto cancel = std::make_shared<std::atomic<bool>>(false);
+  r.camera.eye.x += 1.0; // a new view: the frame would render
+  r.cancelled = [cancel] { return cancel->load(); };
+  handOvers->store(0);
+  r.betweenSlices = [handOvers, cancel] {
+    ++*handOvers;
+    cancel->store(true);
+  };
+  const Image cut = renderer.frame(r, 0.3, &stats);
+  EXPECT_TRUE(stats.cancelled);
+  EXPECT_EQ(cut.width, 0);
+  EXPECT_EQ(handOvers->load(), 1);
+}
+
 TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {
   REQUIRE_GPU();
   GpuContext context;

@@ -8,9 +8,9 @@
 // AdaptiveRenderer picks the method and the ensembles.
 //
 // Fairness (issue 16). A frame is cut into slices by the back end (image tiles and particle
-// sets on the CPU, ensembles on GL); between slices the frame asks whether it is cancelled, so
-// a newer request of the same session (cancel(), or a submit while it renders) stops the rest
-// of the old frame at the next slice. Across sessions:
+// sets on the CPU, ensembles and I-PBR slices of rows on GL); between slices the frame asks
+// whether it is cancelled, so a newer request of the same session (cancel(), or a submit while
+// it renders) stops the rest of the old frame at the next slice. Across sessions:
 // - CPU back end: several workers, each rendering one session at a time on the shared oneTBB
 //   pool, so a session never waits behind another's frame while workers are free: the cores are
 //   shared by the frames in progress tile by tile (a tile is the slice), which no scheduler on

@@ -101,10 +101,11 @@ struct AdaptiveFrameRequest {
   /// Steps outside the dataset are ignored. An empty list: no prefetch.
   std::vector<std::int64_t> upcomingSteps;
   /// Preemption: asked between slices of the frame's work (the CPU back end between image
-  /// tiles and particle sets, the GL back end between ensembles); once it returns true the frame
-  /// stops there and returns no image (stats.cancelled). It must be cheap, callable from any of
-  /// the back end's threads, and stay true once true. The accumulation restarts at the next
-  /// frame, so a cancelled frame leaves nothing half-added. Empty: never cancelled.
+  /// tiles and particle sets, the GL back end between ensembles and between I-PBR slices of
+  /// rows); once it returns true the frame stops there and returns no image (stats.cancelled).
+  /// It must be cheap, callable from any of the back end's threads, and stay true once true.
+  /// The accumulation restarts at the next frame, so a cancelled frame leaves nothing
+  /// half-added. Empty: never cancelled.
   std::function<bool()> cancelled;
   /// Sharing one GL context among frames (issue 16): called on the frame's thread at the GL back
   /// end's slice boundaries (between ensembles and between I-PBR slices of rows, where

@@ -453,6 +453,20 @@ void failWith(RenderResult& result, std::exception_ptr error) noexcept {
 
 } // namespace
 
+template <typename Free>
+void RenderWorker::freeWithTurn(Free&& free) noexcept {
+  try {
+    TurnScope turn(*this, 0, true);
+    free();
+    return;
+  } catch (const std::exception& e) {
+    spdlog::error("render worker: freeing GPU memory: {}", e.what());
+  } catch (...) {
+    spdlog::error("render worker: freeing GPU memory failed");
+  }
+  free(); // the context could not be made current: what GL still holds goes with the context
+}
+
 void RenderWorker::serve() {
   for (;;) {
     Taken taken;
@@ -467,7 +481,7 @@ void RenderWorker::serve() {
     }
     // The renderer goes first (its GPU objects), then the account, which checks that nothing
     // stays charged: the session's GPU memory is back in the server's account after this.
-    freeWithTurn(taken.removed);
+    if (!taken.removed.empty()) freeWithTurn([&] { taken.removed.clear(); });
     if (taken.stop) break;
     if (!taken.job) continue;
 
@@ -498,11 +512,11 @@ void RenderWorker::serve() {
         failWith(result, std::current_exception());
       }
     }
-    std::vector<std::unique_ptr<SessionGpu>> removed(1);
+    std::unique_ptr<SessionGpu> removed;
     // On GL the pass grew by the time the frame held the turn, slice by slice.
     const double served = context_ ? 0.0 : millisecondsSince(start) / 1000.0;
-    const bool answer = taken.failure.has_value() || finish(taken, served, removed.front());
-    if (removed.front()) freeWithTurn(removed);
+    const bool answer = taken.failure.has_value() || finish(taken, served, removed);
+    if (removed) freeWithTurn([&] { removed.reset(); });
     if (!answer) continue;
     try {
       taken.done(std::move(result));
@@ -512,20 +526,6 @@ void RenderWorker::serve() {
       spdlog::error("render worker: session {}: result callback failed", taken.session);
     }
   }
-}
-
-void RenderWorker::freeWithTurn(std::vector<std::unique_ptr<SessionGpu>>& sessions) noexcept {
-  if (sessions.empty()) return;
-  try {
-    TurnScope turn(*this, 0, true);
-    sessions.clear();
-    return;
-  } catch (const std::exception& e) {
-    spdlog::error("render worker: freeing GPU memory: {}", e.what());
-  } catch (...) {
-    spdlog::error("render worker: freeing GPU memory failed");
-  }
-  sessions.clear(); // the context could not be made current: its objects go with it at the end
 }
 
 RenderResult RenderWorker::render(SessionGpu& gpu, std::uint64_t session, const RenderJob& job,

@@ -177,8 +177,10 @@ private:
   void waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me);
   /// The GL turn held for a scope (nothing without a context).
   class TurnScope;
-  /// Frees sessions' GPU objects with the turn held (housekeeping); never throws.
-  void freeWithTurn(std::vector<std::unique_ptr<SessionGpu>>& sessions) noexcept;
+  /// Runs `free` (which drops sessions' GPU objects and does not throw) with the turn held
+  /// (housekeeping), or without it when the context cannot be made current; never throws.
+  template <typename Free>
+  void freeWithTurn(Free&& free) noexcept;
 
   void run();
   /// One worker's loop: take, render, answer, until stop.

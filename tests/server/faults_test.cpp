@@ -133,6 +133,7 @@ using apbr::test::WsClient;
 struct Outcome {
   std::optional<apbr::protocol::FrameHeader> frame;
   std::optional<json> error;
+  std::optional<json> reply; // another message answering the request (a histogram)
 };
 
 /// One client session: hello, open, then requests each waited for until its frame or its error.
@@ -261,9 +262,11 @@ public:
       if (j.at("type") == "error") {
         ++errors;
         if (j.value("request_id", json()) == id) return {std::nullopt, j};
+      } else if (j.value("request_id", json()) == id && j.at("type") != "stats") {
+        return {std::nullopt, std::nullopt, j};
       }
     }
-    ADD_FAILURE() << name_ << ": no frame and no error for request " << id;
+    ADD_FAILURE() << name_ << ": no frame, reply or error for request " << id;
     return {};
   }
 
@@ -410,12 +413,12 @@ TEST(Faults, TruncatedOrCorruptBrickIsADataErrorForItsSessionAndTheOthersGoOn) {
     EXPECT_EQ(failed.error->at("code"), "data_error");
     EXPECT_EQ(failed.error->at("fatal"), false);
     expectNames(*failed.error, file, root);
-    // The histogram thread reads the same brick and says so too.
+    // The histogram of the step comes from the store's value counts, not from the broken brick:
+    // it is answered whole.
     const auto histogram =
         hit.request(json{{"type", "histogram_request"}, {"field", "rbc"}, {"step", fault.step}, {"bins", 16}});
-    ASSERT_TRUE(histogram.error);
-    EXPECT_EQ(histogram.error->at("code"), "data_error");
-    expectNames(*histogram.error, file, root);
+    ASSERT_TRUE(histogram.reply) << (histogram.error ? histogram.error->dump() : "no reply");
+    EXPECT_EQ(histogram.reply->at("type"), "histogram");
 
     // The others render on while the file is broken ...
     EXPECT_EQ(cached.moves(kMovesPerCheck), kMovesPerCheck);

@@ -110,6 +110,22 @@ TEST(StoreValueCounts, AStoreWithoutCountsCountsTheVoxels) {
   EXPECT_EQ(computeHistogram(storeCache, 2, 1, 300).bins, computeHistogram(memoryCache, 2, 1, 300).bins);
 }
 
+TEST(StoreValueCounts, WithoutCountsADamagedBrickIsADataErrorAndWithThemTheHistogramNeedsNone) {
+  const PatternStore s;
+  const std::filesystem::path brick = s.path() / "u8" / "0" / "1.0.0.0";
+  ASSERT_TRUE(std::filesystem::exists(brick));
+  std::filesystem::resize_file(brick, std::filesystem::file_size(brick) / 2);
+  {
+    const ZarrStore store(s.path());
+    BrickCache cache(store, std::int64_t{64} << 20), memoryCache(s.data, std::int64_t{64} << 20);
+    EXPECT_EQ(computeHistogram(cache, 0, 1, 16).bins, computeHistogram(memoryCache, 0, 1, 16).bins);
+  }
+  std::filesystem::remove_all(s.path() / "value_counts");
+  const ZarrStore store(s.path());
+  BrickCache cache(store, std::int64_t{64} << 20);
+  EXPECT_THROW((void)computeHistogram(cache, 0, 1, 16), DataError);
+}
+
 TEST(StoreValueCounts, DamagedCountsAreADataErrorNamingTheChunk) {
   const PatternStore s;
   const std::filesystem::path chunk = s.path() / "value_counts" / "u8" / "1.0";

@@ -27,9 +27,10 @@ SessionController::HistogramResult SessionController::computeHistogram(const His
   HistogramResult result;
   result.id = job.id;
   try {
-    // Computed once per open dataset: the renderer library reads the step through the dataset's
-    // host brick cache, which keeps the bricks for the renders that follow where the store has
-    // one level (a multiscale store's level 0 is read without being kept: histogram.hpp).
+    // Computed once per open dataset: the renderer library takes an integer field's step from the
+    // store's value counts, else reads it through the dataset's host brick cache, which keeps the
+    // bricks for the renders that follow where the store has one level (a multiscale store's
+    // level 0 is read without being kept: histogram.hpp).
     const auto computed = job.dataset->histograms.get(
         {job.field, job.step, job.bins},
         [&] { return renderer::computeHistogram(job.dataset->cache, job.field, job.step, job.bins); }, result.cached);

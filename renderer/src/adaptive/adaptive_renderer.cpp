@@ -799,9 +799,9 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   s.levelCount = m.bricks.levelCount();
   m.measure(r, views.at(m.ipbrLevelNow), s);
   FrameStats passStats; // the back end's counts: alive until the ensembles are drawn
+  m.minimumRadius = 0.0; // a coarsening this frame's retry asks for (below), none yet
   m.advanceSwitch(r, views, now, passStats, s);
   const Method method = m.methodThisFrame(r, views.at(m.ipbrDrawnLevel), passStats, s);
-  m.minimumRadius = 0.0;
   const auto seenBefore = m.lastSeen;
   const std::string fallbackBefore = s.fallback;
   m.render(r, views, method, passStats, s);

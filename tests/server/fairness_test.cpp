@@ -25,13 +25,20 @@ using Clock = std::chrono::steady_clock;
 /// pixels), so the large session
 /// asks for about the largest frame it may: 1152x1152, 864 times the small session's pixels a
 /// frame at full size. Under AddressSanitizer (the Debug build of deploy/test.sh --asan, some
-/// 15x slower) such a frame outlasts the harness's wait for a frame, so there 512x512: still
-/// many small frames long, and the ordering the test asserts holds at any such size.
+/// 15x slower) such a frame of the CPU back end outlasts the harness's wait for a frame, so there
+/// 512x512: still many small frames long, and its tiles are the CPU back end's slices, so the
+/// ordering the test asserts holds at any such size. GL's slices are strips of about 512x512
+/// pixels of an ensemble (IpbrPass::sliceRows), so a 512x512 frame would be only its ensembles'
+/// two slices, and waiting one of them is half the frame: GL keeps 1024x1024 under the sanitizer
+/// (8 slices; llvmpipe's own code is not instrumented, so it is about as fast as in release).
+constexpr int largeSide(bool gl) {
 #if defined(__SANITIZE_ADDRESS__)
-constexpr int kLargeSide = 512;
+  return gl ? 1024 : 512;
 #else
-constexpr int kLargeSide = 1152;
+  (void)gl;
+  return 1152;
 #endif
+}
 
 /// A session's sample of a per-session figure in /metrics ("name{session="id",...} value");
 /// -1 when there is none.
@@ -63,6 +70,7 @@ bool anyFrame(const DecodedImage&) { return true; }
 class FairnessTest : public ServerFixture {};
 
 TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
+  const int side = largeSide(gl());
   WsClient large(port()), small(port());
   const std::string largeId = openSession(large), smallId = openSession(small);
   ASSERT_FALSE(largeId.empty());
@@ -92,26 +100,26 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
       ++smallFrames;
     }
   });
-  large.send(resizeMessage(kLargeSide));
+  large.send(resizeMessage(side));
   const auto full = readFramesUntil(
-      large, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+      large, [&](const DecodedImage& f) { return f.header.width == side; }, 16);
   stop = true;
   orbit.join();
   ASSERT_TRUE(full) << "the large session still gets its frame";
-  EXPECT_EQ(full->height, kLargeSide);
+  EXPECT_EQ(full->height, side);
   const double largeSeconds = full->header.renderMs / 1000.0;
 
   const auto body = httpGet(port(), "/metrics").body;
   const double smallGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", smallId);
   const double largeGap = sessionMetric(body, "apbr_session_longest_frame_gap_seconds", largeId);
-  std::cout << "  large frame " << kLargeSide << "x" << kLargeSide << ": " << largeSeconds
+  std::cout << "  large frame " << side << "x" << side << ": " << largeSeconds
             << " s render; small session: " << smallFrames.load() << " frames meanwhile, longest gap " << smallGap
             << " s (" << clientGap << " s at the client); large session's gap " << largeGap << " s\n";
   if (gl()) {
     // The GL turn's slices of the large frame, if it was I-PBR: per ensemble, slices of whole
     // rows of about 512 x 512 pixels (IpbrPass::sliceRows); O-PBR's slice is an ensemble.
-    const int rows = std::max(8, 512 * 512 / kLargeSide / 8 * 8);
-    const auto slices = full->header.ensembles * ((kLargeSide + rows - 1) / rows);
+    const int rows = std::max(8, 512 * 512 / side / 8 * 8);
+    const auto slices = full->header.ensembles * ((side + rows - 1) / rows);
     const double slice = largeSeconds / static_cast<double>(std::max<std::int64_t>(slices, 1));
     std::cout << "  GL turn: " << full->header.ensembles << " ensembles in the large frame, " << slices
               << " slices if I-PBR, about " << slice << " s each; the small session's longest gap is "
@@ -132,9 +140,10 @@ TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
   WsClient client(port());
   ASSERT_FALSE(openSession(client).empty());
   ASSERT_TRUE(readFramesUntil(client, anyFrame));
-  client.send(resizeMessage(kLargeSide));
+  const int side = largeSide(gl());
+  client.send(resizeMessage(side));
   const auto full = readFramesUntil(
-      client, [](const DecodedImage& f) { return f.header.width == kLargeSide; }, 16);
+      client, [&](const DecodedImage& f) { return f.header.width == side; }, 16);
   ASSERT_TRUE(full);
   const double largeSeconds = full->header.renderMs / 1000.0;
   // The refinement of the large size is rendering now; the resize back cancels it.

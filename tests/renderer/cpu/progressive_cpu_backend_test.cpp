@@ -63,6 +63,19 @@ double maxDifference(const Image& a, const Image& b) {
   return most;
 }
 
+/// The batch of ensembles [first, first + count) of `method` over the scene's step 0.
+EnsembleBatch batchOf(const TwoFieldScene& scene, Method method, const FrameSettings& settings, int first, int count) {
+  return EnsembleBatch{.method = method,
+                       .camera = scene.camera,
+                       .grid = scene.volume.grid(),
+                       .layers = scene.layers,
+                       .step = 0,
+                       .settings = settings,
+                       .first = first,
+                       .count = count,
+                       .restart = first == 0};
+}
+
 /// Accumulates the batches [first, first + count) of `method` on a fresh back end and resolves.
 Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method,
                         IpbrEstimator estimator, const std::vector<std::pair<int, int>>& batches, int sets) {
@@ -80,15 +93,7 @@ Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& m
                              settings.particles.radius, sets, kSeed, stats);
   backend.setMeshes(meshes);
   for (const auto& [first, count] : batches)
-    backend.accumulate(EnsembleBatch{.method = method,
-                                     .camera = scene.camera,
-                                     .grid = scene.volume.grid(),
-                                     .layers = scene.layers,
-                                     .step = 0,
-                                     .settings = settings,
-                                     .first = first,
-                                     .count = count,
-                                     .restart = first == 0});
+    backend.accumulate(batchOf(scene, method, settings, first, count));
   EXPECT_EQ(backend.accumulatedEnsembles(), batches.back().first + batches.back().second);
   return backend.resolve();
 }
@@ -190,15 +195,7 @@ TEST(ProgressiveCpuBackend, EveryByteHeldIsChargedAndReleased) {
     EXPECT_GT(firstSet, 0);
     backend.setMeshes({halfPlane(0.5f)});
     EXPECT_GT(account.used(GpuMemoryUse::Meshes), 0);
-    backend.accumulate(EnsembleBatch{.method = Method::Opbr,
-                                     .camera = scene.camera,
-                                     .grid = scene.volume.grid(),
-                                     .layers = scene.layers,
-                                     .step = 0,
-                                     .settings = settings,
-                                     .first = 0,
-                                     .count = 4,
-                                     .restart = true});
+    backend.accumulate(batchOf(scene, Method::Opbr, settings, 0, 4));
     EXPECT_EQ(account.used(GpuMemoryUse::RenderTargets), std::int64_t{kSize} * kSize * 5 * 4);
     EXPECT_GT(stats.particles, firstSet) << "sets 1..3 made when drawn";
     EXPECT_EQ(account.used(GpuMemoryUse::Particles), stats.particles * std::int64_t(sizeof(Particle))) << "and charged";
@@ -249,15 +246,7 @@ TEST(ProgressiveCpuBackend, SetsThatLeaveNoRoomForTheirProjectionAreProjectedOne
   TwoFieldScene scene;
   const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
   const FrameSettings settings = settingsFor(Method::Opbr, IpbrEstimator::Stochastic, 4);
-  const EnsembleBatch batch{.method = Method::Opbr,
-                            .camera = scene.camera,
-                            .grid = scene.volume.grid(),
-                            .layers = scene.layers,
-                            .step = 0,
-                            .settings = settings,
-                            .first = 0,
-                            .count = 4,
-                            .restart = true};
+  const EnsembleBatch batch = batchOf(scene, Method::Opbr, settings, 0, 4);
   // What the four sets and their projection need, measured in a large budget.
   std::int64_t held = 0, scratch = 0, oneSet = 0;
   Image together;

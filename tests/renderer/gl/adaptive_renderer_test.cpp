@@ -18,6 +18,7 @@
 #include <iostream>
 #include <memory>
 #include <random>
+#include <string>
 #include <thread>
 
 namespace apbr::renderer {
@@ -39,6 +40,16 @@ AdaptiveRendererSettings rendererSettings(std::int64_t uploadsPerFrame = 16) {
   s.uploadsPerFrame = uploadsPerFrame;
   return s;
 }
+
+/// What most tests set up: a context, the scene, an account of `budget` and a renderer on them.
+struct RendererOnScene {
+  explicit RendererOnScene(const std::string& name, std::int64_t budget = std::int64_t{64} << 20)
+      : account(name, budget), renderer(context, account, *scene.cache, rendererSettings(1 << 20)) {}
+  GpuContext context;
+  AdaptiveScene scene;
+  GpuMemoryAccount account;
+  AdaptiveRenderer renderer;
+};
 
 AdaptiveFrameRequest request(const AdaptiveScene& scene, const Camera& camera, ModeRequest mode = ModeRequest::Auto) {
   AdaptiveFrameRequest r;
@@ -235,10 +246,8 @@ TEST(AdaptiveRenderer, ForcedModesRenderTheForcedMethod) {
 
 TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
   REQUIRE_GPU();
-  GpuContext context;
-  AdaptiveScene scene;
-  GpuMemoryAccount account("refine", std::int64_t{64} << 20);
-  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  RendererOnScene on("refine");
+  auto& [context, scene, account, renderer] = on;
   double now = 0.0;
   for (ModeRequest mode : {ModeRequest::Ipbr, ModeRequest::Opbr}) {
     const AdaptiveFrameRequest r = request(scene, kZoomedIn, mode);
@@ -270,10 +279,8 @@ TEST(AdaptiveRenderer, AnUnchangedViewRendersNothingOnceRefined) {
 
 TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestarts) {
   REQUIRE_GPU();
-  GpuContext context;
-  AdaptiveScene scene;
-  GpuMemoryAccount account("cancel", std::int64_t{64} << 20);
-  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  RendererOnScene on("cancel");
+  auto& [context, scene, account, renderer] = on;
   double now = 0.0;
   for (ModeRequest mode : {ModeRequest::Ipbr, ModeRequest::Opbr}) {
     AdaptiveFrameRequest r = request(scene, kZoomedIn, mode);
@@ -306,10 +313,8 @@ TEST(AdaptiveRenderer, ACancelledFrameStopsBetweenEnsemblesAndTheNextFrameRestar
 
 TEST(AdaptiveRenderer, ACancellationIsAskedBeforeEachEnsemblesMeshPassAndBeforeItsMethodsPass) {
   REQUIRE_GPU();
-  GpuContext context;
-  AdaptiveScene scene;
-  GpuMemoryAccount account("cancel checks", std::int64_t{64} << 20);
-  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  RendererOnScene on("cancel checks");
+  auto& [context, scene, account, renderer] = on;
   AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Opbr);
   AdaptiveFrameStats stats;
   renderer.frame(r, 0.1, &stats); // 1 ensemble, no predicate
@@ -333,10 +338,8 @@ TEST(AdaptiveRenderer, ACancellationIsAskedBeforeEachEnsemblesMeshPassAndBeforeI
 
 TEST(AdaptiveRenderer, TheHandOverIsCalledBeforeEachEnsembleAndACancellationDuringItStopsTheFrame) {
   REQUIRE_GPU();
-  GpuContext context;
-  AdaptiveScene scene;
-  GpuMemoryAccount account("hand-over", std::int64_t{64} << 20);
-  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  RendererOnScene on("hand-over");
+  auto& [context, scene, account, renderer] = on;
   AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Opbr);
   AdaptiveFrameStats stats;
   renderer.frame(r, 0.1, &stats);
@@ -412,10 +415,8 @@ TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {
 
 TEST(AdaptiveRenderer, ATransferFunctionChangeRegeneratesParticlesAndUploadsNewBricks) {
   REQUIRE_GPU();
-  GpuContext context;
-  AdaptiveScene scene;
-  GpuMemoryAccount account("tf", std::int64_t{64} << 20);
-  AdaptiveRenderer renderer(context, account, *scene.cache, rendererSettings(1 << 20));
+  RendererOnScene on("tf");
+  auto& [context, scene, account, renderer] = on;
   AdaptiveFrameStats stats;
   // O-PBR: a wider opacity ramp makes more particles, and the accumulation restarts.
   // Set e is made when ensemble e is first drawn: compare the particles once both are refined.

@@ -76,6 +76,29 @@ public:
       if (!values->empty()) (config.*field).assign(values->begin(), values->end());
     });
   }
+  /// A repeatable ADDRESS=SHARE flag for render_shares: given at least once, it replaces the
+  /// file's shares; a value that is not ADDRESS=NUMBER is a ConfigError.
+  void addShares(const std::string& name, const std::string& description) {
+    auto values = std::make_shared<std::vector<std::string>>();
+    app_.add_option(name, *values, description);
+    apply_.push_back([values, name](apbr::server::ServerConfig& config) {
+      if (values->empty()) return;
+      config.renderShares.clear();
+      for (const auto& value : *values) {
+        const auto equals = value.rfind('=');
+        double share = 0.0;
+        std::size_t used = 0;
+        try {
+          if (equals != std::string::npos) share = std::stod(value.substr(equals + 1), &used);
+        } catch (const std::exception&) {
+          used = 0;
+        }
+        if (equals == std::string::npos || equals == 0 || used == 0 || used != value.size() - equals - 1)
+          throw apbr::server::ConfigError(name + ": expected ADDRESS=SHARE, got '" + value + "'");
+        config.renderShares[value.substr(0, equals)] = share;
+      }
+    });
+  }
   void applyTo(apbr::server::ServerConfig& config) const {
     for (const auto& apply : apply_) apply(config);
   }
@@ -128,6 +151,9 @@ void addConfigFlags(ConfigFlags& flags) {
   flags.add<bool>("--lod", &C::lod, "Levels of detail: true (the level the view needs) or false (level 0 always)");
   flags.add<int>("--render-workers", &C::renderWorkers,
                  "Sessions rendering at once, 0..64 (0: one per session up to 8; GL: taking turns on one context)");
+  flags.add<double>("--slice-deadline-ms", &C::sliceDeadlineMs,
+                    "GL: how long a frame holds the shared context before handing it over, ms (1..10000)");
+  flags.addShares("--render-share", "ADDRESS=SHARE: render time share of sessions from ADDRESS (default 1; repeatable)");
 }
 
 } // namespace

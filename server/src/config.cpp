@@ -68,6 +68,10 @@ void ServerConfig::validate() const {
   requireRange(renderer::parseBackendChoice(backend).has_value(),
                "backend must be one of auto, gpu, cpu (got '" + backend + "')");
   requireRange(renderWorkers >= 0 && renderWorkers <= 64, "render_workers must be in 0..64 (0: one per session up to 8)");
+  requireRange(sliceDeadlineMs >= 1.0 && sliceDeadlineMs <= 10000.0, "slice_deadline_ms must be in [1, 10000]");
+  for (const auto& [address, share] : renderShares)
+    requireRange(!address.empty() && share >= 0.01 && share <= 100.0,
+                 "render_shares: '" + address + "' must be an address with a share in [0.01, 100]");
   requireRange(renderer::parseGpuPreference(gpu).has_value(),
                "gpu must be one of any, hardware, software (got '" + gpu + "')");
 }
@@ -108,6 +112,15 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     else if (key == "backend") config.backend = text(j, key);
     else if (key == "gpu") config.gpu = text(j, key);
     else if (key == "render_workers") config.renderWorkers = number<int>(j, key);
+    else if (key == "slice_deadline_ms") config.sliceDeadlineMs = number<double>(j, key);
+    else if (key == "render_shares") {
+      if (!value.is_object()) throw ConfigError("config key 'render_shares': expected an object of address: share");
+      config.renderShares.clear();
+      for (const auto& [address, share] : value.items()) {
+        if (!share.is_number()) throw ConfigError("config key 'render_shares': the share of '" + address + "' is not a number");
+        config.renderShares[address] = share.get<double>();
+      }
+    }
     else if (key == "max_messages_per_second") config.maxMessagesPerSecond = number<int>(j, key);
     else if (key == "max_image_size") config.maxImageSize = number<int>(j, key);
     else if (key == "max_sessions_per_address") config.maxSessionsPerAddress = number<int>(j, key);

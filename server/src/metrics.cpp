@@ -92,6 +92,12 @@ void sessionList(std::ostringstream& out, const std::vector<SessionRecord>& sess
        "Per session: the longest from the first render asked after a frame to the next frame sent (cancelled "
        "renders and time behind other sessions included, waits for acks not).",
        [](const SessionRecord& s) { return s.longestFrameGapSeconds; }},
+      {"apbr_session_render_share", "gauge",
+       "Per session: its share of the render time (render_shares; sessions are served time in proportion).",
+       [](const SessionRecord& s) { return s.renderShare; }},
+      {"apbr_session_render_seconds_total", "counter",
+       "Per session: render time served (on GL the time its frames held the GL turn).",
+       [](const SessionRecord& s) { return s.renderSeconds; }},
   };
   for (const auto& figure : kFigures) {
     out << "# HELP " << figure.name << ' ' << figure.help << "\n# TYPE " << figure.name << ' ' << figure.type << '\n';
@@ -143,6 +149,17 @@ std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
   sample(out, "apbr_gpu_budget_reserved_bytes", "gauge", "The admitted sessions' GPU budgets together.",
          gauges.reservedBytes);
   sessionList(out, gauges.sessionList);
+  sample(out, "apbr_render_slice_deadline_seconds", "gauge",
+         "The GL turn's slice deadline (slice_deadline_ms); 0: no turn (CPU back end).", gauges.sliceDeadlineSeconds);
+  out << "# HELP apbr_render_slice_seconds Slices held on the GL turn, boundary to boundary.\n"
+         "# TYPE apbr_render_slice_seconds histogram\n";
+  for (const auto& [bound, count] : gauges.sliceBuckets)
+    out << "apbr_render_slice_seconds_bucket{le=\"" << bound << "\"} " << count << '\n';
+  out << "apbr_render_slice_seconds_bucket{le=\"+Inf\"} " << gauges.slices << '\n'
+      << "apbr_render_slice_seconds_sum " << gauges.sliceSecondsSum << '\n'
+      << "apbr_render_slice_seconds_count " << gauges.slices << '\n';
+  sample(out, "apbr_render_slice_seconds_max", "gauge", "The longest slice held on the GL turn.",
+         gauges.sliceSecondsLongest);
   sample(out, "apbr_gpu_budget_used_bytes", "gauge", "GPU memory charged over all sessions.", gauges.gpuUsedBytes);
   sample(out, "apbr_gpu_budget_bytes", "gauge", "The server's total GPU budget.", gauges.gpuBudgetBytes);
   out << "# HELP apbr_render_backend The back end rendering the frames (1 for the one in use).\n"

@@ -10,6 +10,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 namespace apbr::server {
@@ -73,6 +74,8 @@ struct SessionRecord {
   /// next frame sent: what a session that keeps asking waits, behind its own cancelled renders
   /// and other sessions' frames.
   double longestFrameGapSeconds = 0.0;
+  double renderShare = 1.0;   // its share of the render time (render_shares)
+  double renderSeconds = 0.0; // render time served (GL: time holding the GL turn)
 };
 
 /// The gauges /metrics shows next to the counters, read when it is asked.
@@ -87,6 +90,13 @@ struct MetricsGauges {
   std::int64_t sessionBudgetBytes = 0;
   std::int64_t reservedBytes = 0; // the admitted sessions' budgets together
   std::vector<SessionRecord> sessionList;
+  /// The GL turn's slices (server/src/render_worker.hpp): its deadline (0: no turn, the CPU back
+  /// end), how many were held, their seconds together and the longest.
+  double sliceDeadlineSeconds = 0.0;
+  std::int64_t slices = 0;
+  double sliceSecondsSum = 0.0;
+  double sliceSecondsLongest = 0.0;
+  std::vector<std::pair<double, std::int64_t>> sliceBuckets; // (upper bound s, slices at most that)
   std::string backend; // "gl", "cpu"; empty while the render worker has not resolved it
 };
 

@@ -11,6 +11,8 @@
 #include "apbr/renderer/renderer.hpp"
 #include "open_dataset.hpp"
 
+#include <algorithm>
+#include <array>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -82,11 +84,37 @@ struct RenderResult {
 
 using RenderCallback = std::function<void(RenderResult)>; // called on the renderer's thread
 
+/// A session's share of the render time and what it was served (/metrics).
+struct SessionService {
+  double share = 1.0;
+  double servedSeconds = 0.0; // render time; on GL the time its frames held the GL turn
+};
+
+/// The slices of the GL turn: the time from one slice boundary (or the turn taken) to the next
+/// (or the turn given up), the figure the slice deadline bounds.
+struct SliceTimes {
+  /// Upper bounds of the histogram's buckets, seconds (the last bucket, +Inf, is `count`).
+  static constexpr double kBuckets[] = {0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0};
+  static constexpr std::size_t kBucketCount = sizeof(kBuckets) / sizeof(kBuckets[0]);
+  double deadlineSeconds = 0.0; // 0: no turn (the CPU back end)
+  std::int64_t count = 0;
+  double secondsSum = 0.0;
+  double longestSeconds = 0.0;
+  std::array<std::int64_t, kBucketCount> atMost{}; // slices of at most kBuckets[i] seconds
+  void add(double seconds) {
+    ++count;
+    secondsSum += seconds;
+    longestSeconds = std::max(longestSeconds, seconds);
+    for (std::size_t i = 0; i < kBucketCount; ++i) atMost[i] += seconds <= kBuckets[i] ? 1 : 0;
+  }
+};
+
 class RenderService {
 public:
   virtual ~RenderService() = default;
-  /// Registers a session with its GPU budget. False when the slots are full.
-  virtual bool addSession(std::uint64_t session, std::int64_t budgetBytes) = 0;
+  /// Registers a session with its GPU budget and its share of the render time (> 0: sessions
+  /// are served render time in proportion to their shares). False when the slots are full.
+  virtual bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share) = 0;
   /// Drops the session's pending job and frees its GPU memory.
   virtual void removeSession(std::uint64_t session) = 0;
   /// Replaces the session's pending job; `done` is called once for the job that runs, and never
@@ -103,6 +131,10 @@ public:
   /// The back end rendering, for the largest image a budget admits (bridge/image_budget.hpp);
   /// none while unknown.
   virtual std::optional<bridge::BackEnd> backEnd() const { return std::nullopt; }
+  /// The session's share and render time served; none when unknown.
+  virtual std::optional<SessionService> served(std::uint64_t) const { return std::nullopt; }
+  /// The GL turn's slices so far (all zero where there is no turn).
+  virtual SliceTimes sliceTimes() const { return {}; }
 };
 
 } // namespace apbr::server

@@ -24,9 +24,10 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
 } // namespace
 
 RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions, renderer::BackendChoice backend,
-                           renderer::GpuPreference gpu, int workers)
+                           renderer::GpuPreference gpu, int workers, double sliceSeconds)
     : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)),
-      requestedWorkers_(workers), backendChoice_(backend), gpuPreference_(gpu), thread_([this] { run(); }) {}
+      requestedWorkers_(workers), sliceSeconds_(sliceSeconds), backendChoice_(backend), gpuPreference_(gpu),
+      thread_([this] { run(); }) {}
 
 RenderWorker::~RenderWorker() { stop(); }
 
@@ -57,15 +58,37 @@ std::optional<bridge::BackEnd> RenderWorker::backEnd() const {
   return backendName_ == "gl" ? bridge::BackEnd::Gl : bridge::BackEnd::Cpu;
 }
 
-bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes) {
+bool RenderWorker::addSession(std::uint64_t session, std::int64_t budgetBytes, double share) {
+  if (!(share > 0.0) || !std::isfinite(share)) throw std::invalid_argument("render worker: a session's share must be > 0");
   std::lock_guard lock(mutex_);
   std::size_t live = 0;
   for (const auto& [id, slot] : slots_) live += slot.removed ? 0 : 1;
   if (stopping_ || live >= maxSlots_ || slots_.count(session)) return false;
   Slot& slot = slots_[session];
   slot.budgetBytes = budgetBytes;
+  slot.share = share;
   slot.pass = virtualTime_;
+  slot.idleSince = std::chrono::steady_clock::now();
   return true;
+}
+
+std::optional<SessionService> RenderWorker::served(std::uint64_t session) const {
+  std::lock_guard lock(mutex_);
+  const auto it = slots_.find(session);
+  if (it == slots_.end() || it->second.removed) return std::nullopt;
+  return SessionService{it->second.share, it->second.servedSeconds};
+}
+
+SliceTimes RenderWorker::sliceTimes() const {
+  std::lock_guard lock(mutex_);
+  SliceTimes times = slices_;
+  times.deadlineSeconds = context_ ? sliceSeconds_ : 0.0;
+  return times;
+}
+
+void RenderWorker::addService(Slot& slot, double seconds) {
+  slot.servedSeconds += seconds;
+  slot.pass += seconds / slot.share;
 }
 
 void RenderWorker::removeSession(std::uint64_t session) {
@@ -91,7 +114,12 @@ void RenderWorker::submit(std::uint64_t session, RenderJob job, RenderCallback d
     if (stopping_ || it == slots_.end() || it->second.removed) return;
     Slot& slot = it->second;
     // A session idle until now rejoins at the current pass: time it did not use is not saved up.
-    if (!slot.job && !slot.busy) slot.pass = std::max(slot.pass, virtualTime_);
+    // A pause between its own frames (encoding, the next request) keeps its pass: otherwise a
+    // session whose next request comes after its frame ends would lose its lag at every frame,
+    // and with it the part of its share beyond taking turns frame by frame.
+    const auto now = std::chrono::steady_clock::now();
+    if (!slot.job && !slot.busy && std::chrono::duration<double>(now - slot.idleSince).count() > kRejoinAfterSeconds)
+      slot.pass = std::max(slot.pass, virtualTime_);
     slot.job = std::move(job); // replaces a job not started yet: the newest request wins
     slot.done = std::move(done);
     // The job rendering now goes on: the session says when it can no longer answer (cancel).
@@ -174,7 +202,8 @@ bool RenderWorker::finish(const Taken& taken, double renderSeconds, std::unique_
       Slot& slot = it->second;
       slot.busy = false;
       slot.cancel.reset();
-      slot.pass += renderSeconds;
+      addService(slot, renderSeconds);
+      slot.idleSince = std::chrono::steady_clock::now();
       if (slot.removed) {
         // A session removed while its job ran gets no result; its GPU memory goes now.
         removed = std::move(slot.gpu);
@@ -239,8 +268,9 @@ const RenderWorker::TurnWaiter* RenderWorker::nextTurn() const {
 
 void RenderWorker::chargeTurn(std::uint64_t session) {
   const auto now = std::chrono::steady_clock::now();
-  if (auto it = slots_.find(session); it != slots_.end())
-    it->second.pass += std::chrono::duration<double>(now - turnCharged_).count();
+  const double held = std::chrono::duration<double>(now - turnCharged_).count();
+  if (auto it = slots_.find(session); it != slots_.end()) addService(it->second, held);
+  slices_.add(held);
   turnCharged_ = now;
 }
 
@@ -295,8 +325,17 @@ void RenderWorker::releaseTurn(std::uint64_t session, bool housekeeping) {
 double RenderWorker::yieldTurn(std::uint64_t session) {
   if (!context_) return 0.0;
   std::unique_lock lock(mutex_);
+  if (turnWaiters_.empty()) {
+    chargeTurn(session);
+    return 0.0; // no one waits: no hand-over, no context switch
+  }
+  // Another waits: the slice's commands run on the device before the slice is charged and
+  // handed over, so on a GPU that queues them the turn bounds execution, not only issue (an
+  // I-PBR strip has been waited for already; untested on a hardware GPU).
+  lock.unlock();
+  context_->finish();
+  lock.lock();
   chargeTurn(session);
-  if (turnWaiters_.empty()) return 0.0; // no one waits: no hand-over, no context switch
   const TurnWaiter me{session, false, turnArrivals_++};
   turnWaiters_.push_back(&me);
   if (nextTurn() == &me) {
@@ -357,6 +396,7 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
       std::max(settings.refinement.stillEnsemblesPerFrame, job.refinement.movingEnsembles);
   settings.particleCacheBytes = job.refinement.particleCacheBytes;
   settings.lod.enabled = job.refinement.lod;
+  settings.sliceSeconds = sliceSeconds_; // the I-PBR strips the GL turn hands over between
   // The frame's own time: the seconds it waited for the GL turn are not its cost.
   settings.workClock = [waited = &gpu.turnWaitSeconds] {
     return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count() - waited->load();

@@ -21,20 +21,28 @@
 //   the GL turn: a worker issues GL commands only while it holds the turn, with the context
 //   current on its thread. A frame takes the turn before its first GL command and gives it up
 //   at each slice boundary the renderer reports (AdaptiveFrameRequest::betweenSlices: between
-//   ensembles, and between I-PBR slices of about 512x512 pixels) when another frame waits, and
+//   ensembles, and between I-PBR strips of rows sized by their measured time to the slice
+//   deadline, config key slice_deadline_ms) when another frame waits, and
 //   at its end, before the CPU encodes its image. So a session waits at most one slice of
 //   another's frame per session ahead of it, not the whole frame. The context is released by
 //   the thread that gives the turn up and made current by the one that takes it; one context's
 //   commands stay in the order they were issued. A slice is GL work issued, which llvmpipe
 //   runs before the call returns; on a hardware GPU the commands may still run after the hand-
-//   over, in order. A frame's state stays on its worker's stack while it waits: that is why the
-//   GL back end has several workers, not one that switches frames.
+//   over, in order; an I-PBR strip is waited for before its boundary (IpbrPass), so there the
+//   turn bounds the device's execution too (untested on a hardware GPU).
+//   A frame's state stays on its worker's stack while it waits: that is why the GL back end has
+//   several workers, not one that switches frames.
 // Which session goes next, when sessions outnumber free workers and (GL) when several wait for
-// the turn: the one with the least render time served (stride scheduling with equal shares: its
-// pass grows by its frame's time, on GL by the time it held the turn; a session that was idle
-// joins at the current pass), so a session that asks for heavy frames gets as much time as the
-// others, not more frames' worth of it. Waiting for the turn, GPU memory to be freed goes first,
-// then a frame already cancelled (it only unwinds), then the least pass.
+// the turn: the one with the least pass (stride scheduling: its pass grows by its frame's time,
+// on GL by the time it held the turn, divided by the session's share, config key render_shares,
+// default 1), so sessions are served time in proportion to their shares, and a session that asks
+// for heavy frames gets its share of time, not more frames' worth of it. A session without a job
+// for longer than kRejoinAfterSeconds rejoins at the current pass (time it did not use is not
+// saved up); a shorter pause, between its own frames (encoding, the next request), keeps its
+// pass. Waiting for the turn, GPU memory to be freed goes first, then a frame already cancelled
+// (it only unwinds), then the least pass.
+// On the CPU back end the share orders only the sessions waiting for a worker: frames running
+// at once share the cores tile by tile, equally.
 //
 // Failures stay with their request: a frame larger than the session's budget admits
 // (bridge/image_budget.hpp) is refused with budget_exceeded before it renders, an allocation
@@ -68,20 +76,33 @@ public:
   /// thread when it starts: the CPU back end needs no GL context at all.
   /// `workers`: threads rendering at once (0: one per session up to kMaxAutomaticWorkers; config
   /// key render_workers); on the GL back end they take turns on its one context slice by slice.
+  /// `sliceSeconds`: the GL turn's slice deadline (AdaptiveRendererSettings::sliceSeconds).
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions,
                renderer::BackendChoice backend = renderer::BackendChoice::Auto,
-               renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0);
+               renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0,
+               double sliceSeconds = kDefaultSliceSeconds);
   ~RenderWorker(); // stops the threads; every session's GPU memory is freed first
 
   /// Bound of the automatic worker count: each worker is a thread (mostly asleep) and a frame in
   /// progress; beyond this, sessions wait their turn (stride scheduling above).
   static constexpr int kMaxAutomaticWorkers = 8;
+  /// The slice deadline's default (config slice_deadline_ms 50): a session waits about this long
+  /// per session ahead of it for the GL turn, and the hand-overs cost a context switch each
+  /// (about 0.1 ms on llvmpipe), so 50 ms keeps them well under 1% while the wait stays below
+  /// what a user notices as a stall.
+  static constexpr double kDefaultSliceSeconds = 0.05;
+  /// A session without a job for longer than this rejoins at the current pass (above).
+  static constexpr double kRejoinAfterSeconds = 0.5;
   RenderWorker(const RenderWorker&) = delete;
   RenderWorker& operator=(const RenderWorker&) = delete;
 
-  /// Registers a session with its budget (a child account of the server's). False when the
-  /// slots are full.
-  bool addSession(std::uint64_t session, std::int64_t budgetBytes) override;
+  /// Registers a session with its budget (a child account of the server's) and its share of the
+  /// render time (> 0). False when the slots are full.
+  bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share) override;
+  /// The session's share and the render time it was served (on GL: the time it held the turn).
+  std::optional<SessionService> served(std::uint64_t session) const override;
+  /// The slices held on the GL turn so far (none on the CPU back end).
+  SliceTimes sliceTimes() const override;
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
   void removeSession(std::uint64_t session) override;
   /// Replaces the pending job (a job of the session rendering now goes on).
@@ -119,7 +140,10 @@ private:
   using CancelToken = std::shared_ptr<std::atomic<bool>>;
   struct Slot {
     std::int64_t budgetBytes = 0;
-    double pass = 0.0; // render seconds served (stride scheduling)
+    double share = 1.0;
+    double pass = 0.0;          // render seconds served over the share (stride scheduling)
+    double servedSeconds = 0.0; // render seconds served
+    std::chrono::steady_clock::time_point idleSince; // when it last had neither a job nor a frame
     std::optional<RenderJob> job;
     RenderCallback done;
     bool removed = false;
@@ -167,9 +191,11 @@ private:
   /// The waiter that gets the turn next (mutex_ held): housekeeping, then a cancelled frame,
   /// then the least pass, then the earliest. Null when none waits.
   const TurnWaiter* nextTurn() const;
-  /// The time held since the turn was taken or last charged, into the session's pass (mutex_
-  /// held).
+  /// The time held since the turn was taken or last charged (one slice), into the session's pass
+  /// and the slice figures (mutex_ held).
   void chargeTurn(std::uint64_t session);
+  /// Render seconds served into the slot's pass and total (mutex_ held).
+  static void addService(Slot& slot, double seconds);
   /// The turn given up (mutex_ held): granted to next(), or free when no one waits.
   void passTurn();
   /// Waits (mutex_ held by `lock`) until `me`, in turnWaiters_, is granted the turn, or takes it
@@ -207,6 +233,7 @@ private:
   const std::size_t maxSlots_;
   const std::chrono::steady_clock::time_point epoch_ = std::chrono::steady_clock::now();
   const int requestedWorkers_;
+  const double sliceSeconds_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
@@ -218,6 +245,7 @@ private:
   std::chrono::steady_clock::time_point turnCharged_; // when the holder's time was last charged
   std::vector<const TurnWaiter*> turnWaiters_;
   std::uint64_t turnArrivals_ = 0;
+  SliceTimes slices_; // the slices held on the turn, charged by chargeTurn
   bool stopping_ = false;
   std::string glRenderer_;
   std::string backendName_;

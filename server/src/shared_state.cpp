@@ -37,7 +37,8 @@ std::optional<std::int64_t> SharedState::admit(std::uint64_t session, const std:
   std::lock_guard lock(mutex_);
   const std::int64_t total = config_.gpuBudgetMb << 20;
   const std::int64_t budget = std::min(config_.sessionBudgetMb << 20, total - reserved_);
-  if (sessions_ >= config_.maxSessions || budget <= 0 || !render_.addSession(session, budget)) return std::nullopt;
+  if (sessions_ >= config_.maxSessions || budget <= 0 || !render_.addSession(session, budget, config_.renderShare(address)))
+    return std::nullopt;
   reserved_ += budget;
   ++sessions_;
   SessionRecord record;
@@ -106,6 +107,19 @@ std::string SharedState::metricsText() {
       gauges.sessionList.back().idleSeconds = std::chrono::duration<double>(now - record.lastMessage).count();
     }
   }
+  // The render worker's own lock, after this one is released: it never takes ours.
+  for (auto& record : gauges.sessionList)
+    if (const auto service = render_.served(record.id)) {
+      record.renderShare = service->share;
+      record.renderSeconds = service->servedSeconds;
+    }
+  const auto slices = render_.sliceTimes();
+  gauges.sliceDeadlineSeconds = slices.deadlineSeconds;
+  gauges.slices = slices.count;
+  gauges.sliceSecondsSum = slices.secondsSum;
+  gauges.sliceSecondsLongest = slices.longestSeconds;
+  for (std::size_t i = 0; i < SliceTimes::kBucketCount; ++i)
+    gauges.sliceBuckets.emplace_back(SliceTimes::kBuckets[i], slices.atMost[i]);
   return server::metricsText(metrics_, gauges);
 }
 

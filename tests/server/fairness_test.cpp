@@ -5,13 +5,16 @@
 //
 // Both back ends: on the CPU the sessions render at once on the thread pool; on GL they take
 // turns on the one context slice by slice (the GL turn: between ensembles and between I-PBR
-// slices of about 512x512 pixels, renderer/src/gl/ipbr_pass.hpp), so the small session waits
-// about one slice of the large frame, not the whole of it.
+// strips of rows sized to the slice deadline by their measured time, renderer/src/gl/
+// ipbr_pass.hpp), so the small session waits about one slice of the large frame, not the whole
+// of it; and sessions of different shares hold the turn in proportion to them.
 #include "server_fixture.hpp"
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <iostream>
+#include <limits>
 #include <string>
 #include <thread>
 
@@ -27,10 +30,9 @@ using Clock = std::chrono::steady_clock;
 /// frame at full size. Under AddressSanitizer (the Debug build of deploy/test.sh --asan, some
 /// 15x slower) such a frame of the CPU back end outlasts the harness's wait for a frame, so there
 /// 512x512: still many small frames long, and its tiles are the CPU back end's slices, so the
-/// ordering the test asserts holds at any such size. GL's slices are strips of about 512x512
-/// pixels of an ensemble (IpbrPass::sliceRows), so a 512x512 frame would be only its ensembles'
-/// two slices, and waiting one of them is half the frame: GL keeps 1024x1024 under the sanitizer
-/// (8 slices; llvmpipe's own code is not instrumented, so it is about as fast as in release).
+/// ordering the test asserts holds at any such size. GL's slices are strips of rows sized to the
+/// slice deadline by their measured time; GL keeps 1024x1024 under the sanitizer (llvmpipe's own
+/// code is not instrumented, so it is about as fast as in release).
 constexpr int largeSide(bool gl) {
 #if defined(__SANITIZE_ADDRESS__)
   return gl ? 1024 : 512;
@@ -116,14 +118,13 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
             << " s render; small session: " << smallFrames.load() << " frames meanwhile, longest gap " << smallGap
             << " s (" << clientGap << " s at the client); large session's gap " << largeGap << " s\n";
   if (gl()) {
-    // The GL turn's slices of the large frame, if it was I-PBR: per ensemble, slices of whole
-    // rows of about 512 x 512 pixels (IpbrPass::sliceRows); O-PBR's slice is an ensemble.
-    const int rows = std::max(8, 512 * 512 / side / 8 * 8);
-    const auto slices = full->header.ensembles * ((side + rows - 1) / rows);
-    const double slice = largeSeconds / static_cast<double>(std::max<std::int64_t>(slices, 1));
-    std::cout << "  GL turn: " << full->header.ensembles << " ensembles in the large frame, " << slices
-              << " slices if I-PBR, about " << slice << " s each; the small session's longest gap is "
-              << smallGap / slice << " of them\n";
+    // The GL turn's slices over the server's life (both sessions'): strips sized to the deadline.
+    const double count = metric(body, "apbr_render_slice_seconds_count");
+    const double mean = metric(body, "apbr_render_slice_seconds_sum") / std::max(count, 1.0);
+    std::cout << "  GL turn: " << count << " slices, mean " << mean << " s, longest "
+              << metric(body, "apbr_render_slice_seconds_max") << " s (deadline "
+              << metric(body, "apbr_render_slice_deadline_seconds") << " s); the small session's longest gap is "
+              << smallGap / std::max(mean, 1e-9) << " mean slices\n";
   }
   ASSERT_FALSE(orbitFailed) << "the small session kept asking and getting frames until the large frame came";
   ASSERT_GE(smallGap, 0.0) << body;
@@ -158,6 +159,110 @@ TEST_P(FairnessTest, AResizeBackCutsTheLargeFrameShort) {
   std::cout << "  large frame " << largeSeconds << " s; the resize back answered after " << waited << " s\n";
   EXPECT_GT(droppedAfter, droppedBefore) << "the large refinement was cancelled, not sent";
   EXPECT_LT(waited, 0.5 * largeSeconds);
+}
+
+/// A histogram bucket's sample ("name_bucket{le="bound"} value"); -1 when there is none.
+double bucket(const std::string& body, const std::string& name, const std::string& bound) {
+  const std::string key = "\n" + name + "_bucket{le=\"" + bound + "\"} ";
+  const auto at = body.find(key);
+  return at == std::string::npos ? -1.0 : std::stod(body.substr(at + key.size()));
+}
+
+/// The upper bound of the longest slice held between two /metrics readings: the smallest bucket
+/// whose count grew as much as the whole histogram did (+Inf: none; the bounds are the server's,
+/// SliceTimes::kBuckets).
+double longestSliceBetween(const std::string& before, const std::string& after) {
+  const double all = metric(after, "apbr_render_slice_seconds_count") - metric(before, "apbr_render_slice_seconds_count");
+  for (const char* bound : {"0.01", "0.025", "0.05", "0.1", "0.25", "0.5", "1", "2.5", "5"}) {
+    const std::string name = "apbr_render_slice_seconds";
+    if (bucket(after, name, bound) - bucket(before, name, bound) >= all) return std::stod(bound);
+  }
+  return std::numeric_limits<double>::infinity();
+}
+
+TEST_P(FairnessTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
+  if (!gl()) {
+    // The CPU back end renders the sessions' frames at once on the thread pool (a worker each),
+    // sharing the cores tile by tile: the share only orders sessions waiting for a worker, and a
+    // session whose next request follows its frame cannot take more than every other turn there.
+    GTEST_SKIP() << "shares are served as turn time on the GL back end's shared context";
+  }
+  // Its own server: the shares are the operator's, by client address, here X-Forwarded-For's.
+  apbr::server::ServerConfig config;
+  config.port = 0;
+  config.dataRoots = {*dir_ / "data"};
+  config.staticRoot = *dir_ / "static";
+  config.gpuBudgetMb = 512;
+  config.sessionBudgetMb = 128;
+  config.maxSessionsPerAddress = 64;
+  config.trustForwardedFor = true;
+  config.renderShares = {{"10.0.0.3", 3.0}};
+  config.logLevel = "warn";
+  config.backend = GetParam().backend;
+  config.gpu = GetParam().gpu;
+  apbr::server::Server server(config);
+  server.start(2);
+  WsClient one(server.port(), "/ws", {{"X-Forwarded-For", "10.0.0.1"}});
+  WsClient three(server.port(), "/ws", {{"X-Forwarded-For", "10.0.0.3"}});
+  const std::string oneId = openSession(one), threeId = openSession(three);
+  ASSERT_FALSE(oneId.empty());
+  ASSERT_FALSE(threeId.empty());
+  const auto start = httpGet(server.port(), "/metrics").body;
+  EXPECT_EQ(sessionMetric(start, "apbr_session_render_share", threeId), 3.0);
+  EXPECT_EQ(sessionMetric(start, "apbr_session_render_share", oneId), 1.0);
+
+  // Both busy: I-PBR refining a still view towards far more ensembles than the test waits for,
+  // each frame read and acknowledged at once by its own thread.
+  constexpr int kSide = 192;
+  std::atomic<bool> stop{false};
+  std::atomic<int> failures{0};
+  std::atomic<std::int64_t> ensembles[2] = {0, 0};
+  auto keepBusy = [&](WsClient& client, int index) {
+    client.send(R"({"type":"render","mode":"ipbr","target_quality":{"ensembles":4096}})");
+    client.send(resizeMessage(kSide));
+    while (!stop.load()) {
+      const auto frame = readFramesUntil(client, anyFrame, 1);
+      if (!frame) {
+        ++failures;
+        return;
+      }
+      if (frame->header.width == kSide) ensembles[index] = frame->header.ensembles;
+    }
+  };
+  std::thread first([&] { keepBusy(one, 0); }), second([&] { keepBusy(three, 1); });
+  // The window starts once both draw their full size (shaders compiled, bricks resident).
+  while (!failures.load() && (ensembles[0].load() == 0 || ensembles[1].load() == 0))
+    std::this_thread::sleep_for(50ms);
+  const auto before = httpGet(server.port(), "/metrics").body;
+  // Stride scheduling keeps the two passes (time served over the share) within about one slice
+  // of each other while both wait for the turn; a pause between a session's frames (encoding its
+  // image) lets the other hold the turn alone for up to a slice more, which the passes make up
+  // afterwards. So at each reading |served(3)/3 - served(1)| <= 2 slices, and over a window
+  // |delta(3)/3 - delta(1)| <= 4 slices. The window lasts until that bound is under a third of
+  // delta(1), where equal service (delta(3)/3 - delta(1) = -2/3 delta(1)) would break it.
+  const double one0 = sessionMetric(before, "apbr_session_render_seconds_total", oneId);
+  const double three0 = sessionMetric(before, "apbr_session_render_seconds_total", threeId);
+  std::string after;
+  double deltaOne = 0.0, deltaThree = 0.0, slice = 0.0;
+  for (int poll = 0; poll < 600 && !failures.load(); ++poll) {
+    std::this_thread::sleep_for(200ms);
+    after = httpGet(server.port(), "/metrics").body;
+    deltaOne = sessionMetric(after, "apbr_session_render_seconds_total", oneId) - one0;
+    deltaThree = sessionMetric(after, "apbr_session_render_seconds_total", threeId) - three0;
+    slice = longestSliceBetween(before, after);
+    if (4.0 * slice < deltaOne / 3.0) break;
+  }
+  stop = true; // each thread ends after its next frame, which the refinement still sends
+  first.join();
+  second.join();
+  std::cout << "  shares 1 and 3: turn time served " << deltaOne << " s and " << deltaThree << " s (ratio "
+            << deltaThree / std::max(deltaOne, 1e-9) << "), longest slice in the window <= " << slice << " s; "
+            << ensembles[0].load() << " and " << ensembles[1].load() << " ensembles accumulated\n";
+  ASSERT_EQ(failures.load(), 0) << "both sessions kept getting frames";
+  ASSERT_LT(4.0 * slice, deltaOne / 3.0) << "the window never became long enough to tell the shares apart";
+  EXPECT_LT(ensembles[0].load(), 4096) << "the share-1 session was still refining";
+  EXPECT_LT(ensembles[1].load(), 4096) << "the share-3 session was still refining";
+  EXPECT_LE(std::abs(deltaThree / 3.0 - deltaOne), 4.0 * slice) << after;
 }
 
 INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kGlSoftwareBackend),

@@ -6,6 +6,17 @@
 
 namespace apbr::renderer::gl {
 
+void waitForDevice() {
+  GLsync fence = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+  if (!fence) throw Error("glFenceSync failed");
+  // The first wait flushes. The loop waits for the device, not a clock: a device that stops
+  // loses the context, which answers GL_WAIT_FAILED (or signals), so it cannot spin for ever.
+  GLenum state = GL_TIMEOUT_EXPIRED;
+  while (state == GL_TIMEOUT_EXPIRED) state = glClientWaitSync(fence, GL_SYNC_FLUSH_COMMANDS_BIT, 1'000'000'000);
+  glDeleteSync(fence);
+  if (state == GL_WAIT_FAILED) throw Error("glClientWaitSync failed");
+}
+
 Buffer::Buffer(GpuMemoryAccount& account, GpuMemoryUse use, std::int64_t bytes, const void* data, GLbitfield flags)
     : charge_(account, use, bytes) {
   GLuint n = 0;

@@ -44,11 +44,17 @@ inline void deleteFramebuffer(GLuint n) { glDeleteFramebuffers(1, &n); }
 inline void deleteVertexArray(GLuint n) { glDeleteVertexArrays(1, &n); }
 inline void deleteBufferName(GLuint n) { glDeleteBuffers(1, &n); }
 inline void deleteTextureName(GLuint n) { glDeleteTextures(1, &n); }
+inline void deleteQuery(GLuint n) { glDeleteQueries(1, &n); }
 
 using Shader = Handle<deleteShader>;
 using Program = Handle<deleteProgram>;
 using Framebuffer = Handle<deleteFramebuffer>;
 using VertexArray = Handle<deleteVertexArray>;
+using Query = Handle<deleteQuery>;
+
+/// Waits until every command issued on the current context so far has run on the device (a
+/// fence and a client wait, flushing). Throws Error when the wait fails (a lost context).
+void waitForDevice();
 
 /// The bytes of an allocation, charged to an account for as long as it lives.
 class Charge {

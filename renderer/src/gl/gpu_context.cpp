@@ -3,6 +3,7 @@
 #include "apbr/renderer/gpu_context.hpp"
 
 #include "apbr/renderer/errors.hpp"
+#include "gl/gl_objects.hpp"
 
 #include <epoxy/egl.h>
 #include <epoxy/gl.h>
@@ -212,6 +213,8 @@ void GpuContext::makeCurrent() {
 }
 
 void GpuContext::releaseCurrent() { eglMakeCurrent(impl_->display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT); }
+
+void GpuContext::finish() { gl::waitForDevice(); }
 
 std::int64_t GpuContext::freeDeviceMemory() const {
   if (epoxy_has_gl_extension("GL_NVX_gpu_memory_info")) {

@@ -14,12 +14,22 @@
 
 namespace apbr::renderer::gl {
 
+/// How a timed strip's seconds are measured: a GL_TIME_ELAPSED query (the device's own time of
+/// the dispatch; a hardware GPU's), or the wall time from issue until a fence after it signals
+/// (llvmpipe, whose timer query does not time compute dispatches: it reports some 20 ns for a
+/// strip of milliseconds). Both wait for the strip before it returns.
+enum class StripClock { TimerQuery, Fence };
+
 class IpbrPass {
 public:
   /// `maxAtlasBytes` caps one brick atlas texture (0: the default, kMaxAtlasBytes); tests pass
   /// less to exercise several atlases. `slicePixels` bounds the pixels of one dispatch (0: the
   /// default, kIpbrSlicePixels); tests pass less to cut a small image into several slices.
-  explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0, std::int64_t slicePixels = 0);
+  /// `sliceSeconds` > 0: where a frame may hand over (renderEnsemble with `betweenSlices`), the
+  /// slices are strips sized by their measured time to take about this long each (StripPlanner)
+  /// instead of `slicePixels`, measured by `clock`; 0: always `slicePixels`.
+  explicit IpbrPass(GpuMemoryAccount& account, std::int64_t maxAtlasBytes = 0, std::int64_t slicePixels = 0,
+                    double sliceSeconds = 0.0, StripClock clock = StripClock::TimerQuery);
   ~IpbrPass();
   /// Makes the occupied bricks of (step, layers) resident; a repeat call with the same source,
   /// step, fields and occupancy keeps what is resident. Otherwise the bricks missing are uploaded
@@ -41,16 +51,26 @@ public:
   std::int64_t uploadedBricks() const;
   /// Adds one ensemble into the accumulator. The frame UBO (with this ensemble's index) and the
   /// TF buffers are bound; `meshes` has been rendered for this ensemble. The image is cut into
-  /// slices of whole rows (at most slicePixels pixels, at least one pixel group high), one
-  /// dispatch each; `betweenSlices`, when given, runs between two slices (not after the last):
-  /// where a frame may stop (it throws) or hand the context to another frame. When it returns,
-  /// the frame UBO and TF buffers must be bound again (the caller's), and the pass binds its own
-  /// program, bricks and images again itself. The slices cover disjoint pixels and the RNG is
-  /// keyed per pixel, so the image does not depend on the slice size.
+  /// slices of whole rows (at least one pixel group high), one dispatch each: at most
+  /// slicePixels pixels, or, with a slice deadline and `betweenSlices`, strips sized to the
+  /// deadline by the time the strips measured (StripClock; either waits for the strip before
+  /// the next slice, so the strip has run on the device, not only been issued, when the frame
+  /// hands over). `betweenSlices`, when given, runs between two
+  /// slices (not after the last): where a frame may stop (it throws) or hand the context to
+  /// another frame. When it returns, the frame UBO and TF buffers must be bound again (the
+  /// caller's), and the pass binds its own program, bricks and images again itself. The slices
+  /// cover disjoint pixels and the RNG is keyed per pixel, so the image does not depend on the
+  /// slices' heights.
   void renderEnsemble(EnsembleAccumulator& accumulator, const MeshPass& meshes, IpbrEstimator estimator,
                       const std::function<void()>& betweenSlices = {});
-  /// Rows of one slice at `width` pixels a row.
+  /// Rows of one fixed slice at `width` pixels a row (slicePixels).
   int sliceRows(int width) const;
+  /// The slice deadline (0: none).
+  double sliceSeconds() const;
+  /// Tests: the seconds a timed strip counts as, given its first row, its rows and the seconds
+  /// it measured (empty: the measured ones), so that a test can plan strips of known costs.
+  using StripCost = std::function<double(int firstRow, int rows, double measuredSeconds)>;
+  void setStripCost(StripCost cost);
   /// Frees the resident bricks (switching to O-PBR).
   void release();
   /// Atlas textures in use (0 when nothing is resident).

@@ -12,8 +12,9 @@ namespace apbr::renderer {
 
 namespace gl {
 
-ProgressiveGlBackend::ProgressiveGlBackend(GpuContext& context, GpuMemoryAccount& account)
-    : context_(context), account_(account) {}
+ProgressiveGlBackend::ProgressiveGlBackend(GpuContext& context, GpuMemoryAccount& account, double sliceSeconds)
+    : context_(context), account_(account),
+      ipbr_(account_, 0, 0, sliceSeconds, context.info().software ? StripClock::Fence : StripClock::TimerQuery) {}
 
 ParticleGenerator ProgressiveGlBackend::automaticGenerator() const {
   return context_.info().software ? ParticleGenerator::Cpu : ParticleGenerator::Gpu;
@@ -94,7 +95,8 @@ Image ProgressiveGlBackend::resolve() {
 // The settings are checked before any GL object is made for them.
 AdaptiveRenderer::AdaptiveRenderer(GpuContext& context, GpuMemoryAccount& account, BrickCache& bricks,
                                    const AdaptiveRendererSettings& settings)
-    : AdaptiveRenderer((settings.validate(), std::make_unique<gl::ProgressiveGlBackend>(context, account)), bricks,
-                       settings) {}
+    : AdaptiveRenderer((settings.validate(),
+                        std::make_unique<gl::ProgressiveGlBackend>(context, account, settings.sliceSeconds)),
+                       bricks, settings) {}
 
 } // namespace apbr::renderer

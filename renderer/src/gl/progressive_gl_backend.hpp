@@ -15,7 +15,9 @@ namespace apbr::renderer::gl {
 
 class ProgressiveGlBackend final : public ProgressiveBackend {
 public:
-  ProgressiveGlBackend(GpuContext& context, GpuMemoryAccount& account);
+  /// `sliceSeconds`: the I-PBR strips' deadline where a frame may hand over (IpbrPass); 0: fixed
+  /// slices of kIpbrSlicePixels.
+  ProgressiveGlBackend(GpuContext& context, GpuMemoryAccount& account, double sliceSeconds = 0.0);
 
   Backend backend() const override { return Backend::Gl; }
   GpuMemoryAccount& account() override { return account_; }
@@ -51,7 +53,7 @@ public:
 private:
   GpuContext& context_;
   GpuMemoryAccount& account_;
-  IpbrPass ipbr_{account_};
+  IpbrPass ipbr_;
   OpbrPass opbr_{account_};
   std::optional<EnsembleAccumulator> accumulator_;
   std::optional<MeshPass> meshes_;

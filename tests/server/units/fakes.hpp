@@ -131,11 +131,15 @@ private:
 /// Jobs wait here until the test completes them; the callback posts to the session's strand.
 class FakeRenderService final : public RenderService {
 public:
-  bool addSession(std::uint64_t session, std::int64_t budgetBytes) override {
+  bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share) override {
     budgets[session] = budgetBytes;
+    shares[session] = share;
     return true;
   }
-  void removeSession(std::uint64_t session) override { budgets.erase(session); }
+  void removeSession(std::uint64_t session) override {
+    budgets.erase(session);
+    shares.erase(session);
+  }
   void submit(std::uint64_t, RenderJob job, RenderCallback done) override {
     jobs.push_back(std::move(job));
     done_ = std::move(done);
@@ -155,6 +159,7 @@ public:
 
   std::vector<RenderJob> jobs;
   std::map<std::uint64_t, std::int64_t> budgets;
+  std::map<std::uint64_t, double> shares;
   int cancels = 0; // cancel() calls
   std::optional<bridge::BackEnd> backEndInUse; // none: not resolved yet
 

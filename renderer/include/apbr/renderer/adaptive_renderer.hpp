@@ -61,6 +61,11 @@ struct AdaptiveRendererSettings {
   /// voxel projects to at most about a pixel at the nearest visible brick, O-PBR generates from
   /// the level matching the particle radius; S_D counts the chosen level's bricks. Off: level 0.
   LevelOfDetailSettings lod;
+  /// GL back end: the deadline of one slice where a frame may hand the context over
+  /// (AdaptiveFrameRequest::betweenSlices): I-PBR strips of rows are sized by their measured
+  /// time to take about this long (renderer/src/gl/strip_planner.hpp); 0: strips of a fixed
+  /// kIpbrSlicePixels. The CPU back end's slices are 16x16 tiles, far below any such deadline.
+  double sliceSeconds = 0.05;
   void validate() const; // throws RequestError naming the bad setting
 };
 

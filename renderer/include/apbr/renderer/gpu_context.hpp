@@ -45,6 +45,10 @@ public:
   const GpuDeviceInfo& info() const;
   void makeCurrent();
   void releaseCurrent();
+  /// Waits until every command issued on this context so far has run on the device (a fence and
+  /// a client wait), so that a caller handing the context to another frame hands over the device
+  /// too, not only the command stream. The context must be current.
+  void finish();
   /// Free device memory in bytes where the driver tells (GL_NVX_gpu_memory_info,
   /// GL_ATI_meminfo); -1 where it does not (llvmpipe). The context must be current.
   std::int64_t freeDeviceMemory() const;

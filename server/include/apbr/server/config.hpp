@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -54,6 +55,19 @@ struct ServerConfig {
   /// (server/src/render_worker.hpp); 0: one per session up to 8. The GL back end has one
   /// context, so one render thread, whatever this says.
   int renderWorkers = 0;
+  /// The GL turn's slice deadline, ms (server/src/render_worker.hpp): a frame sharing the one
+  /// context hands it over about this often; I-PBR strips are sized by their measured time to it.
+  double sliceDeadlineMs = 50.0;
+  /// Shares of the render time by client address (the address max_sessions_per_address counts:
+  /// the peer's, or X-Forwarded-For's first with trust_forwarded_for): sessions are served time
+  /// in proportion to their shares; an address not listed has share 1. Set by the operator
+  /// only: nothing a client sends changes its share.
+  std::map<std::string, double> renderShares;
+  /// The share of a session from this address.
+  double renderShare(const std::string& address) const {
+    const auto it = renderShares.find(address);
+    return it == renderShares.end() ? 1.0 : it->second;
+  }
 
   // Security (server/README.md "Security").
   /// A file holding the token that /ws, /api/* and /metrics require (whitespace around it

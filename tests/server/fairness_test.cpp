@@ -121,10 +121,10 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
     // The GL turn's slices over the server's life (both sessions'): strips sized to the deadline.
     const double count = metric(body, "apbr_render_slice_seconds_count");
     const double mean = metric(body, "apbr_render_slice_seconds_sum") / std::max(count, 1.0);
-    std::cout << "  GL turn: " << count << " slices, mean " << mean << " s, longest "
-              << metric(body, "apbr_render_slice_seconds_max") << " s (deadline "
+    const double longest = metric(body, "apbr_render_slice_seconds_max");
+    std::cout << "  GL turn: " << count << " slices, mean " << mean << " s, longest " << longest << " s (deadline "
               << metric(body, "apbr_render_slice_deadline_seconds") << " s); the small session's longest gap is "
-              << smallGap / std::max(mean, 1e-9) << " mean slices\n";
+              << smallGap / std::max(longest, 1e-9) << " times the longest slice\n";
   }
   ASSERT_FALSE(orbitFailed) << "the small session kept asking and getting frames until the large frame came";
   ASSERT_GE(smallGap, 0.0) << body;

@@ -177,10 +177,11 @@ private:
   };
   /// Takes the GL turn (a no-op without a context): waits, with no timeout, until the turn is
   /// free and this waiter is the one next() picks. The bound: the holder gives it up at its next
-  /// slice boundary (one slice of at most about 512x512 pixels of one ensemble) or its frame's
-  /// end, and every holder's pass grows by the time it held the turn while this waiter's does
-  /// not, so it is passed over at most once per waiting session with a smaller pass before its
-  /// pass is the least. Then makes the context current on this thread.
+  /// slice boundary (an I-PBR strip of about the slice deadline, an ensemble's mesh pass or
+  /// O-PBR projection, or a frame's start or end) or its frame's end, and every holder's pass
+  /// grows by the time it held the turn over its share while this waiter's does not, so it is
+  /// passed over a bounded number of times (more where the others' shares outweigh its own)
+  /// before its pass is the least. Then makes the context current on this thread.
   void acquireTurn(std::uint64_t session, bool housekeeping);
   /// Releases the context on this thread and gives the turn up: the time held counts into the
   /// session's pass.

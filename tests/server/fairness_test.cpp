@@ -180,13 +180,13 @@ double longestSliceBetween(const std::string& before, const std::string& after) 
   return std::numeric_limits<double>::infinity();
 }
 
-TEST_P(FairnessTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
-  if (!gl()) {
-    // The CPU back end renders the sessions' frames at once on the thread pool (a worker each),
-    // sharing the cores tile by tile: the share only orders sessions waiting for a worker, and a
-    // session whose next request follows its frame cannot take more than every other turn there.
-    GTEST_SKIP() << "shares are served as turn time on the GL back end's shared context";
-  }
+/// Shares, on GL only: they are served as time holding the GL turn. The CPU back end renders the
+/// sessions' frames at once on the thread pool (a worker each), sharing the cores tile by tile,
+/// so a share there only orders sessions waiting for a worker, and a session whose next request
+/// follows its frame cannot take more than every other turn (server/README.md says so).
+class SharesTest : public FairnessTest {};
+
+TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
   // Its own server: the shares are the operator's, by client address, here X-Forwarded-For's.
   apbr::server::ServerConfig config;
   config.port = 0;
@@ -266,6 +266,8 @@ TEST_P(FairnessTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
+                         [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
+INSTANTIATE_TEST_SUITE_P(Backends, SharesTest, ::testing::Values(kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
 
 } // namespace

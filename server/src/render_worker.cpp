@@ -233,6 +233,14 @@ public:
     held_ = false;
     worker_.releaseTurn(session_, housekeeping_);
   }
+  /// Takes the turn again after release() (waiting as any waiter does); the seconds waited.
+  double reacquire() {
+    if (held_) return 0.0;
+    const auto start = std::chrono::steady_clock::now();
+    worker_.acquireTurn(session_, housekeeping_);
+    held_ = true;
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
 
 private:
   RenderWorker& worker_;
@@ -591,10 +599,23 @@ RenderResult RenderWorker::render(SessionGpu& gpu, std::uint64_t session, const 
   request.playing = job.playing;
   request.upcomingSteps = job.upcomingSteps;
   request.cancelled = [cancel] { return cancel->load(std::memory_order_relaxed); };
-  if (context_)
+  if (context_) {
     request.betweenSlices = [this, session, waited = &gpu.turnWaitSeconds] {
       waited->store(waited->load() + yieldTurn(session));
     };
+    // CPU particle sets (made, or read from the particle cache) need no context: the turn goes
+    // to the other frames meanwhile, and the wait to take it back is not this frame's cost.
+    request.withoutDevice = [&turn, waited = &gpu.turnWaitSeconds](const std::function<void()>& work) {
+      turn.release();
+      try {
+        work();
+      } catch (...) {
+        waited->store(waited->load() + turn.reacquire());
+        throw;
+      }
+      waited->store(waited->load() + turn.reacquire());
+    };
+  }
 
   const auto renderStart = std::chrono::steady_clock::now();
   const double now = std::chrono::duration<double>(renderStart - epoch_).count();

@@ -35,7 +35,13 @@ AdaptiveRenderer::Impl::Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& 
       }) {
   backend->setParticleProvider(
       [this](const particles::GenerationPlan& plan, std::int64_t step, int e, std::uint32_t seed) {
-        ParticleSet set = particleSets.merged(plan, step, e, seed, preparingRadius);
+        ParticleSet set;
+        const auto make = [&] { set = particleSets.merged(plan, step, e, seed, preparingRadius); };
+        // CPU work: where the device is shared, other frames may use it meanwhile.
+        if (requestNow && requestNow->withoutDevice)
+          requestNow->withoutDevice(make);
+        else
+          make();
         providedParticles = static_cast<std::int64_t>(set.particles.size());
         return set;
       });
@@ -294,6 +300,11 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   const auto start = std::chrono::steady_clock::now();
   Impl& m = *impl_;
   m.validate(request);
+  m.requestNow = &request;
+  struct Done {
+    Impl& m;
+    ~Done() { m.requestNow = nullptr; }
+  } done{m};
   AdaptiveFrameStats s;
   s.backend = m.backend->backend();
   m.layersNow = layersSignature(request.layers);

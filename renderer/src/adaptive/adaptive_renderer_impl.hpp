@@ -70,6 +70,8 @@ struct AdaptiveRenderer::Impl {
   Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& bc, const AdaptiveRendererSettings& s);
 
   std::unique_ptr<ProgressiveBackend> backend; // first: destroyed last, once the threads below stop
+  /// The frame being drawn, while frame() runs (the particle provider asks for its withoutDevice).
+  const AdaptiveFrameRequest* requestNow = nullptr;
   GpuMemoryAccount& account;
   BrickCache& bricks;
   AdaptiveRendererSettings settings;

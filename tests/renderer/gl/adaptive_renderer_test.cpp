@@ -15,6 +15,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdio>
+#include <functional>
 #include <iostream>
 #include <memory>
 #include <random>
@@ -370,6 +371,40 @@ TEST(AdaptiveRenderer, TheHandOverIsCalledBeforeEachEnsembleAndACancellationDuri
   EXPECT_TRUE(stats.cancelled);
   EXPECT_EQ(cut.width, 0);
   EXPECT_EQ(handOvers->load(), 1);
+}
+
+/// Particle sets made on the CPU go through withoutDevice, which the server uses to give the GL
+/// turn up while they are made: called with the context released for the work and current
+/// again after, the image is the one made without it.
+TEST(AdaptiveRenderer, CpuParticleSetsAreMadeThroughWithoutDeviceAndTheImageIsTheSame) {
+  REQUIRE_GPU();
+  // Renders one O-PBR frame with sets of `generator` on a fresh renderer, counting the calls
+  // of withoutDevice (none given when `hook` is false).
+  const auto render = [](ParticleGenerator generator, bool hook, int& calls) {
+    RendererOnScene on("without device");
+    auto& [context, scene, account, renderer] = on;
+    AdaptiveFrameRequest r = request(scene, kZoomedIn, ModeRequest::Opbr);
+    r.render.particles.generator = generator;
+    if (hook)
+      r.withoutDevice = [&calls, &context](const std::function<void()>& work) {
+        ++calls;
+        context.releaseCurrent(); // as the server gives the turn up
+        work();
+        context.makeCurrent();
+      };
+    AdaptiveFrameStats stats;
+    Image image = renderer.frame(r, 0.1, &stats);
+    EXPECT_EQ(stats.method, Method::Opbr) << stats.fallback;
+    return image;
+  };
+  int calls = 0;
+  const Image plain = render(ParticleGenerator::Cpu, false, calls);
+  const Image image = render(ParticleGenerator::Cpu, true, calls);
+  EXPECT_GT(calls, 0) << "the frame's first set was made on the CPU";
+  EXPECT_EQ(image.rgba, plain.rgba);
+  calls = 0;
+  render(ParticleGenerator::Gpu, true, calls);
+  EXPECT_EQ(calls, 0) << "sets generated on the device do not go through it";
 }
 
 TEST(AdaptiveRenderer, AnRmseTargetEndsTheRefinement) {

@@ -120,6 +120,14 @@ struct AdaptiveFrameRequest {
   /// again; the back end then binds its state anew. Empty: the frame keeps the context to its
   /// end. The CPU back end does not call it (its frames share the cores, not a context).
   std::function<void()> betweenSlices;
+  /// Sharing one GL context (issue 16): runs `work`, CPU work of the frame that needs no
+  /// device (particle sets made on the CPU or read from the particle cache, which may take
+  /// seconds at the seed's scale), on the frame's thread. A caller that shares the context among
+  /// threads gives it up around `work`, so other frames use the device meanwhile, and has it
+  /// current again when this returns (the back end then binds its state anew, as after
+  /// betweenSlices). It must run `work` exactly once and pass on what it throws. Empty: `work`
+  /// runs in place.
+  std::function<void(const std::function<void()>& work)> withoutDevice;
   /// The image height the level of detail is chosen for (AdaptiveRendererSettings::lod); 0:
   /// render.base.height. A server whose moving frames are reduced gives the full size here, so
   /// moving and still frames draw the same level (no bricks rebuilt between them).

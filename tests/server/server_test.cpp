@@ -54,7 +54,10 @@ TEST_P(ServerFixture, StaticServerRefusesAbsolutePath) {
 
 TEST_P(ServerFixture, StaticServerRefusesSymlinkOutOfRoot) {
   std::error_code ec;
-  std::filesystem::create_symlink(*dir_ / "secret.txt", *dir_ / "static" / "link.txt", ec);
+  // The suite's folder is shared by both back ends' instances: the first one's link is still there.
+  const auto link = *dir_ / "static" / "link.txt";
+  std::filesystem::remove(link, ec);
+  std::filesystem::create_symlink(*dir_ / "secret.txt", link, ec);
   if (ec) GTEST_SKIP() << "cannot create a symlink: " << ec.message();
   const auto res = httpGet(port(), "/link.txt");
   EXPECT_EQ(res.status, 403);

@@ -490,10 +490,10 @@ TEST(IpbrResidency, ABudgetTooSmallForTheBricksThrowsAndHoldsNoBricks) {
   EXPECT_EQ(account.used(GpuMemoryUse::Bricks), 0);
 }
 
-/// Figures for the report, not a check (times are never asserted): set APBR_IPBR_TIMING=1.
-TEST(IpbrTiming, OneEnsembleAt512x512Through181x217x181) {
+/// Figures for the report, not a check (times are never asserted), so not run by the suite:
+/// `test_renderer_gl --gtest_also_run_disabled_tests --gtest_filter='*IpbrTiming*'`.
+TEST(IpbrTiming, DISABLED_OneEnsembleAt512x512Through181x217x181) {
   REQUIRE_GPU();
-  if (!std::getenv("APBR_IPBR_TIMING")) GTEST_SKIP() << "set APBR_IPBR_TIMING=1 to measure";
   // A head-sized uint8 volume: a noisy ellipsoid shell and core, like a T1 MRI under a ramp TF.
   Volume volume({181, 217, 181}, {1.0, 1.0, 1.0}, 64,
                 {{ScalarType::UInt8, [](std::int64_t x, std::int64_t y, std::int64_t z) {

@@ -153,6 +153,8 @@ void addConfigFlags(ConfigFlags& flags) {
                  "Sessions rendering at once, 0..64 (0: one per session up to 8; GL: taking turns on one context)");
   flags.add<double>("--slice-deadline-ms", &C::sliceDeadlineMs,
                     "GL: how long a frame holds the shared context before handing it over, ms (1..10000)");
+  flags.add<bool>("--cpu-turn", &C::cpuTurn,
+                  "CPU: true (frames take turns on the thread pool, slice by slice, by share) or false (at once)");
   flags.addShares("--render-share", "ADDRESS=SHARE: render time share of sessions from ADDRESS (default 1; repeatable)");
 }
 

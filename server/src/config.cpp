@@ -127,6 +127,9 @@ void applyConfigJson(const nlohmann::json& j, const std::filesystem::path& baseD
     else if (key == "lod") {
       if (!value.is_boolean()) throw ConfigError("config key 'lod': expected true or false");
       config.lod = value.get<bool>();
+    } else if (key == "cpu_turn") {
+      if (!value.is_boolean()) throw ConfigError("config key 'cpu_turn': expected true or false");
+      config.cpuTurn = value.get<bool>();
     } else if (key == "trust_forwarded_for") {
       if (!value.is_boolean()) throw ConfigError("config key 'trust_forwarded_for': expected true or false");
       config.trustForwardedFor = value.get<bool>();

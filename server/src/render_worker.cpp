@@ -24,9 +24,10 @@ double millisecondsSince(std::chrono::steady_clock::time_point start) {
 } // namespace
 
 RenderWorker::RenderWorker(std::int64_t totalBudgetBytes, int maxSessions, renderer::BackendChoice backend,
-                           renderer::GpuPreference gpu, int workers, double sliceSeconds)
+                           renderer::GpuPreference gpu, int workers, double sliceSeconds, bool cpuTurn)
     : account_("server", totalBudgetBytes), maxSlots_(static_cast<std::size_t>(maxSessions)),
-      requestedWorkers_(workers), sliceSeconds_(sliceSeconds), backendChoice_(backend), gpuPreference_(gpu),
+      requestedWorkers_(workers), sliceSeconds_(sliceSeconds), cpuTurn_(cpuTurn), backendChoice_(backend),
+      gpuPreference_(gpu),
       thread_([this] { run(); }) {}
 
 RenderWorker::~RenderWorker() { stop(); }
@@ -82,7 +83,7 @@ std::optional<SessionService> RenderWorker::served(std::uint64_t session) const 
 SliceTimes RenderWorker::sliceTimes() const {
   std::lock_guard lock(mutex_);
   SliceTimes times = slices_;
-  times.deadlineSeconds = context_ ? sliceSeconds_ : 0.0;
+  times.deadlineSeconds = turnShared() ? sliceSeconds_ : 0.0;
   return times;
 }
 
@@ -305,7 +306,7 @@ void RenderWorker::waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWai
 }
 
 void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
-  if (!context_) return;
+  if (!takesTurn(housekeeping)) return;
   {
     std::unique_lock lock(mutex_);
     const TurnWaiter me{session, housekeeping, turnArrivals_++};
@@ -313,7 +314,7 @@ void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
     waitForTurn(lock, me);
   }
   try {
-    context_->makeCurrent();
+    if (context_) context_->makeCurrent();
   } catch (...) {
     // No scope holds the turn yet: pass it on here, or no one ever gets it again.
     std::lock_guard lock(mutex_);
@@ -323,15 +324,15 @@ void RenderWorker::acquireTurn(std::uint64_t session, bool housekeeping) {
 }
 
 void RenderWorker::releaseTurn(std::uint64_t session, bool housekeeping) {
-  if (!context_) return;
-  context_->releaseCurrent(); // flushes: the next holder's commands come after these
+  if (!takesTurn(housekeeping)) return;
+  if (context_) context_->releaseCurrent(); // flushes: the next holder's commands come after these
   std::lock_guard lock(mutex_);
   if (!housekeeping) chargeTurn(session);
   passTurn();
 }
 
 double RenderWorker::yieldTurn(std::uint64_t session) {
-  if (!context_) return 0.0;
+  if (!takesTurn(false)) return 0.0;
   std::unique_lock lock(mutex_);
   if (turnWaiters_.empty()) {
     chargeTurn(session);
@@ -339,10 +340,13 @@ double RenderWorker::yieldTurn(std::uint64_t session) {
   }
   // Another waits: the slice's commands run on the device before the slice is charged and
   // handed over, so on a GPU that queues them the turn bounds execution, not only issue (an
-  // I-PBR strip has been waited for already; untested on a hardware GPU).
-  lock.unlock();
-  context_->finish();
-  lock.lock();
+  // I-PBR strip has been waited for already; untested on a hardware GPU). The CPU's slice has
+  // run when the back end calls this: its parallel loop has returned.
+  if (context_) {
+    lock.unlock();
+    context_->finish();
+    lock.lock();
+  }
   chargeTurn(session);
   const TurnWaiter me{session, false, turnArrivals_++};
   turnWaiters_.push_back(&me);
@@ -352,13 +356,15 @@ double RenderWorker::yieldTurn(std::uint64_t session) {
     return 0.0;
   }
   const auto start = std::chrono::steady_clock::now();
-  lock.unlock();
-  context_->releaseCurrent(); // still held: no one takes it before it is released here
-  lock.lock();
+  if (context_) {
+    lock.unlock();
+    context_->releaseCurrent(); // still held: no one takes it before it is released here
+    lock.lock();
+  }
   passTurn(); // to another waiter, or back to this one if it has become the next meanwhile
   waitForTurn(lock, me);
   lock.unlock();
-  context_->makeCurrent(); // if it throws, the frame's scope still holds the turn and passes it on
+  if (context_) context_->makeCurrent(); // if it throws, the frame's scope still holds the turn and passes it on
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
@@ -404,8 +410,8 @@ void RenderWorker::prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t 
       std::max(settings.refinement.stillEnsemblesPerFrame, job.refinement.movingEnsembles);
   settings.particleCacheBytes = job.refinement.particleCacheBytes;
   settings.lod.enabled = job.refinement.lod;
-  settings.sliceSeconds = sliceSeconds_; // the I-PBR strips the GL turn hands over between
-  // The frame's own time: the seconds it waited for the GL turn are not its cost.
+  settings.sliceSeconds = sliceSeconds_; // the I-PBR strips the turn hands over between
+  // The frame's own time: the seconds it waited for the turn are not its cost.
   settings.workClock = [waited = &gpu.turnWaitSeconds] {
     return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count() - waited->load();
   };
@@ -561,8 +567,8 @@ void RenderWorker::serve() {
       }
     }
     std::unique_ptr<SessionGpu> removed;
-    // On GL the pass grew by the time the frame held the turn, slice by slice.
-    const double served = context_ ? 0.0 : millisecondsSince(start) / 1000.0;
+    // With a turn the pass grew by the time the frame held it, slice by slice.
+    const double served = turnShared() ? 0.0 : millisecondsSince(start) / 1000.0;
     const bool answer = taken.failure.has_value() || finish(taken, served, removed);
     if (removed) freeWithTurn([&] { removed.reset(); });
     if (!answer) continue;
@@ -599,10 +605,12 @@ RenderResult RenderWorker::render(SessionGpu& gpu, std::uint64_t session, const 
   request.playing = job.playing;
   request.upcomingSteps = job.upcomingSteps;
   request.cancelled = [cancel] { return cancel->load(std::memory_order_relaxed); };
-  if (context_) {
+  if (turnShared()) {
     request.betweenSlices = [this, session, waited = &gpu.turnWaitSeconds] {
       waited->store(waited->load() + yieldTurn(session));
     };
+  }
+  if (context_) {
     // CPU particle sets (made, or read from the particle cache) need no context: the turn goes
     // to the other frames meanwhile, and the wait to take it back is not this frame's cost.
     request.withoutDevice = [&turn, waited = &gpu.turnWaitSeconds](const std::function<void()>& work) {

@@ -11,12 +11,18 @@
 // sets on the CPU, ensembles and I-PBR slices of rows on GL); between slices the frame asks
 // whether it is cancelled, so a newer request of the same session (cancel(), or a submit while
 // it renders) stops the rest of the old frame at the next slice. Across sessions:
-// - CPU back end: several workers, each rendering one session at a time on the shared oneTBB
-//   pool, so a session never waits behind another's frame while workers are free: the cores are
-//   shared by the frames in progress tile by tile (a tile is the slice), which no scheduler on
-//   top of one worker could cut finer. Why not one worker that switches sessions at a slice
-//   deadline: a frame's state lives on its call stack (the controller, the back end), so pausing
-//   it needs a thread per frame anyway, and its particle generation has no slice boundary.
+// - CPU back end, by default: several workers, each rendering one session at a time on the
+//   shared oneTBB pool, so a session never waits behind another's frame while workers are free:
+//   the cores are shared by the frames in progress tile by tile, equally, whatever the shares.
+// - CPU back end with the CPU turn (config key cpu_turn): the same workers take turns on the
+//   pool as GL frames take turns on the context (the turn below, without EGL): the frame holding
+//   it has the whole pool for its slice, and at each slice boundary (between I-PBR strips of
+//   tile rows sized to the slice deadline by their measured time, and between O-PBR particle
+//   sets and their projection, on the frame's own thread) hands it to the waiting session with
+//   the least pass, so sessions are served pool time in proportion to their shares. A slice
+//   the deadline does not cut: one particle set's generation, one batch's projection.
+//   Why workers that wait, not one that switches sessions: a frame's state lives on its call
+//   stack (the controller, the back end), so pausing it needs a thread per frame.
 // - GL back end: one context, shared by the workers (as many as on the CPU back end) through
 //   the GL turn: a worker issues GL commands only while it holds the turn, with the context
 //   current on its thread. A frame takes the turn before its first GL command and gives it up
@@ -41,8 +47,8 @@
 // saved up); a shorter pause, between its own frames (encoding, the next request), keeps its
 // pass. Waiting for the turn, GPU memory to be freed goes first, then a frame already cancelled
 // (it only unwinds), then the least pass.
-// On the CPU back end the share orders only the sessions waiting for a worker: frames running
-// at once share the cores tile by tile, equally.
+// On the CPU back end without the CPU turn the share orders only the sessions waiting for a
+// worker: frames running at once share the cores tile by tile, equally.
 //
 // Failures stay with their request: a frame larger than the session's budget admits
 // (bridge/image_budget.hpp) is refused with budget_exceeded before it renders, an allocation
@@ -76,11 +82,13 @@ public:
   /// thread when it starts: the CPU back end needs no GL context at all.
   /// `workers`: threads rendering at once (0: one per session up to kMaxAutomaticWorkers; config
   /// key render_workers); on the GL back end they take turns on its one context slice by slice.
-  /// `sliceSeconds`: the GL turn's slice deadline (AdaptiveRendererSettings::sliceSeconds).
+  /// `sliceSeconds`: the turn's slice deadline (AdaptiveRendererSettings::sliceSeconds).
+  /// `cpuTurn`: on the CPU back end, frames take turns on the thread pool slice by slice (the
+  /// CPU turn) instead of sharing it at once; GL always takes turns.
   RenderWorker(std::int64_t totalBudgetBytes, int maxSessions,
                renderer::BackendChoice backend = renderer::BackendChoice::Auto,
                renderer::GpuPreference gpu = renderer::GpuPreference::Any, int workers = 0,
-               double sliceSeconds = kDefaultSliceSeconds);
+               double sliceSeconds = kDefaultSliceSeconds, bool cpuTurn = false);
   ~RenderWorker(); // stops the threads; every session's GPU memory is freed first
 
   /// Bound of the automatic worker count: each worker is a thread (mostly asleep) and a frame in
@@ -101,7 +109,7 @@ public:
   bool addSession(std::uint64_t session, std::int64_t budgetBytes, double share) override;
   /// The session's share and the render time it was served (on GL: the time it held the turn).
   std::optional<SessionService> served(std::uint64_t session) const override;
-  /// The slices held on the GL turn so far (none on the CPU back end).
+  /// The slices held on the turn so far (none on the CPU back end without the CPU turn).
   SliceTimes sliceTimes() const override;
   /// Drops the session's pending job and frees its GPU memory (on the worker thread, soon).
   void removeSession(std::uint64_t session) override;
@@ -127,7 +135,7 @@ private:
   /// first, then the account that checks everything was released, then the dataset whose
   /// brick cache the renderer read.
   struct SessionGpu {
-    /// Seconds this session's frames waited for the GL turn inside the renderer: taken off the
+    /// Seconds this session's frames waited for the turn inside the renderer: taken off the
     /// renderer's work clock, so its cost model learns the frames' own time, not the others'.
     /// Only the worker rendering the session touches it; atomic as the clock may be read from
     /// the renderer's threads.
@@ -169,19 +177,23 @@ private:
     std::optional<std::string> failure;
   };
 
-  /// One request for the GL turn, on its worker's stack while it waits (at most one a worker).
+  /// One request for the turn, on its worker's stack while it waits (at most one a worker).
   struct TurnWaiter {
     std::uint64_t session = 0;
     bool housekeeping = false; // freeing GPU memory, for no session's frame
     std::uint64_t order = 0;   // arrival: ties of pass go first come, first served
   };
-  /// Takes the GL turn (a no-op without a context): waits, with no timeout, until the turn is
+  /// Frames take turns (the GL turn, or the CPU turn): read once the back end is resolved.
+  bool turnShared() const { return context_ != nullptr || cpuTurn_; }
+  /// Whether this waiter takes the turn: freeing memory needs it on GL only (the context).
+  bool takesTurn(bool housekeeping) const { return context_ != nullptr || (cpuTurn_ && !housekeeping); }
+  /// Takes the turn (a no-op where takesTurn says so): waits, with no timeout, until the turn is
   /// free and this waiter is the one next() picks. The bound: the holder gives it up at its next
   /// slice boundary (an I-PBR strip of about the slice deadline, an ensemble's mesh pass or
   /// O-PBR projection, or a frame's start or end) or its frame's end, and every holder's pass
   /// grows by the time it held the turn over its share while this waiter's does not, so it is
   /// passed over a bounded number of times (more where the others' shares outweigh its own)
-  /// before its pass is the least. Then makes the context current on this thread.
+  /// before its pass is the least. Then makes the context (if any) current on this thread.
   void acquireTurn(std::uint64_t session, bool housekeeping);
   /// Releases the context on this thread and gives the turn up: the time held counts into the
   /// session's pass.
@@ -202,7 +214,7 @@ private:
   /// Waits (mutex_ held by `lock`) until `me`, in turnWaiters_, is granted the turn, or takes it
   /// when it is free.
   void waitForTurn(std::unique_lock<std::mutex>& lock, const TurnWaiter& me);
-  /// The GL turn held for a scope (nothing without a context).
+  /// The turn held for a scope (nothing where takesTurn says so).
   class TurnScope;
   /// Runs `free` (which drops sessions' GPU objects and does not throw) with the turn held
   /// (housekeeping), or without it when the context cannot be made current; never throws.
@@ -226,7 +238,7 @@ private:
   void resolveBackend();
   /// Makes the session's renderer when it has none or its dataset or refinement changed.
   void prepare(SessionGpu& gpu, std::uint64_t session, std::int64_t budget, const RenderJob& job);
-  /// Renders with the GL turn held (on GL) and gives it up before encoding the image.
+  /// Renders with the turn held (GL, or the CPU turn) and gives it up before encoding the image.
   RenderResult render(SessionGpu& gpu, std::uint64_t session, const RenderJob& job, const CancelToken& cancel,
                       TurnScope& turn);
 
@@ -235,11 +247,12 @@ private:
   const std::chrono::steady_clock::time_point epoch_ = std::chrono::steady_clock::now();
   const int requestedWorkers_;
   const double sliceSeconds_;
+  const bool cpuTurn_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;
   std::map<std::uint64_t, Slot> slots_; // at most maxSlots_, each with at most one job
   double virtualTime_ = 0.0;            // the pass of the job taken last: where idle sessions rejoin
-  // The GL turn: held by at most one worker; waiters on their workers' stacks (at most one each).
+  // The turn (GL or CPU): held by at most one worker; waiters on their workers' stacks (at most one each).
   std::condition_variable turnWake_;
   bool turnHeld_ = false;                 // held, or granted to turnGranted_ which has not woken yet
   const TurnWaiter* turnGranted_ = nullptr; // the waiter passTurn() chose, until it wakes

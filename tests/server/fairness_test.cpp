@@ -3,11 +3,13 @@
 // short. The bounds are the large frame's own render time measured in the same test, never a
 // wall-clock figure.
 //
-// Both back ends: on the CPU the sessions render at once on the thread pool; on GL they take
-// turns on the one context slice by slice (the GL turn: between ensembles and between I-PBR
-// strips of rows sized to the slice deadline by their measured time, renderer/src/gl/
-// ipbr_pass.hpp), so the small session waits about one slice of the large frame, not the whole
-// of it; and sessions of different shares hold the turn in proportion to them.
+// Both back ends: on the CPU the sessions render at once on the thread pool, or with the CPU
+// turn (config cpu_turn) take turns on the whole pool slice by slice; on GL they take turns on
+// the one context slice by slice (the GL turn). The slices: between ensembles (GL) or O-PBR
+// particle sets (CPU), and between I-PBR strips of rows sized to the slice deadline by their
+// measured time (renderer/src/core/strip_planner.hpp), so the small session waits about one
+// slice of the large frame, not the whole of it; and sessions of different shares hold the turn
+// in proportion to them.
 #include "server_fixture.hpp"
 
 #include <algorithm>
@@ -117,12 +119,12 @@ TEST_P(FairnessTest, ALargeFrameDoesNotStallAnotherSessionsFrames) {
   std::cout << "  large frame " << side << "x" << side << ": " << largeSeconds
             << " s render; small session: " << smallFrames.load() << " frames meanwhile, longest gap " << smallGap
             << " s (" << clientGap << " s at the client); large session's gap " << largeGap << " s\n";
-  if (gl()) {
-    // The GL turn's slices over the server's life (both sessions'): strips sized to the deadline.
+  if (gl() || GetParam().cpuTurn) {
+    // The turn's slices over the server's life (both sessions'): strips sized to the deadline.
     const double count = metric(body, "apbr_render_slice_seconds_count");
     const double mean = metric(body, "apbr_render_slice_seconds_sum") / std::max(count, 1.0);
     const double longest = metric(body, "apbr_render_slice_seconds_max");
-    std::cout << "  GL turn: " << count << " slices, mean " << mean << " s, longest " << longest << " s (deadline "
+    std::cout << "  turn: " << count << " slices, mean " << mean << " s, longest " << longest << " s (deadline "
               << metric(body, "apbr_render_slice_deadline_seconds") << " s); the small session's longest gap is "
               << smallGap / std::max(longest, 1e-9) << " times the longest slice\n";
   }
@@ -180,9 +182,10 @@ double longestSliceBetween(const std::string& before, const std::string& after) 
   return std::numeric_limits<double>::infinity();
 }
 
-/// Shares, on GL only: they are served as time holding the GL turn. The CPU back end renders the
-/// sessions' frames at once on the thread pool (a worker each), sharing the cores tile by tile,
-/// so a share there only orders sessions waiting for a worker, and a session whose next request
+/// Shares, where frames take turns: they are served as time holding the turn, GL's on the
+/// context or the CPU turn on the thread pool. Without the CPU turn the CPU back end renders the
+/// sessions' frames at once on the pool (a worker each), sharing the cores tile by tile, so a
+/// share there only orders sessions waiting for a worker, and a session whose next request
 /// follows its frame cannot take more than every other turn (server/README.md says so).
 class SharesTest : public FairnessTest {};
 
@@ -200,6 +203,7 @@ TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
   config.logLevel = "warn";
   config.backend = GetParam().backend;
   config.gpu = GetParam().gpu;
+  config.cpuTurn = GetParam().cpuTurn;
   apbr::server::Server server(config);
   server.start(2);
   WsClient one(server.port(), "/ws", {{"X-Forwarded-For", "10.0.0.1"}});
@@ -212,8 +216,13 @@ TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
   EXPECT_EQ(sessionMetric(start, "apbr_session_render_share", oneId), 1.0);
 
   // Both busy: I-PBR refining a still view towards far more ensembles than the test waits for,
-  // each frame read and acknowledged at once by its own thread.
-  constexpr int kSide = 192;
+  // each frame read and acknowledged at once by its own thread. Each frame spans several slices:
+  // at a frame's end the turn goes to whoever waits, and the session whose frame ended is not
+  // waiting (it encodes, then asks again), so frames shorter than a slice would alternate turn
+  // for turn whatever the shares; the passes decide at the boundaries inside a frame. A still
+  // frame adds up to 32 ensembles; llvmpipe takes several slices for them at 192x192, the CPU
+  // back end (about 11 times llvmpipe's speed here) at 640x640.
+  const int kSide = gl() ? 192 : 640;
   std::atomic<bool> stop{false};
   std::atomic<int> failures{0};
   std::atomic<std::int64_t> ensembles[2] = {0, 0};
@@ -265,9 +274,9 @@ TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
   EXPECT_LE(std::abs(deltaThree / 3.0 - deltaOne), 4.0 * slice) << after;
 }
 
-INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
+INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kCpuTurnBackend, kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
-INSTANTIATE_TEST_SUITE_P(Backends, SharesTest, ::testing::Values(kGlSoftwareBackend),
+INSTANTIATE_TEST_SUITE_P(Backends, SharesTest, ::testing::Values(kCpuTurnBackend, kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
 
 } // namespace

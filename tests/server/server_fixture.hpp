@@ -40,13 +40,16 @@ namespace apbr::test {
 
 /// The back end a fixture's server renders on: the CPU back end (what `auto` takes without a
 /// hardware GPU), and the GL back end on llvmpipe asked for by name (--backend gpu --gpu
-/// software), so that CI, which has llvmpipe only, keeps the GL path tested.
+/// software), so that CI, which has llvmpipe only, keeps the GL path tested. `cpuTurn`: the CPU
+/// back end's frames take turns on the thread pool (config cpu_turn).
 struct ServerBackend {
   const char* name;
   const char* backend;
   const char* gpu;
+  bool cpuTurn = false;
 };
 inline const ServerBackend kCpuBackend{"Cpu", "cpu", "any"};
+inline const ServerBackend kCpuTurnBackend{"CpuTurn", "cpu", "any", true};
 inline const ServerBackend kGlSoftwareBackend{"GlSoftware", "gpu", "software"};
 
 class ServerFixture : public ::testing::TestWithParam<ServerBackend> {
@@ -85,6 +88,7 @@ protected:
     config.logLevel = "warn";
     config.backend = GetParam().backend;
     config.gpu = GetParam().gpu;
+    config.cpuTurn = GetParam().cpuTurn;
     server = new apbr::server::Server(config);
     server->start(2);
   }

@@ -24,8 +24,7 @@ namespace apbr::renderer {
 
 namespace {
 
-/// Pixels per tile side: 256 rays amortise a task's cost and keep a tile's bricks in cache.
-constexpr int kTileSide = 16;
+constexpr int kTileSide = cpu::kRayTileSide;
 
 void validateCpuSettings(const FrameRequest& request) {
   const RenderSettings& s = request.settings.base;
@@ -183,29 +182,54 @@ void describeSampling(const FrameRequest& request, cpu::FrameSetup& setup) {
 
 /// I-PBR: the image in kTileSide tiles as oneTBB tasks, with the samples evaluated and skipped.
 Image castRays(const cpu::FrameSetup& setup, int width, int height, tbb::task_arena& arena, FrameStats& stats,
-               const std::function<bool()>* cancelled) {
+               const std::function<bool()>* cancelled, const RaySlices* slices) {
   Image image(width, height);
-  const int tilesX = (width + kTileSide - 1) / kTileSide, tilesY = (height + kTileSide - 1) / kTileSide;
+  const int tilesX = (width + kTileSide - 1) / kTileSide;
   std::atomic<std::int64_t> samples{0}, skipped{0};
   // A tile of 256 rays is the slice a cancellation waits for; once seen, the rest are skipped.
   std::atomic<bool> stopped{false};
   const bool cancellable = cancelled && *cancelled;
-  arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<int>(0, tilesX * tilesY, 1), [&](const tbb::blocked_range<int>& range) {
-      cpu::TileCounters counters;
-      for (int t = range.begin(); t < range.end(); ++t) {
-        if (cancellable && (stopped.load(std::memory_order_relaxed) || (*cancelled)())) {
-          stopped.store(true, std::memory_order_relaxed);
-          break;
-        }
-        const int tx = t % tilesX, ty = t / tilesX;
-        cpu::renderTile(setup, tx * kTileSide, std::min(width, (tx + 1) * kTileSide), ty * kTileSide,
-                        std::min(height, (ty + 1) * kTileSide), image, counters);
-      }
-      samples += counters.samples;
-      skipped += counters.skipped;
+  // Tile rows [firstRow, lastRow) of the image as one parallel loop over their tiles. The tiles
+  // are the same whatever the strips, and a pixel's rays are keyed by the pixel alone, so the
+  // image does not depend on where the strips are cut.
+  auto castStrip = [&](int firstRow, int lastRow) {
+    arena.execute([&] {
+      tbb::parallel_for(tbb::blocked_range<int>(firstRow * tilesX, lastRow * tilesX, 1),
+                        [&](const tbb::blocked_range<int>& range) {
+                          cpu::TileCounters counters;
+                          for (int t = range.begin(); t < range.end(); ++t) {
+                            if (cancellable && (stopped.load(std::memory_order_relaxed) || (*cancelled)())) {
+                              stopped.store(true, std::memory_order_relaxed);
+                              break;
+                            }
+                            const int tx = t % tilesX, ty = t / tilesX;
+                            cpu::renderTile(setup, tx * kTileSide, std::min(width, (tx + 1) * kTileSide),
+                                            ty * kTileSide, std::min(height, (ty + 1) * kTileSide), image, counters);
+                          }
+                          samples += counters.samples;
+                          skipped += counters.skipped;
+                        });
     });
-  });
+  };
+  const int tilesY = (height + kTileSide - 1) / kTileSide;
+  if (!slices || !slices->planner || slices->planner->deadline() <= 0.0 || !slices->boundary ||
+      !*slices->boundary) {
+    castStrip(0, tilesY);
+  } else {
+    // Strips of whole tile rows sized by their measured time to the deadline; between two, on
+    // this (the frame's) thread and outside every task, the boundary (which may hand the pool
+    // over to another frame, or throw to stop this one).
+    StripPlanner& planner = *slices->planner;
+    planner.begin(width, height);
+    for (int y = 0; y < height && !stopped.load();) {
+      const int rows = std::min(planner.rows(y), height - y);
+      const auto start = std::chrono::steady_clock::now();
+      castStrip(y / kTileSide, (y + rows + kTileSide - 1) / kTileSide);
+      planner.measured(y, rows, std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+      y += rows;
+      if (y < height) (*slices->boundary)();
+    }
+  }
   stats.samples = samples;
   stats.skippedSamples = skipped;
   return image;

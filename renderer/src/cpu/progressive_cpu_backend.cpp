@@ -124,10 +124,14 @@ private:
 } // namespace
 
 struct ProgressiveCpuBackend::Impl {
-  Impl(GpuMemoryAccount& a, int threads) : account(a), arena(threads > 0 ? threads : tbb::task_arena::automatic) {}
+  Impl(GpuMemoryAccount& a, int threads, double sliceSeconds)
+      : account(a), arena(threads > 0 ? threads : tbb::task_arena::automatic),
+        strips(std::max(sliceSeconds, 0.0), kRayTileSide) {}
 
   GpuMemoryAccount& account;
   tbb::task_arena arena;
+  /// The I-PBR strips of a frame that hands the pool over at slice boundaries (castRays).
+  StripPlanner strips;
   /// The scene the kernels read: the brick source of the last prepare, the meshes of setMeshes;
   /// camera, layers and settings are the batch's.
   FrameRequest request;
@@ -267,7 +271,12 @@ struct ProgressiveCpuBackend::Impl {
     FrameSetup setup;
     describe(setup, rays, batch.first, true);
     FrameStats stats;
-    Image image = castRays(setup, width, height, arena, stats, batch.cancelled);
+    // Cut into strips only where the frame hands over between slices: each strip ends in a
+    // barrier (the pool waits for its slowest tile), which costs a little where no one waits.
+    const std::function<void()> boundary = [&batch] { batch.sliceBoundary(); };
+    const RaySlices slices{&strips, &boundary};
+    const bool sliced = batch.betweenSlices && *batch.betweenSlices;
+    Image image = castRays(setup, width, height, arena, stats, batch.cancelled, sliced ? &slices : nullptr);
     if (batch.cancelRequested()) throw FrameCancelled(); // the image misses tiles: not added
     add(image, batch.count);
   }
@@ -279,13 +288,18 @@ struct ProgressiveCpuBackend::Impl {
     const PixelRays rays(batch.camera, width, height);
     FrameSetup setup;
     describe(setup, rays, batch.first, false);
-    // Between particle sets (each generated, then projected) is where a cancellation stops.
+    // The slices: each set's generation (not cut: one parallel loop over the plan's cells) and
+    // the projection of the batch's sets together (not cut either: one image is the mean of the
+    // sets projected at once, so projecting them apart would change its rounding). Between them
+    // the batch's slice boundary: a cancellation stops there, and a frame sharing the pool hands
+    // it over there.
     for (int e = batch.first; e < batch.first + batch.count && !oneSetAtATime; ++e) {
-      if (batch.cancelRequested()) throw FrameCancelled();
+      if (made[static_cast<std::size_t>(e)]) continue;
+      batch.sliceBoundary();
       makeSet(e);
     }
     if (!oneSetAtATime) {
-      if (batch.cancelRequested()) throw FrameCancelled();
+      batch.sliceBoundary();
       Image image;
       try {
         arena.execute([&] { image = projectParticles(setup, sets, radius, account, nullptr); });
@@ -302,7 +316,7 @@ struct ProgressiveCpuBackend::Impl {
     }
     request.settings.ensembles = 1;
     for (int e = batch.first; e < batch.first + batch.count; ++e) {
-      if (batch.cancelRequested()) throw FrameCancelled();
+      batch.sliceBoundary();
       makeSet(e);
       setup.firstEnsemble = e;
       Image image;
@@ -312,8 +326,8 @@ struct ProgressiveCpuBackend::Impl {
   }
 };
 
-ProgressiveCpuBackend::ProgressiveCpuBackend(GpuMemoryAccount& account, int threads)
-    : impl_(std::make_unique<Impl>(account, threads)) {
+ProgressiveCpuBackend::ProgressiveCpuBackend(GpuMemoryAccount& account, int threads, double sliceSeconds)
+    : impl_(std::make_unique<Impl>(account, threads, sliceSeconds)) {
   if (threads < 0) throw RequestError("CPU back end: threads must be >= 0");
 }
 
@@ -486,7 +500,8 @@ Image ProgressiveCpuBackend::resolve() {
 // The CPU back end's constructor of the controller, next to the back end it makes.
 AdaptiveRenderer::AdaptiveRenderer(const CpuBackendOptions& cpu, GpuMemoryAccount& account, BrickCache& bricks,
                                    const AdaptiveRendererSettings& settings)
-    : AdaptiveRenderer((settings.validate(), std::make_unique<cpu::ProgressiveCpuBackend>(account, cpu.threads)),
+    : AdaptiveRenderer((settings.validate(), std::make_unique<cpu::ProgressiveCpuBackend>(account, cpu.threads,
+                                                                                       settings.sliceSeconds)),
                        bricks, settings) {}
 
 } // namespace apbr::renderer

@@ -4,7 +4,8 @@
 // over data kept across frames: the visible occupied bricks as resident voxel blocks (built in
 // bounded chunks per frame), the Lr O-PBR particle sets, the meshes' Embree scene and a float
 // accumulation. Every byte it holds is charged to the account, so budgets, S_D / S_GPU and
-// admission read the same figures as on the GL back end. Any thread, one at a time.
+// admission read the same figures as on the GL back end. Any thread, one at a time; the slice
+// boundaries (betweenSlices) run on the thread that called accumulate, never inside a oneTBB task.
 #include "adaptive/progressive_backend.hpp"
 
 #include <memory>
@@ -13,8 +14,13 @@ namespace apbr::renderer::cpu {
 
 class ProgressiveCpuBackend final : public ProgressiveBackend {
 public:
-  /// `threads`: oneTBB workers for every frame (0: all cores).
-  ProgressiveCpuBackend(GpuMemoryAccount& account, int threads);
+  /// `threads`: oneTBB workers for every frame (0: all cores). `sliceSeconds` (0: none): the
+  /// deadline of an I-PBR strip where a batch hands over between slices (EnsembleBatch::
+  /// betweenSlices): strips of whole tile rows sized by their measured time to it
+  /// (core/strip_planner.hpp), each one parallel loop over its tiles; between them, and between
+  /// O-PBR particle sets and their projection, the batch's slice boundary on the calling thread.
+  /// The image is the same bit for bit however the frame is cut.
+  ProgressiveCpuBackend(GpuMemoryAccount& account, int threads, double sliceSeconds = 0.0);
   ~ProgressiveCpuBackend() override; // releases every charge
 
   Backend backend() const override { return Backend::Cpu; }

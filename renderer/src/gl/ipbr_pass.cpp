@@ -3,7 +3,7 @@
 #include "gl/brick_residency.hpp"
 #include "gl/shader_shared.hpp"
 #include "gl/shader_sources.hpp"
-#include "gl/strip_planner.hpp"
+#include "core/strip_planner.hpp"
 
 #include <algorithm>
 #include <array>

@@ -1,6 +1,7 @@
 // The CPU back end of the adaptive controller (cpu/progressive_cpu_backend.hpp) and AdaptiveRenderer
 // on it: ensembles accumulated over several frames are the ensembles of one call (the RNG keys of
-// CpuRenderer), every byte held is charged and released, uploads are bounded per frame, and the
+// CpuRenderer), a frame cut into slices with a hand-over between them is the uncut frame bit for
+// bit, every byte held is charged and released, uploads are bounded per frame, and the
 // controller's images match the reference (expected: 100 dB; stochastic: within the Bernoulli
 // variance of the estimator) and CpuRenderer's (O-PBR, I-PBR stochastic with meshes).
 #include "apbr/renderer/adaptive_renderer.hpp"
@@ -10,11 +11,13 @@
 #include "apbr/renderer/reference_renderer.hpp"
 #include "apbr/renderer/frustum.hpp"
 #include "apbr/renderer/residency_estimate.hpp"
+#include "cpu/frame_steps.hpp"
 #include "cpu/progressive_cpu_backend.hpp"
 #include "volume_scenes.hpp"
 
 #include <algorithm>
 #include <atomic>
+#include <bit>
 #include <cmath>
 #include <functional>
 #include <gtest/gtest.h>
@@ -280,6 +283,82 @@ TEST(ProgressiveCpuBackend, SetsThatLeaveNoRoomForTheirProjectionAreProjectedOne
   // And the next frame too: the sets are made and projected one at a time from then on.
   ASSERT_NO_THROW(backend.accumulate(batch));
   EXPECT_LE(maxDifference(backend.resolve(), together), kRounding);
+}
+
+// --- Slices: the frame cut where it may hand the thread pool over ------------------------------
+
+/// The batch of ensembles [0, count) of `method` on a fresh back end whose I-PBR strips have the
+/// deadline `sliceSeconds`, with `betweenSlices` (null: none) at the slice boundaries.
+Image slicedBatch(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method, int count,
+                  double sliceSeconds, const std::function<void()>* betweenSlices) {
+  GpuMemoryAccount account("sliced", std::int64_t{256} << 20);
+  cpu::ProgressiveCpuBackend backend(account, 2, sliceSeconds);
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  const FrameSettings settings = settingsFor(method, IpbrEstimator::Stochastic, count);
+  FrameStats stats;
+  if (method == Method::Ipbr)
+    EXPECT_EQ(
+        backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats),
+        0);
+  else
+    backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
+                             settings.particles.radius, count, kSeed, stats);
+  backend.setMeshes(meshes);
+  EnsembleBatch batch = batchOf(scene, method, settings, 0, count);
+  batch.betweenSlices = betweenSlices;
+  backend.accumulate(batch);
+  return backend.resolve();
+}
+
+/// The floats whose bits differ (rgba and depth).
+std::size_t differingBits(const Image& a, const Image& b) {
+  EXPECT_EQ(a.rgba.size(), b.rgba.size());
+  EXPECT_EQ(a.depth.size(), b.depth.size());
+  std::size_t count = 0;
+  for (std::size_t i = 0; i < std::min(a.rgba.size(), b.rgba.size()); ++i)
+    count += std::bit_cast<std::uint32_t>(a.rgba[i]) != std::bit_cast<std::uint32_t>(b.rgba[i]) ? 1 : 0;
+  for (std::size_t i = 0; i < std::min(a.depth.size(), b.depth.size()); ++i)
+    count += std::bit_cast<std::uint32_t>(a.depth[i]) != std::bit_cast<std::uint32_t>(b.depth[i]) ? 1 : 0;
+  return count;
+}
+
+/// I-PBR cut into strips of tile rows (a deadline so short that each strip is one tile row),
+/// with another session's frame rendered on the pool at every boundary (the hand-over), is the
+/// uncut frame bit for bit: the rays are keyed per pixel and the tiles do not depend on the
+/// strips. The stochastic estimator with a mesh, so that every draw of the RNG counts.
+TEST(ProgressiveCpuBackend, IpbrStripsWithAHandOverBetweenThemAreTheUncutImageBitForBit) {
+  TwoFieldScene scene, other;
+  const std::vector<TriangleMesh> meshes{halfPlane(0.5f)};
+  const Image uncut = slicedBatch(scene, meshes, Method::Ipbr, 4, 0.0, nullptr);
+  int boundaries = 0;
+  Image otherImage;
+  const std::function<void()> handOver = [&] {
+    ++boundaries;
+    otherImage = slicedBatch(other, {}, Method::Opbr, 2, 0.0, nullptr);
+  };
+  const Image cut = slicedBatch(scene, meshes, Method::Ipbr, 4, 1e-9, &handOver);
+  EXPECT_EQ(boundaries, (kSize + cpu::kRayTileSide - 1) / cpu::kRayTileSide - 1) << "a boundary between tile rows";
+  EXPECT_EQ(otherImage.width, kSize) << "the other frame rendered at the hand-over";
+  EXPECT_EQ(differingBits(cut, uncut), 0u);
+  // Without a boundary to hand over at, a deadline does not cut the frame: the same image.
+  EXPECT_EQ(differingBits(slicedBatch(scene, meshes, Method::Ipbr, 4, 1e-9, nullptr), uncut), 0u);
+}
+
+/// O-PBR's boundaries: before each particle set made for the batch (set 0 is made by
+/// prepareParticles) and before their projection; with another frame rendered at each, the same
+/// image bit for bit.
+TEST(ProgressiveCpuBackend, OpbrBoundariesBetweenSetsAndProjectionLeaveTheImageBitForBit) {
+  TwoFieldScene scene, other;
+  const std::vector<TriangleMesh> meshes{halfPlane(0.5f)};
+  const Image uncut = slicedBatch(scene, meshes, Method::Opbr, 4, 0.0, nullptr);
+  int boundaries = 0;
+  const std::function<void()> handOver = [&] {
+    ++boundaries;
+    (void)slicedBatch(other, {}, Method::Ipbr, 1, 0.0, nullptr);
+  };
+  const Image cut = slicedBatch(scene, meshes, Method::Opbr, 4, 0.05, &handOver);
+  EXPECT_EQ(boundaries, 3 + 1) << "sets 1..3, then the projection";
+  EXPECT_EQ(differingBits(cut, uncut), 0u);
 }
 
 // --- AdaptiveRenderer on the CPU back end ---------------------------------------------------------

@@ -12,7 +12,7 @@
 #include "gl/mesh_pass.hpp"
 #include "gl/scene_buffers.hpp"
 #include "gl/shader_shared.hpp"
-#include "gl/strip_planner.hpp"
+#include "core/strip_planner.hpp"
 #include "require_gpu.hpp"
 #include "volume_scenes.hpp"
 
@@ -169,7 +169,7 @@ TEST_P(IpbrSlices, StripsOfVaryingHeightsSizedByTheirTimeEqualTheUnslicedFrameBi
 }
 
 TEST(StripPlanner, AStripFillsTheDeadlineWithTheBandsMeasuredCosts) {
-  gl::StripPlanner planner(0.05, 8);
+  StripPlanner planner(0.05, 8);
   planner.begin(100, 80); // 10 bands
   EXPECT_EQ(planner.rows(0), 8) << "nothing measured at this size: one band, to measure";
   planner.measured(0, 8, 0.008);
@@ -191,7 +191,7 @@ TEST(StripPlanner, AStripFillsTheDeadlineWithTheBandsMeasuredCosts) {
 }
 
 TEST(StripPlanner, ASizeNotKeptStartsFromTheOtherSizesCostsScaledToIt) {
-  gl::StripPlanner planner(0.05, 8);
+  StripPlanner planner(0.05, 8);
   planner.begin(64, 64); // a moving frame's size
   EXPECT_EQ(planner.rows(0), 8) << "nothing measured at any size: one band";
   planner.measured(0, 32, 0.004); // the top half background: 1 ms a band

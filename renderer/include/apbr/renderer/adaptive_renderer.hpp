@@ -61,10 +61,10 @@ struct AdaptiveRendererSettings {
   /// voxel projects to at most about a pixel at the nearest visible brick, O-PBR generates from
   /// the level matching the particle radius; S_D counts the chosen level's bricks. Off: level 0.
   LevelOfDetailSettings lod;
-  /// GL back end: the deadline of one slice where a frame may hand the context over
-  /// (AdaptiveFrameRequest::betweenSlices): I-PBR strips of rows are sized by their measured
-  /// time to take about this long (renderer/src/gl/strip_planner.hpp); 0: strips of a fixed
-  /// kIpbrSlicePixels. The CPU back end's slices are 16x16 tiles, far below any such deadline.
+  /// The deadline of one slice where a frame may hand the context (GL) or the thread pool (CPU)
+  /// over (AdaptiveFrameRequest::betweenSlices): I-PBR strips of rows are sized by their
+  /// measured time to take about this long (renderer/src/core/strip_planner.hpp); 0: GL strips
+  /// of a fixed kIpbrSlicePixels, CPU frames not cut into strips.
   double sliceSeconds = 0.05;
   void validate() const; // throws RequestError naming the bad setting
 };
@@ -118,7 +118,9 @@ struct AdaptiveFrameRequest {
   /// one context from several threads releases the context here, lets another frame issue its
   /// slice, and returns once this frame may go on, with the context current on this thread
   /// again; the back end then binds its state anew. Empty: the frame keeps the context to its
-  /// end. The CPU back end does not call it (its frames share the cores, not a context).
+  /// end. The CPU back end calls it on the frame's thread, outside every oneTBB task, between
+  /// I-PBR strips of tile rows sized to sliceSeconds and between O-PBR particle sets and their
+  /// projection, so a caller can give the thread pool to one frame at a time.
   std::function<void()> betweenSlices;
   /// Sharing one GL context (issue 16): runs `work`, CPU work of the frame that needs no
   /// device (particle sets made on the CPU or read from the particle cache, which may take

@@ -58,6 +58,10 @@ struct ServerConfig {
   /// The GL turn's slice deadline, ms (server/src/render_worker.hpp): a frame sharing the one
   /// context hands it over about this often; I-PBR strips are sized by their measured time to it.
   double sliceDeadlineMs = 50.0;
+  /// CPU back end: frames take turns on the thread pool slice by slice, as GL frames do on the
+  /// context (the CPU turn, server/src/render_worker.hpp), so render_shares apportion the pool's
+  /// time; false: they share the pool at once, equally.
+  bool cpuTurn = false;
   /// Shares of the render time by client address (the address max_sessions_per_address counts:
   /// the peer's, or X-Forwarded-For's first with trust_forwarded_for): sessions are served time
   /// in proportion to their shares; an address not listed has share 1. Set by the operator

@@ -1,16 +1,18 @@
 #pragma once
-// The heights of I-PBR strips sized by their time (issue 16): a strip of rows is the GL turn's
-// slice, so a frame sharing the context should hand it over about every `deadline` seconds,
-// whatever its rows cost. Rows cost what their rays do (background rows next to nothing, rows
-// through the volume most), so strips equal in pixels are not equal in time; this keeps the cost
-// of each band of rows as measured (seconds per band of one pixel group of rows) and fills the
-// next strip with bands until their predicted cost reaches the deadline. No GL here: the pass
-// measures, this plans, and a test can plan with any costs.
+// The heights of I-PBR strips sized by their time (issue 16): a strip of rows is the slice of the
+// GL turn (the GL back end's IpbrPass) and of the CPU turn (the CPU back end's castRays, a strip
+// of whole tile rows), so a frame sharing the context or the thread pool hands it over about
+// every `deadline` seconds, whatever its rows cost. Rows cost what their rays do (background
+// rows next to nothing, rows through the volume most), so strips equal in pixels are not equal
+// in time; this keeps the cost of each band of rows as measured (seconds per band of one pixel
+// group of rows, or of one tile row) and fills the next strip with bands until their predicted
+// cost reaches the deadline. No GL and no threads here: the back end measures, this plans, and a
+// test can plan with any costs.
 #include <algorithm>
 #include <cstdint>
 #include <vector>
 
-namespace apbr::renderer::gl {
+namespace apbr::renderer {
 
 class StripPlanner {
 public:
@@ -122,4 +124,4 @@ private:
   Profile profiles_[2];
 };
 
-} // namespace apbr::renderer::gl
+} // namespace apbr::renderer

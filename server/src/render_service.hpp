@@ -87,16 +87,16 @@ using RenderCallback = std::function<void(RenderResult)>; // called on the rende
 /// A session's share of the render time and what it was served (/metrics).
 struct SessionService {
   double share = 1.0;
-  double servedSeconds = 0.0; // render time; on GL the time its frames held the GL turn
+  double servedSeconds = 0.0; // render time; with a turn (GL, cpu_turn) the time its frames held it
 };
 
-/// The slices of the GL turn: the time from one slice boundary (or the turn taken) to the next
-/// (or the turn given up), the figure the slice deadline bounds.
+/// The slices of the turn (GL, or the CPU turn): the time from one slice boundary (or the turn
+/// taken) to the next (or the turn given up), the figure the slice deadline bounds.
 struct SliceTimes {
   /// Upper bounds of the histogram's buckets, seconds (the last bucket, +Inf, is `count`).
   static constexpr double kBuckets[] = {0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0};
   static constexpr std::size_t kBucketCount = sizeof(kBuckets) / sizeof(kBuckets[0]);
-  double deadlineSeconds = 0.0; // 0: no turn (the CPU back end)
+  double deadlineSeconds = 0.0; // 0: no turn (the CPU back end without cpu_turn)
   std::int64_t count = 0;
   double secondsSum = 0.0;
   double longestSeconds = 0.0;
@@ -133,7 +133,7 @@ public:
   virtual std::optional<bridge::BackEnd> backEnd() const { return std::nullopt; }
   /// The session's share and render time served; none when unknown.
   virtual std::optional<SessionService> served(std::uint64_t) const { return std::nullopt; }
-  /// The GL turn's slices so far (all zero where there is no turn).
+  /// The turn's slices so far (all zero where there is no turn).
   virtual SliceTimes sliceTimes() const { return {}; }
 };
 

@@ -391,8 +391,9 @@ void RenderWorker::resolveBackend() {
       spdlog::info("render worker: GL back end on {}{}", context_->info().renderer,
                    context_->info().software ? " (software rasteriser)" : "");
     else
-      spdlog::info("render worker: CPU back end ({})",
-                   backendChoice_ == renderer::BackendChoice::Cpu ? "asked for" : "no hardware GPU");
+      spdlog::info("render worker: CPU back end ({}; {})",
+                   backendChoice_ == renderer::BackendChoice::Cpu ? "asked for" : "no hardware GPU",
+                   cpuTurn_ ? "frames take turns on the thread pool" : "frames share the thread pool at once");
   }
   if (!contextError_.empty()) throw std::runtime_error("no GPU context: " + contextError_);
 }

@@ -7,8 +7,9 @@
 // about what to render: the session says which view, size, step and settings, the
 // AdaptiveRenderer picks the method and the ensembles.
 //
-// Fairness (issue 16). A frame is cut into slices by the back end (image tiles and particle
-// sets on the CPU, ensembles and I-PBR slices of rows on GL); between slices the frame asks
+// Fairness (issue 16). A frame is cut into slices by the back end (image tiles, or with the CPU
+// turn strips of tile rows, and particle sets on the CPU; ensembles and I-PBR slices of rows on
+// GL); between slices the frame asks
 // whether it is cancelled, so a newer request of the same session (cancel(), or a submit while
 // it renders) stops the rest of the old frame at the next slice. Across sessions:
 // - CPU back end, by default: several workers, each rendering one session at a time on the
@@ -20,7 +21,9 @@
 //   tile rows sized to the slice deadline by their measured time, and between O-PBR particle
 //   sets and their projection, on the frame's own thread) hands it to the waiting session with
 //   the least pass, so sessions are served pool time in proportion to their shares. A slice
-//   the deadline does not cut: one particle set's generation, one batch's projection.
+//   the deadline does not cut: one particle set's generation, one batch's projection. The turn
+//   covers the frame's render, not its encoding, which runs beside the next holder's slice.
+//   Not the default: see server/README.md (cpu_turn) and bench/RESULTS.md ("CPU turn").
 //   Why workers that wait, not one that switches sessions: a frame's state lives on its call
 //   stack (the controller, the back end), so pausing it needs a thread per frame.
 // - GL back end: one context, shared by the workers (as many as on the CPU back end) through
@@ -46,7 +49,10 @@
 // for longer than kRejoinAfterSeconds rejoins at the current pass (time it did not use is not
 // saved up); a shorter pause, between its own frames (encoding, the next request), keeps its
 // pass. Waiting for the turn, GPU memory to be freed goes first, then a frame already cancelled
-// (it only unwinds), then the least pass.
+// (it only unwinds), then the least pass. The passes decide at the boundaries inside frames: at
+// a frame's end the turn goes to whoever waits, and the session whose frame ended is not waiting
+// then (it encodes, then asks again), so frames shorter than one slice take the turn in turn
+// whatever the shares (on either back end); the shares hold for frames of several slices.
 // On the CPU back end without the CPU turn the share orders only the sessions waiting for a
 // worker: frames running at once share the cores tile by tile, equally.
 //
@@ -95,9 +101,9 @@ public:
   /// progress; beyond this, sessions wait their turn (stride scheduling above).
   static constexpr int kMaxAutomaticWorkers = 8;
   /// The slice deadline's default (config slice_deadline_ms 50): a session waits about this long
-  /// per session ahead of it for the GL turn, and the hand-overs cost a context switch each
-  /// (about 0.1 ms on llvmpipe), so 50 ms keeps them well under 1% while the wait stays below
-  /// what a user notices as a stall.
+  /// per session ahead of it for the turn, and the hand-overs cost a context switch each (about
+  /// 0.1 ms on llvmpipe; on the CPU a strip's barrier, the pool waiting for its slowest tile), so
+  /// 50 ms keeps them well under 1% while the wait stays below what a user notices as a stall.
   static constexpr double kDefaultSliceSeconds = 0.05;
   /// A session without a job for longer than this rejoins at the current pass (above).
   static constexpr double kRejoinAfterSeconds = 0.5;
@@ -190,7 +196,7 @@ private:
   /// Takes the turn (a no-op where takesTurn says so): waits, with no timeout, until the turn is
   /// free and this waiter is the one next() picks. The bound: the holder gives it up at its next
   /// slice boundary (an I-PBR strip of about the slice deadline, an ensemble's mesh pass or
-  /// O-PBR projection, or a frame's start or end) or its frame's end, and every holder's pass
+  /// O-PBR projection, on the CPU turn also an O-PBR set's generation) or its frame's end, and every holder's pass
   /// grows by the time it held the turn over its share while this waiter's does not, so it is
   /// passed over a bounded number of times (more where the others' shares outweigh its own)
   /// before its pass is the least. Then makes the context (if any) current on this thread.

@@ -294,7 +294,10 @@ struct ProgressiveCpuBackend::Impl {
     // the batch's slice boundary: a cancellation stops there, and a frame sharing the pool hands
     // it over there.
     for (int e = batch.first; e < batch.first + batch.count && !oneSetAtATime; ++e) {
-      if (made[static_cast<std::size_t>(e)]) continue;
+      if (made[static_cast<std::size_t>(e)]) {
+        if (batch.cancelRequested()) throw FrameCancelled(); // nothing to hand over between
+        continue;
+      }
       batch.sliceBoundary();
       makeSet(e);
     }

@@ -1,4 +1,5 @@
-// The render_workers key (server/README.md): read from the JSON, checked against its range.
+// The render_workers and cpu_turn keys (server/README.md): read from the JSON, checked against
+// their range and type.
 #include "apbr/server/config.hpp"
 
 #include <gtest/gtest.h>
@@ -23,6 +24,15 @@ TEST(RenderWorkersConfig, ValuesOutOfRangeOrOfTheWrongTypeAreErrors) {
   }
   ServerConfig config;
   EXPECT_THROW(applyConfigJson(nlohmann::json{{"render_workers", "4"}}, "/etc/apbr", config), ConfigError);
+}
+
+TEST(CpuTurnConfig, OffByDefaultReadAsABooleanOnly) {
+  ServerConfig config;
+  EXPECT_FALSE(config.cpuTurn) << "frames share the pool at once by default";
+  applyConfigJson(nlohmann::json{{"cpu_turn", true}}, "/etc/apbr", config);
+  EXPECT_TRUE(config.cpuTurn);
+  EXPECT_THROW(applyConfigJson(nlohmann::json{{"cpu_turn", 1}}, "/etc/apbr", config), ConfigError);
+  EXPECT_TRUE(config.cpuTurn) << "a refused value leaves the setting as it was";
 }
 
 } // namespace

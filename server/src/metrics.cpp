@@ -150,7 +150,8 @@ std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
          gauges.reservedBytes);
   sessionList(out, gauges.sessionList);
   sample(out, "apbr_render_slice_deadline_seconds", "gauge",
-         "The turn's slice deadline (slice_deadline_ms); 0: no turn (CPU back end without cpu_turn).", gauges.sliceDeadlineSeconds);
+         "The turn's slice deadline (slice_deadline_ms); 0: no turn (CPU back end without cpu_turn).",
+         gauges.sliceDeadlineSeconds);
   out << "# HELP apbr_render_slice_seconds Slices held on the GL turn, boundary to boundary.\n"
          "# TYPE apbr_render_slice_seconds histogram\n";
   for (const auto& [bound, count] : gauges.sliceBuckets)

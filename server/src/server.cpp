@@ -12,7 +12,7 @@ struct Server::Impl {
   explicit Impl(const ServerConfig& config)
       : worker(config.gpuBudgetMb << 20, config.maxSessions, *renderer::parseBackendChoice(config.backend),
                *renderer::parseGpuPreference(config.gpu), config.renderWorkers, config.sliceDeadlineMs / 1000.0,
-               config.cpuTurn),
+               config.cpuTurnInEffect()),
         state(std::make_shared<SharedState>(config, worker)),
         network(config, state) {}
 

@@ -182,11 +182,10 @@ double longestSliceBetween(const std::string& before, const std::string& after) 
   return std::numeric_limits<double>::infinity();
 }
 
-/// Shares, where frames take turns: they are served as time holding the turn, GL's on the
-/// context or the CPU turn on the thread pool. Without the CPU turn the CPU back end renders the
-/// sessions' frames at once on the pool (a worker each), sharing the cores tile by tile, so a
-/// share there only orders sessions waiting for a worker, and a session whose next request
-/// follows its frame cannot take more than every other turn (server/README.md says so).
+/// Shares are served as time holding the turn: GL's on the context, or the CPU turn on the
+/// thread pool, which shares given turn on (ServerConfig::cpuTurnInEffect; frames sharing the
+/// pool at once, a worker each, would split the cores equally whatever the shares). The CPU case
+/// leaves cpu_turn false, so it tests that too.
 class SharesTest : public FairnessTest {};
 
 TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
@@ -276,7 +275,8 @@ TEST_P(SharesTest, SessionsAreServedTurnTimeInProportionToTheirShares) {
 
 INSTANTIATE_TEST_SUITE_P(Backends, FairnessTest, ::testing::Values(kCpuBackend, kCpuTurnBackend, kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
-INSTANTIATE_TEST_SUITE_P(Backends, SharesTest, ::testing::Values(kCpuTurnBackend, kGlSoftwareBackend),
+// The CPU back end without cpu_turn: the shares turn the CPU turn on (ServerConfig::cpuTurnInEffect).
+INSTANTIATE_TEST_SUITE_P(Backends, SharesTest, ::testing::Values(kCpuBackend, kGlSoftwareBackend),
                          [](const ::testing::TestParamInfo<ServerBackend>& param) { return param.param.name; });
 
 } // namespace

@@ -60,7 +60,8 @@ struct ServerConfig {
   double sliceDeadlineMs = 50.0;
   /// CPU back end: frames take turns on the thread pool slice by slice, as GL frames do on the
   /// context (the CPU turn, server/src/render_worker.hpp), so render_shares apportion the pool's
-  /// time; false: they share the pool at once, equally.
+  /// time; false: they share the pool at once, equally, unless render_shares are given
+  /// (cpuTurnInEffect).
   bool cpuTurn = false;
   /// Shares of the render time by client address (the address max_sessions_per_address counts:
   /// the peer's, or X-Forwarded-For's first with trust_forwarded_for): sessions are served time
@@ -107,6 +108,9 @@ struct ServerConfig {
   }
   /// How long before the idle close the warning comes: 30 s, or half the timeout when shorter.
   double idleWarningLeadSeconds() const { return std::min(30.0, idleTimeoutSeconds / 2.0); }
+  /// Whether the CPU back end takes turns: asked for, or shares given, which frames sharing the
+  /// pool at once would not honour (an operator who sets shares means them to apply).
+  bool cpuTurnInEffect() const { return cpuTurn || !renderShares.empty(); }
 };
 
 /// The shortest token accepted: shorter ones are guessable.

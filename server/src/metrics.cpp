@@ -96,7 +96,7 @@ void sessionList(std::ostringstream& out, const std::vector<SessionRecord>& sess
        "Per session: its share of the render time (render_shares; sessions are served time in proportion).",
        [](const SessionRecord& s) { return s.renderShare; }},
       {"apbr_session_render_seconds_total", "counter",
-       "Per session: render time served (on GL the time its frames held the GL turn).",
+       "Per session: render time served (where frames take turns, GL or the CPU turn, the time its frames held the turn).",
        [](const SessionRecord& s) { return s.renderSeconds; }},
   };
   for (const auto& figure : kFigures) {
@@ -152,14 +152,14 @@ std::string metricsText(const Metrics& m, const MetricsGauges& gauges) {
   sample(out, "apbr_render_slice_deadline_seconds", "gauge",
          "The turn's slice deadline (slice_deadline_ms); 0: no turn (CPU back end without cpu_turn).",
          gauges.sliceDeadlineSeconds);
-  out << "# HELP apbr_render_slice_seconds Slices held on the GL turn, boundary to boundary.\n"
+  out << "# HELP apbr_render_slice_seconds Slices held on the turn (GL, or the CPU turn), boundary to boundary.\n"
          "# TYPE apbr_render_slice_seconds histogram\n";
   for (const auto& [bound, count] : gauges.sliceBuckets)
     out << "apbr_render_slice_seconds_bucket{le=\"" << bound << "\"} " << count << '\n';
   out << "apbr_render_slice_seconds_bucket{le=\"+Inf\"} " << gauges.slices << '\n'
       << "apbr_render_slice_seconds_sum " << gauges.sliceSecondsSum << '\n'
       << "apbr_render_slice_seconds_count " << gauges.slices << '\n';
-  sample(out, "apbr_render_slice_seconds_max", "gauge", "The longest slice held on the GL turn.",
+  sample(out, "apbr_render_slice_seconds_max", "gauge", "The longest slice held on the turn (GL, or the CPU turn).",
          gauges.sliceSecondsLongest);
   sample(out, "apbr_gpu_budget_used_bytes", "gauge", "GPU memory charged over all sessions.", gauges.gpuUsedBytes);
   sample(out, "apbr_gpu_budget_bytes", "gauge", "The server's total GPU budget.", gauges.gpuBudgetBytes);

@@ -142,18 +142,37 @@ std::unique_ptr<VoxelBlock> ResidentVolume::build(BrickCache& cache, std::size_t
         neighbours[static_cast<std::size_t>((z * 3 + y) * 3 + x)] = std::move(data);
       }
   (void)counts;
+  // Along x, the block's voxels come in runs of consecutive voxels of one brick (the margin from
+  // the brick before, the brick's own row, the margin from the one after; a clamped edge repeats
+  // one voxel, a run of 1): each run is one copy. A copy per voxel made this loop most of the
+  // cost of a step change in playback (a new step's blocks all built anew).
+  struct Run {
+    int which = 0;          // neighbour along x (0, 1, 2)
+    std::int64_t local = 0; // first voxel in that brick
+    std::int64_t length = 0;
+  };
+  std::vector<Run> runs;
+  for (std::size_t i = 0; i < static_cast<std::size_t>(edge); ++i) {
+    const int w = which[0][i];
+    const std::int64_t l = local[0][i];
+    if (!runs.empty() && runs.back().which == w && runs.back().local + runs.back().length == l)
+      ++runs.back().length;
+    else
+      runs.push_back({w, l, 1});
+  }
   std::byte* out = made->bytes.data();
   for (std::int64_t k = 0; k < edge; ++k)
-    for (std::int64_t j = 0; j < edge; ++j)
-      for (std::int64_t i = 0; i < edge; ++i) {
-        const int n = (which[2][static_cast<std::size_t>(k)] * 3 + which[1][static_cast<std::size_t>(j)]) * 3 +
-                      which[0][static_cast<std::size_t>(i)];
-        const BrickData& src = *neighbours[static_cast<std::size_t>(n)];
-        const std::size_t at = src.linear(local[0][static_cast<std::size_t>(i)], local[1][static_cast<std::size_t>(j)],
-                                          local[2][static_cast<std::size_t>(k)]);
-        std::memcpy(out, src.data() + at * elementBytes, elementBytes);
-        out += elementBytes;
+    for (std::int64_t j = 0; j < edge; ++j) {
+      const int row = (which[2][static_cast<std::size_t>(k)] * 3 + which[1][static_cast<std::size_t>(j)]) * 3;
+      for (const Run& run : runs) {
+        const BrickData& src = *neighbours[static_cast<std::size_t>(row + run.which)];
+        const std::size_t at =
+            src.linear(run.local, local[1][static_cast<std::size_t>(j)], local[2][static_cast<std::size_t>(k)]);
+        const std::size_t bytes = static_cast<std::size_t>(run.length) * elementBytes;
+        std::memcpy(out, src.data() + at * elementBytes, bytes);
+        out += bytes;
       }
+    }
   const std::optional<double>& missing = info.fields[field].missingValue;
   const std::size_t count = static_cast<std::size_t>(edge * edge * edge);
   switch (made->type) {

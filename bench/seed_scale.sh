@@ -25,8 +25,9 @@
 # (its frame timeout: a capped phase ends the session and the table says so). Builds nothing:
 # apbr, apbr-server and apbr-client come from --build (default build/release). Results go to
 # --out (default BUILD/bench-results/seed-scale-DIMS-STEPS). --particle-cache-mb: the server's
-# per-session O-PBR particle cache (default: the server's, 128 MiB); the issue's playback target
-# assumes the 8 steps' sets cached (at the seed size about 196 MB a step at level 2, Lr 2).
+# per-session O-PBR particle cache (default: the server's, 128 MiB). It matters to O-PBR
+# playback only (at the seed size about 196 MB of sets a step at level 2, Lr 2): where the
+# zoomed-out step's bricks fit the budget, playback draws I-PBR from the host brick cache.
 set -euo pipefail
 here="$(cd "$(dirname "$0")/.." && pwd)"
 roots="/tmp/seed-scale/roots"
@@ -40,7 +41,7 @@ build="$here/build/release"
 ensembles=16
 do_error=1
 particle_cache_mb=""
-usage() { sed -n '2,29p' "$0" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
+usage() { sed -n '2,30p' "$0" | sed 's/^# \{0,1\}//' >&2; exit "$1"; }
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --store) roots="$2"; shift 2 ;;

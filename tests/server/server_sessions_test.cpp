@@ -94,6 +94,31 @@ TEST_P(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
   EXPECT_GE(stats->at("steps_skipped").get<std::int64_t>(), 0);
 }
 
+TEST_P(ServerFixture, PlaybackOfStepsWhoseBricksFitDrawsIpbrInPlayOrder) {
+  // Mode auto: a step of this store fits the session's budget many times over, so playback draws
+  // I-PBR from the bricks (read ahead into the host cache), not O-PBR from particle sets.
+  WsClient client(port());
+  client.send(kHello);
+  ASSERT_TRUE(client.readText("welcome"));
+  client.send(R"({"type":"open","id":2,"dataset":"steps"})");
+  ASSERT_TRUE(client.readText("opened"));
+  client.send(R"({"type":"time","id":"play","play":true,"rate":8,"loop":false})");
+  std::vector<DecodedImage> seen;
+  const auto last = readFramesUntil(
+      client, [](const DecodedImage& f) { return f.header.still && f.header.step == 3; }, 64, &seen);
+  ASSERT_TRUE(last) << seen.size() << " frames, none still at step 3";
+  std::int64_t previous = 0;
+  int playing = 0;
+  for (const auto& frame : seen) {
+    if (!isRequest(frame.header.requestId, std::string("play"))) continue;
+    ++playing;
+    EXPECT_EQ(frame.header.renderer, apbr::protocol::RenderMethod::Ipbr) << "frame " << frame.header.frame;
+    EXPECT_GE(frame.header.step, previous) << "frame " << frame.header.frame; // no loop: never back
+    previous = frame.header.step;
+  }
+  EXPECT_GE(playing, 2);
+}
+
 TEST_P(ServerFixture, ScriptRunsItsCommandsInOrder) {
   WsClient client(port());
   startSession(client);

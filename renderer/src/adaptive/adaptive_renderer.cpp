@@ -30,6 +30,7 @@ AdaptiveRenderer::Impl::Impl(std::unique_ptr<ProgressiveBackend> b, BrickCache& 
       ipbrRefinement(s.refinement),
       particleSets(bc, ParticleCacheSettings{s.particleCacheBytes, s.particleCacheDirectory, s.particleDiskCacheBytes}),
       maxSetParticles(backend->maxParticlesPerSet()), prefetcher(bc, s.prefetchQueueLimit),
+      ipbrPlayback(bc, prefetcher),
       stepGenerator([this](const ParticleSetSpec& spec, std::int64_t step, const std::atomic<bool>& stale) {
         particleSets.generateStep(spec, step, stale);
       }) {
@@ -74,9 +75,11 @@ void AdaptiveRenderer::Impl::advanceSwitch(const AdaptiveFrameRequest& r, FrameV
   ipbrDrawnLevel = heading == Method::Ipbr ? streamLevel(r, views, ipbrLevelNow, streamed) : ipbrLevelNow;
   const FrameView& view = views.at(ipbrDrawnLevel);
   if (decision.prepare == Method::Ipbr) {
+    // Asked before this frame's read-ahead is queued: what the host cache held already.
+    const bool atOnce = uploadAtOnce(r, views);
     if (decision.requested && !streamed) prefetcher.request(levelKeys(r, views, ipbrDrawnLevel));
     try {
-      s.bricksMissing = prepareIpbr(r, view, settings.uploadsPerFrame, true, passStats, s.fallback);
+      s.bricksMissing = prepareIpbr(r, view, atOnce ? -1 : settings.uploadsPerFrame, true, passStats, s.fallback);
       if (s.bricksMissing == 0) policy.reportReady(Method::Ipbr, now);
     } catch (const GpuBudgetExceeded& e) {
       policy.reportFailed(Method::Ipbr, now);
@@ -93,6 +96,12 @@ void AdaptiveRenderer::Impl::advanceSwitch(const AdaptiveFrameRequest& r, FrameV
       s.fallback = std::string("O-PBR preparation refused, staying on I-PBR: ") + e.what();
     }
   }
+}
+
+bool AdaptiveRenderer::Impl::uploadAtOnce(const AdaptiveFrameRequest& r, FrameViews& views) {
+  if (r.playing) return true;
+  if (residentRadius || backend->automaticGenerator() != ParticleGenerator::Cpu) return false;
+  return bricks.holdsAll(levelKeys(r, views, ipbrDrawnLevel));
 }
 
 Method AdaptiveRenderer::Impl::methodThisFrame(const AdaptiveFrameRequest& r, const FrameView& view,
@@ -124,6 +133,15 @@ void AdaptiveRenderer::Impl::render(const AdaptiveFrameRequest& r, FrameViews& v
     const bool still = lastSeen && sameCamera(lastSeen->camera, r.camera) && lastSeen->step == r.step &&
                        lastSeen->revision == revision;
     lastSeen = Seen{r.camera, r.step, revision};
+    // Playing, an I-PBR step shown again (the next one's bricks are still being read) is not
+    // refined: its still frames would take the cores from the steps to come (each adds more
+    // ensembles than the last), and a paused step refines as any still view does.
+    if (r.playing && still && method == Method::Ipbr && lastImage && lastMethod == method) {
+      s.method = method;
+      s.unchanged = true;
+      s.ensembles = backend->accumulatedEnsembles();
+      return;
+    }
     const EstimatorChoice estimator = chooseEstimator(r, method, still);
     s.estimator = estimator;
     // What was measured before a scene change or a switch (caches, warm-up) does not carry over.
@@ -293,12 +311,15 @@ const SwitchPolicy& AdaptiveRenderer::policy() const { return impl_->policy; }
 std::int64_t AdaptiveRenderer::uploadedBricks() const { return impl_->backend->uploadedBricks(); }
 
 bool AdaptiveRenderer::stepReady(const AdaptiveFrameRequest& request, std::int64_t step) const {
-  return impl_->ready(impl_->specFor(request), step);
+  const Impl& m = *impl_;
+  if (m.playbackMethod == Method::Ipbr) return m.ipbrPlayback.ready(request, step, m.ipbrPlayback.level());
+  return m.ready(m.specFor(request), step);
 }
 
 Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* statsOut) {
   const auto start = std::chrono::steady_clock::now();
   Impl& m = *impl_;
+  const double workStart = m.workSeconds();
   m.validate(request);
   m.requestNow = &request;
   struct Done {
@@ -308,16 +329,14 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
   AdaptiveFrameStats s;
   s.backend = m.backend->backend();
   m.layersNow = layersSignature(request.layers);
-  // While playing, the step shown (the newest ready one) and O-PBR forced; else the request.
+  // While playing, the method and the step shown (playbackRequest); else the request.
   const std::optional<AdaptiveFrameRequest> played = m.playbackRequest(request);
   const AdaptiveFrameRequest& r = played ? *played : request;
   const std::int64_t uploadedBefore = m.backend->uploadedBricks();
 
   // Level 0's visible bricks choose I-PBR's level of detail; S_D and the switch count that level.
   FrameViews views(m.bricks, r);
-  const FrameView& whole = views.at(0);
-  m.ipbrLevelNow = ipbrLevel(r.camera, r.lodHeight > 0 ? r.lodHeight : r.render.base.height, whole.grid(),
-                             whole.occupancy.grid(), whole.visible, m.bricks.levelCount(), m.settings.lod);
+  m.ipbrLevelNow = m.ipbrLevelFor(r, views);
   s.ipbrLevel = m.ipbrLevelNow;
   s.levelCount = m.bricks.levelCount();
   m.measure(r, views.at(m.ipbrLevelNow), s);
@@ -341,6 +360,7 @@ Image AdaptiveRenderer::frame(const AdaptiveFrameRequest& request, double now, A
 
   Image image = s.cancelled ? Image{} : m.currentImage(r);
   m.report(uploadedBefore, r.step, s);
+  if (request.playing) m.playedFrame(r, s, m.workSeconds() - workStart);
   s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   if (statsOut) *statsOut = s;
   return image;

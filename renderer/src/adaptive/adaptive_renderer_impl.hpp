@@ -1,11 +1,13 @@
 #pragma once
 // The adaptive renderer's state and steps (AdaptiveRenderer::Impl), private to the renderer. The
 // frame loop is in adaptive_renderer.cpp; each other responsibility has its own file:
-// playback_frames.cpp (the step a playing frame shows), estimator_choice.cpp (the predicted times,
+// playback_frames.cpp (a playing frame's method and step), estimator_choice.cpp (the predicted times,
 // I-PBR's estimator and the quality reports), coarse_first.cpp (the level drawn while a view's
 // bricks stream in) and opbr_preparation.cpp (particle sets that fit the budget).
 #include "adaptive/brick_prefetcher.hpp"
+#include "adaptive/ipbr_playback.hpp"
 #include "adaptive/particle_sets.hpp"
+#include "adaptive/playback_method.hpp"
 #include "adaptive/progressive_backend.hpp"
 #include "adaptive/same_camera.hpp"
 #include "adaptive/step_generator.hpp"
@@ -134,7 +136,13 @@ struct AdaptiveRenderer::Impl {
   std::optional<StreamView> streamingView; // its read-ahead was requested and is not yet all held
   std::optional<StreamView> settledView;   // its chosen level was all held: drawn without checks
   BrickPrefetcher prefetcher;              // its thread stops before the cache's users go
-  StepGenerator stepGenerator;             // last: its thread stops first (it uses the members above)
+  IpbrPlayback ipbrPlayback;               // playback's I-PBR steps (read ahead on the prefetcher)
+  std::optional<Method> playbackMethod;    // of the previous playing frame; none: not playing
+  PlaybackFrameTimes playbackTimes;        // measured playing frames whose data was ready, per method
+  bool playedStepReady = false;            // this playing frame's step had its data ready
+  /// The step the previous playing frame drew.
+  std::optional<std::int64_t> lastPlayedStep;
+  StepGenerator stepGenerator; // last: its thread stops first (it uses the members above)
 
   const DatasetInfo& info() const { return bricks.source().info(); }
 
@@ -149,6 +157,13 @@ struct AdaptiveRenderer::Impl {
     if (r.render.particles.radius > 0.0) return r.render.particles.radius;
     return bucketParticleRadius(
         defaultParticleRadius(r.camera, r.render.base.width, r.render.base.height, info().grid));
+  }
+
+  /// I-PBR's level of detail for `r`'s view (what S_D counts), from level 0's visible bricks.
+  int ipbrLevelFor(const AdaptiveFrameRequest& r, FrameViews& views) const {
+    const FrameView& whole = views.at(0);
+    return ipbrLevel(r.camera, r.lodHeight > 0 ? r.lodHeight : r.render.base.height, whole.grid(),
+                     whole.occupancy.grid(), whole.visible, bricks.levelCount(), settings.lod);
   }
 
   /// O-PBR's level of detail for particles of `radius` (level_of_detail.hpp).
@@ -176,6 +191,14 @@ struct AdaptiveRenderer::Impl {
   /// Heading for I-PBR, it sets the level I-PBR draws (streamLevel).
   void advanceSwitch(const AdaptiveFrameRequest& r, FrameViews& views, double now, FrameStats& passStats,
                      AdaptiveFrameStats& s);
+
+  /// Whether a pending switch to I-PBR makes all of its bricks resident this frame rather than
+  /// uploadsPerFrame of them. The chunks keep the O-PBR frames in between short; but where no
+  /// particle sets are held and they would be made on the CPU (the CPU back end, a software GL),
+  /// such a frame generates whole sets (seconds at the seed's size) while the bricks, all in the
+  /// host cache, cost a copy each: then at once. Playing frames always (playbackRequest chose
+  /// I-PBR for a step whose bricks the host cache holds, or for the first one, which waits).
+  bool uploadAtOnce(const AdaptiveFrameRequest& r, FrameViews& views);
 
   /// The method in use, with all of its visible bricks resident for I-PBR; a refusal there
   /// falls back to O-PBR for this frame.
@@ -218,11 +241,23 @@ struct AdaptiveRenderer::Impl {
 
   // Playing (playback_frames.cpp).
 
-  /// Playback: O-PBR from the step's cached sets, made by the generator thread; a step not ready
-  /// shows the newest ready one instead. Only when nothing of this spec was ever ready (the first
-  /// frame, or a TF or radius change) does the frame wait for its step's generation. Paused: no
-  /// change to the request (none returned), and the generator stops.
+  /// Playback (AdaptiveFrameRequest::playing): the method (choosePlaybackMethod: I-PBR where its
+  /// bricks fit, unless O-PBR's measured playing frames are clearly faster with its sets ready)
+  /// and the step shown: the request's when its data is ready, else the newest ready one; only
+  /// when nothing was shown yet does the frame wait for its step. Paused: no change to the
+  /// request (none returned), and the background work of playback stops.
   std::optional<AdaptiveFrameRequest> playbackRequest(const AdaptiveFrameRequest& request);
+
+  /// O-PBR playback: from the step's cached sets, made by the generator thread; a step not ready
+  /// shows the newest ready one instead. Only when nothing of this spec was ever ready (the first
+  /// frame, or a TF or radius change) does the frame wait for its step's generation.
+  AdaptiveFrameRequest opbrPlaybackRequest(const AdaptiveFrameRequest& request, const ParticleSetSpec& spec);
+
+  /// After a playing frame of `r` (the step drawn) that took `seconds`: the step the back end
+  /// holds now, and the frame's time for playback's choice where its step was new and its data
+  /// ready (a frame that waited for its data, or drew its step again, does not measure what the
+  /// next step will cost).
+  void playedFrame(const AdaptiveFrameRequest& r, const AdaptiveFrameStats& s, double seconds);
 
   // The cost model's predictions, I-PBR's estimator, the quality reports (estimator_choice.cpp).
 

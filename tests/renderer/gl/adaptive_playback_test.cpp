@@ -1,9 +1,10 @@
-// AdaptiveRenderer's particle caches and time-series playback on llvmpipe: the first playing
-// frame waits, later ones never do (a step not ready shows the newest ready one and is counted),
-// prefetched steps become ready, a played step's frame is the offline render of that step, a TF
-// change of one layer regenerates only that layer's sets, the automatic radius is bucketed so a
-// zoom in / out / in reuses sets, the disk cache serves a new renderer, and an unreadable brick
-// fails its frame only.
+// AdaptiveRenderer's particle caches and time-series playback on llvmpipe, O-PBR playback forced
+// (where I-PBR fits, playback draws it: tests/renderer/adaptive/playback_method_test.cpp): the
+// first playing frame waits, later ones never do (a step not ready shows the newest ready one and
+// is counted), prefetched steps become ready, a played step's frame is the offline render of
+// that step, a TF change of one layer regenerates only that layer's sets, the automatic radius is
+// bucketed so a zoom in / out / in reuses sets, the disk cache serves a new renderer, and an
+// unreadable brick fails its frame only.
 #include "adaptive_series_scene.hpp"
 #include "require_gpu.hpp"
 #include "apbr/renderer/adaptive_renderer.hpp"
@@ -90,6 +91,7 @@ TEST(AdaptivePlayback, AStepNotReadyShowsTheNewestReadyOneAndIsCounted) {
   AdaptiveRenderer renderer(context, account, series.cache, settings());
   AdaptiveFrameRequest r = request(series.layers, viewFrom(80.0), 0);
   r.playing = true;
+  r.mode = ModeRequest::Opbr; // O-PBR playback: the sets the step generator makes
   AdaptiveFrameStats stats;
   renderer.frame(r, 0.0, &stats); // the first frame waits for its step
   EXPECT_EQ(stats.step, 0);
@@ -129,6 +131,7 @@ TEST(AdaptivePlayback, PlayingThroughTheSeriesCountsEverySkipAndNeverShowsAStepN
   AdaptiveRenderer renderer(context, account, series.cache, s);
   AdaptiveFrameRequest r = request(series.layers, viewFrom(80.0), 0);
   r.playing = true;
+  r.mode = ModeRequest::Opbr; // O-PBR playback: the sets the step generator makes
   std::int64_t skipped = 0, lastShown = -1;
   AdaptiveFrameStats stats;
   for (int frame = 0; frame < 12; ++frame) {
@@ -162,6 +165,7 @@ TEST(AdaptivePlayback, AReadyStepAheadOfTheRequestIsNotShownInstead) {
   AdaptiveRenderer renderer(context, account, series.cache, settings());
   AdaptiveFrameRequest r = request(series.layers, viewFrom(80.0), 0);
   r.playing = true;
+  r.mode = ModeRequest::Opbr; // O-PBR playback: the sets the step generator makes
   r.upcomingSteps = {3};
   AdaptiveFrameStats stats;
   renderer.frame(r, 0.0, &stats);
@@ -181,6 +185,7 @@ TEST(AdaptivePlayback, APlayedStepsFrameIsTheOfflineRenderOfThatStep) {
   AdaptiveRenderer renderer(context, account, series.cache, settings());
   AdaptiveFrameRequest r = request(series.layers, viewFrom(70.0), 0);
   r.playing = true;
+  r.mode = ModeRequest::Opbr; // O-PBR playback: the sets the step generator makes
   r.upcomingSteps = {2};
   AdaptiveFrameStats stats;
   renderer.frame(r, 0.0, &stats);
@@ -401,6 +406,7 @@ TEST(AdaptiveErrors, AStepWhoseBricksFailWhilePlayingReportsTheError) {
   AdaptiveRenderer renderer(context, account, cache, settings());
   AdaptiveFrameRequest r = request({{0, seriesTf(0.1)}}, viewFrom(80.0), 0);
   r.playing = true;
+  r.mode = ModeRequest::Opbr; // O-PBR playback: the sets the step generator makes
   flaky.failingStep = 2;
   r.upcomingSteps = {2};
   AdaptiveFrameStats stats;

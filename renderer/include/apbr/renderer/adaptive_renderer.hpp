@@ -90,13 +90,17 @@ struct AdaptiveFrameRequest {
   FrameSettings render;
   ModeRequest mode = ModeRequest::Auto;
   std::uint64_t sceneRevision = 0;
-  /// Time-series playback. While true the frame is O-PBR from `step`'s particle sets, generated
-  /// on a background thread; when they are not ready the newest ready step is shown instead
-  /// (stats.step says which, stats.stepsSkipped counts it) and the call never waits for the
-  /// generator, except on the very first frame, when nothing at all has been shown yet (the
-  /// first frame after a change of layers, radius, Lr or seed counts as first). A step whose
-  /// bricks failed to read in the background throws DataError naming it, once; the next request
-  /// for it tries again. While
+  /// Time-series playback. While true the frame's method is playback's choice
+  /// (renderer/src/adaptive/playback_method.hpp): I-PBR where the step's bricks at I-PBR's level
+  /// of detail fit (S_D as a paused view counts it), unless O-PBR's measured playing frames are
+  /// clearly faster with the step's sets ready; O-PBR otherwise, or when `mode` forces it. I-PBR
+  /// draws the step whose bricks the host cache holds, read ahead on a background thread; O-PBR
+  /// draws `step`'s particle sets, generated on a background thread. When the step's data is not
+  /// ready the newest ready step is shown instead (stats.step says which, stats.stepsSkipped
+  /// counts it) and the call never waits for the background work, except on the very first
+  /// frame, when nothing at all has been shown yet (for O-PBR the first frame after a change of
+  /// layers, radius, Lr or seed counts as first). A step whose bricks failed to read in the
+  /// background throws DataError naming it, once; the next request for it tries again. While
   /// false (paused, the default) the step is rendered with the normal APBR path (the policy, the
   /// bricks, progressive refinement), waiting for its data as before.
   bool playing = false;
@@ -238,7 +242,9 @@ public:
   Image frame(const AdaptiveFrameRequest& request, double now, AdaptiveFrameStats* stats = nullptr);
 
   /// Whether `step` could be drawn now for `request` (its layers, radius, Lr, seed) while
-  /// playing without generating anything: what PlaybackClock::advance's `ready` asks.
+  /// playing without generating or reading anything: with I-PBR, once a playing frame chose it,
+  /// its bricks in the host cache; else its O-PBR sets ready. What PlaybackClock::advance's
+  /// `ready` asks.
   bool stepReady(const AdaptiveFrameRequest& request, std::int64_t step) const;
 
   const SwitchPolicy& policy() const;

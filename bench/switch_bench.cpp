@@ -181,10 +181,13 @@ void measureZooms(AdaptiveRenderer& renderer, AdaptiveFrameRequest& r, const Cam
   }
 }
 
-/// Playback zoomed out at `rate` steps/s with prefetch (PlaybackClock picks the steps).
+/// O-PBR playback zoomed out at `rate` steps/s with prefetch (PlaybackClock picks the steps).
+/// O-PBR forced: in mode auto a step whose bricks fit plays I-PBR, and this row measures the
+/// background generation of the particle sets keeping up.
 Row measurePlayback(AdaptiveRenderer& renderer, AdaptiveFrameRequest r, std::int64_t stepCount, double rate,
                     int prefetchSteps, double playSeconds, AdaptiveFrameStats& stats) {
   r.playing = true;
+  r.mode = ModeRequest::Opbr;
   PlaybackSettings play;
   play.stepsPerSecond = rate;
   play.prefetchSteps = prefetchSteps;

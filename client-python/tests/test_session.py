@@ -142,10 +142,14 @@ def test_step_shows_the_time_step(connect):
     assert s.time_state["step"] == 1
 
 
-def test_play_animates_the_steps_and_pause_refines(connect):
+@pytest.mark.parametrize("mode,renderer", [("auto", "ipbr"), ("opbr", "opbr")])
+def test_play_animates_the_steps_and_pause_refines(connect, mode, renderer):
     s = connect()
     s.quality(**QUICK_QUALITY)
     s.open("sample")
+    if mode != "auto":
+        s.mode(mode)
+    assert s.still_frame().header.renderer == renderer  # the paused view's, before playing
     s.play(rate=20)
     steps, renderers = set(), set()
     for _ in range(40):
@@ -155,7 +159,9 @@ def test_play_animates_the_steps_and_pause_refines(connect):
         if steps == {0, 1}:
             break
     assert steps == {0, 1}
-    assert renderers == {"opbr"}  # playing frames are O-PBR animations (section 5.5)
+    # Section 5.5: playing frames take the APBR choice: the sample's bricks fit the budget, so
+    # I-PBR in mode auto; forced O-PBR plays animations of per-step particle sets.
+    assert renderers == {renderer}
     s.pause()
     assert s.still_frame().header.still
     assert s.time_state["play"] is False

@@ -264,9 +264,13 @@ const cases: [string, () => Promise<void>][] = [
     await screenshot(page, "07-ipbr");
   })],
 
-  ["play advances the steps in O-PBR frames and pause renders the step it stopped at", () => onPage(async (v) => {
+  ["forced O-PBR plays the steps in O-PBR frames and pause renders the step it stopped at", () => onPage(async (v) => {
     const { page } = v;
     await expectStillMatchesOffline(v, "before playing");
+    // In mode auto the sample's bricks fit, so playing frames would be I-PBR (protocol/README.md
+    // 5.5); forced O-PBR plays the per-step particle sets this test checks.
+    await page.locator("#render-mode").selectOption("opbr");
+    await waitForState(page, "O-PBR in the stats", (st) => st.stats?.mode === "opbr" && st.stats.renderer === "opbr");
     prefetchStepReferences(v, 64, 64);
     await setTargetEnsembles(v, 2); // playing frames of 2 particle sets, as measured
     await page.locator("#time-rate").fill("4");
@@ -285,6 +289,7 @@ const cases: [string, () => Promise<void>][] = [
     for (const [step, frame] of byStep) assertOpbrShowsItsStep(await opbrDistances(v, frame, 3), `playing frame ${frame.header.frame} (step ${step})`);
     const paused = await waitForState(page, "paused", (st) => !st.playback.play);
     assert.equal(paused.playback.play, false);
+    await page.locator("#render-mode").selectOption("auto"); // the paused view's exact I-PBR picture
     const still = await settledFrame(v, "paused");
     const { frame } = await expectStillMatchesOfflineAt(v, still.header.step, "paused");
     // Paused, the slider shows the step the server stopped at.

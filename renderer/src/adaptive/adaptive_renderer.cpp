@@ -263,6 +263,9 @@ void AdaptiveRenderer::Impl::report(std::int64_t uploadedBefore, std::int64_t st
   s.switchCount = policy.switchCount();
   if (!policy.history().empty()) s.lastSwitch = policy.history().back();
   s.choice = policy.choice();
+  if (playbackChoice) // playing: the policy saw the method the choice forced
+    s.choice = SwitchChoice{playbackChoice->method, playbackChoice->reason,
+                            PredictedTimes{playbackTimes.of(Method::Opbr), playbackTimes.of(Method::Ipbr)}};
   s.cache = bricks.stats();
   s.step = step;
   s.stepsSkipped = stepsSkipped;

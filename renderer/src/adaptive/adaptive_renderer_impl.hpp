@@ -138,6 +138,8 @@ struct AdaptiveRenderer::Impl {
   BrickPrefetcher prefetcher;              // its thread stops before the cache's users go
   IpbrPlayback ipbrPlayback;               // playback's I-PBR steps (read ahead on the prefetcher)
   std::optional<Method> playbackMethod;    // of the previous playing frame; none: not playing
+  /// This playing frame's choice (the stats report it: the policy sees the method it forces).
+  std::optional<PlaybackChoice> playbackChoice;
   PlaybackFrameTimes playbackTimes;        // measured playing frames whose data was ready, per method
   bool playedStepReady = false;            // this playing frame's step had its data ready
   /// The step the previous playing frame drew.

@@ -16,6 +16,7 @@ std::optional<AdaptiveFrameRequest> AdaptiveRenderer::Impl::playbackRequest(cons
     stepGenerator.cancel();
     if (playbackMethod) ipbrPlayback.reset();
     playbackMethod.reset();
+    playbackChoice.reset();
     lastPlayedStep.reset();
     return std::nullopt;
   }
@@ -41,7 +42,8 @@ std::optional<AdaptiveFrameRequest> AdaptiveRenderer::Impl::playbackRequest(cons
   in.opbr = {ready(spec, request.step), playbackTimes.of(Method::Opbr)};
   in.margin = settings.policy.margin;
   in.costMargin = settings.policy.costMargin;
-  const Method method = choosePlaybackMethod(in).method;
+  playbackChoice = choosePlaybackMethod(in);
+  const Method method = playbackChoice->method;
   if (playbackMethod == Method::Ipbr && method != Method::Ipbr) ipbrPlayback.reset();
   playbackMethod = method;
   if (method == Method::Opbr) return opbrPlaybackRequest(request, spec);

@@ -291,6 +291,9 @@ TEST(PlaybackController, HostCachedStepsWhoseBricksFitPlayIpbrEachFrameTheStepAs
     const std::int64_t step = frame % kSteps;
     const AdaptiveFrameStats stats = series.play(step, 0.1 * frame);
     EXPECT_EQ(stats.method, Method::Ipbr) << "frame " << frame << ": the step's bricks are in the host cache and fit";
+    // The stats give the playback's choice and its reason, not the mode it forces on the policy.
+    EXPECT_EQ(stats.choice.method, Method::Ipbr);
+    EXPECT_EQ(stats.choice.reason, SwitchReason::Fits) << "frame " << frame;
     EXPECT_EQ(stats.step, step) << "frame " << frame;
     ASSERT_FALSE(series.backend->drawn.empty());
     EXPECT_EQ(series.backend->drawn.back().method, Method::Ipbr);
@@ -362,6 +365,7 @@ TEST(PlaybackController, AViewWhoseBricksDoNotFitPlaysOpbr) {
   for (std::int64_t t = 0; t < kSteps; ++t) series.hold(t);
   const AdaptiveFrameStats stats = series.play(0, 0.0);
   EXPECT_EQ(stats.method, Method::Opbr);
+  EXPECT_EQ(stats.choice.reason, SwitchReason::DoesNotFit);
   ASSERT_FALSE(series.backend->drawn.empty());
   EXPECT_EQ(series.backend->drawn.back().method, Method::Opbr);
 }
@@ -370,7 +374,7 @@ TEST(PlaybackController, AForcedOpbrPlaysOpbr) {
   Series series;
   for (std::int64_t t = 0; t < kSteps; ++t) series.hold(t);
   series.request.mode = ModeRequest::Opbr;
-  EXPECT_EQ(series.play(0, 0.0).method, Method::Opbr);
+  EXPECT_EQ(series.play(0, 0.0).choice.reason, SwitchReason::Forced);
   EXPECT_EQ(series.play(1, 0.1).method, Method::Opbr);
 }
 

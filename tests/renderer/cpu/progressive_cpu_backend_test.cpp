@@ -79,13 +79,11 @@ EnsembleBatch batchOf(const TwoFieldScene& scene, Method method, const FrameSett
                        .restart = first == 0};
 }
 
-/// Accumulates the batches [first, first + count) of `method` on a fresh back end and resolves.
-Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method,
-                        IpbrEstimator estimator, const std::vector<std::pair<int, int>>& batches, int sets) {
-  GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
-  cpu::ProgressiveCpuBackend backend(account, 2);
+/// Makes `method`'s data resident on `backend` for step 0 of the scene (every occupied brick, or
+/// `sets` particle sets) and gives it the meshes.
+void prepareMethod(cpu::ProgressiveCpuBackend& backend, TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes,
+                   Method method, const FrameSettings& settings, int sets) {
   const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
-  const FrameSettings settings = settingsFor(method, estimator, sets);
   FrameStats stats;
   if (method == Method::Ipbr)
     EXPECT_EQ(
@@ -95,6 +93,15 @@ Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& m
     backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
                              settings.particles.radius, sets, kSeed, stats);
   backend.setMeshes(meshes);
+}
+
+/// Accumulates the batches [first, first + count) of `method` on a fresh back end and resolves.
+Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes, Method method,
+                        IpbrEstimator estimator, const std::vector<std::pair<int, int>>& batches, int sets) {
+  GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
+  cpu::ProgressiveCpuBackend backend(account, 2);
+  const FrameSettings settings = settingsFor(method, estimator, sets);
+  prepareMethod(backend, scene, meshes, method, settings, sets);
   for (const auto& [first, count] : batches)
     backend.accumulate(batchOf(scene, method, settings, first, count));
   EXPECT_EQ(backend.accumulatedEnsembles(), batches.back().first + batches.back().second);
@@ -293,17 +300,8 @@ Image slicedBatch(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes,
                   double sliceSeconds, const std::function<void()>* betweenSlices) {
   GpuMemoryAccount account("sliced", std::int64_t{256} << 20);
   cpu::ProgressiveCpuBackend backend(account, 2, sliceSeconds);
-  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
   const FrameSettings settings = settingsFor(method, IpbrEstimator::Stochastic, count);
-  FrameStats stats;
-  if (method == Method::Ipbr)
-    EXPECT_EQ(
-        backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats),
-        0);
-  else
-    backend.prepareParticles(*scene.volume.cache, 0, scene.layers, occupancy, settings.particles,
-                             settings.particles.radius, count, kSeed, stats);
-  backend.setMeshes(meshes);
+  prepareMethod(backend, scene, meshes, method, settings, count);
   EnsembleBatch batch = batchOf(scene, method, settings, 0, count);
   batch.betweenSlices = betweenSlices;
   backend.accumulate(batch);

@@ -66,27 +66,34 @@ TEST_P(ServerFixture, HistogramRequestBinsNestInTheFinerOnes) {
   EXPECT_EQ(late->at("code"), "out_of_range");
 }
 
-TEST_P(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
-  WsClient client(port());
+/// Opens the four-step store, sends `render` (none when empty), plays the steps once at 8 steps/s
+/// and reads frames up to the still frame of the last step: the playing frames (those answering
+/// the play request) into `playing`. Each shows a step no earlier than the one before (no loop).
+void playStepsOnce(WsClient& client, const std::string& render, std::vector<DecodedImage>& playing) {
   client.send(kHello);
   ASSERT_TRUE(client.readText("welcome"));
   client.send(R"({"type":"open","id":2,"dataset":"steps"})");
   ASSERT_TRUE(client.readText("opened"));
-  client.send(R"({"type":"render","mode":"opbr","target_quality":{"ensembles":2}})");
+  if (!render.empty()) client.send(render);
   client.send(R"({"type":"time","id":"play","play":true,"rate":8,"loop":false})");
   std::vector<DecodedImage> seen;
   const auto last = readFramesUntil(
       client, [](const DecodedImage& f) { return f.header.still && f.header.step == 3; }, 64, &seen);
   ASSERT_TRUE(last) << seen.size() << " frames, none still at step 3";
   std::int64_t previous = 0;
-  int playing = 0;
-  for (const auto& frame : seen) {
+  for (auto& frame : seen) {
     if (!isRequest(frame.header.requestId, std::string("play"))) continue;
-    ++playing;
     EXPECT_GE(frame.header.step, previous) << "frame " << frame.header.frame; // no loop: never back
     previous = frame.header.step;
+    playing.push_back(std::move(frame));
   }
-  EXPECT_GE(playing, 2);
+}
+
+TEST_P(ServerFixture, PlaybackAdvancesTheStepsAndStopsOnTheLast) {
+  WsClient client(port());
+  std::vector<DecodedImage> playing;
+  playStepsOnce(client, R"({"type":"render","mode":"opbr","target_quality":{"ensembles":2}})", playing);
+  EXPECT_GE(playing.size(), 2u);
   client.send(R"({"type":"stats_request","id":"s"})");
   const auto stats = client.readText("stats");
   ASSERT_TRUE(stats);
@@ -98,25 +105,11 @@ TEST_P(ServerFixture, PlaybackOfStepsWhoseBricksFitDrawsIpbrInPlayOrder) {
   // Mode auto: a step of this store fits the session's budget many times over, so playback draws
   // I-PBR from the bricks (read ahead into the host cache), not O-PBR from particle sets.
   WsClient client(port());
-  client.send(kHello);
-  ASSERT_TRUE(client.readText("welcome"));
-  client.send(R"({"type":"open","id":2,"dataset":"steps"})");
-  ASSERT_TRUE(client.readText("opened"));
-  client.send(R"({"type":"time","id":"play","play":true,"rate":8,"loop":false})");
-  std::vector<DecodedImage> seen;
-  const auto last = readFramesUntil(
-      client, [](const DecodedImage& f) { return f.header.still && f.header.step == 3; }, 64, &seen);
-  ASSERT_TRUE(last) << seen.size() << " frames, none still at step 3";
-  std::int64_t previous = 0;
-  int playing = 0;
-  for (const auto& frame : seen) {
-    if (!isRequest(frame.header.requestId, std::string("play"))) continue;
-    ++playing;
+  std::vector<DecodedImage> playing;
+  playStepsOnce(client, "", playing);
+  for (const auto& frame : playing)
     EXPECT_EQ(frame.header.renderer, apbr::protocol::RenderMethod::Ipbr) << "frame " << frame.header.frame;
-    EXPECT_GE(frame.header.step, previous) << "frame " << frame.header.frame; // no loop: never back
-    previous = frame.header.step;
-  }
-  EXPECT_GE(playing, 2);
+  EXPECT_GE(playing.size(), 2u);
 }
 
 TEST_P(ServerFixture, ScriptRunsItsCommandsInOrder) {

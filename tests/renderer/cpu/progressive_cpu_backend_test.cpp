@@ -80,11 +80,12 @@ EnsembleBatch batchOf(const TwoFieldScene& scene, Method method, const FrameSett
 }
 
 /// Makes `method`'s data resident on `backend` for step 0 of the scene (every occupied brick, or
-/// `sets` particle sets) and gives it the meshes.
-void prepareMethod(cpu::ProgressiveCpuBackend& backend, TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes,
-                   Method method, const FrameSettings& settings, int sets) {
-  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
-  FrameStats stats;
+/// `sets` particle sets) and gives it the meshes. `occupancy` (the scene's at step 0) must outlive
+/// the batches, and so must `stats`: the back end makes set e from it when ensemble e is first
+/// drawn, and counts it there.
+void prepareMethod(cpu::ProgressiveCpuBackend& backend, TwoFieldScene& scene, const BrickOccupancy& occupancy,
+                   FrameStats& stats, const std::vector<TriangleMesh>& meshes, Method method,
+                   const FrameSettings& settings, int sets) {
   if (method == Method::Ipbr)
     EXPECT_EQ(
         backend.prepareBricks(*scene.volume.cache, 0, scene.layers, occupancy, occupiedBricks(occupancy), -1, stats),
@@ -101,7 +102,9 @@ Image accumulateBatches(TwoFieldScene& scene, const std::vector<TriangleMesh>& m
   GpuMemoryAccount account("progressive", std::int64_t{256} << 20);
   cpu::ProgressiveCpuBackend backend(account, 2);
   const FrameSettings settings = settingsFor(method, estimator, sets);
-  prepareMethod(backend, scene, meshes, method, settings, sets);
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  FrameStats stats;
+  prepareMethod(backend, scene, occupancy, stats, meshes, method, settings, sets);
   for (const auto& [first, count] : batches)
     backend.accumulate(batchOf(scene, method, settings, first, count));
   EXPECT_EQ(backend.accumulatedEnsembles(), batches.back().first + batches.back().second);
@@ -301,7 +304,9 @@ Image slicedBatch(TwoFieldScene& scene, const std::vector<TriangleMesh>& meshes,
   GpuMemoryAccount account("sliced", std::int64_t{256} << 20);
   cpu::ProgressiveCpuBackend backend(account, 2, sliceSeconds);
   const FrameSettings settings = settingsFor(method, IpbrEstimator::Stochastic, count);
-  prepareMethod(backend, scene, meshes, method, settings, count);
+  const BrickOccupancy occupancy(*scene.volume.data, 0, scene.layers);
+  FrameStats stats;
+  prepareMethod(backend, scene, occupancy, stats, meshes, method, settings, count);
   EnsembleBatch batch = batchOf(scene, method, settings, 0, count);
   batch.betweenSlices = betweenSlices;
   backend.accumulate(batch);
